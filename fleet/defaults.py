@@ -12,8 +12,56 @@ SETTLE_RADIUS_ERR_M = 0.02
 SETTLE_SPACING_ERR_RAD = 0.03490658503988659  # 2 degrees
 SETTLE_PHASE1_ERR_RAD = 0.03490658503988659  # 2 degrees
 
+# --- Controller gains and limits: the paper's Table 1, case 1 -----------------------------
+KP = 0.3
+KPHI = 0.3
+KREP = 0.2
+RHO0_M = 0.5
+BIAS_M = 0.1
+V_MAX_M_S = 1.5
+W_MAX_RAD_S = 1.5
+REPULSION = "paper"
+SPACING_LAW = "paper"
+
+# Desired spacings must sum to 2π (mod 2π) within this, so printed values such as
+# 1.5708 for π/2 are accepted.
+SPACING_SUM_TOLERANCE_RAD = 1e-3
+
 # --- Monte-Carlo initial poses: uniform in an annulus around the target -----------------
 MONTE_CARLO_ANNULUS_M = (2.0, 5.0)
 
 # --- Firmware bridge: serial protocol, simulated motor controller, EKF -------------------
 # (firmware_bridge/ and robot_agent/ read their defaults from this section)
+SERIAL_PROTOCOL_VERSION = 1
+SERIAL_BAUDRATE = 115200
+SERIAL_HANDSHAKE_TIMEOUT_S = 1.0
+SERIAL_REOPEN_BACKOFF_MIN_S = 0.05
+SERIAL_REOPEN_BACKOFF_MAX_S = 1.0
+WATCHDOG_S = 0.2  # linorobot2 brakes after 200 ms without a command
+TELEMETRY_HZ = 100.0
+# The robot as the host believes it to be (nominal geometry).
+WHEEL_RADIUS_M = 0.033
+WHEEL_SEPARATION_M = 0.16
+ENCODER_COUNTS_PER_REV = 1440
+MAX_WHEEL_SPEED_RAD_S = 20.0  # 0.66 m/s at the wheel rim
+MAX_WHEEL_ACCEL_RAD_S2 = 60.0
+# Simulated motor controller: how the real robot differs from nominal, and its sensors.
+SIM_WHEEL_TIME_CONSTANT_S = 0.05
+SIM_WHEEL_RADIUS_MISMATCH = 0.01  # left radius r·(1 + m/2), right r·(1 − m/2)
+SIM_WHEEL_SEPARATION_ERROR = 0.02  # true separation = nominal·(1 + e)
+SIM_WHEEL_SLIP_STD = 0.0  # relative per-step wheel slip, off by default
+SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # 0.005 °/s/√Hz (MPU-6050)
+SIM_GYRO_BIAS_STD_RAD_S = 0.03490658503988659  # 2 °/s zero-rate offset, uncalibrated
+SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S = 2e-05  # slowly wandering bias (random walk)
+SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ = 0.0039  # 400 µg/√Hz
+SIM_FIRMWARE_NAME = "fleetsim"
+SIM_SEED = 0
+# EKF (robot_agent/ekf.py): process noise and how far wheel odometry is trusted.
+EKF_ACCEL_NOISE_M_S2_SQRT_S = 2.0  # white linear-acceleration noise (velocity random walk)
+EKF_ANGULAR_ACCEL_NOISE_RAD_S2_SQRT_S = 6.0
+EKF_GYRO_BIAS_WALK_RAD_S_SQRT_S = 2e-05
+EKF_GYRO_BIAS_STD_RAD_S = 0.05  # prior on the start-up gyro offset
+EKF_ODOM_RADIUS_UNCERTAINTY = 0.02  # relative wheel-radius uncertainty (per wheel)
+EKF_ODOM_SEPARATION_UNCERTAINTY = 0.05  # relative wheel-separation uncertainty
+EKF_STATIONARY_FRAMES = 5  # frames with no tick on either wheel before a zero-velocity update
+EKF_STATIONARY_STD = 1e-4  # m/s and rad/s: how still "stationary" is

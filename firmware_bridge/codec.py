@@ -1,0 +1,174 @@
+"""Frame encoder and incremental stream decoder for the serial protocol. Pure: no I/O.
+
+A frame on the wire is COBS(type · seq · payload · crc16_le) followed by 0x00, where the
+CRC-16/CCITT-FALSE covers type, seq and payload. The decoder takes arbitrary chunks,
+yields only frames that passed every check, counts each rejection by kind and never
+raises on any input.
+"""
+
+from __future__ import annotations
+
+import binascii
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from firmware_bridge.cobs import cobs_encode
+from firmware_bridge.messages import (
+    BY_TYPE_ID,
+    Hello,
+    HelloReply,
+    Message,
+    SetWheelSpeeds,
+)
+from fleet import defaults
+
+HEADER_BYTES = 2  # type, seq
+CRC_BYTES = 2
+MAX_PAYLOAD_BYTES = max(cls.STRUCT.size for cls in BY_TYPE_ID.values())
+MAX_RAW_FRAME_BYTES = HEADER_BYTES + MAX_PAYLOAD_BYTES + CRC_BYTES
+# COBS adds one byte per started 254; anything longer between delimiters is garbage.
+MAX_STUFFED_FRAME_BYTES = MAX_RAW_FRAME_BYTES + 1 + MAX_RAW_FRAME_BYTES // 254
+REJECTION_KINDS = ("bad_crc", "bad_length", "unknown_type", "stuffing", "oversize", "version")
+_F32_MAX = 3.4028234663852886e38
+
+
+class Decoded(NamedTuple):
+    """One checked frame: its sequence byte and its message."""
+
+    seq: int
+    message: Message
+
+
+def encode(message: Message, seq: int) -> bytes:
+    """One complete wire frame (stuffed, delimited) for `message` with sequence byte `seq`.
+
+    Raises ValueError for a message that cannot be represented (a field out of its type's
+    range, a non-finite wheel speed): such a message never reaches the wire.
+    """
+    cls = type(message)
+    if isinstance(message, SetWheelSpeeds):
+        for value in (message.left_rad_s, message.right_rad_s):
+            if not math.isfinite(value) or abs(value) > _F32_MAX:
+                raise ValueError(f"wheel speed {value!r} rad/s is not a finite float32")
+    if isinstance(message, HelloReply):
+        fields: tuple[Any, ...] = message.wire_fields()
+    else:
+        fields = tuple(getattr(message, f.name) for f in cls.FIELDS)
+    try:
+        body = struct.pack("<BB", int(cls.TYPE_ID), seq) + cls.STRUCT.pack(*fields)
+    except (struct.error, UnicodeEncodeError, OverflowError) as err:
+        raise ValueError(f"cannot encode {message!r} with seq {seq!r}: {err}") from err
+    crc = binascii.crc_hqx(body, 0xFFFF)
+    return cobs_encode(body + crc.to_bytes(2, "little")) + b"\x00"
+
+
+@dataclass
+class DecoderStats:
+    """Counts of what the decoder saw."""
+
+    frames: int = 0
+    bytes_in: int = 0
+    rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECTION_KINDS, 0))
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+
+class StreamDecoder:
+    """Feed byte chunks, get checked messages; resynchronises at every 0x00 delimiter."""
+
+    def __init__(self, protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION) -> None:
+        self.protocol_version = protocol_version
+        self.stats = DecoderStats()
+        # The last handshake message refused for speaking another protocol version, so that
+        # the caller can say which version the peer speaks.
+        self.last_version_mismatch: Hello | HelloReply | None = None
+        self._pending = bytearray()
+        self._discarding = False
+
+    def feed(self, chunk: bytes | bytearray | memoryview) -> list[Decoded]:
+        """Decode whatever complete frames `chunk` finishes; keep the rest for later."""
+        data = bytes(chunk)
+        self.stats.bytes_in += len(data)
+        out: list[Decoded] = []
+        parts = data.split(b"\x00")
+        if len(parts) == 1:
+            self._accumulate(data)
+            return out
+        first = parts[0]
+        if self._pending or self._discarding:
+            self._accumulate(first)
+            if not self._discarding:
+                self._frame(bytes(self._pending), out)
+            self._pending.clear()
+            self._discarding = False
+        elif first:
+            self._frame(first, out)
+        frame = self._frame
+        for part in parts[1:-1]:
+            if part:
+                frame(part, out)
+        tail = parts[-1]
+        if tail:
+            self._accumulate(tail)
+        return out
+
+    def _accumulate(self, data: bytes) -> None:
+        if self._discarding:
+            return
+        self._pending += data
+        if len(self._pending) > MAX_STUFFED_FRAME_BYTES:
+            self.stats.rejected["oversize"] += 1
+            self._pending.clear()
+            self._discarding = True
+
+    def _frame(self, stuffed: bytes, out: list[Decoded]) -> None:
+        rejected = self.stats.rejected
+        n = len(stuffed)
+        if n > MAX_STUFFED_FRAME_BYTES:
+            rejected["oversize"] += 1
+            return
+        # COBS decode, inlined: the stream split guarantees no zero bytes inside `stuffed`.
+        raw = bytearray()
+        i = 0
+        while i < n:
+            code = stuffed[i]
+            j = i + code
+            if j > n:
+                rejected["stuffing"] += 1
+                return
+            raw += stuffed[i + 1 : j]
+            if code != 0xFF and j < n:
+                raw.append(0)
+            i = j
+        size = len(raw)
+        if size < HEADER_BYTES + CRC_BYTES:
+            rejected["bad_length"] += 1
+            return
+        if binascii.crc_hqx(raw[:-2], 0xFFFF) != raw[-2] | (raw[-1] << 8):
+            rejected["bad_crc"] += 1
+            return
+        cls = BY_TYPE_ID.get(raw[0])
+        if cls is None:
+            rejected["unknown_type"] += 1
+            return
+        layout = cls.STRUCT
+        if size - (HEADER_BYTES + CRC_BYTES) != layout.size:
+            rejected["bad_length"] += 1
+            return
+        fields = layout.unpack_from(raw, HEADER_BYTES)
+        if cls is HelloReply:
+            message: Message = HelloReply.from_wire(fields)
+        else:
+            message = cls(*fields)
+        if cls is HelloReply or cls is Hello:
+            assert isinstance(message, Hello | HelloReply)
+            if message.protocol_version != self.protocol_version:
+                rejected["version"] += 1
+                self.last_version_mismatch = message
+                return
+        self.stats.frames += 1
+        out.append(Decoded(raw[1], message))

@@ -1,0 +1,255 @@
+"""Every message of the serial protocol: ids, fields with units, and fixed little-endian layouts.
+
+This table is the single source for the codec, the simulated firmware and the message
+section of docs/protocol.md (rendered by `firmware_bridge.protocol_doc`).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from typing import Any, ClassVar
+
+
+class MessageId(IntEnum):
+    """The type byte of a frame. Host→MCU ids are below 0x80, MCU→host ids at or above."""
+
+    HELLO = 0x01
+    SET_WHEEL_SPEEDS = 0x02
+    STOP = 0x03
+    CONFIGURE = 0x04
+    PING = 0x05
+    HELLO_REPLY = 0x81
+    TELEMETRY = 0x82
+    PONG = 0x83
+    FAULT = 0x84
+
+
+class StatusFlag(IntFlag):
+    """Bits of `Telemetry.status`."""
+
+    WATCHDOG_TRIPPED = 0x01  # no valid command for watchdog_ms: wheels braked to zero
+    MOTOR_FAULT = 0x02  # driver reports a fault; wheels held at zero until cleared
+    SPEED_LIMITED = 0x04  # the last command was clamped to max_wheel_speed_rad_s
+    STOPPED = 0x08  # a STOP command is in force (cleared by the next SET_WHEEL_SPEEDS)
+    RX_ERROR = 0x10  # the MCU rejected at least one frame since the previous telemetry
+
+
+class FaultCode(IntEnum):
+    """`Fault.code`: why the MCU refused something."""
+
+    NON_FINITE_COMMAND = 1  # a wheel speed was NaN or infinite: ignored, wheels unchanged
+    CONFIG_OUT_OF_RANGE = 2  # a CONFIGURE field was outside its range: ignored
+    MOTOR_FAULT = 3  # the motor driver reported a fault
+    UNEXPECTED_MESSAGE = 4  # the host sent an MCU→host message type
+
+
+@dataclass(frozen=True, slots=True)
+class Field:
+    """One payload field as the document describes it."""
+
+    name: str
+    code: str  # struct format code, little-endian
+    unit: str
+    meaning: str
+
+
+def _layout(fields: tuple[Field, ...]) -> struct.Struct:
+    return struct.Struct("<" + "".join(f.code for f in fields))
+
+
+@dataclass(frozen=True, slots=True)
+class Hello:
+    """Host→MCU: start of the handshake; the MCU answers with HELLO_REPLY."""
+
+    protocol_version: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.HELLO
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("protocol_version", "B", "-", "protocol version the host speaks (this document: 1)"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class SetWheelSpeeds:
+    """Host→MCU: wheel angular-speed setpoints; also feeds the watchdog."""
+
+    left_rad_s: float
+    right_rad_s: float
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.SET_WHEEL_SPEEDS
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("left_rad_s", "f", "rad/s", "left wheel setpoint, finite; positive drives forward"),
+        Field("right_rad_s", "f", "rad/s", "right wheel setpoint, finite; positive drives forward"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class Stop:
+    """Host→MCU: brake both wheels to zero now; also feeds the watchdog."""
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.STOP
+    FIELDS: ClassVar[tuple[Field, ...]] = ()
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class Configure:
+    """Host→MCU: set the watchdog timeout and the telemetry rate."""
+
+    watchdog_ms: int
+    telemetry_hz: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.CONFIGURE
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("watchdog_ms", "H", "ms", "watchdog timeout, 10..10000"),
+        Field("telemetry_hz", "H", "Hz", "telemetry rate, 1..1000"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    """Host→MCU: liveness probe; the MCU echoes the token in PONG."""
+
+    token: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.PING
+    FIELDS: ClassVar[tuple[Field, ...]] = (Field("token", "I", "-", "any value, echoed back"),)
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class HelloReply:
+    """MCU→host: firmware identity and limits. Its layout is frozen across protocol versions."""
+
+    protocol_version: int
+    firmware_major: int
+    firmware_minor: int
+    firmware_name: str
+    counts_per_rev: int
+    max_wheel_speed_rad_s: float
+    max_wheel_accel_rad_s2: float
+    watchdog_ms: int
+    telemetry_hz: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.HELLO_REPLY
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("protocol_version", "B", "-", "protocol version the firmware speaks"),
+        Field("firmware_major", "B", "-", "firmware version, major"),
+        Field("firmware_minor", "B", "-", "firmware version, minor"),
+        Field("firmware_name", "8s", "ASCII", "firmware name, NUL-padded to 8 bytes"),
+        Field("counts_per_rev", "I", "counts", "encoder counts per wheel revolution, > 0"),
+        Field("max_wheel_speed_rad_s", "f", "rad/s", "setpoints are clamped to ± this"),
+        Field("max_wheel_accel_rad_s2", "f", "rad/s²", "wheel acceleration limit"),
+        Field("watchdog_ms", "H", "ms", "watchdog timeout in force"),
+        Field("telemetry_hz", "H", "Hz", "telemetry rate in force"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+    def wire_fields(self) -> tuple[Any, ...]:
+        return (
+            self.protocol_version,
+            self.firmware_major,
+            self.firmware_minor,
+            self.firmware_name.encode("ascii"),
+            self.counts_per_rev,
+            self.max_wheel_speed_rad_s,
+            self.max_wheel_accel_rad_s2,
+            self.watchdog_ms,
+            self.telemetry_hz,
+        )
+
+    @classmethod
+    def from_wire(cls, fields: tuple[Any, ...]) -> HelloReply:
+        name = fields[3].rstrip(b"\x00").decode("ascii", errors="replace")
+        return cls(fields[0], fields[1], fields[2], name, *fields[4:])
+
+
+@dataclass(frozen=True, slots=True)
+class Telemetry:
+    """MCU→host: sensors and state, sent at telemetry_hz."""
+
+    mcu_time_us: int
+    ticks_left: int
+    ticks_right: int
+    gyro_x_rad_s: float
+    gyro_y_rad_s: float
+    gyro_z_rad_s: float
+    accel_x_m_s2: float
+    accel_y_m_s2: float
+    accel_z_m_s2: float
+    status: int
+    last_command_seq: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.TELEMETRY
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("mcu_time_us", "I", "µs", "MCU clock at sampling; wraps modulo 2³²"),
+        Field("ticks_left", "i", "counts", "cumulative left encoder count; wraps modulo 2³²"),
+        Field("ticks_right", "i", "counts", "cumulative right encoder count; wraps modulo 2³²"),
+        Field("gyro_x_rad_s", "f", "rad/s", "body rate about x (forward)"),
+        Field("gyro_y_rad_s", "f", "rad/s", "body rate about y (left)"),
+        Field("gyro_z_rad_s", "f", "rad/s", "body rate about z (up), mean over the period"),
+        Field("accel_x_m_s2", "f", "m/s²", "specific force along x"),
+        Field("accel_y_m_s2", "f", "m/s²", "specific force along y"),
+        Field("accel_z_m_s2", "f", "m/s²", "specific force along z (+9.81 at rest)"),
+        Field("status", "B", "flags", "StatusFlag bits"),
+        Field("last_command_seq", "B", "-", "seq of the last SET_WHEEL_SPEEDS/STOP applied"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class Pong:
+    """MCU→host: answer to PING."""
+
+    token: int
+    mcu_time_us: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.PONG
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("token", "I", "-", "the PING's token"),
+        Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    """MCU→host: something was refused or went wrong."""
+
+    code: int
+    related_type: int
+    related_seq: int
+    mcu_time_us: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.FAULT
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("code", "B", "-", "FaultCode"),
+        Field("related_type", "B", "-", "type byte of the frame that caused it, or 0"),
+        Field("related_seq", "B", "-", "seq of the frame that caused it, or 0"),
+        Field("mcu_time_us", "I", "µs", "MCU clock when raised"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+
+
+Message = Hello | SetWheelSpeeds | Stop | Configure | Ping | HelloReply | Telemetry | Pong | Fault
+ALL_MESSAGES: tuple[type[Any], ...] = (
+    Hello,
+    SetWheelSpeeds,
+    Stop,
+    Configure,
+    Ping,
+    HelloReply,
+    Telemetry,
+    Pong,
+    Fault,
+)
+for _cls in ALL_MESSAGES:
+    _cls.STRUCT = _layout(_cls.FIELDS)
+BY_TYPE_ID: dict[int, type[Any]] = {int(cls.TYPE_ID): cls for cls in ALL_MESSAGES}
+HANDSHAKE_TYPES = (Hello, HelloReply)
+COMMAND_TYPES = (SetWheelSpeeds, Stop)
