@@ -1,9 +1,70 @@
-"""`fleet firmware-sim`: a simulated motor controller on a pseudo-terminal (being built, issue 3)."""
+"""`fleet firmware-sim`: a simulated motor controller on a pseudo-terminal."""
 
 from __future__ import annotations
 
 import argparse
+import threading
+
+from fleet import defaults
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    commands.add_parser("firmware-sim", help="run a simulated motor controller on a pty")
+    p = commands.add_parser(
+        "firmware-sim",
+        help="run a simulated motor controller on a pty",
+        description="Open a pty, print its device path, and speak the serial protocol on it "
+        "until Ctrl-C. Point a host (e.g. pyserial) at the printed path.",
+    )
+    p.add_argument("--seed", type=int, default=defaults.SIM_SEED, help="noise seed")
+    p.add_argument("--link", metavar="PATH", help="also create a stable symlink PATH to the device")
+    p.add_argument("--telemetry-hz", type=float, default=defaults.TELEMETRY_HZ)
+    p.add_argument("--watchdog-s", type=float, default=defaults.WATCHDOG_S)
+    p.add_argument("--wheel-radius-m", type=float, default=defaults.WHEEL_RADIUS_M)
+    p.add_argument("--wheel-separation-m", type=float, default=defaults.WHEEL_SEPARATION_M)
+    p.add_argument("--counts-per-rev", type=int, default=defaults.ENCODER_COUNTS_PER_REV)
+    p.add_argument(
+        "--wheel-radius-mismatch", type=float, default=defaults.SIM_WHEEL_RADIUS_MISMATCH
+    )
+    p.add_argument(
+        "--wheel-separation-error", type=float, default=defaults.SIM_WHEEL_SEPARATION_ERROR
+    )
+    p.add_argument("--wheel-slip-std", type=float, default=defaults.SIM_WHEEL_SLIP_STD)
+    p.add_argument(
+        "--protocol-version",
+        type=int,
+        default=defaults.SERIAL_PROTOCOL_VERSION,
+        help="protocol version to claim (to try a host's version check)",
+    )
+    p.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    from firmware_bridge.sim_firmware.model import FirmwareConfig
+    from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
+    from fleet.errors import FleetError
+
+    if args.telemetry_hz <= 0 or args.watchdog_s <= 0 or args.counts_per_rev <= 0:
+        raise FleetError("--telemetry-hz, --watchdog-s and --counts-per-rev must be positive")
+    config = FirmwareConfig(
+        wheel_radius_m=args.wheel_radius_m,
+        wheel_separation_m=args.wheel_separation_m,
+        counts_per_rev=args.counts_per_rev,
+        wheel_radius_mismatch=args.wheel_radius_mismatch,
+        wheel_separation_error=args.wheel_separation_error,
+        wheel_slip_std=args.wheel_slip_std,
+        watchdog_s=args.watchdog_s,
+        telemetry_hz=args.telemetry_hz,
+        protocol_version=args.protocol_version,
+    )
+    try:
+        server = PtyFirmwareServer(config, seed=args.seed, link_path=args.link)
+    except OSError as err:
+        raise FleetError(f"cannot open a pty: {err}") from err
+    print(server.link_path or server.device_path, flush=True)
+    try:
+        server.serve(threading.Event())
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.close()
+    return 0

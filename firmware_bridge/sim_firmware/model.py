@@ -1,0 +1,323 @@
+"""The simulated motor controller's physics, sensors and command handling. Pure and seeded.
+
+Time is the MCU's own clock in integer microseconds, advanced only by `advance_to`, so the
+model runs identically under a real-time pty server, a benchmark or a test. It keeps the
+robot's true pose (never sent over the protocol) and records every message it received.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from firmware_bridge.codec import Decoded
+from firmware_bridge.messages import (
+    Configure,
+    Fault,
+    FaultCode,
+    Hello,
+    HelloReply,
+    Message,
+    MessageId,
+    Ping,
+    Pong,
+    SetWheelSpeeds,
+    StatusFlag,
+    Stop,
+    Telemetry,
+)
+from fleet import defaults
+
+GRAVITY_M_S2 = 9.80665
+_U32 = 1 << 32
+
+
+def _wrap_i32(value: int) -> int:
+    return ((value + (1 << 31)) % _U32) - (1 << 31)
+
+
+@dataclass(frozen=True)
+class FirmwareConfig:
+    """Everything that makes one simulated robot: nominal geometry, its true errors, sensors."""
+
+    wheel_radius_m: float = defaults.WHEEL_RADIUS_M
+    wheel_separation_m: float = defaults.WHEEL_SEPARATION_M
+    counts_per_rev: int = defaults.ENCODER_COUNTS_PER_REV
+    max_wheel_speed_rad_s: float = defaults.MAX_WHEEL_SPEED_RAD_S
+    max_wheel_accel_rad_s2: float = defaults.MAX_WHEEL_ACCEL_RAD_S2
+    wheel_time_constant_s: float = defaults.SIM_WHEEL_TIME_CONSTANT_S
+    wheel_radius_mismatch: float = defaults.SIM_WHEEL_RADIUS_MISMATCH
+    wheel_separation_error: float = defaults.SIM_WHEEL_SEPARATION_ERROR
+    wheel_slip_std: float = defaults.SIM_WHEEL_SLIP_STD
+    gyro_noise_density_rad_s_sqrt_hz: float = defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ
+    gyro_bias_std_rad_s: float = defaults.SIM_GYRO_BIAS_STD_RAD_S
+    gyro_bias_walk_rad_s_sqrt_s: float = defaults.SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S
+    accel_noise_density_m_s2_sqrt_hz: float = defaults.SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ
+    watchdog_s: float = defaults.WATCHDOG_S
+    telemetry_hz: float = defaults.TELEMETRY_HZ
+    protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION
+    firmware_name: str = defaults.SIM_FIRMWARE_NAME
+    firmware_major: int = 1
+    firmware_minor: int = 0
+    physics_step_s: float = 0.001
+    initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Start values of the wrapping counters, so tests can cross the wrap quickly.
+    initial_time_us: int = 0
+    initial_ticks: tuple[int, int] = (0, 0)
+
+    @property
+    def true_left_radius_m(self) -> float:
+        return self.wheel_radius_m * (1.0 + self.wheel_radius_mismatch / 2.0)
+
+    @property
+    def true_right_radius_m(self) -> float:
+        return self.wheel_radius_m * (1.0 - self.wheel_radius_mismatch / 2.0)
+
+    @property
+    def true_separation_m(self) -> float:
+        return self.wheel_separation_m * (1.0 + self.wheel_separation_error)
+
+    def noiseless(self) -> FirmwareConfig:
+        """The same robot with perfect sensors and no systematic error."""
+        return FirmwareConfig(
+            **{
+                **self.__dict__,
+                "wheel_radius_mismatch": 0.0,
+                "wheel_separation_error": 0.0,
+                "wheel_slip_std": 0.0,
+                "gyro_noise_density_rad_s_sqrt_hz": 0.0,
+                "gyro_bias_std_rad_s": 0.0,
+                "gyro_bias_walk_rad_s_sqrt_s": 0.0,
+                "accel_noise_density_m_s2_sqrt_hz": 0.0,
+            }
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedMessage:
+    """A message as the firmware received it, stamped with the MCU clock."""
+
+    mcu_time_us: int
+    seq: int
+    message: Message
+
+
+@dataclass
+class TruePose:
+    """Ground truth of the simulated robot, in the world frame."""
+
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float = 0.0
+    omega_rad_s: float = 0.0
+
+
+@dataclass
+class _Wheel:
+    setpoint_rad_s: float = 0.0
+    speed_rad_s: float = 0.0
+    angle_rad: float = 0.0
+    ticks_offset: int = 0
+
+
+@dataclass
+class FirmwareModel:
+    """Simulated MCU: call `handle` for each received frame and `advance_to` to let time pass."""
+
+    config: FirmwareConfig = field(default_factory=FirmwareConfig)
+    seed: int = defaults.SIM_SEED
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self._rng = random.Random(self.seed)
+        self.time_us = cfg.initial_time_us
+        self.pose = TruePose(*cfg.initial_pose)
+        self.left = _Wheel(ticks_offset=cfg.initial_ticks[0])
+        self.right = _Wheel(ticks_offset=cfg.initial_ticks[1])
+        self.gyro_bias_rad_s = self._rng.gauss(0.0, cfg.gyro_bias_std_rad_s)
+        self.watchdog_us = round(cfg.watchdog_s * 1e6)
+        self.telemetry_period_us = round(1e6 / cfg.telemetry_hz)
+        self.next_telemetry_us = self.time_us + self.telemetry_period_us
+        self.last_command_us = self.time_us
+        self.last_command_seq = 0
+        self.status = StatusFlag(0)
+        self.received: list[ReceivedMessage] = []
+        self._yaw_integral_rad = 0.0
+        self._v_at_last_telemetry = 0.0
+        self._since_telemetry_us = 0
+
+    # --- commands -------------------------------------------------------------------------
+    def hello_reply(self) -> HelloReply:
+        cfg = self.config
+        return HelloReply(
+            protocol_version=cfg.protocol_version,
+            firmware_major=cfg.firmware_major,
+            firmware_minor=cfg.firmware_minor,
+            firmware_name=cfg.firmware_name,
+            counts_per_rev=cfg.counts_per_rev,
+            max_wheel_speed_rad_s=cfg.max_wheel_speed_rad_s,
+            max_wheel_accel_rad_s2=cfg.max_wheel_accel_rad_s2,
+            watchdog_ms=round(self.watchdog_us / 1000),
+            telemetry_hz=round(1e6 / self.telemetry_period_us),
+        )
+
+    def handle(self, decoded: Decoded) -> list[Message]:
+        """Apply one received frame at the current MCU time; return the replies to send."""
+        msg = decoded.message
+        self.received.append(ReceivedMessage(self.time_us, decoded.seq, msg))
+        if isinstance(msg, SetWheelSpeeds):
+            speeds = (msg.left_rad_s, msg.right_rad_s)
+            if not all(math.isfinite(s) for s in speeds):
+                return [self._fault(FaultCode.NON_FINITE_COMMAND, decoded)]
+            limit = self.config.max_wheel_speed_rad_s
+            clamped = [max(-limit, min(limit, s)) for s in speeds]
+            self.status &= ~(StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED)
+            self.status = (
+                self.status | StatusFlag.SPEED_LIMITED
+                if clamped != list(speeds)
+                else self.status & ~StatusFlag.SPEED_LIMITED
+            )
+            if not self.status & StatusFlag.MOTOR_FAULT:
+                self.left.setpoint_rad_s, self.right.setpoint_rad_s = clamped
+            self._command_applied(decoded.seq)
+            return []
+        if isinstance(msg, Stop):
+            self._brake()
+            self.status = (self.status | StatusFlag.STOPPED) & ~StatusFlag.WATCHDOG_TRIPPED
+            self._command_applied(decoded.seq)
+            return []
+        if isinstance(msg, Configure):
+            if not (10 <= msg.watchdog_ms <= 10_000 and 1 <= msg.telemetry_hz <= 1000):
+                return [self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)]
+            self.watchdog_us = msg.watchdog_ms * 1000
+            self.telemetry_period_us = round(1e6 / msg.telemetry_hz)
+            self.next_telemetry_us = self.time_us + self.telemetry_period_us
+            return []
+        if isinstance(msg, Ping):
+            return [Pong(msg.token, self.time_us % _U32)]
+        if isinstance(msg, Hello):
+            return [self.hello_reply()]
+        return [self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)]
+
+    def set_motor_fault(self, faulted: bool) -> list[Message]:
+        """Simulate the motor driver reporting (or clearing) a fault."""
+        if faulted:
+            self._brake()
+            self.status |= StatusFlag.MOTOR_FAULT
+            return [Fault(FaultCode.MOTOR_FAULT, 0, 0, self.time_us % _U32)]
+        self.status &= ~StatusFlag.MOTOR_FAULT
+        return []
+
+    def note_rx_error(self) -> None:
+        """The transport rejected a frame: reported once in the next telemetry."""
+        self.status |= StatusFlag.RX_ERROR
+
+    def _command_applied(self, seq: int) -> None:
+        self.last_command_us = self.time_us
+        self.last_command_seq = seq
+
+    def _fault(self, code: FaultCode, decoded: Decoded) -> Fault:
+        return Fault(code, int(decoded.message.TYPE_ID), decoded.seq, self.time_us % _U32)
+
+    def _brake(self) -> None:
+        for wheel in (self.left, self.right):
+            wheel.setpoint_rad_s = 0.0
+            wheel.speed_rad_s = 0.0
+
+    # --- time -----------------------------------------------------------------------------
+    def advance_to(self, mcu_time_us: int) -> list[Telemetry]:
+        """Run physics up to `mcu_time_us`; return the telemetry frames due on the way."""
+        out: list[Telemetry] = []
+        step_us_max = max(1, round(self.config.physics_step_s * 1e6))
+        while self.time_us < mcu_time_us:
+            step_us = min(step_us_max, mcu_time_us - self.time_us)
+            step_us = min(step_us, self.next_telemetry_us - self.time_us)
+            self._physics(step_us)
+            if self.time_us >= self.next_telemetry_us:
+                out.append(self._sample_telemetry())
+                self.next_telemetry_us += self.telemetry_period_us
+        return out
+
+    def _physics(self, step_us: int) -> None:
+        cfg = self.config
+        h = step_us * 1e-6
+        self.time_us += step_us
+        if (
+            not self.status & StatusFlag.WATCHDOG_TRIPPED
+            and self.time_us - self.last_command_us >= self.watchdog_us
+        ):
+            self._brake()
+            self.status |= StatusFlag.WATCHDOG_TRIPPED
+        lag = 1.0 - math.exp(-h / cfg.wheel_time_constant_s)
+        max_change = cfg.max_wheel_accel_rad_s2 * h
+        ground = []
+        for wheel in (self.left, self.right):
+            change = (wheel.setpoint_rad_s - wheel.speed_rad_s) * lag
+            wheel.speed_rad_s += max(-max_change, min(max_change, change))
+            wheel.angle_rad += wheel.speed_rad_s * h
+            slip = self._rng.gauss(0.0, cfg.wheel_slip_std) if cfg.wheel_slip_std else 0.0
+            ground.append(wheel.speed_rad_s * (1.0 + slip))
+        v = (cfg.true_left_radius_m * ground[0] + cfg.true_right_radius_m * ground[1]) / 2.0
+        omega = (
+            cfg.true_right_radius_m * ground[1] - cfg.true_left_radius_m * ground[0]
+        ) / cfg.true_separation_m
+        pose = self.pose
+        dtheta = omega * h
+        if abs(dtheta) < 1e-9:
+            pose.x_m += v * h * math.cos(pose.theta_rad + dtheta / 2.0)
+            pose.y_m += v * h * math.sin(pose.theta_rad + dtheta / 2.0)
+        else:
+            radius = v / omega
+            pose.x_m += radius * (math.sin(pose.theta_rad + dtheta) - math.sin(pose.theta_rad))
+            pose.y_m -= radius * (math.cos(pose.theta_rad + dtheta) - math.cos(pose.theta_rad))
+        pose.theta_rad = math.remainder(pose.theta_rad + dtheta, math.tau)
+        pose.v_m_s = v
+        pose.omega_rad_s = omega
+        self._yaw_integral_rad += dtheta
+        self._since_telemetry_us += step_us
+        if cfg.gyro_bias_walk_rad_s_sqrt_s:
+            self.gyro_bias_rad_s += self._rng.gauss(0.0, cfg.gyro_bias_walk_rad_s_sqrt_s) * (
+                math.sqrt(h)
+            )
+
+    def ticks(self) -> tuple[int, int]:
+        """Encoder counts as the MCU would report them (quantised, wrapped to int32)."""
+        per_rad = self.config.counts_per_rev / math.tau
+        return (
+            _wrap_i32(math.floor(self.left.angle_rad * per_rad) + self.left.ticks_offset),
+            _wrap_i32(math.floor(self.right.angle_rad * per_rad) + self.right.ticks_offset),
+        )
+
+    def _sample_telemetry(self) -> Telemetry:
+        cfg = self.config
+        rate_hz = 1e6 / self.telemetry_period_us
+        gyro_std = cfg.gyro_noise_density_rad_s_sqrt_hz * math.sqrt(rate_hz)
+        accel_std = cfg.accel_noise_density_m_s2_sqrt_hz * math.sqrt(rate_hz)
+        period_s = max(self._since_telemetry_us, 1) * 1e-6
+        gauss = self._rng.gauss
+        mean_yaw_rate = self._yaw_integral_rad / period_s
+        forward_accel = (self.pose.v_m_s - self._v_at_last_telemetry) / period_s
+        self._yaw_integral_rad = 0.0
+        self._since_telemetry_us = 0
+        self._v_at_last_telemetry = self.pose.v_m_s
+        ticks_left, ticks_right = self.ticks()
+        status = int(self.status)
+        self.status &= ~StatusFlag.RX_ERROR
+        return Telemetry(
+            mcu_time_us=self.time_us % _U32,
+            ticks_left=ticks_left,
+            ticks_right=ticks_right,
+            gyro_x_rad_s=gauss(0.0, gyro_std),
+            gyro_y_rad_s=gauss(0.0, gyro_std),
+            gyro_z_rad_s=mean_yaw_rate + self.gyro_bias_rad_s + gauss(0.0, gyro_std),
+            accel_x_m_s2=forward_accel + gauss(0.0, accel_std),
+            accel_y_m_s2=self.pose.v_m_s * self.pose.omega_rad_s + gauss(0.0, accel_std),
+            accel_z_m_s2=GRAVITY_M_S2 + gauss(0.0, accel_std),
+            status=status,
+            last_command_seq=self.last_command_seq,
+        )
+
+
+__all__ = ["FirmwareConfig", "FirmwareModel", "MessageId", "ReceivedMessage", "TruePose"]

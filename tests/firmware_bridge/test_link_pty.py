@@ -1,0 +1,245 @@
+"""The serial link against the simulated firmware over a real pty and real pyserial."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+import serial
+
+from firmware_bridge.codec import StreamDecoder, encode
+from firmware_bridge.link import LinkDownError, LinkState, SerialLink
+from firmware_bridge.messages import SetWheelSpeeds, StatusFlag, Stop, Telemetry
+from firmware_bridge.sim_firmware.model import FirmwareConfig
+from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
+from fleet.errors import FleetError
+
+
+@pytest.fixture
+def link_path(tmp_path):
+    return str(tmp_path / "mcu0")
+
+
+@pytest.fixture
+def server(link_path):
+    srv = PtyFirmwareServer(FirmwareConfig(), seed=1, link_path=link_path)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+class Collector:
+    def __init__(self) -> None:
+        self.frames: list[Telemetry] = []
+        self.lock = threading.Lock()
+
+    def __call__(self, telemetry: Telemetry, host_time_s: float) -> None:
+        with self.lock:
+            self.frames.append(telemetry)
+
+    def snapshot(self) -> list[Telemetry]:
+        with self.lock:
+            return list(self.frames)
+
+
+@pytest.fixture
+def collector():
+    return Collector()
+
+
+@pytest.fixture
+def link(server, link_path, collector):
+    lnk = SerialLink(link_path, on_telemetry=collector, backoff_max_s=0.2)
+    lnk.open()
+    yield lnk
+    lnk.close()
+
+
+def test_handshake_reports_firmware_identity_and_limits(server, link):
+    fw = link.firmware
+    assert fw is not None
+    assert (fw.protocol_version, fw.firmware_name, fw.counts_per_rev) == (1, "fleetsim", 1440)
+    assert fw.watchdog_ms == 200 and fw.telemetry_hz == 100
+    assert fw.max_wheel_speed_rad_s == pytest.approx(20.0)
+    assert link.state is LinkState.CONNECTED
+    assert any(type(r.message).__name__ == "Hello" for r in server.received())
+    assert link.wait_telemetry(2.0) is not None
+
+
+def test_speed_command_turns_into_wheel_motion_and_ticks(server, link):
+    first = link.wait_telemetry(2.0)
+    assert first is not None
+    seq = None
+    for _ in range(10):
+        seq = link.set_wheel_speeds(5.0, 5.0)
+        time.sleep(0.05)
+    last = link.wait_telemetry(2.0)
+    assert last is not None
+    assert last.last_command_seq == seq
+    assert last.ticks_left - first.ticks_left > 50
+    assert last.ticks_right - first.ticks_right > 50
+    assert not last.status & StatusFlag.WATCHDOG_TRIPPED
+    received = [r for r in server.received() if isinstance(r.message, SetWheelSpeeds)]
+    assert received[-1].seq == seq and received[-1].message == SetWheelSpeeds(5.0, 5.0)
+    assert server.true_pose()[0] > 0.02
+    stats = link.stats()
+    assert stats.command_rtt_last_s is not None and stats.command_rtt_last_s > 0
+    assert stats.frames_rx > 10 and stats.rx_frames_per_s > 0
+    assert stats.rejected["bad_crc"] == 0
+
+
+def test_watchdog_stops_wheels_within_timeout_plus_one_period(server, link, collector):
+    for _ in range(6):
+        link.set_wheel_speeds(8.0, -8.0)
+        time.sleep(0.04)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        frames = collector.snapshot()
+        if frames and frames[-1].status & StatusFlag.WATCHDOG_TRIPPED:
+            break
+        time.sleep(0.02)
+    time.sleep(0.1)
+    frames = collector.snapshot()
+    last_cmd_us = max(
+        r.mcu_time_us for r in server.received() if isinstance(r.message, SetWheelSpeeds)
+    )
+    period_us = 10_000
+    tripped = [t for t in frames if t.status & StatusFlag.WATCHDOG_TRIPPED]
+    moving_then = [t for t in frames if last_cmd_us < t.mcu_time_us < last_cmd_us + 200_000]
+    assert tripped, "the watchdog never tripped"
+    first_trip = next(t for t in frames if t.mcu_time_us > last_cmd_us and t in tripped)
+    assert first_trip.mcu_time_us <= last_cmd_us + 200_000 + period_us
+    # Still commanded before the timeout: not tripped and the wheels were turning.
+    assert moving_then and not any(t.status & StatusFlag.WATCHDOG_TRIPPED for t in moving_then)
+    after = [t for t in frames if t.mcu_time_us >= first_trip.mcu_time_us]
+    assert len(after) >= 3
+    assert len({(t.ticks_left, t.ticks_right) for t in after}) == 1  # wheels stand still
+
+
+def test_stop_brakes_and_sets_the_flag(server, link):
+    link.set_wheel_speeds(5.0, 5.0)
+    time.sleep(0.05)
+    seq = link.stop()
+    deadline = time.monotonic() + 2.0
+    telemetry = None
+    while time.monotonic() < deadline:
+        telemetry = link.wait_telemetry(1.0)
+        if telemetry is not None and telemetry.last_command_seq == seq:
+            break
+    assert telemetry is not None and telemetry.last_command_seq == seq
+    assert telemetry.status & StatusFlag.STOPPED
+    assert server.received()[-1].message == Stop()
+
+
+def test_non_finite_command_is_refused_and_never_reaches_the_wire(server, link):
+    with pytest.raises(FleetError, match="non-finite"):
+        link.set_wheel_speeds(math.nan, 1.0)
+    with pytest.raises(FleetError, match="non-finite"):
+        link.set_wheel_speeds(0.0, math.inf)
+    link.set_wheel_speeds(1000.0, -1000.0)  # beyond the firmware's limit: clamped
+    time.sleep(0.1)
+    speeds = [r.message for r in server.received() if isinstance(r.message, SetWheelSpeeds)]
+    assert speeds == [SetWheelSpeeds(20.0, -20.0)]
+    stats = link.stats()
+    assert stats.commands_refused == 2 and stats.commands_clamped == 1
+
+
+def test_ping_round_trip(link):
+    rtt_s = link.ping(timeout_s=2.0)
+    assert 0 < rtt_s < 2.0
+
+
+def test_closed_device_is_reported_and_link_recovers_on_a_new_one(server, link, link_path):
+    states: list[LinkState] = []
+    link.on_state_change = states.append
+    assert link.wait_telemetry(2.0) is not None
+    server.stop()
+    assert link.wait_state(LinkState.DISCONNECTED, 2.0)
+    assert link.stats().disconnects == 1
+    with pytest.raises(LinkDownError):
+        link.set_wheel_speeds(1.0, 1.0)
+    replacement = PtyFirmwareServer(FirmwareConfig(), seed=2, link_path=link_path)
+    replacement.start()
+    try:
+        assert link.wait_state(LinkState.CONNECTED, 10.0)
+        assert link.stats().reconnects == 1
+        assert states[:2] == [LinkState.DISCONNECTED, LinkState.CONNECTED]
+        seq = link.set_wheel_speeds(2.0, 2.0)
+        time.sleep(0.1)
+        got = [r for r in replacement.received() if isinstance(r.message, SetWheelSpeeds)]
+        assert [(r.seq, r.message) for r in got] == [(seq, SetWheelSpeeds(2.0, 2.0))]
+        assert any(type(r.message).__name__ == "Hello" for r in replacement.received())
+    finally:
+        link.close()
+        replacement.stop()
+
+
+def test_protocol_version_mismatch_is_refused_with_a_clear_error(link_path):
+    with PtyFirmwareServer(FirmwareConfig(protocol_version=2), link_path=link_path):
+        lnk = SerialLink(link_path, handshake_timeout_s=2.0)
+        with pytest.raises(FleetError, match=r"speaks serial protocol version 2.*version 1"):
+            lnk.open()
+        assert lnk.state is LinkState.CLOSED
+
+
+def test_silent_device_and_missing_device_give_clear_errors(tmp_path):
+    master, slave = os.openpty()
+    try:
+        lnk = SerialLink(os.ttyname(slave), handshake_timeout_s=0.3)
+        with pytest.raises(FleetError, match=r"no handshake reply within 0\.3 s"):
+            lnk.open()
+    finally:
+        os.close(master)
+        os.close(slave)
+    with pytest.raises(FleetError, match="cannot open serial device"):
+        SerialLink(str(tmp_path / "nothing-here")).open()
+
+
+def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_path):
+    port = serial.serial_for_url(link_path, timeout=0.05)
+    try:
+        port.write(b"\x05\x01\x02\x03\x04\x00" + encode(SetWheelSpeeds(1.0, 1.0), 9))
+        time.sleep(0.2)
+        data = port.read(4000)
+    finally:
+        port.close()
+    assert server.decoder.stats.rejected["bad_crc"] == 1
+    assert [r.message for r in server.received()] == [SetWheelSpeeds(1.0, 1.0)]
+    frames = [d.message for d in StreamDecoder().feed(data)]
+    assert any(isinstance(m, Telemetry) and m.status & StatusFlag.RX_ERROR for m in frames)
+
+
+def test_firmware_sim_command_runs_in_its_own_process(link_path):
+    code = (
+        "import argparse, sys\n"
+        "from firmware_bridge import cli\n"
+        "p = argparse.ArgumentParser(); c = p.add_subparsers()\n"
+        "cli.add_parser(c)\n"
+        "a = p.parse_args(sys.argv[1:])\n"
+        "sys.exit(a.func(a))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "firmware-sim", "--link", link_path, "--seed", "3"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == link_path
+        with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
+            assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
+            assert lnk.wait_telemetry(2.0) is not None
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
