@@ -1,0 +1,235 @@
+"""The control law applied to a formation: for all robots at once, or for one robot.
+
+`formation_command` evaluates the law for every robot of one or many formations
+(leading axes are Monte-Carlo runs); `robot_command` evaluates it for a single robot
+from its own pose and its neighbours' data, which is how a robot agent calls it. Both
+compose the same functions of `fleet.law`; there is no second copy of the law.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from fleet import law
+from fleet.law import ComplexArray, FloatArray, Gains, SpacingLaw
+from fleet.neighbours import pairs_within
+
+# Up to this many robots, robot–robot repulsion looks at all n² pairs (cheapest for
+# small n in numpy); above it, a spatial index finds the pairs within ρ₀.
+DENSE_PAIRS_MAX_ROBOTS = 48
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """The desired formation (ρᵈ, Δϕᵈ, ϕ₁ᵈ) of §2 in ring order, with the spacing law."""
+
+    rho_desired_m: FloatArray
+    spacing_rad: FloatArray  # Δϕᵢᵈ, robot i → i+1 (Eq. 8)
+    phase1_rad: float  # ϕ₁ᵈ
+    spacing_law: SpacingLaw = "paper"
+    rotation_rad_s: float = 0.0
+    desired_phase_rad: FloatArray = field(init=False)  # ϕᵢᵈ at t = 0
+    _desired_unit: ComplexArray = field(init=False, repr=False)
+    front_spacing_unit: ComplexArray = field(init=False, repr=False)  # e^{iΔϕ_{i−1}ᵈ}
+    is_anchor: NDArray[np.bool_] = field(init=False, repr=False)  # robot 1
+    front_index: NDArray[np.intp] = field(init=False, repr=False)  # i − 1, ring-wise
+
+    def __post_init__(self) -> None:
+        rho = np.asarray(self.rho_desired_m, dtype=np.float64)
+        spacing = np.asarray(self.spacing_rad, dtype=np.float64)
+        object.__setattr__(self, "rho_desired_m", rho)
+        object.__setattr__(self, "spacing_rad", spacing)
+        # ϕᵢᵈ = ϕ₁ᵈ + Σ_{j<i} Δϕⱼᵈ (Eq. 20 / Theorem 2)
+        desired = self.phase1_rad + np.concatenate(([0.0], np.cumsum(spacing[:-1])))
+        object.__setattr__(self, "desired_phase_rad", desired)
+        object.__setattr__(self, "_desired_unit", law.unit(desired))
+        # robot i follows robot i−1 at spacing Δϕ_{i−1}ᵈ; robot 1's entry is unused
+        object.__setattr__(self, "front_spacing_unit", law.unit(np.roll(spacing, 1)))
+        object.__setattr__(self, "is_anchor", np.arange(len(rho)) == 0)
+        object.__setattr__(self, "front_index", (np.arange(len(rho)) - 1) % len(rho))
+
+    @property
+    def robots(self) -> int:
+        return len(self.rho_desired_m)
+
+    def rotation_unit(self, t_s: float) -> complex:
+        """e^{iωt}: how far the desired phases have turned by time t."""
+        return complex(np.exp(1j * self.rotation_rad_s * t_s))
+
+    def desired_unit(self, t_s: float) -> ComplexArray:
+        """e^{iϕᵢᵈ(t)} for every robot, the desired phases advancing at the rotation rate."""
+        return self._desired_unit * self.rotation_unit(t_s)
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Static obstacles: centres (complex) and radii, m."""
+
+    position: ComplexArray
+    radius_m: FloatArray
+
+    @classmethod
+    def none(cls) -> Obstacles:
+        return cls(np.zeros(0, dtype=np.complex128), np.zeros(0))
+
+    @property
+    def count(self) -> int:
+        return len(self.position)
+
+
+@dataclass(frozen=True, slots=True)
+class Proximity:
+    """Per robot: bias-point clearance to the nearest obstacle surface and distance to the
+    nearest other robot's bias point, m (+inf where there is none, or none within ρ₀ when
+    the spatial index is in use)."""
+
+    obstacle_clearance_m: FloatArray
+    robot_separation_m: FloatArray
+
+
+def repulsion_and_proximity(
+    bias: ComplexArray, obstacles: Obstacles, gains: Gains
+) -> tuple[ComplexArray, Proximity]:
+    """Eq. 24 over static obstacles and the other robots' bias points (the paper counts
+    neighbouring robots among the obstacles), for robots of any leading shape.
+
+    Small formations put robots and obstacles in one dense (n, n + m) pass; large ones
+    find robot pairs within ρ₀ with a spatial index.
+    """
+    robots = bias.shape[-1]
+    if robots <= DENSE_PAIRS_MAX_ROBOTS:
+        repellers = bias
+        if obstacles.count:
+            placed = obstacles.position
+            if bias.ndim > 1:
+                placed = np.broadcast_to(placed, (*bias.shape[:-1], obstacles.count))
+            repellers = np.concatenate((bias, placed), axis=-1)
+        offset = bias[..., :, None] - repellers[..., None, :]
+        mask, radius_m = _dense_layout(robots, obstacles)
+        distance_m = np.abs(offset) + mask
+        u_rep = law.repulsion(offset, distance_m, radius_m, gains)
+        separation_m = np.minimum.reduce(distance_m[..., :robots], axis=-1)
+        clearance_m = (
+            np.minimum.reduce(distance_m[..., robots:] - obstacles.radius_m, axis=-1)
+            if obstacles.count
+            else np.full(bias.shape, np.inf)
+        )
+        return u_rep, Proximity(clearance_m, separation_m)
+
+    u_rep = np.zeros_like(bias)
+    clearance_m = np.full(bias.shape, np.inf)
+    if obstacles.count:
+        offset = bias[..., None] - obstacles.position
+        distance_m = np.abs(offset)
+        u_rep += law.repulsion(offset, distance_m, obstacles.radius_m, gains)
+        clearance_m = np.minimum.reduce(distance_m - obstacles.radius_m, axis=-1)
+    flat = bias.ravel()
+    group = np.repeat(np.arange(flat.size // robots), robots) if bias.ndim > 1 else None
+    i, j, distance_m = pairs_within(flat, gains.rho0_m, group)
+    terms = law.repulsion_terms(flat[i] - flat[j], distance_m, 0.0, gains)
+    u_rep += (
+        np.bincount(i, terms.real, flat.size) + 1j * np.bincount(i, terms.imag, flat.size)
+    ).reshape(bias.shape)
+    separation_m = np.full(flat.size, np.inf)
+    np.minimum.at(separation_m, i, distance_m)
+    return u_rep, Proximity(clearance_m, separation_m.reshape(bias.shape))
+
+
+_DENSE_LAYOUTS: dict[tuple[int, bytes], tuple[FloatArray, FloatArray]] = {}
+
+
+def _dense_layout(robots: int, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
+    """For the (n, n + m) pass: +inf where a robot meets itself (it is not its own
+    repeller), and each column's repeller radius (0 for robots)."""
+    key = (robots, obstacles.radius_m.tobytes())
+    layout = _DENSE_LAYOUTS.get(key)
+    if layout is None:
+        mask = np.zeros((robots, robots + obstacles.count))
+        mask[:, :robots][np.eye(robots, dtype=bool)] = np.inf
+        radius_m = np.concatenate((np.zeros(robots), obstacles.radius_m))
+        layout = _DENSE_LAYOUTS[key] = (mask, radius_m)
+    return layout
+
+
+def formation_command(
+    position: ComplexArray,
+    heading_rad: FloatArray,
+    target_position: complex | ComplexArray,
+    target_velocity: complex | ComplexArray,
+    t_s: float,
+    spec: FormationSpec,
+    gains: Gains,
+    obstacles: Obstacles,
+) -> tuple[law.Command, Proximity]:
+    """The law for every robot: arrays (..., n) of positions (complex) and headings.
+
+    The target arguments broadcast against the robot axis (a scalar for one target).
+    """
+    heading = np.exp(1j * heading_rad)
+    bias = law.bias_point(position, heading, gains.bias_m)
+    rho_m, radial = law.polar_at_bias(bias, target_position)
+    reference = law.reference_direction(
+        spec.spacing_law,
+        spec.desired_unit(t_s),
+        radial[..., spec.front_index] if spec.spacing_law == "neighbour" else None,
+        spec.front_spacing_unit,
+        spec.is_anchor,
+    )
+    u_rep, proximity = repulsion_and_proximity(bias, obstacles, gains)
+    result = law.command(
+        heading, bias, rho_m, radial, target_velocity, spec.rho_desired_m,
+        reference, u_rep, gains, spec.rotation_rad_s,
+    )  # fmt: skip
+    return result, proximity
+
+
+def robot_command(
+    index: int,
+    pose: Sequence[float],
+    target_position_m: Sequence[float],
+    target_velocity_m_s: Sequence[float],
+    t_s: float,
+    spec: FormationSpec,
+    gains: Gains,
+    front_bias_m: Sequence[float] | None = None,
+    repellers_m: ArrayLike = (),
+    repeller_radii_m: ArrayLike | None = None,
+) -> law.Command:
+    """The law for robot `index` (0-based ring position) alone, from what it can know.
+
+    - `pose`: its own (x m, y m, θ rad);
+    - `front_bias_m`: the bias point (x, y) of robot index−1 (its front neighbour), used
+      by the `neighbour` spacing law; None or non-finite if unknown;
+    - `repellers_m`: (k, 2) positions of everything that repels it (static obstacles
+      and the other robots' bias points), with `repeller_radii_m` (default 0). Entries
+      that are not finite are ignored.
+    Returns scalars in a `law.Command`.
+    """
+    x_m, y_m, theta_rad = (float(value) for value in pose)
+    heading = law.unit(theta_rad)
+    bias = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
+    target = complex(*target_position_m)
+    rho_m, radial = law.polar_at_bias(bias, target)
+    front_radial: complex | ComplexArray = complex(np.nan, np.nan)
+    if front_bias_m is not None:
+        _, front_radial = law.polar_at_bias(complex(*front_bias_m), target)
+    reference = law.reference_direction(
+        spec.spacing_law,
+        spec.desired_unit(t_s)[index],
+        front_radial,
+        spec.front_spacing_unit[index],
+        index == 0,
+    )
+    repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
+    radii_m = np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
+    offset = bias - (repellers[:, 0] + 1j * repellers[:, 1])
+    distance_m = np.where(np.isfinite(offset) & np.isfinite(radii_m), np.abs(offset), np.inf)
+    u_rep = law.repulsion(np.nan_to_num(offset), distance_m, np.nan_to_num(radii_m), gains)
+    return law.command(
+        heading, bias, rho_m, radial, complex(*target_velocity_m_s), spec.rho_desired_m[index],
+        reference, u_rep, gains, spec.rotation_rad_s,
+    )  # fmt: skip

@@ -1,0 +1,48 @@
+"""Exact integration of constant-speed, constant-turn-rate motion (Eq. 1 over one step).
+
+Used for the robots (unicycle model, Eq. 1) and for targets that follow a path made of
+straight segments and arcs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from fleet.law import ComplexArray, FloatArray
+
+
+def arc_displacement(
+    speed_m_s: ArrayLike, heading_rad: ArrayLike, turn_rate_rad_s: ArrayLike, duration_s: ArrayLike
+) -> ComplexArray:
+    """Displacement (complex) after `duration_s` at constant speed and turn rate.
+
+    ∫₀ᵀ v·e^{i(θ+ωτ)} dτ = v·T·e^{i(θ+ωT/2)}·sinc(ωT/2), exact for every ω including 0
+    (sinc x = sin x / x, and 1 at 0).
+    """
+    half_turn_rad = np.asarray(0.5 * duration_s * turn_rate_rad_s, dtype=np.float64)
+    sinc = np.divide(
+        np.sin(half_turn_rad), half_turn_rad, out=np.ones_like(half_turn_rad),
+        where=half_turn_rad != 0.0,
+    )  # fmt: skip
+    return (speed_m_s * duration_s * sinc) * np.exp(1j * (heading_rad + half_turn_rad))
+
+
+def unicycle_step(
+    position: ComplexArray,
+    heading_rad: FloatArray,
+    v_m_s: FloatArray,
+    w_rad_s: FloatArray,
+    dt_s: float,
+) -> tuple[ComplexArray, FloatArray]:
+    """Eq. 1 integrated exactly over one step with (v, ω) held constant."""
+    return position + arc_displacement(
+        v_m_s, heading_rad, w_rad_s, dt_s
+    ), heading_rad + w_rad_s * dt_s
+
+
+def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
+    """Wrap to (−π, π]."""
+    angle_rad = np.asarray(angle_rad, dtype=np.float64)
+    wrapped = np.remainder(angle_rad + np.pi, 2.0 * np.pi) - np.pi
+    return np.where(wrapped == -np.pi, np.pi, wrapped)

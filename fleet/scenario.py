@@ -1,0 +1,240 @@
+"""Scenario files: TOML validated by pydantic, and the built-in scenarios.
+
+A scenario is the formation (ρᵈ, Δϕᵈ, ϕ₁ᵈ), the gains, the target's motion, the robots'
+initial poses and the obstacles. `load_scenario` takes a path or a built-in name and
+raises `FleetError` with one message naming the file and every bad field.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    model_validator,
+)
+
+from fleet import defaults
+from fleet.errors import FleetError
+from fleet.formation import FormationSpec, Obstacles
+from fleet.law import Gains
+
+PositiveFloat = Annotated[float, Field(gt=0.0)]
+NonNegativeFloat = Annotated[float, Field(ge=0.0)]
+Point = tuple[float, float]
+
+
+class _Strict(BaseModel):
+    """Unknown fields, NaN and ±inf are errors, not silently accepted."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
+
+
+class FormationConfig(_Strict):
+    radii_m: Annotated[list[PositiveFloat], Field(min_length=1)]
+    spacings_rad: Annotated[list[float], Field(min_length=1)]
+    phase1_rad: float
+    spacing_law: Literal["paper", "neighbour"] = defaults.SPACING_LAW
+    rotation_rad_s: float = 0.0
+
+    @model_validator(mode="after")
+    def _spacings_close_the_ring(self) -> FormationConfig:
+        if len(self.spacings_rad) != len(self.radii_m):
+            raise ValueError(
+                f"spacings_rad has {len(self.spacings_rad)} entries but radii_m has "
+                f"{len(self.radii_m)}: one spacing per robot (robot i to i+1, ring-wise)"
+            )
+        total = sum(self.spacings_rad)
+        off = math.remainder(total, 2.0 * math.pi)
+        if abs(off) > defaults.SPACING_SUM_TOLERANCE_RAD:
+            raise ValueError(
+                f"spacings_rad sum to {total:.6f} rad; they must sum to 2π (mod 2π) so the "
+                "ring closes"
+            )
+        return self
+
+
+class ControlConfig(_Strict):
+    kp: PositiveFloat = defaults.KP
+    kphi: PositiveFloat = defaults.KPHI
+    krep: NonNegativeFloat = defaults.KREP
+    rho0_m: PositiveFloat = defaults.RHO0_M
+    bias_m: PositiveFloat = defaults.BIAS_M
+    repulsion: Literal["paper", "gradient"] = defaults.REPULSION
+    v_max_m_s: PositiveFloat = defaults.V_MAX_M_S
+    w_max_rad_s: PositiveFloat = defaults.W_MAX_RAD_S
+
+
+class StaticTarget(_Strict):
+    motion: Literal["static"] = "static"
+    position_m: Point
+
+
+class SegmentsTarget(_Strict):
+    """A unicycle path: at `speed_m_s` from `heading_rad`, one (duration_s,
+    turn_rate_rad_s) pair per segment; holds still after the last."""
+
+    motion: Literal["segments"]
+    position_m: Point
+    speed_m_s: NonNegativeFloat
+    heading_rad: float
+    segments: Annotated[list[tuple[NonNegativeFloat, float]], Field(min_length=1)]
+
+
+class SinusoidTarget(_Strict):
+    """v₀(t) = velocity + amplitude·cos(ω t), per axis."""
+
+    motion: Literal["sinusoid"]
+    position_m: Point
+    velocity_m_s: Point
+    amplitude_m_s: Point
+    omega_rad_s: float
+
+
+def _motion_of(value: Any) -> str:
+    if isinstance(value, dict):
+        return str(value.get("motion", "static"))
+    return str(getattr(value, "motion", "static"))
+
+
+TargetConfig = Annotated[
+    Annotated[StaticTarget, Tag("static")]
+    | Annotated[SegmentsTarget, Tag("segments")]
+    | Annotated[SinusoidTarget, Tag("sinusoid")],
+    Discriminator(_motion_of),
+]
+
+
+class RobotConfig(_Strict):
+    pose: tuple[float, float, float]  # x m, y m, heading rad
+
+
+class ObstacleConfig(_Strict):
+    position_m: Point
+    radius_m: NonNegativeFloat = 0.0
+
+
+class Scenario(_Strict):
+    name: str | None = None
+    description: str = ""
+    duration_s: PositiveFloat
+    dt_s: PositiveFloat
+    formation: FormationConfig
+    control: ControlConfig = ControlConfig()
+    target: TargetConfig
+    robots: Annotated[list[RobotConfig], Field(min_length=1)]
+    obstacles: list[ObstacleConfig] = []
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        if len(self.robots) != len(self.formation.radii_m):
+            raise ValueError(
+                f"{len(self.robots)} [[robots]] but formation.radii_m has "
+                f"{len(self.formation.radii_m)} entries: one radius per robot"
+            )
+        if self.dt_s > self.duration_s:
+            raise ValueError(f"dt_s ({self.dt_s}) is longer than duration_s ({self.duration_s})")
+        return self
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration_s / self.dt_s)
+
+    def formation_spec(self) -> FormationSpec:
+        f = self.formation
+        return FormationSpec(
+            np.array(f.radii_m), np.array(f.spacings_rad), f.phase1_rad,
+            f.spacing_law, f.rotation_rad_s,
+        )  # fmt: skip
+
+    def gains(self) -> Gains:
+        return Gains(**self.control.model_dump())
+
+    def obstacle_set(self) -> Obstacles:
+        if not self.obstacles:
+            return Obstacles.none()
+        return Obstacles(
+            np.array([complex(*o.position_m) for o in self.obstacles]),
+            np.array([o.radius_m for o in self.obstacles]),
+        )
+
+    def initial_poses(self) -> np.ndarray:
+        """(n, 3) array of x m, y m, θ rad."""
+        return np.array([r.pose for r in self.robots], dtype=np.float64)
+
+
+BUILTIN_PACKAGE = "fleet.scenarios"
+
+
+def builtin_names() -> list[str]:
+    return sorted(
+        entry.name.removesuffix(".toml")
+        for entry in resources.files(BUILTIN_PACKAGE).iterdir()
+        if entry.name.endswith(".toml")
+    )
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml" and not path.exists():
+        if str(name_or_path) not in builtin_names():
+            raise FleetError(
+                f"no scenario {str(name_or_path)!r}: not a file, and not a built-in "
+                f"({', '.join(builtin_names())})"
+            )
+        text = resources.files(BUILTIN_PACKAGE).joinpath(f"{name_or_path}.toml").read_text()
+        return parse_scenario(text, f"built-in scenario {name_or_path}", str(name_or_path))
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise FleetError(f"{path}: cannot read scenario file: {err.strerror or err}") from None
+    except UnicodeDecodeError:
+        raise FleetError(f"{path}: not a text file (expected TOML)") from None
+    return parse_scenario(text, str(path), path.stem)
+
+
+def parse_scenario(text: str, source: str, default_name: str) -> Scenario:
+    """Validate TOML text; `source` names the file in error messages."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise FleetError(f"{source}: not valid TOML: {err}") from None
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise FleetError(f"{source}: invalid scenario\n{_describe(err)}") from None
+    if scenario.name is None:
+        scenario = scenario.model_copy(update={"name": default_name})
+    return scenario
+
+
+def _describe(err: ValidationError) -> str:
+    lines = []
+    for problem in err.errors(include_url=False):
+        # drop the union tag pydantic inserts into the location of target fields
+        location = (
+            ".".join(str(part) for part in problem["loc"] if part not in _TAGS) or "(top level)"
+        )
+        message = problem["msg"].removeprefix("Value error, ")
+        if problem["type"] == "missing":
+            message = "missing (required field)"
+        elif problem["type"] == "extra_forbidden":
+            message = "unknown field"
+        elif problem["type"] == "union_tag_invalid":
+            message = "motion must be one of 'static', 'segments', 'sinusoid'"
+        lines.append(f"  {location}: {message}")
+    return "\n".join(lines)
+
+
+_TAGS = {"static", "segments", "sinusoid"}

@@ -1,0 +1,1 @@
+"""Built-in scenario files (TOML); list them with `fleet scenarios`."""

@@ -1,0 +1,1 @@
+"""The fast formation simulator: fixed-step, vectorised over robots and Monte-Carlo runs."""

@@ -1,0 +1,134 @@
+"""Formation errors and run metrics, computed from recorded steps (pure numpy).
+
+Errors are measured at the bias points (field-notes §1): radius error ρᵢ − ρᵢᵈ, spacing
+error wrap(Δϕᵢ − Δϕᵢᵈ) ring-wise (Eq. 8, compared modulo 2π), and robot 1's phase error
+wrap(ϕ₁ − ϕ₁ᵈ(t)) against the rotating desired phase. `MetricsAccumulator` folds blocks
+of consecutive steps into running metrics, so a long Monte-Carlo batch never has to be
+held in memory, and a single run can be folded in one block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleet import defaults
+from fleet.formation import FormationSpec
+from fleet.law import ComplexArray, FloatArray
+
+
+@dataclass(frozen=True, slots=True)
+class FormationErrors:
+    """Per step (and run) and robot; phase1 per step (and run)."""
+
+    radius_err_m: FloatArray
+    spacing_err_rad: FloatArray
+    phase1_err_rad: FloatArray
+
+
+def formation_errors(
+    bias: ComplexArray, target: ComplexArray, t_s: FloatArray, spec: FormationSpec
+) -> FormationErrors:
+    """Errors for bias points (T, ..., n) against targets (T,) at times (T,)."""
+    expand = (slice(None),) + (None,) * (bias.ndim - 1)
+    relative = bias - target[expand]
+    radial = relative / np.maximum(np.abs(relative), 1e-12)
+    # Δϕᵢ − Δϕᵢᵈ as the angle of e^{iϕᵢ₊₁}·e^{−iϕᵢ}·e^{−iΔϕᵢᵈ}: wrapped to (−π, π]
+    spacing_err = np.angle(
+        np.roll(radial, -1, axis=-1) * np.conj(radial) * np.exp(-1j * spec.spacing_rad)
+    )
+    desired1 = spec.desired_unit(0.0)[0] * np.exp(1j * spec.rotation_rad_s * t_s)
+    phase1_err = np.angle(radial[..., 0] * np.conj(desired1[expand[:-1]]))
+    return FormationErrors(np.abs(relative) - spec.rho_desired_m, spacing_err, phase1_err)
+
+
+@dataclass(frozen=True)
+class SettleThresholds:
+    radius_err_m: float = defaults.SETTLE_RADIUS_ERR_M
+    spacing_err_rad: float = defaults.SETTLE_SPACING_ERR_RAD
+    phase1_err_rad: float = defaults.SETTLE_PHASE1_ERR_RAD
+
+
+@dataclass(frozen=True)
+class RunMetrics:
+    """Per run (arrays over the batch shape; 0-d for a single run). NaN settle time:
+    never settled; +inf clearance: no obstacles."""
+
+    settle_time_s: FloatArray
+    final_radius_err_max_m: FloatArray
+    final_spacing_err_max_rad: FloatArray
+    final_phase1_err_rad: FloatArray
+    min_obstacle_clearance_m: FloatArray
+    min_robot_separation_m: FloatArray
+    max_speed_m_s: FloatArray
+    max_turn_rate_rad_s: FloatArray
+
+
+class MetricsAccumulator:
+    """Running metrics over steps 0..last, fed in consecutive blocks."""
+
+    def __init__(
+        self, spec: FormationSpec, dt_s: float, last_step: int, batch_shape: tuple[int, ...],
+        thresholds: SettleThresholds | None = None,
+    ) -> None:  # fmt: skip
+        self.spec, self.dt_s, self.last_step = spec, dt_s, last_step
+        self.thresholds = thresholds or SettleThresholds()
+        self._last_bad_step = np.full(batch_shape, -1, dtype=np.int64)
+        self._min_clearance_m = np.full(batch_shape, np.inf)
+        self._min_separation_m = np.full(batch_shape, np.inf)
+        self._max_speed_m_s = np.zeros(batch_shape)
+        self._max_turn_rate_rad_s = np.zeros(batch_shape)
+        self._final: FormationErrors | None = None
+        self._next_step = 0
+
+    def update(
+        self, first_step: int, bias: ComplexArray, target: ComplexArray, v_m_s: FloatArray,
+        w_rad_s: FloatArray, clearance_m: FloatArray, separation_m: FloatArray,
+    ) -> FormationErrors:  # fmt: skip
+        """Fold steps first_step.. (axis 0 of every array); returns their errors."""
+        if first_step != self._next_step:
+            raise ValueError(f"blocks must be consecutive: expected step {self._next_step}")
+        count = bias.shape[0]
+        self._next_step += count
+        steps = np.arange(first_step, first_step + count)
+        errors = formation_errors(bias, target, steps * self.dt_s, self.spec)
+        limits = self.thresholds
+        bad = (
+            (np.max(np.abs(errors.radius_err_m), axis=-1) >= limits.radius_err_m)
+            | (np.max(np.abs(errors.spacing_err_rad), axis=-1) >= limits.spacing_err_rad)
+            | (np.abs(errors.phase1_err_rad) >= limits.phase1_err_rad)
+        )
+        expand = (slice(None),) + (None,) * (bad.ndim - 1)
+        last_bad = np.max(np.where(bad, steps[expand], -1), axis=0)
+        self._last_bad_step = np.maximum(self._last_bad_step, last_bad)
+        self._min_clearance_m = np.minimum(self._min_clearance_m, clearance_m.min(axis=(0, -1)))
+        self._min_separation_m = np.minimum(self._min_separation_m, separation_m.min(axis=(0, -1)))
+        self._max_speed_m_s = np.maximum(self._max_speed_m_s, np.abs(v_m_s).max(axis=(0, -1)))
+        self._max_turn_rate_rad_s = np.maximum(
+            self._max_turn_rate_rad_s, np.abs(w_rad_s).max(axis=(0, -1))
+        )
+        if self._next_step == self.last_step + 1:
+            self._final = FormationErrors(
+                errors.radius_err_m[-1], errors.spacing_err_rad[-1], errors.phase1_err_rad[-1]
+            )
+        return errors
+
+    def result(self) -> RunMetrics:
+        if self._final is None:
+            raise ValueError(
+                f"metrics need steps up to {self.last_step}; got {self._next_step - 1}"
+            )
+        # settled from the step after the last bad one, if that step exists
+        settled = self._last_bad_step < self.last_step
+        settle_time_s = np.where(settled, (self._last_bad_step + 1) * self.dt_s, np.nan)
+        return RunMetrics(
+            settle_time_s=settle_time_s,
+            final_radius_err_max_m=np.max(np.abs(self._final.radius_err_m), axis=-1),
+            final_spacing_err_max_rad=np.max(np.abs(self._final.spacing_err_rad), axis=-1),
+            final_phase1_err_rad=np.abs(self._final.phase1_err_rad),
+            min_obstacle_clearance_m=self._min_clearance_m,
+            min_robot_separation_m=self._min_separation_m,
+            max_speed_m_s=self._max_speed_m_s,
+            max_turn_rate_rad_s=self._max_turn_rate_rad_s,
+        )

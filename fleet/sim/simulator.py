@@ -1,0 +1,79 @@
+"""The stepping loop: the control law and exact unicycle integration at a fixed step.
+
+The loop knows nothing of files or plots; each step it hands the state and the command
+to a `StepSink` (a trace recorder, a metrics accumulator, or nothing).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fleet.formation import Proximity, formation_command
+from fleet.kinematics import unicycle_step
+from fleet.law import Command, ComplexArray, FloatArray
+from fleet.scenario import Scenario
+from fleet.target import target_trajectory
+
+
+class StepSink(Protocol):
+    def record(
+        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        proximity: Proximity,
+    ) -> None: ...  # fmt: skip
+
+
+class NullSink:
+    """Keeps nothing (for benchmarks of the stepping alone)."""
+
+    def record(
+        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        proximity: Proximity,
+    ) -> None:  # fmt: skip
+        pass
+
+
+def step_times(scenario: Scenario, steps: int | None = None) -> FloatArray:
+    """t_k = k·dt for k = 0..steps (the command at step k is held until t_{k+1})."""
+    return np.arange((scenario.steps if steps is None else steps) + 1) * scenario.dt_s
+
+
+def simulate(
+    scenario: Scenario,
+    poses: NDArray[np.float64],
+    sink: StepSink,
+    steps: int | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> float:
+    """Run `steps` steps (default: the whole scenario) from `poses` (..., n, 3).
+
+    Leading axes of `poses` are independent runs sharing the target and obstacles.
+    The sink sees steps 0..steps, the last one with no integration after it. Returns
+    the wall time of the loop alone, s.
+    """
+    spec, gains, obstacles = scenario.formation_spec(), scenario.gains(), scenario.obstacle_set()
+    t_s = step_times(scenario, steps)
+    target_position, target_velocity = target_trajectory(scenario.target, t_s)
+    position = poses[..., 0] + 1j * poses[..., 1]
+    heading_rad = poses[..., 2].astype(np.float64)
+    dt_s = scenario.dt_s
+    last = len(t_s) - 1
+
+    start = time.perf_counter()
+    for k in range(last + 1):
+        command, proximity = formation_command(
+            position, heading_rad, target_position[k], target_velocity[k], t_s[k],
+            spec, gains, obstacles,
+        )  # fmt: skip
+        sink.record(k, position, heading_rad, command, proximity)
+        if k < last:
+            position, heading_rad = unicycle_step(
+                position, heading_rad, command.v_m_s, command.w_rad_s, dt_s
+            )
+        if progress is not None and k % 100 == 0:
+            progress(k)
+    return time.perf_counter() - start

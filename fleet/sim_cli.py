@@ -1,0 +1,182 @@
+"""`fleet scenarios` and `fleet sim`: list the built-in scenarios, run one, print a summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+# Runs cheaper than this many robot-steps finish in well under a second: no progress bar.
+PROGRESS_MIN_ROBOT_STEPS = 200_000
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    listing = commands.add_parser("scenarios", help="list the built-in scenarios")
+    listing.set_defaults(func=list_scenarios)
+
+    sim = commands.add_parser("sim", help="simulate a scenario: summary, plots, per-step arrays")
+    sim.add_argument("scenario", help="a built-in scenario name or a path to a .toml file")
+    sim.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<UTC time>)")
+    sim.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
+    sim.add_argument(
+        "--monte-carlo", type=int, metavar="N", help="N runs from random initial poses"
+    )
+    sim.add_argument(
+        "--seed", type=int, default=0, help="random seed for --monte-carlo (default 0)"
+    )
+    sim.add_argument(
+        "--spacing-law", choices=("paper", "neighbour"), help="override formation.spacing_law"
+    )
+    sim.add_argument(
+        "--repulsion", choices=("paper", "gradient"), help="override control.repulsion"
+    )
+    sim.set_defaults(func=run_sim)
+
+
+def list_scenarios(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from fleet.scenario import builtin_names, load_scenario
+
+    table = Table(title="built-in scenarios (run one with: fleet sim NAME)")
+    for column in ("name", "robots", "target", "obstacles", "duration_s", "description"):
+        table.add_column(column)
+    for name in builtin_names():
+        scenario = load_scenario(name)
+        table.add_row(
+            name, str(len(scenario.robots)), scenario.target.motion, str(len(scenario.obstacles)),
+            f"{scenario.duration_s:g}", scenario.description,
+        )  # fmt: skip
+    Console().print(table)
+    return 0
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from fleet.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    scenario = _with_overrides(scenario, args)
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    out_dir = args.out or Path("runs") / f"{scenario.name}-{stamp}"
+    runs = args.monte_carlo
+    robot_steps = (runs or 1) * len(scenario.robots) * (scenario.steps + 1)
+    with _ProgressBar(scenario.steps + 1, robot_steps, f"{scenario.name}") as progress:
+        if runs is None:
+            from fleet.sim.run import run_scenario
+
+            result = run_scenario(scenario, out_dir, plot=not args.no_plot, progress=progress)
+            _print_summary(result.summary, out_dir)
+            return 0
+        from fleet.sim.run import run_monte_carlo
+
+        report = run_monte_carlo(scenario, runs, args.seed, out_dir, not args.no_plot, progress)
+    _print_monte_carlo(report, out_dir)
+    return 0
+
+
+def _with_overrides(scenario: Any, args: argparse.Namespace) -> Any:
+    formation, control = scenario.formation, scenario.control
+    if args.spacing_law:
+        formation = formation.model_copy(update={"spacing_law": args.spacing_law})
+    if args.repulsion:
+        control = control.model_copy(update={"repulsion": args.repulsion})
+    return scenario.model_copy(update={"formation": formation, "control": control})
+
+
+class _ProgressBar:
+    """A rich progress bar on stderr, only for long runs and only on a terminal."""
+
+    def __init__(self, total_steps: int, robot_steps: int, label: str) -> None:
+        self.total_steps, self.label = total_steps, label
+        self.enabled = sys.stderr.isatty() and robot_steps >= PROGRESS_MIN_ROBOT_STEPS
+        self._bar: Any = None
+
+    def __enter__(self) -> Any:
+        if not self.enabled:
+            return None
+        from rich.console import Console
+        from rich.progress import Progress
+
+        self._bar = Progress(console=Console(stderr=True), transient=True)
+        self._bar.start()
+        task = self._bar.add_task(self.label, total=self.total_steps)
+        return lambda step: self._bar.update(task, completed=step)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def _fmt(value: Any, unit: str = "") -> str:
+    if value is None:
+        return "—"
+    if isinstance(value, float):
+        return f"{value:.4g}{unit}"
+    return f"{value}{unit}"
+
+
+def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    final = summary["final"]
+    table = Table(
+        title=f"{summary['scenario']}: {summary['robots']} robots, {summary['duration_s']:g} s"
+    )
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    rows = [
+        (
+            "settle time",
+            _fmt(summary["settle_time_s"], " s")
+            if summary["settle_time_s"] is not None
+            else "never",
+        ),
+        ("final radius error (max)", _fmt(final["radius_err_max_m"], " m")),
+        ("final spacing error (max)", _fmt(final["spacing_err_max_rad"], " rad")),
+        ("final phase error, robot 1", _fmt(final["phase1_err_rad"], " rad")),
+        ("min obstacle clearance", _fmt(summary["min_obstacle_clearance_m"], " m")),
+        ("min robot separation", _fmt(summary["min_robot_separation_m"], " m")),
+        ("max |v|", _fmt(summary["max_speed_m_s"], " m/s")),
+        ("max |ω|", _fmt(summary["max_turn_rate_rad_s"], " rad/s")),
+        (
+            "simulation wall time",
+            f"{summary['sim_wall_time_s']:.3f} s ({summary['realtime_factor']:.0f}× real time)",
+        ),
+    ]
+    for name, value in rows:
+        table.add_row(name, value)
+    console = Console()
+    console.print(table)
+    console.print(f"results in {out_dir}/")
+
+
+def _print_monte_carlo(report: dict[str, Any], out_dir: Path) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    settle = report["settle_time_s"]
+    table = Table(
+        title=f"{report['scenario']}: {report['runs']} Monte-Carlo runs (seed {report['seed']})"
+    )
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    rows = [
+        ("settled", f"{100 * report['settled_fraction']:.1f} %"),
+        (
+            "settle time p50 / p90 / max",
+            " / ".join(_fmt(settle[q], " s") for q in ("p50", "p90", "max")),
+        ),
+        ("min obstacle clearance", _fmt(report["min_obstacle_clearance_m"], " m")),
+        ("min robot separation", _fmt(report["min_robot_separation_m"], " m")),
+        ("simulation wall time", f"{report['sim_wall_time_s']:.3f} s"),
+        ("robot-steps per second", f"{report['robot_steps_per_s']:.3g}"),
+    ]
+    for name, value in rows:
+        table.add_row(name, value)
+    console = Console()
+    console.print(table)
+    console.print(f"results in {out_dir}/")
