@@ -61,6 +61,7 @@ EKF_ACCEL_NOISE_M_S2_SQRT_S = 2.0  # white linear-acceleration noise (velocity r
 EKF_ANGULAR_ACCEL_NOISE_RAD_S2_SQRT_S = 6.0
 EKF_GYRO_BIAS_WALK_RAD_S_SQRT_S = 2e-05
 EKF_GYRO_BIAS_STD_RAD_S = 0.05  # prior on the start-up gyro offset
+EKF_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # as the datasheet says
 EKF_ODOM_RADIUS_UNCERTAINTY = 0.02  # relative wheel-radius uncertainty (per wheel)
 EKF_ODOM_SEPARATION_UNCERTAINTY = 0.05  # relative wheel-separation uncertainty
 EKF_STATIONARY_FRAMES = 5  # frames with no tick on either wheel before a zero-velocity update

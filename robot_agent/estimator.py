@@ -1,0 +1,106 @@
+"""Feeds MCU telemetry into the EKF: odometry from ticks, measurement noise, stationary updates.
+
+The odometry noise model: encoder quantisation (each wheel's angle is known to one count,
+so a rate over dt has variance q²/(6·dt²)) plus the systematic uncertainty of the wheel
+geometry (relative radius and separation errors), which makes wheel odometry a poor yaw-
+rate sensor while driving; the gyro then dominates yaw. When the MCU reports the wheels
+braked (watchdog tripped or STOP in force) and no tick moved for a few frames, the robot
+is standing still: a zero-velocity update pins v and ω to zero, so the gyro's reading is
+its bias. That is how the start-up bias is learned, and re-learned at every stop.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_bridge.messages import StatusFlag, Telemetry
+from fleet import defaults
+from robot_agent.ekf import PlanarEkf
+from robot_agent.odometry import OdometrySample, TickOdometry, WheelGeometry
+
+_BRAKED = StatusFlag.WATCHDOG_TRIPPED | StatusFlag.STOPPED
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """How far the estimator trusts each measurement."""
+
+    gyro_noise_density_rad_s_sqrt_hz: float = defaults.EKF_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ
+    odom_radius_uncertainty: float = defaults.EKF_ODOM_RADIUS_UNCERTAINTY
+    odom_separation_uncertainty: float = defaults.EKF_ODOM_SEPARATION_UNCERTAINTY
+    stationary_frames: int = defaults.EKF_STATIONARY_FRAMES
+    stationary_std: float = defaults.EKF_STATIONARY_STD
+
+
+def measurement_variances(
+    sample: OdometrySample, geometry: WheelGeometry, noise: SensorNoise, stationary: bool
+) -> tuple[float, float, float]:
+    """Variances of [v_odom, ω_odom, gyro_z] for one interval."""
+    gyro_var = noise.gyro_noise_density_rad_s_sqrt_hz**2 / sample.dt_s
+    if stationary:
+        still = noise.stationary_std**2
+        return (still, still, gyro_var)
+    r = geometry.wheel_radius_m
+    sep = geometry.wheel_separation_m
+    wheel_rate_var = geometry.rad_per_count**2 / (6.0 * sample.dt_s**2)
+    v, w = sample.v_m_s, sample.omega_rad_s
+    v_var = r * r * wheel_rate_var / 2.0 + (noise.odom_radius_uncertainty * v) ** 2
+    w_var = (
+        2.0 * r * r * wheel_rate_var / (sep * sep)
+        + 2.0 * (noise.odom_radius_uncertainty * v / sep) ** 2
+        + (noise.odom_separation_uncertainty * w) ** 2
+    )
+    return (v_var, w_var, gyro_var)
+
+
+class TelemetryEstimator:
+    """Call `update(telemetry)` for every frame; read `ekf.x`, `ekf.P`, `pose`."""
+
+    def __init__(
+        self,
+        geometry: WheelGeometry | None = None,
+        telemetry_hz: float = defaults.TELEMETRY_HZ,
+        ekf: PlanarEkf | None = None,
+        noise: SensorNoise | None = None,
+    ) -> None:
+        self.geometry = geometry or WheelGeometry()
+        self.odometry = TickOdometry(self.geometry, telemetry_hz)
+        self.ekf = ekf or PlanarEkf()
+        self.noise = noise or SensorNoise()
+        self.still_frames = 0
+        self.zero_velocity_updates = 0
+        self.last_sample: OdometrySample | None = None
+
+    @property
+    def pose(self) -> tuple[float, float, float]:
+        return self.ekf.pose
+
+    def update(self, telemetry: Telemetry) -> bool:
+        """Fuse one telemetry frame; False if it carried no new interval (first, duplicate)."""
+        sample = self.odometry.update(
+            telemetry.mcu_time_us, telemetry.ticks_left, telemetry.ticks_right
+        )
+        self.last_sample = sample
+        if sample is None:
+            return False
+        gyro_z = telemetry.gyro_z_rad_s
+        if not math.isfinite(gyro_z):
+            return False
+        moved = sample.delta_ticks_left != 0 or sample.delta_ticks_right != 0
+        self.still_frames = 0 if moved else self.still_frames + 1
+        stationary = (
+            bool(telemetry.status & _BRAKED) and self.still_frames >= self.noise.stationary_frames
+        )
+        if stationary:
+            self.zero_velocity_updates += 1
+            z = (0.0, 0.0, gyro_z)
+        else:
+            z = (sample.v_m_s, sample.omega_rad_s, gyro_z)
+        r_diag = measurement_variances(sample, self.geometry, self.noise, stationary)
+        return self.ekf.step(sample.dt_s, z, r_diag)
+
+    def update_pose(self, x_m: float, y_m: float, theta_rad: float, covariance: np.ndarray) -> None:
+        self.ekf.update_pose(x_m, y_m, theta_rad, covariance)

@@ -1,0 +1,132 @@
+"""Wheel odometry from cumulative encoder ticks: wrap-safe deltas → wheel and body velocities.
+
+Uses the MCU's own timestamps for dt. A frame with zero dt (a duplicate) or with the clock
+running backwards (an MCU reset) yields nothing and re-baselines; dropped frames simply make
+one longer interval, since the tick counts are cumulative.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from fleet import defaults
+
+_U32 = 1 << 32
+_I32_HALF = 1 << 31
+
+
+def wrap_delta_i32(new: int, old: int) -> int:
+    """new − old for counters that wrap modulo 2³² (valid while |delta| < 2³¹)."""
+    return ((new - old + _I32_HALF) % _U32) - _I32_HALF
+
+
+@dataclass(frozen=True, slots=True)
+class WheelGeometry:
+    """The robot as the host believes it to be."""
+
+    wheel_radius_m: float = defaults.WHEEL_RADIUS_M
+    wheel_separation_m: float = defaults.WHEEL_SEPARATION_M
+    counts_per_rev: int = defaults.ENCODER_COUNTS_PER_REV
+
+    @property
+    def rad_per_count(self) -> float:
+        return math.tau / self.counts_per_rev
+
+
+@dataclass(frozen=True, slots=True)
+class OdometrySample:
+    """Mean velocities over one telemetry interval."""
+
+    dt_s: float
+    delta_ticks_left: int
+    delta_ticks_right: int
+    left_rad_s: float
+    right_rad_s: float
+    v_m_s: float
+    omega_rad_s: float
+    dropped_frames: int  # frames missing before this one, judged from the expected period
+
+
+class TickOdometry:
+    """Turns successive (mcu_time_us, ticks_left, ticks_right) into `OdometrySample`s."""
+
+    def __init__(
+        self, geometry: WheelGeometry | None = None, telemetry_hz: float = defaults.TELEMETRY_HZ
+    ) -> None:
+        self.geometry = geometry or WheelGeometry()
+        self.period_us = 1e6 / telemetry_hz
+        self._last: tuple[int, int, int] | None = None
+        self.zero_dt_frames = 0
+        self.backwards_frames = 0
+        self.dropped_frames = 0
+
+    def reset(self) -> None:
+        self._last = None
+
+    def update(self, mcu_time_us: int, ticks_left: int, ticks_right: int) -> OdometrySample | None:
+        last = self._last
+        if last is None:
+            self._last = (mcu_time_us, ticks_left, ticks_right)
+            return None
+        dt_us = (mcu_time_us - last[0]) % _U32
+        if dt_us == 0:
+            self.zero_dt_frames += 1
+            return None
+        if dt_us >= _I32_HALF:  # "negative" dt: the MCU clock went back (reset)
+            self.backwards_frames += 1
+            self._last = (mcu_time_us, ticks_left, ticks_right)
+            return None
+        self._last = (mcu_time_us, ticks_left, ticks_right)
+        dl = wrap_delta_i32(ticks_left, last[1])
+        dr = wrap_delta_i32(ticks_right, last[2])
+        dt_s = dt_us * 1e-6
+        g = self.geometry
+        left_rad_s = dl * g.rad_per_count / dt_s
+        right_rad_s = dr * g.rad_per_count / dt_s
+        dropped = max(0, round(dt_us / self.period_us) - 1)
+        self.dropped_frames += dropped
+        return OdometrySample(
+            dt_s=dt_s,
+            delta_ticks_left=dl,
+            delta_ticks_right=dr,
+            left_rad_s=left_rad_s,
+            right_rad_s=right_rad_s,
+            v_m_s=g.wheel_radius_m * (left_rad_s + right_rad_s) / 2.0,
+            omega_rad_s=g.wheel_radius_m * (right_rad_s - left_rad_s) / g.wheel_separation_m,
+            dropped_frames=dropped,
+        )
+
+
+def integrate_arc(
+    x_m: float, y_m: float, theta_rad: float, v_m_s: float, omega_rad_s: float, dt_s: float
+) -> tuple[float, float, float]:
+    """Exact unicycle motion at constant (v, ω) for dt_s."""
+    dtheta = omega_rad_s * dt_s
+    if abs(dtheta) < 1e-9:
+        mid = theta_rad + dtheta / 2.0
+        return (
+            x_m + v_m_s * dt_s * math.cos(mid),
+            y_m + v_m_s * dt_s * math.sin(mid),
+            theta_rad + dtheta,
+        )
+    radius = v_m_s / omega_rad_s
+    theta_new = theta_rad + dtheta
+    return (
+        x_m + radius * (math.sin(theta_new) - math.sin(theta_rad)),
+        y_m - radius * (math.cos(theta_new) - math.cos(theta_rad)),
+        theta_new,
+    )
+
+
+class DeadReckoning:
+    """Encoder-only pose: what a robot without a gyro or EKF would believe."""
+
+    def __init__(self, x_m: float = 0.0, y_m: float = 0.0, theta_rad: float = 0.0) -> None:
+        self.x_m, self.y_m, self.theta_rad = x_m, y_m, theta_rad
+
+    def update(self, sample: OdometrySample) -> None:
+        x, y, th = integrate_arc(
+            self.x_m, self.y_m, self.theta_rad, sample.v_m_s, sample.omega_rad_s, sample.dt_s
+        )
+        self.x_m, self.y_m, self.theta_rad = x, y, math.remainder(th, math.tau)

@@ -1,0 +1,267 @@
+"""EKF and odometry: exact on noiseless motion, wrap-around, dropped frames, consistency (NEES)."""
+
+from __future__ import annotations
+
+import math
+from statistics import NormalDist
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_bridge.messages import StatusFlag, Telemetry
+from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from robot_agent.ekf import H_VELOCITY, PlanarEkf, ProcessNoise
+from robot_agent.ekf_filterpy import FilterpyPlanarEkf
+from robot_agent.estimator import TelemetryEstimator
+from robot_agent.odometry import TickOdometry, WheelGeometry, integrate_arc, wrap_delta_i32
+from robot_agent.umbmark import drive_square
+
+GEOMETRY = WheelGeometry()
+PERIOD_US = 10_000
+Q = GEOMETRY.rad_per_count
+
+
+def _frames(dl: int, dr: int, n: int, t0_us: int = 0, ticks0=(0, 0), still: int = 0):
+    """Noiseless telemetry: `still` braked frames, then n frames of constant tick deltas.
+
+    Returns the frames and the true final pose (exact arc at the constant velocities).
+    """
+    frames = []
+    tl, tr = ticks0
+    for k in range(still + n + 1):
+        moving = k > still
+        if moving:
+            tl, tr = tl + dl, tr + dr
+        t_us = (t0_us + k * PERIOD_US) % 2**32
+        wrap = lambda c: ((c + 2**31) % 2**32) - 2**31  # noqa: E731
+        v, w = _velocities(dl, dr) if moving else (0.0, 0.0)
+        status = 0 if moving else int(StatusFlag.WATCHDOG_TRIPPED)
+        frames.append(Telemetry(t_us, wrap(tl), wrap(tr), 0, 0, w, 0, 0, 9.81, status, 0))
+    v, w = _velocities(dl, dr)
+    pose = integrate_arc(0.0, 0.0, 0.0, v, w, n * PERIOD_US * 1e-6)
+    return frames, pose
+
+
+def _velocities(dl: int, dr: int) -> tuple[float, float]:
+    dt = PERIOD_US * 1e-6
+    wl, wr = dl * Q / dt, dr * Q / dt
+    r, sep = GEOMETRY.wheel_radius_m, GEOMETRY.wheel_separation_m
+    return r * (wl + wr) / 2, r * (wr - wl) / sep
+
+
+def _run(frames, x0=None) -> TelemetryEstimator:
+    ekf = PlanarEkf(x0=x0)
+    est = TelemetryEstimator(GEOMETRY, ekf=ekf)
+    for f in frames:
+        est.update(f)
+    return est
+
+
+def _pose_err(est: TelemetryEstimator, pose) -> tuple[float, float]:
+    x, y, th = est.pose
+    return math.hypot(x - pose[0], y - pose[1]), abs(math.remainder(th - pose[2], math.tau))
+
+
+MOTIONS = {"straight": (12, 12), "spin": (-12, 12), "arc": (8, 12), "reverse_arc": (-9, -4)}
+
+
+@pytest.mark.parametrize("name", MOTIONS)
+def test_exact_on_noiseless_motion_when_velocity_is_known(name):
+    dl, dr = MOTIONS[name]
+    frames, pose = _frames(dl, dr, n=400)
+    v, w = _velocities(dl, dr)
+    est = _run(frames, x0=[0, 0, 0, v, w, 0])
+    pos_err, heading_err = _pose_err(est, pose)
+    assert pos_err < 1e-9 and heading_err < 1e-9
+    assert est.ekf.x[3] == pytest.approx(v, abs=1e-12)
+    assert est.ekf.x[4] == pytest.approx(w, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", MOTIONS)
+def test_near_exact_from_a_standing_start(name):
+    dl, dr = MOTIONS[name]
+    frames, pose = _frames(dl, dr, n=400, still=100)
+    est = _run(frames)
+    pos_err, heading_err = _pose_err(est, pose)
+    assert est.zero_velocity_updates >= 90
+    # Only the first moving frame's Kalman gain (just below 1) leaves a trace.
+    assert pos_err < 2e-4 and heading_err < 2e-4
+
+
+def test_tick_and_clock_wrap_around_change_nothing():
+    plain, pose = _frames(12, 9, n=300)
+    wrapped, _ = _frames(12, 9, n=300, t0_us=2**32 - 1_234_567, ticks0=(2**31 - 500, -(2**31) + 7))
+    a, b = _run(plain, x0=[0, 0, 0, *_velocities(12, 9), 0]), None
+    b = _run(wrapped, x0=[0, 0, 0, *_velocities(12, 9), 0])
+    assert np.allclose(a.ekf.x, b.ekf.x, atol=1e-12)
+    assert _pose_err(b, pose)[0] < 1e-9
+
+
+@given(st.integers(-(2**31), 2**31 - 1), st.integers(-(2**30), 2**30))
+@settings(max_examples=200, derandomize=True)
+def test_wrap_delta_recovers_any_delta(start, delta):
+    new = ((start + delta + 2**31) % 2**32) - 2**31
+    assert wrap_delta_i32(new, start) == delta
+
+
+def test_dropped_frames_are_bridged_by_cumulative_ticks():
+    frames, pose = _frames(10, 14, n=300)
+    kept = [f for k, f in enumerate(frames) if k % 3 != 1]
+    est = _run(kept, x0=[0, 0, 0, *_velocities(10, 14), 0])
+    assert est.odometry.dropped_frames == 100
+    assert _pose_err(est, pose)[0] < 1e-9
+
+
+def test_duplicate_and_backwards_frames_are_skipped():
+    frames, _ = _frames(12, 12, n=50)
+    odo = TickOdometry(GEOMETRY)
+    assert odo.update(0, 0, 0) is None
+    assert odo.update(0, 5, 5) is None and odo.zero_dt_frames == 1
+    assert odo.update(10_000, 12, 12) is not None
+    assert odo.update(5_000, 12, 12) is None and odo.backwards_frames == 1
+    sample = odo.update(15_000, 24, 24)
+    assert sample is not None and sample.delta_ticks_left == 12
+    ekf = PlanarEkf()
+    before = (ekf.x.copy(), ekf.P.copy())
+    for dt in (0.0, -0.01, math.nan):
+        assert ekf.step(dt, (1.0, 1.0, 1.0), (1e-4, 1e-4, 1e-6)) is False
+    assert np.array_equal(ekf.x, before[0]) and np.array_equal(ekf.P, before[1])
+    est = _run([*frames[:10], frames[9], *frames[10:]])
+    assert est.odometry.zero_dt_frames == 1
+
+
+def test_covariance_is_exposed_grows_without_fixes_and_shrinks_with_a_pose_fix():
+    frames, _ = _frames(12, 10, n=500)
+    est = _run(frames)
+    P = est.ekf.covariance
+    assert P.shape == (6, 6) and np.allclose(P, P.T)
+    assert np.all(np.linalg.eigvalsh(P) > 0)
+    pos_var = P[0, 0] + P[1, 1]
+    x_before = est.ekf.x.copy()
+    est.update_pose(x_before[0] + 0.05, x_before[1], x_before[2], np.diag([1e-4, 1e-4, 1e-4]))
+    P2 = est.ekf.covariance
+    assert P2[0, 0] + P2[1, 1] < pos_var
+    assert x_before[0] < est.ekf.x[0] <= x_before[0] + 0.05
+    assert np.all(np.linalg.eigvalsh(P2) > 0)
+
+
+def test_pose_fix_wraps_the_heading_innovation():
+    ekf = PlanarEkf(x0=[0, 0, math.pi - 0.01, 0, 0, 0])
+    # Prior and fix equally certain (both 1e-6 rad²): the estimate moves half way, across ±π.
+    ekf.update_pose(0.0, 0.0, -math.pi + 0.01, np.diag([1e-2, 1e-2, 1e-6]))
+    assert abs(math.remainder(ekf.x[2] - math.pi, math.tau)) < 1e-9
+    assert -math.pi <= ekf.x[2] <= math.pi
+
+
+def test_filterpy_version_is_the_same_filter():
+    rng = np.random.default_rng(3)
+    a, b = PlanarEkf(), FilterpyPlanarEkf()
+    for k in range(300):
+        w = 0.5 * math.sin(k / 40)
+        z = (0.2 + 0.01 * rng.standard_normal(), w, w + 0.02 + 1e-3 * rng.standard_normal())
+        r = (1e-4, 2e-3, 1e-6)
+        a.step(0.01, z, r)
+        b.step(0.01, z, r)
+    assert np.allclose(a.x, b.x, atol=1e-10) and np.allclose(a.P, b.P, atol=1e-12)
+
+
+# --- consistency: normalised estimation error squared --------------------------------------
+def chi2_quantile(p: float, dof: int) -> float:
+    """Wilson–Hilferty approximation of the chi-square quantile (scipy is not a dependency).
+
+    Relative error below 1e-3 for dof ≥ 50, which is where it is used here.
+    """
+    z = NormalDist().inv_cdf(p)
+    return dof * (1 - 2 / (9 * dof) + z * math.sqrt(2 / (9 * dof))) ** 3
+
+
+def _chi2_cdf(x: float, dof: int) -> float:
+    """Exact chi-square CDF by the series of the regularised lower incomplete gamma."""
+    a, half_x = dof / 2.0, x / 2.0
+    term = total = 1.0 / a
+    n = 0
+    while term > 1e-17 * total:
+        n += 1
+        term *= half_x / (a + n)
+        total += term
+    return math.exp(a * math.log(half_x) - half_x - math.lgamma(a)) * total
+
+
+@pytest.mark.parametrize("dof", [30, 180, 900])
+@pytest.mark.parametrize("p", [0.025, 0.975])
+def test_wilson_hilferty_quantiles_are_accurate(p, dof):
+    assert _chi2_cdf(chi2_quantile(p, dof), dof) == pytest.approx(p, abs=1e-3)
+
+
+NOISE = ProcessNoise(0.5, 1.0, 1e-3)
+R_DIAG = (4e-5, 4e-3, 1e-5)
+P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-4])
+
+
+def _mean_nees(runs: int, steps: int, filter_r_scale: float) -> np.ndarray:
+    """Monte-Carlo NEES per time step; truth drawn from the filter's own stochastic model."""
+    rng = np.random.default_rng(7)
+    dt = 0.02
+    q = np.array(
+        [
+            NOISE.accel_m_s2_sqrt_s,
+            NOISE.angular_accel_rad_s2_sqrt_s,
+            NOISE.gyro_bias_walk_rad_s_sqrt_s,
+        ]
+    )
+    nees = np.zeros((runs, steps))
+    for run in range(runs):
+        truth = np.array([0, 0, 0, 0.3, 0.2, 0.01]) + rng.multivariate_normal(np.zeros(6), P0)
+        ekf = PlanarEkf(x0=[0, 0, 0, 0.3, 0.2, 0.01], P0=P0, noise=NOISE)
+        r = tuple(v * filter_r_scale for v in R_DIAG)
+        for k in range(steps):
+            truth[3:] += q * math.sqrt(dt) * rng.standard_normal(3)
+            x, y, th = integrate_arc(*truth[:3], truth[3], truth[4], dt)
+            truth[:3] = (x, y, math.remainder(th, math.tau))
+            z = H_VELOCITY @ truth + np.sqrt(R_DIAG) * rng.standard_normal(3)
+            ekf.step(dt, z, r)
+            err = ekf.x - truth
+            err[2] = math.remainder(err[2], math.tau)
+            nees[run, k] = err @ np.linalg.solve(ekf.P, err)
+    return nees.mean(axis=0)
+
+
+def _fraction_inside_95(mean_nees: np.ndarray, runs: int) -> float:
+    dof = 6 * runs
+    lo, hi = chi2_quantile(0.025, dof) / runs, chi2_quantile(0.975, dof) / runs
+    return float(np.mean((mean_nees >= lo) & (mean_nees <= hi)))
+
+
+def test_nees_lies_within_chi_square_bounds():
+    runs = 30
+    mean_nees = _mean_nees(runs, steps=150, filter_r_scale=1.0)
+    # 95 % bounds per step; a consistent filter is inside about 95 % of the time.
+    assert _fraction_inside_95(mean_nees, runs) >= 0.85
+    assert 6 * 0.85 < mean_nees.mean() < 6 * 1.15
+
+
+def test_nees_check_catches_an_overconfident_filter():
+    runs = 30
+    mean_nees = _mean_nees(runs, steps=150, filter_r_scale=0.05)
+    assert _fraction_inside_95(mean_nees, runs) < 0.5
+
+
+# --- with the simulated firmware ---------------------------------------------------------
+def test_stationary_start_learns_the_gyro_bias():
+    model = FirmwareModel(FirmwareConfig(), seed=11)
+    est = TelemetryEstimator(GEOMETRY)
+    for telemetry in model.advance_to(2_000_000):
+        est.update(telemetry)
+    bias_std = math.sqrt(est.ekf.P[5, 5])
+    assert abs(model.gyro_bias_rad_s) > 0.003  # an uncalibrated offset worth learning
+    assert abs(est.ekf.x[5] - model.gyro_bias_rad_s) < max(4 * bias_std, 2e-4)
+    assert bias_std < 2e-4
+
+
+@pytest.mark.parametrize("clockwise", [True, False], ids=["cw", "ccw"])
+def test_umbmark_square_ekf_beats_dead_reckoning(clockwise):
+    figures = drive_square(clockwise).figures()
+    assert figures["ekf_heading_rmse_rad"] <= figures["odom_heading_rmse_rad"] / 3
+    assert figures["ekf_final_pos_err_m"] <= figures["odom_final_pos_err_m"] / 2
