@@ -226,9 +226,9 @@ def robot_command(
     )
     repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
     radii_m = np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
-    offset = bias - (repellers[:, 0] + 1j * repellers[:, 1])
-    distance_m = np.where(np.isfinite(offset) & np.isfinite(radii_m), np.abs(offset), np.inf)
-    u_rep = law.repulsion(np.nan_to_num(offset), distance_m, np.nan_to_num(radii_m), gains)
+    known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
+    offset = bias - (repellers[known, 0] + 1j * repellers[known, 1])
+    u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
     return law.command(
         heading, bias, rho_m, radial, complex(*target_velocity_m_s), spec.rho_desired_m[index],
         reference, u_rep, gains, spec.rotation_rad_s,

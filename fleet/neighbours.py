@@ -2,8 +2,8 @@
 
 Robots repel each other only within ρ₀ (Eq. 24), so the simulator needs the pairs of
 bias points closer than ρ₀, not all n² pairs. Points are hashed into square cells of
-side ρ₀; a point's neighbours can only be in its own cell or the 8 around it. Cost is
-O(N log N) for the sort plus the number of candidate pairs, instead of O(N²).
+side just over ρ₀; a point's neighbours can only be in its own cell or the 8 around
+it. Cost is O(N log N) for the sort plus the candidate pairs, instead of O(N²).
 """
 
 from __future__ import annotations
@@ -35,8 +35,11 @@ def pairs_within(
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty, np.zeros(0)
 
-    cell_x = np.floor(points.real / radius_m).astype(np.int64)
-    cell_y = np.floor(points.imag / radius_m).astype(np.int64)
+    # cells a little wider than the radius, so that two points exactly radius_m apart
+    # are never two cells apart through rounding at a cell boundary
+    cell_m = radius_m * (1.0 + 1e-6)
+    cell_x = np.floor(points.real / cell_m).astype(np.int64)
+    cell_y = np.floor(points.imag / cell_m).astype(np.int64)
     # Shift so the smallest cell is 1: a neighbour offset of ±1 then never leaves the
     # [0, width) range, so keys of different columns or groups cannot collide.
     cell_x += 1 - cell_x.min()

@@ -222,10 +222,7 @@ def parse_scenario(text: str, source: str, default_name: str) -> Scenario:
 def _describe(err: ValidationError) -> str:
     lines = []
     for problem in err.errors(include_url=False):
-        # drop the union tag pydantic inserts into the location of target fields
-        location = (
-            ".".join(str(part) for part in problem["loc"] if part not in _TAGS) or "(top level)"
-        )
+        location = _location(problem["loc"])
         message = problem["msg"].removeprefix("Value error, ")
         if problem["type"] == "missing":
             message = "missing (required field)"
@@ -237,4 +234,11 @@ def _describe(err: ValidationError) -> str:
     return "\n".join(lines)
 
 
-_TAGS = {"static", "segments", "sinusoid"}
+def _location(loc: tuple[int | str, ...]) -> str:
+    """Dotted field path, without the union tag pydantic inserts after `target`."""
+    parts = [
+        str(part)
+        for index, part in enumerate(loc)
+        if not (index == 1 and loc[0] == "target" and part in ("static", "segments", "sinusoid"))
+    ]
+    return ".".join(parts) or "(top level)"

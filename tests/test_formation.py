@@ -1,0 +1,161 @@
+"""The law over a formation: one robot's call agrees with the vectorised call, the spatial
+index agrees with all pairs, and no finite state ever yields a bad command."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleet import formation
+from fleet.formation import FormationSpec, Obstacles, formation_command, robot_command
+from fleet.law import Gains
+from fleet.neighbours import pairs_within
+
+GAINS = Gains(0.3, 0.3, 0.2, 0.5, 0.1, "paper", 1.5, 1.5)
+
+
+def _spec(n: int, law: str = "paper", rotation: float = 0.0) -> FormationSpec:
+    rng = np.random.default_rng(n)
+    spacing = rng.uniform(0.2, 1.0, n)
+    spacing *= 2 * np.pi / spacing.sum()
+    return FormationSpec(rng.uniform(0.5, 1.5, n), spacing, 0.7, law, rotation)
+
+
+def _crowded_state(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Robots packed so that many pairs are within rho0 of each other."""
+    rng = np.random.default_rng(seed)
+    side_m = np.sqrt(n) * 0.4
+    position = rng.uniform(-side_m, side_m, n) + 1j * rng.uniform(-side_m, side_m, n)
+    return position, rng.uniform(-np.pi, np.pi, n)
+
+
+OBSTACLES = Obstacles(np.array([0.3 + 0.2j, -0.5 - 0.4j, 1.0 - 1.0j]), np.array([0.0, 0.2, 0.1]))
+
+
+@pytest.mark.parametrize("law", ["paper", "neighbour"])
+@pytest.mark.parametrize("repulsion", ["paper", "gradient"])
+def test_one_robot_call_matches_the_formation_call(law, repulsion):
+    n = 7
+    spec, gains = _spec(n, law, rotation=0.05), dataclasses.replace(GAINS, repulsion=repulsion)
+    position, heading = _crowded_state(n, seed=3)
+    target, target_velocity, t_s = 0.2 - 0.1j, 0.1 + 0.05j, 4.0
+    whole, _ = formation_command(
+        position, heading, target, target_velocity, t_s, spec, gains, OBSTACLES
+    )
+    assert np.count_nonzero(whole.u != 0) == n
+    for i in range(n):
+        others = [whole.bias[j] for j in range(n) if j != i]
+        repellers = [(p.real, p.imag) for p in (*OBSTACLES.position, *others)]
+        radii = [*OBSTACLES.radius_m, *([0.0] * len(others))]
+        front = whole.bias[i - 1]
+        one = robot_command(
+            i, (position[i].real, position[i].imag, heading[i]), (target.real, target.imag),
+            (target_velocity.real, target_velocity.imag), t_s, spec, gains,
+            front_bias_m=(front.real, front.imag), repellers_m=repellers, repeller_radii_m=radii,
+        )  # fmt: skip
+        assert one.v_m_s == pytest.approx(whole.v_m_s[i], abs=1e-12)
+        assert one.w_rad_s == pytest.approx(whole.w_rad_s[i], abs=1e-12)
+
+
+def test_one_robot_ignores_non_finite_neighbour_data():
+    spec = _spec(3, "neighbour")
+    clean = robot_command(1, (1.0, 0.5, 0.3), (0.0, 0.0), (0.0, 0.0), 0.0, spec, GAINS)
+    noisy = robot_command(
+        1, (1.0, 0.5, 0.3), (0.0, 0.0), (0.0, 0.0), 0.0, spec, GAINS,
+        front_bias_m=(np.nan, 0.0), repellers_m=[(np.nan, 1.0), (np.inf, -np.inf)],
+        repeller_radii_m=[0.0, np.nan],
+    )  # fmt: skip
+    assert (noisy.v_m_s, noisy.w_rad_s) == (clean.v_m_s, clean.w_rad_s)
+
+
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_spatial_index_matches_all_pairs(monkeypatch, batch):
+    n = 80
+    spec = _spec(n)
+    rng = np.random.default_rng(11)
+    side_m = 3.0
+    position = rng.uniform(-side_m, side_m, (*batch, n)) + 1j * rng.uniform(
+        -side_m, side_m, (*batch, n)
+    )
+    heading = rng.uniform(-np.pi, np.pi, (*batch, n))
+    args = (position, heading, 0j, 0j, 1.0, spec, GAINS, OBSTACLES)
+    monkeypatch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", 10_000)
+    dense, dense_near = formation_command(*args)
+    monkeypatch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", 0)
+    indexed, indexed_near = formation_command(*args)
+    assert np.allclose(indexed.u, dense.u, atol=1e-12)
+    assert np.array_equal(indexed_near.obstacle_clearance_m, dense_near.obstacle_clearance_m)
+    # the index reports separations within rho0 exactly, and nothing beyond
+    close = dense_near.robot_separation_m <= GAINS.rho0_m
+    assert close.sum() > 10
+    assert np.allclose(indexed_near.robot_separation_m[close], dense_near.robot_separation_m[close])
+    assert np.all(np.isinf(indexed_near.robot_separation_m[~close]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    points=st.lists(
+        st.tuples(st.floats(-20, 20), st.floats(-20, 20), st.integers(0, 2)),
+        min_size=0,
+        max_size=60,
+    ),
+    radius_m=st.floats(0.05, 5.0),
+)
+def test_pairs_within_equals_brute_force(points, radius_m):
+    xy = np.array([complex(x, y) for x, y, _ in points], dtype=np.complex128)
+    group = np.array([g for _, _, g in points], dtype=np.int64)
+    i, j, dist = pairs_within(xy, radius_m, group)
+    found = set(zip(i.tolist(), j.tolist(), strict=True))
+    expected = {
+        (a, b)
+        for a in range(len(xy))
+        for b in range(len(xy))
+        if a != b and group[a] == group[b] and abs(xy[a] - xy[b]) <= radius_m
+    }
+    assert found == expected
+    assert np.allclose(dist, np.abs(xy[i] - xy[j]))
+
+
+finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+angle = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    n=st.integers(1, 8),
+    data=st.data(),
+    law=st.sampled_from(["paper", "neighbour"]),
+    repulsion=st.sampled_from(["paper", "gradient"]),
+    gains=st.tuples(
+        *(st.floats(1e-3, 50.0) for _ in range(5)), st.floats(1e-3, 5.0), st.floats(1e-3, 5.0)
+    ),
+)
+def test_any_finite_state_gives_finite_commands_within_limits(n, data, law, repulsion, gains):
+    kp, kphi, krep, rho0_m, bias_m, v_max, w_max = gains
+    g = Gains(kp, kphi, krep, rho0_m, bias_m, repulsion, v_max, w_max)
+    xs = np.array(data.draw(st.lists(finite, min_size=n, max_size=n)))
+    ys = np.array(data.draw(st.lists(finite, min_size=n, max_size=n)))
+    heading = np.array(data.draw(st.lists(angle, min_size=n, max_size=n)))
+    tx, ty, vx, vy = (data.draw(finite) for _ in range(4))
+    t_s = data.draw(st.floats(0, 1e5))
+    # obstacles may sit exactly on a robot's bias point or on another robot
+    obstacle_xy = data.draw(st.lists(st.tuples(finite, finite), max_size=3))
+    obstacles = Obstacles(
+        np.array([complex(x, y) for x, y in obstacle_xy], dtype=np.complex128),
+        np.array(
+            data.draw(
+                st.lists(st.floats(0, 10), min_size=len(obstacle_xy), max_size=len(obstacle_xy))
+            )
+        ),
+    )
+    spec = FormationSpec(
+        np.array(data.draw(st.lists(st.floats(0.01, 100), min_size=n, max_size=n))),
+        np.full(n, 2 * np.pi / n), data.draw(angle), law, data.draw(st.floats(-2, 2)),
+    )  # fmt: skip
+    result, _ = formation_command(
+        xs + 1j * ys, heading, complex(tx, ty), complex(vx, vy), t_s, spec, g, obstacles
+    )
+    assert np.all(np.isfinite(result.v_m_s)) and np.all(np.isfinite(result.w_rad_s))
+    assert np.all(np.abs(result.v_m_s) <= v_max) and np.all(np.abs(result.w_rad_s) <= w_max)

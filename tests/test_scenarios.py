@@ -1,0 +1,128 @@
+"""Scenario files: every built-in reproduces the paper's convergence, and every kind of
+malformed file is refused with one message naming the file and the field."""
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleet.errors import FleetError
+from fleet.scenario import builtin_names, load_scenario
+from fleet.sim.run import run_scenario
+from fleet.sim.simulator import step_times
+from fleet.target import target_trajectory
+
+BUILTINS = builtin_names()
+
+
+def test_the_builtin_set():
+    assert BUILTINS == [
+        "paper-case-1", "paper-case-2", "paper-case-3", "paper-exp-1", "paper-exp-2", "paper-exp-3",
+    ]  # fmt: skip
+
+
+def _with_law(name: str, law: str):
+    scenario = load_scenario(name)
+    return scenario.model_copy(
+        update={"formation": scenario.formation.model_copy(update={"spacing_law": law})}
+    )
+
+
+@pytest.mark.parametrize("law", ["paper", "neighbour"])
+@pytest.mark.parametrize("name", BUILTINS)
+def test_every_builtin_settles_in_both_spacing_laws(tmp_path, name, law):
+    summary = run_scenario(_with_law(name, law), tmp_path, plot=False).summary
+    assert summary["settle_time_s"] is not None
+    assert summary["settle_time_s"] < summary["duration_s"] - 5.0
+    assert summary["final"]["radius_err_max_m"] < 0.02
+    assert summary["final"]["spacing_err_max_rad"] < math.radians(2)
+    assert summary["final"]["phase1_err_rad"] < math.radians(2)
+    assert summary["min_obstacle_clearance_m"] > 0.0
+    assert summary["min_robot_separation_m"] > 0.0
+    assert summary["max_speed_m_s"] <= 1.5 and summary["max_turn_rate_rad_s"] <= 1.5
+
+
+@pytest.mark.parametrize("name", BUILTINS)
+def test_builtin_obstacles_are_clear_of_the_final_slots(name):
+    scenario = load_scenario(name)
+    spec = scenario.formation_spec()
+    final_target, _ = target_trajectory(scenario.target, step_times(scenario)[-1:])
+    slots = final_target[0] + spec.rho_desired_m * np.exp(1j * spec.desired_phase_rad)
+    assert scenario.obstacles, "the paper's scenarios all have obstacles"
+    for obstacle in scenario.obstacles:
+        clearance = np.abs(slots - complex(*obstacle.position_m)) - obstacle.radius_m
+        assert clearance.min() >= scenario.control.rho0_m + 0.1
+
+
+VALID = """
+duration_s = 10.0
+dt_s = 0.01
+[formation]
+radii_m = [1.0, 1.0]
+spacings_rad = [3.141592653589793, 3.141592653589793]
+phase1_rad = 0.0
+[target]
+position_m = [0.0, 0.0]
+[[robots]]
+pose = [2.0, 0.0, 0.0]
+[[robots]]
+pose = [-2.0, 0.0, 0.0]
+"""
+
+
+def test_a_minimal_file_loads_with_defaults(tmp_path):
+    path = tmp_path / "two.toml"
+    path.write_text(VALID)
+    scenario = load_scenario(path)
+    assert scenario.name == "two"  # the file's stem
+    assert scenario.control.kp == 0.3 and scenario.formation.spacing_law == "paper"
+    assert scenario.target.motion == "static" and scenario.obstacles == []
+
+
+BAD_FILES = [
+    ("missing field", VALID.replace("dt_s = 0.01\n", ""), "dt_s: missing"),
+    ("unknown field", VALID.replace("[target]", "[target]\ncolour = 'red'"), "target.colour: unknown field"),
+    ("unknown top-level table", VALID + "[extras]\nx = 1\n", "extras: unknown field"),
+    ("lengths disagree", VALID.replace("radii_m = [1.0, 1.0]", "radii_m = [1.0, 1.0, 1.0]"), "formation: spacings_rad has 2"),
+    ("robots vs radii", VALID + "[[robots]]\npose = [0.0, 3.0, 0.0]\n", "3 [[robots]] but formation.radii_m has 2"),
+    ("spacing sum", VALID.replace("3.141592653589793, 3.141592653589793", "1.0, 1.0"), "sum to 2.000000 rad"),
+    ("nan", VALID.replace("phase1_rad = 0.0", "phase1_rad = nan"), "formation.phase1_rad: Input should be a finite number"),
+    ("inf", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [inf, 0.0, 0.0]"), "robots.0.pose.0: Input should be a finite number"),
+    ("non-positive radius", VALID.replace("radii_m = [1.0, 1.0]", "radii_m = [1.0, 0.0]"), "formation.radii_m.1: Input should be greater than 0"),
+    ("non-positive dt", VALID.replace("dt_s = 0.01", "dt_s = 0.0"), "dt_s: Input should be greater than 0"),
+    ("negative duration", VALID.replace("duration_s = 10.0", "duration_s = -1.0"), "duration_s: Input should be greater than 0"),
+    ("bad motion", VALID.replace("[target]", "[target]\nmotion = 'teleport'"), "motion must be one of"),
+    ("segments without segments", VALID.replace("[target]", "[target]\nmotion = 'segments'\nspeed_m_s = 0.2\nheading_rad = 0.0"), "target.segments: missing"),
+    ("static with a sinusoid field", VALID.replace("[target]", "[target]\nomega_rad_s = 0.2"), "target.omega_rad_s: unknown field"),
+    ("wrong type", VALID.replace("dt_s = 0.01", "dt_s = 'fast'"), "dt_s: Input should be a valid number"),
+    ("pose too short", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [2.0, 0.0]"), "robots.0.pose"),
+    ("bad law", VALID.replace("phase1_rad = 0.0", "phase1_rad = 0.0\nspacing_law = 'ring'"), "formation.spacing_law: Input should be 'paper' or 'neighbour'"),
+    ("negative obstacle radius", VALID + "[[obstacles]]\nposition_m = [1.0, 1.0]\nradius_m = -0.1\n", "obstacles.0.radius_m: Input should be greater than or equal to 0"),
+    ("not toml", "duration_s = = 3", "not valid TOML"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("case", "text", "expected"), BAD_FILES, ids=[c[0] for c in BAD_FILES])
+def test_malformed_files_give_one_clear_error(tmp_path, case, text, expected):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(FleetError) as caught:
+        load_scenario(path)
+    message = str(caught.value)
+    assert message.startswith(str(path)), message
+    assert expected in message, message
+
+
+def test_missing_file_and_unknown_name(tmp_path):
+    with pytest.raises(FleetError, match="cannot read scenario file"):
+        load_scenario(tmp_path / "absent.toml")
+    with pytest.raises(FleetError, match="not a file, and not a built-in"):
+        load_scenario("paper-case-9")
+
+
+def test_binary_file_is_refused(tmp_path):
+    path = tmp_path / "noise.toml"
+    path.write_bytes(bytes(range(256)))
+    with pytest.raises(FleetError, match=r"noise\.toml"):
+        load_scenario(Path(path))

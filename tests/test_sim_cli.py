@@ -1,0 +1,152 @@
+"""`fleet scenarios` and `fleet sim`, run as a user runs them: files written, errors clean."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fleet.cli import main
+from fleet.scenario import builtin_names
+
+SUMMARY_KEYS = {
+    "scenario", "robots", "duration_s", "dt_s", "settle_time_s", "final", "min_obstacle_clearance_m",
+    "min_robot_separation_m", "max_speed_m_s", "max_turn_rate_rad_s", "sim_wall_time_s",
+}  # fmt: skip
+PANELS = {
+    "trajectories",
+    "phase_error",
+    "distance_errors",
+    "spacing_errors",
+    "linear_speeds",
+    "angular_speeds",
+}
+
+
+def test_scenarios_lists_every_builtin(capsys):
+    assert main(["scenarios"]) == 0
+    out = capsys.readouterr().out
+    for name in builtin_names():
+        assert name in out
+
+
+def test_sim_writes_summary_arrays_and_the_six_panels(tmp_path, capsys):
+    out_dir = tmp_path / "run"
+    assert main(["sim", "paper-exp-1", "--out", str(out_dir)]) == 0
+    assert "settle time" in capsys.readouterr().out
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary.keys() >= SUMMARY_KEYS
+    assert set(summary["final"]) == {"radius_err_max_m", "spacing_err_max_rad", "phase1_err_rad"}
+    assert summary["scenario"] == "paper-exp-1" and summary["robots"] == 3
+    pngs = {p.stem for p in out_dir.glob("*.png")}
+    assert pngs >= PANELS
+    for png in out_dir.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    trace = np.load(out_dir / "trace.npz")
+    steps = round(summary["duration_s"] / summary["dt_s"]) + 1
+    assert trace["pose"].shape == (steps, 3, 3)
+    assert trace["radius_err_m"].shape == (steps, 3)
+    assert trace["target_m"].shape == (steps, 2)
+    # the summary is computed from the same steps that were saved
+    assert np.abs(trace["radius_err_m"][-1]).max() == pytest.approx(
+        summary["final"]["radius_err_max_m"]
+    )
+    assert np.abs(trace["v_m_s"]).max() == pytest.approx(summary["max_speed_m_s"])
+
+
+def test_sim_from_a_file_with_no_plot_and_law_override(tmp_path):
+    source = tmp_path / "mine.toml"
+    from importlib import resources
+
+    source.write_text(resources.files("fleet.scenarios").joinpath("paper-exp-2.toml").read_text().replace(
+        'name = "paper-exp-2"\n', ""
+    ))  # fmt: skip
+    out_dir = tmp_path / "x"
+    assert (
+        main(["sim", str(source), "--out", str(out_dir), "--no-plot", "--spacing-law", "neighbour"])
+        == 0
+    )
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert summary["scenario"] == "mine" and summary["spacing_law"] == "neighbour"
+    assert not list(out_dir.glob("*.png"))
+
+
+def test_monte_carlo_report(tmp_path):
+    out_dir = tmp_path / "mc"
+    assert (
+        main(["sim", "paper-exp-3", "--monte-carlo", "12", "--seed", "7", "--out", str(out_dir)])
+        == 0
+    )
+    report = json.loads((out_dir / "monte-carlo.json").read_text())
+    assert report["runs"] == 12
+    assert 0.0 <= report["settled_fraction"] <= 1.0
+    assert set(report["settle_time_s"]) == {"p50", "p90", "max"}
+    assert report["sim_wall_time_s"] > 0
+    for key in ("min_obstacle_clearance_m", "min_robot_separation_m"):
+        assert report[key] is not None
+    per_run = np.load(out_dir / "monte-carlo.npz")
+    assert per_run["settle_time_s"].shape == (12,)
+    settled = per_run["settle_time_s"][np.isfinite(per_run["settle_time_s"])]
+    assert report["settled_fraction"] == pytest.approx(len(settled) / 12)
+    assert (out_dir / "settle-times.png").exists()
+    # the same seed gives the same runs
+    again = tmp_path / "again"
+    assert (
+        main(
+            [
+                "sim",
+                "paper-exp-3",
+                "--monte-carlo",
+                "12",
+                "--seed",
+                "7",
+                "--out",
+                str(again),
+                "--no-plot",
+            ]
+        )
+        == 0
+    )
+    assert np.array_equal(
+        np.load(again / "monte-carlo.npz")["initial_pose"], per_run["initial_pose"]
+    )
+
+
+def test_monte_carlo_runs_match_single_runs(tmp_path):
+    """Stepping runs together gives each run exactly what it gets alone."""
+    from fleet.scenario import load_scenario
+    from fleet.sim.run import random_initial_poses, run_monte_carlo, run_scenario
+
+    scenario = load_scenario("paper-case-1")
+    report = run_monte_carlo(scenario, 3, 5, tmp_path / "mc", plot=False)
+    poses = random_initial_poses(scenario, 3, 5)
+    batch = np.load(tmp_path / "mc" / "monte-carlo.npz")
+    for run in range(3):
+        data = scenario.model_dump()
+        data["robots"] = [{"pose": [float(value) for value in pose]} for pose in poses[run]]
+        alone = type(scenario).model_validate(data)
+        summary = run_scenario(alone, tmp_path / f"r{run}", plot=False).summary
+        expected = summary["settle_time_s"]
+        got = batch["settle_time_s"][run]
+        assert (expected is None and np.isnan(got)) or got == pytest.approx(expected)
+    assert report["runs"] == 3
+
+
+def test_bad_file_exits_nonzero_with_one_message_and_no_traceback(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("duration_s = 1.0\n")
+    done = subprocess.run(
+        [sys.executable, "-m", "fleet.cli", "sim", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert str(path) in done.stderr and "dt_s: missing" in done.stderr
+
+
+def test_bad_monte_carlo_count(tmp_path, capsys):
+    assert main(["sim", "paper-exp-1", "--monte-carlo", "0", "--out", str(tmp_path)]) == 2
+    assert "at least 1 run" in capsys.readouterr().err
