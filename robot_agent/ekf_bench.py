@@ -1,15 +1,81 @@
-"""Benchmark being built (issue 3)."""
+"""EKF: time per telemetry frame against filterpy, and UMBmark squares against dead reckoning.
+
+`fleet bench ekf [--json]`. step_us times one predict + update + pose motion on the inputs
+recorded from a UMBmark run; filterpy_step_us runs the same filter written with filterpy on
+the same inputs in the same process. The squares use the simulated firmware's default
+systematic errors (1 % wheel-radius mismatch, 2 % separation error) plus sensor noise.
+"""
 
 from __future__ import annotations
 
 import argparse
-
-from fleet.errors import FleetError
+import json
+import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    del parser
+    parser.add_argument("--seed", type=int, default=0, help="simulated firmware noise seed")
+    parser.add_argument("--repeat", type=int, default=5, help="timing repetitions; best kept")
 
 
 def run(args: argparse.Namespace) -> int:
-    raise FleetError("this benchmark is not built yet (issue 3)")
+    from fleet.errors import FleetError
+    from robot_agent.ekf import PlanarEkf
+    from robot_agent.estimator import TelemetryEstimator
+    from robot_agent.umbmark import drive_square
+
+    try:
+        from robot_agent.ekf_filterpy import FilterpyPlanarEkf
+    except ImportError as err:
+        raise FleetError(
+            f"the filterpy baseline needs the dev dependencies (uv sync --group dev): {err}"
+        ) from err
+    if args.repeat < 1:
+        raise FleetError("--repeat must be at least 1")
+
+    cw = drive_square(clockwise=True, seed=args.seed)
+    ccw = drive_square(clockwise=False, seed=args.seed + 1)
+
+    # Record the EKF's inputs from the clockwise run, then time both filters on them.
+    calls: list[tuple[float, tuple[float, float, float], tuple[float, float, float]]] = []
+
+    class Recording(PlanarEkf):
+        def step(self, dt_s: float, z: tuple, r_diag: tuple) -> bool:  # type: ignore[override]
+            calls.append((dt_s, tuple(z), tuple(r_diag)))
+            return super().step(dt_s, z, r_diag)
+
+    estimator = TelemetryEstimator(ekf=Recording())
+    for telemetry in cw.telemetry:
+        estimator.update(telemetry)
+
+    def time_filter(make: type) -> float:
+        f = make()
+        t0 = time.perf_counter()
+        for dt_s, z, r in calls:
+            f.step(dt_s, z, r)
+        return (time.perf_counter() - t0) / len(calls) * 1e6
+
+    ours, theirs = [], []
+    for _ in range(args.repeat):
+        ours.append(time_filter(PlanarEkf))
+        theirs.append(time_filter(FilterpyPlanarEkf))
+    result = {
+        "step_us": round(min(ours), 2),
+        "filterpy_step_us": round(min(theirs), 2),
+        "square_cw": {k: round(v, 5) for k, v in cw.figures().items()},
+        "square_ccw": {k: round(v, 5) for k, v in ccw.figures().items()},
+    }
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"EKF step over {len(calls)} telemetry frames, best of {args.repeat}")
+    print(f"  {'this EKF (µs/frame)':<36} {result['step_us']:>10}")
+    print(f"  {'filterpy, same filter (µs/frame)':<36} {result['filterpy_step_us']:>10}")
+    print("UMBmark 4 m square          odom pos err  EKF pos err  odom θ RMSE  EKF θ RMSE")
+    for name in ("square_cw", "square_ccw"):
+        f = result[name]
+        print(
+            f"  {name:<24} {f['odom_final_pos_err_m']:>10.4f} m {f['ekf_final_pos_err_m']:>10.4f} m"
+            f" {f['odom_heading_rmse_rad']:>8.4f} rad {f['ekf_heading_rmse_rad']:>8.4f} rad"
+        )
+    return 0

@@ -1,0 +1,55 @@
+"""The benchmark commands run and report the issue's JSON keys (their speed is not asserted)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from firmware_bridge import bench
+from robot_agent import ekf_bench
+
+FIGURES = {
+    "odom_final_pos_err_m",
+    "ekf_final_pos_err_m",
+    "odom_heading_rmse_rad",
+    "ekf_heading_rmse_rad",
+}
+
+
+def _args(module, argv):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--json", action="store_true")
+    module.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_serial_bench_json(capsys):
+    assert bench.run(_args(bench, ["--json", "--frames", "500", "--repeat", "1"])) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {
+        "encode_mb_s",
+        "decode_mb_s",
+        "command_frame_bytes",
+        "telemetry_frame_bytes",
+        "decode_vs_1mbaud",
+    }
+    assert result["command_frame_bytes"] == 14 and result["telemetry_frame_bytes"] == 44
+    assert (
+        result["decode_vs_1mbaud"] == round(result["decode_mb_s"] * 10, 1)
+        or abs(result["decode_vs_1mbaud"] - result["decode_mb_s"] * 10) < 0.2
+    )
+
+
+def test_ekf_bench_json(capsys):
+    assert ekf_bench.run(_args(ekf_bench, ["--json", "--repeat", "1"])) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result) == {"step_us", "filterpy_step_us", "square_cw", "square_ccw"}
+    for name in ("square_cw", "square_ccw"):
+        assert set(result[name]) == FIGURES
+        assert all(v >= 0 for v in result[name].values())
+    assert result["step_us"] > 0 and result["filterpy_step_us"] > 0
+
+
+def test_benches_print_tables(capsys):
+    assert bench.run(_args(bench, ["--frames", "200", "--repeat", "1"])) == 0
+    assert "decode (MB/s)" in capsys.readouterr().out
