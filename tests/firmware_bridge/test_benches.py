@@ -34,10 +34,8 @@ def test_serial_bench_json(capsys):
         "decode_vs_1mbaud",
     }
     assert result["command_frame_bytes"] == 14 and result["telemetry_frame_bytes"] == 44
-    assert (
-        result["decode_vs_1mbaud"] == round(result["decode_mb_s"] * 10, 1)
-        or abs(result["decode_vs_1mbaud"] - result["decode_mb_s"] * 10) < 0.2
-    )
+    # decode_vs_1mbaud is the decode byte rate over 100,000 B/s (both are rounded).
+    assert abs(result["decode_vs_1mbaud"] - result["decode_mb_s"] * 10) < 0.06
 
 
 def test_ekf_bench_json(capsys):

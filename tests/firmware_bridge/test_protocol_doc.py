@@ -1,0 +1,51 @@
+"""docs/protocol.md matches the code: generated section, check value, and every hex vector."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from firmware_bridge.cobs import cobs_decode
+from firmware_bridge.codec import MAX_STUFFED_FRAME_BYTES, StreamDecoder, encode
+from firmware_bridge.crc import CRC16_CHECK, crc16_ccitt_false_bitwise
+from firmware_bridge.messages import ALL_MESSAGES
+from firmware_bridge.protocol_doc import VECTORS, generated_section, render_messages
+
+DOC = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text(encoding="utf-8")
+
+
+def _hex_lines(label: str) -> list[bytes]:
+    return [bytes.fromhex(m) for m in re.findall(rf"^{label}:\s+([0-9a-f ]+)$", DOC, re.M)]
+
+
+def test_generated_section_is_up_to_date():
+    # If this fails: uv run python -m firmware_bridge.protocol_doc docs/protocol.md
+    assert generated_section(DOC) == render_messages()
+
+
+def test_every_message_has_a_vector_in_the_document():
+    wires = _hex_lines("wire")
+    assert len(wires) == len(VECTORS)
+    types = {w[0] for w in (cobs_decode(x[:-1]) for x in wires) if w}
+    assert {int(cls.TYPE_ID) for cls in ALL_MESSAGES} <= types
+
+
+def test_document_vectors_decode_to_the_shared_table_and_re_encode_byte_for_byte():
+    decoder = StreamDecoder()
+    wires = _hex_lines("wire")
+    frames = _hex_lines("frame")
+    got = []
+    for wire, frame in zip(wires, frames, strict=True):
+        assert cobs_decode(wire[:-1]) == frame
+        # The CRC in the document is right by the bit-by-bit reference too.
+        assert crc16_ccitt_false_bitwise(frame[:-2]) == int.from_bytes(frame[-2:], "little")
+        got += decoder.feed(wire)
+    assert [(d.seq, d.message) for d in got] == list(VECTORS)
+    for (seq, message), wire in zip(VECTORS, wires, strict=True):
+        assert encode(message, seq) == wire
+
+
+def test_document_states_the_crc_check_value_and_size_limits():
+    assert f"0x{CRC16_CHECK:04X}" in DOC
+    assert f"longer than {MAX_STUFFED_FRAME_BYTES} bytes" in DOC
+    assert "CRC-16/CCITT-FALSE" in DOC and "0x1021" in DOC and "0xFFFF" in DOC
