@@ -7,6 +7,7 @@ robot's true pose (never sent over the protocol) and records every message it re
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import random
 from dataclasses import dataclass, field
@@ -80,17 +81,15 @@ class FirmwareConfig:
 
     def noiseless(self) -> FirmwareConfig:
         """The same robot with perfect sensors and no systematic error."""
-        return FirmwareConfig(
-            **{
-                **self.__dict__,
-                "wheel_radius_mismatch": 0.0,
-                "wheel_separation_error": 0.0,
-                "wheel_slip_std": 0.0,
-                "gyro_noise_density_rad_s_sqrt_hz": 0.0,
-                "gyro_bias_std_rad_s": 0.0,
-                "gyro_bias_walk_rad_s_sqrt_s": 0.0,
-                "accel_noise_density_m_s2_sqrt_hz": 0.0,
-            }
+        return dataclasses.replace(
+            self,
+            wheel_radius_mismatch=0.0,
+            wheel_separation_error=0.0,
+            wheel_slip_std=0.0,
+            gyro_noise_density_rad_s_sqrt_hz=0.0,
+            gyro_bias_std_rad_s=0.0,
+            gyro_bias_walk_rad_s_sqrt_s=0.0,
+            accel_noise_density_m_s2_sqrt_hz=0.0,
         )
 
 

@@ -1,0 +1,166 @@
+"""The simulated firmware model on its own: dynamics, limits, sensors, watchdog, commands."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import statistics
+
+import pytest
+
+from firmware_bridge.codec import Decoded
+from firmware_bridge.messages import (
+    Configure,
+    Fault,
+    FaultCode,
+    Hello,
+    HelloReply,
+    Ping,
+    Pong,
+    SetWheelSpeeds,
+    StatusFlag,
+    Stop,
+    Telemetry,
+)
+from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+
+
+def _cmd(model: FirmwareModel, message, seq: int = 1):
+    return model.handle(Decoded(seq, message))
+
+
+def test_same_seed_same_telemetry_other_seed_other_noise():
+    def run(seed: int) -> list[Telemetry]:
+        m = FirmwareModel(FirmwareConfig(), seed)
+        _cmd(m, SetWheelSpeeds(3.0, 4.0))
+        return m.advance_to(150_000)
+
+    assert run(5) == run(5)
+    assert run(5) != run(6)
+
+
+def test_wheel_follows_a_first_order_lag():
+    cfg = FirmwareConfig(max_wheel_accel_rad_s2=1e9).noiseless()
+    m = FirmwareModel(cfg)
+    _cmd(m, SetWheelSpeeds(10.0, 10.0))
+    m.advance_to(round(cfg.wheel_time_constant_s * 1e6))
+    assert m.left.speed_rad_s == pytest.approx(10.0 * (1 - math.exp(-1)), rel=1e-9)
+
+
+def test_speed_and_acceleration_limits():
+    cfg = FirmwareConfig().noiseless()
+    m = FirmwareModel(cfg)
+    _cmd(m, SetWheelSpeeds(100.0, -100.0))
+    m.advance_to(10_000)
+    assert m.left.speed_rad_s == pytest.approx(cfg.max_wheel_accel_rad_s2 * 0.01)
+    m.advance_to(2_000_000)  # the watchdog would trip; keep it fed
+    assert m.status & StatusFlag.WATCHDOG_TRIPPED
+    _cmd(m, SetWheelSpeeds(100.0, -100.0))
+    for k in range(1, 200):
+        _cmd(m, SetWheelSpeeds(100.0, -100.0))
+        telemetry = m.advance_to(2_000_000 + k * 10_000)
+    assert m.left.speed_rad_s == pytest.approx(cfg.max_wheel_speed_rad_s, rel=1e-6)
+    assert m.right.speed_rad_s == pytest.approx(-cfg.max_wheel_speed_rad_s, rel=1e-6)
+    assert telemetry[-1].status & StatusFlag.SPEED_LIMITED
+
+
+def test_encoder_counts_are_quantised_wheel_angle():
+    cfg = FirmwareConfig().noiseless()
+    m = FirmwareModel(cfg)
+    _cmd(m, SetWheelSpeeds(5.0, 2.0))
+    telemetry = m.advance_to(100_000)[-1]
+    per_rad = cfg.counts_per_rev / math.tau
+    assert telemetry.ticks_left == math.floor(m.left.angle_rad * per_rad)
+    assert telemetry.ticks_right == math.floor(m.right.angle_rad * per_rad)
+
+
+def test_systematic_errors_bend_a_nominally_straight_path():
+    straight = FirmwareModel(FirmwareConfig().noiseless())
+    biased = FirmwareModel(FirmwareConfig(gyro_noise_density_rad_s_sqrt_hz=0.0))
+    for m in (straight, biased):
+        for k in range(1, 100):
+            _cmd(m, SetWheelSpeeds(6.0, 6.0))
+            m.advance_to(k * 10_000)
+    assert straight.pose.theta_rad == pytest.approx(0.0, abs=1e-12)
+    # The left wheel is 1 % larger: the robot turns right although both encoders agree.
+    assert biased.pose.theta_rad < -1e-3
+    assert biased.ticks() == straight.ticks()
+
+
+def test_slip_moves_the_robot_without_the_encoders_seeing_it():
+    clean_cfg = FirmwareConfig().noiseless()
+    slip_cfg = dataclasses.replace(clean_cfg, wheel_slip_std=0.2)
+    slipping, clean = FirmwareModel(slip_cfg, seed=1), FirmwareModel(clean_cfg)
+    for m in (slipping, clean):
+        for k in range(1, 50):
+            _cmd(m, SetWheelSpeeds(6.0, 6.0))
+            m.advance_to(k * 10_000)
+    assert slipping.ticks() == clean.ticks()
+    assert slipping.pose.theta_rad != pytest.approx(clean.pose.theta_rad, abs=1e-6)
+
+
+def test_gyro_noise_bias_and_accelerometer_at_rest():
+    cfg = FirmwareConfig()
+    m = FirmwareModel(cfg, seed=3)
+    frames = m.advance_to(5_000_000)
+    gz = [t.gyro_z_rad_s for t in frames]
+    expected_std = cfg.gyro_noise_density_rad_s_sqrt_hz * math.sqrt(cfg.telemetry_hz)
+    assert statistics.stdev(gz) == pytest.approx(expected_std, rel=0.15)
+    assert statistics.fmean(gz) == pytest.approx(m.gyro_bias_rad_s, abs=4 * expected_std)
+    # Zero-rate offsets across units: a few °/s, far above the white noise.
+    biases = [FirmwareModel(cfg, seed).gyro_bias_rad_s for seed in range(300)]
+    assert statistics.stdev(biases) == pytest.approx(cfg.gyro_bias_std_rad_s, rel=0.15)
+    assert statistics.fmean(t.accel_z_m_s2 for t in frames) == pytest.approx(9.80665, abs=0.01)
+
+
+def test_watchdog_trips_exactly_after_its_timeout_in_mcu_time():
+    cfg = FirmwareConfig().noiseless()
+    m = FirmwareModel(cfg)
+    m.advance_to(50_000)
+    _cmd(m, SetWheelSpeeds(5.0, 5.0))
+    m.advance_to(50_000 + 199_000)
+    assert not m.status & StatusFlag.WATCHDOG_TRIPPED and m.left.speed_rad_s > 0
+    m.advance_to(50_000 + 200_000)
+    assert m.status & StatusFlag.WATCHDOG_TRIPPED
+    assert m.left.speed_rad_s == 0.0 and m.right.speed_rad_s == 0.0
+
+
+def test_stop_configure_ping_hello_and_faults():
+    m = FirmwareModel(FirmwareConfig())
+    assert _cmd(m, Stop(), seq=4) == []
+    telemetry = m.advance_to(10_000)[-1]
+    assert telemetry.status & StatusFlag.STOPPED and telemetry.last_command_seq == 4
+    assert _cmd(m, Configure(500, 50)) == []
+    assert len(m.advance_to(10_000 + 100_000)) == 5  # 50 Hz now
+    assert m.hello_reply().watchdog_ms == 500 and m.hello_reply().telemetry_hz == 50
+    (fault,) = _cmd(m, Configure(5, 50), seq=8)
+    assert fault == Fault(FaultCode.CONFIG_OUT_OF_RANGE, 0x04, 8, m.time_us)
+    assert _cmd(m, Ping(77)) == [Pong(77, m.time_us)]
+    (reply,) = _cmd(m, Hello(1))
+    assert isinstance(reply, HelloReply) and reply.counts_per_rev == 1440
+    (fault,) = _cmd(m, SetWheelSpeeds(math.nan, 1.0), seq=9)
+    assert fault.code == FaultCode.NON_FINITE_COMMAND and m.left.setpoint_rad_s == 0.0
+    (fault,) = _cmd(m, telemetry, seq=10)
+    assert fault.code == FaultCode.UNEXPECTED_MESSAGE
+    assert [r.seq for r in m.received][-3:] == [1, 9, 10]
+
+
+def test_motor_fault_holds_the_wheels():
+    m = FirmwareModel(FirmwareConfig().noiseless())
+    _cmd(m, SetWheelSpeeds(5.0, 5.0))
+    m.advance_to(50_000)
+    (fault,) = m.set_motor_fault(True)
+    assert fault.code == FaultCode.MOTOR_FAULT
+    _cmd(m, SetWheelSpeeds(5.0, 5.0))
+    telemetry = m.advance_to(100_000)
+    assert telemetry[-1].status & StatusFlag.MOTOR_FAULT
+    assert telemetry[-1].ticks_left == telemetry[0].ticks_left
+
+
+def test_counters_wrap_like_the_mcu():
+    cfg = FirmwareConfig(initial_time_us=2**32 - 15_000, initial_ticks=(2**31 - 3, 0))
+    m = FirmwareModel(cfg.noiseless())
+    _cmd(m, SetWheelSpeeds(10.0, 10.0))
+    frames = m.advance_to(2**32 + 50_000)
+    assert frames[-1].mcu_time_us == 45_000  # sampled every 10 ms from 2³² − 15 ms
+    assert frames[-1].ticks_left < 0 < frames[0].ticks_left
