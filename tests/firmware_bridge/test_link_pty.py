@@ -9,16 +9,34 @@ import subprocess
 import sys
 import threading
 import time
+import tty
 
 import pytest
 import serial
 
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.link import LinkDownError, LinkState, SerialLink
-from firmware_bridge.messages import SetWheelSpeeds, StatusFlag, Stop, Telemetry
+from firmware_bridge.messages import Hello, HelloReply, SetWheelSpeeds, StatusFlag, Stop, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from fleet.errors import FleetError
+
+
+def _open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_threads_or_fds():
+    """Every test here must join its threads and close its ptys and ports."""
+    threads_before = set(threading.enumerate())
+    fds_before = _open_fds()
+    yield
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and set(threading.enumerate()) - threads_before:
+        time.sleep(0.02)
+    assert set(threading.enumerate()) - threads_before == set()
+    assert _open_fds() - fds_before == set()
 
 
 @pytest.fixture
@@ -243,3 +261,70 @@ def test_firmware_sim_command_runs_in_its_own_process(link_path):
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+class HandFirmware:
+    """A firmware written by hand on a raw pty: answers the first HELLO, then the test speaks."""
+
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        self.path = os.ttyname(self.slave)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._answer_hello)
+        self._thread.start()
+
+    def _answer_hello(self) -> None:
+        decoder = StreamDecoder()
+        os.set_blocking(self.master, False)
+        while not self._stop.is_set():
+            try:
+                data = os.read(self.master, 1000)
+            except (BlockingIOError, OSError):
+                time.sleep(0.005)
+                continue
+            if any(isinstance(d.message, Hello) for d in decoder.feed(data)):
+                reply = HelloReply(1, 0, 1, "byhand", 2048, 10.0, 30.0, 200, 100)
+                os.write(self.master, encode(reply, 0))
+                return
+
+    def write(self, data: bytes) -> None:
+        os.write(self.master, data)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def test_link_counts_rejections_by_kind_and_sequence_gaps():
+    fw = HandFirmware()
+    try:
+        with SerialLink(fw.path, handshake_timeout_s=2.0) as lnk:
+            assert lnk.firmware is not None and lnk.firmware.counts_per_rev == 2048
+            t = Telemetry(10_000, 1, 2, 0, 0, 0, 0, 0, 9.8, 0, 0)
+            bad_crc = bytearray(encode(t, 3))
+            bad_crc[3] ^= 0x40  # a data byte (byte 0 and 5 are COBS codes)
+            fw.write(
+                encode(t, 1)
+                + encode(t, 2)
+                + bytes(bad_crc)  # seq 3 lost to a bit error
+                + b"\x01\x02\x03\x00"  # too short to be a frame
+                + encode(t, 6)  # seq 4 and 5 never sent
+                + b"\x7f" * 100  # line noise without a delimiter: oversize
+                + b"\x00"
+                + encode(t, 7)
+            )
+            deadline = time.monotonic() + 5.0
+            while lnk.telemetry_count < 4 and time.monotonic() < deadline:
+                time.sleep(0.01)
+            stats = lnk.stats()
+            assert lnk.telemetry_count == 4
+            assert stats.rx_seq_gaps == 3
+            assert stats.rejected["bad_crc"] == 1
+            assert stats.rejected["bad_length"] == 1
+            assert stats.rejected["oversize"] == 1
+            assert stats.frames_rx == 5  # the HELLO_REPLY and four telemetry frames
+    finally:
+        fw.close()
