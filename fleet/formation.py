@@ -18,9 +18,9 @@ from fleet import law
 from fleet.law import ComplexArray, FloatArray, Gains, SpacingLaw
 from fleet.neighbours import pairs_within
 
-# Up to this many robots, robot–robot repulsion looks at all n² pairs (cheapest for
-# small n in numpy); above it, a spatial index finds the pairs within ρ₀.
-DENSE_PAIRS_MAX_ROBOTS = 48
+# Up to this many robots, robot–robot repulsion looks at all n² pairs; above it, a
+# spatial index finds the pairs within ρ₀. The two cost the same near 90 robots here.
+DENSE_PAIRS_MAX_ROBOTS = 80
 
 
 @dataclass(frozen=True)
@@ -97,28 +97,12 @@ def repulsion_and_proximity(
     """Eq. 24 over static obstacles and the other robots' bias points (the paper counts
     neighbouring robots among the obstacles), for robots of any leading shape.
 
-    Small formations put robots and obstacles in one dense (n, n + m) pass; large ones
-    find robot pairs within ρ₀ with a spatial index.
+    Small formations put robots and obstacles in one dense pass; large ones find robot
+    pairs within ρ₀ with a spatial index.
     """
     robots = bias.shape[-1]
     if robots <= DENSE_PAIRS_MAX_ROBOTS:
-        repellers = bias
-        if obstacles.count:
-            placed = obstacles.position
-            if bias.ndim > 1:
-                placed = np.broadcast_to(placed, (*bias.shape[:-1], obstacles.count))
-            repellers = np.concatenate((bias, placed), axis=-1)
-        offset = bias[..., :, None] - repellers[..., None, :]
-        mask, radius_m = _dense_layout(robots, obstacles)
-        distance_m = np.abs(offset) + mask
-        u_rep = law.repulsion(offset, distance_m, radius_m, gains)
-        separation_m = np.minimum.reduce(distance_m[..., :robots], axis=-1)
-        clearance_m = (
-            np.minimum.reduce(distance_m[..., robots:] - obstacles.radius_m, axis=-1)
-            if obstacles.count
-            else np.full(bias.shape, np.inf)
-        )
-        return u_rep, Proximity(clearance_m, separation_m)
+        return _dense_repulsion(bias, obstacles, gains)
 
     u_rep = np.zeros_like(bias)
     clearance_m = np.full(bias.shape, np.inf)
@@ -139,19 +123,64 @@ def repulsion_and_proximity(
     return u_rep, Proximity(clearance_m, separation_m.reshape(bias.shape))
 
 
-_DENSE_LAYOUTS: dict[tuple[int, bytes], tuple[FloatArray, FloatArray]] = {}
+def _dense_repulsion(
+    bias: ComplexArray, obstacles: Obstacles, gains: Gains
+) -> tuple[ComplexArray, Proximity]:
+    """All robot pairs and all obstacles in one (n, n + m) pass.
+
+    The arrays are laid out robots-first, (n, n + m, runs…) — `.T` of the usual
+    (runs…, n) — so that sums and minima over the repellers run across contiguous rows
+    of runs: the same arithmetic, several times faster for a Monte-Carlo batch than
+    reducing a short last axis, and no different for a single run.
+    """
+    robots = bias.shape[-1]
+    by_robot = bias.T  # (n, runs…)
+    layout = _dense_layout(robots, obstacles, bias.ndim - 1)
+    repellers = by_robot
+    if obstacles.count:
+        placed = layout.obstacle_position
+        if bias.ndim > 1:
+            placed = np.broadcast_to(placed, (obstacles.count, *by_robot.shape[1:]))
+        repellers = np.concatenate((by_robot, placed), axis=0)
+    offset = by_robot[:, None] - repellers[None, :]  # (n, n + m, runs…)
+    distance_m = np.abs(offset) + layout.self_mask
+    u_rep = law.repulsion(offset, distance_m, layout.radius_m, gains, axis=1)
+    separation_m = np.minimum.reduce(distance_m[:, :robots], axis=1)
+    if obstacles.count:
+        surface_m = distance_m[:, robots:] - layout.obstacle_radius_m
+        clearance_m = np.minimum.reduce(surface_m, axis=1)
+    else:
+        clearance_m = np.full(by_robot.shape, np.inf)
+    return u_rep.T, Proximity(clearance_m.T, separation_m.T)
 
 
-def _dense_layout(robots: int, obstacles: Obstacles) -> tuple[FloatArray, FloatArray]:
-    """For the (n, n + m) pass: +inf where a robot meets itself (it is not its own
-    repeller), and each column's repeller radius (0 for robots)."""
-    key = (robots, obstacles.radius_m.tobytes())
+@dataclass(frozen=True)
+class _DenseLayout:
+    """Constants of the dense pass, shaped (n, n + m, 1…) to broadcast over the runs."""
+
+    self_mask: FloatArray  # +inf where a robot meets itself: it is not its own repeller
+    radius_m: FloatArray  # each column's repeller radius (0 for robots)
+    obstacle_position: ComplexArray
+    obstacle_radius_m: FloatArray
+
+
+_DENSE_LAYOUTS: dict[tuple[int, int, bytes, bytes], _DenseLayout] = {}
+
+
+def _dense_layout(robots: int, obstacles: Obstacles, run_axes: int) -> _DenseLayout:
+    key = (robots, run_axes, obstacles.position.tobytes(), obstacles.radius_m.tobytes())
     layout = _DENSE_LAYOUTS.get(key)
     if layout is None:
+        runs = (1,) * run_axes
         mask = np.zeros((robots, robots + obstacles.count))
         mask[:, :robots][np.eye(robots, dtype=bool)] = np.inf
         radius_m = np.concatenate((np.zeros(robots), obstacles.radius_m))
-        layout = _DENSE_LAYOUTS[key] = (mask, radius_m)
+        layout = _DENSE_LAYOUTS[key] = _DenseLayout(
+            mask.reshape(*mask.shape, *runs),
+            radius_m.reshape(-1, *runs),
+            obstacles.position.reshape(-1, *runs),
+            obstacles.radius_m.reshape(-1, *runs),
+        )
     return layout
 
 

@@ -143,12 +143,12 @@ def repulsion_gain(
       magnitude k_rep·(1/ρ − 1/ρ₀)/ρ².
     For an obstacle of radius r, ρ is the distance to its surface (centre distance − r).
     """
-    inverse = 1.0 / np.maximum(surface_m, MIN_SURFACE_DISTANCE_M)
-    gain = (inverse - 1.0 / rho0_m) * inverse
+    surface_m = np.maximum(surface_m, MIN_SURFACE_DISTANCE_M)
+    # k_rep·(1/ρ − 1/ρ₀) = (k_rep/ρ₀)·(ρ₀ − ρ)/ρ; clipping ρ₀ − ρ at 0 is the "0 beyond ρ₀"
+    gain = np.maximum(rho0_m - surface_m, 0.0) * (krep / rho0_m)
+    gain /= surface_m * surface_m
     if kind == "gradient":
-        gain *= inverse
-    gain *= krep
-    gain[surface_m > rho0_m] = 0.0
+        gain /= surface_m
     return gain
 
 
@@ -167,10 +167,14 @@ def repulsion_terms(
 
 
 def repulsion(
-    offset: ArrayLike, centre_distance_m: ArrayLike, radius_m: ArrayLike, gains: Gains
+    offset: ArrayLike,
+    centre_distance_m: ArrayLike,
+    radius_m: ArrayLike,
+    gains: Gains,
+    axis: int = -1,
 ) -> ComplexArray:
-    """Eq. 24: the repulsive velocity u_rep, summed over the last axis (the repellers)."""
-    return np.add.reduce(repulsion_terms(offset, centre_distance_m, radius_m, gains), axis=-1)
+    """Eq. 24: the repulsive velocity u_rep, summed over the repellers' `axis`."""
+    return np.add.reduce(repulsion_terms(offset, centre_distance_m, radius_m, gains), axis=axis)
 
 
 def unicycle_command(
