@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import threading
 
 from fleet import defaults
@@ -60,11 +61,15 @@ def handler(args: argparse.Namespace) -> int:
         server = PtyFirmwareServer(config, seed=args.seed, link_path=args.link)
     except OSError as err:
         raise FleetError(f"cannot open a pty: {err}") from err
+    stop = threading.Event()
+    # SIGTERM (systemd, docker, kill) ends the simulator as cleanly as Ctrl-C does.
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
     print(server.link_path or server.device_path, flush=True)
     try:
-        server.serve(threading.Event())
+        server.serve(stop)
     except KeyboardInterrupt:
         pass
     finally:
         server.close()
+        signal.signal(signal.SIGTERM, previous)
     return 0

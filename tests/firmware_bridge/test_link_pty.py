@@ -233,7 +233,8 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
     assert any(isinstance(m, Telemetry) and m.status & StatusFlag.RX_ERROR for m in frames)
 
 
-def test_firmware_sim_command_runs_in_its_own_process(link_path):
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
+def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
     code = (
         "import argparse, sys\n"
         "from firmware_bridge import cli\n"
@@ -253,8 +254,9 @@ def test_firmware_sim_command_runs_in_its_own_process(link_path):
         with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
             assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
             assert lnk.wait_telemetry(2.0) is not None
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop_signal)
         assert proc.wait(timeout=10) == 0
+        assert not os.path.lexists(link_path)  # the stable name goes with the device
     finally:
         if proc.poll() is None:
             proc.kill()
