@@ -30,6 +30,8 @@ MAX_PAYLOAD_BYTES = max(cls.STRUCT.size for cls in BY_TYPE_ID.values())
 MAX_RAW_FRAME_BYTES = HEADER_BYTES + MAX_PAYLOAD_BYTES + CRC_BYTES
 # COBS adds one byte per started 254; anything longer between delimiters is garbage.
 MAX_STUFFED_FRAME_BYTES = MAX_RAW_FRAME_BYTES + 1 + MAX_RAW_FRAME_BYTES // 254
+# The in-place COBS decoding in StreamDecoder relies on frames shorter than one 254-byte run.
+assert MAX_STUFFED_FRAME_BYTES < 255
 REJECTION_KINDS = ("bad_crc", "bad_length", "unknown_type", "stuffing", "oversize", "version")
 _F32_MAX = 3.4028234663852886e38
 
@@ -131,27 +133,26 @@ class StreamDecoder:
         if n > MAX_STUFFED_FRAME_BYTES:
             rejected["oversize"] += 1
             return
-        # COBS decode, inlined: the stream split guarantees no zero bytes inside `stuffed`.
-        raw = bytearray()
+        # COBS decode in place: each code byte becomes the zero it stands for, then the
+        # leading one is dropped. Valid for frames under 255 bytes (no 0xFF run codes), which
+        # is all of them here; the stream split guarantees no zero bytes inside `stuffed`.
+        buf = bytearray(stuffed)
         i = 0
         while i < n:
-            code = stuffed[i]
-            j = i + code
-            if j > n:
-                rejected["stuffing"] += 1
-                return
-            raw += stuffed[i + 1 : j]
-            if code != 0xFF and j < n:
-                raw.append(0)
-            i = j
-        size = len(raw)
+            code = buf[i]
+            buf[i] = 0
+            i += code
+        if i != n:
+            rejected["stuffing"] += 1
+            return
+        size = n - 1
         if size < HEADER_BYTES + CRC_BYTES:
             rejected["bad_length"] += 1
             return
-        if binascii.crc_hqx(raw[:-2], 0xFFFF) != raw[-2] | (raw[-1] << 8):
+        if binascii.crc_hqx(memoryview(buf)[1:-2], 0xFFFF) != buf[-2] | (buf[-1] << 8):
             rejected["bad_crc"] += 1
             return
-        cls = BY_TYPE_ID.get(raw[0])
+        cls = BY_TYPE_ID.get(buf[1])
         if cls is None:
             rejected["unknown_type"] += 1
             return
@@ -159,7 +160,7 @@ class StreamDecoder:
         if size - (HEADER_BYTES + CRC_BYTES) != layout.size:
             rejected["bad_length"] += 1
             return
-        fields = layout.unpack_from(raw, HEADER_BYTES)
+        fields = layout.unpack_from(buf, 1 + HEADER_BYTES)
         if cls is HelloReply:
             message: Message = HelloReply.from_wire(fields)
         else:
@@ -171,4 +172,4 @@ class StreamDecoder:
                 self.last_version_mismatch = message
                 return
         self.stats.frames += 1
-        out.append(Decoded(raw[1], message))
+        out.append(Decoded(buf[2], message))
