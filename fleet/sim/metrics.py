@@ -121,7 +121,10 @@ class MetricsAccumulator:
             )
         # settled from the step after the last bad one, if that step exists
         settled = self._last_bad_step < self.last_step
-        settle_time_s = np.where(settled, (self._last_bad_step + 1) * self.dt_s, np.nan)
+        # rounded so that step 2358 at dt 0.01 reads 23.58, not 23.580000000000002
+        settle_time_s = np.where(
+            settled, np.round((self._last_bad_step + 1) * self.dt_s, 9), np.nan
+        )
         return RunMetrics(
             settle_time_s=settle_time_s,
             final_radius_err_max_m=np.max(np.abs(self._final.radius_err_m), axis=-1),
