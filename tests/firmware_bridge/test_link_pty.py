@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import signal
@@ -330,3 +331,19 @@ def test_link_counts_rejections_by_kind_and_sequence_gaps():
             assert stats.frames_rx == 5  # the HELLO_REPLY and four telemetry frames
     finally:
         fw.close()
+
+
+def test_configure_changes_the_telemetry_rate_in_mcu_time(server, link, collector):
+    link.configure(watchdog_s=0.5, telemetry_hz=50)
+    time.sleep(0.1)
+    start = len(collector.snapshot())
+    deadline = time.monotonic() + 5.0
+    while len(collector.snapshot()) < start + 6 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    later = collector.snapshot()[start:]
+    steps_us = {b.mcu_time_us - a.mcu_time_us for a, b in itertools.pairwise(later)}
+    assert steps_us == {20_000}
+    with server.lock:
+        assert server.model.hello_reply().watchdog_ms == 500
+    with pytest.raises(FleetError, match="telemetry_hz"):
+        link.configure(watchdog_s=0.2, telemetry_hz=5000)
