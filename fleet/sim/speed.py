@@ -1,0 +1,142 @@
+"""Simulator speed: robot-steps per second, vectorised against a per-robot Python loop.
+
+The measurements behind `fleet bench sim` (see fleet/sim/bench.py for the command).
+
+The baseline is the straightforward way to write a simulator: a Python loop over the
+robots that calls `fleet.formation.robot_command` (the same law) with the neighbours
+found by checking every other robot, then integrates that robot. Both run in this
+process on the same formations, so the ratio is what the vectorisation buys.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from fleet.formation import robot_command
+from fleet.kinematics import unicycle_step
+from fleet.scenario import Scenario
+from fleet.sim.run import random_initial_poses
+from fleet.sim.simulator import NullSink, simulate, step_times
+from fleet.target import target_trajectory
+
+ARC_SPACING_M = 1.0  # between neighbours on one circle, so density stays constant with n
+RING_GAP_M = 0.8
+
+
+def bench_scenario(robots: int, seed: int = 1) -> tuple[Scenario, np.ndarray]:
+    """n robots on concentric circles about 1 m apart, starting at random in a disc."""
+    radii, spacings = [], []
+    ring = 0
+    while len(radii) < robots:
+        radius_m = 1.0 + RING_GAP_M * ring
+        on_ring = min(max(1, int(2 * math.pi * radius_m / ARC_SPACING_M)), robots - len(radii))
+        radii += [radius_m] * on_ring
+        spacings += [2 * math.pi / on_ring] * on_ring
+        ring += 1
+    rng = np.random.default_rng(seed)
+    disc_m = radii[-1] + 2.0
+    r_m = disc_m * np.sqrt(rng.uniform(0.0, 1.0, robots))
+    bearing = rng.uniform(-math.pi, math.pi, robots)
+    poses = np.stack(
+        (r_m * np.cos(bearing), r_m * np.sin(bearing), rng.uniform(-math.pi, math.pi, robots)), -1
+    )
+    scenario = Scenario.model_validate(
+        {
+            "name": f"bench-{robots}",
+            "duration_s": 60.0,
+            "dt_s": 0.01,
+            "formation": {"radii_m": radii, "spacings_rad": spacings, "phase1_rad": 0.0},
+            "target": {"position_m": [0.0, 0.0]},
+            "robots": [{"pose": list(p)} for p in poses],
+            "obstacles": [
+                {"position_m": [disc_m * 0.5, 0.3]},
+                {"position_m": [-disc_m * 0.4, -0.6]},
+            ],
+        }
+    )
+    return scenario, poses
+
+
+def vectorised_rate(scenario: Scenario, poses: np.ndarray, steps: int) -> float:
+    wall_s = simulate(scenario, poses, NullSink(), steps=steps)
+    return poses[..., 0].size * (steps + 1) / wall_s
+
+
+def baseline_run(scenario: Scenario, poses: np.ndarray, steps: int) -> tuple[np.ndarray, float]:
+    """The per-robot Python loop over one formation `poses` (n, 3), stepped like
+    `simulate`: commands at steps 0..steps, integration after all but the last.
+    Returns the final poses and the loop's wall time, s."""
+    spec, gains = scenario.formation_spec(), scenario.gains()
+    obstacles = [(o.position_m, o.radius_m) for o in scenario.obstacles]
+    t_s = step_times(scenario, steps)
+    target, target_velocity = target_trajectory(scenario.target, t_s)
+    x, y, theta = (list(column) for column in poses.T)
+    robots, d_m, rho0_m = len(x), gains.bias_m, gains.rho0_m
+    start = time.perf_counter()
+    for k in range(steps + 1):
+        bias = [
+            (x[i] + d_m * math.cos(theta[i]), y[i] + d_m * math.sin(theta[i]))
+            for i in range(robots)
+        ]
+        commands = []
+        for i in range(robots):
+            repellers = [p for (p, r) in obstacles]
+            radii = [r for (p, r) in obstacles]
+            for j, other in enumerate(bias):
+                if j != i and math.dist(bias[i], other) <= rho0_m:
+                    repellers.append(other)
+                    radii.append(0.0)
+            commands.append(
+                robot_command(
+                    i, (x[i], y[i], theta[i]), (target[k].real, target[k].imag),
+                    (target_velocity[k].real, target_velocity[k].imag), t_s[k], spec, gains,
+                    front_bias_m=bias[i - 1], repellers_m=repellers, repeller_radii_m=radii,
+                )
+            )  # fmt: skip
+        if k == steps:
+            break
+        for i, command in enumerate(commands):
+            position, theta[i] = unicycle_step(
+                complex(x[i], y[i]), theta[i], command.v_m_s, command.w_rad_s, scenario.dt_s
+            )
+            x[i], y[i] = position.real, position.imag
+    wall_s = time.perf_counter() - start
+    return np.array([x, y, theta]).T, wall_s
+
+
+def baseline_rate(scenario: Scenario, poses: np.ndarray, steps: int) -> float:
+    _, wall_s = baseline_run(scenario, poses, steps)
+    return len(poses) * (steps + 1) / wall_s
+
+
+# (robots, vectorised steps, baseline steps): a few baseline steps are enough at large n
+CASES = ((5, 3000, 300), (50, 1000, 20), (500, 200, 2))
+BATCH_RUNS, BATCH_STEPS, BATCH_BASELINE_RUNS, BATCH_BASELINE_STEPS = 1000, 300, 3, 100
+
+
+def measure() -> dict[str, Any]:
+    results: dict[str, Any] = {}
+    for robots, steps, baseline_steps in CASES:
+        scenario, poses = bench_scenario(robots)
+        results[f"robots_{robots}"] = {
+            "robot_steps_per_s": vectorised_rate(scenario, poses, steps),
+            "baseline_robot_steps_per_s": baseline_rate(scenario, poses, baseline_steps),
+        }
+    from fleet.scenario import load_scenario
+
+    case = load_scenario("paper-case-1")
+    poses = random_initial_poses(case, BATCH_RUNS, seed=7)
+    baseline = [
+        baseline_rate(case, poses[r], BATCH_BASELINE_STEPS) for r in range(BATCH_BASELINE_RUNS)
+    ]
+    results[f"batch_{BATCH_RUNS}x5"] = {
+        "robot_steps_per_s": vectorised_rate(case, poses, BATCH_STEPS),
+        "baseline_robot_steps_per_s": float(np.median(baseline)),
+    }
+    one_run_s = simulate(case, case.initial_poses(), NullSink())
+    results["paper_case_1_realtime_factor"] = case.duration_s / one_run_s
+    return results
