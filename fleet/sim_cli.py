@@ -118,35 +118,13 @@ def _fmt(value: Any, unit: str = "") -> str:
     return f"{value}{unit}"
 
 
-def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
+def _print_table(title: str, rows: list[tuple[str, str]], out_dir: Path) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    final = summary["final"]
-    table = Table(
-        title=f"{summary['scenario']}: {summary['robots']} robots, {summary['duration_s']:g} s"
-    )
+    table = Table(title=title)
     table.add_column("metric")
     table.add_column("value", justify="right")
-    rows = [
-        (
-            "settle time",
-            _fmt(summary["settle_time_s"], " s")
-            if summary["settle_time_s"] is not None
-            else "never",
-        ),
-        ("final radius error (max)", _fmt(final["radius_err_max_m"], " m")),
-        ("final spacing error (max)", _fmt(final["spacing_err_max_rad"], " rad")),
-        ("final phase error, robot 1", _fmt(final["phase1_err_rad"], " rad")),
-        ("min obstacle clearance", _fmt(summary["min_obstacle_clearance_m"], " m")),
-        ("min robot separation", _fmt(summary["min_robot_separation_m"], " m")),
-        ("max |v|", _fmt(summary["max_speed_m_s"], " m/s")),
-        ("max |ω|", _fmt(summary["max_turn_rate_rad_s"], " rad/s")),
-        (
-            "simulation wall time",
-            f"{summary['sim_wall_time_s']:.3f} s ({summary['realtime_factor']:.0f}× real time)",
-        ),
-    ]
     for name, value in rows:
         table.add_row(name, value)
     console = Console()
@@ -154,16 +132,27 @@ def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
     console.print(f"results in {out_dir}/")
 
 
-def _print_monte_carlo(report: dict[str, Any], out_dir: Path) -> None:
-    from rich.console import Console
-    from rich.table import Table
+def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
+    final = summary["final"]
+    settle_s = summary["settle_time_s"]
+    wall = f"{summary['sim_wall_time_s']:.3f} s ({summary['realtime_factor']:.0f}× real time)"
+    rows = [
+        ("settle time", "never" if settle_s is None else _fmt(settle_s, " s")),
+        ("final radius error (max)", _fmt(final["radius_err_max_m"], " m")),
+        ("final spacing error (max)", _fmt(final["spacing_err_max_rad"], " rad")),
+        ("final phase error, robot 1", _fmt(final["phase1_err_rad"], " rad")),
+        ("min obstacle clearance", _fmt(summary["min_obstacle_clearance_m"], " m")),
+        ("min robot separation", _fmt(summary["min_robot_separation_m"], " m")),
+        ("max |v|", _fmt(summary["max_speed_m_s"], " m/s")),
+        ("max |ω|", _fmt(summary["max_turn_rate_rad_s"], " rad/s")),
+        ("simulation wall time", wall),
+    ]
+    title = f"{summary['scenario']}: {summary['robots']} robots, {summary['duration_s']:g} s"
+    _print_table(title, rows, out_dir)
 
+
+def _print_monte_carlo(report: dict[str, Any], out_dir: Path) -> None:
     settle = report["settle_time_s"]
-    table = Table(
-        title=f"{report['scenario']}: {report['runs']} Monte-Carlo runs (seed {report['seed']})"
-    )
-    table.add_column("metric")
-    table.add_column("value", justify="right")
     rows = [
         ("settled", f"{100 * report['settled_fraction']:.1f} %"),
         (
@@ -175,8 +164,5 @@ def _print_monte_carlo(report: dict[str, Any], out_dir: Path) -> None:
         ("simulation wall time", f"{report['sim_wall_time_s']:.3f} s"),
         ("robot-steps per second", f"{report['robot_steps_per_s']:.3g}"),
     ]
-    for name, value in rows:
-        table.add_row(name, value)
-    console = Console()
-    console.print(table)
-    console.print(f"results in {out_dir}/")
+    title = f"{report['scenario']}: {report['runs']} Monte-Carlo runs (seed {report['seed']})"
+    _print_table(title, rows, out_dir)
