@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import enum
+import logging
 import math
 import threading
 import time
@@ -37,6 +38,8 @@ from firmware_bridge.messages import (
 )
 from fleet import defaults
 from fleet.errors import FleetError
+
+_log = logging.getLogger(__name__)
 
 
 class LinkState(enum.Enum):
@@ -69,6 +72,7 @@ class LinkStats:
     commands_refused: int
     tx_timeouts: int
     faults: int
+    callback_errors: int  # on_telemetry / on_state_change raised (logged)
     command_rtt_last_s: float | None  # command sent → first telemetry that shows it applied
     command_rtt_mean_s: float | None
     last_error: str | None
@@ -87,6 +91,7 @@ class _Counters:
     commands_refused: int = 0
     tx_timeouts: int = 0
     faults: int = 0
+    callback_errors: int = 0
     rtt_last_s: float | None = None
     rtt_sum_s: float = 0.0
     rtt_count: int = 0
@@ -150,6 +155,7 @@ class SerialLink:
         """Open the device and handshake; raise FleetError with the reason if either fails."""
         if self._thread is not None:
             raise FleetError(f"link to {self.url} is already open")
+        self._stop.clear()
         self._set_state(LinkState.CONNECTING)
         try:
             port = self._open_port()
@@ -157,7 +163,6 @@ class SerialLink:
         except FleetError:
             self._set_state(LinkState.CLOSED)
             raise
-        self._stop.clear()
         self._thread = threading.Thread(target=self._run, name=f"serial-{self.url}", daemon=True)
         self._thread.start()
         return reply
@@ -288,6 +293,7 @@ class SerialLink:
                 commands_refused=c.commands_refused,
                 tx_timeouts=c.tx_timeouts,
                 faults=c.faults,
+                callback_errors=c.callback_errors,
                 command_rtt_last_s=c.rtt_last_s,
                 command_rtt_mean_s=c.rtt_sum_s / c.rtt_count if c.rtt_count else None,
                 last_error=self._last_error,
@@ -301,7 +307,7 @@ class SerialLink:
             self.state = state
             self._state_cv.notify_all()
         if self.on_state_change is not None:
-            self.on_state_change(state)
+            self._call_back(self.on_state_change, state)
 
     def _open_port(self) -> Any:
         try:
@@ -325,9 +331,18 @@ class SerialLink:
 
     def _handshake(self, port: Any) -> HelloReply:
         """Send HELLO (repeated every 0.2 s) until HELLO_REPLY; FleetError on timeout/mismatch."""
+        try:
+            return self._handshake_on(port)
+        except FleetError:
+            self._close_port()
+            raise
+
+    def _handshake_on(self, port: Any) -> HelloReply:
         deadline = self._clock() + self.handshake_timeout_s
         next_hello = 0.0
         while True:
+            if self._stop.is_set():
+                raise FleetError(f"link to {self.url} was closed during the handshake")
             now = self._clock()
             if now >= deadline:
                 self._close_port()
@@ -387,6 +402,15 @@ class SerialLink:
             if chunk:
                 self._decode(chunk)
 
+    def _call_back(self, callback: Callable[..., None], *args: Any) -> None:
+        # A failing user callback must not kill the reader thread: log it and carry on.
+        try:
+            callback(*args)
+        except Exception:
+            with self._lock:
+                self._counters.callback_errors += 1
+            _log.exception("%s: callback %r failed", self.url, callback)
+
     def _lost(self, reason: str) -> None:
         with self._lock:
             self._last_error = reason
@@ -412,7 +436,7 @@ class SerialLink:
         if self.on_telemetry is not None:
             for decoded in out:
                 if isinstance(decoded.message, Telemetry):
-                    self.on_telemetry(decoded.message, now)
+                    self._call_back(self.on_telemetry, decoded.message, now)
         return out
 
     def _dispatch_locked(self, message: Message, now: float) -> None:

@@ -1,0 +1,1 @@
+"""The per-robot agent: pose estimation from the motor controller's telemetry (EKF)."""

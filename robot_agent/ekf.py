@@ -75,7 +75,12 @@ class PlanarEkf:
     def covariance(self) -> np.ndarray:
         return self.P.copy()
 
-    def step(self, dt_s: float, z: np.ndarray | tuple[float, float, float], r_diag: tuple) -> bool:
+    def step(
+        self,
+        dt_s: float,
+        z: np.ndarray | tuple[float, float, float],
+        r_diag: tuple[float, float, float],
+    ) -> bool:
         """One telemetry interval: predict, fuse z = [v_odom, ω_odom, gyro_z], move the pose.
 
         `r_diag` holds the variances of the three measurements. Returns False (and changes

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     calls: list[tuple[float, tuple[float, float, float], tuple[float, float, float]]] = []
 
     class Recording(PlanarEkf):
-        def step(self, dt_s: float, z: tuple, r_diag: tuple) -> bool:  # type: ignore[override]
+        def step(self, dt_s: float, z: Any, r_diag: tuple[float, float, float]) -> bool:
             calls.append((dt_s, tuple(z), tuple(r_diag)))
             return super().step(dt_s, z, r_diag)
 

@@ -54,7 +54,9 @@ class FilterpyPlanarEkf:
     def P(self) -> np.ndarray:  # noqa: N802 (the usual Kalman-filter name)
         return self.kf.P
 
-    def step(self, dt_s: float, z: tuple[float, float, float], r_diag: tuple) -> bool:
+    def step(
+        self, dt_s: float, z: tuple[float, float, float], r_diag: tuple[float, float, float]
+    ) -> bool:
         if not dt_s > 0.0 or not math.isfinite(dt_s):
             return False
         kf = self.kf

@@ -14,7 +14,7 @@ import select
 import threading
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from types import TracebackType
 
 from firmware_bridge.codec import StreamDecoder, encode
@@ -147,7 +147,7 @@ class PtyFirmwareServer:
                     self.decoder.last_version_mismatch = None
                     self._send([self.model.hello_reply()])
 
-    def _send(self, messages: list[Message] | list) -> None:
+    def _send(self, messages: Sequence[Message]) -> None:
         for message in messages:
             frame = encode(message, self._seq)
             self._seq = (self._seq + 1) & 0xFF

@@ -347,3 +347,18 @@ def test_configure_changes_the_telemetry_rate_in_mcu_time(server, link, collecto
         assert server.model.hello_reply().watchdog_ms == 500
     with pytest.raises(FleetError, match="telemetry_hz"):
         link.configure(watchdog_s=0.2, telemetry_hz=5000)
+
+
+def test_a_failing_callback_does_not_stop_the_reader(server, link_path, caplog):
+    calls = []
+
+    def broken(telemetry, host_time_s):
+        calls.append(telemetry)
+        raise RuntimeError("user bug")
+
+    with SerialLink(link_path, on_telemetry=broken) as lnk:
+        first = lnk.telemetry_count
+        assert lnk.wait_telemetry(2.0, after=first + 3) is not None
+        assert lnk.stats().callback_errors >= 3 and len(calls) >= 3
+        assert lnk.state is LinkState.CONNECTED
+    assert "user bug" in caplog.text
