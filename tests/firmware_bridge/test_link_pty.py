@@ -23,6 +23,16 @@ from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from fleet.errors import FleetError
 
 
+def eventually(predicate, timeout_s: float = 5.0) -> bool:
+    """Poll until `predicate()` holds; generous so that a loaded machine passes too."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def _open_fds() -> set[str]:
     return set(os.listdir("/proc/self/fd"))
 
@@ -98,9 +108,8 @@ def test_speed_command_turns_into_wheel_motion_and_ticks(server, link):
     for _ in range(10):
         seq = link.set_wheel_speeds(5.0, 5.0)
         time.sleep(0.05)
-    last = link.wait_telemetry(2.0)
-    assert last is not None
-    assert last.last_command_seq == seq
+    assert eventually(lambda: link.latest_telemetry()[0].last_command_seq == seq)
+    last = link.latest_telemetry()[0]
     assert last.ticks_left - first.ticks_left > 50
     assert last.ticks_right - first.ticks_right > 50
     assert not last.status & StatusFlag.WATCHDOG_TRIPPED
@@ -117,13 +126,12 @@ def test_watchdog_stops_wheels_within_timeout_plus_one_period(server, link, coll
     for _ in range(6):
         link.set_wheel_speeds(8.0, -8.0)
         time.sleep(0.04)
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
+
+    def tripped_for_a_while() -> bool:
         frames = collector.snapshot()
-        if frames and frames[-1].status & StatusFlag.WATCHDOG_TRIPPED:
-            break
-        time.sleep(0.02)
-    time.sleep(0.1)
+        return len(frames) > 3 and all(t.status & StatusFlag.WATCHDOG_TRIPPED for t in frames[-3:])
+
+    assert eventually(tripped_for_a_while)
     frames = collector.snapshot()
     last_cmd_us = max(
         r.mcu_time_us for r in server.received() if isinstance(r.message, SetWheelSpeeds)
@@ -145,7 +153,7 @@ def test_stop_brakes_and_sets_the_flag(server, link):
     link.set_wheel_speeds(5.0, 5.0)
     time.sleep(0.05)
     seq = link.stop()
-    deadline = time.monotonic() + 2.0
+    deadline = time.monotonic() + 5.0
     telemetry = None
     while time.monotonic() < deadline:
         telemetry = link.wait_telemetry(1.0)
@@ -162,7 +170,7 @@ def test_non_finite_command_is_refused_and_never_reaches_the_wire(server, link):
     with pytest.raises(FleetError, match="non-finite"):
         link.set_wheel_speeds(0.0, math.inf)
     link.set_wheel_speeds(1000.0, -1000.0)  # beyond the firmware's limit: clamped
-    time.sleep(0.1)
+    link.ping(timeout_s=5.0)  # the firmware has handled everything sent before
     speeds = [r.message for r in server.received() if isinstance(r.message, SetWheelSpeeds)]
     assert speeds == [SetWheelSpeeds(20.0, -20.0)]
     stats = link.stats()
@@ -190,7 +198,7 @@ def test_closed_device_is_reported_and_link_recovers_on_a_new_one(server, link, 
         assert link.stats().reconnects == 1
         assert states[:2] == [LinkState.DISCONNECTED, LinkState.CONNECTED]
         seq = link.set_wheel_speeds(2.0, 2.0)
-        time.sleep(0.1)
+        link.ping(timeout_s=5.0)
         got = [r for r in replacement.received() if isinstance(r.message, SetWheelSpeeds)]
         assert [(r.seq, r.message) for r in got] == [(seq, SetWheelSpeeds(2.0, 2.0))]
         assert any(type(r.message).__name__ == "Hello" for r in replacement.received())
@@ -224,14 +232,20 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
     port = serial.serial_for_url(link_path, timeout=0.05)
     try:
         port.write(b"\x05\x01\x02\x03\x04\x00" + encode(SetWheelSpeeds(1.0, 1.0), 9))
-        time.sleep(0.2)
-        data = port.read(4000)
+        decoder = StreamDecoder()
+        flagged = []
+
+        def rx_error_reported() -> bool:
+            for d in decoder.feed(port.read(port.in_waiting or 1)):
+                if isinstance(d.message, Telemetry) and d.message.status & StatusFlag.RX_ERROR:
+                    flagged.append(d.message)
+            return bool(flagged)
+
+        assert eventually(rx_error_reported)
     finally:
         port.close()
     assert server.decoder.stats.rejected["bad_crc"] == 1
     assert [r.message for r in server.received()] == [SetWheelSpeeds(1.0, 1.0)]
-    frames = [d.message for d in StreamDecoder().feed(data)]
-    assert any(isinstance(m, Telemetry) and m.status & StatusFlag.RX_ERROR for m in frames)
 
 
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
