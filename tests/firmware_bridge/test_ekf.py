@@ -87,7 +87,7 @@ def test_near_exact_from_a_standing_start(name):
     pos_err, heading_err = _pose_err(est, pose)
     assert est.zero_velocity_updates >= 90
     # Only the first moving frame's Kalman gain (just below 1) leaves a trace.
-    assert pos_err < 2e-4 and heading_err < 2e-4
+    assert pos_err < 1e-5 and heading_err < 1e-6
 
 
 def test_tick_and_clock_wrap_around_change_nothing():
