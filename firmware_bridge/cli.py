@@ -1,4 +1,4 @@
-"""`fleet firmware-sim`: a simulated motor controller on a pseudo-terminal."""
+"""`fleet firmware-sim`: a simulated motor controller on a pseudo-terminal or a TCP port."""
 
 from __future__ import annotations
 
@@ -14,10 +14,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "firmware-sim",
         help="run a simulated motor controller on a pty",
         description="Open a pty, print its device path, and speak the serial protocol on it "
-        "until Ctrl-C. Point a host (e.g. pyserial) at the printed path.",
+        "until Ctrl-C. Point a host (e.g. pyserial) at the printed path. With --tcp, listen "
+        "on a TCP port instead and print the socket:// URL.",
     )
     p.add_argument("--seed", type=int, default=defaults.SIM_SEED, help="noise seed")
     p.add_argument("--link", metavar="PATH", help="also create a stable symlink PATH to the device")
+    p.add_argument(
+        "--tcp",
+        metavar="[HOST:]PORT",
+        help="serve on a TCP port instead of a pty (hosts open socket://HOST:PORT); "
+        "HOST defaults to 127.0.0.1",
+    )
     p.add_argument("--telemetry-hz", type=float, default=defaults.TELEMETRY_HZ)
     p.add_argument("--watchdog-s", type=float, default=defaults.WATCHDOG_S)
     p.add_argument("--wheel-radius-m", type=float, default=defaults.WHEEL_RADIUS_M)
@@ -42,6 +49,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 def handler(args: argparse.Namespace) -> int:
     from firmware_bridge.sim_firmware.model import FirmwareConfig
     from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
+    from firmware_bridge.sim_firmware.server import FirmwareServer
+    from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
     from fleet.errors import FleetError
 
     if args.telemetry_hz <= 0 or args.watchdog_s <= 0 or args.counts_per_rev <= 0:
@@ -57,14 +66,28 @@ def handler(args: argparse.Namespace) -> int:
         telemetry_hz=args.telemetry_hz,
         protocol_version=args.protocol_version,
     )
-    try:
-        server = PtyFirmwareServer(config, seed=args.seed, link_path=args.link)
-    except OSError as err:
-        raise FleetError(f"cannot open a pty: {err}") from err
+    server: FirmwareServer
+    if args.tcp is not None:
+        if args.link is not None:
+            raise FleetError("--link names a pty; it cannot be combined with --tcp")
+        host, _, port_text = args.tcp.rpartition(":")
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise FleetError(f"--tcp wants [HOST:]PORT, got {args.tcp!r}") from None
+        try:
+            server = TcpFirmwareServer(config, seed=args.seed, host=host or "127.0.0.1", port=port)
+        except OSError as err:
+            raise FleetError(f"cannot listen on {args.tcp}: {err}") from err
+    else:
+        try:
+            server = PtyFirmwareServer(config, seed=args.seed, link_path=args.link)
+        except OSError as err:
+            raise FleetError(f"cannot open a pty: {err}") from err
     stop = threading.Event()
     # SIGTERM (systemd, docker, kill) ends the simulator as cleanly as Ctrl-C does.
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
-    print(server.link_path or server.device_path, flush=True)
+    print(server.address, flush=True)
     try:
         server.serve(stop)
     except KeyboardInterrupt:

@@ -1,4 +1,4 @@
-"""The serial link against the simulated firmware over a real pty and real pyserial."""
+"""The serial link against the simulated firmware over a real pty (and TCP) and real pyserial."""
 
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ from firmware_bridge.link import LinkDownError, LinkState, SerialLink
 from firmware_bridge.messages import Hello, HelloReply, SetWheelSpeeds, StatusFlag, Stop, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
+from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
 from fleet.errors import FleetError
 
 
@@ -31,6 +32,11 @@ def eventually(predicate, timeout_s: float = 5.0) -> bool:
             return False
         time.sleep(0.01)
     return True
+
+
+def _applied_seq(lnk: SerialLink) -> int | None:
+    latest = lnk.latest_telemetry()
+    return None if latest is None else latest[0].last_command_seq
 
 
 def _open_fds() -> set[str]:
@@ -108,7 +114,7 @@ def test_speed_command_turns_into_wheel_motion_and_ticks(server, link):
     for _ in range(10):
         seq = link.set_wheel_speeds(5.0, 5.0)
         time.sleep(0.05)
-    assert eventually(lambda: link.latest_telemetry()[0].last_command_seq == seq)
+    assert eventually(lambda: _applied_seq(link) == seq)
     last = link.latest_telemetry()[0]
     assert last.ticks_left - first.ticks_left > 50
     assert last.ticks_right - first.ticks_right > 50
@@ -376,3 +382,63 @@ def test_a_failing_callback_does_not_stop_the_reader(server, link_path, caplog):
         assert lnk.stats().callback_errors >= 3 and len(calls) >= 3
         assert lnk.state is LinkState.CONNECTED
     assert "user bug" in caplog.text
+
+
+def test_link_over_tcp_commands_disconnects_and_recovers():
+    first = TcpFirmwareServer(FirmwareConfig(), seed=4)
+    first.start()
+    url = first.address
+    lnk = SerialLink(url, backoff_max_s=0.2)
+    try:
+        lnk.open()
+        assert url.startswith("socket://127.0.0.1:")
+        assert lnk.firmware is not None and lnk.firmware.counts_per_rev == 1440
+        seq = lnk.set_wheel_speeds(4.0, 4.0)
+        assert eventually(lambda: _applied_seq(lnk) == seq)
+        assert [r.message for r in first.received() if isinstance(r.message, SetWheelSpeeds)] == [
+            SetWheelSpeeds(4.0, 4.0)
+        ]
+        first.stop()
+        assert lnk.wait_state(LinkState.DISCONNECTED, 5.0)
+        second = TcpFirmwareServer(FirmwareConfig(), seed=5, port=first.port)
+        second.start()
+        try:
+            assert lnk.wait_state(LinkState.CONNECTED, 10.0)
+            assert lnk.stats().reconnects == 1
+            assert lnk.wait_telemetry(2.0) is not None
+        finally:
+            lnk.close()
+            second.stop()
+    finally:
+        lnk.close()
+        first.stop()
+
+
+def test_firmware_sim_over_tcp_in_its_own_process():
+    code = (
+        "import argparse, sys\n"
+        "from firmware_bridge import cli\n"
+        "p = argparse.ArgumentParser(); c = p.add_subparsers()\n"
+        "cli.add_parser(c)\n"
+        "a = p.parse_args(sys.argv[1:])\n"
+        "sys.exit(a.func(a))\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, "firmware-sim", "--tcp", "127.0.0.1:0"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        url = proc.stdout.readline().strip()
+        assert url.startswith("socket://127.0.0.1:")
+        with SerialLink(url, handshake_timeout_s=5.0) as lnk:
+            assert lnk.wait_telemetry(2.0) is not None
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()

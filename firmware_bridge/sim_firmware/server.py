@@ -1,0 +1,151 @@
+"""Runs a `FirmwareModel` in real time behind a byte transport (a pty or a TCP socket).
+
+The model's MCU clock follows the wall clock; telemetry goes out when due, received bytes
+are decoded and handled as they arrive. Subclasses provide the transport: which fd to
+wait on, how to read and how to write. Run `serve` in the calling thread (the CLI does)
+or `start()` a thread; `stop()` ends serving and closes the transport, which the host
+sees as the device disappearing.
+"""
+
+from __future__ import annotations
+
+import select
+import threading
+import time
+from collections.abc import Callable, Sequence
+from types import TracebackType
+
+from firmware_bridge.codec import StreamDecoder, encode
+from firmware_bridge.messages import Hello, Message
+from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
+
+
+class FirmwareServer:
+    """A simulated MCU behind some transport. Accessors read the model under `lock`."""
+
+    def __init__(
+        self,
+        config: FirmwareConfig | None = None,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config or FirmwareConfig()
+        self.model = FirmwareModel(self.config, seed)
+        self.decoder = StreamDecoder(self.config.protocol_version)
+        self.lock = threading.Lock()
+        self.tx_dropped_bytes = 0
+        self._clock = clock
+        self._seq = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+
+    # --- transport, provided by subclasses ------------------------------------------------
+    @property
+    def address(self) -> str:
+        """What a host passes to `SerialLink` (a device path or a pyserial URL)."""
+        raise NotImplementedError
+
+    def _wait_fd(self) -> int:
+        """The file descriptor to wait on for input."""
+        raise NotImplementedError
+
+    def _read(self) -> bytes | None:
+        """Bytes from the host; None when there is nothing (or nobody) to read from."""
+        raise NotImplementedError
+
+    def _write(self, frame: bytes) -> int:
+        """Write a frame without blocking; return how many bytes went out."""
+        raise NotImplementedError
+
+    def _close_transport(self) -> None:
+        raise NotImplementedError
+
+    # --- lifecycle ------------------------------------------------------------------------
+    def start(self) -> str:
+        """Serve in a background thread; return the address the host should open."""
+        self._thread = threading.Thread(target=self.serve, name="sim-firmware", daemon=True)
+        self._thread.start()
+        return self.address
+
+    def stop(self) -> None:
+        """Stop serving and close the transport (the host sees the device vanish)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        self.close()
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._close_transport()
+
+    def __enter__(self) -> FirmwareServer:
+        self.start()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    # --- what tests and the simulator may look at ------------------------------------------
+    def received(self) -> list[ReceivedMessage]:
+        with self.lock:
+            return list(self.model.received)
+
+    def true_pose(self) -> tuple[float, float, float]:
+        with self.lock:
+            p = self.model.pose
+            return (p.x_m, p.y_m, p.theta_rad)
+
+    def set_motor_fault(self, faulted: bool) -> None:
+        with self.lock:
+            self._send(self.model.set_motor_fault(faulted))
+
+    # --- the loop -------------------------------------------------------------------------
+    def serve(self, stop: threading.Event | None = None) -> None:
+        """Run until `stop` (or `self.stop()`) is set."""
+        stop_event = stop or self._stop
+        start_s = self._clock()
+        start_us = self.model.time_us
+
+        def now_us() -> int:
+            return start_us + int((self._clock() - start_s) * 1e6)
+
+        while not stop_event.is_set() and not self._stop.is_set():
+            with self.lock:
+                self._send(self.model.advance_to(now_us()))
+                wait_s = (self.model.next_telemetry_us - now_us()) * 1e-6
+            try:
+                fd = self._wait_fd()
+                readable, _, _ = select.select([fd], [], [], min(max(wait_s, 0.0), 0.02))
+            except (OSError, ValueError):
+                return
+            if not readable:
+                continue
+            data = self._read()
+            if not data:
+                continue
+            with self.lock:
+                self.model.advance_to(now_us())
+                rejected_before = self.decoder.stats.rejected_total
+                for decoded in self.decoder.feed(data):
+                    self._send(self.model.handle(decoded))
+                if self.decoder.stats.rejected_total != rejected_before:
+                    self.model.note_rx_error()
+                mismatch = self.decoder.last_version_mismatch
+                if isinstance(mismatch, Hello):
+                    # Answer anyway, so the host can say which version this firmware speaks.
+                    self.decoder.last_version_mismatch = None
+                    self._send([self.model.hello_reply()])
+
+    def _send(self, messages: Sequence[Message]) -> None:
+        for message in messages:
+            frame = encode(message, self._seq)
+            self._seq = (self._seq + 1) & 0xFF
+            self.tx_dropped_bytes += len(frame) - self._write(frame)
