@@ -53,8 +53,6 @@ def handler(args: argparse.Namespace) -> int:
     from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
     from fleet.errors import FleetError
 
-    if args.telemetry_hz <= 0 or args.watchdog_s <= 0 or args.counts_per_rev <= 0:
-        raise FleetError("--telemetry-hz, --watchdog-s and --counts-per-rev must be positive")
     config = FirmwareConfig(
         wheel_radius_m=args.wheel_radius_m,
         wheel_separation_m=args.wheel_separation_m,
@@ -83,7 +81,7 @@ def handler(args: argparse.Namespace) -> int:
         try:
             server = PtyFirmwareServer(config, seed=args.seed, link_path=args.link)
         except OSError as err:
-            raise FleetError(f"cannot open a pty: {err}") from err
+            raise FleetError(f"cannot set up the simulated device: {err}") from err
     stop = threading.Event()
     # SIGTERM (systemd, docker, kill) ends the simulator as cleanly as Ctrl-C does.
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())

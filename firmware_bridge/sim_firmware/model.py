@@ -29,6 +29,7 @@ from firmware_bridge.messages import (
     Telemetry,
 )
 from fleet import defaults
+from fleet.errors import FleetError
 
 GRAVITY_M_S2 = 9.80665
 _U32 = 1 << 32
@@ -66,6 +67,28 @@ class FirmwareConfig:
     # Start values of the wrapping counters, so tests can cross the wrap quickly.
     initial_time_us: int = 0
     initial_ticks: tuple[int, int] = (0, 0)
+
+    def __post_init__(self) -> None:
+        positive = {
+            "wheel_radius_m": self.wheel_radius_m,
+            "wheel_separation_m": self.wheel_separation_m,
+            "counts_per_rev": self.counts_per_rev,
+            "max_wheel_speed_rad_s": self.max_wheel_speed_rad_s,
+            "max_wheel_accel_rad_s2": self.max_wheel_accel_rad_s2,
+            "wheel_time_constant_s": self.wheel_time_constant_s,
+            "watchdog_s": self.watchdog_s,
+            "telemetry_hz": self.telemetry_hz,
+            "physics_step_s": self.physics_step_s,
+        }
+        bad = [f"{name}={value!r}" for name, value in positive.items() if not value > 0]
+        if bad:
+            raise FleetError(f"simulated firmware: these must be positive: {', '.join(bad)}")
+        if not (0.01 <= self.watchdog_s <= 10.0 and 1 <= self.telemetry_hz <= 1000):
+            raise FleetError(
+                "simulated firmware: watchdog_s must be 0.01..10, telemetry_hz 1..1000"
+            )
+        if not (abs(self.wheel_radius_mismatch) < 1 and abs(self.wheel_separation_error) < 1):
+            raise FleetError("simulated firmware: geometry errors must be fractions below 1")
 
     @property
     def true_left_radius_m(self) -> float:

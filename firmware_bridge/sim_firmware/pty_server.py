@@ -37,10 +37,15 @@ class PtyFirmwareServer(FirmwareServer):
         self.device_path = os.ttyname(self._slave_fd)
         if link_path is not None:
             tmp = f"{link_path}.{os.getpid()}.tmp"
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            os.symlink(self.device_path, tmp)
-            os.replace(tmp, link_path)
+            try:
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(tmp)
+                os.symlink(self.device_path, tmp)
+                os.replace(tmp, link_path)
+            except OSError:
+                self.link_path = None
+                self.close()
+                raise
 
     @property
     def address(self) -> str:

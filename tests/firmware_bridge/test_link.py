@@ -442,3 +442,18 @@ def test_firmware_sim_over_tcp_in_its_own_process():
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+def test_firmware_sim_reports_a_bad_link_path_as_one_clear_error(tmp_path, capsys):
+    import argparse
+
+    from firmware_bridge import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_parser(parser.add_subparsers())
+    args = parser.parse_args(["firmware-sim", "--link", str(tmp_path / "no" / "such" / "dir")])
+    with pytest.raises(FleetError, match="cannot set up the simulated device"):
+        args.func(args)
+    args = parser.parse_args(["firmware-sim", "--telemetry-hz", "0"])
+    with pytest.raises(FleetError, match="telemetry_hz"):
+        args.func(args)

@@ -23,6 +23,7 @@ from firmware_bridge.messages import (
     Telemetry,
 )
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from fleet.errors import FleetError
 
 
 def _cmd(model: FirmwareModel, message, seq: int = 1):
@@ -164,3 +165,19 @@ def test_counters_wrap_like_the_mcu():
     frames = m.advance_to(2**32 + 50_000)
     assert frames[-1].mcu_time_us == 45_000  # sampled every 10 ms from 2³² − 15 ms
     assert frames[-1].ticks_left < 0 < frames[0].ticks_left
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"counts_per_rev": 0},
+        {"telemetry_hz": -1.0},
+        {"watchdog_s": 0.0},
+        {"wheel_time_constant_s": math.nan},
+        {"telemetry_hz": 5000.0},
+        {"wheel_separation_error": 1.5},
+    ],
+)
+def test_impossible_configurations_are_refused_with_a_clear_error(bad):
+    with pytest.raises(FleetError, match="simulated firmware"):
+        FirmwareConfig(**bad)
