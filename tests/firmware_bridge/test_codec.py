@@ -44,13 +44,13 @@ def test_crc_check_value_is_the_published_one():
 
 
 @given(st.binary(max_size=300))
-@settings(max_examples=100, derandomize=True)
+@settings(max_examples=100, derandomize=True, deadline=None)
 def test_crc_fast_and_bitwise_agree(data):
     assert crc16_ccitt_false(data) == crc16_ccitt_false_bitwise(data)
 
 
 @given(st.binary(max_size=700))
-@settings(max_examples=200, derandomize=True)
+@settings(max_examples=200, derandomize=True, deadline=None)
 def test_cobs_round_trip_and_no_zero(data):
     stuffed = cobs_encode(data)
     assert 0 not in stuffed
@@ -70,7 +70,7 @@ def test_cobs_known_vectors():
 @pytest.mark.parametrize("cls", ALL_MESSAGES, ids=lambda c: c.__name__)
 def test_round_trip_every_message(cls):
     @given(message_of(cls), seqs)
-    @settings(max_examples=60, derandomize=True)
+    @settings(max_examples=60, derandomize=True, deadline=None)
     def check(message, seq):
         frame = encode(message, seq)
         assert frame.endswith(b"\x00") and 0 not in frame[:-1]

@@ -100,7 +100,7 @@ def test_tick_and_clock_wrap_around_change_nothing():
 
 
 @given(st.integers(-(2**31), 2**31 - 1), st.integers(-(2**30), 2**30))
-@settings(max_examples=200, derandomize=True)
+@settings(max_examples=200, derandomize=True, deadline=None)
 def test_wrap_delta_recovers_any_delta(start, delta):
     new = ((start + delta + 2**31) % 2**32) - 2**31
     assert wrap_delta_i32(new, start) == delta
