@@ -7,6 +7,7 @@ robot's true pose (never sent over the protocol) and records every message it re
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import random
@@ -166,6 +167,10 @@ class FirmwareModel:
         self.last_command_seq = 0
         self.status = StatusFlag(0)
         self.received: list[ReceivedMessage] = []
+        # True pose at each telemetry sample, keyed by the frame's mcu_time_us (last minute).
+        self.truth_at_telemetry: collections.OrderedDict[int, tuple[float, float, float]] = (
+            collections.OrderedDict()
+        )
         self._yaw_integral_rad = 0.0
         self._v_at_last_telemetry = 0.0
         self._since_telemetry_us = 0
@@ -325,6 +330,10 @@ class FirmwareModel:
         self._since_telemetry_us = 0
         self._v_at_last_telemetry = self.pose.v_m_s
         ticks_left, ticks_right = self.ticks()
+        truth = self.truth_at_telemetry
+        truth[self.time_us % _U32] = (self.pose.x_m, self.pose.y_m, self.pose.theta_rad)
+        if len(truth) > 60 * rate_hz:
+            truth.popitem(last=False)
         status = int(self.status)
         self.status &= ~StatusFlag.RX_ERROR
         return Telemetry(

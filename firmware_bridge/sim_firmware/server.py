@@ -103,6 +103,11 @@ class FirmwareServer:
             p = self.model.pose
             return (p.x_m, p.y_m, p.theta_rad)
 
+    def true_pose_at(self, mcu_time_us: int) -> tuple[float, float, float] | None:
+        """The true pose when the telemetry frame stamped `mcu_time_us` was sampled."""
+        with self.lock:
+            return self.model.truth_at_telemetry.get(mcu_time_us)
+
     def set_motor_fault(self, faulted: bool) -> None:
         with self.lock:
             self._send(self.model.set_motor_fault(faulted))
@@ -132,7 +137,7 @@ class FirmwareServer:
             if not data:
                 continue
             with self.lock:
-                self.model.advance_to(now_us())
+                self._send(self.model.advance_to(now_us()))  # telemetry due before the input
                 rejected_before = self.decoder.stats.rejected_total
                 for decoded in self.decoder.feed(data):
                     self._send(self.model.handle(decoded))

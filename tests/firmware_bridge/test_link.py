@@ -457,3 +457,28 @@ def test_firmware_sim_reports_a_bad_link_path_as_one_clear_error(tmp_path, capsy
     args = parser.parse_args(["firmware-sim", "--telemetry-hz", "0"])
     with pytest.raises(FleetError, match="telemetry_hz"):
         args.func(args)
+
+
+def test_ekf_over_the_real_link_tracks_the_true_pose(server, link, collector):
+    from robot_agent.estimator import TelemetryEstimator
+    from robot_agent.odometry import WheelGeometry
+
+    fw = link.firmware
+    assert fw is not None
+    estimator = TelemetryEstimator(WheelGeometry(counts_per_rev=fw.counts_per_rev))
+    # Stand still (watchdog tripped) long enough to learn the gyro bias, then drive an arc.
+    assert eventually(lambda: len(collector.snapshot()) >= 150)
+    end = time.monotonic() + 1.5
+    while time.monotonic() < end:
+        link.set_wheel_speeds(4.0, 6.0)
+        time.sleep(0.02)
+    link.stop()
+    frames = collector.snapshot()
+    for telemetry in frames:
+        estimator.update(telemetry)
+    truth = server.true_pose_at(frames[-1].mcu_time_us)
+    assert truth is not None and math.hypot(truth[0], truth[1]) > 0.1  # it really moved
+    x, y, theta = estimator.pose
+    assert math.hypot(x - truth[0], y - truth[1]) < 0.01
+    assert abs(math.remainder(theta - truth[2], math.tau)) < 0.01
+    assert estimator.odometry.dropped_frames == 0 and link.stats().rx_seq_gaps == 0
