@@ -22,6 +22,7 @@ from robot_agent.ekf import PlanarEkf
 from robot_agent.odometry import OdometrySample, TickOdometry, WheelGeometry
 
 _BRAKED = StatusFlag.WATCHDOG_TRIPPED | StatusFlag.STOPPED
+_IGNORED_VARIANCE = 1e12  # a measurement with this variance carries no weight
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,7 @@ class TelemetryEstimator:
         self.noise = noise or SensorNoise()
         self.still_frames = 0
         self.zero_velocity_updates = 0
+        self.bad_gyro_frames = 0
         self.last_sample: OdometrySample | None = None
 
     @property
@@ -87,8 +89,12 @@ class TelemetryEstimator:
         if sample is None:
             return False
         gyro_z = telemetry.gyro_z_rad_s
-        if not math.isfinite(gyro_z):
-            return False
+        gyro_ok = math.isfinite(gyro_z)
+        if not gyro_ok:
+            # A broken gyro sample must not lose the interval's wheel motion: fuse the
+            # odometry alone (the gyro row gets its own prediction and no weight).
+            self.bad_gyro_frames += 1
+            gyro_z = float(self.ekf.x[4] + self.ekf.x[5])
         moved = sample.delta_ticks_left != 0 or sample.delta_ticks_right != 0
         self.still_frames = 0 if moved else self.still_frames + 1
         stationary = (
@@ -100,6 +106,8 @@ class TelemetryEstimator:
         else:
             z = (sample.v_m_s, sample.omega_rad_s, gyro_z)
         r_diag = measurement_variances(sample, self.geometry, self.noise, stationary)
+        if not gyro_ok:
+            r_diag = (r_diag[0], r_diag[1], _IGNORED_VARIANCE)
         return self.ekf.step(sample.dt_s, z, r_diag)
 
     def update_pose(self, x_m: float, y_m: float, theta_rad: float, covariance: np.ndarray) -> None:

@@ -265,3 +265,15 @@ def test_umbmark_square_ekf_beats_dead_reckoning(clockwise):
     figures = drive_square(clockwise).figures()
     assert figures["ekf_heading_rmse_rad"] <= figures["odom_heading_rmse_rad"] / 3
     assert figures["ekf_final_pos_err_m"] <= figures["odom_final_pos_err_m"] / 2
+
+
+def test_a_non_finite_gyro_sample_keeps_the_wheel_motion():
+    import dataclasses
+
+    frames, pose = _frames(12, 9, n=300)
+    frames[100] = dataclasses.replace(frames[100], gyro_z_rad_s=math.nan)
+    est = _run(frames, x0=[0, 0, 0, *_velocities(12, 9), 0])
+    assert est.bad_gyro_frames == 1
+    pos_err, heading_err = _pose_err(est, pose)
+    assert pos_err < 1e-6 and heading_err < 1e-6
+    assert np.all(np.isfinite(est.ekf.x)) and np.all(np.isfinite(est.ekf.P))
