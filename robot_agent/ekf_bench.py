@@ -56,10 +56,19 @@ def run(args: argparse.Namespace) -> int:
             f.step(dt_s, z, r)
         return (time.perf_counter() - t0) / len(calls) * 1e6
 
-    ours, theirs = [], []
+    def time_estimator() -> float:
+        e = TelemetryEstimator()
+        t0 = time.perf_counter()
+        for telemetry in cw.telemetry:
+            e.update(telemetry)
+        return (time.perf_counter() - t0) / len(cw.telemetry) * 1e6
+
+    ours, theirs, whole = [], [], []
     for _ in range(args.repeat):
         ours.append(time_filter(PlanarEkf))
         theirs.append(time_filter(FilterpyPlanarEkf))
+        if not args.json:
+            whole.append(time_estimator())
     result = {
         "step_us": round(min(ours), 2),
         "filterpy_step_us": round(min(theirs), 2),
@@ -70,8 +79,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(result))
         return 0
     print(f"EKF step over {len(calls)} telemetry frames, best of {args.repeat}")
-    print(f"  {'this EKF (µs/frame)':<36} {result['step_us']:>10}")
-    print(f"  {'filterpy, same filter (µs/frame)':<36} {result['filterpy_step_us']:>10}")
+    print(f"  {'this EKF (µs/frame)':<40} {result['step_us']:>10}")
+    print(f"  {'filterpy, same filter (µs/frame)':<40} {result['filterpy_step_us']:>10}")
+    label = "with odometry + noise model (µs/frame)"
+    print(f"  {label:<40} {round(min(whole), 2):>10}")
     print("UMBmark 4 m square          odom pos err  EKF pos err  odom θ RMSE  EKF θ RMSE")
     for name in ("square_cw", "square_ccw"):
         f = result[name]
