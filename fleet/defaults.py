@@ -23,6 +23,10 @@ W_MAX_RAD_S = 1.5
 REPULSION = "paper"
 SPACING_LAW = "paper"
 
+# A run keeps every step in memory (72 bytes a robot-step): cap the steps and the trace.
+MAX_STEPS = 10_000_000
+TRACE_MAX_BYTES = 2 * 1024**3
+
 # Desired spacings must sum to 2π (mod 2π) within this, so printed values such as
 # 1.5708 for π/2 are accepted.
 SPACING_SUM_TOLERANCE_RAD = 1e-3

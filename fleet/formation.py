@@ -41,6 +41,10 @@ class FormationSpec:
     def __post_init__(self) -> None:
         rho = np.asarray(self.rho_desired_m, dtype=np.float64)
         spacing = np.asarray(self.spacing_rad, dtype=np.float64)
+        if rho.ndim != 1 or rho.shape != spacing.shape or len(rho) == 0:
+            raise ValueError(
+                f"need one radius and one spacing per robot, got {rho.shape} and {spacing.shape}"
+            )
         object.__setattr__(self, "rho_desired_m", rho)
         object.__setattr__(self, "spacing_rad", spacing)
         # ϕᵢᵈ = ϕ₁ᵈ + Σ_{j<i} Δϕⱼᵈ (Eq. 20 / Theorem 2)
@@ -54,6 +58,7 @@ class FormationSpec:
 
     @property
     def robots(self) -> int:
+        """How many robots the formation has."""
         return len(self.rho_desired_m)
 
     def rotation_unit(self, t_s: float) -> complex:
@@ -67,10 +72,14 @@ class FormationSpec:
 
 @dataclass(frozen=True)
 class Obstacles:
-    """Static obstacles: centres (complex) and radii, m."""
+    """Static obstacles: centres (complex x + iy) and radii, m."""
 
-    position: ComplexArray
+    position_m: ComplexArray
     radius_m: FloatArray
+    # the dense pass's constants for each (robots, run axes), built on first use
+    _layouts: dict[tuple[int, int], _DenseLayout] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     @classmethod
     def none(cls) -> Obstacles:
@@ -78,7 +87,7 @@ class Obstacles:
 
     @property
     def count(self) -> int:
-        return len(self.position)
+        return len(self.position_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -92,39 +101,41 @@ class Proximity:
 
 
 def repulsion_and_proximity(
-    bias: ComplexArray, obstacles: Obstacles, gains: Gains
+    bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
     """Eq. 24 over static obstacles and the other robots' bias points (the paper counts
     neighbouring robots among the obstacles), for robots of any leading shape.
 
     Small formations put robots and obstacles in one dense pass; large ones find robot
-    pairs within ρ₀ with a spatial index.
+    pairs within ρ₀ with a spatial index. A robot whose bias point is not finite (a
+    corrupted pose) repels no one; its own command comes out non-finite and is stopped
+    by `law.saturate`.
     """
-    robots = bias.shape[-1]
+    robots = bias_m.shape[-1]
     if robots <= DENSE_PAIRS_MAX_ROBOTS:
-        return _dense_repulsion(bias, obstacles, gains)
+        return _dense_repulsion(bias_m, obstacles, gains)
 
-    u_rep = np.zeros_like(bias)
-    clearance_m = np.full(bias.shape, np.inf)
+    u_rep = np.zeros_like(bias_m)
+    clearance_m = np.full(bias_m.shape, np.inf)
     if obstacles.count:
-        offset = bias[..., None] - obstacles.position
+        offset = bias_m[..., None] - obstacles.position_m
         distance_m = np.abs(offset)
         u_rep += law.repulsion(offset, distance_m, obstacles.radius_m, gains)
         clearance_m = np.minimum.reduce(distance_m - obstacles.radius_m, axis=-1)
-    flat = bias.ravel()
-    group = np.repeat(np.arange(flat.size // robots), robots) if bias.ndim > 1 else None
+    flat = bias_m.ravel()
+    group = np.repeat(np.arange(flat.size // robots), robots) if bias_m.ndim > 1 else None
     i, j, distance_m = pairs_within(flat, gains.rho0_m, group)
     terms = law.repulsion_terms(flat[i] - flat[j], distance_m, 0.0, gains)
     u_rep += (
         np.bincount(i, terms.real, flat.size) + 1j * np.bincount(i, terms.imag, flat.size)
-    ).reshape(bias.shape)
+    ).reshape(bias_m.shape)
     separation_m = np.full(flat.size, np.inf)
     np.minimum.at(separation_m, i, distance_m)
-    return u_rep, Proximity(clearance_m, separation_m.reshape(bias.shape))
+    return u_rep, Proximity(clearance_m, separation_m.reshape(bias_m.shape))
 
 
 def _dense_repulsion(
-    bias: ComplexArray, obstacles: Obstacles, gains: Gains
+    bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
     """All robot pairs and all obstacles in one (n, n + m) pass.
 
@@ -133,17 +144,24 @@ def _dense_repulsion(
     of runs: the same arithmetic, several times faster for a Monte-Carlo batch than
     reducing a short last axis, and no different for a single run.
     """
-    robots = bias.shape[-1]
-    by_robot = bias.T  # (n, runs…)
-    layout = _dense_layout(robots, obstacles, bias.ndim - 1)
+    robots = bias_m.shape[-1]
+    by_robot = bias_m.T  # (n, runs…)
+    layout = obstacles._layouts.get((robots, bias_m.ndim - 1))
+    if layout is None:
+        layout = obstacles._layouts[robots, bias_m.ndim - 1] = _dense_layout(
+            robots, obstacles, bias_m.ndim - 1
+        )
     repellers = by_robot
     if obstacles.count:
-        placed = layout.obstacle_position
-        if bias.ndim > 1:
+        placed = layout.obstacle_position_m
+        if bias_m.ndim > 1:
             placed = np.broadcast_to(placed, (obstacles.count, *by_robot.shape[1:]))
         repellers = np.concatenate((by_robot, placed), axis=0)
     offset = by_robot[:, None] - repellers[None, :]  # (n, n + m, runs…)
     distance_m = np.abs(offset) + layout.self_mask
+    if not np.isfinite(bias_m).all():  # a corrupted robot repels no one
+        broken = ~np.isfinite(offset)
+        offset[broken], distance_m[broken] = 0.0, np.inf
     u_rep = law.repulsion(offset, distance_m, layout.radius_m, gains, axis=1)
     separation_m = np.minimum.reduce(distance_m[:, :robots], axis=1)
     if obstacles.count:
@@ -160,35 +178,27 @@ class _DenseLayout:
 
     self_mask: FloatArray  # +inf where a robot meets itself: it is not its own repeller
     radius_m: FloatArray  # each column's repeller radius (0 for robots)
-    obstacle_position: ComplexArray
+    obstacle_position_m: ComplexArray
     obstacle_radius_m: FloatArray
 
 
-_DENSE_LAYOUTS: dict[tuple[int, int, bytes, bytes], _DenseLayout] = {}
-
-
 def _dense_layout(robots: int, obstacles: Obstacles, run_axes: int) -> _DenseLayout:
-    key = (robots, run_axes, obstacles.position.tobytes(), obstacles.radius_m.tobytes())
-    layout = _DENSE_LAYOUTS.get(key)
-    if layout is None:
-        runs = (1,) * run_axes
-        mask = np.zeros((robots, robots + obstacles.count))
-        mask[:, :robots][np.eye(robots, dtype=bool)] = np.inf
-        radius_m = np.concatenate((np.zeros(robots), obstacles.radius_m))
-        layout = _DENSE_LAYOUTS[key] = _DenseLayout(
-            mask.reshape(*mask.shape, *runs),
-            radius_m.reshape(-1, *runs),
-            obstacles.position.reshape(-1, *runs),
-            obstacles.radius_m.reshape(-1, *runs),
-        )
-    return layout
+    runs = (1,) * run_axes
+    mask = np.zeros((robots, robots + obstacles.count))
+    mask[:, :robots][np.eye(robots, dtype=bool)] = np.inf
+    return _DenseLayout(
+        mask.reshape(*mask.shape, *runs),
+        np.concatenate((np.zeros(robots), obstacles.radius_m)).reshape(-1, *runs),
+        obstacles.position_m.reshape(-1, *runs),
+        obstacles.radius_m.reshape(-1, *runs),
+    )
 
 
 def formation_command(
-    position: ComplexArray,
+    position_m: ComplexArray,
     heading_rad: FloatArray,
-    target_position: complex | ComplexArray,
-    target_velocity: complex | ComplexArray,
+    target_m: complex | ComplexArray,
+    target_velocity_m_s: complex | ComplexArray,
     t_s: float,
     spec: FormationSpec,
     gains: Gains,
@@ -199,8 +209,8 @@ def formation_command(
     The target arguments broadcast against the robot axis (a scalar for one target).
     """
     heading = np.exp(1j * heading_rad)
-    bias = law.bias_point(position, heading, gains.bias_m)
-    rho_m, radial = law.polar_at_bias(bias, target_position)
+    bias_m = law.bias_point(position_m, heading, gains.bias_m)
+    rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
     reference = law.reference_direction(
         spec.spacing_law,
         spec.desired_unit(t_s),
@@ -208,9 +218,9 @@ def formation_command(
         spec.front_spacing_unit,
         spec.is_anchor,
     )
-    u_rep, proximity = repulsion_and_proximity(bias, obstacles, gains)
+    u_rep, proximity = repulsion_and_proximity(bias_m, obstacles, gains)
     result = law.command(
-        heading, bias, rho_m, radial, target_velocity, spec.rho_desired_m,
+        heading, bias_m, rho_m, radial, target_velocity_m_s, spec.rho_desired_m,
         reference, u_rep, gains, spec.rotation_rad_s,
     )  # fmt: skip
     return result, proximity
@@ -238,14 +248,36 @@ def robot_command(
       that are not finite are ignored.
     Returns scalars in a `law.Command`.
     """
+    if not 0 <= index < spec.robots:
+        raise ValueError(f"robot index {index} is outside the formation's 0..{spec.robots - 1}")
+    # corrupted inputs (NaN, ±inf) are expected here and end in a stop command: no warnings
+    with np.errstate(all="ignore"):
+        return _robot_command(
+            index, pose, target_position_m, target_velocity_m_s, t_s, spec, gains,
+            front_bias_m, repellers_m, repeller_radii_m,
+        )  # fmt: skip
+
+
+def _robot_command(
+    index: int,
+    pose: Sequence[float],
+    target_position_m: Sequence[float],
+    target_velocity_m_s: Sequence[float],
+    t_s: float,
+    spec: FormationSpec,
+    gains: Gains,
+    front_bias_m: Sequence[float] | None,
+    repellers_m: ArrayLike,
+    repeller_radii_m: ArrayLike | None,
+) -> law.Command:
     x_m, y_m, theta_rad = (float(value) for value in pose)
     heading = law.unit(theta_rad)
-    bias = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
-    target = complex(*target_position_m)
-    rho_m, radial = law.polar_at_bias(bias, target)
+    bias_m = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
+    target_m = complex(*target_position_m)
+    rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
     front_radial: complex | ComplexArray = complex(np.nan, np.nan)
     if front_bias_m is not None:
-        _, front_radial = law.polar_at_bias(complex(*front_bias_m), target)
+        _, front_radial = law.polar_at_bias(complex(*front_bias_m), target_m)
     reference = law.reference_direction(
         spec.spacing_law,
         spec.desired_unit(t_s)[index],
@@ -255,10 +287,12 @@ def robot_command(
     )
     repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
     radii_m = np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
+    if radii_m.shape != (len(repellers),):
+        raise ValueError(f"{len(repellers)} repellers but {radii_m.size} radii")
     known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
-    offset = bias - (repellers[known, 0] + 1j * repellers[known, 1])
+    offset = bias_m - (repellers[known, 0] + 1j * repellers[known, 1])
     u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
     return law.command(
-        heading, bias, rho_m, radial, complex(*target_velocity_m_s), spec.rho_desired_m[index],
+        heading, bias_m, rho_m, radial, complex(*target_velocity_m_s), spec.rho_desired_m[index],
         reference, u_rep, gains, spec.rotation_rad_s,
     )  # fmt: skip

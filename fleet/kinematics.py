@@ -29,14 +29,14 @@ def arc_displacement(
 
 
 def unicycle_step(
-    position: ComplexArray,
+    position_m: ComplexArray,
     heading_rad: FloatArray,
     v_m_s: FloatArray,
     w_rad_s: FloatArray,
     dt_s: float,
 ) -> tuple[ComplexArray, FloatArray]:
     """Eq. 1 integrated exactly over one step with (v, ω) held constant."""
-    return position + arc_displacement(
+    return position_m + arc_displacement(
         v_m_s, heading_rad, w_rad_s, dt_s
     ), heading_rad + w_rad_s * dt_s
 

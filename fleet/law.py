@@ -37,9 +37,6 @@ FloatArray = NDArray[np.float64]
 MIN_SURFACE_DISTANCE_M = 1e-3
 
 
-_MIN_RHO_M = 1e-12
-
-
 @dataclass(frozen=True, slots=True)
 class Gains:
     """Controller gains and limits (Table 1 of the paper); SI units."""
@@ -54,12 +51,12 @@ class Gains:
     w_max_rad_s: float
 
 
-def bias_point(position: ArrayLike, heading: ArrayLike, bias_m: float) -> ComplexArray:
+def bias_point(position_m: ArrayLike, heading: ArrayLike, bias_m: float) -> ComplexArray:
     """Eq. 3: the point at distance d ahead of the wheel axle centre.
 
     `heading` is the unit vector e^{iθ} (see `unit`), not the angle.
     """
-    return position + bias_m * heading
+    return position_m + bias_m * heading
 
 
 def unit(angle_rad: ArrayLike) -> ComplexArray:
@@ -67,15 +64,20 @@ def unit(angle_rad: ArrayLike) -> ComplexArray:
     return np.exp(1j * np.asarray(angle_rad, dtype=np.float64))
 
 
-def polar_at_bias(bias: ArrayLike, target: ArrayLike) -> tuple[FloatArray, ComplexArray]:
+def polar_at_bias(
+    bias_m: ArrayLike, target_m: ArrayLike, heading: ArrayLike = 1.0
+) -> tuple[FloatArray, ComplexArray]:
     """Eq. 6 and §2: distance ρᵢ = ‖p'ᵢ − p₀‖ and the radial unit vector e^{iϕᵢ}.
 
-    A bias point exactly on the target has no phase: its radial vector is 0, so it
-    gets no phase correction and no radial push that step, and everything stays finite.
+    A bias point exactly on the target has no phase; it takes the robot's `heading` as
+    e_r, so the law drives it forward and off the target instead of leaving it stuck.
     """
-    relative = bias - target
+    relative = bias_m - target_m
     rho_m = np.abs(relative)
-    return rho_m, relative / np.maximum(rho_m, _MIN_RHO_M)
+    if rho_m.all():
+        return rho_m, relative / rho_m
+    on_target = rho_m == 0.0
+    return rho_m, np.where(on_target, heading, relative / np.where(on_target, 1.0, rho_m))
 
 
 def reference_direction(
@@ -112,11 +114,12 @@ def phase_rate(
     rate is a feed-forward term so that a rotating formation tracks its phases with no
     steady lag (with rotation_rad_s = 0 this is the paper's law exactly).
     """
-    return kphi * (reference * np.conj(radial)).imag + rotation_rad_s
+    rate = kphi * (reference * np.conj(radial)).imag
+    return rate + rotation_rad_s if rotation_rad_s else rate
 
 
 def circular_motion(
-    target_velocity: ArrayLike,
+    target_velocity_m_s: ArrayLike,
     rho_m: ArrayLike,
     radial: ArrayLike,
     rho_desired_m: ArrayLike,
@@ -130,7 +133,7 @@ def circular_motion(
     in_polar = kp * np.subtract(rho_desired_m, rho_m) + 1j * np.multiply(
         phase_rate_rad_s, rho_desired_m
     )
-    return target_velocity + radial * in_polar
+    return target_velocity_m_s + radial * in_polar
 
 
 def repulsion_gain(
@@ -178,13 +181,13 @@ def repulsion(
 
 
 def unicycle_command(
-    u: ArrayLike, heading: ArrayLike, bias_m: float
+    u_m_s: ArrayLike, heading: ArrayLike, bias_m: float
 ) -> tuple[FloatArray, FloatArray]:
     """Eq. 5: v = cos θ·uₓ + sin θ·u_y, ω = (−sin θ·uₓ + cos θ·u_y)/d.
 
     Both are the components of u in the robot's frame: u·e^{−iθ} = v + i·d·ω.
     """
-    in_body = u * np.conj(heading)
+    in_body = u_m_s * np.conj(heading)
     return in_body.real, in_body.imag / bias_m
 
 
@@ -209,30 +212,32 @@ class Command:
 
     v_m_s: FloatArray
     w_rad_s: FloatArray
-    bias: ComplexArray  # p'ᵢ (Eq. 3)
+    bias_m: ComplexArray  # p'ᵢ (Eq. 3)
     rho_m: FloatArray  # ρᵢ at the bias point
     radial: ComplexArray  # e^{iϕᵢ}
-    u: ComplexArray  # u_final (Eq. 25), before Eq. 5 and the limits
+    u_m_s: ComplexArray  # u_final (Eq. 25), before Eq. 5 and the limits
 
 
 def command(
     heading: ArrayLike,
-    bias: ArrayLike,
+    bias_m: ArrayLike,
     rho_m: ArrayLike,
     radial: ArrayLike,
-    target_velocity: ArrayLike,
+    target_velocity_m_s: ArrayLike,
     rho_desired_m: ArrayLike,
     reference: ArrayLike,
-    u_repulsion: ArrayLike,
+    u_repulsion_m_s: ArrayLike,
     gains: Gains,
     rotation_rad_s: float,
 ) -> Command:
     """Eqs. 18, 20, 25, 5 and the limits: from polar errors and repulsion to (v, ω)."""
     rate = phase_rate(radial, reference, gains.kphi, rotation_rad_s)
     u_final = (
-        circular_motion(target_velocity, rho_m, radial, rho_desired_m, rate, gains.kp)
-        + u_repulsion  # Eq. 25
+        circular_motion(target_velocity_m_s, rho_m, radial, rho_desired_m, rate, gains.kp)
+        + u_repulsion_m_s  # Eq. 25
     )
     v_m_s, w_rad_s = unicycle_command(u_final, heading, gains.bias_m)
     v_m_s, w_rad_s = saturate(v_m_s, w_rad_s, gains.v_max_m_s, gains.w_max_rad_s)
-    return Command(v_m_s, w_rad_s, np.asarray(bias), np.asarray(rho_m), np.asarray(radial), u_final)
+    return Command(
+        v_m_s, w_rad_s, np.asarray(bias_m), np.asarray(rho_m), np.asarray(radial), u_final
+    )

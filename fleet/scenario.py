@@ -1,16 +1,15 @@
-"""Scenario files: TOML validated by pydantic, and the built-in scenarios.
+"""Scenario models: TOML text validated by pydantic (no I/O here).
 
 A scenario is the formation (ρᵈ, Δϕᵈ, ϕ₁ᵈ), the gains, the target's motion, the robots'
-initial poses and the obstacles. `load_scenario` takes a path or a built-in name and
-raises `FleetError` with one message naming the file and every bad field.
+initial poses and the obstacles. `parse_scenario` validates TOML text and raises
+`FleetError` with one message naming the file and every bad field; reading files and
+the built-in scenarios is `fleet.scenario_files`.
 """
 
 from __future__ import annotations
 
 import math
 import tomllib
-from importlib import resources
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -19,6 +18,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    Strict,
     Tag,
     ValidationError,
     model_validator,
@@ -29,9 +29,11 @@ from fleet.errors import FleetError
 from fleet.formation import FormationSpec, Obstacles
 from fleet.law import Gains
 
-PositiveFloat = Annotated[float, Field(gt=0.0)]
-NonNegativeFloat = Annotated[float, Field(ge=0.0)]
-Point = tuple[float, float]
+# Strict: a number must be written as a number (true or "0.1" are refused); ints are fine.
+Real = Annotated[float, Strict()]
+PositiveFloat = Annotated[float, Strict(), Field(gt=0.0)]
+NonNegativeFloat = Annotated[float, Strict(), Field(ge=0.0)]
+Point = tuple[Real, Real]
 
 
 class _Strict(BaseModel):
@@ -42,10 +44,10 @@ class _Strict(BaseModel):
 
 class FormationConfig(_Strict):
     radii_m: Annotated[list[PositiveFloat], Field(min_length=1)]
-    spacings_rad: Annotated[list[float], Field(min_length=1)]
-    phase1_rad: float
+    spacings_rad: Annotated[list[Real], Field(min_length=1)]
+    phase1_rad: Real
     spacing_law: Literal["paper", "neighbour"] = defaults.SPACING_LAW
-    rotation_rad_s: float = 0.0
+    rotation_rad_s: Real = 0.0
 
     @model_validator(mode="after")
     def _spacings_close_the_ring(self) -> FormationConfig:
@@ -87,8 +89,8 @@ class SegmentsTarget(_Strict):
     motion: Literal["segments"]
     position_m: Point
     speed_m_s: NonNegativeFloat
-    heading_rad: float
-    segments: Annotated[list[tuple[NonNegativeFloat, float]], Field(min_length=1)]
+    heading_rad: Real
+    segments: Annotated[list[tuple[NonNegativeFloat, Real]], Field(min_length=1)]
 
 
 class SinusoidTarget(_Strict):
@@ -98,7 +100,7 @@ class SinusoidTarget(_Strict):
     position_m: Point
     velocity_m_s: Point
     amplitude_m_s: Point
-    omega_rad_s: float
+    omega_rad_s: Real
 
 
 def _motion_of(value: Any) -> str:
@@ -116,7 +118,7 @@ TargetConfig = Annotated[
 
 
 class RobotConfig(_Strict):
-    pose: tuple[float, float, float]  # x m, y m, heading rad
+    pose: tuple[Real, Real, Real]  # x m, y m, heading rad
 
 
 class ObstacleConfig(_Strict):
@@ -125,7 +127,7 @@ class ObstacleConfig(_Strict):
 
 
 class Scenario(_Strict):
-    name: str | None = None
+    name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")] | None = None
     description: str = ""
     duration_s: PositiveFloat
     dt_s: PositiveFloat
@@ -144,6 +146,15 @@ class Scenario(_Strict):
             )
         if self.dt_s > self.duration_s:
             raise ValueError(f"dt_s ({self.dt_s}) is longer than duration_s ({self.duration_s})")
+        steps = self.duration_s / self.dt_s
+        if abs(steps - round(steps)) > 1e-6 * steps:
+            raise ValueError(
+                f"duration_s ({self.duration_s}) is not a whole number of dt_s ({self.dt_s}) steps"
+            )
+        if steps > defaults.MAX_STEPS:
+            raise ValueError(
+                f"{steps:.3g} steps (duration_s / dt_s); at most {defaults.MAX_STEPS:,} are allowed"
+            )
         return self
 
     @property
@@ -171,37 +182,6 @@ class Scenario(_Strict):
     def initial_poses(self) -> np.ndarray:
         """(n, 3) array of x m, y m, θ rad."""
         return np.array([r.pose for r in self.robots], dtype=np.float64)
-
-
-BUILTIN_PACKAGE = "fleet.scenarios"
-
-
-def builtin_names() -> list[str]:
-    return sorted(
-        entry.name.removesuffix(".toml")
-        for entry in resources.files(BUILTIN_PACKAGE).iterdir()
-        if entry.name.endswith(".toml")
-    )
-
-
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
-    path = Path(name_or_path)
-    if path.suffix != ".toml" and not path.exists():
-        if str(name_or_path) not in builtin_names():
-            raise FleetError(
-                f"no scenario {str(name_or_path)!r}: not a file, and not a built-in "
-                f"({', '.join(builtin_names())})"
-            )
-        text = resources.files(BUILTIN_PACKAGE).joinpath(f"{name_or_path}.toml").read_text()
-        return parse_scenario(text, f"built-in scenario {name_or_path}", str(name_or_path))
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as err:
-        raise FleetError(f"{path}: cannot read scenario file: {err.strerror or err}") from None
-    except UnicodeDecodeError:
-        raise FleetError(f"{path}: not a text file (expected TOML)") from None
-    return parse_scenario(text, str(path), path.stem)
 
 
 def parse_scenario(text: str, source: str, default_name: str) -> Scenario:

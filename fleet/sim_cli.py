@@ -6,7 +6,10 @@ import argparse
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from fleet.scenario import Scenario
 
 # Runs cheaper than this many robot-steps finish in well under a second: no progress bar.
 PROGRESS_MIN_ROBOT_STEPS = 200_000
@@ -39,7 +42,7 @@ def list_scenarios(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from fleet.scenario import builtin_names, load_scenario
+    from fleet.scenario_files import builtin_names, load_scenario
 
     table = Table(title="built-in scenarios (run one with: fleet sim NAME)")
     for column in ("name", "robots", "target", "obstacles", "duration_s", "description"):
@@ -55,7 +58,7 @@ def list_scenarios(args: argparse.Namespace) -> int:
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from fleet.scenario import load_scenario
+    from fleet.scenario_files import load_scenario
 
     scenario = load_scenario(args.scenario)
     scenario = _with_overrides(scenario, args)
@@ -67,17 +70,20 @@ def run_sim(args: argparse.Namespace) -> int:
         if runs is None:
             from fleet.sim.run import run_scenario
 
-            result = run_scenario(scenario, out_dir, plot=not args.no_plot, progress=progress)
-            _print_summary(result.summary, out_dir)
-            return 0
-        from fleet.sim.run import run_monte_carlo
+            summary = run_scenario(scenario, out_dir, not args.no_plot, progress).summary
+        else:
+            from fleet.sim.run import run_monte_carlo
 
-        report = run_monte_carlo(scenario, runs, args.seed, out_dir, not args.no_plot, progress)
-    _print_monte_carlo(report, out_dir)
+            report = run_monte_carlo(scenario, runs, args.seed, out_dir, not args.no_plot, progress)
+    # tables only once the progress bar is gone, so the two never share a line
+    if runs is None:
+        _print_summary(summary, out_dir)
+    else:
+        _print_monte_carlo(report, out_dir)
     return 0
 
 
-def _with_overrides(scenario: Any, args: argparse.Namespace) -> Any:
+def _with_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
     formation, control = scenario.formation, scenario.control
     if args.spacing_law:
         formation = formation.model_copy(update={"spacing_law": args.spacing_law})

@@ -29,7 +29,7 @@ def test_robot_passes_an_obstacle_across_its_straight_path(tmp_path, repulsion):
     obstacle = {"position_m": [-3.0, 0.1], "radius_m": 0.3}
     control = {"repulsion": repulsion}
     free = run_scenario(_scenario(control=control), tmp_path / "free", plot=False)
-    straight = free.trace.bias[:, 0]
+    straight = free.trace.bias_m[:, 0]
     assert np.abs(straight - (-3.0 + 0.1j)).min() < 0.3  # the free path would hit it
 
     result = run_scenario(
@@ -38,7 +38,7 @@ def test_robot_passes_an_obstacle_across_its_straight_path(tmp_path, repulsion):
     summary = result.summary
     assert 0.0 < summary["min_obstacle_clearance_m"] < 0.5  # it came close, and did not touch
     assert summary["settle_time_s"] is not None
-    assert result.trace.bias[-1, 0] == pytest.approx(-1.0 + 0j, abs=0.02)
+    assert result.trace.bias_m[-1, 0] == pytest.approx(-1.0 + 0j, abs=0.02)
 
 
 @pytest.mark.parametrize("law", ["paper", "neighbour"])
@@ -54,7 +54,7 @@ def test_rotating_formation_tracks_its_rotating_phases(tmp_path, law):
     )  # fmt: skip
     result = run_scenario(scenario, tmp_path, plot=False)
     assert result.summary["settle_time_s"] is not None
-    final_phase = np.angle(result.trace.bias[-1, 0])
+    final_phase = np.angle(result.trace.bias_m[-1, 0])
     desired = 0.5 + rotation * scenario.duration_s
     assert abs(math.remainder(final_phase - desired, 2 * math.pi)) < math.radians(2)
     # on their circles the robots move at omega * rho

@@ -43,4 +43,4 @@ def test_baseline_loop_computes_the_same_motion_as_the_simulator():
     trace = Trace(5, (12,))
     simulate(scenario, poses, trace, steps=5)
     moved, _ = speed.baseline_run(scenario, poses, steps=5)
-    assert np.allclose(moved[:, 0] + 1j * moved[:, 1], trace.position[-1], atol=1e-12)
+    assert np.allclose(moved[:, 0] + 1j * moved[:, 1], trace.position_m[-1], atol=1e-12)

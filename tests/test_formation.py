@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleet import formation
+from fleet import formation, law
 from fleet.formation import FormationSpec, Obstacles, formation_command, robot_command
 from fleet.law import Gains
 from fleet.neighbours import pairs_within
@@ -44,12 +44,12 @@ def test_one_robot_call_matches_the_formation_call(law, repulsion):
     whole, _ = formation_command(
         position, heading, target, target_velocity, t_s, spec, gains, OBSTACLES
     )
-    assert np.count_nonzero(whole.u != 0) == n
+    assert np.count_nonzero(whole.u_m_s != 0) == n
     for i in range(n):
-        others = [whole.bias[j] for j in range(n) if j != i]
-        repellers = [(p.real, p.imag) for p in (*OBSTACLES.position, *others)]
+        others = [whole.bias_m[j] for j in range(n) if j != i]
+        repellers = [(p.real, p.imag) for p in (*OBSTACLES.position_m, *others)]
         radii = [*OBSTACLES.radius_m, *([0.0] * len(others))]
-        front = whole.bias[i - 1]
+        front = whole.bias_m[i - 1]
         one = robot_command(
             i, (position[i].real, position[i].imag, heading[i]), (target.real, target.imag),
             (target_velocity.real, target_velocity.imag), t_s, spec, gains,
@@ -85,7 +85,7 @@ def test_spatial_index_matches_all_pairs(monkeypatch, batch):
     dense, dense_near = formation_command(*args)
     monkeypatch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", 0)
     indexed, indexed_near = formation_command(*args)
-    assert np.allclose(indexed.u, dense.u, atol=1e-12)
+    assert np.allclose(indexed.u_m_s, dense.u_m_s, atol=1e-12)
     assert np.array_equal(indexed_near.obstacle_clearance_m, dense_near.obstacle_clearance_m)
     # the index reports separations within rho0 exactly, and nothing beyond
     close = dense_near.robot_separation_m <= GAINS.rho0_m
@@ -122,6 +122,7 @@ finite = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
 angle = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # corrupted inputs on purpose
 @settings(max_examples=200, deadline=None)
 @given(
     n=st.integers(1, 8),
@@ -159,3 +160,116 @@ def test_any_finite_state_gives_finite_commands_within_limits(n, data, law, repu
     )
     assert np.all(np.isfinite(result.v_m_s)) and np.all(np.isfinite(result.w_rad_s))
     assert np.all(np.abs(result.v_m_s) <= v_max) and np.all(np.abs(result.w_rad_s) <= w_max)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # corrupted inputs on purpose
+@pytest.mark.parametrize("dense_max", [10_000, 0])
+def test_a_corrupted_robot_stops_and_the_others_carry_on(monkeypatch, dense_max):
+    monkeypatch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", dense_max)
+    n = 6
+    spec = _spec(n, "neighbour")
+    position, heading = _crowded_state(n, seed=5)
+    corrupted = position.copy()
+    corrupted[2] = complex(np.nan, 0.0)
+    result, near = formation_command(
+        corrupted, heading, 0.1 + 0.2j, 0.05j, 2.0, spec, GAINS, OBSTACLES
+    )
+    assert (result.v_m_s[2], result.w_rad_s[2]) == (0.0, 0.0)
+    assert np.all(np.isfinite(result.v_m_s)) and np.all(np.isfinite(result.w_rad_s))
+    # the healthy robots feel exactly the repulsion of the formation without robot 2
+    healthy = np.delete(np.arange(n), 2)
+    assert np.all(
+        np.isfinite(near.robot_separation_m[healthy]) | np.isinf(near.robot_separation_m[healthy])
+    )
+
+    def repulsion_only(pos, hd):
+        bias_m = law.bias_point(pos, np.exp(1j * hd), GAINS.bias_m)
+        return formation.repulsion_and_proximity(bias_m, OBSTACLES, GAINS)[0]
+
+    u_corrupted = repulsion_only(corrupted, heading)[healthy]
+    u_without = repulsion_only(position[healthy], heading[healthy])
+    assert np.count_nonzero(u_without) > 0
+    assert np.allclose(u_corrupted, u_without, atol=1e-12)
+
+
+def test_formation_spec_refuses_mismatched_lengths():
+    with pytest.raises(ValueError, match="one radius and one spacing per robot"):
+        FormationSpec(np.ones(3), np.ones(2), 0.0)
+
+
+def test_robot_command_refuses_a_bad_index_or_radii():
+    spec = _spec(3)
+    with pytest.raises(ValueError, match="outside the formation"):
+        robot_command(3, (0, 0, 0), (1, 1), (0, 0), 0.0, spec, GAINS)
+    with pytest.raises(ValueError, match="2 repellers but 1 radii"):
+        robot_command(
+            0,
+            (0, 0, 0),
+            (1, 1),
+            (0, 0),
+            0.0,
+            spec,
+            GAINS,
+            repellers_m=[(1, 0), (0, 1)],
+            repeller_radii_m=[0.1],
+        )
+
+
+def test_a_robot_on_the_target_drives_off_it():
+    spec = FormationSpec(np.array([1.0]), np.array([2 * np.pi]), 0.0)
+    # bias point exactly on the target: x = -d, heading 0
+    result, _ = formation_command(
+        np.array([-0.1 + 0j]), np.array([0.0]), 0j, 0j, 0.0, spec, GAINS, Obstacles.none()
+    )
+    assert result.v_m_s[0] > 0.0
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # corrupted inputs on purpose
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 12),
+    runs=st.integers(1, 3),
+    seed=st.integers(0, 2**32 - 1),
+    law=st.sampled_from(["paper", "neighbour"]),
+    scale=st.floats(0.01, 1e4),
+)
+def test_indexed_and_batched_paths_give_finite_commands_within_limits(n, runs, seed, law, scale):
+    """The spatial-index path and Monte-Carlo batches, with some poses corrupted."""
+    rng = np.random.default_rng(seed)
+    position = scale * (rng.normal(size=(runs, n)) + 1j * rng.normal(size=(runs, n)))
+    heading = rng.uniform(-1e3, 1e3, (runs, n))
+    position[rng.random((runs, n)) < 0.1] = complex(np.nan, np.nan)
+    heading[rng.random((runs, n)) < 0.1] = np.inf
+    spec = FormationSpec(rng.uniform(0.1, 10, n), np.full(n, 2 * np.pi / n), 0.3, law, 0.1)
+    for dense_max in (10_000, 0):
+        formation.DENSE_PAIRS_MAX_ROBOTS = dense_max
+        try:
+            result, _ = formation_command(
+                position, heading, 0.5 + 0j, 0.1 + 0j, 3.0, spec, GAINS, OBSTACLES
+            )
+        finally:
+            formation.DENSE_PAIRS_MAX_ROBOTS = 80
+        assert np.all(np.isfinite(result.v_m_s)) and np.all(np.isfinite(result.w_rad_s))
+        assert np.all(np.abs(result.v_m_s) <= GAINS.v_max_m_s)
+        assert np.all(np.abs(result.w_rad_s) <= GAINS.w_max_rad_s)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    pose=st.tuples(
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.floats(allow_nan=True, allow_infinity=True),
+    ),
+    target=st.tuples(st.floats(-1e6, 1e6), st.floats(-1e6, 1e6)),
+    front=st.one_of(st.none(), st.tuples(st.floats(allow_nan=True), st.floats(allow_nan=True))),
+    repellers=st.lists(st.tuples(st.floats(allow_nan=True), st.floats(allow_nan=True)), max_size=4),
+    index=st.integers(0, 2),
+)
+def test_one_robot_call_never_gives_a_bad_command(pose, target, front, repellers, index):
+    spec = _spec(3, "neighbour", rotation=0.2)
+    result = robot_command(
+        index, pose, target, (0.1, 0.0), 1.0, spec, GAINS, front_bias_m=front, repellers_m=repellers
+    )
+    assert np.isfinite(result.v_m_s) and np.isfinite(result.w_rad_s)
+    assert abs(result.v_m_s) <= GAINS.v_max_m_s and abs(result.w_rad_s) <= GAINS.w_max_rad_s

@@ -26,10 +26,10 @@ def test_polar_errors_at_the_bias_point():
     assert radial == pytest.approx(0.6 + 0.8j)
 
 
-def test_bias_point_on_the_target_stays_finite():
-    rho_m, radial = law.polar_at_bias(1 + 1j, 1 + 1j)
+def test_bias_point_on_the_target_takes_its_heading_as_phase():
+    rho_m, radial = law.polar_at_bias(1 + 1j, 1 + 1j, law.unit(0.3))
     assert rho_m == 0.0
-    assert np.isfinite(radial)
+    assert radial == pytest.approx(law.unit(0.3))
 
 
 def test_phase_rate_eq20_is_kphi_sin_of_the_phase_error():
@@ -77,10 +77,11 @@ def test_repulsion_pushes_away_from_an_obstacle_surface():
 def test_gradient_repulsion_is_the_negative_gradient_of_eq23():
     gains = dataclasses.replace(GAINS, repulsion="gradient")
     obstacles = np.array([0.1 + 0.05j, -0.2 + 0.3j])
+    radii = np.array([0.05, 0.1])  # rho is the distance to the surface
     point = 0.15 + 0.2j
 
     def potential(p: complex) -> float:  # Eq. 23
-        rho = np.abs(p - obstacles)
+        rho = np.abs(p - obstacles) - radii
         inside = rho <= gains.rho0_m
         return float(0.5 * gains.krep * np.sum(((1 / rho - 1 / gains.rho0_m) ** 2)[inside]))
 
@@ -89,7 +90,8 @@ def test_gradient_repulsion_is_the_negative_gradient_of_eq23():
         potential(point + 1j * h) - potential(point - 1j * h)
     ) / (2 * h)
     offset = point - obstacles
-    u = law.repulsion(offset, np.abs(offset), 0.0, gains)
+    u = law.repulsion(offset, np.abs(offset), radii, gains)
+    assert abs(u) > 0.1
     assert u == pytest.approx(-gradient, rel=1e-5)
 
 
@@ -111,7 +113,7 @@ def test_command_by_hand():
     result = law.command(
         heading, bias, rho_m, radial, 0j, 1.0, law.unit(math.pi / 2), 0j, GAINS, 0.0
     )
-    assert result.u == pytest.approx(-0.3 + 0.3j)
+    assert result.u_m_s == pytest.approx(-0.3 + 0.3j)
     assert (result.v_m_s, result.w_rad_s) == pytest.approx((-0.3, 1.5))
 
 

@@ -76,3 +76,10 @@ def test_blocks_must_be_consecutive():
     one = np.zeros((1, 3))
     with pytest.raises(ValueError, match="consecutive"):
         metrics.update(2, _slots(SPEC)[None], np.zeros(1, complex), one, one, one, one)
+
+
+def test_a_corrupted_pose_never_counts_as_settled():
+    bias = np.tile(_slots(SPEC), (4, 1))
+    bias[-1, 1] = complex(np.nan, np.nan)
+    result = _run(bias, 2).result()
+    assert math.isnan(float(result.settle_time_s))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fleet.errors import FleetError
-from fleet.scenario import builtin_names, load_scenario
+from fleet.scenario_files import builtin_names, load_scenario
 from fleet.sim.run import run_scenario
 from fleet.sim.simulator import step_times
 from fleet.target import target_trajectory
@@ -100,6 +100,12 @@ BAD_FILES = [
     ("bad law", VALID.replace("phase1_rad = 0.0", "phase1_rad = 0.0\nspacing_law = 'ring'"), "formation.spacing_law: Input should be 'paper' or 'neighbour'"),
     ("negative obstacle radius", VALID + "[[obstacles]]\nposition_m = [1.0, 1.0]\nradius_m = -0.1\n", "obstacles.0.radius_m: Input should be greater than or equal to 0"),
     ("not toml", "duration_s = = 3", "not valid TOML"),
+    ("boolean for a number", VALID.replace("dt_s = 0.01", "dt_s = true"), "dt_s: Input should be a valid number"),
+    ("string for a number", VALID.replace("phase1_rad = 0.0", "phase1_rad = '0.0'"), "formation.phase1_rad: Input should be a valid number"),
+    ("boolean in a pose", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [2.0, false, 0.0]"), "robots.0.pose.1: Input should be a valid number"),
+    ("duration not whole steps", VALID.replace("dt_s = 0.01", "dt_s = 0.3"), "not a whole number of dt_s (0.3) steps"),
+    ("too many steps", VALID.replace("dt_s = 0.01", "dt_s = 1e-9"), "at most 10,000,000 are allowed"),
+    ("name with a path", 'name = "../../etc"\n' + VALID, "name: String should match pattern"),
 ]  # fmt: skip
 
 
@@ -112,6 +118,32 @@ def test_malformed_files_give_one_clear_error(tmp_path, case, text, expected):
     message = str(caught.value)
     assert message.startswith(str(path)), message
     assert expected in message, message
+
+
+def test_integer_values_are_numbers(tmp_path):
+    path = tmp_path / "ints.toml"
+    path.write_text(
+        VALID.replace("duration_s = 10.0", "duration_s = 10").replace(
+            "phase1_rad = 0.0", "phase1_rad = 0"
+        )
+    )
+    assert load_scenario(path).duration_s == 10.0
+
+
+def test_a_trace_too_large_for_memory_is_refused_before_running(tmp_path):
+    from fleet.scenario import Scenario
+
+    scenario = Scenario.model_validate(
+        {
+            "duration_s": 100_000.0, "dt_s": 0.01,
+            "formation": {"radii_m": [1.0] * 40, "spacings_rad": [2 * math.pi / 40] * 40, "phase1_rad": 0.0},
+            "target": {"position_m": [0.0, 0.0]},
+            "robots": [{"pose": [float(i), 5.0, 0.0]} for i in range(40)],
+        }
+    )  # fmt: skip
+    with pytest.raises(FleetError, match="GiB for its trace"):
+        run_scenario(scenario, tmp_path / "never", plot=False)
+    assert not (tmp_path / "never").exists()
 
 
 def test_missing_file_and_unknown_name(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from fleet.cli import main
-from fleet.scenario import builtin_names
+from fleet.scenario_files import builtin_names
 
 SUMMARY_KEYS = {
     "scenario", "robots", "duration_s", "dt_s", "settle_time_s", "final", "min_obstacle_clearance_m",
@@ -115,7 +115,7 @@ def test_monte_carlo_report(tmp_path):
 
 def test_monte_carlo_runs_match_single_runs(tmp_path):
     """Stepping runs together gives each run exactly what it gets alone."""
-    from fleet.scenario import load_scenario
+    from fleet.scenario_files import load_scenario
     from fleet.sim.run import random_initial_poses, run_monte_carlo, run_scenario
 
     scenario = load_scenario("paper-case-1")
@@ -150,3 +150,16 @@ def test_bad_file_exits_nonzero_with_one_message_and_no_traceback(tmp_path):
 def test_bad_monte_carlo_count(tmp_path, capsys):
     assert main(["sim", "paper-exp-1", "--monte-carlo", "0", "--out", str(tmp_path)]) == 2
     assert "at least 1 run" in capsys.readouterr().err
+
+
+def test_progress_bar_only_on_a_terminal_and_only_for_long_runs(monkeypatch):
+    from fleet import sim_cli
+
+    with sim_cli._ProgressBar(100, 10**9, "x") as progress:
+        assert progress is None  # pytest's stderr is not a terminal
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    with sim_cli._ProgressBar(100, 10, "x") as progress:
+        assert progress is None  # a short run
+    with sim_cli._ProgressBar(100, 10**9, "x") as progress:
+        assert callable(progress)
+        progress(50)

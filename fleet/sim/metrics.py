@@ -15,7 +15,7 @@ import numpy as np
 
 from fleet import defaults
 from fleet.formation import FormationSpec
-from fleet.law import ComplexArray, FloatArray
+from fleet.law import ComplexArray, FloatArray, polar_at_bias
 
 
 @dataclass(frozen=True, slots=True)
@@ -28,23 +28,24 @@ class FormationErrors:
 
 
 def formation_errors(
-    bias: ComplexArray, target: ComplexArray, t_s: FloatArray, spec: FormationSpec
+    bias_m: ComplexArray, target_m: ComplexArray, t_s: FloatArray, spec: FormationSpec
 ) -> FormationErrors:
     """Errors for bias points (T, ..., n) against targets (T,) at times (T,)."""
-    expand = (slice(None),) + (None,) * (bias.ndim - 1)
-    relative = bias - target[expand]
-    radial = relative / np.maximum(np.abs(relative), 1e-12)
+    expand = (slice(None),) + (None,) * (bias_m.ndim - 1)
+    rho_m, radial = polar_at_bias(bias_m, target_m[expand])
     # Δϕᵢ − Δϕᵢᵈ as the angle of e^{iϕᵢ₊₁}·e^{−iϕᵢ}·e^{−iΔϕᵢᵈ}: wrapped to (−π, π]
     spacing_err = np.angle(
         np.roll(radial, -1, axis=-1) * np.conj(radial) * np.exp(-1j * spec.spacing_rad)
     )
     desired1 = spec.desired_unit(0.0)[0] * np.exp(1j * spec.rotation_rad_s * t_s)
     phase1_err = np.angle(radial[..., 0] * np.conj(desired1[expand[:-1]]))
-    return FormationErrors(np.abs(relative) - spec.rho_desired_m, spacing_err, phase1_err)
+    return FormationErrors(rho_m - spec.rho_desired_m, spacing_err, phase1_err)
 
 
 @dataclass(frozen=True)
 class SettleThresholds:
+    """The formation counts as settled while every error is strictly below these."""
+
     radius_err_m: float = defaults.SETTLE_RADIUS_ERR_M
     spacing_err_rad: float = defaults.SETTLE_SPACING_ERR_RAD
     phase1_err_rad: float = defaults.SETTLE_PHASE1_ERR_RAD
@@ -83,30 +84,35 @@ class MetricsAccumulator:
         self._next_step = 0
 
     def update(
-        self, first_step: int, bias: ComplexArray, target: ComplexArray, v_m_s: FloatArray,
+        self, first_step: int, bias_m: ComplexArray, target_m: ComplexArray, v_m_s: FloatArray,
         w_rad_s: FloatArray, clearance_m: FloatArray, separation_m: FloatArray,
     ) -> FormationErrors:  # fmt: skip
         """Fold steps first_step.. (axis 0 of every array); returns their errors."""
         if first_step != self._next_step:
             raise ValueError(f"blocks must be consecutive: expected step {self._next_step}")
-        count = bias.shape[0]
+        count = bias_m.shape[0]
         self._next_step += count
         steps = np.arange(first_step, first_step + count)
-        errors = formation_errors(bias, target, steps * self.dt_s, self.spec)
+        with np.errstate(invalid="ignore"):  # a NaN pose gives NaN errors: not settled
+            errors = formation_errors(bias_m, target_m, steps * self.dt_s, self.spec)
         limits = self.thresholds
-        bad = (
-            (np.max(np.abs(errors.radius_err_m), axis=-1) >= limits.radius_err_m)
-            | (np.max(np.abs(errors.spacing_err_rad), axis=-1) >= limits.spacing_err_rad)
-            | (np.abs(errors.phase1_err_rad) >= limits.phase1_err_rad)
+        # written as "not below" so that a NaN error (a corrupted pose) is never settled
+        good = (
+            (np.max(np.abs(errors.radius_err_m), axis=-1) < limits.radius_err_m)
+            & (np.max(np.abs(errors.spacing_err_rad), axis=-1) < limits.spacing_err_rad)
+            & (np.abs(errors.phase1_err_rad) < limits.phase1_err_rad)
         )
+        bad = ~good
         expand = (slice(None),) + (None,) * (bad.ndim - 1)
         last_bad = np.max(np.where(bad, steps[expand], -1), axis=0)
         self._last_bad_step = np.maximum(self._last_bad_step, last_bad)
-        self._min_clearance_m = np.minimum(self._min_clearance_m, clearance_m.min(axis=(0, -1)))
-        self._min_separation_m = np.minimum(self._min_separation_m, separation_m.min(axis=(0, -1)))
-        self._max_speed_m_s = np.maximum(self._max_speed_m_s, np.abs(v_m_s).max(axis=(0, -1)))
-        self._max_turn_rate_rad_s = np.maximum(
-            self._max_turn_rate_rad_s, np.abs(w_rad_s).max(axis=(0, -1))
+        # fmin/fmax: a robot with a corrupted (NaN) pose does not hide the others' values
+        axes = (0, -1)
+        self._min_clearance_m = np.fmin(self._min_clearance_m, np.fmin.reduce(clearance_m, axes))
+        self._min_separation_m = np.fmin(self._min_separation_m, np.fmin.reduce(separation_m, axes))
+        self._max_speed_m_s = np.fmax(self._max_speed_m_s, np.abs(v_m_s).max(axis=axes))
+        self._max_turn_rate_rad_s = np.fmax(
+            self._max_turn_rate_rad_s, np.abs(w_rad_s).max(axis=axes)
         )
         if self._next_step == self.last_step + 1:
             self._final = FormationErrors(
@@ -115,6 +121,7 @@ class MetricsAccumulator:
         return errors
 
     def result(self) -> RunMetrics:
+        """The metrics of every run; all steps 0..last_step must have been folded."""
         if self._final is None:
             raise ValueError(
                 f"metrics need steps up to {self.last_step}; got {self._next_step - 1}"

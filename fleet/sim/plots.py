@@ -22,19 +22,19 @@ from fleet.sim.metrics import FormationErrors
 from fleet.sim.trace import Trace
 
 
-def _trajectories(ax: Axes, scenario: Scenario, target: ComplexArray, trace: Trace) -> None:
+def _trajectories(ax: Axes, scenario: Scenario, target_m: ComplexArray, trace: Trace) -> None:
     spec = scenario.formation_spec()
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    ax.plot(target.real, target.imag, "k--", lw=1.2, label="target")
-    ax.plot(target.real[-1], target.imag[-1], "k*", ms=10)
+    ax.plot(target_m.real, target_m.imag, "k--", lw=1.2, label="target")
+    ax.plot(target_m.real[-1], target_m.imag[-1], "k*", ms=10)
     circle = np.exp(1j * np.linspace(0.0, 2.0 * np.pi, 200))
     for i in range(spec.robots):
         colour = colours[i % len(colours)]
-        path = trace.position[:, i]
+        path = trace.position_m[:, i]
         ax.plot(path.real, path.imag, color=colour, lw=1.2, label=f"robot {i + 1}")
         ax.plot(path.real[0], path.imag[0], "o", color=colour, mfc="none")
         ax.plot(path.real[-1], path.imag[-1], "o", color=colour)
-        ring = target[-1] + spec.rho_desired_m[i] * circle
+        ring = target_m[-1] + spec.rho_desired_m[i] * circle
         ax.plot(ring.real, ring.imag, ":", color=colour, lw=0.8)
     for obstacle in scenario.obstacles:
         x_m, y_m = obstacle.position_m
@@ -70,7 +70,7 @@ def _series(
 
 
 def plot_run(
-    out_dir: Path, scenario: Scenario, t_s: FloatArray, target: ComplexArray, trace: Trace,
+    out_dir: Path, scenario: Scenario, t_s: FloatArray, target_m: ComplexArray, trace: Trace,
     errors: FormationErrors,
 ) -> list[Path]:  # fmt: skip
     """Write the six panels and an overview; returns the files written."""
@@ -82,7 +82,7 @@ def plot_run(
         ("angular_speeds", trace.w_rad_s, "(f) angular speeds", "ω (rad/s)", "robot"),
     )
     panels: dict[str, Callable[[Axes], None]] = {
-        "trajectories": lambda ax: _trajectories(ax, scenario, target, trace)
+        "trajectories": lambda ax: _trajectories(ax, scenario, target_m, trace)
     }
     for name, values, title, ylabel, label in series:
         panels[name] = partial(

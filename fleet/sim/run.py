@@ -42,25 +42,32 @@ def run_scenario(
     scenario: Scenario, out_dir: Path, plot: bool = True, progress: Progress | None = None
 ) -> RunResult:
     """One run from the scenario's initial poses: summary.json, trace.npz, plots."""
-    out_dir = _prepare(out_dir)
     spec, steps, robots = scenario.formation_spec(), scenario.steps, len(scenario.robots)
+    trace_bytes = Trace.bytes_per_robot_step * robots * (steps + 1)
+    if trace_bytes > defaults.TRACE_MAX_BYTES:
+        raise FleetError(
+            f"{scenario.name}: a {steps:,}-step run of {robots} robots needs "
+            f"{trace_bytes / 1024**3:.1f} GiB for its trace (at most "
+            f"{defaults.TRACE_MAX_BYTES / 1024**3:.0f} GiB); shorten duration_s or lengthen dt_s"
+        )
+    out_dir = _prepare(out_dir)
     trace = Trace(steps, (robots,))
     wall_s = simulate(scenario, scenario.initial_poses(), trace, progress=progress)
 
     t_s = step_times(scenario)
-    target, _ = target_trajectory(scenario.target, t_s)
+    target_m, _ = target_trajectory(scenario.target, t_s)
     metrics = MetricsAccumulator(spec, scenario.dt_s, steps, ())
-    errors = trace.fold(metrics, 0, steps + 1, target)
+    errors = trace.fold(metrics, 0, steps + 1, target_m)
     summary = _summary(scenario, metrics.result(), wall_s)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     save_trace(
-        out_dir / "trace.npz", trace, errors, t_s, target, spec.rho_desired_m,
+        out_dir / "trace.npz", trace, errors, t_s, target_m, spec.rho_desired_m,
         spec.spacing_rad, scenario.obstacle_set(),
     )  # fmt: skip
     if plot:
         from fleet.sim import plots
 
-        plots.plot_run(out_dir, scenario, t_s, target, trace, errors)
+        plots.plot_run(out_dir, scenario, t_s, target_m, trace, errors)
     return RunResult(summary, trace)
 
 
@@ -116,9 +123,9 @@ def run_monte_carlo(
         raise FleetError(f"--monte-carlo needs at least 1 run, got {runs}")
     out_dir = _prepare(out_dir)
     steps = scenario.steps
-    target, _ = target_trajectory(scenario.target, step_times(scenario))
+    target_m, _ = target_trajectory(scenario.target, step_times(scenario))
     metrics = MetricsAccumulator(scenario.formation_spec(), scenario.dt_s, steps, (runs,))
-    sink = BlockMetricsSink(metrics, target, (runs, len(scenario.robots)))
+    sink = BlockMetricsSink(metrics, target_m, (runs, len(scenario.robots)))
     poses = random_initial_poses(scenario, runs, seed)
     wall_s = simulate(scenario, poses, sink, progress=progress)
     result = metrics.result()

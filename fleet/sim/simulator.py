@@ -22,7 +22,7 @@ from fleet.target import target_trajectory
 
 class StepSink(Protocol):
     def record(
-        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        self, k: int, position_m: ComplexArray, heading_rad: FloatArray, command: Command,
         proximity: Proximity,
     ) -> None: ...  # fmt: skip
 
@@ -31,7 +31,7 @@ class NullSink:
     """Keeps nothing (for benchmarks of the stepping alone)."""
 
     def record(
-        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        self, k: int, position_m: ComplexArray, heading_rad: FloatArray, command: Command,
         proximity: Proximity,
     ) -> None:  # fmt: skip
         pass
@@ -53,27 +53,31 @@ def simulate(
 
     Leading axes of `poses` are independent runs sharing the target and obstacles.
     The sink sees steps 0..steps, the last one with no integration after it. Returns
-    the wall time of the loop alone, s.
+    the wall time of the stepping alone (the law and the integration), s.
     """
     spec, gains, obstacles = scenario.formation_spec(), scenario.gains(), scenario.obstacle_set()
     t_s = step_times(scenario, steps)
-    target_position, target_velocity = target_trajectory(scenario.target, t_s)
-    position = poses[..., 0] + 1j * poses[..., 1]
+    target_m, target_velocity_m_s = target_trajectory(scenario.target, t_s)
+    position_m = poses[..., 0] + 1j * poses[..., 1]
     heading_rad = poses[..., 2].astype(np.float64)
     dt_s = scenario.dt_s
     last = len(t_s) - 1
 
-    start = time.perf_counter()
+    stepping_s = 0.0  # the law and the integration; the sink's work is not counted
     for k in range(last + 1):
+        start = time.perf_counter()
         command, proximity = formation_command(
-            position, heading_rad, target_position[k], target_velocity[k], t_s[k],
+            position_m, heading_rad, target_m[k], target_velocity_m_s[k], t_s[k],
             spec, gains, obstacles,
         )  # fmt: skip
-        sink.record(k, position, heading_rad, command, proximity)
         if k < last:
-            position, heading_rad = unicycle_step(
-                position, heading_rad, command.v_m_s, command.w_rad_s, dt_s
+            next_position_m, next_heading_rad = unicycle_step(
+                position_m, heading_rad, command.v_m_s, command.w_rad_s, dt_s
             )
+        stepping_s += time.perf_counter() - start
+        sink.record(k, position_m, heading_rad, command, proximity)
+        if k < last:
+            position_m, heading_rad = next_position_m, next_heading_rad
         if progress is not None and k % 100 == 0:
             progress(k)
-    return time.perf_counter() - start
+    return stepping_s

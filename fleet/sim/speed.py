@@ -62,6 +62,7 @@ def bench_scenario(robots: int, seed: int = 1) -> tuple[Scenario, np.ndarray]:
 
 
 def vectorised_rate(scenario: Scenario, poses: np.ndarray, steps: int) -> float:
+    """Robot-steps per second of `simulate` from `poses` (..., n, 3), nothing recorded."""
     wall_s = simulate(scenario, poses, NullSink(), steps=steps)
     return poses[..., 0].size * (steps + 1) / wall_s
 
@@ -109,6 +110,7 @@ def baseline_run(scenario: Scenario, poses: np.ndarray, steps: int) -> tuple[np.
 
 
 def baseline_rate(scenario: Scenario, poses: np.ndarray, steps: int) -> float:
+    """Robot-steps per second of the per-robot loop from `poses` (n, 3)."""
     _, wall_s = baseline_run(scenario, poses, steps)
     return len(poses) * (steps + 1) / wall_s
 
@@ -119,6 +121,7 @@ BATCH_RUNS, BATCH_STEPS, BATCH_BASELINE_RUNS, BATCH_BASELINE_STEPS = 1000, 300, 
 
 
 def measure() -> dict[str, Any]:
+    """Every figure of `fleet bench sim --json`."""
     results: dict[str, Any] = {}
     for robots, steps, baseline_steps in CASES:
         scenario, poses = bench_scenario(robots)
@@ -126,7 +129,7 @@ def measure() -> dict[str, Any]:
             "robot_steps_per_s": vectorised_rate(scenario, poses, steps),
             "baseline_robot_steps_per_s": baseline_rate(scenario, poses, baseline_steps),
         }
-    from fleet.scenario import load_scenario
+    from fleet.scenario_files import load_scenario
 
     case = load_scenario("paper-case-1")
     poses = random_initial_poses(case, BATCH_RUNS, seed=7)

@@ -20,10 +20,12 @@ from fleet.sim.metrics import FormationErrors, MetricsAccumulator
 class _StepBuffer:
     """Preallocated per-step arrays, filled by `record`."""
 
+    bytes_per_robot_step = 2 * 16 + 5 * 8  # two complex arrays, five float arrays
+
     def __init__(self, capacity: int, shape: tuple[int, ...]) -> None:
         self.capacity = capacity
-        self.position = np.empty((capacity, *shape), dtype=np.complex128)
-        self.bias = np.empty((capacity, *shape), dtype=np.complex128)
+        self.position_m = np.empty((capacity, *shape), dtype=np.complex128)
+        self.bias_m = np.empty((capacity, *shape), dtype=np.complex128)
         self.heading_rad = np.empty((capacity, *shape))
         self.v_m_s = np.empty((capacity, *shape))
         self.w_rad_s = np.empty((capacity, *shape))
@@ -31,22 +33,22 @@ class _StepBuffer:
         self.separation_m = np.empty((capacity, *shape))
 
     def store(
-        self, row: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        self, row: int, position_m: ComplexArray, heading_rad: FloatArray, command: Command,
         proximity: Proximity,
     ) -> None:  # fmt: skip
-        self.position[row] = position
+        self.position_m[row] = position_m
         self.heading_rad[row] = heading_rad
-        self.bias[row] = command.bias
+        self.bias_m[row] = command.bias_m
         self.v_m_s[row] = command.v_m_s
         self.w_rad_s[row] = command.w_rad_s
         self.clearance_m[row] = proximity.obstacle_clearance_m
         self.separation_m[row] = proximity.robot_separation_m
 
     def fold(
-        self, metrics: MetricsAccumulator, first_step: int, rows: int, target: ComplexArray
+        self, metrics: MetricsAccumulator, first_step: int, rows: int, target_m: ComplexArray
     ) -> FormationErrors:
         return metrics.update(
-            first_step, self.bias[:rows], target, self.v_m_s[:rows], self.w_rad_s[:rows],
+            first_step, self.bias_m[:rows], target_m, self.v_m_s[:rows], self.w_rad_s[:rows],
             self.clearance_m[:rows], self.separation_m[:rows],
         )  # fmt: skip
 
@@ -58,10 +60,10 @@ class Trace(_StepBuffer):
         super().__init__(steps + 1, shape)
 
     def record(
-        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        self, k: int, position_m: ComplexArray, heading_rad: FloatArray, command: Command,
         proximity: Proximity,
     ) -> None:  # fmt: skip
-        self.store(k, position, heading_rad, command, proximity)
+        self.store(k, position_m, heading_rad, command, proximity)
 
 
 class BlockMetricsSink(_StepBuffer):
@@ -70,29 +72,29 @@ class BlockMetricsSink(_StepBuffer):
     def __init__(
         self,
         metrics: MetricsAccumulator,
-        target: ComplexArray,
+        target_m: ComplexArray,
         shape: tuple[int, ...],
         block: int = 256,
     ) -> None:
         super().__init__(block, shape)
-        self.metrics, self.target = metrics, target
+        self.metrics, self.target_m = metrics, target_m
         self._first_step = 0
 
     def record(
-        self, k: int, position: ComplexArray, heading_rad: FloatArray, command: Command,
+        self, k: int, position_m: ComplexArray, heading_rad: FloatArray, command: Command,
         proximity: Proximity,
     ) -> None:  # fmt: skip
         row = k - self._first_step
-        self.store(row, position, heading_rad, command, proximity)
+        self.store(row, position_m, heading_rad, command, proximity)
         if row + 1 == self.capacity or k == self.metrics.last_step:
             self.fold(
-                self.metrics, self._first_step, row + 1, self.target[self._first_step : k + 1]
+                self.metrics, self._first_step, row + 1, self.target_m[self._first_step : k + 1]
             )
             self._first_step = k + 1
 
 
 def save_trace(
-    path: Path, trace: Trace, errors: FormationErrors, t_s: FloatArray, target: ComplexArray,
+    path: Path, trace: Trace, errors: FormationErrors, t_s: FloatArray, target_m: ComplexArray,
     rho_desired_m: FloatArray, spacing_desired_rad: FloatArray, obstacles: Obstacles,
 ) -> None:  # fmt: skip
     """Write the run as .npz: plain float arrays, (x, y) pairs on a last axis of 2."""
@@ -103,11 +105,11 @@ def save_trace(
     np.savez_compressed(
         path,
         t_s=t_s,
-        target_m=xy(target),
+        target_m=xy(target_m),
         pose=np.concatenate(
-            (xy(trace.position), wrap_angle(trace.heading_rad)[..., None]), axis=-1
+            (xy(trace.position_m), wrap_angle(trace.heading_rad)[..., None]), axis=-1
         ),
-        bias_m=xy(trace.bias),
+        bias_m=xy(trace.bias_m),
         v_m_s=trace.v_m_s,
         w_rad_s=trace.w_rad_s,
         radius_err_m=errors.radius_err_m,
@@ -117,6 +119,6 @@ def save_trace(
         robot_separation_m=trace.separation_m,
         rho_desired_m=rho_desired_m,
         spacing_desired_rad=spacing_desired_rad,
-        obstacles_m=xy(obstacles.position),
+        obstacles_m=xy(obstacles.position_m),
         obstacle_radius_m=obstacles.radius_m,
     )
