@@ -138,6 +138,13 @@ def _print_table(title: str, rows: list[tuple[str, str]], out_dir: Path) -> None
     console.print(f"results in {out_dir}/")
 
 
+def _separation(summary: dict[str, Any]) -> str:
+    if summary["min_robot_separation_m"] is None and summary["robots"] > 1:
+        # above 80 robots the spatial index only sees pairs within rho0
+        return "no pair ever within ρ₀"
+    return _fmt(summary["min_robot_separation_m"], " m")
+
+
 def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
     final = summary["final"]
     settle_s = summary["settle_time_s"]
@@ -148,7 +155,7 @@ def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
         ("final spacing error (max)", _fmt(final["spacing_err_max_rad"], " rad")),
         ("final phase error, robot 1", _fmt(final["phase1_err_rad"], " rad")),
         ("min obstacle clearance", _fmt(summary["min_obstacle_clearance_m"], " m")),
-        ("min robot separation", _fmt(summary["min_robot_separation_m"], " m")),
+        ("min robot separation", _separation(summary)),
         ("max |v|", _fmt(summary["max_speed_m_s"], " m/s")),
         ("max |ω|", _fmt(summary["max_turn_rate_rad_s"], " rad/s")),
         ("simulation wall time", wall),
