@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import enum
 import logging
 import math
@@ -25,6 +26,8 @@ import serial
 
 from firmware_bridge.codec import REJECTION_KINDS, Decoded, StreamDecoder, encode
 from firmware_bridge.messages import (
+    TELEMETRY_HZ_RANGE,
+    WATCHDOG_MS_RANGE,
     Configure,
     Fault,
     Hello,
@@ -35,6 +38,7 @@ from firmware_bridge.messages import (
     SetWheelSpeeds,
     Stop,
     Telemetry,
+    configure_in_range,
 )
 from fleet import defaults
 from fleet.errors import FleetError
@@ -50,7 +54,44 @@ class LinkState(enum.Enum):
 
 
 class LinkDownError(FleetError):
-    """A command was attempted while the device is not connected."""
+    """A command was attempted while the device is not connected, or could not be sent."""
+
+
+class LinkWriteTimeoutError(LinkDownError):
+    """A frame could not be written within the write timeout; it may not have gone out."""
+
+
+_RATE_WINDOW_S = 1.0  # frames per second are counted over this window
+_RATE_TIMES_MAX = 100_000  # hard bound on the window's timestamps (100 kHz of frames)
+_PONGS_MAX = 64
+
+
+def validate_hello_reply(reply: HelloReply) -> None:
+    """Refuse a HELLO_REPLY whose values no host can work with (FleetError naming them).
+
+    counts_per_rev must be positive, both limits positive and finite, and the watchdog and
+    telemetry rate in force inside the CONFIGURE ranges. A negative or NaN speed limit
+    would otherwise turn the host's clamp into a wrong-direction or a crashing command.
+    """
+    problems = []
+    if not reply.counts_per_rev > 0:
+        problems.append(f"counts_per_rev={reply.counts_per_rev} (must be > 0)")
+    for name in ("max_wheel_speed_rad_s", "max_wheel_accel_rad_s2"):
+        value = getattr(reply, name)
+        if not (math.isfinite(value) and value > 0):
+            problems.append(f"{name}={value!r} (must be finite and > 0)")
+    lo, hi = WATCHDOG_MS_RANGE
+    if not lo <= reply.watchdog_ms <= hi:
+        problems.append(f"watchdog_ms={reply.watchdog_ms} (must be {lo}..{hi})")
+    lo, hi = TELEMETRY_HZ_RANGE
+    if not lo <= reply.telemetry_hz <= hi:
+        problems.append(f"telemetry_hz={reply.telemetry_hz} (must be {lo}..{hi})")
+    if problems:
+        raise FleetError(
+            f"firmware {reply.firmware_name!r} reported unusable values in its handshake: "
+            + ", ".join(problems)
+            + "; refusing to command it"
+        )
 
 
 @dataclass(frozen=True)
@@ -70,7 +111,9 @@ class LinkStats:
     reconnects: int
     commands_clamped: int
     commands_refused: int
-    tx_timeouts: int
+    tx_timeouts: int  # writes that timed out (LinkWriteTimeoutError raised)
+    reopen_attempts: int  # tries to reopen the device after it went away
+    reopen_backoff_s: float  # the delay before the next reopen attempt
     faults: int
     callback_errors: int  # on_telemetry / on_state_change raised (logged)
     command_rtt_last_s: float | None  # command sent → first telemetry that shows it applied
@@ -90,6 +133,7 @@ class _Counters:
     commands_clamped: int = 0
     commands_refused: int = 0
     tx_timeouts: int = 0
+    reopen_attempts: int = 0
     faults: int = 0
     callback_errors: int = 0
     rtt_last_s: float | None = None
@@ -112,6 +156,7 @@ class SerialLink:
         protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION,
         backoff_min_s: float = defaults.SERIAL_REOPEN_BACKOFF_MIN_S,
         backoff_max_s: float = defaults.SERIAL_REOPEN_BACKOFF_MAX_S,
+        write_timeout_s: float = defaults.SERIAL_WRITE_TIMEOUT_S,
         on_state_change: Callable[[LinkState], None] | None = None,
         on_telemetry: Callable[[Telemetry, float], None] | None = None,
         serial_factory: SerialFactory = serial.serial_for_url,
@@ -123,6 +168,8 @@ class SerialLink:
         self.protocol_version = protocol_version
         self.backoff_min_s = backoff_min_s
         self.backoff_max_s = backoff_max_s
+        self.write_timeout_s = write_timeout_s
+        self._backoff_s = backoff_min_s
         self.on_state_change = on_state_change
         self.on_telemetry = on_telemetry
         self._serial_factory = serial_factory
@@ -140,11 +187,14 @@ class SerialLink:
         self._latest: tuple[Telemetry, float] | None = None
         self._telemetry_count = 0
         self._faults: collections.deque[Fault] = collections.deque(maxlen=64)
-        self._pongs: dict[int, float] = {}
-        self._pending_commands: dict[int, float] = {}
-        self._rx_times: collections.deque[float] = collections.deque()
-        self._tx_times: collections.deque[float] = collections.deque()
+        # PONGs not (yet) claimed by ping(): token → arrival; bounded and aged out.
+        self._pongs: collections.OrderedDict[int, float] = collections.OrderedDict()
+        self._pending_commands: dict[int, float] = {}  # seq → sent; at most 256 keys
+        # Arrival times within the last _RATE_WINDOW_S, trimmed on every append.
+        self._rx_times: collections.deque[float] = collections.deque(maxlen=_RATE_TIMES_MAX)
+        self._tx_times: collections.deque[float] = collections.deque(maxlen=_RATE_TIMES_MAX)
         self._tx_seq = 0
+        self._needs_delimiter = True  # send 0x00 before the first frame on a fresh port
         self._rx_expected_seq: int | None = None
         self._configured: Configure | None = None
         self._stop = threading.Event()
@@ -189,18 +239,27 @@ class SerialLink:
         self.close()
 
     # --- commands -------------------------------------------------------------------------
+    @property
+    def max_wheel_speed_rad_s(self) -> float:
+        """What commands are clamped to: the firmware's limit, never above the host's."""
+        host_max = defaults.SERIAL_HOST_MAX_WHEEL_SPEED_RAD_S
+        fw = self.firmware
+        return host_max if fw is None else min(fw.max_wheel_speed_rad_s, host_max)
+
     def set_wheel_speeds(self, left_rad_s: float, right_rad_s: float) -> int:
         """Send wheel-speed setpoints; return the frame's sequence byte.
 
-        A non-finite speed is refused (FleetError, nothing is sent); a speed beyond the
-        firmware's max_wheel_speed_rad_s is clamped to it and counted.
+        A non-finite speed is refused (FleetError, nothing is sent); a speed beyond
+        `max_wheel_speed_rad_s` is clamped to it and counted. Raises LinkDownError when
+        the device is away, LinkWriteTimeoutError when the frame could not be written
+        within `write_timeout_s` (then it may not have reached the firmware).
         """
         speeds = (float(left_rad_s), float(right_rad_s))
         if not all(math.isfinite(s) for s in speeds):
             with self._lock:
                 self._counters.commands_refused += 1
             raise FleetError(f"refused non-finite wheel speeds {speeds} rad/s; nothing was sent")
-        limit = self.firmware.max_wheel_speed_rad_s if self.firmware else math.inf
+        limit = self.max_wheel_speed_rad_s
         clamped = tuple(max(-limit, min(limit, s)) for s in speeds)
         if clamped != speeds:
             with self._lock:
@@ -213,11 +272,21 @@ class SerialLink:
 
     def configure(self, watchdog_s: float, telemetry_hz: float) -> None:
         """Set watchdog timeout and telemetry rate; re-applied after every reconnect."""
+        if not (math.isfinite(watchdog_s) and math.isfinite(telemetry_hz)):
+            raise FleetError(
+                f"configure: non-finite watchdog_s={watchdog_s!r} or "
+                f"telemetry_hz={telemetry_hz!r}; nothing was sent"
+            )
         message = Configure(round(watchdog_s * 1000), round(telemetry_hz))
-        if not (10 <= message.watchdog_ms <= 10_000 and 1 <= message.telemetry_hz <= 1000):
-            raise FleetError("watchdog_s must be in 0.01..10 and telemetry_hz in 1..1000")
-        self._configured = message
+        if not configure_in_range(message.watchdog_ms, message.telemetry_hz):
+            (wlo, whi), (tlo, thi) = WATCHDOG_MS_RANGE, TELEMETRY_HZ_RANGE
+            raise FleetError(
+                f"watchdog_s must be in {wlo / 1000}..{whi / 1000} and telemetry_hz in "
+                f"{tlo}..{thi}; got {watchdog_s!r}, {telemetry_hz!r}; nothing was sent"
+            )
         self._send(message)
+        self._configured = message
+        self._apply_configure(message)
 
     def ping(self, timeout_s: float = 1.0) -> float:
         """Round trip of a PING/PONG in seconds; FleetError if no answer in time."""
@@ -257,10 +326,12 @@ class SerialLink:
             return self._telemetry_count
 
     def faults(self) -> list[Fault]:
+        """The FAULT messages received, oldest first (the newest 64 are kept)."""
         with self._lock:
             return list(self._faults)
 
     def wait_state(self, state: LinkState, timeout_s: float) -> bool:
+        """Block until the link is in `state`; False if it was not within `timeout_s`."""
         deadline = self._clock() + timeout_s
         with self._lock:
             while self.state is not state:
@@ -271,12 +342,13 @@ class SerialLink:
             return True
 
     def stats(self) -> LinkStats:
+        """A consistent snapshot of the link's counters (see `LinkStats`); cheap, never blocks
+        on I/O. Frames per second count the frames of the last second."""
         now = self._clock()
         with self._lock:
             c = self._counters
             for times in (self._rx_times, self._tx_times):
-                while times and times[0] < now - 1.0:
-                    times.popleft()
+                _trim(times, now)
             return LinkStats(
                 state=self.state,
                 frames_rx=c.frames_rx,
@@ -292,6 +364,8 @@ class SerialLink:
                 commands_clamped=c.commands_clamped,
                 commands_refused=c.commands_refused,
                 tx_timeouts=c.tx_timeouts,
+                reopen_attempts=c.reopen_attempts,
+                reopen_backoff_s=self._backoff_s,
                 faults=c.faults,
                 callback_errors=c.callback_errors,
                 command_rtt_last_s=c.rtt_last_s,
@@ -312,7 +386,10 @@ class SerialLink:
     def _open_port(self) -> Any:
         try:
             port = self._serial_factory(
-                self.url, baudrate=self.baudrate, timeout=0.05, write_timeout=0.5
+                self.url,
+                baudrate=self.baudrate,
+                timeout=defaults.SERIAL_READ_TIMEOUT_S,
+                write_timeout=self.write_timeout_s,
             )
         except (serial.SerialException, OSError, ValueError) as err:
             raise FleetError(f"cannot open serial device {self.url}: {err}") from err
@@ -320,6 +397,7 @@ class SerialLink:
             self._port = port
             self._decoder = StreamDecoder(self.protocol_version)
             self._rx_expected_seq = None
+            self._needs_delimiter = True
         return port
 
     def _close_port(self) -> None:
@@ -345,53 +423,83 @@ class SerialLink:
                 raise FleetError(f"link to {self.url} was closed during the handshake")
             now = self._clock()
             if now >= deadline:
-                self._close_port()
                 raise FleetError(
                     f"{self.url}: no handshake reply within {self.handshake_timeout_s} s "
                     f"(is a motor controller speaking this protocol at {self.baudrate} baud?)"
                 )
-            if now >= next_hello:
-                self._write_frame(port, Hello(self.protocol_version))
-                next_hello = now + 0.2
             try:
+                if now >= next_hello:
+                    self._write_frame(port, Hello(self.protocol_version))
+                    next_hello = now + defaults.SERIAL_HELLO_REPEAT_S
                 chunk = port.read(port.in_waiting or 1)
-            except (serial.SerialException, OSError) as err:
-                self._close_port()
-                raise FleetError(f"{self.url}: device failed during handshake: {err}") from err
-            for decoded in self._decode(chunk):
-                if isinstance(decoded.message, HelloReply):
-                    self.firmware = decoded.message
-                    if self._configured is not None:
-                        self._write_frame(port, self._configured)
-                    self._set_state(LinkState.CONNECTED)
-                    return decoded.message
+            except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+                raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
+            except LinkDownError as err:
+                raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
+            decoded = self._decoder.feed(chunk)
+            self._count_rx(chunk)
+            for k, frame in enumerate(decoded):
+                # Nothing before the reply is delivered: it is not yet known what speaks.
+                if isinstance(frame.message, HelloReply):
+                    return self._handshake_done(port, frame, decoded[k + 1 :], chunk)
             mismatch = self._decoder.last_version_mismatch
             if isinstance(mismatch, HelloReply):
-                self._close_port()
                 raise FleetError(
                     f"{self.url}: firmware {mismatch.firmware_name!r} speaks serial protocol "
                     f"version {mismatch.protocol_version}, this host speaks version "
                     f"{self.protocol_version}; update the firmware or the host"
                 )
 
+    def _handshake_done(
+        self, port: Any, reply_frame: Decoded, rest: list[Decoded], chunk: bytes
+    ) -> HelloReply:
+        reply = reply_frame.message
+        assert isinstance(reply, HelloReply)
+        validate_hello_reply(reply)
+        self.firmware = reply
+        if self._configured is not None:
+            try:
+                self._write_frame(port, self._configured)
+            except LinkDownError as err:
+                raise FleetError(f"{self.url}: re-sending CONFIGURE failed: {err}") from err
+            self._apply_configure(self._configured)
+        now = self._clock()
+        with self._lock:
+            self._counters.frames_rx += 1
+            self._rx_expected_seq = (reply_frame.seq + 1) & 0xFF
+            _append(self._rx_times, now)
+        self._set_state(LinkState.CONNECTED)
+        # Frames that came in the same chunk after the reply belong to this session.
+        self._ingest(rest, now)
+        return reply
+
+    def _apply_configure(self, message: Configure) -> None:
+        # Keep the link's view of the firmware current (what HELLO_REPLY would say now).
+        if self.firmware is not None:
+            self.firmware = dataclasses.replace(
+                self.firmware, watchdog_ms=message.watchdog_ms, telemetry_hz=message.telemetry_hz
+            )
+
     def _run(self) -> None:
-        backoff_s = self.backoff_min_s
+        self._backoff_s = self.backoff_min_s
         while not self._stop.is_set():
             port = self._port
             if port is None:
-                if self._stop.wait(backoff_s):
+                if self._stop.wait(self._backoff_s):
                     return
+                with self._lock:
+                    self._counters.reopen_attempts += 1
                 try:
                     port = self._open_port()
                     self._handshake(port)
                 except FleetError as err:
                     with self._lock:
                         self._last_error = str(err)
-                    backoff_s = min(backoff_s * 2.0, self.backoff_max_s)
+                        self._backoff_s = min(self._backoff_s * 2.0, self.backoff_max_s)
                     continue
                 with self._lock:
                     self._counters.reconnects += 1
-                backoff_s = self.backoff_min_s
+                    self._backoff_s = self.backoff_min_s
                 continue
             try:
                 chunk = port.read(port.in_waiting or 1)
@@ -419,16 +527,27 @@ class SerialLink:
         self._close_port()
         self._set_state(LinkState.DISCONNECTED)
 
-    def _decode(self, chunk: bytes) -> list[Decoded]:
-        now = self._clock()
-        out = self._decoder.feed(chunk)
+    def _count_rx(self, chunk: bytes) -> None:
         with self._lock:
             c = self._counters
             c.bytes_rx += len(chunk)
             c.rejected = dict(self._decoder.stats.rejected)
+
+    def _decode(self, chunk: bytes) -> list[Decoded]:
+        now = self._clock()
+        out = self._decoder.feed(chunk)
+        self._count_rx(chunk)
+        self._ingest(out, now)
+        return out
+
+    def _ingest(self, out: list[Decoded], now: float) -> None:
+        if not out:
+            return
+        with self._lock:
+            c = self._counters
             for decoded in out:
                 c.frames_rx += 1
-                self._rx_times.append(now)
+                _append(self._rx_times, now)
                 if self._rx_expected_seq is not None:
                     c.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
                 self._rx_expected_seq = (decoded.seq + 1) & 0xFF
@@ -437,7 +556,6 @@ class SerialLink:
             for decoded in out:
                 if isinstance(decoded.message, Telemetry):
                     self._call_back(self.on_telemetry, decoded.message, now)
-        return out
 
     def _dispatch_locked(self, message: Message, now: float) -> None:
         if isinstance(message, Telemetry):
@@ -451,7 +569,14 @@ class SerialLink:
                 c.rtt_count += 1
             self._telemetry_cv.notify_all()
         elif isinstance(message, Pong):
-            self._pongs[message.token] = now
+            pongs = self._pongs
+            pongs[message.token] = now
+            # Unclaimed PONGs (a ping that timed out, a firmware echoing stale tokens) age out.
+            while pongs and (
+                len(pongs) > _PONGS_MAX
+                or next(iter(pongs.values())) < now - defaults.SERIAL_PONG_KEEP_S
+            ):
+                pongs.popitem(last=False)
             self._telemetry_cv.notify_all()
         elif isinstance(message, Fault):
             self._faults.append(message)
@@ -467,22 +592,42 @@ class SerialLink:
         with self._write_lock:
             seq = self._tx_seq
             frame = encode(message, seq)
+            if self._needs_delimiter:
+                # A delimiter first: the receiver drops whatever partial frame it holds (a
+                # fresh port, or the remains of a timed-out write) instead of this frame.
+                frame = b"\x00" + frame
             self._tx_seq = (seq + 1) & 0xFF
             now = self._clock()
             try:
                 port.write(frame)
-            except serial.SerialTimeoutException:
+            except serial.SerialTimeoutException as err:
                 with self._lock:
                     self._counters.tx_timeouts += 1
-                return seq
+                    self._needs_delimiter = True
+                raise LinkWriteTimeoutError(
+                    f"{self.url}: writing {message!r} timed out after {self.write_timeout_s} s "
+                    "(the device is not accepting bytes); it may not have been sent"
+                ) from err
             except (serial.SerialException, OSError, TypeError, AttributeError) as err:
                 # The reader thread notices the same failure and starts reconnecting.
                 raise LinkDownError(f"{self.url}: write failed: {err}") from err
+            self._needs_delimiter = False
         with self._lock:
             c = self._counters
             c.frames_tx += 1
             c.bytes_tx += len(frame)
-            self._tx_times.append(now)
+            _append(self._tx_times, now)
             if command:
                 self._pending_commands[seq] = now
         return seq
+
+
+def _trim(times: collections.deque[float], now: float) -> None:
+    horizon = now - _RATE_WINDOW_S
+    while times and times[0] < horizon:
+        times.popleft()
+
+
+def _append(times: collections.deque[float], now: float) -> None:
+    times.append(now)
+    _trim(times, now)

@@ -45,6 +45,20 @@ class FaultCode(IntEnum):
     UNEXPECTED_MESSAGE = 4  # the host sent an MCU→host message type
 
 
+# The ranges a CONFIGURE (and a HELLO_REPLY's values in force) must lie in: one place for
+# the host link, the simulated firmware and the document.
+WATCHDOG_MS_RANGE = (10, 10_000)
+TELEMETRY_HZ_RANGE = (1, 1000)
+
+
+def configure_in_range(watchdog_ms: int, telemetry_hz: int) -> bool:
+    """Whether a CONFIGURE with these values is valid (inclusive ranges above)."""
+    return (
+        WATCHDOG_MS_RANGE[0] <= watchdog_ms <= WATCHDOG_MS_RANGE[1]
+        and TELEMETRY_HZ_RANGE[0] <= telemetry_hz <= TELEMETRY_HZ_RANGE[1]
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class Field:
     """One payload field as the document describes it."""
@@ -105,8 +119,18 @@ class Configure:
 
     TYPE_ID: ClassVar[MessageId] = MessageId.CONFIGURE
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("watchdog_ms", "H", "ms", "watchdog timeout, 10..10000"),
-        Field("telemetry_hz", "H", "Hz", "telemetry rate, 1..1000"),
+        Field(
+            "watchdog_ms",
+            "H",
+            "ms",
+            f"watchdog timeout, {WATCHDOG_MS_RANGE[0]}..{WATCHDOG_MS_RANGE[1]}",
+        ),
+        Field(
+            "telemetry_hz",
+            "H",
+            "Hz",
+            f"telemetry rate, {TELEMETRY_HZ_RANGE[0]}..{TELEMETRY_HZ_RANGE[1]}",
+        ),
     )
     STRUCT: ClassVar[struct.Struct]
 

@@ -41,6 +41,15 @@ SERIAL_BAUDRATE = 115200
 SERIAL_HANDSHAKE_TIMEOUT_S = 1.0
 SERIAL_REOPEN_BACKOFF_MIN_S = 0.05
 SERIAL_REOPEN_BACKOFF_MAX_S = 1.0
+SERIAL_HELLO_REPEAT_S = 0.2  # HELLO is repeated this often until HELLO_REPLY
+SERIAL_READ_TIMEOUT_S = 0.05  # the reader thread wakes at least this often
+# A write that cannot complete in this time raises instead of blocking: well below the
+# watchdog, so a stuck write never holds up the agent's loop past it.
+SERIAL_WRITE_TIMEOUT_S = 0.05
+# The host never commands a wheel faster than this, whatever a firmware advertises.
+SERIAL_HOST_MAX_WHEEL_SPEED_RAD_S = 100.0
+# The link keeps PONGs that no ping() claimed for this long, then drops them.
+SERIAL_PONG_KEEP_S = 10.0
 WATCHDOG_S = 0.2  # linorobot2 brakes after 200 ms without a command
 TELEMETRY_HZ = 100.0
 # The robot as the host believes it to be (nominal geometry).
@@ -53,13 +62,20 @@ MAX_WHEEL_ACCEL_RAD_S2 = 60.0
 SIM_WHEEL_TIME_CONSTANT_S = 0.05
 SIM_WHEEL_RADIUS_MISMATCH = 0.01  # left radius r·(1 + m/2), right r·(1 − m/2)
 SIM_WHEEL_SEPARATION_ERROR = 0.02  # true separation = nominal·(1 + e)
+# Both wheels' mean radius off nominal (tyre compression, wear): an assumption, 0.5 % is
+# 0.17 mm on a 33 mm wheel. Scales distance and turn rate alike; a square nearly hides it.
+SIM_WHEEL_RADIUS_ERROR = 0.005
 SIM_WHEEL_SLIP_STD = 0.0  # relative per-step wheel slip, off by default
 SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # 0.005 °/s/√Hz (MPU-6050)
 SIM_GYRO_BIAS_STD_RAD_S = 0.03490658503988659  # 2 °/s zero-rate offset, uncalibrated
 SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S = 2e-05  # slowly wandering bias (random walk)
+# Gyro scale-factor error: gyro = (1 + s)·rate + bias + noise. Datasheet sensitivity
+# tolerances at 25 °C: ICM-42688-P ±0.5 %, MPU-6050 ±3 %; 1 % assumes a mid-range part.
+SIM_GYRO_SCALE_ERROR = 0.01
 SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ = 0.0039  # 400 µg/√Hz
 SIM_FIRMWARE_NAME = "fleetsim"
 SIM_SEED = 0
+SIM_RECEIVED_LOG_MAX = 10_000  # the simulator keeps this many received messages (newest)
 # EKF (robot_agent/ekf.py): process noise and how far wheel odometry is trusted.
 EKF_ACCEL_NOISE_M_S2_SQRT_S = 2.0  # white linear-acceleration noise (velocity random walk)
 EKF_ANGULAR_ACCEL_NOISE_RAD_S2_SQRT_S = 6.0
@@ -69,4 +85,9 @@ EKF_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # as the datasheet
 EKF_ODOM_RADIUS_UNCERTAINTY = 0.02  # relative wheel-radius uncertainty (per wheel)
 EKF_ODOM_SEPARATION_UNCERTAINTY = 0.05  # relative wheel-separation uncertainty
 EKF_STATIONARY_FRAMES = 5  # frames with no tick on either wheel before a zero-velocity update
-EKF_STATIONARY_STD = 1e-4  # m/s and rad/s: how still "stationary" is
+EKF_STATIONARY_V_STD_M_S = 1e-4  # how still "stationary" is: forward speed
+EKF_STATIONARY_OMEGA_STD_RAD_S = 1e-4  # and yaw rate
+# Odometry: a tick delta above (max wheel speed · dt · counts/2π) · margin + slack counts is
+# not motion but a reset or corruption: the interval is dropped and odometry re-baselines.
+ODOM_TICK_JUMP_MARGIN = 1.5
+ODOM_TICK_JUMP_SLACK_COUNTS = 2

@@ -46,3 +46,39 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     angle_rad = np.asarray(angle_rad, dtype=np.float64)
     wrapped = np.remainder(angle_rad + np.pi, 2.0 * np.pi) - np.pi
     return np.where(wrapped == -np.pi, np.pi, wrapped)
+
+
+import math  # noqa: E402  (scalar helpers below; added after the array functions)
+
+# Below this |half turn| (rad) sinc is taken from its series: the truncation error is below
+# x⁴/120 < 1e-18, far under double rounding, and sin(x)/x would lose digits to cancellation.
+ARC_SERIES_HALF_TURN_RAD = 1e-4
+
+
+def sinc_and_derivative(x: float) -> tuple[float, float]:
+    """sinc x = sin x / x and its derivative (cos x − sinc x)/x, accurate for every x."""
+    if abs(x) < ARC_SERIES_HALF_TURN_RAD:
+        x2 = x * x
+        return 1.0 - x2 / 6.0, x * (x2 / 30.0 - 1.0 / 3.0)
+    sinc = math.sin(x) / x
+    return sinc, (math.cos(x) - sinc) / x
+
+
+def arc_step(
+    x_m: float, y_m: float, theta_rad: float, v_m_s: float, w_rad_s: float, dt_s: float
+) -> tuple[float, float, float]:
+    """Eq. 1 integrated exactly over dt_s at constant (v, ω), in scalars (math, no numpy).
+
+    The chord is v·dt·sinc(ω·dt/2) along θ + ω·dt/2, the same exact form as
+    `arc_displacement`, for every ω including 0. The heading is returned unwrapped
+    (θ + ω·dt); wrap it where that matters.
+    """
+    half_turn_rad = 0.5 * w_rad_s * dt_s
+    sinc, _ = sinc_and_derivative(half_turn_rad)
+    chord_m = v_m_s * dt_s * sinc
+    mid_rad = theta_rad + half_turn_rad
+    return (
+        x_m + chord_m * math.cos(mid_rad),
+        y_m + chord_m * math.sin(mid_rad),
+        theta_rad + w_rad_s * dt_s,
+    )

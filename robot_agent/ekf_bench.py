@@ -13,9 +13,13 @@ import json
 import time
 from typing import Any
 
+from fleet import defaults
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0, help="simulated firmware noise seed")
+    parser.add_argument(
+        "--seed", type=int, default=defaults.SIM_SEED, help="simulated firmware noise seed"
+    )
     parser.add_argument("--repeat", type=int, default=5, help="timing repetitions; best kept")
 
 

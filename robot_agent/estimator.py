@@ -33,7 +33,8 @@ class SensorNoise:
     odom_radius_uncertainty: float = defaults.EKF_ODOM_RADIUS_UNCERTAINTY
     odom_separation_uncertainty: float = defaults.EKF_ODOM_SEPARATION_UNCERTAINTY
     stationary_frames: int = defaults.EKF_STATIONARY_FRAMES
-    stationary_std: float = defaults.EKF_STATIONARY_STD
+    stationary_v_std_m_s: float = defaults.EKF_STATIONARY_V_STD_M_S
+    stationary_omega_std_rad_s: float = defaults.EKF_STATIONARY_OMEGA_STD_RAD_S
 
 
 def measurement_variances(
@@ -42,8 +43,7 @@ def measurement_variances(
     """Variances of [v_odom, ω_odom, gyro_z] for one interval."""
     gyro_var = noise.gyro_noise_density_rad_s_sqrt_hz**2 / sample.dt_s
     if stationary:
-        still = noise.stationary_std**2
-        return (still, still, gyro_var)
+        return (noise.stationary_v_std_m_s**2, noise.stationary_omega_std_rad_s**2, gyro_var)
     r = geometry.wheel_radius_m
     sep = geometry.wheel_separation_m
     wheel_rate_var = geometry.rad_per_count**2 / (6.0 * sample.dt_s**2)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from firmware_bridge.codec import Decoded
 from firmware_bridge.messages import SetWheelSpeeds, Stop, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from fleet import defaults
 from robot_agent.estimator import TelemetryEstimator
 from robot_agent.odometry import DeadReckoning, TickOdometry, WheelGeometry
 
@@ -51,7 +52,7 @@ class SquareRun:
 def drive_square(
     clockwise: bool,
     config: FirmwareConfig | None = None,
-    seed: int = 0,
+    seed: int = defaults.SIM_SEED,
     side_m: float = 4.0,
     speed_m_s: float = 0.3,
     startup_s: float = 2.0,

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 from firmware_bridge.codec import Decoded
 from firmware_bridge.messages import (
+    TELEMETRY_HZ_RANGE,
+    WATCHDOG_MS_RANGE,
     Configure,
     Fault,
     FaultCode,
@@ -28,9 +30,11 @@ from firmware_bridge.messages import (
     StatusFlag,
     Stop,
     Telemetry,
+    configure_in_range,
 )
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.kinematics import arc_step
 
 GRAVITY_M_S2 = 9.80665
 _U32 = 1 << 32
@@ -51,11 +55,13 @@ class FirmwareConfig:
     max_wheel_accel_rad_s2: float = defaults.MAX_WHEEL_ACCEL_RAD_S2
     wheel_time_constant_s: float = defaults.SIM_WHEEL_TIME_CONSTANT_S
     wheel_radius_mismatch: float = defaults.SIM_WHEEL_RADIUS_MISMATCH
+    wheel_radius_error: float = defaults.SIM_WHEEL_RADIUS_ERROR
     wheel_separation_error: float = defaults.SIM_WHEEL_SEPARATION_ERROR
     wheel_slip_std: float = defaults.SIM_WHEEL_SLIP_STD
     gyro_noise_density_rad_s_sqrt_hz: float = defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ
     gyro_bias_std_rad_s: float = defaults.SIM_GYRO_BIAS_STD_RAD_S
     gyro_bias_walk_rad_s_sqrt_s: float = defaults.SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S
+    gyro_scale_error: float = defaults.SIM_GYRO_SCALE_ERROR
     accel_noise_density_m_s2_sqrt_hz: float = defaults.SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ
     watchdog_s: float = defaults.WATCHDOG_S
     telemetry_hz: float = defaults.TELEMETRY_HZ
@@ -68,6 +74,9 @@ class FirmwareConfig:
     # Start values of the wrapping counters, so tests can cross the wrap quickly.
     initial_time_us: int = 0
     initial_ticks: tuple[int, int] = (0, 0)
+    # How many received messages `FirmwareModel.received` keeps (the newest), so that a
+    # long-running `fleet firmware-sim` does not grow; tests may set it large.
+    received_log_max: int = defaults.SIM_RECEIVED_LOG_MAX
 
     def __post_init__(self) -> None:
         positive = {
@@ -80,24 +89,37 @@ class FirmwareConfig:
             "watchdog_s": self.watchdog_s,
             "telemetry_hz": self.telemetry_hz,
             "physics_step_s": self.physics_step_s,
+            "received_log_max": self.received_log_max,
         }
         bad = [f"{name}={value!r}" for name, value in positive.items() if not value > 0]
         if bad:
             raise FleetError(f"simulated firmware: these must be positive: {', '.join(bad)}")
-        if not (0.01 <= self.watchdog_s <= 10.0 and 1 <= self.telemetry_hz <= 1000):
+        if not configure_in_range(round(self.watchdog_s * 1000), round(self.telemetry_hz)):
+            (wlo, whi), (tlo, thi) = WATCHDOG_MS_RANGE, TELEMETRY_HZ_RANGE
             raise FleetError(
-                "simulated firmware: watchdog_s must be 0.01..10, telemetry_hz 1..1000"
+                f"simulated firmware: watchdog_s must be {wlo / 1000}..{whi / 1000}, "
+                f"telemetry_hz {tlo}..{thi}"
             )
-        if not (abs(self.wheel_radius_mismatch) < 1 and abs(self.wheel_separation_error) < 1):
-            raise FleetError("simulated firmware: geometry errors must be fractions below 1")
+        fractions = (
+            self.wheel_radius_mismatch,
+            self.wheel_radius_error,
+            self.wheel_separation_error,
+            self.gyro_scale_error,
+        )
+        if not all(abs(f) < 1 for f in fractions):
+            raise FleetError(
+                "simulated firmware: geometry and gyro scale errors must be fractions below 1"
+            )
 
     @property
     def true_left_radius_m(self) -> float:
-        return self.wheel_radius_m * (1.0 + self.wheel_radius_mismatch / 2.0)
+        mean_m = self.wheel_radius_m * (1.0 + self.wheel_radius_error)
+        return mean_m * (1.0 + self.wheel_radius_mismatch / 2.0)
 
     @property
     def true_right_radius_m(self) -> float:
-        return self.wheel_radius_m * (1.0 - self.wheel_radius_mismatch / 2.0)
+        mean_m = self.wheel_radius_m * (1.0 + self.wheel_radius_error)
+        return mean_m * (1.0 - self.wheel_radius_mismatch / 2.0)
 
     @property
     def true_separation_m(self) -> float:
@@ -108,11 +130,13 @@ class FirmwareConfig:
         return dataclasses.replace(
             self,
             wheel_radius_mismatch=0.0,
+            wheel_radius_error=0.0,
             wheel_separation_error=0.0,
             wheel_slip_std=0.0,
             gyro_noise_density_rad_s_sqrt_hz=0.0,
             gyro_bias_std_rad_s=0.0,
             gyro_bias_walk_rad_s_sqrt_s=0.0,
+            gyro_scale_error=0.0,
             accel_noise_density_m_s2_sqrt_hz=0.0,
         )
 
@@ -166,7 +190,10 @@ class FirmwareModel:
         self.last_command_us = self.time_us
         self.last_command_seq = 0
         self.status = StatusFlag(0)
-        self.received: list[ReceivedMessage] = []
+        # Every message received, with its MCU time: the newest `received_log_max`.
+        self.received: collections.deque[ReceivedMessage] = collections.deque(
+            maxlen=cfg.received_log_max
+        )
         # True pose at each telemetry sample, keyed by the frame's mcu_time_us (last minute).
         self.truth_at_telemetry: collections.OrderedDict[int, tuple[float, float, float]] = (
             collections.OrderedDict()
@@ -216,7 +243,7 @@ class FirmwareModel:
             self._command_applied(decoded.seq)
             return []
         if isinstance(msg, Configure):
-            if not (10 <= msg.watchdog_ms <= 10_000 and 1 <= msg.telemetry_hz <= 1000):
+            if not configure_in_range(msg.watchdog_ms, msg.telemetry_hz):
                 return [self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)]
             self.watchdog_us = msg.watchdog_ms * 1000
             self.telemetry_period_us = round(1e6 / msg.telemetry_hz)
@@ -292,14 +319,8 @@ class FirmwareModel:
         ) / cfg.true_separation_m
         pose = self.pose
         dtheta = omega * h
-        if abs(dtheta) < 1e-9:
-            pose.x_m += v * h * math.cos(pose.theta_rad + dtheta / 2.0)
-            pose.y_m += v * h * math.sin(pose.theta_rad + dtheta / 2.0)
-        else:
-            radius = v / omega
-            pose.x_m += radius * (math.sin(pose.theta_rad + dtheta) - math.sin(pose.theta_rad))
-            pose.y_m -= radius * (math.cos(pose.theta_rad + dtheta) - math.cos(pose.theta_rad))
-        pose.theta_rad = math.remainder(pose.theta_rad + dtheta, math.tau)
+        pose.x_m, pose.y_m, theta = arc_step(pose.x_m, pose.y_m, pose.theta_rad, v, omega, h)
+        pose.theta_rad = math.remainder(theta, math.tau)
         pose.v_m_s = v
         pose.omega_rad_s = omega
         self._yaw_integral_rad += dtheta
@@ -342,7 +363,9 @@ class FirmwareModel:
             ticks_right=ticks_right,
             gyro_x_rad_s=gauss(0.0, gyro_std),
             gyro_y_rad_s=gauss(0.0, gyro_std),
-            gyro_z_rad_s=mean_yaw_rate + self.gyro_bias_rad_s + gauss(0.0, gyro_std),
+            gyro_z_rad_s=(1.0 + cfg.gyro_scale_error) * mean_yaw_rate
+            + self.gyro_bias_rad_s
+            + gauss(0.0, gyro_std),
             accel_x_m_s2=forward_accel + gauss(0.0, accel_std),
             accel_y_m_s2=self.pose.v_m_s * self.pose.omega_rad_s + gauss(0.0, accel_std),
             accel_z_m_s2=GRAVITY_M_S2 + gauss(0.0, accel_std),

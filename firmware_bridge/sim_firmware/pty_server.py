@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 from firmware_bridge.sim_firmware.model import FirmwareConfig
 from firmware_bridge.sim_firmware.server import FirmwareServer
+from fleet import defaults
 
 
 class PtyFirmwareServer(FirmwareServer):
@@ -23,7 +24,7 @@ class PtyFirmwareServer(FirmwareServer):
     def __init__(
         self,
         config: FirmwareConfig | None = None,
-        seed: int = 0,
+        seed: int = defaults.SIM_SEED,
         link_path: str | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:

@@ -18,6 +18,7 @@ from types import TracebackType
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.messages import Hello, Message
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
+from fleet import defaults
 
 
 class FirmwareServer:
@@ -26,7 +27,7 @@ class FirmwareServer:
     def __init__(
         self,
         config: FirmwareConfig | None = None,
-        seed: int = 0,
+        seed: int = defaults.SIM_SEED,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.config = config or FirmwareConfig()
@@ -138,16 +139,22 @@ class FirmwareServer:
                 continue
             with self.lock:
                 self._send(self.model.advance_to(now_us()))  # telemetry due before the input
-                rejected_before = self.decoder.stats.rejected_total
+                rejected_before = self._corrupt_rejections()
                 for decoded in self.decoder.feed(data):
                     self._send(self.model.handle(decoded))
-                if self.decoder.stats.rejected_total != rejected_before:
+                if self._corrupt_rejections() != rejected_before:
                     self.model.note_rx_error()
                 mismatch = self.decoder.last_version_mismatch
                 if isinstance(mismatch, Hello):
-                    # Answer anyway, so the host can say which version this firmware speaks.
+                    # Answer anyway, so the host can say which version this firmware speaks
+                    # (protocol §5). Counted as a `version` rejection, but it is a well-formed
+                    # frame, so it does not raise RX_ERROR (which reports corrupted input).
                     self.decoder.last_version_mismatch = None
                     self._send([self.model.hello_reply()])
+
+    def _corrupt_rejections(self) -> int:
+        rejected = self.decoder.stats.rejected
+        return self.decoder.stats.rejected_total - rejected["version"]
 
     def _send(self, messages: Sequence[Message]) -> None:
         for message in messages:

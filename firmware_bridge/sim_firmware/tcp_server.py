@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 from firmware_bridge.sim_firmware.model import FirmwareConfig
 from firmware_bridge.sim_firmware.server import FirmwareServer
+from fleet import defaults
 
 
 class TcpFirmwareServer(FirmwareServer):
@@ -21,7 +22,7 @@ class TcpFirmwareServer(FirmwareServer):
     def __init__(
         self,
         config: FirmwareConfig | None = None,
-        seed: int = 0,
+        seed: int = defaults.SIM_SEED,
         host: str = "127.0.0.1",
         port: int = 0,
         clock: Callable[[], float] = time.monotonic,
