@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fleet import defaults
+from fleet.kinematics import sinc_and_derivative
 
 STATE_NAMES = ("x_m", "y_m", "theta_rad", "v_m_s", "omega_rad_s", "gyro_bias_rad_s")
 # Rows of z = [v_odom, ω_odom, gyro_z] against the state.
@@ -40,11 +41,40 @@ class ProcessNoise:
 
 
 def default_initial_covariance(
-    pose_std: tuple[float, float, float] = (1e-3, 1e-3, 1e-3),
-    velocity_std: tuple[float, float] = (0.1, 0.1),
+    position_std_m: float = 1e-3,
+    heading_std_rad: float = 1e-3,
+    v_std_m_s: float = 0.1,
+    omega_std_rad_s: float = 0.1,
     gyro_bias_std_rad_s: float = defaults.EKF_GYRO_BIAS_STD_RAD_S,
 ) -> np.ndarray:
-    return np.diag(np.square([*pose_std, *velocity_std, gyro_bias_std_rad_s]))
+    """Diagonal start covariance from one standard deviation per state (x and y alike)."""
+    stds = [position_std_m, position_std_m, heading_std_rad, v_std_m_s, omega_std_rad_s]
+    return np.diag(np.square([*stds, gyro_bias_std_rad_s]))
+
+
+def move_along_arc(x: np.ndarray, F: np.ndarray, dt_s: float) -> None:
+    """Move the pose x[0:3] along the exact unicycle arc of (v, ω) = x[3:5] over dt_s.
+
+    In place: the heading is wrapped to (−π, π]; F (6×6, identity elsewhere) receives the
+    motion's Jacobian. The chord is v·dt·sinc(ω·dt/2) along θ + ω·dt/2 (as
+    `fleet.kinematics.arc_step`), so one formula holds for every ω, 0 included.
+    """
+    theta, v, w = float(x[2]), float(x[3]), float(x[4])
+    half_turn = 0.5 * w * dt_s
+    sinc, dsinc = sinc_and_derivative(half_turn)
+    mid = theta + half_turn
+    c, s = math.cos(mid), math.sin(mid)
+    chord_per_v = dt_s * sinc
+    dx, dy = v * chord_per_v * c, v * chord_per_v * s
+    dw = 0.5 * v * dt_s * dt_s  # ∂(half turn)/∂ω · v·dt
+    F[0, 2], F[1, 2] = -dy, dx
+    F[0, 3], F[1, 3] = chord_per_v * c, chord_per_v * s
+    F[0, 4] = dw * (dsinc * c - sinc * s)
+    F[1, 4] = dw * (dsinc * s + sinc * c)
+    F[2, 4] = dt_s
+    x[0] += dx
+    x[1] += dy
+    x[2] = math.remainder(theta + w * dt_s, math.tau)
 
 
 class PlanarEkf:
@@ -65,7 +95,9 @@ class PlanarEkf:
             noise.gyro_bias_walk_rad_s_sqrt_s**2,
         )
         self._F = np.eye(6)
+        self._eye = np.eye(6)
         self.steps = 0
+        self.refused_steps = 0
 
     @property
     def pose(self) -> tuple[float, float, float]:
@@ -83,13 +115,29 @@ class PlanarEkf:
     ) -> bool:
         """One telemetry interval: predict, fuse z = [v_odom, ω_odom, gyro_z], move the pose.
 
-        `r_diag` holds the variances of the three measurements. Returns False (and changes
-        nothing) for a non-positive or non-finite dt.
+        `r_diag` holds the variances of the three measurements. Returns False and changes
+        nothing when the input cannot be used: dt not positive and finite, a non-finite
+        measurement, or a variance not positive and finite (`refused_steps` counts them).
+        The covariance update is in Joseph form, so P stays symmetric positive
+        semi-definite even after long gaps (large dt).
         """
-        if not dt_s > 0.0 or not math.isfinite(dt_s):
+        z0, z1, z2 = float(z[0]), float(z[1]), float(z[2])
+        r0, r1, r2 = float(r_diag[0]), float(r_diag[1]), float(r_diag[2])
+        isfinite = math.isfinite
+        if not (
+            dt_s > 0.0
+            and isfinite(dt_s)
+            and isfinite(z0)
+            and isfinite(z1)
+            and isfinite(z2)
+            and 0.0 < r0 < math.inf
+            and 0.0 < r1 < math.inf
+            and 0.0 < r2 < math.inf
+        ):
+            self.refused_steps += 1
             return False
         x = self.x
-        P = self.P
+        P = self.P.copy()
         qv, qw, qb = self._q
         P[3, 3] += qv * dt_s
         P[4, 4] += qw * dt_s
@@ -100,52 +148,45 @@ class PlanarEkf:
         PHt[:, 1] = P[:, 4]
         PHt[:, 2] = P[:, 4] + P[:, 5]
         S = H_VELOCITY @ PHt
-        S[0, 0] += r_diag[0]
-        S[1, 1] += r_diag[1]
-        S[2, 2] += r_diag[2]
+        S[0, 0] += r0
+        S[1, 1] += r1
+        S[2, 2] += r2
         K = PHt @ np.linalg.inv(S)
-        innovation = np.array([z[0] - x[3], z[1] - x[4], z[2] - x[4] - x[5]], dtype=float)
-        x += K @ innovation
-        P -= K @ PHt.T
-        # Move the pose along the arc.
-        theta, v, w = x[2], x[3], x[4]
+        innovation = np.array([z0 - x[3], z1 - x[4], z2 - x[4] - x[5]])
+        x_new = x + K @ innovation
+        # Joseph form: (I − KH)·P·(I − KH)ᵀ + K·R·Kᵀ.
+        IKH = self._eye - K @ H_VELOCITY
+        P = IKH @ P @ IKH.T + (K * (r0, r1, r2)) @ K.T
         F = self._F
-        dtheta = w * dt_s
-        if abs(dtheta) < 1e-6:
-            mid = theta + dtheta / 2.0
-            c, s = math.cos(mid), math.sin(mid)
-            dx, dy = v * dt_s * c, v * dt_s * s
-            F[0, 2], F[1, 2] = -dy, dx
-            F[0, 3], F[1, 3] = dt_s * c, dt_s * s
-            F[0, 4], F[1, 4] = -dy * dt_s / 2.0, dx * dt_s / 2.0
-        else:
-            s0, c0 = math.sin(theta), math.cos(theta)
-            s1, c1 = math.sin(theta + dtheta), math.cos(theta + dtheta)
-            r = v / w
-            dx, dy = r * (s1 - s0), -r * (c1 - c0)
-            F[0, 2], F[1, 2] = -dy, dx
-            F[0, 3], F[1, 3] = (s1 - s0) / w, -(c1 - c0) / w
-            F[0, 4] = -dx / w + r * c1 * dt_s
-            F[1, 4] = -dy / w + r * s1 * dt_s
-        F[2, 4] = dt_s
-        x[0] += dx
-        x[1] += dy
-        x[2] = math.remainder(theta + dtheta, math.tau)
+        move_along_arc(x_new, F, dt_s)
         P = F @ P @ F.T
+        self.x = x_new
         self.P = (P + P.T) * 0.5
         self.steps += 1
         return True
 
     def update_pose(self, x_m: float, y_m: float, theta_rad: float, covariance: np.ndarray) -> None:
-        """Fuse an absolute pose measurement with the given 3×3 covariance."""
+        """Fuse an absolute pose measurement with the given 3×3 covariance.
+
+        Raises ValueError (and changes nothing) for a non-finite pose, or a covariance that
+        is not a finite, symmetric, positive-definite 3×3 matrix.
+        """
         R = np.asarray(covariance, dtype=float)
-        innovation = np.array([x_m, y_m, theta_rad]) - self.x[:3]
+        pose = (float(x_m), float(y_m), float(theta_rad))
+        if not all(math.isfinite(p) for p in pose):
+            raise ValueError(f"pose fix {pose} is not finite; not fused")
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R, R.T):
+            raise ValueError("pose fix covariance must be a finite symmetric 3×3 matrix")
+        if np.any(np.linalg.eigvalsh(R) <= 0.0):
+            raise ValueError("pose fix covariance must be positive definite")
+        innovation = np.array(pose) - self.x[:3]
         innovation[2] = math.remainder(innovation[2], math.tau)
         PHt = self.P[:, :3]
         S = self.P[:3, :3] + R
         K = PHt @ np.linalg.inv(S)
-        self.x += K @ innovation
-        self.x[2] = math.remainder(self.x[2], math.tau)
-        IKH = np.eye(6) - K @ _H_POSE
+        x = self.x + K @ innovation
+        x[2] = math.remainder(x[2], math.tau)
+        IKH = self._eye - K @ _H_POSE
         P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form: stays positive definite
+        self.x = x
         self.P = (P + P.T) * 0.5

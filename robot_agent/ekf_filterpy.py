@@ -10,7 +10,7 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from robot_agent.ekf import H_VELOCITY, ProcessNoise, default_initial_covariance
+from robot_agent.ekf import H_VELOCITY, ProcessNoise, default_initial_covariance, move_along_arc
 
 
 def _h_jacobian(x: np.ndarray) -> np.ndarray:
@@ -63,29 +63,7 @@ class FilterpyPlanarEkf:
         kf.Q = np.diag(self._q * dt_s)
         kf.predict()
         kf.update(np.asarray(z, dtype=float), _h_jacobian, _hx, R=np.diag(r_diag))
-        x = kf.x
-        theta, v, w = x[2], x[3], x[4]
         F = np.eye(6)
-        dtheta = w * dt_s
-        if abs(dtheta) < 1e-6:
-            mid = theta + dtheta / 2.0
-            c, s = math.cos(mid), math.sin(mid)
-            dx, dy = v * dt_s * c, v * dt_s * s
-            F[0, 2], F[1, 2] = -dy, dx
-            F[0, 3], F[1, 3] = dt_s * c, dt_s * s
-            F[0, 4], F[1, 4] = -dy * dt_s / 2.0, dx * dt_s / 2.0
-        else:
-            s0, c0 = math.sin(theta), math.cos(theta)
-            s1, c1 = math.sin(theta + dtheta), math.cos(theta + dtheta)
-            r = v / w
-            dx, dy = r * (s1 - s0), -r * (c1 - c0)
-            F[0, 2], F[1, 2] = -dy, dx
-            F[0, 3], F[1, 3] = (s1 - s0) / w, -(c1 - c0) / w
-            F[0, 4] = -dx / w + r * c1 * dt_s
-            F[1, 4] = -dy / w + r * s1 * dt_s
-        F[2, 4] = dt_s
-        x[0] += dx
-        x[1] += dy
-        x[2] = math.remainder(theta + dtheta, math.tau)
+        move_along_arc(kf.x, F, dt_s)
         kf.P = F @ kf.P @ F.T
         return True

@@ -13,10 +13,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from firmware_bridge.messages import StatusFlag, Telemetry
+from firmware_bridge.messages import HelloReply, StatusFlag, Telemetry
 from fleet import defaults
 from robot_agent.ekf import PlanarEkf
 from robot_agent.odometry import OdometrySample, TickOdometry, WheelGeometry
@@ -66,9 +67,10 @@ class TelemetryEstimator:
         telemetry_hz: float = defaults.TELEMETRY_HZ,
         ekf: PlanarEkf | None = None,
         noise: SensorNoise | None = None,
+        max_wheel_speed_rad_s: float = defaults.MAX_WHEEL_SPEED_RAD_S,
     ) -> None:
         self.geometry = geometry or WheelGeometry()
-        self.odometry = TickOdometry(self.geometry, telemetry_hz)
+        self.odometry = TickOdometry(self.geometry, telemetry_hz, max_wheel_speed_rad_s)
         self.ekf = ekf or PlanarEkf()
         self.noise = noise or SensorNoise()
         self.still_frames = 0
@@ -76,9 +78,35 @@ class TelemetryEstimator:
         self.bad_gyro_frames = 0
         self.last_sample: OdometrySample | None = None
 
+    @classmethod
+    def for_firmware(
+        cls,
+        firmware: HelloReply,
+        wheel_radius_m: float = defaults.WHEEL_RADIUS_M,
+        wheel_separation_m: float = defaults.WHEEL_SEPARATION_M,
+        **kwargs: Any,
+    ) -> TelemetryEstimator:
+        """An estimator for the firmware a link handshook with (counts/rev, rate, limit)."""
+        geometry = WheelGeometry(wheel_radius_m, wheel_separation_m, firmware.counts_per_rev)
+        return cls(
+            geometry,
+            firmware.telemetry_hz,
+            max_wheel_speed_rad_s=firmware.max_wheel_speed_rad_s,
+            **kwargs,
+        )
+
     @property
     def pose(self) -> tuple[float, float, float]:
         return self.ekf.pose
+
+    def rebaseline(self) -> None:
+        """The next frame starts a new odometry baseline (keep the pose and its covariance).
+
+        Call it when the link reconnected (`LinkState.CONNECTED` after a `DISCONNECTED`):
+        the MCU may have restarted, so no tick delta may span the two sessions.
+        """
+        self.odometry.reset()
+        self.still_frames = 0
 
     def update(self, telemetry: Telemetry) -> bool:
         """Fuse one telemetry frame; False if it carried no new interval (first, duplicate)."""

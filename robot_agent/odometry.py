@@ -1,8 +1,9 @@
 """Wheel odometry from cumulative encoder ticks: wrap-safe deltas → wheel and body velocities.
 
-Uses the MCU's own timestamps for dt. A frame with zero dt (a duplicate) or with the clock
-running backwards (an MCU reset) yields nothing and re-baselines; dropped frames simply make
-one longer interval, since the tick counts are cumulative.
+Uses the MCU's own timestamps for dt. A frame with zero dt (a duplicate) yields nothing. A
+clock running backwards, or a tick delta larger than the wheels can turn in dt (an MCU reset
+whose clock happens to read later, a corrupted counter), yields nothing and re-baselines.
+Dropped frames simply make one longer interval, since the tick counts are cumulative.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 from fleet import defaults
+from fleet.kinematics import arc_step
 
 _U32 = 1 << 32
 _I32_HALF = 1 << 31
@@ -52,17 +54,35 @@ class TickOdometry:
     """Turns successive (mcu_time_us, ticks_left, ticks_right) into `OdometrySample`s."""
 
     def __init__(
-        self, geometry: WheelGeometry | None = None, telemetry_hz: float = defaults.TELEMETRY_HZ
+        self,
+        geometry: WheelGeometry | None = None,
+        telemetry_hz: float = defaults.TELEMETRY_HZ,
+        max_wheel_speed_rad_s: float = defaults.MAX_WHEEL_SPEED_RAD_S,
     ) -> None:
         self.geometry = geometry or WheelGeometry()
         self.period_us = 1e6 / telemetry_hz
+        # The largest |Δticks| per µs a wheel can produce (with margin), see `update`.
+        self.max_counts_per_us = (
+            max_wheel_speed_rad_s
+            * 1e-6
+            / self.geometry.rad_per_count
+            * defaults.ODOM_TICK_JUMP_MARGIN
+        )
         self._last: tuple[int, int, int] | None = None
         self.zero_dt_frames = 0
         self.backwards_frames = 0
+        self.implausible_frames = 0  # tick jumps no wheel can make: reset or corruption
         self.dropped_frames = 0
+        self.resets = 0
 
     def reset(self) -> None:
+        """Forget the previous frame: the next one only sets the baseline.
+
+        Call it when the frames before and after may come from different MCU sessions
+        (the link reconnected), so no interval is formed across the two.
+        """
         self._last = None
+        self.resets += 1
 
     def update(self, mcu_time_us: int, ticks_left: int, ticks_right: int) -> OdometrySample | None:
         last = self._last
@@ -80,6 +100,12 @@ class TickOdometry:
         self._last = (mcu_time_us, ticks_left, ticks_right)
         dl = wrap_delta_i32(ticks_left, last[1])
         dr = wrap_delta_i32(ticks_right, last[2])
+        max_counts = self.max_counts_per_us * dt_us + defaults.ODOM_TICK_JUMP_SLACK_COUNTS
+        if abs(dl) > max_counts or abs(dr) > max_counts:
+            # No wheel turns that fast: the counters restarted (an MCU reset whose clock
+            # reads later than before) or are corrupt. Re-baseline on this frame.
+            self.implausible_frames += 1
+            return None
         dt_s = dt_us * 1e-6
         g = self.geometry
         left_rad_s = dl * g.rad_per_count / dt_s
@@ -98,27 +124,6 @@ class TickOdometry:
         )
 
 
-def integrate_arc(
-    x_m: float, y_m: float, theta_rad: float, v_m_s: float, omega_rad_s: float, dt_s: float
-) -> tuple[float, float, float]:
-    """Exact unicycle motion at constant (v, ω) for dt_s."""
-    dtheta = omega_rad_s * dt_s
-    if abs(dtheta) < 1e-9:
-        mid = theta_rad + dtheta / 2.0
-        return (
-            x_m + v_m_s * dt_s * math.cos(mid),
-            y_m + v_m_s * dt_s * math.sin(mid),
-            theta_rad + dtheta,
-        )
-    radius = v_m_s / omega_rad_s
-    theta_new = theta_rad + dtheta
-    return (
-        x_m + radius * (math.sin(theta_new) - math.sin(theta_rad)),
-        y_m - radius * (math.cos(theta_new) - math.cos(theta_rad)),
-        theta_new,
-    )
-
-
 class DeadReckoning:
     """Encoder-only pose: what a robot without a gyro or EKF would believe."""
 
@@ -126,7 +131,7 @@ class DeadReckoning:
         self.x_m, self.y_m, self.theta_rad = x_m, y_m, theta_rad
 
     def update(self, sample: OdometrySample) -> None:
-        x, y, th = integrate_arc(
+        x, y, th = arc_step(
             self.x_m, self.y_m, self.theta_rad, sample.v_m_s, sample.omega_rad_s, sample.dt_s
         )
         self.x_m, self.y_m, self.theta_rad = x, y, math.remainder(th, math.tau)

@@ -12,10 +12,11 @@ from hypothesis import strategies as st
 
 from firmware_bridge.messages import StatusFlag, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from fleet.kinematics import arc_step
 from robot_agent.ekf import H_VELOCITY, PlanarEkf, ProcessNoise
 from robot_agent.ekf_filterpy import FilterpyPlanarEkf
 from robot_agent.estimator import TelemetryEstimator
-from robot_agent.odometry import TickOdometry, WheelGeometry, integrate_arc, wrap_delta_i32
+from robot_agent.odometry import TickOdometry, WheelGeometry, wrap_delta_i32
 from robot_agent.umbmark import drive_square
 
 GEOMETRY = WheelGeometry()
@@ -40,7 +41,7 @@ def _frames(dl: int, dr: int, n: int, t0_us: int = 0, ticks0=(0, 0), still: int 
         status = 0 if moving else int(StatusFlag.WATCHDOG_TRIPPED)
         frames.append(Telemetry(t_us, wrap(tl), wrap(tr), 0, 0, w, 0, 0, 9.81, status, 0))
     v, w = _velocities(dl, dr)
-    pose = integrate_arc(0.0, 0.0, 0.0, v, w, n * PERIOD_US * 1e-6)
+    pose = arc_step(0.0, 0.0, 0.0, v, w, n * PERIOD_US * 1e-6)
     return frames, pose
 
 
@@ -218,7 +219,7 @@ def _mean_nees(runs: int, steps: int, filter_r_scale: float) -> np.ndarray:
         r = tuple(v * filter_r_scale for v in R_DIAG)
         for k in range(steps):
             truth[3:] += q * math.sqrt(dt) * rng.standard_normal(3)
-            x, y, th = integrate_arc(*truth[:3], truth[3], truth[4], dt)
+            x, y, th = arc_step(*truth[:3], truth[3], truth[4], dt)
             truth[:3] = (x, y, math.remainder(th, math.tau))
             z = H_VELOCITY @ truth + np.sqrt(R_DIAG) * rng.standard_normal(3)
             ekf.step(dt, z, r)

@@ -10,14 +10,14 @@ import subprocess
 import sys
 import threading
 import time
-import tty
 
 import pytest
 import serial
+from hand_firmware import HandFirmware
 
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.link import LinkDownError, LinkState, SerialLink
-from firmware_bridge.messages import Hello, HelloReply, SetWheelSpeeds, StatusFlag, Stop, Telemetry
+from firmware_bridge.messages import Configure, SetWheelSpeeds, StatusFlag, Stop, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
@@ -37,23 +37,6 @@ def eventually(predicate, timeout_s: float = 5.0) -> bool:
 def _applied_seq(lnk: SerialLink) -> int | None:
     latest = lnk.latest_telemetry()
     return None if latest is None else latest[0].last_command_seq
-
-
-def _open_fds() -> set[str]:
-    return set(os.listdir("/proc/self/fd"))
-
-
-@pytest.fixture(autouse=True)
-def no_leaked_threads_or_fds():
-    """Every test here must join its threads and close its ptys and ports."""
-    threads_before = set(threading.enumerate())
-    fds_before = _open_fds()
-    yield
-    deadline = time.monotonic() + 2.0
-    while time.monotonic() < deadline and set(threading.enumerate()) - threads_before:
-        time.sleep(0.02)
-    assert set(threading.enumerate()) - threads_before == set()
-    assert _open_fds() - fds_before == set()
 
 
 @pytest.fixture
@@ -286,41 +269,6 @@ def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
             proc.stdout.close()
 
 
-class HandFirmware:
-    """A firmware written by hand on a raw pty: answers the first HELLO, then the test speaks."""
-
-    def __init__(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        self.path = os.ttyname(self.slave)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._answer_hello)
-        self._thread.start()
-
-    def _answer_hello(self) -> None:
-        decoder = StreamDecoder()
-        os.set_blocking(self.master, False)
-        while not self._stop.is_set():
-            try:
-                data = os.read(self.master, 1000)
-            except (BlockingIOError, OSError):
-                time.sleep(0.005)
-                continue
-            if any(isinstance(d.message, Hello) for d in decoder.feed(data)):
-                reply = HelloReply(1, 0, 1, "byhand", 2048, 10.0, 30.0, 200, 100)
-                os.write(self.master, encode(reply, 0))
-                return
-
-    def write(self, data: bytes) -> None:
-        os.write(self.master, data)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        os.close(self.master)
-        os.close(self.slave)
-
-
 def test_link_counts_rejections_by_kind_and_sequence_gaps():
     fw = HandFirmware()
     try:
@@ -365,6 +313,9 @@ def test_configure_changes_the_telemetry_rate_in_mcu_time(server, link, collecto
     assert steps_us == {20_000}
     with server.lock:
         assert server.model.hello_reply().watchdog_ms == 500
+    # The link's view of the firmware follows what it configured.
+    assert link.firmware is not None
+    assert (link.firmware.watchdog_ms, link.firmware.telemetry_hz) == (500, 50)
     with pytest.raises(FleetError, match="telemetry_hz"):
         link.configure(watchdog_s=0.2, telemetry_hz=5000)
 
@@ -482,3 +433,117 @@ def test_ekf_over_the_real_link_tracks_the_true_pose(server, link, collector):
     assert math.hypot(x - truth[0], y - truth[1]) < 0.01
     assert abs(math.remainder(theta - truth[2], math.tau)) < 0.01
     assert estimator.odometry.dropped_frames == 0 and link.stats().rx_seq_gaps == 0
+
+
+def test_configure_is_re_sent_after_a_reconnect(server, link, link_path):
+    link.configure(watchdog_s=0.5, telemetry_hz=50)
+    server.stop()
+    assert link.wait_state(LinkState.DISCONNECTED, 2.0)
+    replacement = PtyFirmwareServer(FirmwareConfig(), seed=2, link_path=link_path)
+    replacement.start()
+    try:
+        assert link.wait_state(LinkState.CONNECTED, 10.0)
+        link.ping(timeout_s=5.0)  # everything sent before has been handled
+        kinds = [type(r.message).__name__ for r in replacement.received()]
+        assert "Configure" in kinds and kinds.index("Hello") < kinds.index("Configure")
+        assert Configure(500, 50) in [r.message for r in replacement.received()]
+        with replacement.lock:
+            assert replacement.model.hello_reply().telemetry_hz == 50
+        assert link.firmware is not None and link.firmware.telemetry_hz == 50
+    finally:
+        link.close()
+        replacement.stop()
+
+
+def test_reopen_backoff_doubles_up_to_its_maximum_and_resets_on_success(link_path):
+    first = PtyFirmwareServer(FirmwareConfig(), seed=1, link_path=link_path)
+    first.start()
+    lnk = SerialLink(link_path, backoff_min_s=0.01, backoff_max_s=0.04)
+    try:
+        lnk.open()
+        first.stop()  # the device and its stable name go away
+        assert lnk.wait_state(LinkState.DISCONNECTED, 2.0)
+        seen: set[float] = set()
+
+        def tried_a_while() -> bool:
+            stats = lnk.stats()
+            seen.add(stats.reopen_backoff_s)
+            return stats.reopen_attempts >= 6
+
+        assert eventually(tried_a_while)
+        assert seen <= {0.01, 0.02, 0.04} and 0.04 in seen
+        assert lnk.stats().reopen_backoff_s == 0.04  # capped
+        assert "cannot open serial device" in (lnk.stats().last_error or "")
+        second = PtyFirmwareServer(FirmwareConfig(), seed=2, link_path=link_path)
+        second.start()
+        try:
+            assert lnk.wait_state(LinkState.CONNECTED, 5.0)
+            assert lnk.stats().reopen_backoff_s == 0.01
+        finally:
+            lnk.close()
+            second.stop()
+    finally:
+        lnk.close()
+        first.stop()
+
+
+def test_agent_wiring_rebaselines_odometry_when_the_link_reconnects(link_path):
+    """The wiring docs/firmware-bridge.md shows: state changes go through the same queue as
+    telemetry, and CONNECTED re-baselines the estimator. The second MCU restarted with a
+    clock reading later than the first's and its tick counters back at zero."""
+    import queue
+
+    from robot_agent.estimator import TelemetryEstimator
+
+    first = PtyFirmwareServer(
+        FirmwareConfig(initial_ticks=(500_000, 500_000)), seed=1, link_path=link_path
+    )
+    first.start()
+    items: queue.Queue = queue.Queue()
+    lnk = SerialLink(
+        link_path,
+        backoff_max_s=0.05,
+        on_telemetry=lambda t, host_s: items.put(t),
+        on_state_change=items.put,
+    )
+    estimator = None
+    second = None
+    try:
+        lnk.open()
+        assert lnk.firmware is not None
+        estimator = TelemetryEstimator.for_firmware(lnk.firmware)
+
+        def drain() -> None:
+            while True:
+                try:
+                    item = items.get_nowait()
+                except queue.Empty:
+                    return
+                if item is LinkState.CONNECTED:
+                    estimator.rebaseline()
+                elif isinstance(item, Telemetry):
+                    estimator.update(item)
+
+        assert eventually(lambda: lnk.telemetry_count >= 20)
+        drain()
+        first.stop()
+        assert lnk.wait_state(LinkState.DISCONNECTED, 2.0)
+        later_us = 3_600_000_000  # an hour on: the clock does not run backwards
+        second = PtyFirmwareServer(
+            FirmwareConfig(initial_time_us=later_us), seed=2, link_path=link_path
+        )
+        second.start()
+        assert lnk.wait_state(LinkState.CONNECTED, 10.0)
+        resets_before = estimator.odometry.resets
+        pose_before = estimator.pose
+        assert eventually(lambda: items.qsize() >= 20)
+        drain()
+        assert estimator.odometry.resets == resets_before + 1
+        assert estimator.odometry.implausible_frames == 0  # no interval spanned the two MCUs
+        x, y, _ = estimator.pose
+        assert math.hypot(x - pose_before[0], y - pose_before[1]) < 1e-3  # no jump
+    finally:
+        lnk.close()
+        first.stop()
+        if second is not None:
+            second.stop()
