@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from firmware_bridge.messages import StatusFlag, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from fleet import defaults
 from fleet.kinematics import arc_step
 from robot_agent.ekf import H_VELOCITY, PlanarEkf, ProcessNoise
 from robot_agent.ekf_filterpy import FilterpyPlanarEkf
@@ -278,3 +279,172 @@ def test_a_non_finite_gyro_sample_keeps_the_wheel_motion():
     pos_err, heading_err = _pose_err(est, pose)
     assert pos_err < 1e-6 and heading_err < 1e-6
     assert np.all(np.isfinite(est.ekf.x)) and np.all(np.isfinite(est.ekf.P))
+
+
+# --- robustness (review of issue 3) --------------------------------------------------------
+GOOD_Z = (0.3, 0.2, 0.21)
+GOOD_R = (4e-5, 4e-3, 1e-5)
+
+
+@pytest.mark.parametrize(
+    ("z", "r"),
+    [
+        ((math.nan, 0.0, 0.0), GOOD_R),
+        ((0.0, math.inf, 0.0), GOOD_R),
+        ((0.0, 0.0, -math.inf), GOOD_R),
+        (GOOD_Z, (math.nan, 1e-3, 1e-5)),
+        (GOOD_Z, (1e-3, math.inf, 1e-5)),
+        (GOOD_Z, (1e-3, 1e-3, 0.0)),
+        (GOOD_Z, (1e-3, -1e-3, 1e-5)),
+    ],
+)
+def test_a_step_with_unusable_input_is_refused_and_changes_nothing(z, r):
+    ekf = PlanarEkf(x0=[1.0, 2.0, 0.5, 0.3, 0.2, 0.01])
+    assert ekf.step(0.01, GOOD_Z, GOOD_R)
+    before = (ekf.x.copy(), ekf.P.copy(), ekf.steps)
+    assert ekf.step(0.01, z, r) is False
+    assert np.array_equal(ekf.x, before[0]) and np.array_equal(ekf.P, before[1])
+    assert ekf.steps == before[2] and ekf.refused_steps == 1
+    assert ekf.step(0.01, GOOD_Z, GOOD_R) and np.all(np.isfinite(ekf.x))
+
+
+@pytest.mark.parametrize(
+    ("pose", "cov"),
+    [
+        ((math.nan, 0.0, 0.0), np.eye(3) * 1e-4),
+        ((0.0, 0.0, math.inf), np.eye(3) * 1e-4),
+        ((0.0, 0.0, 0.0), np.diag([1e-4, math.nan, 1e-4])),
+        ((0.0, 0.0, 0.0), np.diag([1e-4, -1e-4, 1e-4])),
+        ((0.0, 0.0, 0.0), np.eye(2) * 1e-4),
+    ],
+)
+def test_a_bad_pose_fix_raises_and_changes_nothing(pose, cov):
+    ekf = PlanarEkf(x0=[1.0, 2.0, 0.5, 0.3, 0.2, 0.01])
+    before = (ekf.x.copy(), ekf.P.copy())
+    with pytest.raises(ValueError, match="pose fix"):
+        ekf.update_pose(*pose, cov)
+    assert np.array_equal(ekf.x, before[0]) and np.array_equal(ekf.P, before[1])
+
+
+@pytest.mark.parametrize("gap_s", [100.0, 2147.0])
+def test_covariance_stays_positive_definite_across_a_long_gap(gap_s):
+    # Before the Joseph form, P went indefinite here (min eigenvalue < 0 after 2147 s).
+    ekf = PlanarEkf(x0=[0, 0, 0, 0.3, 0.2, 0.01])
+    for k in range(70):
+        assert ekf.step(gap_s if k == 50 else 0.01, GOOD_Z, GOOD_R)
+        assert np.allclose(ekf.P, ekf.P.T)
+        assert np.linalg.eigvalsh(ekf.P).min() > 0.0, k
+
+
+def test_move_along_arc_jacobian_matches_finite_differences():
+    from robot_agent.ekf import move_along_arc
+
+    def moved(state):
+        x = np.array(state, dtype=float)
+        move_along_arc(x, np.eye(6), 0.05)
+        return x
+
+    for w in (0.0, 1e-7, 0.3, -2.0, 40.0):
+        s0 = np.array([0.1, -0.2, 0.7, 0.4, w, 0.0])
+        F = np.eye(6)
+        move_along_arc(s0.copy(), F, 0.05)
+        eps = 1e-7
+        for j in range(5):
+            d = np.zeros(6)
+            d[j] = eps
+            numeric = (moved(s0 + d) - moved(s0 - d)) / (2 * eps)
+            numeric[2] = d[j] / eps if j == 2 else numeric[2]  # heading wrap is linear here
+            assert np.allclose(F[:3, j], numeric[:3], atol=1e-6), (w, j)
+
+
+def test_arc_step_is_exact_and_continuous_through_the_series_threshold():
+    from fleet.kinematics import ARC_SERIES_HALF_TURN_RAD, arc_displacement
+
+    for w in (
+        0.0,
+        1e-12,
+        0.99 * 2 * ARC_SERIES_HALF_TURN_RAD,
+        2.01 * ARC_SERIES_HALF_TURN_RAD,
+        3.0,
+    ):
+        x, y, th = arc_step(0.5, -0.5, 1.0, 0.7, w, 1.0)
+        exact = complex(0.5, -0.5) + complex(arc_displacement(0.7, 1.0, w, 1.0))
+        assert abs(complex(x, y) - exact) < 1e-15 and th == 1.0 + w
+
+
+def test_an_mcu_reset_with_a_later_clock_is_rejected_and_rebaselines():
+    frames, _ = _frames(12, 12, n=100, ticks0=(500_000, 500_000))
+    est = _run(frames)
+    pose_before = est.pose
+    # The MCU restarted: counters back at zero, but its clock happens to read later.
+    t_us = frames[-1].mcu_time_us + PERIOD_US
+    restarted = [
+        Telemetry(t_us + k * PERIOD_US, 12 * k, 12 * k, 0, 0, 0, 0, 0, 9.81, 0, 0) for k in range(3)
+    ]
+    for f in restarted:
+        est.update(f)
+    assert est.odometry.implausible_frames == 1
+    x, y, _ = est.pose
+    # Two normal intervals after the new baseline, no −70 m jump.
+    assert 0.0 < x - pose_before[0] < 0.02 and abs(y - pose_before[1]) < 1e-3
+
+
+def test_the_fastest_real_wheel_motion_and_long_dropped_gaps_are_not_rejected():
+    per_frame = math.floor(defaults.MAX_WHEEL_SPEED_RAD_S * PERIOD_US * 1e-6 / Q)
+    odo = TickOdometry(GEOMETRY)
+    odo.update(0, 0, 0)
+    assert odo.update(PERIOD_US, per_frame, -per_frame) is not None
+    # 50 frames lost while turning at full speed: one long, plausible interval.
+    sample = odo.update(51 * PERIOD_US, 51 * per_frame, -51 * per_frame)
+    assert sample is not None and sample.dropped_frames == 49
+    assert odo.implausible_frames == 0
+    assert odo.update(52 * PERIOD_US, 51 * per_frame + 3 * per_frame, 0) is None
+    assert odo.implausible_frames == 1
+
+
+def test_estimator_rebaseline_keeps_the_pose_and_forms_no_interval_across_it():
+    frames, _ = _frames(12, 12, n=50)
+    est = _run(frames)
+    pose = est.pose
+    est.rebaseline()
+    assert est.update(frames[-1]) is False  # only a new baseline
+    assert est.pose == pose and est.odometry.resets == 1
+
+
+def test_nees_against_the_simulators_true_pose_is_not_overconfident():
+    """Monte-Carlo over simulator seeds: the filter's pose covariance against the truth the
+    simulated firmware keeps (sensor noise, quantisation, bias; no systematic geometry or
+    gyro-scale error, which the filter does not model — see the docs' limits)."""
+    import dataclasses
+
+    from firmware_bridge.codec import Decoded
+    from firmware_bridge.messages import SetWheelSpeeds
+    from robot_agent.ekf import default_initial_covariance
+
+    cfg = dataclasses.replace(
+        FirmwareConfig(),
+        wheel_radius_mismatch=0.0,
+        wheel_radius_error=0.0,
+        wheel_separation_error=0.0,
+        gyro_scale_error=0.0,
+    )
+    runs = 12
+    nees = []
+    for seed in range(runs):
+        model = FirmwareModel(cfg, seed=100 + seed)
+        p0 = default_initial_covariance(position_std_m=1e-6, heading_std_rad=1e-6)
+        est = TelemetryEstimator(GEOMETRY, ekf=PlanarEkf(P0=p0))
+        for telemetry in model.advance_to(1_500_000):  # stand still: learn the bias
+            est.update(telemetry)
+        for k in range(200):  # 2 s on an arc
+            model.handle(Decoded(1 + k % 200, SetWheelSpeeds(6.0, 8.0)))
+            for telemetry in model.advance_to(model.time_us + PERIOD_US):
+                est.update(telemetry)
+        truth = model.truth_at_telemetry[telemetry.mcu_time_us]
+        err = np.array(est.pose) - truth
+        err[2] = math.remainder(err[2], math.tau)
+        nees.append(err @ np.linalg.solve(est.ekf.P[:3, :3], err))
+    mean_nees = float(np.mean(nees))
+    upper = chi2_quantile(0.975, 3 * runs) / runs
+    assert mean_nees <= upper  # not over-confident
+    assert mean_nees > 0.05  # and the check has teeth: the errors are not all zero

@@ -547,3 +547,25 @@ def test_agent_wiring_rebaselines_odometry_when_the_link_reconnects(link_path):
         first.stop()
         if second is not None:
             second.stop()
+
+
+def test_a_hello_of_another_version_is_answered_but_not_flagged_as_corrupt(server, link_path):
+    from firmware_bridge.messages import Hello, HelloReply
+
+    port = serial.serial_for_url(link_path, timeout=0.05)
+    try:
+        port.write(encode(Hello(2), 0))
+        decoder = StreamDecoder(protocol_version=1)
+        seen: list = []
+
+        def answered_and_three_frames_later() -> bool:
+            seen.extend(d.message for d in decoder.feed(port.read(port.in_waiting or 1)))
+            replies = [i for i, m in enumerate(seen) if isinstance(m, HelloReply)]
+            return bool(replies) and len(seen) - replies[0] > 3
+
+        assert eventually(answered_and_three_frames_later)
+    finally:
+        port.close()
+    assert server.decoder.stats.rejected["version"] == 1
+    telemetry = [m for m in seen if isinstance(m, Telemetry)]
+    assert telemetry and not any(t.status & StatusFlag.RX_ERROR for t in telemetry)

@@ -23,6 +23,7 @@ from firmware_bridge.messages import (
     Telemetry,
 )
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from fleet import defaults
 from fleet.errors import FleetError
 
 
@@ -176,8 +177,47 @@ def test_counters_wrap_like_the_mcu():
         {"wheel_time_constant_s": math.nan},
         {"telemetry_hz": 5000.0},
         {"wheel_separation_error": 1.5},
+        {"gyro_scale_error": -1.0},
+        {"wheel_radius_error": 2.0},
+        {"received_log_max": 0},
     ],
 )
 def test_impossible_configurations_are_refused_with_a_clear_error(bad):
     with pytest.raises(FleetError, match="simulated firmware"):
         FirmwareConfig(**bad)
+
+
+def test_gyro_scale_error_scales_the_measured_yaw_rate():
+    clean = FirmwareConfig().noiseless()
+    scaled = dataclasses.replace(clean, gyro_scale_error=0.01)
+    rates = []
+    for cfg in (clean, scaled):
+        m = FirmwareModel(cfg)
+        frames = []
+        for k in range(1, 60):
+            _cmd(m, SetWheelSpeeds(-5.0, 5.0))
+            frames += m.advance_to(k * 10_000)
+        rates.append(frames[-1].gyro_z_rad_s)
+    assert rates[0] > 1.0  # spinning
+    assert rates[1] == pytest.approx(1.01 * rates[0], rel=1e-6)
+
+
+def test_mean_wheel_radius_error_scales_distance_but_not_ticks():
+    clean = FirmwareConfig().noiseless()
+    bigger = dataclasses.replace(clean, wheel_radius_error=0.005)
+    assert bigger.true_left_radius_m == pytest.approx(clean.wheel_radius_m * 1.005)
+    models = [FirmwareModel(clean), FirmwareModel(bigger)]
+    for m in models:
+        for k in range(1, 100):
+            _cmd(m, SetWheelSpeeds(6.0, 6.0))
+            m.advance_to(k * 10_000)
+    assert models[1].ticks() == models[0].ticks()
+    assert models[1].pose.x_m == pytest.approx(1.005 * models[0].pose.x_m, rel=1e-9)
+
+
+def test_the_received_record_is_bounded_to_the_newest_messages():
+    m = FirmwareModel(dataclasses.replace(FirmwareConfig(), received_log_max=5))
+    for seq in range(1, 21):
+        _cmd(m, Ping(seq), seq=seq)
+    assert [r.seq for r in m.received] == [16, 17, 18, 19, 20]
+    assert FirmwareModel().received.maxlen == defaults.SIM_RECEIVED_LOG_MAX
