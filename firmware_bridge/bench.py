@@ -1,7 +1,11 @@
 """Serial codec throughput: encode and decode rates, frame sizes, decoding against 1 Mbaud.
 
 `fleet bench serial [--json]`. The stream is telemetry frames (the dominant traffic, MCU→host)
-with varying fields; decoding feeds it in 4096-byte chunks as a reader thread would.
+with varying fields. Decoding is measured three ways: fed in 4096-byte chunks (a reader that
+fell behind, or a fast link: `decode_mb_s`, `decode_vs_1mbaud`), in frame-sized chunks of
+one telemetry frame (`..._frame_chunks`), and one byte at a time (`..._byte_chunks`). The
+link's reader asks for `in_waiting or 1` bytes, so on a slow UART it gets small chunks: the
+frame- and byte-sized figures are the honest ones for that case.
 """
 
 from __future__ import annotations
@@ -48,24 +52,36 @@ def run(args: argparse.Namespace) -> int:
         frames = [encode(m, i & 0xFF) for i, m in enumerate(messages)]
         encode_s.append(time.perf_counter() - t0)
         stream = b"".join(frames)
-    chunks = [stream[k : k + 4096] for k in range(0, len(stream), 4096)]
-    decode_s = []
-    for _ in range(args.repeat):
-        decoder = StreamDecoder()
-        t0 = time.perf_counter()
-        got = 0
-        for chunk in chunks:
-            got += len(decoder.feed(chunk))
-        decode_s.append(time.perf_counter() - t0)
-        if got != len(messages):
-            raise FleetError(f"decoder lost frames: {got} of {len(messages)}")
-    decode_b_s = len(stream) / min(decode_s)
+    telemetry_frame_bytes = len(encode(messages[0], 0))
+
+    def decode_rate_b_s(chunk_bytes: int, stream: bytes) -> float:
+        chunks = [stream[k : k + chunk_bytes] for k in range(0, len(stream), chunk_bytes)]
+        decode_s = []
+        for _ in range(args.repeat):
+            decoder = StreamDecoder()
+            t0 = time.perf_counter()
+            got = 0
+            for chunk in chunks:
+                got += len(decoder.feed(chunk))
+            decode_s.append(time.perf_counter() - t0)
+        expected = stream.count(0)
+        if got != expected:
+            raise FleetError(f"decoder lost frames: {got} of {expected}")
+        return len(stream) / min(decode_s)
+
+    decode_b_s = decode_rate_b_s(4096, stream)
+    frame_chunks_b_s = decode_rate_b_s(telemetry_frame_bytes, stream)
+    # One byte at a time is slow to run: a tenth of the stream gives the same rate.
+    tenth = len(messages) // 10 * telemetry_frame_bytes  # every frame is this long
+    byte_chunks_b_s = decode_rate_b_s(1, stream[:tenth])
     result = {
         "encode_mb_s": round(len(stream) / min(encode_s) / 1e6, 3),
         "decode_mb_s": round(decode_b_s / 1e6, 3),
         "command_frame_bytes": len(encode(SetWheelSpeeds(1.0, -1.0), 0)),
-        "telemetry_frame_bytes": len(encode(messages[0], 0)),
+        "telemetry_frame_bytes": telemetry_frame_bytes,
         "decode_vs_1mbaud": round(decode_b_s / ONE_MBAUD_BYTES_S, 1),
+        "decode_vs_1mbaud_frame_chunks": round(frame_chunks_b_s / ONE_MBAUD_BYTES_S, 1),
+        "decode_vs_1mbaud_byte_chunks": round(byte_chunks_b_s / ONE_MBAUD_BYTES_S, 1),
     }
     if args.json:
         print(json.dumps(result))
@@ -76,8 +92,10 @@ def run(args: argparse.Namespace) -> int:
         "decode_mb_s": "decode (MB/s)",
         "command_frame_bytes": "command frame (bytes on the wire)",
         "telemetry_frame_bytes": "telemetry frame (bytes on the wire)",
-        "decode_vs_1mbaud": "decode rate / 1 Mbaud link (aim ≥ 100)",
+        "decode_vs_1mbaud": "decode rate / 1 Mbaud, 4096 B chunks (aim ≥ 100)",
+        "decode_vs_1mbaud_frame_chunks": "  … fed one telemetry frame at a time",
+        "decode_vs_1mbaud_byte_chunks": "  … fed one byte at a time",
     }
     for key, label in labels.items():
-        print(f"  {label:<42} {result[key]:>10}")
+        print(f"  {label:<50} {result[key]:>10}")
     return 0

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
 from firmware_bridge.cobs import cobs_encode
+from firmware_bridge.crc import CRC16_INIT
 from firmware_bridge.messages import (
     BY_TYPE_ID,
     Hello,
@@ -62,7 +63,7 @@ def encode(message: Message, seq: int) -> bytes:
         body = struct.pack("<BB", int(cls.TYPE_ID), seq) + cls.STRUCT.pack(*fields)
     except (struct.error, UnicodeEncodeError, OverflowError) as err:
         raise ValueError(f"cannot encode {message!r} with seq {seq!r}: {err}") from err
-    crc = binascii.crc_hqx(body, 0xFFFF)
+    crc = binascii.crc_hqx(body, CRC16_INIT)
     return cobs_encode(body + crc.to_bytes(2, "little")) + b"\x00"
 
 
@@ -93,13 +94,21 @@ class StreamDecoder:
 
     def feed(self, chunk: bytes | bytearray | memoryview) -> list[Decoded]:
         """Decode whatever complete frames `chunk` finishes; keep the rest for later."""
-        data = bytes(chunk)
+        data = chunk if type(chunk) is bytes else bytes(chunk)
         self.stats.bytes_in += len(data)
+        if 0 not in data:
+            # Fast path (a serial reader often gets a few bytes at a time): no delimiter, so
+            # nothing completes; just keep the bytes, unless this frame is already too long.
+            if not self._discarding:
+                pending = self._pending
+                pending += data
+                if len(pending) > MAX_STUFFED_FRAME_BYTES:
+                    self.stats.rejected["oversize"] += 1
+                    pending.clear()
+                    self._discarding = True
+            return []
         out: list[Decoded] = []
         parts = data.split(b"\x00")
-        if len(parts) == 1:
-            self._accumulate(data)
-            return out
         first = parts[0]
         if self._pending or self._discarding:
             self._accumulate(first)
@@ -149,7 +158,7 @@ class StreamDecoder:
         if size < HEADER_BYTES + CRC_BYTES:
             rejected["bad_length"] += 1
             return
-        if binascii.crc_hqx(memoryview(buf)[1:-2], 0xFFFF) != buf[-2] | (buf[-1] << 8):
+        if binascii.crc_hqx(memoryview(buf)[1:-2], CRC16_INIT) != buf[-2] | (buf[-1] << 8):
             rejected["bad_crc"] += 1
             return
         cls = BY_TYPE_ID.get(buf[1])

@@ -21,6 +21,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seed", type=int, default=defaults.SIM_SEED, help="simulated firmware noise seed"
     )
     parser.add_argument("--repeat", type=int, default=5, help="timing repetitions; best kept")
+    parser.add_argument(
+        "--side-m", type=float, default=4.0, help="UMBmark square side (UMBmark: 4 m)"
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -37,9 +40,11 @@ def run(args: argparse.Namespace) -> int:
         ) from err
     if args.repeat < 1:
         raise FleetError("--repeat must be at least 1")
+    if not 0.1 <= args.side_m <= 100.0:
+        raise FleetError("--side-m must be in 0.1..100")
 
-    cw = drive_square(clockwise=True, seed=args.seed)
-    ccw = drive_square(clockwise=False, seed=args.seed + 1)
+    cw = drive_square(clockwise=True, seed=args.seed, side_m=args.side_m)
+    ccw = drive_square(clockwise=False, seed=args.seed + 1, side_m=args.side_m)
 
     # Record the EKF's inputs from the clockwise run, then time both filters on them.
     calls: list[tuple[float, tuple[float, float, float], tuple[float, float, float]]] = []
@@ -87,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  {'filterpy, same filter (µs/frame)':<40} {result['filterpy_step_us']:>10}")
     label = "with odometry + noise model (µs/frame)"
     print(f"  {label:<40} {round(min(whole), 2):>10}")
-    print("UMBmark 4 m square          odom pos err  EKF pos err  odom θ RMSE  EKF θ RMSE")
+    square = f"UMBmark {args.side_m:g} m square"
+    print(f"{square:<27} odom pos err  EKF pos err  odom θ RMSE  EKF θ RMSE")
     for name in ("square_cw", "square_ccw"):
         f = result[name]
         print(

@@ -32,14 +32,19 @@ def test_serial_bench_json(capsys):
         "command_frame_bytes",
         "telemetry_frame_bytes",
         "decode_vs_1mbaud",
+        "decode_vs_1mbaud_frame_chunks",
+        "decode_vs_1mbaud_byte_chunks",
     }
     assert result["command_frame_bytes"] == 14 and result["telemetry_frame_bytes"] == 44
     # decode_vs_1mbaud is the decode byte rate over 100,000 B/s (both are rounded).
     assert abs(result["decode_vs_1mbaud"] - result["decode_mb_s"] * 10) < 0.06
+    assert result["decode_vs_1mbaud_byte_chunks"] > 0
+    assert result["decode_vs_1mbaud_frame_chunks"] > 0
 
 
 def test_ekf_bench_json(capsys):
-    assert ekf_bench.run(_args(ekf_bench, ["--json", "--repeat", "1"])) == 0
+    argv = ["--json", "--repeat", "1", "--side-m", "0.5"]  # a short square: fast
+    assert ekf_bench.run(_args(ekf_bench, argv)) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) == {"step_us", "filterpy_step_us", "square_cw", "square_ccw"}
     for name in ("square_cw", "square_ccw"):
