@@ -252,47 +252,32 @@ def robot_command(
         raise ValueError(f"robot index {index} is outside the formation's 0..{spec.robots - 1}")
     # corrupted inputs (NaN, ±inf) are expected here and end in a stop command: no warnings
     with np.errstate(all="ignore"):
-        return _robot_command(
-            index, pose, target_position_m, target_velocity_m_s, t_s, spec, gains,
-            front_bias_m, repellers_m, repeller_radii_m,
+        x_m, y_m, theta_rad = (float(value) for value in pose)
+        heading = law.unit(theta_rad)
+        bias_m = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
+        target_m = complex(*target_position_m)
+        rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
+        front_radial: complex | ComplexArray = complex(np.nan, np.nan)
+        if front_bias_m is not None:
+            _, front_radial = law.polar_at_bias(complex(*front_bias_m), target_m)
+        reference = law.reference_direction(
+            spec.spacing_law,
+            spec.desired_unit(t_s)[index],
+            front_radial,
+            spec.front_spacing_unit[index],
+            index == 0,
+        )
+        repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
+        radii_m = (
+            np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
+        )
+        if radii_m.shape != (len(repellers),):
+            raise ValueError(f"{len(repellers)} repellers but {radii_m.size} radii")
+        known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
+        offset = bias_m - (repellers[known, 0] + 1j * repellers[known, 1])
+        u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
+        target_velocity = complex(*target_velocity_m_s)
+        return law.command(
+            heading, bias_m, rho_m, radial, target_velocity, spec.rho_desired_m[index],
+            reference, u_rep, gains, spec.rotation_rad_s,
         )  # fmt: skip
-
-
-def _robot_command(
-    index: int,
-    pose: Sequence[float],
-    target_position_m: Sequence[float],
-    target_velocity_m_s: Sequence[float],
-    t_s: float,
-    spec: FormationSpec,
-    gains: Gains,
-    front_bias_m: Sequence[float] | None,
-    repellers_m: ArrayLike,
-    repeller_radii_m: ArrayLike | None,
-) -> law.Command:
-    x_m, y_m, theta_rad = (float(value) for value in pose)
-    heading = law.unit(theta_rad)
-    bias_m = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
-    target_m = complex(*target_position_m)
-    rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
-    front_radial: complex | ComplexArray = complex(np.nan, np.nan)
-    if front_bias_m is not None:
-        _, front_radial = law.polar_at_bias(complex(*front_bias_m), target_m)
-    reference = law.reference_direction(
-        spec.spacing_law,
-        spec.desired_unit(t_s)[index],
-        front_radial,
-        spec.front_spacing_unit[index],
-        index == 0,
-    )
-    repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
-    radii_m = np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
-    if radii_m.shape != (len(repellers),):
-        raise ValueError(f"{len(repellers)} repellers but {radii_m.size} radii")
-    known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
-    offset = bias_m - (repellers[known, 0] + 1j * repellers[known, 1])
-    u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
-    return law.command(
-        heading, bias_m, rho_m, radial, complex(*target_velocity_m_s), spec.rho_desired_m[index],
-        reference, u_rep, gains, spec.rotation_rad_s,
-    )  # fmt: skip
