@@ -276,8 +276,8 @@ def robot_command(
         known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
         offset = bias_m - (repellers[known, 0] + 1j * repellers[known, 1])
         u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
-        target_velocity = complex(*target_velocity_m_s)
+        velocity_m_s = complex(*target_velocity_m_s)
         return law.command(
-            heading, bias_m, rho_m, radial, target_velocity, spec.rho_desired_m[index],
+            heading, bias_m, rho_m, radial, velocity_m_s, spec.rho_desired_m[index],
             reference, u_rep, gains, spec.rotation_rad_s,
         )  # fmt: skip
