@@ -38,6 +38,18 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--wheel-slip-std", type=float, default=defaults.SIM_WHEEL_SLIP_STD)
     p.add_argument(
+        "--wheel-radius-error",
+        type=float,
+        default=defaults.SIM_WHEEL_RADIUS_ERROR,
+        help="mean wheel radius off nominal, as a fraction",
+    )
+    p.add_argument(
+        "--gyro-scale-error",
+        type=float,
+        default=defaults.SIM_GYRO_SCALE_ERROR,
+        help="gyro scale-factor error, as a fraction",
+    )
+    p.add_argument(
         "--protocol-version",
         type=int,
         default=defaults.SERIAL_PROTOCOL_VERSION,
@@ -60,6 +72,8 @@ def handler(args: argparse.Namespace) -> int:
         wheel_radius_mismatch=args.wheel_radius_mismatch,
         wheel_separation_error=args.wheel_separation_error,
         wheel_slip_std=args.wheel_slip_std,
+        wheel_radius_error=args.wheel_radius_error,
+        gyro_scale_error=args.gyro_scale_error,
         watchdog_s=args.watchdog_s,
         telemetry_hz=args.telemetry_hz,
         protocol_version=args.protocol_version,

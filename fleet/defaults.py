@@ -69,8 +69,9 @@ SIM_WHEEL_SLIP_STD = 0.0  # relative per-step wheel slip, off by default
 SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # 0.005 °/s/√Hz (MPU-6050)
 SIM_GYRO_BIAS_STD_RAD_S = 0.03490658503988659  # 2 °/s zero-rate offset, uncalibrated
 SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S = 2e-05  # slowly wandering bias (random walk)
-# Gyro scale-factor error: gyro = (1 + s)·rate + bias + noise. Datasheet sensitivity
-# tolerances at 25 °C: ICM-42688-P ±0.5 %, MPU-6050 ±3 %; 1 % assumes a mid-range part.
+# Gyro scale-factor error: gyro = (1 + s)·rate + bias + noise. Sensitivity scale factor
+# tolerance at 25 °C: MPU-6050 ±3 % (datasheet PS-MPU-6000A rev 3.4, §6.1), ICM-42688-P
+# ±0.5 % (recalled from its datasheet, not re-checked); 1 % assumes a mid-range part.
 SIM_GYRO_SCALE_ERROR = 0.01
 SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ = 0.0039  # 400 µg/√Hz
 SIM_FIRMWARE_NAME = "fleetsim"

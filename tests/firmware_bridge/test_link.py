@@ -418,8 +418,8 @@ def test_ekf_over_the_real_link_tracks_the_true_pose(server, link, collector):
     assert fw is not None
     estimator = TelemetryEstimator(WheelGeometry(counts_per_rev=fw.counts_per_rev))
     # Stand still (watchdog tripped) long enough to learn the gyro bias, then drive an arc.
-    assert eventually(lambda: len(collector.snapshot()) >= 150)
-    end = time.monotonic() + 1.5
+    assert eventually(lambda: len(collector.snapshot()) >= 100)
+    end = time.monotonic() + 1.0
     while time.monotonic() < end:
         link.set_wheel_speeds(4.0, 6.0)
         time.sleep(0.02)

@@ -221,3 +221,32 @@ def test_the_received_record_is_bounded_to_the_newest_messages():
         _cmd(m, Ping(seq), seq=seq)
     assert [r.seq for r in m.received] == [16, 17, 18, 19, 20]
     assert FirmwareModel().received.maxlen == defaults.SIM_RECEIVED_LOG_MAX
+
+
+def test_a_hello_mid_session_changes_nothing_and_configure_restarts_telemetry():
+    m = FirmwareModel(FirmwareConfig().noiseless())
+    _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=7)
+    m.advance_to(55_000)
+    before = (m.left.setpoint_rad_s, m.last_command_us, m.last_command_seq, m.status)
+    (reply,) = _cmd(m, Hello(1), seq=8)
+    assert isinstance(reply, HelloReply)
+    assert (m.left.setpoint_rad_s, m.last_command_us, m.last_command_seq, m.status) == before
+    # CONFIGURE at 55 ms: the next frame one new period (20 ms) later, then every 20 ms.
+    _cmd(m, Configure(200, 50), seq=9)
+    frames = m.advance_to(140_000)
+    assert [t.mcu_time_us for t in frames] == [75_000, 95_000, 115_000, 135_000]
+
+
+def test_motor_fault_clears_only_from_the_driver_and_the_wheels_wait_for_a_command():
+    m = FirmwareModel(FirmwareConfig().noiseless())
+    _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=1)
+    m.set_motor_fault(True)
+    _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=2)  # acknowledged, not applied
+    frame = m.advance_to(30_000)[-1]
+    assert frame.last_command_seq == 2 and frame.status & StatusFlag.MOTOR_FAULT
+    m.set_motor_fault(False)
+    frames = m.advance_to(60_000)
+    assert not frames[-1].status & StatusFlag.MOTOR_FAULT
+    assert frames[-1].ticks_left == frame.ticks_left  # still at zero until commanded
+    _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=3)
+    assert m.advance_to(120_000)[-1].ticks_left > frame.ticks_left
