@@ -85,6 +85,15 @@ EKF_GYRO_BIAS_STD_RAD_S = 0.05  # prior on the start-up gyro offset
 EKF_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ = 8.726646259971648e-05  # as the datasheet says
 EKF_ODOM_RADIUS_UNCERTAINTY = 0.02  # relative wheel-radius uncertainty (per wheel)
 EKF_ODOM_SEPARATION_UNCERTAINTY = 0.05  # relative wheel-separation uncertainty
+# Systematic errors the filter does not estimate (gyro scale, wheel radii) make heading and
+# distance errors grow with the angle turned and the distance driven, not with √time. They
+# are modelled as process noise: heading variance grows by σ_s²·EKF_SYSTEMATIC_TURN_RAD per
+# radian turned, position variance along the track by σ_d²·EKF_SYSTEMATIC_DISTANCE_M per
+# metre. That matches a constant error after that much turn (distance); see the NEES tests.
+EKF_GYRO_SCALE_STD = 0.01  # relative gyro scale-factor uncertainty
+EKF_ODOM_SCALE_STD = 0.01  # relative uncertainty of the distance wheel odometry measures
+EKF_SYSTEMATIC_TURN_RAD = 3.141592653589793
+EKF_SYSTEMATIC_DISTANCE_M = 1.0
 EKF_STATIONARY_FRAMES = 5  # frames with no tick on either wheel before a zero-velocity update
 EKF_STATIONARY_V_STD_M_S = 1e-4  # how still "stationary" is: forward speed
 EKF_STATIONARY_OMEGA_STD_RAD_S = 1e-4  # and yaw rate

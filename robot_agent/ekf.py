@@ -33,11 +33,57 @@ _H_POSE = np.hstack([np.eye(3), np.zeros((3, 3))])
 
 @dataclass(frozen=True)
 class ProcessNoise:
-    """White-noise intensities driving the velocity and bias random walks."""
+    """White-noise intensities driving the velocity and bias random walks, and the pose
+    noise that stands for systematic errors (see `add_systematic_noise`)."""
 
     accel_m_s2_sqrt_s: float = defaults.EKF_ACCEL_NOISE_M_S2_SQRT_S
     angular_accel_rad_s2_sqrt_s: float = defaults.EKF_ANGULAR_ACCEL_NOISE_RAD_S2_SQRT_S
     gyro_bias_walk_rad_s_sqrt_s: float = defaults.EKF_GYRO_BIAS_WALK_RAD_S_SQRT_S
+    gyro_scale_std: float = defaults.EKF_GYRO_SCALE_STD
+    odom_scale_std: float = defaults.EKF_ODOM_SCALE_STD
+    systematic_turn_rad: float = defaults.EKF_SYSTEMATIC_TURN_RAD
+    systematic_distance_m: float = defaults.EKF_SYSTEMATIC_DISTANCE_M
+    # What the wheels roll while turning in place counts as distance too (radius mismatch
+    # turns it into forward drift): |v| + |ω|·separation/2.
+    wheel_separation_m: float = defaults.WHEEL_SEPARATION_M
+
+    @property
+    def heading_var_per_rad(self) -> float:
+        """rad² of heading variance added per radian turned."""
+        return self.gyro_scale_std**2 * self.systematic_turn_rad
+
+    @property
+    def track_var_per_m(self) -> float:
+        """m² of along-track position variance added per metre driven."""
+        return self.odom_scale_std**2 * self.systematic_distance_m
+
+
+def add_systematic_noise(
+    P: np.ndarray,
+    x: np.ndarray,
+    dt_s: float,
+    heading_var_per_rad: float,
+    track_var_per_m: float,
+    wheel_separation_m: float,
+) -> None:
+    """Grow the pose covariance P (in place) for one interval's turn and distance.
+
+    A gyro scale error s turns a turn of A rad into a heading error s·A, and a distance
+    scale error a distance D into an along-track error of about its size times D: errors
+    that grow with the angle and the distance, which white measurement noise (averaging
+    out as √N) cannot represent. The filter does not estimate them, so it adds heading
+    variance per radian turned and along-track variance per metre the wheels rolled.
+    """
+    turn_rad = abs(float(x[4]) * dt_s)
+    P[2, 2] += heading_var_per_rad * turn_rad
+    distance_m = abs(float(x[3]) * dt_s) + 0.5 * wheel_separation_m * turn_rad
+    if distance_m:
+        q = track_var_per_m * distance_m
+        c, s = math.cos(float(x[2])), math.sin(float(x[2]))
+        P[0, 0] += q * c * c
+        P[1, 1] += q * s * s
+        P[0, 1] += q * c * s
+        P[1, 0] += q * c * s
 
 
 def default_initial_covariance(
@@ -93,6 +139,11 @@ class PlanarEkf:
             noise.accel_m_s2_sqrt_s**2,
             noise.angular_accel_rad_s2_sqrt_s**2,
             noise.gyro_bias_walk_rad_s_sqrt_s**2,
+        )
+        self._systematic = (
+            noise.heading_var_per_rad,
+            noise.track_var_per_m,
+            noise.wheel_separation_m,
         )
         self._F = np.eye(6)
         self._eye = np.eye(6)
@@ -160,6 +211,7 @@ class PlanarEkf:
         F = self._F
         move_along_arc(x_new, F, dt_s)
         P = F @ P @ F.T
+        add_systematic_noise(P, x_new, dt_s, *self._systematic)
         self.x = x_new
         self.P = (P + P.T) * 0.5
         self.steps += 1

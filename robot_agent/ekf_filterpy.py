@@ -10,7 +10,13 @@ import math
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from robot_agent.ekf import H_VELOCITY, ProcessNoise, default_initial_covariance, move_along_arc
+from robot_agent.ekf import (
+    H_VELOCITY,
+    ProcessNoise,
+    add_systematic_noise,
+    default_initial_covariance,
+    move_along_arc,
+)
 
 
 def _h_jacobian(x: np.ndarray) -> np.ndarray:
@@ -35,6 +41,11 @@ class FilterpyPlanarEkf:
         self.kf.P = default_initial_covariance() if P0 is None else np.array(P0, dtype=float)
         self.kf.F = np.eye(6)
         noise = noise or ProcessNoise()
+        self._systematic = (
+            noise.heading_var_per_rad,
+            noise.track_var_per_m,
+            noise.wheel_separation_m,
+        )
         self._q = np.array(
             [
                 0.0,
@@ -66,4 +77,5 @@ class FilterpyPlanarEkf:
         F = np.eye(6)
         move_along_arc(kf.x, F, dt_s)
         kf.P = F @ kf.P @ F.T
+        add_systematic_noise(kf.P, kf.x, dt_s, *self._systematic)
         return True

@@ -197,7 +197,8 @@ def test_wilson_hilferty_quantiles_are_accurate(p, dof):
     assert _chi2_cdf(chi2_quantile(p, dof), dof) == pytest.approx(p, abs=1e-3)
 
 
-NOISE = ProcessNoise(0.5, 1.0, 1e-3)
+# The truth below has no systematic errors, so neither has the filter's model here.
+NOISE = ProcessNoise(0.5, 1.0, 1e-3, gyro_scale_std=0.0, odom_scale_std=0.0)
 R_DIAG = (4e-5, 4e-3, 1e-5)
 P0 = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-4])
 
@@ -411,40 +412,46 @@ def test_estimator_rebaseline_keeps_the_pose_and_forms_no_interval_across_it():
     assert est.pose == pose and est.odometry.resets == 1
 
 
-def test_nees_against_the_simulators_true_pose_is_not_overconfident():
-    """Monte-Carlo over simulator seeds: the filter's pose covariance against the truth the
-    simulated firmware keeps (sensor noise, quantisation, bias; no systematic geometry or
-    gyro-scale error, which the filter does not model — see the docs' limits)."""
-    import dataclasses
+SIM_MOTIONS = {"arc": (6.0, 8.0), "spin": (-5.0, 5.0), "straight": (8.0, 8.0)}
 
+
+def _sim_mean_pose_nees(wheels_rad_s: tuple[float, float], noise: ProcessNoise) -> float:
+    """Monte-Carlo mean pose NEES against the truth the simulated firmware keeps, with its
+    default systematic errors (wheel radii, separation, gyro scale) and sensor noise."""
     from firmware_bridge.codec import Decoded
     from firmware_bridge.messages import SetWheelSpeeds
     from robot_agent.ekf import default_initial_covariance
 
-    cfg = dataclasses.replace(
-        FirmwareConfig(),
-        wheel_radius_mismatch=0.0,
-        wheel_radius_error=0.0,
-        wheel_separation_error=0.0,
-        gyro_scale_error=0.0,
-    )
-    runs = 12
     nees = []
-    for seed in range(runs):
-        model = FirmwareModel(cfg, seed=100 + seed)
+    for seed in range(SIM_NEES_RUNS):
+        model = FirmwareModel(FirmwareConfig(), seed=100 + seed)
         p0 = default_initial_covariance(position_std_m=1e-6, heading_std_rad=1e-6)
-        est = TelemetryEstimator(GEOMETRY, ekf=PlanarEkf(P0=p0))
+        est = TelemetryEstimator(GEOMETRY, ekf=PlanarEkf(P0=p0, noise=noise))
         for telemetry in model.advance_to(1_500_000):  # stand still: learn the bias
             est.update(telemetry)
-        for k in range(200):  # 2 s on an arc
-            model.handle(Decoded(1 + k % 200, SetWheelSpeeds(6.0, 8.0)))
+        for k in range(200):  # then 2 s of motion
+            model.handle(Decoded(1 + k % 200, SetWheelSpeeds(*wheels_rad_s)))
             for telemetry in model.advance_to(model.time_us + PERIOD_US):
                 est.update(telemetry)
         truth = model.truth_at_telemetry[telemetry.mcu_time_us]
         err = np.array(est.pose) - truth
         err[2] = math.remainder(err[2], math.tau)
         nees.append(err @ np.linalg.solve(est.ekf.P[:3, :3], err))
-    mean_nees = float(np.mean(nees))
-    upper = chi2_quantile(0.975, 3 * runs) / runs
-    assert mean_nees <= upper  # not over-confident
-    assert mean_nees > 0.05  # and the check has teeth: the errors are not all zero
+    return float(np.mean(nees))
+
+
+SIM_NEES_RUNS = 8
+SIM_NEES_UPPER = chi2_quantile(0.975, 3 * SIM_NEES_RUNS) / SIM_NEES_RUNS
+
+
+@pytest.mark.parametrize("motion", SIM_MOTIONS)
+def test_nees_against_the_simulators_true_pose_is_not_overconfident(motion):
+    mean_nees = _sim_mean_pose_nees(SIM_MOTIONS[motion], ProcessNoise())
+    assert mean_nees <= SIM_NEES_UPPER
+    assert mean_nees > 0.05  # the errors are real, not all covered by a huge covariance
+
+
+@pytest.mark.parametrize("motion", SIM_MOTIONS)
+def test_sim_nees_check_catches_a_filter_blind_to_systematic_errors(motion):
+    blind = ProcessNoise(gyro_scale_std=0.0, odom_scale_std=0.0)
+    assert _sim_mean_pose_nees(SIM_MOTIONS[motion], blind) > SIM_NEES_UPPER
