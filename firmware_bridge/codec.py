@@ -127,6 +127,11 @@ class StreamDecoder:
             self._accumulate(tail)
         return out
 
+    def discard_partial(self) -> None:
+        """Drop a frame begun but not finished (the sender went away mid-frame)."""
+        self._pending.clear()
+        self._discarding = False
+
     def _accumulate(self, data: bytes) -> None:
         if self._discarding:
             return

@@ -37,6 +37,9 @@ class FirmwareServer:
         self.tx_dropped_bytes = 0
         self._clock = clock
         self._seq = 0
+        # A delimiter before the first frame to each host (protocol §2): the host then
+        # drops whatever partial frame it holds instead of our first one.
+        self._delimit_next = True
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._closed = False
@@ -156,8 +159,18 @@ class FirmwareServer:
         rejected = self.decoder.stats.rejected
         return self.decoder.stats.rejected_total - rejected["version"]
 
+    def _new_host(self) -> None:
+        """A transport calls this when another host may be listening from now on."""
+        self._delimit_next = True
+        self.decoder.discard_partial()  # the last host's unfinished frame is not this one's
+
     def _send(self, messages: Sequence[Message]) -> None:
         for message in messages:
             frame = encode(message, self._seq)
+            if self._delimit_next:
+                frame = b"\x00" + frame
             self._seq = (self._seq + 1) & 0xFF
-            self.tx_dropped_bytes += len(frame) - self._write(frame)
+            written = self._write(frame)
+            if written == len(frame):
+                self._delimit_next = False
+            self.tx_dropped_bytes += len(frame) - written

@@ -54,6 +54,8 @@ class TcpFirmwareServer(FirmwareServer):
                 conn.setblocking(False)
                 conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
                 self._conn = conn
+                with self.lock:
+                    self._new_host()
             return None
         try:
             data = self._conn.recv(4096)

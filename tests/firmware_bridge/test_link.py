@@ -569,3 +569,21 @@ def test_a_hello_of_another_version_is_answered_but_not_flagged_as_corrupt(serve
     assert server.decoder.stats.rejected["version"] == 1
     telemetry = [m for m in seen if isinstance(m, Telemetry)]
     assert telemetry and not any(t.status & StatusFlag.RX_ERROR for t in telemetry)
+
+
+def test_the_simulator_sends_a_delimiter_before_its_first_frame_to_each_host():
+    import socket
+
+    srv = TcpFirmwareServer(FirmwareConfig(), seed=6)
+    srv.start()
+    try:
+        for _ in range(2):  # a second host gets its own leading delimiter
+            with socket.create_connection((srv.host, srv.port), timeout=5.0) as sock:
+                data = b""
+                while data.count(0) < 3:
+                    data += sock.recv(4096)
+            assert data[:1] == b"\x00"
+            frames = StreamDecoder().feed(data)
+            assert frames and all(isinstance(d.message, Telemetry) for d in frames)
+    finally:
+        srv.stop()
