@@ -441,7 +441,7 @@ class SerialLink:
             for k, frame in enumerate(decoded):
                 # Nothing before the reply is delivered: it is not yet known what speaks.
                 if isinstance(frame.message, HelloReply):
-                    return self._handshake_done(port, frame, decoded[k + 1 :], chunk)
+                    return self._handshake_done(port, frame, decoded[k + 1 :])
             mismatch = self._decoder.last_version_mismatch
             if isinstance(mismatch, HelloReply):
                 raise FleetError(
@@ -450,12 +450,13 @@ class SerialLink:
                     f"{self.protocol_version}; update the firmware or the host"
                 )
 
-    def _handshake_done(
-        self, port: Any, reply_frame: Decoded, rest: list[Decoded], chunk: bytes
-    ) -> HelloReply:
+    def _handshake_done(self, port: Any, reply_frame: Decoded, rest: list[Decoded]) -> HelloReply:
         reply = reply_frame.message
         assert isinstance(reply, HelloReply)
-        validate_hello_reply(reply)
+        try:
+            validate_hello_reply(reply)
+        except FleetError as err:
+            raise FleetError(f"{self.url}: {err}") from None
         self.firmware = reply
         if self._configured is not None:
             try:
