@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 
 import pytest
@@ -100,6 +101,19 @@ def test_device_closed_mid_handshake_is_a_clear_error():
         fw.close()
 
 
+def drain(fd: int) -> bytes:
+    """Everything the host wrote that is waiting on the pty master (non-blocking)."""
+    out = b""
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except (BlockingIOError, OSError):
+            return out
+        if not chunk:
+            return out
+        out += chunk
+
+
 def test_a_write_that_cannot_complete_raises_instead_of_pretending():
     assert defaults.SERIAL_WRITE_TIMEOUT_S < defaults.WATCHDOG_S / 2
     fw = HandFirmware(keep_reading=False)  # after the handshake nobody reads: writes pile up
@@ -115,6 +129,14 @@ def test_a_write_that_cannot_complete_raises_instead_of_pretending():
             assert sent > 0 and stats.tx_timeouts == 1
             assert stats.frames_tx == sent + 1  # the HELLO and the frames that went out
             assert issubclass(LinkWriteTimeoutError, LinkDownError)
+            # The device drains its input; the next frame starts with a delimiter, so the
+            # remains of the half-written one cannot swallow it.
+            drain(fw.master)
+            seq = lnk.set_wheel_speeds(2.0, 2.0)
+            expected = b"\x00" + encode(SetWheelSpeeds(2.0, 2.0), seq)
+            got = bytearray()
+            assert eventually(lambda: got.extend(drain(fw.master)) or len(got) >= len(expected))
+            assert bytes(got) == expected
     finally:
         fw.close()
 
