@@ -162,6 +162,18 @@ class SerialLink:
         serial_factory: SerialFactory = serial.serial_for_url,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        times_s = {
+            "handshake_timeout_s": handshake_timeout_s,
+            "backoff_min_s": backoff_min_s,
+            "backoff_max_s": backoff_max_s,
+            "write_timeout_s": write_timeout_s,
+        }
+        bad = [f"{k}={v!r}" for k, v in times_s.items() if not (0 < v < math.inf)]
+        if bad or not backoff_min_s <= backoff_max_s:
+            raise FleetError(
+                f"serial link {url}: times must be finite and positive, backoff_min_s at most "
+                f"backoff_max_s; got {', '.join(bad) or times_s}"
+            )
         self.url = url
         self.baudrate = baudrate
         self.handshake_timeout_s = handshake_timeout_s

@@ -163,3 +163,18 @@ def test_rate_windows_and_unclaimed_pongs_stay_bounded_without_stats():
             assert lnk.stats().rx_frames_per_s == 1.0
     finally:
         fw.close()
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"write_timeout_s": 0.0},
+        {"write_timeout_s": math.nan},
+        {"handshake_timeout_s": -1.0},
+        {"backoff_min_s": 0.0},
+        {"backoff_min_s": 2.0, "backoff_max_s": 1.0},
+    ],
+)
+def test_impossible_link_timings_are_refused_before_anything_opens(bad):
+    with pytest.raises(FleetError, match="times must be finite and positive"):
+        SerialLink("/dev/null-not-opened", **bad)
