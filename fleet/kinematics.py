@@ -6,6 +6,8 @@ straight segments and arcs.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -47,8 +49,6 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     wrapped = np.remainder(angle_rad + np.pi, 2.0 * np.pi) - np.pi
     return np.where(wrapped == -np.pi, np.pi, wrapped)
 
-
-import math  # noqa: E402  (scalar helpers below; added after the array functions)
 
 # Below this |half turn| (rad) sinc is taken from its series: the truncation error is below
 # x⁴/120 < 1e-18, far under double rounding, and sin(x)/x would lose digits to cancellation.

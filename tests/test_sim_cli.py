@@ -176,7 +176,8 @@ def test_large_formation_separation_is_exact_below_rho0(tmp_path):
     result = run_scenario(scenario, tmp_path, plot=False)
     bias = result.trace.bias_m
     brute = min(
-        (np.abs(step[:, None] - step[None, :]) + np.diag(np.full(120, np.inf))).min() for step in bias
+        (np.abs(step[:, None] - step[None, :]) + np.diag(np.full(120, np.inf))).min()
+        for step in bias
     )
     rho0 = scenario.control.rho0_m
     if brute <= rho0:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import select
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from types import TracebackType
 
@@ -21,7 +22,7 @@ from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, Re
 from fleet import defaults
 
 
-class FirmwareServer:
+class FirmwareServer(ABC):
     """A simulated MCU behind some transport. Accessors read the model under `lock`."""
 
     def __init__(
@@ -46,24 +47,28 @@ class FirmwareServer:
 
     # --- transport, provided by subclasses ------------------------------------------------
     @property
+    @abstractmethod
     def address(self) -> str:
         """What a host passes to `SerialLink` (a device path or a pyserial URL)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _wait_fd(self) -> int:
         """The file descriptor to wait on for input."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _read(self) -> bytes | None:
         """Bytes from the host; None when there is nothing (or nobody) to read from."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _write(self, frame: bytes) -> int:
         """Write a frame without blocking; return how many bytes went out."""
-        raise NotImplementedError
+        ...
 
-    def _close_transport(self) -> None:
-        raise NotImplementedError
+    @abstractmethod
+    def _close_transport(self) -> None: ...
 
     # --- lifecycle ------------------------------------------------------------------------
     def start(self) -> str:
