@@ -50,8 +50,9 @@ def wrap_angle(angle_rad: ArrayLike) -> FloatArray:
     return np.where(wrapped == -np.pi, np.pi, wrapped)
 
 
-# Below this |half turn| (rad) sinc is taken from its series: the truncation error is below
-# x⁴/120 < 1e-18, far under double rounding, and sin(x)/x would lose digits to cancellation.
+# Below this |half turn| (rad) sinc and its derivative come from their series: the
+# truncation error is below x⁴/120 < 1e-18, far under double rounding, while the
+# derivative's closed form (cos x − sinc x)/x would lose digits to cancellation.
 ARC_SERIES_HALF_TURN_RAD = 1e-4
 
 
