@@ -12,7 +12,8 @@ from fleet import defaults
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser(
         "firmware-sim",
-        help="run a simulated motor controller on a pty",
+        help="run a simulated motor controller on a pty (or a TCP port)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Open a pty, print its device path, and speak the serial protocol on it "
         "until Ctrl-C. Point a host (e.g. pyserial) at the printed path. With --tcp, listen "
         "on a TCP port instead and print the socket:// URL.",
@@ -25,18 +26,48 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="serve on a TCP port instead of a pty (hosts open socket://HOST:PORT); "
         "HOST defaults to 127.0.0.1",
     )
-    p.add_argument("--telemetry-hz", type=float, default=defaults.TELEMETRY_HZ)
-    p.add_argument("--watchdog-s", type=float, default=defaults.WATCHDOG_S)
-    p.add_argument("--wheel-radius-m", type=float, default=defaults.WHEEL_RADIUS_M)
-    p.add_argument("--wheel-separation-m", type=float, default=defaults.WHEEL_SEPARATION_M)
-    p.add_argument("--counts-per-rev", type=int, default=defaults.ENCODER_COUNTS_PER_REV)
     p.add_argument(
-        "--wheel-radius-mismatch", type=float, default=defaults.SIM_WHEEL_RADIUS_MISMATCH
+        "--telemetry-hz", type=float, default=defaults.TELEMETRY_HZ, help="telemetry rate, Hz"
     )
     p.add_argument(
-        "--wheel-separation-error", type=float, default=defaults.SIM_WHEEL_SEPARATION_ERROR
+        "--watchdog-s",
+        type=float,
+        default=defaults.WATCHDOG_S,
+        help="wheels stop after this long without a valid command, s",
     )
-    p.add_argument("--wheel-slip-std", type=float, default=defaults.SIM_WHEEL_SLIP_STD)
+    p.add_argument(
+        "--wheel-radius-m", type=float, default=defaults.WHEEL_RADIUS_M, help="nominal, m"
+    )
+    p.add_argument(
+        "--wheel-separation-m",
+        type=float,
+        default=defaults.WHEEL_SEPARATION_M,
+        help="nominal, m",
+    )
+    p.add_argument(
+        "--counts-per-rev",
+        type=int,
+        default=defaults.ENCODER_COUNTS_PER_REV,
+        help="encoder counts per wheel revolution",
+    )
+    p.add_argument(
+        "--wheel-radius-mismatch",
+        type=float,
+        default=defaults.SIM_WHEEL_RADIUS_MISMATCH,
+        help="left/right radius difference, as a fraction",
+    )
+    p.add_argument(
+        "--wheel-separation-error",
+        type=float,
+        default=defaults.SIM_WHEEL_SEPARATION_ERROR,
+        help="true separation off nominal, as a fraction",
+    )
+    p.add_argument(
+        "--wheel-slip-std",
+        type=float,
+        default=defaults.SIM_WHEEL_SLIP_STD,
+        help="relative ground-speed noise per step (0: no slip)",
+    )
     p.add_argument(
         "--wheel-radius-error",
         type=float,

@@ -13,7 +13,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     bench = commands.add_parser("bench", help="measure speed against in-process baselines")
     which = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     for name, module in (("sim", sim_bench), ("serial", serial_bench), ("ekf", ekf_bench)):
-        sub = which.add_parser(name, help=module.__doc__.splitlines()[0])
+        summary = module.__doc__.splitlines()[0]
+        sub = which.add_parser(name, help=summary, description=summary)
         sub.add_argument("--json", action="store_true", help="print one JSON object")
         module.add_arguments(sub)
         sub.set_defaults(func=module.run)

@@ -139,22 +139,25 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
+        problems = []
         if len(self.robots) != len(self.formation.radii_m):
-            raise ValueError(
+            problems.append(
                 f"{len(self.robots)} [[robots]] but formation.radii_m has "
                 f"{len(self.formation.radii_m)} entries: one radius per robot"
             )
-        if self.dt_s > self.duration_s:
-            raise ValueError(f"dt_s ({self.dt_s}) is longer than duration_s ({self.duration_s})")
         steps = self.duration_s / self.dt_s
-        if abs(steps - round(steps)) > 1e-6 * steps:
-            raise ValueError(
+        if self.dt_s > self.duration_s:
+            problems.append(f"dt_s ({self.dt_s}) is longer than duration_s ({self.duration_s})")
+        elif abs(steps - round(steps)) > 1e-6 * steps:
+            problems.append(
                 f"duration_s ({self.duration_s}) is not a whole number of dt_s ({self.dt_s}) steps"
             )
         if steps > defaults.MAX_STEPS:
-            raise ValueError(
+            problems.append(
                 f"{steps:.3g} steps (duration_s / dt_s); at most {defaults.MAX_STEPS:,} are allowed"
             )
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
     @property

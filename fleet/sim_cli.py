@@ -19,9 +19,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     listing = commands.add_parser("scenarios", help="list the built-in scenarios")
     listing.set_defaults(func=list_scenarios)
 
-    sim = commands.add_parser("sim", help="simulate a scenario: summary, plots, per-step arrays")
+    sim = commands.add_parser(
+        "sim",
+        help="simulate a scenario: summary, plots, per-step arrays",
+        description="Simulate a scenario (a built-in name or a TOML file): print a summary, "
+        "write summary.json, trace.npz and the paper's six panels; with --monte-carlo N, run "
+        "N random starts together and write monte-carlo.json. See docs/scenarios.md.",
+    )
     sim.add_argument("scenario", help="a built-in scenario name or a path to a .toml file")
-    sim.add_argument("--out", type=Path, help="output folder (default runs/<scenario>-<UTC time>)")
+    sim.add_argument(
+        "--out", type=Path, metavar="DIR", help="output folder (default runs/<scenario>-<UTC time>)"
+    )
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     sim.add_argument(
         "--monte-carlo", type=int, metavar="N", help="N runs from random initial poses"

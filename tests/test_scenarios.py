@@ -106,6 +106,7 @@ BAD_FILES = [
     ("duration not whole steps", VALID.replace("dt_s = 0.01", "dt_s = 0.3"), "not a whole number of dt_s (0.3) steps"),
     ("too many steps", VALID.replace("dt_s = 0.01", "dt_s = 1e-9"), "at most 10,000,000 are allowed"),
     ("name with a path", 'name = "../../etc"\n' + VALID, "name: String should match pattern"),
+    ("two cross-field problems", VALID.replace("dt_s = 0.01", "dt_s = 0.3") + "[[robots]]\npose = [0.0, 3.0, 0.0]\n", "3 [[robots]] but formation.radii_m has 2 entries: one radius per robot; duration_s (10.0) is not a whole number"),
 ]  # fmt: skip
 
 
@@ -158,3 +159,13 @@ def test_binary_file_is_refused(tmp_path):
     path.write_bytes(bytes(range(256)))
     with pytest.raises(FleetError, match=r"noise\.toml"):
         load_scenario(Path(path))
+
+
+def test_the_documented_reference_file_is_valid(tmp_path):
+    """docs/scenarios.md's reference TOML is a scenario a user can copy and run."""
+    doc = (Path(__file__).parent.parent / "docs" / "scenarios.md").read_text()
+    block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    path = tmp_path / "from-the-docs.toml"
+    path.write_text(block)
+    scenario = load_scenario(path)
+    assert len(scenario.robots) == 5 and scenario.obstacles
