@@ -237,18 +237,14 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
     assert [r.message for r in server.received()] == [SetWheelSpeeds(1.0, 1.0)]
 
 
+# the real `fleet firmware-sim` command, in its own process
+FIRMWARE_SIM = [sys.executable, "-m", "fleet.cli", "firmware-sim"]
+
+
 @pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
 def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
-    code = (
-        "import argparse, sys\n"
-        "from firmware_bridge import cli\n"
-        "p = argparse.ArgumentParser(); c = p.add_subparsers()\n"
-        "cli.add_parser(c)\n"
-        "a = p.parse_args(sys.argv[1:])\n"
-        "sys.exit(a.func(a))\n"
-    )
     proc = subprocess.Popen(
-        [sys.executable, "-c", code, "firmware-sim", "--link", link_path, "--seed", "3"],
+        [*FIRMWARE_SIM, "--link", link_path, "--seed", "3"],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -366,16 +362,8 @@ def test_link_over_tcp_commands_disconnects_and_recovers():
 
 
 def test_firmware_sim_over_tcp_in_its_own_process():
-    code = (
-        "import argparse, sys\n"
-        "from firmware_bridge import cli\n"
-        "p = argparse.ArgumentParser(); c = p.add_subparsers()\n"
-        "cli.add_parser(c)\n"
-        "a = p.parse_args(sys.argv[1:])\n"
-        "sys.exit(a.func(a))\n"
-    )
     proc = subprocess.Popen(
-        [sys.executable, "-c", code, "firmware-sim", "--tcp", "127.0.0.1:0"],
+        [*FIRMWARE_SIM, "--tcp", "127.0.0.1:0"],
         stdout=subprocess.PIPE,
         text=True,
     )
