@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 
 import pytest
 import serial
@@ -237,32 +239,35 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
     assert [r.message for r in server.received()] == [SetWheelSpeeds(1.0, 1.0)]
 
 
-# the real `fleet firmware-sim` command, in its own process
-FIRMWARE_SIM = [sys.executable, "-m", "fleet.cli", "firmware-sim"]
-
-
-@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
-def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
+@contextlib.contextmanager
+def firmware_sim_process(*options: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
+    """The real `fleet firmware-sim` command in its own process, and the address it prints."""
     proc = subprocess.Popen(
-        [*FIRMWARE_SIM, "--link", link_path, "--seed", "3"],
+        [sys.executable, "-m", "fleet.cli", "firmware-sim", *options],
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
         assert proc.stdout is not None
-        assert proc.stdout.readline().strip() == link_path
-        with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
-            assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
-            assert lnk.wait_telemetry(2.0) is not None
-        proc.send_signal(stop_signal)
-        assert proc.wait(timeout=10) == 0
-        assert not os.path.lexists(link_path)  # the stable name goes with the device
+        yield proc, proc.stdout.readline().strip()
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
+def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
+    with firmware_sim_process("--link", link_path, "--seed", "3") as (proc, address):
+        assert address == link_path
+        with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
+            assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
+            assert lnk.wait_telemetry(2.0) is not None
+        proc.send_signal(stop_signal)
+        assert proc.wait(timeout=10) == 0
+        assert not os.path.lexists(link_path)  # the stable name goes with the device
 
 
 def test_link_counts_rejections_by_kind_and_sequence_gaps():
@@ -362,40 +367,21 @@ def test_link_over_tcp_commands_disconnects_and_recovers():
 
 
 def test_firmware_sim_over_tcp_in_its_own_process():
-    proc = subprocess.Popen(
-        [*FIRMWARE_SIM, "--tcp", "127.0.0.1:0"],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        url = proc.stdout.readline().strip()
+    with firmware_sim_process("--tcp", "127.0.0.1:0") as (proc, url):
         assert url.startswith("socket://127.0.0.1:")
         with SerialLink(url, handshake_timeout_s=5.0) as lnk:
             assert lnk.wait_telemetry(2.0) is not None
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        if proc.stdout is not None:
-            proc.stdout.close()
 
 
 def test_firmware_sim_reports_a_bad_link_path_as_one_clear_error(tmp_path, capsys):
-    import argparse
+    from fleet.cli import main
 
-    from firmware_bridge import cli
-
-    parser = argparse.ArgumentParser()
-    cli.add_parser(parser.add_subparsers())
-    args = parser.parse_args(["firmware-sim", "--link", str(tmp_path / "no" / "such" / "dir")])
-    with pytest.raises(FleetError, match="cannot set up the simulated device"):
-        args.func(args)
-    args = parser.parse_args(["firmware-sim", "--telemetry-hz", "0"])
-    with pytest.raises(FleetError, match="telemetry_hz"):
-        args.func(args)
+    assert main(["firmware-sim", "--link", str(tmp_path / "no" / "such" / "dir")]) == 2
+    assert "cannot set up the simulated device" in capsys.readouterr().err
+    assert main(["firmware-sim", "--telemetry-hz", "0"]) == 2
+    assert "telemetry_hz" in capsys.readouterr().err
 
 
 def test_ekf_over_the_real_link_tracks_the_true_pose(server, link, collector):
