@@ -95,21 +95,16 @@ def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
-def test_case3_moving_target_under_the_neighbour_law_settles(tmp_path):
-    """paper-case-3's moving target, with the law that uses the front neighbour's phase
-    (the paper's own law on case 3 runs below, with motion capture)."""
+def test_case3_moving_target_under_the_neighbour_law_with_motion_capture(tmp_path):
+    """paper-case-3's moving target, under the law that uses the front neighbour's phase
+    (the paper's own law runs in the case-1 runs), with a 30 Hz motion-capture feed: what
+    the agents estimated and what the robots really did both settle like the simulator."""
     summary = run_fleet(tmp_path, "paper-case-3", "--spacing-law", "neighbour", "--speedup",
-                        "max", "--duration-s", "31", "--no-plot")  # fmt: skip
+                        "max", "--duration-s", "31", "--absolute-pose-hz", "30", "--no-plot")  # fmt: skip
     assert summary["spacing_law"] == "neighbour"
-    assert_settles_like_the_simulator(summary)
-    assert_truth_within_localization(summary)
-
-
-def test_case3_with_motion_capture_the_truth_settles_like_the_simulator(tmp_path):
-    summary = run_fleet(tmp_path, "paper-case-3", "--speedup", "max", "--duration-s", "20",
-                        "--absolute-pose-hz", "30", "--no-plot")  # fmt: skip
     assert_settles_like_the_simulator(summary, truth=True)
     assert summary["localization_err_final_m"] < 0.02
+    assert_truth_within_localization(summary)
 
 
 def test_case1_in_real_time_over_the_real_serial_path(tmp_path):
