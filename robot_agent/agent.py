@@ -332,10 +332,12 @@ class RobotAgent:
     # --- one tick -------------------------------------------------------------------------
     def tick(self, sim_tick: int | None) -> TickResult:
         started = time.perf_counter()
+        started_cpu = time.thread_time()
         self._drain_streams()
-        motor_started = time.perf_counter()
+        motor_started, motor_started_cpu = time.perf_counter(), time.thread_time()
         self.motor.poll()
         motor_s = time.perf_counter() - motor_started
+        motor_cpu_s = time.thread_time() - motor_started_cpu
         estimator = self.estimator
         if estimator is not None:
             if self._rebaseline:
@@ -379,7 +381,7 @@ class RobotAgent:
             now_s, pose, link_ok, link_state, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s),
         )  # fmt: skip
-        motor_started = time.perf_counter()
+        motor_started, motor_started_cpu = time.perf_counter(), time.thread_time()
         if result.wheels_rad_s is None:
             self._stop_wheels()
         else:
@@ -392,9 +394,11 @@ class RobotAgent:
                 self.command_errors += 1
                 self._stop_wheels()
         motor_s += time.perf_counter() - motor_started
+        motor_cpu_s += time.thread_time() - motor_started_cpu
         self._publish(result, pose, now_s, link_state, sim_tick)
-        self.stats.tick_ms.append((time.perf_counter() - started) * 1e3)
-        self.stats.motor_ms.append(motor_s * 1e3)
+        self.stats.tick_done(
+            time.perf_counter() - started, time.thread_time() - started_cpu, motor_s, motor_cpu_s
+        )
         self.last_result = result
         self.ticks += 1
         return result

@@ -16,7 +16,10 @@ tick has taken its inputs and before it computes and sends the Stop: the figure 
 → last robot's zero command, short of it by at most one tick's compute. Then everything
 is stopped (SIGTERM; the agents write their stats) and the stats are read.
 
-Tick cost, loop jitter (how late each tick started), target age at command time, memory
+Tick cost (`tick_p50_ms`, `tick_p99_ms`: the tick's compute, the CPU time of the loop's
+thread from taking its inputs to publishing its state; its wall time, which adds the
+time the process waited for a core, is in the table), loop jitter (how late each tick
+started), target age at command time, memory
 (`ru_maxrss`) and deadline misses come from the agents' `--stats-out` files, over their
 whole run. Start-up (`agent_start_s`) is from spawning the process to its first wheel
 command (the Stop at open, after which the agent prints `waiting for the router`),
@@ -179,10 +182,12 @@ class FleetFigures:
     """What one real-time fleet measured."""
 
     robots: int
-    tick_p50_ms: float
+    tick_p50_ms: float  # compute: CPU time of the loop's thread for one tick
     tick_p99_ms: float
-    agent_tick_p50_ms: float  # the tick without its motor-controller calls
+    agent_tick_p50_ms: float  # the same without its motor-controller calls
     agent_tick_p99_ms: float
+    tick_wall_p50_ms: float  # wall time of one tick: compute + waiting for a core
+    tick_wall_p99_ms: float
     jitter_p99_ms: float
     target_age_p50_ms: float
     target_age_p99_ms: float
@@ -445,10 +450,11 @@ def run_fleet(
         raise FleetError(f"agents exited with errors {failed}; see {out_dir / 'logs'}")
     stats = [json.loads(path.read_text()) for path in stats_paths.values()]
     ticks = sum(int(s["ticks"]) for s in stats)
-    tick_ms = [v for s in stats for v in s["tick_ms"]]
+    tick_ms = [v for s in stats for v in s["tick_cpu_ms"]]
     agent_tick_ms = [
-        t - m for s in stats for t, m in zip(s["tick_ms"], s.get("motor_ms", []), strict=False)
+        t - m for s in stats for t, m in zip(s["tick_cpu_ms"], s["motor_cpu_ms"], strict=True)
     ]
+    tick_wall_ms = [v for s in stats for v in s["tick_ms"]]
     jitter_ms = [v for s in stats for v in s["jitter_ms"]]
     age_ms = [v for s in stats for v in s["target_age_ms"]]
     first_command = [s["first_command_s"] for s in stats]
@@ -456,10 +462,12 @@ def run_fleet(
         raise FleetError("an agent never sent a wheel command")
     return FleetFigures(
         robots=robots,
-        tick_p50_ms=percentile(tick_ms, 50, "tick time"),
-        tick_p99_ms=percentile(tick_ms, 99, "tick time"),
-        agent_tick_p50_ms=percentile(agent_tick_ms, 50, "tick time without the motor"),
-        agent_tick_p99_ms=percentile(agent_tick_ms, 99, "tick time without the motor"),
+        tick_p50_ms=percentile(tick_ms, 50, "tick compute"),
+        tick_p99_ms=percentile(tick_ms, 99, "tick compute"),
+        agent_tick_p50_ms=percentile(agent_tick_ms, 50, "tick compute without the motor"),
+        agent_tick_p99_ms=percentile(agent_tick_ms, 99, "tick compute without the motor"),
+        tick_wall_p50_ms=percentile(tick_wall_ms, 50, "tick wall time"),
+        tick_wall_p99_ms=percentile(tick_wall_ms, 99, "tick wall time"),
         jitter_p99_ms=percentile(jitter_ms, 99, "loop jitter"),
         target_age_p50_ms=percentile(age_ms, 50, "target age"),
         target_age_p99_ms=percentile(age_ms, 99, "target age"),
@@ -603,9 +611,11 @@ def _print_tables(
     for f in fleets:
         table.add_column(str(f.robots), justify="right")
     rows: list[tuple[str, Callable[[FleetFigures], str]]] = [
-        ("tick p50 / p99 ms", lambda f: f"{f.tick_p50_ms:.2f} / {f.tick_p99_ms:.2f}"),
+        ("tick compute p50 / p99 ms", lambda f: f"{f.tick_p50_ms:.2f} / {f.tick_p99_ms:.2f}"),
         ("… without motor calls p50 / p99 ms",
          lambda f: f"{f.agent_tick_p50_ms:.2f} / {f.agent_tick_p99_ms:.2f}"),
+        ("tick wall time p50 / p99 ms",
+         lambda f: f"{f.tick_wall_p50_ms:.2f} / {f.tick_wall_p99_ms:.2f}"),
         ("loop jitter p99 ms", lambda f: f"{f.jitter_p99_ms:.2f}"),
         ("target age p50 / p99 ms",
          lambda f: f"{f.target_age_p50_ms:.1f} / {f.target_age_p99_ms:.1f}"),
@@ -641,10 +651,11 @@ def _print_tables(
     for column in ("figure", "measured", "aim", "met"):
         aims.add_column(column)
     estop_aim_ms = AIM_ESTOP_MS + period_ms
+    tick_aim_ms = AIM_TICK_SHARE * period_ms
     age_aim_ms = target_period_ms + report["zenoh_oneway_p99_ms"] + AIM_TARGET_SLACK_MS
     aim_rows: list[tuple[str, str, str, bool | None]] = [
-        ("tick p99", f"{report['tick_p99_ms']:.2f} ms", f"≤ {AIM_TICK_SHARE * period_ms:g} ms",
-         report["tick_p99_ms"] <= AIM_TICK_SHARE * period_ms),
+        ("tick compute p99", f"{report['tick_p99_ms']:.2f} ms", f"≤ {tick_aim_ms:g} ms",
+         report["tick_p99_ms"] <= tick_aim_ms),
         ("target age p99", f"{report['target_age_p99_ms']:.1f} ms", f"≤ {age_aim_ms:.1f} ms",
          report["target_age_p99_ms"] <= age_aim_ms),
         ("e-stop → last zero", f"{report['estop_latency_ms']:.1f} ms",
