@@ -33,6 +33,8 @@ SPACING_SUM_TOLERANCE_RAD = 1e-3
 
 # --- Monte-Carlo initial poses: uniform in an annulus around the target -----------------
 MONTE_CARLO_ANNULUS_M = (2.0, 5.0)
+# a run whose start is unusable (fleet.starts) is drawn again, at most this many times
+MONTE_CARLO_REDRAWS_MAX = 1000
 
 # --- Firmware bridge: serial protocol, simulated motor controller, EKF -------------------
 # (firmware_bridge/ and robot_agent/ read their defaults from this section)

@@ -14,11 +14,18 @@ from __future__ import annotations
 import secrets
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fleet import defaults
 from fleet.keys import ID_PATTERN
-from fleet.scenario import ControlConfig, FormationConfig, ObstacleConfig, TargetConfig
+from fleet.scenario import (
+    ControlConfig,
+    FormationConfig,
+    ObstacleConfig,
+    TargetConfig,
+    obstacle_set,
+)
+from fleet.starts import start_problems
 
 SCHEMA_VERSION = 1
 ENCODING_PREFIX = "application/json"
@@ -135,6 +142,17 @@ class Mission(_Runtime, FleetMessage):
     target: TargetConfig | None = None  # the motion model the ground station publishes
     t0_s: Stamp_s  # when the formation's time starts, so rotating phases agree
     # and the runtime settings: loop_hz, target_hz, target_timeout_s, state_timeout_s
+
+    @model_validator(mode="after")
+    def _usable_start(self) -> Mission:
+        if self.initial_poses:
+            ids = list(self.initial_poses)
+            poses = [self.initial_poses[robot_id] for robot_id in ids]
+            obstacles = obstacle_set(self.obstacles)
+            problems = start_problems(poses, self.control.bias_m, obstacles, names=ids)
+            if problems:
+                raise ValueError("initial_poses: " + "; ".join(problems))
+        return self
 
 
 class Command(FleetMessage):

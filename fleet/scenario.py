@@ -28,6 +28,7 @@ from fleet import defaults
 from fleet.errors import FleetError
 from fleet.formation import FormationSpec, Obstacles
 from fleet.law import Gains
+from fleet.starts import start_problems
 
 # Strict: a number must be written as a number (true or "0.1" are refused); ints are fine.
 Real = Annotated[float, Strict()]
@@ -176,6 +177,7 @@ class Scenario(_Strict):
             problems.append(
                 f"{steps:.3g} steps (duration_s / dt_s); at most {defaults.MAX_STEPS:,} are allowed"
             )
+        problems += start_problems(self.initial_poses(), self.control.bias_m, self.obstacle_set())
         if problems:
             raise ValueError("; ".join(problems))
         return self

@@ -21,6 +21,7 @@ from fleet.scenario import Scenario
 from fleet.sim.metrics import MetricsAccumulator, RunMetrics
 from fleet.sim.simulator import simulate, step_times
 from fleet.sim.trace import BlockMetricsSink, Trace, save_trace
+from fleet.starts import starts_usable
 from fleet.target import target_trajectory
 
 Progress = Callable[[int], None]
@@ -100,17 +101,38 @@ def random_initial_poses(
     seed: int,
     annulus_m: tuple[float, float] = defaults.MONTE_CARLO_ANNULUS_M,
 ) -> np.ndarray:
-    """(runs, n, 3) poses uniform (by area) in the annulus around the target's start."""
+    """(runs, n, 3) poses uniform (by area) in the annulus around the target's start.
+
+    A run whose start breaks the scenarios' rule (`fleet.starts`: robots closer than twice
+    the bias distance, or inside an obstacle) is drawn again from the same stream, so the
+    runs that were usable at the first draw keep their poses.
+    """
     rng = np.random.default_rng(seed)
-    shape = (runs, len(scenario.robots))
-    inner_m, outer_m = annulus_m
-    radius_m = np.sqrt(rng.uniform(inner_m**2, outer_m**2, shape))
-    bearing_rad = rng.uniform(-np.pi, np.pi, shape)
-    heading_rad = rng.uniform(-np.pi, np.pi, shape)
+    n = len(scenario.robots)
     x0_m, y0_m = scenario.target.position_m
-    return np.stack(
-        (x0_m + radius_m * np.cos(bearing_rad), y0_m + radius_m * np.sin(bearing_rad), heading_rad),
-        axis=-1,
+    inner_m, outer_m = annulus_m
+    bias_m, obstacles = scenario.control.bias_m, scenario.obstacle_set()
+
+    def draw(count: int) -> np.ndarray:
+        radius_m = np.sqrt(rng.uniform(inner_m**2, outer_m**2, (count, n)))
+        bearing_rad = rng.uniform(-np.pi, np.pi, (count, n))
+        heading_rad = rng.uniform(-np.pi, np.pi, (count, n))
+        return np.stack(
+            (x0_m + radius_m * np.cos(bearing_rad), y0_m + radius_m * np.sin(bearing_rad),
+             heading_rad),
+            axis=-1,
+        )  # fmt: skip
+
+    poses = draw(runs)
+    for _ in range(defaults.MONTE_CARLO_REDRAWS_MAX):
+        bad = np.flatnonzero(~starts_usable(poses, bias_m, obstacles))
+        if not len(bad):
+            return poses
+        poses[bad] = draw(len(bad))
+    raise FleetError(
+        f"no usable start for {len(bad)} of {runs} Monte-Carlo runs in "
+        f"{defaults.MONTE_CARLO_REDRAWS_MAX} draws: {n} robots do not fit {2 * bias_m:g} m "
+        f"apart and outside the obstacles in the {inner_m:g}–{outer_m:g} m annulus"
     )
 
 
