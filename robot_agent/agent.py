@@ -55,7 +55,10 @@ class _Inbox:
     """What callbacks handed over since the last tick (guarded by `lock`)."""
 
     mission: Mission | None = None
-    status: FleetStatus | None = None
+    status: FleetStatus | None = None  # the newest fleet status heard
+    # a status not yet applied: each is applied once, so a status that has not changed
+    # since an e-stop cannot latch it again after a `clear` command came in directly
+    status_unapplied: FleetStatus | None = None
 
 
 # In lockstep, how often the loop looks again for the previous tick's messages when they
@@ -184,7 +187,7 @@ class RobotAgent:
                 or current.session_id != status.session_id
                 or (status.seq > current.seq)
             ):
-                self.inbox.status = status
+                self.inbox.status = self.inbox.status_unapplied = status
                 self.lock.notify_all()
 
     def _on_command(self, key: str, command: Command) -> None:
@@ -348,7 +351,8 @@ class RobotAgent:
                 estimator.update(telemetry)
                 self._last_telemetry_s = arrived_s
         with self.lock:
-            mission, status = self.inbox.mission, self.inbox.status
+            mission, status = self.inbox.mission, self.inbox.status_unapplied
+            self.inbox.status_unapplied = None
             target = _as_of(self.targets, sim_tick)
             commands = list(self.commands)
             self.commands.clear()
