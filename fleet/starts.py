@@ -15,6 +15,8 @@ import numpy as np
 
 from fleet.formation import Obstacles
 
+_PROBLEMS_SHOWN = 5  # a crowded start of hundreds of robots: the first few say enough
+
 
 def start_problems(
     poses: Sequence[Sequence[float]] | np.ndarray,
@@ -24,7 +26,10 @@ def start_problems(
 ) -> list[str]:
     """What is wrong with one start ((n, 3) poses x m, y m, θ rad), as sentences naming the
     robots (`names`, default "robot 1" … "robot n"); empty when the start is usable."""
-    xy = np.asarray(poses, dtype=np.float64).reshape(-1, 3)[:, :2]
+    array = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    if starts_usable(array, bias_m, obstacles):
+        return []  # the common case, without a Python loop over every pair
+    xy = array[:, :2]
     labels = list(names) if names is not None else [f"robot {k + 1}" for k in range(len(xy))]
     problems = []
     min_gap_m = 2.0 * bias_m
@@ -45,6 +50,9 @@ def start_problems(
                     f"{labels[i]} starts inside obstacle {k + 1} ({depth_m:.3g} m within "
                     f"its radius of {float(obstacles.radius_m[k]):.3g} m)"
                 )
+    if len(problems) > _PROBLEMS_SHOWN:
+        more = len(problems) - _PROBLEMS_SHOWN
+        problems = [*problems[:_PROBLEMS_SHOWN], f"and {more} more such problems"]
     return problems
 
 

@@ -79,3 +79,13 @@ def test_monte_carlo_that_cannot_fit_the_robots_says_so():
     )
     with pytest.raises(FleetError, match=r"no usable start for .* Monte-Carlo runs"):
         random_initial_poses(crowded, 3, 0)
+
+
+def test_a_crowded_start_names_the_first_few_problems_and_counts_the_rest():
+    problems = start_problems([(0.0, 0.0, 0.0)] * 20, 0.1, Obstacles.none())
+    assert len(problems) == 6
+    assert (
+        problems[0]
+        == "robot 1 and robot 2 start 0 m apart, closer than twice the bias distance (0.2 m)"
+    )
+    assert problems[-1] == "and 185 more such problems"

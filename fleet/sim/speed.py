@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from fleet import defaults
 from fleet.formation import robot_command
 from fleet.kinematics import unicycle_step
 from fleet.scenario import Scenario
@@ -39,11 +40,24 @@ def bench_scenario(robots: int, seed: int = 1) -> tuple[Scenario, np.ndarray]:
         ring += 1
     rng = np.random.default_rng(seed)
     disc_m = radii[-1] + 2.0
-    r_m = disc_m * np.sqrt(rng.uniform(0.0, 1.0, robots))
-    bearing = rng.uniform(-math.pi, math.pi, robots)
-    poses = np.stack(
-        (r_m * np.cos(bearing), r_m * np.sin(bearing), rng.uniform(-math.pi, math.pi, robots)), -1
-    )
+
+    def draw(count: int) -> np.ndarray:
+        r_m = disc_m * np.sqrt(rng.uniform(0.0, 1.0, count))
+        bearing = rng.uniform(-math.pi, math.pi, count)
+        heading = rng.uniform(-math.pi, math.pi, count)
+        return np.stack((r_m * np.cos(bearing), r_m * np.sin(bearing), heading), -1)
+
+    poses = draw(robots)
+    # a start the scenario rule refuses (fleet.starts): draw the later robot of each pair
+    # that is too close again, from the same stream
+    for _ in range(defaults.MONTE_CARLO_REDRAWS_MAX):
+        z = poses[:, 0] + 1j * poses[:, 1]
+        close = np.abs(z[:, None] - z[None, :]) < 2.0 * defaults.BIAS_M
+        np.fill_diagonal(close, False)
+        later = np.flatnonzero(np.triu(close).any(axis=0))
+        if not len(later):
+            break
+        poses[later] = draw(len(later))
     scenario = Scenario.model_validate(
         {
             "name": f"bench-{robots}",
