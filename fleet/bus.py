@@ -20,6 +20,7 @@ import zenoh
 
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.freshness import Freshness
 from fleet.keys import FleetKeys
 from fleet.messages import Command, FleetMessage, MessageRejectedError, decode, encode
 from fleet.zenoh_config import to_zenoh
@@ -38,6 +39,11 @@ class FleetBus:
         self.rejected: collections.Counter[str] = collections.Counter()
         self._handles: list[Any] = []
         self._publishers: dict[str, Any] = {}
+        self._freshness: Freshness | None = None
+
+    def guard(self, freshness: Freshness) -> None:
+        """From now on, drop (and count) replayed and stale messages on every subscription."""
+        self._freshness = freshness
 
     def open(self) -> FleetBus:
         """Open the session; with the default profiles this waits for the router."""
@@ -155,6 +161,11 @@ class FleetBus:
         scoped = "{robot_id}" in model.key_template and "robot_id" in model.model_fields
         if scoped and getattr(message, "robot_id", None) != self.keys.robot_of(key):
             raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
+        if self._freshness is not None:
+            with self._lock:  # callbacks and the loop's drains validate from several threads
+                why = self._freshness.check(key, message)
+            if why is not None:
+                raise MessageRejectedError(why, f"{why} message on {key}")
         return message
 
     def subscribe_queue(

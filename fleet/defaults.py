@@ -109,6 +109,9 @@ LOOP_HZ = 50.0  # the agent's control loop
 TARGET_HZ = 50.0  # the ground station's target state
 TARGET_TIMEOUT_S = 0.5  # a target older than this stops the robot (mode `waiting`)
 STATE_TIMEOUT_S = 0.5  # a neighbour's state older than this is ignored
+# a message stamped further than this from the receiver's clock is dropped as stale
+# (real time only; an e-stop never is): clocks synchronised by chrony agree to milliseconds
+STAMP_WINDOW_S = 5.0
 FLEET_ID = "sim"
 MESSAGE_MAX_BYTES = 64 * 1024  # a payload above this is dropped before it is parsed
 ZENOH_LOCAL_ROUTER = "tcp/127.0.0.1:7447"

@@ -374,6 +374,21 @@ def _intro() -> list[str]:
         "| `invalid` | JSON, but a field is missing, of the wrong type or out of range |",
         "| `key_mismatch` | a message with a `robot_id` whose id differs from the robot id in "
         "its key |",
+        "| `replay` | a `seq` not newer than one already accepted from the same `session_id` on "
+        "the same key |",
+        f"| `stale` | a `stamp_s` more than the stamp window (default {defaults.STAMP_WINDOW_S:g} "
+        "s) from the receiver's clock |",
+        "",
+        "**Replays and stale stamps** (`fleet/freshness.py`). Each sender draws its",
+        "`session_id` at start and counts `seq` up per key; a receiver remembers the newest",
+        "seq per key and session, so a restarted sender (a new session id) is accepted from",
+        "any seq, and a recorded message played back is not. In real time a receiver also",
+        "drops a message stamped more than `stamp_window_s` from its own clock (robots:",
+        "`[timeouts] stamp_window_s`; the ground station: `--stamp-window-s`), which is why",
+        "the fleet's clocks are synchronised (docs/deploy.md); in lockstep every stamp is",
+        "simulated time and only the order is checked. An e-stop is never dropped for its",
+        "seq or its stamp. Query replies (the mission and status an agent asks for) are",
+        "answers to this receiver's own question and are not checked.",
         "",
         "An agent also counts a pose fix its EKF refuses (`pose_fix`). Each agent publishes",
         "its total in `RobotState.rejected`; `ground-station monitor` shows it per robot, and",

@@ -14,6 +14,7 @@ ground-station plot RUN.mcap          the paper's six panels from a recording
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 import threading
@@ -100,6 +101,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         station = GroundStation(
             bus, mission, start=args.start, sim_time=args.sim_time,
             relay_fixes=args.relay_fixes, publish_target=not args.no_target,
+            stamp_window_s=args.stamp_window_s,
         )  # fmt: skip
         station.connect()
         print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
@@ -144,7 +146,10 @@ def cmd_target(args: argparse.Namespace) -> int:
             mission = answers[0] if answers else None
         if mission is None and not args.relay:
             raise FleetError("no mission to take the target's motion from: give --mission FILE")
-        station = GroundStation(bus, mission, relay_fixes=args.relay, fix_key=args.relay)
+        station = GroundStation(
+            bus, mission, relay_fixes=args.relay, fix_key=args.relay,
+            stamp_window_s=args.stamp_window_s,
+        )  # fmt: skip
         station.connect_target_only()
         station.run(stop)
     return 0
@@ -199,6 +204,24 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive_s(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+    return value
+
+
+def _add_stamp_window(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stamp-window-s", type=_positive_s, default=defaults.STAMP_WINDOW_S, metavar="S",
+        help="drop commands and fixes stamped further than S from this machine's clock "
+        f"(real time; default {defaults.STAMP_WINDOW_S:g})",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ground-station",
@@ -236,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--no-target", action="store_true", help="publish no target (`target` does it)"
     )
+    _add_stamp_window(run)
     run.set_defaults(func=cmd_run)
 
     mission = sub.add_parser("mission", help="hand a mission to the running ground station")
@@ -252,6 +276,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="relay PositionFix messages from KEY, with a velocity filter",
     )  # fmt: skip
     target.add_argument("--t0-s", type=float, help="time 0 of the motion model (default now)")
+    _add_stamp_window(target)
     target.set_defaults(func=cmd_target)
 
     monitor = sub.add_parser("monitor", help="live fleet table")

@@ -19,6 +19,7 @@ import numpy as np
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
+from fleet.freshness import Freshness
 from fleet.messages import (
     Command,
     FleetState,
@@ -50,11 +51,13 @@ class GroundStation:
     def __init__(
         self, bus: FleetBus, mission: Mission | None, start: bool = False,
         sim_time: bool = False, relay_fixes: bool = False, publish_target: bool = True,
-        fix_key: str | None = None,
+        fix_key: str | None = None, stamp_window_s: float = defaults.STAMP_WINDOW_S,
     ) -> None:  # fmt: skip
         self.bus = bus
         self.keys = bus.keys
         self.sim_time = sim_time
+        # replayed commands and fixes, and in real time stale ones, are dropped and counted
+        bus.guard(Freshness(None if sim_time else stamp_window_s, self.now_s))
         self.relay_fixes = relay_fixes
         self.publish_targets = publish_target
         self.fix_key = fix_key or self.keys.target_fix

@@ -29,6 +29,7 @@ from firmware_bridge.motor import MotorController
 from fleet import defaults
 from fleet.bus import FleetBus, MessageQueue
 from fleet.errors import FleetError
+from fleet.freshness import Freshness
 from fleet.messages import (
     Command,
     FleetStatus,
@@ -147,6 +148,10 @@ class RobotAgent:
         tick that some agent meets without its mission.
         """
         keys, bus = self.keys, self.bus
+        # replays and (in real time) stale stamps are dropped on every key; in lockstep
+        # every stamp is simulated time and the clock orders the ticks
+        window_s = None if self.sim_time else self.config.timeouts.stamp_window_s
+        bus.guard(Freshness(window_s, self.now_s))
         bus.subscribe(keys.mission, Mission, self._on_mission)
         bus.subscribe(keys.status, FleetStatus, self._on_status)
         bus.subscribe(keys.cmd, Command, self._on_command)

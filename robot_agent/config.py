@@ -58,6 +58,8 @@ class WheelsConfig(_Strict):
 
 class TimeoutsConfig(_Strict):
     telemetry_timeout_s: Positive = defaults.AGENT_TELEMETRY_TIMEOUT_S
+    # a message stamped further than this from the agent's clock is dropped (real time)
+    stamp_window_s: Positive = defaults.STAMP_WINDOW_S
 
 
 class EstimatorConfig(_Strict):

@@ -76,7 +76,6 @@ class AgentCore:
         self.mission: Mission | None = None  # the latest mission, even one without this robot
         self.told: FleetState = "idle"  # what the fleet told this robot to do
         self.estop_latched = False
-        self.last_command_seq: dict[str, int] = {}  # session → newest seq applied
 
     # --- what the fleet says ----------------------------------------------------------------
     def set_mission(self, mission: Mission) -> None:
@@ -93,17 +92,10 @@ class AgentCore:
             self.told = state
 
     def apply_command(self, command: Command) -> bool:
-        """Apply a command meant for this robot; False if it was not (another robot's, or
-        a replay of an older command from the same sender). An e-stop always applies."""
+        """Apply a command meant for this robot; False if it is another robot's. Replays
+        never get here: the agent's bus drops them (`fleet.freshness`)."""
         if command.robot_id not in (None, self.robot_id):
             return False
-        if command.action != "estop":
-            newest = self.last_command_seq.get(command.session_id)
-            if newest is not None and command.seq <= newest:
-                return False
-        self.last_command_seq[command.session_id] = max(
-            command.seq, self.last_command_seq.get(command.session_id, -1)
-        )
         if command.action == "estop":
             self.estop_latched = True
         elif command.action == "clear":

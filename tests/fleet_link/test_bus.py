@@ -85,3 +85,35 @@ def test_a_command_for_one_robot_is_not_taken_for_a_key_mismatch(bus_factory):
     command = Command(seq=1, stamp_s=1.0, action="estop", robot_id="r2")
     assert eventually(lambda: sender.publish(sender.keys.cmd, command) or bool(got))
     assert got[-1].robot_id == "r2" and receiver.rejected_total == 0
+
+
+def test_a_guarded_bus_drops_replays_and_stale_stamps_and_counts_them(bus_factory):
+    import itertools
+    import time
+
+    from fleet.freshness import Freshness
+
+    sender, receiver = bus_factory(), bus_factory()
+    receiver.guard(Freshness(5.0, time.time))
+    got = []
+    receiver.subscribe(receiver.keys.target, TargetState, lambda key, m: got.append(m.seq))
+    seqs = itertools.count()
+
+    def target(seq, stamp_s=None):
+        return TargetState(seq=seq, stamp_s=time.time() if stamp_s is None else stamp_s,
+                           x_m=0, y_m=0, vx_m_s=0, vy_m_s=0, source="model")  # fmt: skip
+
+    key = sender.keys.target
+    assert eventually(lambda: sender.publish(key, target(next(seqs))) or bool(got))
+    newest = next(seqs) + 100  # after what is still on its way
+    sender.publish(key, target(newest))
+    assert eventually(lambda: got[-1] == newest)
+    before = sum(receiver.rejected.values())
+    sender.publish(key, target(newest))  # the same again
+    sender.publish(key, target(0))  # an older one
+    sender.publish(key, target(next(seqs) + 100, stamp_s=time.time() - 60.0))  # a minute old
+    barrier = next(seqs) + 200
+    sender.publish(key, target(barrier))
+    assert eventually(lambda: got[-1] == barrier)
+    assert got[-2:] == [newest, barrier]
+    assert before == 0 and dict(receiver.rejected) == {"replay": 2, "stale": 1}

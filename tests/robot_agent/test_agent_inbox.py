@@ -2,6 +2,7 @@
 links (nothing leaves the process) and a loopback motor controller on simulated time."""
 
 import pytest
+from waiting import eventually
 
 from firmware_bridge.motor import open_motor_controller
 from fleet.bus import FleetBus
@@ -70,3 +71,24 @@ def test_a_new_estop_status_still_latches(agent):
     assert agent.tick(2).mode == "estop"
     agent._on_status(keys.status, status(3, "running"))  # only a clear unlatches
     assert agent.tick(3).mode == "estop"
+
+
+def test_a_connected_agent_drops_a_replayed_command_but_never_an_estop(agent):
+    """Through the agent's own subscriptions: the session delivers its own puts locally."""
+    import threading
+
+    keys, bus = agent.bus.keys, agent.bus
+    agent._on_status(keys.status, status(1, "running"))
+    agent.connect(threading.Event())
+    sender = "00000000000000c2"
+    stop = Command(session_id=sender, seq=5, stamp_s=0.0, action="stop")
+    replayed_start = Command(session_id=sender, seq=5, stamp_s=0.0, action="start")
+    bus.publish(keys.cmd, stop)
+    assert eventually(lambda: agent.tick(1) and agent.core.told == "stopped")
+    bus.publish(keys.cmd, replayed_start)
+    assert eventually(lambda: bus.rejected["replay"] == 1)
+    assert agent.tick(2).mode == "stopped"
+    for _ in range(2):  # an e-stop is never dropped, not even repeated with its seq
+        bus.publish(keys.cmd, Command(session_id=sender, seq=1, stamp_s=0.0, action="estop"))
+    assert eventually(lambda: agent.tick(3).mode == "estop")
+    assert bus.rejected["replay"] == 1

@@ -145,15 +145,6 @@ def test_estop_latches_until_clear_and_clear_leaves_the_robot_idle():
     assert tick(core).mode == "running"
 
 
-def test_a_replayed_command_is_dropped_but_an_estop_never_is():
-    core = running_core()
-    core.apply_command(Command(seq=5, stamp_s=0.0, action="stop"))
-    assert not core.apply_command(Command(seq=5, stamp_s=0.0, action="start"))
-    assert tick(core).mode == "stopped"
-    assert core.apply_command(Command(seq=1, stamp_s=0.0, action="estop"))
-    assert tick(core).mode == "estop"
-
-
 def test_commands_for_another_robot_are_not_applied():
     core = running_core("r2")
     assert not core.apply_command(Command(seq=9, stamp_s=0.0, action="estop", robot_id="r3"))
