@@ -22,6 +22,7 @@ V_MAX_M_S = 1.5
 W_MAX_RAD_S = 1.5
 REPULSION = "paper"
 SPACING_LAW = "paper"
+DROPOUT = "hold"  # robots that drop out leave their slots empty (or "redistribute")
 
 # A run keeps every step in memory (72 bytes a robot-step): cap the steps and the trace.
 MAX_STEPS = 10_000_000

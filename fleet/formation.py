@@ -9,7 +9,8 @@ compose the same functions of `fleet.law`; there is no second copy of the law.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,6 +22,9 @@ from fleet.neighbours import pairs_within
 # Up to this many robots, robot–robot repulsion looks at all n² pairs; above it, a
 # spatial index finds the pairs within ρ₀. The two cost the same near 90 robots here.
 DENSE_PAIRS_MAX_ROBOTS = 80
+
+# What the ring does when robots drop out (the survivors' desired phases): see for_alive.
+Dropout = Literal["hold", "redistribute"]
 
 
 @dataclass(frozen=True)
@@ -35,7 +39,7 @@ class FormationSpec:
     desired_phase_rad: FloatArray = field(init=False)  # ϕᵢᵈ at t = 0
     _desired_unit: ComplexArray = field(init=False, repr=False)
     front_spacing_unit: ComplexArray = field(init=False, repr=False)  # e^{iΔϕ_{i−1}ᵈ}
-    is_anchor: NDArray[np.bool_] = field(init=False, repr=False)  # robot 1
+    is_anchor: NDArray[np.bool_] = field(init=False, repr=False)  # robot 1 (first alive)
     front_index: NDArray[np.intp] = field(init=False, repr=False)  # i − 1, ring-wise
 
     def __post_init__(self) -> None:
@@ -68,6 +72,44 @@ class FormationSpec:
     def desired_unit(self, t_s: float) -> ComplexArray:
         """e^{iϕᵢᵈ(t)} for every robot, the desired phases advancing at the rotation rate."""
         return self._desired_unit * self.rotation_unit(t_s)
+
+    def for_alive(self, alive: ArrayLike, dropout: Dropout) -> FormationSpec:
+        """The formation the robots still alive fly, the ring re-linked over the gaps.
+
+        `alive` has one flag per robot in ring order. Each alive robot follows its nearest
+        alive predecessor, and the first alive robot in ring order anchors the phase:
+        - `hold`: every survivor keeps its own ϕᵢᵈ, so under the `neighbour` law it follows
+          its predecessor j at ϕᵢᵈ − ϕⱼᵈ, the sum of the spacings in between (the same
+          absolute slots);
+        - `redistribute`: the k-th alive robot (k = 0 … m−1) takes ϕ_aᵈ + 2πk/m, where a is
+          the first alive robot and ϕ_aᵈ its own desired phase.
+        Radii are kept. The entries of robots not alive are left as they were (unused).
+        """
+        flags = np.asarray(alive, dtype=bool)
+        if flags.shape != (self.robots,):
+            raise ValueError(f"need one alive flag per robot ({self.robots}), got {flags.shape}")
+        if flags.all() or not flags.any():
+            return self
+        if dropout not in ("hold", "redistribute"):
+            raise ValueError(f"dropout must be 'hold' or 'redistribute', got {dropout!r}")
+        members = np.flatnonzero(flags)
+        fronts = np.roll(members, 1)
+        desired = self.desired_phase_rad.copy()
+        if dropout == "redistribute":
+            desired[members] = desired[members[0]] + 2.0 * np.pi * np.arange(len(members)) / len(
+                members
+            )
+        front_index = self.front_index.copy()
+        front_index[members] = fronts
+        front_spacing_unit = self.front_spacing_unit.copy()
+        front_spacing_unit[members] = law.unit(desired[members] - desired[fronts])
+        ring = replace(self)
+        object.__setattr__(ring, "desired_phase_rad", desired)
+        object.__setattr__(ring, "_desired_unit", law.unit(desired))
+        object.__setattr__(ring, "front_spacing_unit", front_spacing_unit)
+        object.__setattr__(ring, "is_anchor", np.arange(self.robots) == members[0])
+        object.__setattr__(ring, "front_index", front_index)
+        return ring
 
 
 @dataclass(frozen=True)
@@ -241,8 +283,9 @@ def robot_command(
     """The law for robot `index` (0-based ring position) alone, from what it can know.
 
     - `pose`: its own (x m, y m, θ rad);
-    - `front_bias_m`: the bias point (x, y) of robot index−1 (its front neighbour), used
-      by the `neighbour` spacing law; None or non-finite if unknown;
+    - `front_bias_m`: the bias point (x, y) of its front neighbour (`spec.front_index`:
+      robot index−1, or with robots gone the nearest alive predecessor, `for_alive`),
+      used by the `neighbour` spacing law; None or non-finite if unknown;
     - `repellers_m`: (k, 2) positions of everything that repels it (static obstacles
       and the other robots' bias points), with `repeller_radii_m` (default 0). Entries
       that are not finite are ignored.
@@ -265,7 +308,7 @@ def robot_command(
             spec.desired_unit(t_s)[index],
             front_radial,
             spec.front_spacing_unit[index],
-            index == 0,
+            bool(spec.is_anchor[index]),
         )
         repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
         radii_m = (

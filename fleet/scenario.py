@@ -26,7 +26,7 @@ from pydantic import (
 
 from fleet import defaults
 from fleet.errors import FleetError
-from fleet.formation import FormationSpec, Obstacles
+from fleet.formation import Dropout, FormationSpec, Obstacles
 from fleet.law import Gains
 from fleet.starts import start_problems
 
@@ -49,6 +49,8 @@ class FormationConfig(_Strict):
     phase1_rad: Real
     spacing_law: Literal["paper", "neighbour"] = defaults.SPACING_LAW
     rotation_rad_s: Real = 0.0
+    # what the ring does when robots drop out (FormationSpec.for_alive)
+    dropout: Dropout = defaults.DROPOUT
 
     def spec(self) -> FormationSpec:
         """The formation as the control law takes it (scenarios and missions alike)."""

@@ -116,6 +116,7 @@ class RobotAgent:
         self.neighbours: dict[str, collections.deque[RobotState]] = {}
         self.targets: collections.deque[TargetState] = collections.deque(maxlen=4)
         self.pose_fixes: collections.deque[PoseFix] = collections.deque(maxlen=64)
+        self.present: set[str] = set()  # robots whose liveliness token is there (real time)
         self.telemetry: collections.deque[tuple[Telemetry, float]] = collections.deque(maxlen=1024)
         self.clock = TickFollower(self.lock)
         self.target_queue: MessageQueue[TargetState] | None = None
@@ -163,6 +164,10 @@ class RobotAgent:
         self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
         if self.sim_time:
             bus.subscribe(keys.clock, SimClock, self.clock.on_clock)
+        else:
+            # who is there: a robot whose token goes leaves the ring at once. In lockstep
+            # the ring follows the states' simulated stamps alone, so every run is the same.
+            bus.watch_liveliness(keys.alive_robots, self._on_alive)
         bus.declare_stream(keys.robot_state(self.robot_id), RobotState)
         bus.declare_stream(keys.truth(self.robot_id), SimTruth)
         missions, _ = bus.query(keys.mission, Mission)
@@ -194,6 +199,16 @@ class RobotAgent:
             ):
                 self.inbox.status = self.inbox.status_unapplied = status
                 self.lock.notify_all()
+
+    def _on_alive(self, key: str, alive: bool) -> None:
+        robot_id = self.keys.robot_of(key)
+        if robot_id is None:
+            return
+        with self.lock:
+            if not alive:
+                self.present.discard(robot_id)
+            elif len(self.present) < _NEIGHBOURS_MAX:
+                self.present.add(robot_id)
 
     def _on_command(self, key: str, command: Command) -> None:
         with self.lock:
@@ -363,6 +378,7 @@ class RobotAgent:
             self.commands.clear()
             fixes = list(self.pose_fixes)
             self.pose_fixes.clear()
+            present = None if self.sim_time else frozenset(self.present)
             neighbours = {}
             for robot_id, history in self.neighbours.items():
                 state = _as_of(history, sim_tick)
@@ -388,7 +404,7 @@ class RobotAgent:
         )
         result = core.tick(
             now_s, pose, link_ok, link_state, target, neighbours,
-            self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s),
+            self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
         )  # fmt: skip
         motor_started, motor_started_cpu = time.perf_counter(), time.thread_time()
         if result.wheels_rad_s is None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -21,6 +21,8 @@ from fleet.law import Gains
 from fleet.messages import Command, FleetState, FleetStatus, Mission, Mode, RobotState, TargetState
 from fleet.mission import obstacle_arrays
 
+_RINGS_CACHED = 64  # alive sets remembered; dropouts are rare, and a flood cannot grow it
+
 
 @dataclass(frozen=True)
 class MissionContext:
@@ -28,11 +30,24 @@ class MissionContext:
 
     mission: Mission
     index: int  # ring position, 0-based
-    front_id: str | None  # the robot it follows (None for robot 1, the anchor)
+    front_id: str | None  # the robot it follows with everyone alive (None: robot 1)
     spec: FormationSpec
     gains: Gains
     obstacle_xy_m: np.ndarray
     obstacle_radius_m: np.ndarray
+    _rings: dict[tuple[bool, ...], FormationSpec] = field(default_factory=dict, repr=False)
+
+    def ring_for(self, alive: tuple[bool, ...]) -> tuple[FormationSpec, str | None]:
+        """The formation flown with these robots alive (ring order) and whom this robot
+        follows in it (None: it anchors the phase). Every agent derives it alike."""
+        spec = self._rings.get(alive)
+        if spec is None:
+            if len(self._rings) >= _RINGS_CACHED:
+                self._rings.clear()
+            spec = self._rings[alive] = self.spec.for_alive(alive, self.mission.formation.dropout)
+        if spec.is_anchor[self.index]:
+            return spec, None
+        return spec, self.mission.ring[int(spec.front_index[self.index])]
 
     @classmethod
     def build(cls, mission: Mission, robot_id: str) -> MissionContext | None:
@@ -116,10 +131,27 @@ class AgentCore:
         neighbours: Mapping[str, RobotState],
         max_wheel_speed_rad_s: float,
         estimate_note: str | None = None,
+        present: frozenset[str] | None = None,
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
-        still to learn the gyro bias, waiting for the first pose fix), or None."""
+        still to learn the gyro bias, waiting for the first pose fix), or None.
+
+        A ring member is alive when its state is fresher than `state_timeout_s` and, if
+        `present` is given (the robots whose liveliness token is there), its token is
+        present; the ring is re-linked over the others (`MissionContext.ring_for`)."""
         ctx = self.context
+        ring_spec: FormationSpec | None = None
+        front_id = None
+        fresh: set[str] = set()
+        if ctx is not None:
+            timeout_s = ctx.mission.state_timeout_s
+            for robot_id, state in neighbours.items():
+                if abs(now_s - state.stamp_s) <= timeout_s and (
+                    present is None or robot_id in present
+                ):
+                    fresh.add(robot_id)
+            alive = tuple(r == self.robot_id or r in fresh for r in ctx.mission.ring)
+            ring_spec, front_id = ctx.ring_for(alive)
         x_m, y_m, theta_rad = pose
         bias_d = ctx.gains.bias_m if ctx else 0.0
         bias = (math.nan, math.nan)
@@ -138,7 +170,6 @@ class AgentCore:
         if target_xy is not None and _finite(*bias):
             dx, dy = bias[0] - target_xy[0], bias[1] - target_xy[1]
             phase_rad, radius_m = math.atan2(dy, dx), math.hypot(dx, dy)
-        front_id = ctx.front_id if ctx else None
 
         def stopped(mode: Mode, reason: str) -> TickResult:
             return TickResult(
@@ -168,21 +199,24 @@ class AgentCore:
 
         front_bias = None
         repellers: list[tuple[float, float]] = []
+        ring = mission.ring
         for robot_id, state in neighbours.items():
             if robot_id == self.robot_id:
                 continue
-            if not abs(now_s - state.stamp_s) <= mission.state_timeout_s:
-                continue  # stale: the neighbour is unknown (no spacing term, no repulsion)
             if state.bias_x_m is None or state.bias_y_m is None:
                 continue  # it does not know where it is
+            if robot_id not in fresh and robot_id not in ring:
+                continue  # a stale stranger: unknown (no repulsion)
+            # a ring member that has left still repels from where it was last heard of
             other = (state.bias_x_m, state.bias_y_m)
             repellers.append(other)
-            if robot_id == ctx.front_id:
+            if robot_id == front_id and robot_id in fresh:
                 front_bias = other
         repeller_xy = np.concatenate((ctx.obstacle_xy_m, np.array(repellers).reshape(-1, 2)))
         repeller_r = np.concatenate((ctx.obstacle_radius_m, np.zeros(len(repellers))))
+        assert ring_spec is not None  # set with ctx
         command = robot_command(
-            ctx.index, pose, target_xy, target_velocity, now_s - mission.t0_s, ctx.spec,
+            ctx.index, pose, target_xy, target_velocity, now_s - mission.t0_s, ring_spec,
             ctx.gains, front_bias, repeller_xy, repeller_r,
         )  # fmt: skip
         v_m_s, w_rad_s = float(command.v_m_s), float(command.w_rad_s)

@@ -51,7 +51,10 @@ def running_core(robot_id="r2"):
     return core
 
 
-def tick(core, now_s=1010.0, pose=(4.0, -2.0, math.pi), link_ok=True, tgt="fresh", neighbours=None):
+def tick(
+    core, now_s=1010.0, pose=(4.0, -2.0, math.pi), link_ok=True, tgt="fresh", neighbours=None,
+    present=None,
+):  # fmt: skip
     if tgt == "fresh":
         tgt = target(now_s - 0.01)
     return core.tick(
@@ -62,6 +65,7 @@ def tick(core, now_s=1010.0, pose=(4.0, -2.0, math.pi), link_ok=True, tgt="fresh
         tgt,
         neighbours or {},
         MAX_WHEEL,
+        present=present,
     )
 
 
@@ -124,13 +128,34 @@ def test_no_mission_and_not_in_the_ring_are_reasons_too():
     assert tick(stranger).reason == "not in the mission's ring"
 
 
-def test_a_stale_neighbour_is_ignored():
+def test_a_stale_stranger_is_ignored_but_a_ring_member_that_left_still_repels():
     near = (3.9 - 0.2, -2.0)  # 0.2 m ahead of the bias point (3.9, -2): well within rho0
     fresh = tick(running_core(), neighbours={"r3": neighbour("r3", 1009.99, near)})
-    stale = tick(running_core(), neighbours={"r3": neighbour("r3", 1000.0, near)})
+    left = tick(running_core(), neighbours={"r3": neighbour("r3", 1000.0, near)})
+    stranger = tick(running_core(), neighbours={"x9": neighbour("x9", 1000.0, near)})
     alone = tick(running_core())
-    assert stale.wheels_rad_s == alone.wheels_rad_s
+    assert stranger.wheels_rad_s == alone.wheels_rad_s
     assert fresh.wheels_rad_s != alone.wheels_rad_s
+    assert left.wheels_rad_s != alone.wheels_rad_s  # it stopped there: do not drive through
+
+
+def test_the_ring_is_relinked_over_a_robot_that_left():
+    core = running_core("r4")
+    everyone = {r: neighbour(r, 1009.99, (9.0, 9.0)) for r in ("r1", "r2", "r3", "r5")}
+    assert tick(core, neighbours=everyone).front_id == "r3"
+    without_r3 = dict(everyone, r3=neighbour("r3", 1000.0, (9.0, 9.0)))
+    assert tick(core, neighbours=without_r3).front_id == "r2"
+    assert tick(core, neighbours=everyone).front_id == "r3"  # back in its slot
+    # a robot whose token has gone is out at once, however fresh its last state
+    gone = tick(core, neighbours=everyone, present=frozenset({"r1", "r2", "r5"}))
+    assert gone.front_id == "r2"
+
+
+def test_without_robot_1_the_first_alive_robot_anchors_and_follows_no_one():
+    core = running_core("r2")
+    others = {r: neighbour(r, 1009.99, (9.0, 9.0)) for r in ("r3", "r4", "r5")}
+    assert tick(core, neighbours=others).front_id is None
+    assert tick(core, neighbours=dict(others, r1=neighbour("r1", 1009.99))).front_id == "r1"
 
 
 def test_estop_latches_until_clear_and_clear_leaves_the_robot_idle():
