@@ -37,6 +37,7 @@ from fleet.scenario import (
     Scenario,
     TargetConfig,
     parse_toml_model,
+    ring_ids,
 )
 from fleet.scenario_files import load_scenario
 
@@ -63,11 +64,6 @@ class MissionFile(BaseModel):
                 f"{len(self.formation.radii_m)} entries: one radius per robot"
             )
         return self
-
-
-def ring_ids(robots: int) -> list[str]:
-    """The ids a scenario's robots get, in ring order: r1 … rN."""
-    return [f"r{i + 1}" for i in range(robots)]
 
 
 def mission_from_scenario(scenario: Scenario, t0_s: float, **runtime: float) -> Mission:

@@ -149,6 +149,20 @@ def obstacle_set(obstacles: list[ObstacleConfig]) -> Obstacles:
     )
 
 
+def ring_ids(robots: int) -> list[str]:
+    """The ids a scenario's robots get, in ring order: r1 … rN."""
+    return [f"r{i + 1}" for i in range(robots)]
+
+
+class EventConfig(_Strict):
+    """A robot dropping out of the fleet (`leave`: it stops where it is, as a frozen or
+    killed agent's robot does) or coming back (`return`), at a time of the run."""
+
+    at_s: NonNegativeFloat
+    robot_id: str
+    action: Literal["leave", "return"]
+
+
 class Scenario(_Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")] | None = None
     description: str = ""
@@ -159,10 +173,11 @@ class Scenario(_Strict):
     target: TargetConfig
     robots: Annotated[list[RobotConfig], Field(min_length=1)]
     obstacles: list[ObstacleConfig] = []
+    events: list[EventConfig] = []
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        problems = []
+        problems = self._event_problems()
         if len(self.robots) != len(self.formation.radii_m):
             problems.append(
                 f"{len(self.robots)} [[robots]] but formation.radii_m has "
@@ -183,6 +198,36 @@ class Scenario(_Strict):
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _event_problems(self) -> list[str]:
+        ids = ring_ids(len(self.robots))
+        out_of: set[str] = set()
+        problems = []
+        for event in sorted(self.events, key=lambda e: e.at_s):
+            where = f"events: {event.action} of {event.robot_id} at {event.at_s:g} s"
+            if event.robot_id not in ids:
+                problems.append(f"{where}: no such robot (the robots are r1 … r{len(ids)})")
+            elif event.at_s > self.duration_s:
+                problems.append(f"{where}: after the end of the run ({self.duration_s:g} s)")
+            elif event.action == "leave" and event.robot_id in out_of:
+                problems.append(f"{where}: it has already left")
+            elif event.action == "return" and event.robot_id not in out_of:
+                problems.append(f"{where}: it has not left")
+            else:
+                (out_of.add if event.action == "leave" else out_of.discard)(event.robot_id)
+                if len(out_of) == len(ids):
+                    problems.append(f"{where}: no robot would be left")
+        return problems
+
+    def alive(self, t_s: np.ndarray) -> np.ndarray:
+        """(T, n) flags: which robots are in the fleet at each time (events apply from the
+        first step at or after their `at_s`)."""
+        ids = ring_ids(len(self.robots))
+        flags = np.ones((len(t_s), len(ids)), dtype=bool)
+        for event in sorted(self.events, key=lambda e: e.at_s):
+            since = t_s >= event.at_s - 1e-9 * max(1.0, event.at_s)
+            flags[since, ids.index(event.robot_id)] = event.action == "return"
+        return flags
 
     @property
     def steps(self) -> int:

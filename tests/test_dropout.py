@@ -97,3 +97,92 @@ def test_bad_alive_flags_or_policy_are_refused():
         CASE1.for_alive([True, False], "hold")
     with pytest.raises(ValueError, match="dropout must be"):
         CASE1.for_alive(WITHOUT_3, "shuffle")
+
+
+# --- scheduled dropouts in the in-process simulator ---------------------------------------
+def with_events(events, duration_s=60.0, dropout="hold", name="paper-case-1"):
+    from fleet.scenario import Scenario
+
+    data = load_scenario(name).model_dump()
+    data["formation"]["dropout"] = dropout
+    return Scenario.model_validate({**data, "duration_s": duration_s, "events": events})
+
+
+def leave(at_s, robot_id="r3"):
+    return {"at_s": at_s, "robot_id": robot_id, "action": "leave"}
+
+
+def comeback(at_s, robot_id="r3"):
+    return {"at_s": at_s, "robot_id": robot_id, "action": "return"}
+
+
+@pytest.mark.parametrize(
+    ("events", "expected"),
+    [
+        ([leave(5.0, "r9")], "no such robot (the robots are r1 … r5)"),
+        ([leave(5.0), leave(6.0)], "it has already left"),
+        ([comeback(5.0)], "return of r3 at 5 s: it has not left"),
+        ([leave(70.0)], "after the end of the run (60 s)"),
+        ([leave(1.0, r) for r in ("r1", "r2", "r3", "r4", "r5")], "no robot would be left"),
+    ],
+)
+def test_events_that_cannot_happen_are_refused(events, expected):
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=expected.replace("(", r"\(").replace(")", r"\)")):
+        with_events(events)
+
+
+def test_who_is_alive_follows_the_events_from_the_step_they_fall_on():
+    scenario = with_events([leave(0.5), comeback(1.0), leave(0.7, "r1")], duration_s=2.0)
+    alive = scenario.alive(np.array([0.0, 0.49, 0.5, 0.7, 0.99, 1.0, 2.0]))
+    assert alive[:, 2].tolist() == [True, True, False, False, False, True, True]
+    assert alive[:, 0].tolist() == [True, True, True, False, False, False, False]
+    assert alive[:, [1, 3, 4]].all()
+
+
+def test_a_robot_that_leaves_stands_where_it_was_and_the_rest_fly_on(tmp_path):
+    from fleet.sim.run import run_scenario
+
+    scenario = with_events([leave(10.0)], duration_s=40.0)
+    result = run_scenario(scenario, tmp_path, plot=False)
+    bias = result.trace.bias_m  # (T, n): the bias points at each step
+    k = round(10.0 / scenario.dt_s)
+    assert np.all(bias[k:, 2] == bias[k, 2])  # r3 stopped at its last step's place
+    assert np.abs(bias[k + 1, 0] - bias[k, 0]) > 0  # the others move on
+    summary = result.summary
+    assert summary["settle_time_s"] is not None  # judged on the four that remain
+    assert summary["final"]["radius_err_max_m"] < 0.02
+    assert summary["min_robot_separation_m"] > 0
+
+
+def test_redistribute_reforms_the_ring_and_a_returning_robot_takes_its_slot_back(tmp_path):
+    from fleet.sim.run import run_scenario
+
+    gone = run_scenario(
+        with_events([leave(25.0)], duration_s=40.0, dropout="redistribute"), tmp_path / "a",
+        plot=False,
+    )  # fmt: skip
+    ring = CASE1.for_alive(WITHOUT_3, "redistribute")
+    target = complex(*load_scenario("paper-case-1").target.position_m)
+    phase_now = np.angle(gone.trace.bias_m[-1] - target)
+    for i in (3, 4):  # r4 and r5 went from their old slots toward the redistributed ones
+        to_new = abs(math.remainder(phase_now[i] - ring.desired_phase_rad[i], math.tau))
+        to_old = abs(math.remainder(phase_now[i] - CASE1.desired_phase_rad[i], math.tau))
+        assert to_new < 0.1 < to_old
+    back = run_scenario(
+        with_events([leave(25.0), comeback(40.0)], duration_s=90.0, dropout="redistribute"),
+        tmp_path / "b", plot=False,
+    )  # fmt: skip
+    summary = back.summary
+    assert summary["settle_time_s"] is not None and summary["settle_time_s"] > 40.0
+    assert summary["final"]["radius_err_max_m"] < 0.02
+    assert summary["final"]["spacing_err_max_rad"] < math.radians(2)
+
+
+def test_monte_carlo_runs_take_the_same_events(tmp_path):
+    from fleet.sim.run import run_monte_carlo
+
+    scenario = with_events([leave(5.0), comeback(8.0)], duration_s=10.0)
+    report = run_monte_carlo(scenario, 8, 3, tmp_path, plot=False)
+    assert report["runs"] == 8

@@ -13,10 +13,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from fleet import defaults
-from fleet.formation import FormationSpec
-from fleet.law import ComplexArray, FloatArray, polar_at_bias
+from fleet.formation import Dropout, FormationSpec
+from fleet.law import ComplexArray, FloatArray, polar_at_bias, unit
 
 
 @dataclass(frozen=True, slots=True)
@@ -29,9 +30,17 @@ class FormationErrors:
 
 
 def formation_errors(
-    bias_m: ComplexArray, target_m: ComplexArray, t_s: FloatArray, spec: FormationSpec
-) -> FormationErrors:
-    """Errors for bias points (T, ..., n) against targets (T,) at times (T,)."""
+    bias_m: ComplexArray, target_m: ComplexArray, t_s: FloatArray, spec: FormationSpec,
+    alive: NDArray[np.bool_] | None = None, dropout: Dropout = defaults.DROPOUT,
+) -> FormationErrors:  # fmt: skip
+    """Errors for bias points (T, ..., n) against targets (T,) at times (T,).
+
+    With `alive` (T, n), each step is judged on the ring its alive robots fly
+    (`FormationSpec.for_alive`): spacing from each alive robot to the next alive one,
+    robot 1's phase error taken by the first alive robot; a robot that has left has no
+    formation error (it is still counted in the separations, where it stopped)."""
+    if alive is not None and not alive.all():
+        return _errors_with_dropouts(bias_m, target_m, t_s, spec, alive, dropout)
     expand = (slice(None),) + (None,) * (bias_m.ndim - 1)
     rho_m, radial = polar_at_bias(bias_m, target_m[expand])
     # Δϕᵢ − Δϕᵢᵈ as the angle of e^{iϕᵢ₊₁}·e^{−iϕᵢ}·e^{−iΔϕᵢᵈ}: wrapped to (−π, π]
@@ -41,6 +50,39 @@ def formation_errors(
     desired1 = spec.desired_unit(0.0)[0] * np.exp(1j * spec.rotation_rad_s * t_s)
     phase1_err = np.angle(radial[..., 0] * np.conj(desired1[expand[:-1]]))
     return FormationErrors(rho_m - spec.rho_desired_m, spacing_err, phase1_err)
+
+
+def _errors_with_dropouts(
+    bias_m: ComplexArray, target_m: ComplexArray, t_s: FloatArray, spec: FormationSpec,
+    alive: NDArray[np.bool_], dropout: Dropout,
+) -> FormationErrors:  # fmt: skip
+    radius = np.zeros(bias_m.shape)
+    spacing = np.zeros(bias_m.shape)
+    phase1 = np.zeros(bias_m.shape[:-1])
+    masks, which = np.unique(alive, axis=0, return_inverse=True)
+    for m, mask in enumerate(masks):
+        rows = np.flatnonzero(which.reshape(-1) == m)
+        members = np.flatnonzero(mask)
+        if not len(members):
+            continue
+        ring = spec.for_alive(mask, dropout)
+        expand = (slice(None),) + (None,) * (bias_m.ndim - 1)
+        rho_m, radial = polar_at_bias(bias_m[rows], target_m[rows][expand])
+        nxt = np.roll(members, -1)
+        desired = ring.desired_phase_rad
+        radius_rows = rho_m[..., members] - ring.rho_desired_m[members]
+        spacing_rows = np.angle(
+            radial[..., nxt] * np.conj(radial[..., members])
+            * np.exp(-1j * (desired[nxt] - desired[members]))
+        )  # fmt: skip
+        anchor = members[0]
+        desired_anchor = unit(desired[anchor] + ring.rotation_rad_s * t_s[rows])
+        phase_rows = np.angle(radial[..., anchor] * np.conj(desired_anchor[expand[:-1]]))
+        for j, robot in enumerate(members):
+            radius[rows, ..., robot] = radius_rows[..., j]
+            spacing[rows, ..., robot] = spacing_rows[..., j]
+        phase1[rows] = phase_rows
+    return FormationErrors(radius, spacing, phase1)
 
 
 @dataclass(frozen=True)
@@ -72,9 +114,12 @@ class MetricsAccumulator:
 
     def __init__(
         self, spec: FormationSpec, dt_s: float, last_step: int, batch_shape: tuple[int, ...],
-        thresholds: SettleThresholds | None = None,
+        thresholds: SettleThresholds | None = None, alive: NDArray[np.bool_] | None = None,
+        dropout: Dropout = defaults.DROPOUT,
     ) -> None:  # fmt: skip
+        """`alive` (last_step + 1, n): who is in the fleet at each step (events)."""
         self.spec, self.dt_s, self.last_step = spec, dt_s, last_step
+        self.alive, self.dropout = alive, dropout
         self.thresholds = thresholds or SettleThresholds()
         self._last_bad_step = np.full(batch_shape, -1, dtype=np.int64)
         self._min_clearance_m = np.full(batch_shape, np.inf)
@@ -95,7 +140,10 @@ class MetricsAccumulator:
         self._next_step += count
         steps = np.arange(first_step, first_step + count)
         with np.errstate(invalid="ignore"):  # a NaN pose gives NaN errors: not settled
-            errors = formation_errors(bias_m, target_m, steps * self.dt_s, self.spec)
+            alive = None if self.alive is None else self.alive[first_step : first_step + count]
+            errors = formation_errors(
+                bias_m, target_m, steps * self.dt_s, self.spec, alive, self.dropout
+            )
         limits = self.thresholds
         # written as "not below" so that a NaN error (a corrupted pose) is never settled
         good = (

@@ -57,7 +57,7 @@ def run_scenario(
 
     t_s = step_times(scenario)
     target_m, _ = target_trajectory(scenario.target, t_s)
-    metrics = MetricsAccumulator(spec, scenario.dt_s, steps, ())
+    metrics = MetricsAccumulator(spec, scenario.dt_s, steps, (), **_dropouts(scenario, t_s))
     errors = trace.fold(metrics, 0, steps + 1, target_m)
     summary = _summary(scenario, metrics.result(), wall_s)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -70,6 +70,13 @@ def run_scenario(
 
         plots.plot_run(out_dir, scenario, t_s, target_m, trace, errors)
     return RunResult(summary, trace)
+
+
+def _dropouts(scenario: Scenario, t_s: np.ndarray) -> dict[str, Any]:
+    """What the metrics need to judge each step on the ring its alive robots fly."""
+    if not scenario.events:
+        return {}
+    return {"alive": scenario.alive(t_s), "dropout": scenario.formation.dropout}
 
 
 def _summary(scenario: Scenario, result: RunMetrics, wall_s: float) -> dict[str, Any]:
@@ -146,7 +153,10 @@ def run_monte_carlo(
     out_dir = _prepare(out_dir)
     steps = scenario.steps
     target_m, _ = target_trajectory(scenario.target, step_times(scenario))
-    metrics = MetricsAccumulator(scenario.formation_spec(), scenario.dt_s, steps, (runs,))
+    metrics = MetricsAccumulator(
+        scenario.formation_spec(), scenario.dt_s, steps, (runs,),
+        **_dropouts(scenario, step_times(scenario)),
+    )  # fmt: skip
     sink = BlockMetricsSink(metrics, target_m, (runs, len(scenario.robots)))
     poses = random_initial_poses(scenario, runs, seed)
     wall_s = simulate(scenario, poses, sink, progress=progress)

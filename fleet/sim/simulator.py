@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.formation import Proximity, formation_command
+from fleet.formation import FormationSpec, Proximity, formation_command
 from fleet.kinematics import unicycle_step
 from fleet.law import Command, ComplexArray, FloatArray
 from fleet.scenario import Scenario
@@ -57,6 +58,10 @@ def simulate(
     """
     spec, gains, obstacles = scenario.formation_spec(), scenario.gains(), scenario.obstacle_set()
     t_s = step_times(scenario, steps)
+    # scheduled dropouts: a robot that has left stands still where it was (its repulsion
+    # stays), the others fly the ring re-linked over it (FormationSpec.for_alive)
+    alive = scenario.alive(t_s) if scenario.events else None
+    rings: dict[bytes, FormationSpec] = {}
     target_m, target_velocity_m_s = target_trajectory(scenario.target, t_s)
     position_m = poses[..., 0] + 1j * poses[..., 1]
     heading_rad = poses[..., 2].astype(np.float64)
@@ -66,10 +71,21 @@ def simulate(
     stepping_s = 0.0  # the law and the integration; the sink's work is not counted
     for k in range(last + 1):
         start = time.perf_counter()
+        ring = spec
+        if alive is not None:
+            mask = alive[k]
+            ring = rings.get(mask.tobytes()) or rings.setdefault(
+                mask.tobytes(), spec.for_alive(mask, scenario.formation.dropout)
+            )
         command, proximity = formation_command(
             position_m, heading_rad, target_m[k], target_velocity_m_s[k], t_s[k],
-            spec, gains, obstacles,
+            ring, gains, obstacles,
         )  # fmt: skip
+        if alive is not None and not alive[k].all():
+            command = replace(
+                command, v_m_s=np.where(alive[k], command.v_m_s, 0.0),
+                w_rad_s=np.where(alive[k], command.w_rad_s, 0.0),
+            )  # fmt: skip
         if k < last:
             next_position_m, next_heading_rad = unicycle_step(
                 position_m, heading_rad, command.v_m_s, command.w_rad_s, dt_s
