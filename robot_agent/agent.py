@@ -303,11 +303,16 @@ class RobotAgent:
             self.tick(None)
 
     def _run_lockstep(self, stop: threading.Event) -> None:
+        last_tick: int | None = None
         while not stop.is_set():
             tick = self.clock.next_tick(stop)
             if tick is None:
                 continue
-            self._wait_for_previous_tick(tick)
+            if last_tick is None or tick.tick == last_tick + 1:
+                self._wait_for_previous_tick(tick)
+            # else this agent was away (frozen, cut off): what the others sent for the
+            # tick before went out while it could not hear it, so there is none to wait for
+            last_tick = tick.tick
             self.time.sim_now_s = tick.t_s
             if self.estimator is None:
                 self.open_motor()

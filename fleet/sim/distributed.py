@@ -10,6 +10,7 @@ them. When the run is over every process is stopped, and the recording is analys
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -18,11 +19,14 @@ from pathlib import Path
 from typing import Any
 
 from fleet import defaults
+from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import Mission
 from fleet.mission import mission_from_scenario
 from fleet.scenario import Scenario
+from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.zenoh_config import client_config_dict
 
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
 
@@ -131,15 +135,27 @@ def run_distributed(
         ground.wait_for_line("ground-station: ready", START_TIMEOUT_S)
         for agent in agents:
             agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
+        by_id = {agent.name: agent for agent in agents}
+        dropouts = DropoutDriver(
+            scenario.events, lambda robot_id, signum: by_id[robot_id].signal(signum)
+        )
         if clock is not None:
-            clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
-            sim_start_s = time.monotonic()
-            code = clock.process.wait()
-            wall_s = time.monotonic() - sim_start_s
+            with contextlib.ExitStack() as stack:
+                if scenario.events:
+                    bus = stack.enter_context(
+                        FleetBus(client_config_dict("local", [router]), options.fleet_id)
+                    )
+                    dropouts.follow_clock(bus)
+                clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
+                sim_start_s = time.monotonic()
+                code = clock.process.wait()
+                wall_s = time.monotonic() - sim_start_s
             if code != 0:
                 raise FleetError(f"the lockstep clock failed ({code}); see {clock.log_path}")
         else:
-            wall_s = _run_realtime(children, mission, scenario.duration_s, router, options)
+            wall_s = _run_realtime(
+                children, mission, scenario.duration_s, router, options, dropouts
+            )
         codes = children.stop_all()
     # a process killed by a signal (a fault injected on purpose) is reported, not an error
     failed = {name: code for name, code in codes.items() if code is not None and code > 0}
@@ -174,14 +190,12 @@ def _pose_fix_args(options: DistributedOptions) -> list[str]:
 
 def _run_realtime(
     children: ChildGroup, mission: Mission, duration_s: float, router: str,
-    options: DistributedOptions,
+    options: DistributedOptions, dropouts: DropoutDriver,
 ) -> float:  # fmt: skip
     """Wall-clock run: hand the ground station the mission with t0 = now, start the fleet
     (as `ground-station mission push` and `start` would, from a session opened before,
     so that no process start-up falls between t0 and the start), wait duration_s."""
-    from fleet.bus import FleetBus
     from fleet.messages import Command, encode
-    from fleet.zenoh_config import client_config_dict
 
     if options.absolute_pose_hz:
         children.start(
@@ -196,8 +210,10 @@ def _run_realtime(
             raise FleetError(f"the ground station did not take the mission: {errors}")
         bus.publish(bus.keys.cmd, Command(seq=0, stamp_s=time.time(), action="start"))
         start_s = time.monotonic()
+        dropouts.schedule(t0_s)
         delay_s = t0_s + duration_s + 2.0 / mission.loop_hz - time.time()
         time.sleep(max(delay_s, 0.0))
+        dropouts.cancel()
     return time.monotonic() - start_s
 
 

@@ -51,6 +51,9 @@ class FleetRun:
     true_position_m: np.ndarray | None  # from sim/truth (complex), None outside simulation
     true_heading_rad: np.ndarray | None
     true_target_m: np.ndarray | None  # the mission's target model, if it has one
+    # in the fleet at each tick, by the agents' own rule: a state fresher than the
+    # mission's state_timeout_s (a robot that dropped out publishes nothing)
+    alive: np.ndarray
 
     @property
     def dt_s(self) -> float:
@@ -100,6 +103,7 @@ def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
     position = np.full(shape, np.nan + 0j)
     heading, v, w = np.full(shape, np.nan), np.zeros(shape), np.zeros(shape)
     bias, used_target = np.full(shape, np.nan + 0j), np.full(shape, np.nan + 0j)
+    alive = np.zeros(shape, dtype=bool)
     for i, robot_id in enumerate(mission.ring):
         samples = [s for s in states[robot_id] if s.stamp_s - mission.t0_s <= last_s + 1e-9]
         if not samples:
@@ -107,6 +111,8 @@ def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
         times = np.array([s.stamp_s - mission.t0_s for s in samples])
         rows = np.array([_state_row(s) for s in samples])
         held = _hold(times, rows, grid)
+        age_s = grid - _hold(times, times, grid)
+        alive[:, i] = (age_s >= -1e-9) & (age_s <= mission.state_timeout_s + 1e-9)
         position[:, i] = held[:, 0]
         heading[:, i] = held[:, 1].real
         bias[:, i] = held[:, 2]
@@ -131,7 +137,7 @@ def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
         true_target, _ = target_trajectory(mission.target, grid)
     return FleetRun(
         mission, grid, position, heading, bias, used_target, v, w, true_position,
-        true_heading, true_target,
+        true_heading, true_target, alive,
     )  # fmt: skip
 
 
@@ -170,7 +176,11 @@ def _metrics(
 ) -> tuple[RunMetrics, FormationErrors]:  # fmt: skip
     """Run metrics for bias points about per-robot targets (T, n), on the tick grid."""
     steps = len(run.t_s) - 1
-    accumulator = MetricsAccumulator(run.mission.formation.spec(), run.dt_s, steps, ())
+    formation = run.mission.formation
+    accumulator = MetricsAccumulator(
+        formation.spec(), run.dt_s, steps, (), alive=None if run.alive.all() else run.alive,
+        dropout=formation.dropout,
+    )  # fmt: skip
     # errors depend on p̄ = p' − p₀ only: pass the relative positions about a zero target
     errors = accumulator.update(
         0, bias_m - target_m, np.zeros(len(run.t_s), dtype=np.complex128), run.v_m_s,

@@ -15,6 +15,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 from fleet.bus import FleetBus
 from fleet.messages import RobotState, SimClock, SimTruth, TargetState
@@ -26,6 +27,7 @@ GROUND = "ground"
 # A participant whose token is present but who has not reported for this long (wall s)
 # is passed over for this tick, so a wedged process cannot stop the simulation.
 REPORT_TIMEOUT_S = 10.0
+REPUBLISH_S = 0.25  # while a tick's reports are missing, it goes out again this often
 
 
 class LockstepClock:
@@ -124,14 +126,14 @@ class LockstepClock:
                 for robot_id, fix in fixes:
                     self.bus.publish(keys.pose_fix(robot_id), fix)
                     fix_stamp_s = fix.stamp_s
-            self.bus.publish(
-                keys.clock,
-                SimClock(
-                    tick=tick, t_s=t_s, period_s=self.period_s, reported=reported_before,
-                    pose_fix_stamp_s=fix_stamp_s,
-                ),
+            message = SimClock(
+                tick=tick, t_s=t_s, period_s=self.period_s, reported=reported_before,
+                pose_fix_stamp_s=fix_stamp_s,
             )  # fmt: skip
-            reported_before = sorted(self._wait_reports(tick, stop))
+            self.bus.publish(keys.clock, message)
+            reported_before = sorted(
+                self._wait_reports(tick, stop, lambda m=message: self.bus.publish(keys.clock, m))
+            )
             with self.cv:
                 for old in [k for k in self.reported if k <= tick]:
                     del self.reported[old]
@@ -139,8 +141,14 @@ class LockstepClock:
                     del self.truth_reported[old]
             self.ticks = tick + 1
 
-    def _wait_reports(self, tick: int, stop: threading.Event) -> set[str]:
+    def _wait_reports(
+        self, tick: int, stop: threading.Event, republish: Callable[[], None]
+    ) -> set[str]:
+        """Wait for the tick's reports. While some are missing, the tick is published again
+        every REPUBLISH_S: a participant that was away when it went out (a thawed agent
+        reconnecting, a late joiner) gets it; the others have done it and ignore it."""
         deadline = time.monotonic() + REPORT_TIMEOUT_S
+        next_republish_s = time.monotonic() + REPUBLISH_S
         with self.cv:
             while True:
                 done = self.reported.get(tick, set())
@@ -150,9 +158,13 @@ class LockstepClock:
                 missing = self.alive - done
                 if not missing or stop.is_set():
                     return set(done)
-                left = deadline - time.monotonic()
+                now_s = time.monotonic()
+                left = deadline - now_s
                 if left <= 0:
                     self.passed_over += 1
                     _log.warning("tick %d: passed over %s (no report)", tick, sorted(missing))
                     return set(done)
-                self.cv.wait(min(left, 0.5))
+                if now_s >= next_republish_s:
+                    republish()  # a non-blocking put, under the lock only for a moment
+                    next_republish_s = now_s + REPUBLISH_S
+                self.cv.wait(min(left, next_republish_s - now_s))

@@ -10,6 +10,7 @@ import subprocess
 import threading
 
 import jsonschema
+import numpy as np
 import pytest
 from tests_fleet_helpers import robot_state
 
@@ -17,6 +18,7 @@ from fleet.bus import FleetBus
 from fleet.keys import FleetKeys
 from fleet.messages import Mission
 from fleet.recording import read_recording, schemas_of
+from fleet.scenario_files import load_scenario
 from fleet.sim.fleet_run import load_fleet_run, summarise
 from fleet.sim.processes import command
 from fleet.zenoh_config import client_config_dict
@@ -95,16 +97,59 @@ def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
-def test_case3_moving_target_under_the_neighbour_law_with_motion_capture(tmp_path):
+DROPOUT = """
+[[events]]
+at_s = 3.0
+robot_id = "r3"
+action = "leave"
+
+[[events]]
+at_s = 6.0
+robot_id = "r3"
+action = "return"
+"""
+
+
+def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_path):
     """paper-case-3's moving target, under the law that uses the front neighbour's phase
-    (the paper's own law runs in the case-1 runs), with a 30 Hz motion-capture feed: what
-    the agents estimated and what the robots really did both settle like the simulator."""
-    summary = run_fleet(tmp_path, "paper-case-3", "--spacing-law", "neighbour", "--speedup",
+    (the paper's own law runs in the case-1 runs), with a 30 Hz motion-capture feed, and
+    r3's agent frozen from 3 s to 6 s: the others re-link the ring over it and take it
+    back, and what the agents estimated and what the robots really did both settle like
+    the simulator given the same events."""
+    from importlib import resources
+
+    text = resources.files("fleet.scenarios").joinpath("paper-case-3.toml").read_text()
+    scenario_path = tmp_path / "case3-dropout.toml"
+    scenario_path.write_text(
+        text.replace('name = "paper-case-3"', 'name = "case3-dropout"') + DROPOUT
+    )
+    out = tmp_path / "out"
+    summary = run_fleet(out, str(scenario_path), "--spacing-law", "neighbour", "--speedup",
                         "max", "--duration-s", "31", "--absolute-pose-hz", "30", "--no-plot")  # fmt: skip
     assert summary["spacing_law"] == "neighbour"
+    assert set(summary["process_exit_codes"].values()) == {0}
     assert_settles_like_the_simulator(summary, truth=True)
     assert summary["localization_err_final_m"] < 0.02
     assert_truth_within_localization(summary)
+    # the frozen agent sent nothing while it was out
+    states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
+    r3_stamps = sorted(s.stamp_s for s in states if s.robot_id == "r3")
+    assert not [t for t in r3_stamps if 3.0 + 1e-9 < t < 6.0 - 1e-9]
+    assert r3_stamps[-1] > 30.0  # and came back
+    # r4 followed r2 across the gap, from one state timeout after the leave (fleet time)
+    fronts = {round(s.stamp_s / 0.02): s.front_id for s in states if s.robot_id == "r4"}
+    assert fronts[round(2.9 / 0.02)] == "r3"
+    assert {fronts[k] for k in range(round(3.52 / 0.02), round(5.98 / 0.02))} == {"r2"}
+    assert {fronts[k] for k in range(round(6.1 / 0.02), round(31.0 / 0.02))} == {"r3"}
+    # who was in the fleet, as the agents judged it (a fresh state) and as the simulator
+    # has it from the events: the same, but for the state timeout (0.5 s) after the leave
+    # and the tick the thawed agent takes to report
+    run = load_fleet_run(out / "run.mcap")
+    t_s, judged = run.t_s, run.alive[:, 2]
+    scheduled = load_scenario(str(scenario_path)).alive(t_s)[:, 2]
+    late = ((t_s >= 3.0) & (t_s < 3.55)) | ((t_s >= 6.0) & (t_s < 6.05))
+    assert np.array_equal(judged[~late], scheduled[~late])
+    assert judged[(t_s >= 3.0) & (t_s < 3.45)].all()
 
 
 def test_case1_in_real_time_over_the_real_serial_path(tmp_path):

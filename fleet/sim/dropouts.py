@@ -1,0 +1,59 @@
+"""A distributed run's scheduled dropouts: freeze a robot's agent (SIGSTOP) when it is to
+leave and thaw it (SIGCONT) when it is to return, at the scenario's `[[events]]` times.
+
+A frozen agent is what a robot whose computer hangs looks like to the rest: it publishes
+nothing, its liveliness token goes when its lease runs out, and its (simulated) motor
+controller's watchdog stops the wheels. In lockstep the times are fleet times, read from
+`sim/clock`; in real time they count from the mission's `t0_s`.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Callable
+
+from fleet.bus import FleetBus
+from fleet.messages import SimClock
+from fleet.scenario import EventConfig
+
+ACTIONS = {"leave": signal.SIGSTOP, "return": signal.SIGCONT}
+
+
+class DropoutDriver:
+    """Sends each event's signal to the robot's agent once its time has come."""
+
+    def __init__(self, events: list[EventConfig], signal_robot: Callable[[str, int], None]) -> None:
+        self._pending = sorted(events, key=lambda e: e.at_s)
+        self._signal_robot = signal_robot
+        self._lock = threading.Lock()
+        self.done: list[tuple[float, EventConfig]] = []  # (fleet time, event) as executed
+        self._timers: list[threading.Timer] = []
+
+    def due(self, t_s: float) -> None:
+        """Execute every event due at fleet time `t_s` (never blocks)."""
+        with self._lock:
+            while self._pending and self._pending[0].at_s <= t_s + 1e-9:
+                event = self._pending.pop(0)
+                self._signal_robot(event.robot_id, ACTIONS[event.action])
+                self.done.append((t_s, event))
+
+    def follow_clock(self, bus: FleetBus) -> None:
+        """Lockstep: execute the events as the clock's ticks reach them."""
+        bus.subscribe(bus.keys.clock, SimClock, lambda _key, tick: self.due(tick.t_s))
+
+    def schedule(self, t0_s: float) -> None:
+        """Real time: execute each event at UNIX time t0_s + at_s."""
+        for event in self._pending:
+            at_s = event.at_s
+            timer = threading.Timer(
+                max(0.0, t0_s + at_s - time.time()), lambda at_s=at_s: self.due(at_s)
+            )
+            timer.daemon = True
+            timer.start()
+            self._timers.append(timer)
+
+    def cancel(self) -> None:
+        for timer in self._timers:
+            timer.cancel()
