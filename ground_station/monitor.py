@@ -20,12 +20,13 @@ from fleet.messages import FleetStatus, Mission, RobotState
 @dataclass(frozen=True, slots=True)
 class Row:
     robot_id: str
-    mode: str
+    mode: str  # the robot's own, or `out` for a ring member not heard within the timeout
     reason: str
     radius_err_m: float | None
-    spacing_err_rad: float | None  # to its successor in the ring
+    spacing_err_rad: float | None  # to its successor in the ring the alive robots fly
     phase_rad: float | None
-    age_s: float
+    age_s: float  # since its newest state: for a robot that is out, how long it has been
+    front_id: str | None  # whom it follows, as it reported
     link: str
     rejected: int
     deadline_misses: int
@@ -38,41 +39,65 @@ def _wrap(angle_rad: float) -> float:
 def fleet_rows(
     states: Mapping[str, RobotState], mission: Mission | None, now_s: float
 ) -> tuple[list[Row], bool]:
-    """One row per robot (ring order first), and whether the formation is settled."""
+    """One row per robot (ring order first), and whether the formation is settled.
+
+    A ring member is out when its newest state is older than the mission's
+    `state_timeout_s`, as the agents judge it; errors are those of the ring the others
+    fly then (`FormationSpec.for_alive`, the mission's `dropout`), and the formation is
+    settled when every robot still in it is."""
     ring = mission.ring if mission else []
+    timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
     ids = [r for r in ring if r in states] + sorted(set(states) - set(ring))
+    fresh = {r for r, state in states.items() if now_s - state.stamp_s <= timeout_s}
+    alive = [r in fresh for r in ring]
+    spec = mission.formation.spec().for_alive(alive, mission.formation.dropout) if mission else None
     rows = []
-    settled = bool(mission) and all(r in states for r in ring)
+    settled = bool(mission) and any(alive)
     for robot_id in ids:
         state = states[robot_id]
         radius_err = spacing_err = None
-        if mission is not None and robot_id in ring and state.radius_m is not None:
+        out = robot_id in ring and robot_id not in fresh
+        if spec is not None and robot_id in ring and not out and state.radius_m is not None:
             i = ring.index(robot_id)
             radius_err = state.radius_m - mission.formation.radii_m[i]
-            successor = states.get(ring[(i + 1) % len(ring)])
+            # its successor: the robot that follows it in the ring flown now
+            j = next((k for k in range(len(ring)) if alive[k] and spec.front_index[k] == i), i)
+            successor = states.get(ring[j])
             if (
-                successor is not None
-                and successor.phase_rad is not None
-                and state.phase_rad is not None
+                j != i
+                and successor is not None
+                and None not in (successor.phase_rad, state.phase_rad)
             ):
-                spacing = successor.phase_rad - state.phase_rad
-                spacing_err = _wrap(spacing - mission.formation.spacings_rad[i])
+                spacing = successor.phase_rad - state.phase_rad  # type: ignore[operator]
+                desired = spec.desired_phase_rad[j] - spec.desired_phase_rad[i]
+                spacing_err = _wrap(spacing - desired)
         age_s = now_s - state.stamp_s
-        fresh = age_s <= (mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S)
-        if robot_id in ring and not (
-            fresh
-            and state.mode == "running"
-            and radius_err is not None
-            and abs(radius_err) < defaults.SETTLE_RADIUS_ERR_M
-            and spacing_err is not None
-            and abs(spacing_err) < defaults.SETTLE_SPACING_ERR_RAD
+        alone = sum(alive) == 1  # no one to keep a spacing to
+        limit = defaults.SETTLE_SPACING_ERR_RAD
+        if (
+            robot_id in ring
+            and not out
+            and not (
+                state.mode == "running"
+                and radius_err is not None
+                and abs(radius_err) < defaults.SETTLE_RADIUS_ERR_M
+                and (
+                    spacing_err is None
+                    if alone
+                    else spacing_err is not None and abs(spacing_err) < limit
+                )
+            )
         ):
             settled = False
         row = Row(
-            robot_id, state.mode, state.reason, radius_err, spacing_err, state.phase_rad,
-            age_s, state.link, state.rejected, state.deadline_misses,
+            robot_id, "out" if out else state.mode,
+            f"no state for {age_s:.1f} s (was {state.mode})" if out else state.reason,
+            radius_err, spacing_err, state.phase_rad, age_s, state.front_id, state.link,
+            state.rejected, state.deadline_misses,
         )  # fmt: skip
         rows.append(row)
+    if mission is not None and any(r not in states for r in ring):
+        settled = False  # never heard of: not part of a settled formation
     return rows, settled
 
 
@@ -87,15 +112,15 @@ def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected:
     title = f"fleet: {fleet_state} · {'settled' if settled else 'not settled'}"
     table = Table(title=title, caption=f"rejected by the monitor: {rejected}")
     for column in (
-        "robot", "mode", "reason", "radius err m", "spacing err rad", "phase rad", "age s",
-        "link", "rejected", "deadline misses",
+        "robot", "mode", "reason", "follows", "radius err m", "spacing err rad", "phase rad",
+        "age s", "link", "rejected", "deadline misses",
     ):  # fmt: skip
         table.add_column(column)
     for row in rows:
         table.add_row(
-            row.robot_id, row.mode, row.reason, _num(row.radius_err_m), _num(row.spacing_err_rad),
-            _num(row.phase_rad), f"{row.age_s:.2f}", row.link, str(row.rejected),
-            str(row.deadline_misses),
+            row.robot_id, row.mode, row.reason, row.front_id or "-", _num(row.radius_err_m),
+            _num(row.spacing_err_rad), _num(row.phase_rad), f"{row.age_s:.2f}", row.link,
+            str(row.rejected), str(row.deadline_misses),
         )  # fmt: skip
     return table
 
