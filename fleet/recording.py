@@ -13,11 +13,14 @@ import json
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.records import Channel, Message, Schema
 from mcap.writer import CompressionType, Writer
 
 from fleet.errors import FleetError
@@ -136,23 +139,39 @@ class Recorded:
 
 
 def read_recording(path: Path) -> dict[str, list[Recorded]]:
-    """Every message of a recording, typed, grouped by schema name (in file order)."""
-    out: dict[str, list[Recorded]] = defaultdict(list)
+    """Every message of a recording, typed, grouped by schema name (in file order).
+
+    A recording whose recorder was killed has no summary: it is read from the start up
+    to its last complete chunk (what was flushed, at most FLUSH_PERIOD_S before the end).
+    """
     try:
         with path.open("rb") as stream:
-            reader = make_reader(stream)
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                if schema is None or schema.name not in _MODELS:
-                    continue
-                model = _MODELS[schema.name]
-                decoded = model.model_validate_json(message.data)
-                out[schema.name].append(Recorded(channel.topic, message.log_time, decoded))
+            try:
+                return _messages(make_reader(stream).iter_messages(log_time_order=False))
+            except Exception:  # no footer: a recording that was never finished
+                stream.seek(0)
+                return _messages(NonSeekingReader(stream).iter_messages(log_time_order=False))
     except OSError as err:
         raise FleetError(f"cannot read recording {path}: {err.strerror or err}") from None
-    except Exception as err:  # a truncated or foreign file
+    except Exception as err:  # a foreign file
         if isinstance(err, FleetError):
             raise
         raise FleetError(f"{path}: not a readable fleet recording: {err}") from None
+
+
+def _messages(
+    records: Iterator[tuple[Schema | None, Channel, Message]],
+) -> dict[str, list[Recorded]]:
+    out: dict[str, list[Recorded]] = defaultdict(list)
+    try:
+        for schema, channel, message in records:
+            if schema is None or schema.name not in _MODELS:
+                continue
+            model = _MODELS[schema.name]
+            decoded = model.model_validate_json(message.data)
+            out[schema.name].append(Recorded(channel.topic, message.log_time, decoded))
+    except EndOfFile:
+        pass  # cut short inside its last chunk: everything before it is in
     return dict(out)
 
 
