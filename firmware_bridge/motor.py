@@ -45,6 +45,7 @@ from firmware_bridge.messages import (
     Stop,
     Telemetry,
 )
+from firmware_bridge.sim_firmware.line_noise import LineNoise
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
 from firmware_bridge.sim_firmware.parameters import firmware_config_from_options
 from fleet import defaults
@@ -150,6 +151,9 @@ class SimPtyMotorController(SerialMotorController):
 
 
 # --- the firmware model in-process -------------------------------------------------------------
+_HELLO_TRIES = 20  # a handshake lost on a noisy line is tried again, as SerialLink repeats HELLO
+
+
 class LoopbackMotorController:
     """The firmware model behind an in-memory byte pipe, its MCU clock on `clock` (s)."""
 
@@ -167,6 +171,7 @@ class LoopbackMotorController:
         self._mcu_t0_us = self.model.time_us
         self._to_mcu = StreamDecoder(config.protocol_version)
         self._to_host = StreamDecoder(config.protocol_version)
+        self.noise = LineNoise(config.frame_fault_rate, seed)  # the "wire", both ways
         self._tx_seq = 0
         self._mcu_seq = 0
         self._state = LinkState.CLOSED
@@ -188,8 +193,12 @@ class LoopbackMotorController:
 
     def open(self) -> HelloReply:
         self._t0_s = self._clock()
-        replies = self._exchange(Hello(defaults.SERIAL_PROTOCOL_VERSION))
-        hello = [m for m in replies if isinstance(m, HelloReply)]
+        hello: list[HelloReply] = []
+        for _ in range(_HELLO_TRIES):  # a noisy line may lose one, as SerialLink repeats it
+            replies = self._exchange(Hello(defaults.SERIAL_PROTOCOL_VERSION))
+            hello = [m for m in replies if isinstance(m, HelloReply)]
+            if hello:
+                break
         if not hello:
             raise FleetError("loopback firmware did not answer HELLO")
         validate_hello_reply(hello[0])
@@ -208,7 +217,7 @@ class LoopbackMotorController:
         for message in messages:
             frame = encode(message, self._mcu_seq)
             self._mcu_seq = (self._mcu_seq + 1) & 0xFF
-            out.extend(decoded.message for decoded in self._to_host.feed(frame))
+            out.extend(decoded.message for decoded in self._to_host.feed(self.noise.apply(frame)))
         return out
 
     def _deliver(self, messages: list[Message]) -> None:
@@ -228,8 +237,11 @@ class LoopbackMotorController:
         frame = encode(message, self._tx_seq)
         self._tx_seq = (self._tx_seq + 1) & 0xFF
         replies: list[Message] = []
-        for decoded in self._to_mcu.feed(frame):
+        rejected_before = self._to_mcu.stats.rejected_total
+        for decoded in self._to_mcu.feed(self.noise.apply(frame)):
             replies.extend(self.model.handle(decoded))
+        if self._to_mcu.stats.rejected_total != rejected_before:
+            self.model.note_rx_error()
         self._deliver(before)
         return self._to_host_bytes(replies)
 

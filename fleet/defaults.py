@@ -80,6 +80,7 @@ SIM_ACCEL_NOISE_DENSITY_M_S2_SQRT_HZ = 0.0039  # 400 µg/√Hz
 SIM_FIRMWARE_NAME = "fleetsim"
 SIM_SEED = 0
 SIM_RECEIVED_LOG_MAX = 10_000  # the simulator keeps this many received messages (newest)
+SIM_FRAME_FAULT_RATE = 0.0  # frames damaged on the simulated serial line (both ways)
 # EKF (robot_agent/ekf.py): process noise and how far wheel odometry is trusted.
 EKF_ACCEL_NOISE_M_S2_SQRT_S = 2.0  # white linear-acceleration noise (velocity random walk)
 EKF_ANGULAR_ACCEL_NOISE_RAD_S2_SQRT_S = 6.0

@@ -69,6 +69,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--absolute-pose-hz", type=float, metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
     )  # fmt: skip
+    fleet.add_argument(
+        "--firmware", action="append", default=[], metavar="NAME=VALUE",
+        help="a simulated firmware parameter for every robot, as in a sim URL "
+        "(frame_fault_rate=0.01; docs/firmware-bridge.md); repeat for more",
+    )  # fmt: skip
     fleet.add_argument("--pose-fix-std-m", type=float, default=0.01)
     fleet.add_argument("--pose-fix-std-rad", type=float, default=0.01)
     fleet.add_argument("--pose-fix-latency-s", type=float, default=0.02)
@@ -144,11 +149,29 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         router=args.router, fleet_id=check_id(args.fleet_id, "fleet id"), seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
-        plot=not args.no_plot,
+        plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),
     )  # fmt: skip
     summary = run_distributed(scenario, out_dir, options)
     _print_summary(summary, out_dir)
     return 0
+
+
+_SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from the scenario
+
+
+def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
+    """--firmware NAME=VALUE pairs; the agents' firmware checks names and values."""
+    from fleet.errors import FleetError
+
+    options = []
+    for text in texts:
+        name, sep, value = text.partition("=")
+        if not sep or not name or not value or "&" in text:
+            raise FleetError(f"--firmware takes NAME=VALUE, got {text!r}")
+        if name in _SET_BY_THE_RUN:
+            raise FleetError(f"--firmware {name}: each robot's {name} is set by the run")
+        options.append((name, value))
+    return tuple(options)
 
 
 def _with_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:

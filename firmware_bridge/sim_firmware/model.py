@@ -81,6 +81,8 @@ class FirmwareConfig:
     # How many received messages `FirmwareModel.received` keeps (the newest), so that a
     # long-running `fleet firmware-sim` does not grow; tests may set it large.
     received_log_max: int = defaults.SIM_RECEIVED_LOG_MAX
+    # line noise on the serial stream, both ways (`line_noise.LineNoise`)
+    frame_fault_rate: float = defaults.SIM_FRAME_FAULT_RATE
 
     def __post_init__(self) -> None:
         # Every field is checked against its declaration in `parameters.CONFIG_PARAMETERS`.

@@ -478,6 +478,14 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         Integer(1),
         "the model keeps this many received messages (the newest)",
     ),
+    FirmwareParameter(
+        "frame_fault_rate",
+        "-",
+        defaults.SIM_FRAME_FAULT_RATE,
+        Real(0.0, 1.0, lo_inclusive=True),
+        "chance that a frame on the wire, either way, is damaged: a bit flipped, dropped, "
+        "or garbage bytes before it (equally likely)",
+    ),
 )
 SEED = FirmwareParameter(
     "seed",

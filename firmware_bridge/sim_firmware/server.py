@@ -18,6 +18,7 @@ from types import TracebackType
 
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.messages import Hello, Message
+from firmware_bridge.sim_firmware.line_noise import LineNoise
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
 from fleet import defaults
 
@@ -34,6 +35,7 @@ class FirmwareServer(ABC):
         self.config = config or FirmwareConfig()
         self.model = FirmwareModel(self.config, seed)
         self.decoder = StreamDecoder(self.config.protocol_version)
+        self.noise = LineNoise(self.config.frame_fault_rate, seed)
         self.lock = threading.Lock()
         self.tx_dropped_bytes = 0
         self._clock = clock
@@ -146,6 +148,7 @@ class FirmwareServer(ABC):
             if not data:
                 continue
             with self.lock:
+                data = self.noise.apply(data)  # what the line did to it on the way in
                 self._send(self.model.advance_to(now_us()))  # telemetry due before the input
                 rejected_before = self._corrupt_rejections()
                 for decoded in self.decoder.feed(data):
@@ -175,7 +178,8 @@ class FirmwareServer(ABC):
             if self._delimit_next:
                 frame = b"\x00" + frame
             self._seq = (self._seq + 1) & 0xFF
-            written = self._write(frame)
+            frame = self.noise.apply(frame)  # and on the way out
+            written = self._write(frame) if frame else 0
             if written == len(frame):
                 self._delimit_next = False
             self.tx_dropped_bytes += len(frame) - written

@@ -45,6 +45,7 @@ class DistributedOptions:
     pose_fix_std_rad: float = 0.01
     pose_fix_latency_s: float = 0.02
     plot: bool = True
+    firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
 
     @property
     def lockstep(self) -> bool:
@@ -67,9 +68,13 @@ def robot_config_toml(
     )
 
 
-def motor_url(backend: str, seed: int, pose: tuple[float, float, float], record: Path) -> str:
+def motor_url(
+    backend: str, seed: int, pose: tuple[float, float, float], record: Path,
+    options: tuple[tuple[str, str], ...] = (),
+) -> str:  # fmt: skip
     x, y, theta = pose
-    return f"{backend}://seed={seed}&initial_pose={x!r},{y!r},{theta!r}&record={record}"
+    extra = "".join(f"&{name}={value}" for name, value in options)
+    return f"{backend}://seed={seed}&initial_pose={x!r},{y!r},{theta!r}&record={record}{extra}"
 
 
 def run_distributed(
@@ -112,7 +117,10 @@ def run_distributed(
         for k, robot_id in enumerate(ring):
             pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
             record = out_dir / "firmware" / f"{robot_id}.jsonl"
-            url = motor_url(options.backend, options.seed * 1000 + k + 1, pose, record)
+            url = motor_url(
+                options.backend, options.seed * 1000 + k + 1, pose, record,
+                options.firmware_options,
+            )  # fmt: skip
             config_path = out_dir / f"{robot_id}.toml"
             config_path.write_text(robot_config_toml(robot_id, options.fleet_id, url, pose, router))
             argv = ["--config", str(config_path), *zenoh_args]

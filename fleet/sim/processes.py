@@ -71,9 +71,12 @@ class Child:
                     if line.startswith(prefix):
                         return line
                 if self.process.poll() is not None and not self._reader.is_alive():
+                    said = next((line for line in reversed(self._lines) if line.strip()), "")
                     raise FleetError(
                         f"{self.name} exited ({self.process.returncode}) before printing "
-                        f"{prefix!r}; see {self.log_path}"
+                        f"{prefix!r}"
+                        + (f": {said.strip()}" if said else "")
+                        + f"; see {self.log_path}"
                     )
                 left = deadline - time.monotonic()
                 if left <= 0:

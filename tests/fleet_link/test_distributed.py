@@ -152,12 +152,22 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     assert judged[(t_s >= 3.0) & (t_s < 3.45)].all()
 
 
-def test_case1_in_real_time_over_the_real_serial_path(tmp_path):
+def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
+    """The real serial path (a pty per robot), with 1 % of the frames damaged each way:
+    the agents drive on the good frames and the formation settles like the simulator."""
     summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "30",
-                        "--no-plot")  # fmt: skip
+                        "--firmware", "frame_fault_rate=0.01", "--no-plot")  # fmt: skip
     assert not summary["lockstep"] and summary["backend"] == "sim-pty"
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
+    # each tick sends one command (and one more at open and at exit): the firmware got
+    # fewer, all of them well formed (the record holds only what decoded)
+    states = [r.message for r in read_recording(tmp_path / "run.mcap")["RobotState"]]
+    for robot_id in ("r1", "r2", "r3", "r4", "r5"):
+        ticks = max(s.seq for s in states if s.robot_id == robot_id) + 1
+        lines = (tmp_path / "firmware" / f"{robot_id}.jsonl").read_text().splitlines()
+        commands = [x for x in map(json.loads, lines) if x["type"] in ("SetWheelSpeeds", "Stop")]
+        assert 0.95 * ticks < len(commands) < ticks, robot_id
 
 
 # --- malformed input and reproducibility ---------------------------------------------------
