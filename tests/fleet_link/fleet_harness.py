@@ -49,21 +49,7 @@ class LockstepFleet:
             command("ground_station.cli", "record", str(self.out / "run.mcap"), *self.zenoh),
         )
         c.children[-1].wait_for_line("recording: ", START_S)
-        c.start(
-            "ground",
-            command(
-                "ground_station.cli",
-                "run",
-                str(self.mission_path),
-                "--no-router",
-                *self.zenoh,
-                "--sim-time",
-                "--start",
-                "--t0-s",
-                "0.0",
-            ),
-        )
-        c.children[-1].wait_for_line("ground-station: ready", START_S)
+        self.start_ground("ground")
         for robot_id in robots:
             self.add_agent(robot_id)
         self.bus = FleetBus(client_config_dict("local", [self.router]), self.fleet_id).open()
@@ -84,6 +70,18 @@ class LockstepFleet:
             ),
         )
         c.children[-1].wait_for_line("sim-clock: ready", START_S)
+
+    def start_ground(self, name: str) -> Child:
+        """A ground station (again: after one was killed, under another name)."""
+        child = self.children.start(
+            name,
+            command(
+                "ground_station.cli", "run", str(self.mission_path), "--no-router", *self.zenoh,
+                "--sim-time", "--start", "--t0-s", "0.0",
+            ),
+        )  # fmt: skip
+        child.wait_for_line("ground-station: ready", START_S)
+        return child
 
     def add_agent(self, robot_id: str) -> Child:
         index = self.mission.ring.index(robot_id)

@@ -52,6 +52,12 @@ def scripted_fleet(tmp_path_factory):
         t = fleet.fleet_time_s()
         assert eventually(lambda: fleet.fleet_time_s() > t + 0.5, 60)
         assert late.alive()
+        # a ground station comes back: no agent restarted, the fleet runs again
+        fleet.start_ground("ground-again")
+        assert eventually(lambda: fleet.all_in_mode(ALL, "running"), 60)
+        t = fleet.fleet_time_s()
+        assert eventually(lambda: fleet.fleet_time_s() > t + 0.5, 60)
+        assert all(child.alive() for child in fleet.children.children if child.name in ALL)
     finally:
         events["codes"] = fleet.stop()
     events["recording"] = read_recording(fleet.out / "run.mcap")
@@ -119,19 +125,47 @@ def test_a_late_joiner_into_an_estopped_fleet_does_not_move_then_takes_its_place
 def test_agents_wait_with_zero_wheels_when_the_ground_station_dies(scripted_fleet):
     fleet, events = scripted_fleet
     assert events["codes"]["ground"] == -signal.SIGKILL
-    targets = [r.message for r in events["recording"]["TargetState"]]
-    last_target_s = max(t.stamp_s for t in targets)
+    first, again = ground_sessions(events)
+    last_target_s = max(t.stamp_s for t in first)
+    back_s = min(t.stamp_s for t in again)  # the ground station that came back
     timeout_s = fleet.mission.target_timeout_s
     deadline_s = last_target_s + timeout_s + PERIOD_S + 1e-6
     for robot_id in ALL:
         states = states_of(events, robot_id)
-        late = [s for s in states if s.stamp_s >= deadline_s]
+        late = [s for s in states if deadline_s <= s.stamp_s < back_s]
         assert late and all(s.mode == "waiting" for s in late), robot_id
         assert late[0].reason.startswith("target stale")
         records = [
-            line for t, line in sim_time_of_record(events, robot_id, fleet) if t >= deadline_s
+            line
+            for t, line in sim_time_of_record(events, robot_id, fleet)
+            if deadline_s <= t < back_s
         ]
         assert records and all(zero(line) for line in records)
+
+
+def ground_sessions(events):
+    """The targets of the ground station that was killed, and of the one that came back."""
+    targets = sorted(
+        (r.message for r in events["recording"]["TargetState"]), key=lambda t: t.stamp_s
+    )
+    first = [t for t in targets if t.session_id == targets[0].session_id]
+    again = [t for t in targets if t.session_id != targets[0].session_id]
+    return first, again
+
+
+def test_a_ground_station_that_comes_back_gets_the_fleet_running_again(scripted_fleet):
+    """No agent restarts: they take the new ground station's status, target and mission."""
+    fleet, events = scripted_fleet
+    _, again = ground_sessions(events)
+    assert again, "the second ground station published no target"
+    back_s = again[0].stamp_s
+    for robot_id in ALL:
+        after = [s for s in states_of(events, robot_id) if s.stamp_s > back_s + 0.1]
+        assert after and after[-1].mode == "running", robot_id
+        assert after[-1].seq > after[0].seq  # the same agent, still counting
+        driving = [line for t, line in sim_time_of_record(events, robot_id, fleet) if t > back_s]
+        assert any(not zero(line) for line in driving), robot_id
+    assert events["codes"]["ground-again"] == 0
 
 
 def test_every_process_but_the_killed_one_exits_cleanly_and_the_monitor_shows_the_fleet(
