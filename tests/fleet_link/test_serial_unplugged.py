@@ -1,0 +1,75 @@
+"""A robot's serial device goes away (its USB cable pulled: here the simulated firmware's
+pty disappears with its process) and comes back: the agent stops commanding, reports the
+link, reconnects by itself, and drives on from where its estimate was."""
+
+import math
+import threading
+
+from waiting import eventually
+
+from fleet.bus import FleetBus
+from fleet.messages import RobotState
+from fleet.mission import mission_from_scenario
+from fleet.scenario_files import load_scenario
+from fleet.sim.distributed import robot_config_toml
+from fleet.sim.processes import ChildGroup, command
+from fleet.zenoh_config import client_config_dict
+
+FLEET = "usb"
+
+
+def test_an_agent_whose_serial_device_goes_waits_and_resumes_when_it_returns(router, tmp_path):
+    scenario = load_scenario("paper-case-1")
+    mission_path = tmp_path / "mission.json"
+    mission_path.write_text(mission_from_scenario(scenario, 0.0).model_dump_json())
+    device = tmp_path / "ttyFLEET0"  # the firmware's pty appears here, as a USB device would
+    pose = scenario.robots[0].pose
+    config = tmp_path / "r1.toml"
+    config.write_text(robot_config_toml("r1", FLEET, str(device), pose, router))
+    zenoh = ["--connect", router, "--fleet-id", FLEET]
+    latest: list[RobotState] = []
+    lock = threading.Lock()
+
+    def on_state(key: str, state: RobotState) -> None:
+        with lock:
+            latest.append(state)
+
+    def now() -> RobotState | None:
+        with lock:
+            return latest[-1] if latest else None
+
+    def in_mode(mode: str) -> bool:
+        state = now()
+        return state is not None and state.mode == mode
+
+    with ChildGroup(tmp_path / "logs") as children:
+        firmware = children.start(
+            "firmware", command("fleet.cli", "firmware-sim", "--link", str(device), "--seed", "3")
+        )
+        firmware.wait_for_line(str(device), 60.0)
+        children.start(
+            "ground", command("ground_station.cli", "run", str(mission_path), "--no-router",
+                              *zenoh, "--start"),
+        ).wait_for_line("ground-station: ready", 60.0)  # fmt: skip
+        children.start(
+            "r1", command("robot_agent.cli", "--config", str(config), *zenoh)
+        ).wait_for_line("robot-agent r1: connected", 60.0)
+        with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
+            bus.subscribe(bus.keys.robot_state("r1"), RobotState, on_state)
+            assert eventually(lambda: in_mode("running"), 60.0)
+            assert eventually(lambda: (now().v_m_s or 0.0) != 0.0, 30.0)  # driving
+            children.stop("firmware")  # the cable is pulled
+            assert eventually(lambda: in_mode("waiting"), 30.0)
+            cut = now()
+            assert cut.link != "connected" and cut.reason.startswith("motor controller link")
+            assert cut.v_m_s == 0.0 and cut.w_rad_s == 0.0
+            # a new MCU (its counters start again from zero) on the same device path
+            children.start(
+                "firmware-again",
+                command("fleet.cli", "firmware-sim", "--link", str(device), "--seed", "4"),
+            ).wait_for_line(str(device), 60.0)
+            assert eventually(lambda: in_mode("running") and now().link == "connected", 60.0)
+            back = now()
+    assert cut.x_m is not None and back.x_m is not None
+    # the EKF took the new counters as a new baseline: no jump from the old ones
+    assert math.hypot(back.x_m - cut.x_m, back.y_m - cut.y_m) < 0.3
