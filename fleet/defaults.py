@@ -121,6 +121,10 @@ ZENOH_LOCAL_ROUTER = "tcp/127.0.0.1:7447"
 # after about one lease. 250 ms was the lowest with no false losses on a loaded machine.
 ZENOH_LEASE_MS = 1000
 ZENOH_KEEP_ALIVE = 4
+# A session handshake not answered within this gives up and the connection is tried
+# again; zenoh's default (10 s) kept a robot whose link healed away for up to 10 s more,
+# stuck in a handshake whose first message the partition had swallowed.
+ZENOH_OPEN_TIMEOUT_MS = 1000
 # Reconnect pacing: a restarted router is rejoined within about 0.35 s.
 ZENOH_RETRY_PERIOD_INIT_MS = 100
 ZENOH_RETRY_PERIOD_MAX_MS = 500

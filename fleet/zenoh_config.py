@@ -29,7 +29,8 @@ PROFILES: tuple[Profile, ...] = ("local", "wlan")
 
 def _transport() -> dict[str, Any]:
     return {
-        "link": {"tx": {"lease": defaults.ZENOH_LEASE_MS, "keep_alive": defaults.ZENOH_KEEP_ALIVE}}
+        "unicast": {"open_timeout": defaults.ZENOH_OPEN_TIMEOUT_MS},
+        "link": {"tx": {"lease": defaults.ZENOH_LEASE_MS, "keep_alive": defaults.ZENOH_KEEP_ALIVE}},
     }
 
 

@@ -1,0 +1,121 @@
+"""One robot partitioned from the rest, in real time: its link to the router goes silent
+(a loopback TCP relay that drops everything), then heals. The robot stops within its
+timeouts, the others re-link the ring over it, and on heal it rejoins."""
+
+import json
+import threading
+import time
+
+from tcp_relay import TcpRelay
+from waiting import eventually
+
+from fleet.bus import FleetBus
+from fleet.messages import RobotState
+from fleet.mission import mission_from_scenario
+from fleet.scenario_files import load_scenario
+from fleet.sim.distributed import motor_url, robot_config_toml
+from fleet.sim.processes import ChildGroup, command
+from fleet.zenoh_config import client_config_dict
+
+FLEET = "part"
+RING = ["r1", "r2", "r3", "r4", "r5"]
+
+
+class Watch:
+    """The newest state of every robot, and r4's front over time (wall-clock stamped)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.latest: dict[str, RobotState] = {}
+        self.fronts: list[tuple[float, str | None]] = []
+
+    def on_state(self, key: str, state: RobotState) -> None:
+        with self.lock:
+            self.latest[state.robot_id] = state
+            if state.robot_id == "r4":
+                self.fronts.append((time.monotonic(), state.front_id))
+
+    def mode(self, robot_id: str) -> str | None:
+        with self.lock:
+            state = self.latest.get(robot_id)
+            return None if state is None else state.mode
+
+    def fresh_since(self, robot_id: str, unix_s: float) -> str | None:
+        """Its mode, if its newest state was stamped after `unix_s`."""
+        with self.lock:
+            state = self.latest.get(robot_id)
+            return state.mode if state is not None and state.stamp_s > unix_s else None
+
+    def front_of_r4(self) -> str | None:
+        with self.lock:
+            return self.fronts[-1][1] if self.fronts else None
+
+
+def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(router, tmp_path):
+    scenario = load_scenario("paper-case-1")
+    mission = mission_from_scenario(scenario, time.time())
+    mission_path = tmp_path / "mission.json"
+    mission_path.write_text(mission.model_dump_json())
+    router_port = int(router.rsplit(":", 1)[1])
+    zenoh = ["--fleet-id", FLEET]
+    watch = Watch()
+    with TcpRelay(router_port) as relay, ChildGroup(tmp_path / "logs") as children:
+        children.start(
+            "ground", command("ground_station.cli", "run", str(mission_path), "--no-router",
+                              "--connect", router, *zenoh, "--start"),
+        ).wait_for_line("ground-station: ready", 60.0)  # fmt: skip
+        for k, robot_id in enumerate(RING):
+            pose = scenario.robots[k].pose
+            record = tmp_path / f"{robot_id}.jsonl"
+            endpoint = relay.endpoint if robot_id == "r3" else router
+            config = tmp_path / f"{robot_id}.toml"
+            config.write_text(robot_config_toml(
+                robot_id, FLEET, motor_url("loopback", k + 1, pose, record), pose, endpoint
+            ))  # fmt: skip
+            children.start(robot_id, command("robot_agent.cli", "--config", str(config), *zenoh))
+        for child in children.children[1:]:
+            child.wait_for_line(f"robot-agent {child.name}: connected", 60.0)
+        with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
+            bus.subscribe(bus.keys.robot_states, RobotState, watch.on_state)
+            assert eventually(lambda: all(watch.mode(r) == "running" for r in RING), 60.0)
+            assert eventually(lambda: watch.front_of_r4() == "r3", 10.0)
+            relay.cut()
+            cut_s = time.monotonic()
+            assert eventually(lambda: watch.front_of_r4() == "r2", 10.0)
+            relinked_s = next(t for t, front in watch.fronts if t > cut_s and front == "r2")
+            assert all(watch.mode(r) == "running" for r in RING if r != "r3")
+            # the partition lasts until the router has given r3 up (its lease ran out) and
+            # r3's own target timeout has long passed
+            alive_r3 = bus.keys.alive_robot("r3")
+            assert eventually(lambda: alive_r3 not in bus.liveliness_present(alive_r3), 10.0)
+            outlasted_s = cut_s + 3 * mission.target_timeout_s + 0.5
+            assert eventually(lambda: time.monotonic() > outlasted_s, 10.0)
+            relay.heal()
+            healed_unix_s = time.time()
+            assert eventually(lambda: watch.fresh_since("r3", healed_unix_s) == "running", 30.0)
+            assert eventually(lambda: watch.front_of_r4() == "r3", 10.0)
+        codes = children.stop_all()
+    assert set(codes.values()) == {0}, codes
+    # the others noticed within 2 s (wall clock, on a loaded machine too)
+    assert relinked_s - cut_s < 2.0
+    # r3, cut off, stopped by itself: its firmware got a run of zero-speed commands (target
+    # stale) between driving before the cut and driving after the heal
+    lines = [json.loads(line) for line in (tmp_path / "r3.jsonl").read_text().splitlines()]
+    commands = [line for line in lines if line["type"] in ("SetWheelSpeeds", "Stop")]
+    driving = [not zero(line) for line in commands]
+    first_drive = driving.index(True)
+    last_drive = len(driving) - 1 - driving[::-1].index(True)
+    streak = longest_run(driving[first_drive:last_drive], False)
+    assert streak >= 20  # at least 0.4 s of 50 Hz commands, all zero
+
+
+def zero(line):
+    return line["type"] == "Stop" or (line["left_rad_s"] == 0.0 and line["right_rad_s"] == 0.0)
+
+
+def longest_run(flags, value):
+    best = run = 0
+    for flag in flags:
+        run = run + 1 if flag == value else 0
+        best = max(best, run)
+    return best
