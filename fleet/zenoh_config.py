@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -64,17 +65,80 @@ def client_config_dict(
     }
 
 
-def router_config_dict(listen: list[str], scouting: bool = False) -> dict[str, Any]:
-    """A router listening exactly on `listen`."""
+def router_config_dict(
+    listen: list[str], scouting: bool = False, certs: CertPaths | None = None,
+    access_control: dict[str, Any] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """A router listening exactly on `listen`; with `certs`, on TLS with every client's
+    certificate required (mutual TLS), and with `access_control`, that policy."""
     if not listen:
         raise FleetError("a router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447")
-    return {
+    config: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": listen},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": scouting}},
         "transport": _transport(),
     }
+    if certs is not None:
+        _require_tls(listen, "listen")
+        config["transport"]["link"]["tls"] = {
+            "root_ca_certificate": str(certs.ca),
+            "listen_certificate": str(certs.cert("router")),
+            "listen_private_key": str(certs.key("router")),
+            "enable_mtls": True,
+        }
+    if access_control is not None:
+        config["access_control"] = access_control
+    return config
+
+
+@dataclass(frozen=True)
+class CertPaths:
+    """A fleet's certificate folder (`ground-station certs init` makes it): `ca.pem`, and
+    `<name>.pem` / `<name>.key` for the router, `ground`, `monitor` and each robot."""
+
+    directory: Path
+
+    @property
+    def ca(self) -> Path:
+        return self.directory / "ca.pem"
+
+    def cert(self, name: str) -> Path:
+        return self.directory / f"{name}.pem"
+
+    def key(self, name: str) -> Path:
+        return self.directory / f"{name}.key"
+
+    def check(self, name: str) -> None:
+        """FleetError naming the first file a session as `name` needs that is missing."""
+        for path in (self.ca, self.cert(name), self.key(name)):
+            if not path.is_file():
+                raise FleetError(f"no {path}: make the fleet's certificates with "
+                                 "ground-station certs init")  # fmt: skip
+
+
+def secure_client_config_dict(
+    connect: list[str], certs: CertPaths, identity: str
+) -> dict[str, Any]:
+    """A client of a TLS router that proves who it is (its certificate's CN = `identity`)."""
+    _require_tls(connect, "connect")
+    certs.check(identity)
+    config = client_config_dict("local", connect)
+    # enable_mtls on the client too: without it the certificate is silently not sent
+    config["transport"]["link"]["tls"] = {
+        "root_ca_certificate": str(certs.ca),
+        "enable_mtls": True,
+        "connect_certificate": str(certs.cert(identity)),
+        "connect_private_key": str(certs.key(identity)),
+    }
+    return config
+
+
+def _require_tls(endpoints: list[str], what: str) -> None:
+    plain = [e for e in endpoints if not e.startswith("tls/")]
+    if plain:
+        raise FleetError(f"the secure profile {what}s on tls/ endpoints only, not {plain}")
 
 
 def load_config_file(path: Path, connect: list[str] | None = None) -> dict[str, Any] | str:

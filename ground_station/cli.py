@@ -55,12 +55,16 @@ def _client(args: argparse.Namespace) -> Any:
 def cmd_router(args: argparse.Namespace) -> int:
     import zenoh
 
-    from fleet.zenoh_config import router_config_dict, to_zenoh
+    from fleet.zenoh_config import CertPaths, router_config_dict, to_zenoh
 
     listen = args.listen or [defaults.ZENOH_LOCAL_ROUTER]
+    certs = None
+    if args.certs is not None:
+        certs = CertPaths(args.certs)
+        certs.check("router")
     stop = _stop_on_signals()
     try:
-        session = zenoh.open(to_zenoh(router_config_dict(listen)))
+        session = zenoh.open(to_zenoh(router_config_dict(listen, certs=certs)))
     except FleetError:
         raise
     except Exception as err:
@@ -195,6 +199,19 @@ def cmd_record(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_certs_init(args: argparse.Namespace) -> int:
+    from ground_station.certs import init_certs
+
+    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+    if not robots:
+        raise FleetError("--robots needs at least one robot id: --robots r1,r2,r3")
+    addresses = tuple(args.address) if args.address else ("127.0.0.1", "localhost")
+    certs = init_certs(args.dir, args.fleet_id, robots, addresses, force=args.force)
+    print(f"certs: {certs.directory} (CA, router for {', '.join(addresses)}, ground, monitor, "
+          f"{', '.join(robots)}); keep ca.key off the robots")  # fmt: skip
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from fleet.sim.fleet_run import plot_recording
 
@@ -234,6 +251,11 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument(
         "--listen", action="append", metavar="ENDPOINT",
         help=f"endpoint to listen on (repeatable; default {defaults.ZENOH_LOCAL_ROUTER})",
+    )  # fmt: skip
+    router.add_argument(
+        "--certs", type=Path, metavar="DIR",
+        help="listen on TLS with the fleet's certificates (certs init), every client's "
+        "certificate required",
     )  # fmt: skip
     router.set_defaults(func=cmd_router)
 
@@ -304,6 +326,22 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("recording", type=Path, metavar="RUN.mcap")
     plot.add_argument("--out", type=Path, metavar="DIR", help="where the PNGs go")
     plot.set_defaults(func=cmd_plot)
+
+    certs = sub.add_parser("certs", help="the fleet's CA and certificates (secure profile)")
+    certs_sub = certs.add_subparsers(dest="certs_command", required=True, metavar="ACTION")
+    init = certs_sub.add_parser(
+        "init", help="make a fleet CA and the router's, ground's, monitor's and robots' certs"
+    )
+    init.add_argument("dir", type=Path, metavar="DIR", help="where the files go")
+    init.add_argument("--fleet-id", required=True, help="the fleet's id")
+    init.add_argument("--robots", required=True, metavar="r1,r2,…", help="the robots' ids")
+    init.add_argument(
+        "--address", action="append", metavar="ADDR",
+        help="an address clients reach the router at (repeatable; default 127.0.0.1 and "
+        "localhost): the ground station's WLAN address, its host name",
+    )  # fmt: skip
+    init.add_argument("--force", action="store_true", help="replace an existing CA")
+    init.set_defaults(func=cmd_certs_init)
 
     for command in (run, push, target, monitor, record, *_action_parsers(sub)):
         add_zenoh_arguments(command)

@@ -1,0 +1,125 @@
+"""The fleet's certificates for the secure profile (`ground-station certs init`).
+
+A fleet CA and X.509 v3 certificates signed by it, ECDSA P-256: the router's (serverAuth,
+with a SAN for every address clients dial), and one per client (clientAuth, CN = its
+id): the ground station, a read-only monitor and every robot. `ca.key` stays with the
+operator; a robot gets `ca.pem` and its own pair only. Keys are readable by their owner
+alone (0600). Uses the `cryptography` package (the `ground` extra).
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import os
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+from fleet.keys import check_id
+from fleet.zenoh_config import CertPaths
+
+CLIENTS = ("ground", "monitor")  # besides the robots
+VALID_DAYS = 825  # the longest TLS clients accept for a leaf; rotate before then
+DEFAULT_ADDRESSES = ("127.0.0.1", "localhost")
+
+
+def _crypto() -> Any:
+    try:
+        from cryptography import x509
+        from cryptography.hazmat.primitives import hashes, serialization
+        from cryptography.hazmat.primitives.asymmetric import ec
+        from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+    except ImportError:
+        raise FleetError(
+            "certs needs the cryptography package: install zenoh-fleet[ground] "
+            "(in a checkout, uv sync installs it)"
+        ) from None
+    return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
+
+
+def _write_key(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as out:
+        out.write(data)
+    os.chmod(path, 0o600)  # also when the file was there with wider permissions
+
+
+def init_certs(
+    directory: Path, fleet_id: str, robots: list[str],
+    addresses: tuple[str, ...] = DEFAULT_ADDRESSES, force: bool = False,
+) -> CertPaths:  # fmt: skip
+    """Make the CA and every certificate; refuses to overwrite a CA unless `force`."""
+    x509, hashes, serialization, ec, eku, name_oid = _crypto()
+    check_id(fleet_id, "fleet id")
+    for robot_id in robots:
+        check_id(robot_id, "robot id")
+    if len(set(robots)) != len(robots):
+        raise FleetError(f"robot ids repeat: {robots}")
+    certs = CertPaths(directory)
+    if certs.ca.exists() and not force:
+        raise FleetError(f"{certs.ca} exists: a new CA would lock out every robot (--force)")
+    directory.mkdir(parents=True, exist_ok=True)
+    now = datetime.datetime.now(datetime.UTC)
+
+    def name(common: str) -> Any:
+        return x509.Name([
+            x509.NameAttribute(name_oid.ORGANIZATION_NAME, f"zenoh-fleet {fleet_id}"),
+            x509.NameAttribute(name_oid.COMMON_NAME, common),
+        ])  # fmt: skip
+
+    def pem_key(key: Any) -> bytes:
+        return key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption(),
+        )  # fmt: skip
+
+    ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca_name = name(f"zenoh-fleet {fleet_id} CA")
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+        .add_extension(
+            x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                          content_commitment=False, key_encipherment=False,
+                          data_encipherment=False, key_agreement=False, encipher_only=False,
+                          decipher_only=False),
+            critical=True,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )  # fmt: skip
+    certs.ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    _write_key(directory / "ca.key", pem_key(ca_key))
+
+    def leaf(common: str, usage: Any, sans: list[Any] | None) -> None:
+        key = ec.generate_private_key(ec.SECP256R1())
+        builder = (
+            x509.CertificateBuilder()
+            .subject_name(name(common)).issuer_name(ca_name).public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=VALID_DAYS))
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([usage]), critical=False)
+        )  # fmt: skip
+        if sans:
+            builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
+        cert = builder.sign(ca_key, hashes.SHA256())
+        certs.cert(common).write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        _write_key(certs.key(common), pem_key(key))
+
+    leaf("router", eku.SERVER_AUTH, [_san(x509, address) for address in addresses])
+    for client in (*CLIENTS, *robots):
+        leaf(client, eku.CLIENT_AUTH, None)
+    return certs
+
+
+def _san(x509: Any, address: str) -> Any:
+    try:
+        return x509.IPAddress(ipaddress.ip_address(address))
+    except ValueError:
+        return x509.DNSName(address)
