@@ -58,13 +58,21 @@ def cmd_router(args: argparse.Namespace) -> int:
     from fleet.zenoh_config import CertPaths, router_config_dict, to_zenoh
 
     listen = args.listen or [defaults.ZENOH_LOCAL_ROUTER]
-    certs = None
+    certs = policy = None
     if args.certs is not None:
         certs = CertPaths(args.certs)
         certs.check("router")
+    if args.robots is not None:
+        from fleet.access_control import access_policy
+
+        robots = [r.strip() for r in args.robots.split(",") if r.strip()]
+        if certs is None or not args.fleet_id or not robots:
+            raise FleetError("--robots needs --certs DIR, --fleet-id ID and at least one robot")
+        policy = access_policy(args.fleet_id, robots)
     stop = _stop_on_signals()
     try:
-        session = zenoh.open(to_zenoh(router_config_dict(listen, certs=certs)))
+        config = router_config_dict(listen, certs=certs, access_control=policy)
+        session = zenoh.open(to_zenoh(config))
     except FleetError:
         raise
     except Exception as err:
@@ -257,6 +265,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="listen on TLS with the fleet's certificates (certs init), every client's "
         "certificate required",
     )  # fmt: skip
+    router.add_argument(
+        "--robots", metavar="r1,r2,…",
+        help="with --certs: enforce the fleet's access-control policy for these robots "
+        "(needs --fleet-id)",
+    )  # fmt: skip
+    router.add_argument("--fleet-id", help="the fleet the policy is for")
     router.set_defaults(func=cmd_router)
 
     run = sub.add_parser("run", help="the long-running ground station")

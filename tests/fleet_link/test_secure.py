@@ -116,3 +116,133 @@ def test_the_secure_profile_refuses_plain_endpoints_and_missing_files(certs, tmp
         secure_client_config_dict(["tcp/127.0.0.1:7447"], certs, "r1")
     with pytest.raises(FleetError, match="certs init"):
         secure_client_config_dict(["tls/127.0.0.1:7447"], CertPaths(tmp_path), "r1")
+
+
+# --- access control -------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def acl_router(certs, tmp_path_factory):
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    with ChildGroup(tmp_path_factory.mktemp("acl-router")) as children:
+        children.start(
+            "router", command("ground_station.cli", "router", "--listen", endpoint,
+                              "--certs", str(certs.directory), "--fleet-id", FLEET,
+                              "--robots", "r1,r2"),
+        ).wait_for_line("router: ", 60.0)  # fmt: skip
+        yield endpoint
+
+
+@pytest.fixture
+def as_party(certs, acl_router):
+    opened = []
+
+    def make(identity):
+        bus = FleetBus(secure_client_config_dict([acl_router], certs, identity), FLEET).open()
+        opened.append(bus)
+        return bus
+
+    yield make
+    for bus in opened:
+        bus.close()
+
+
+class Heard:
+    """What a subscriber received, by stamp (the tests mark forgeries by their stamp)."""
+
+    def __init__(self):
+        self.messages = []
+
+    def __call__(self, key, message):
+        self.messages.append((key, message))
+
+    def stamps(self, key=None):
+        return {m.stamp_s for k, m in self.messages if key is None or k == key}
+
+
+FORGED_S, BARRIER_S = 99.0, 2.0
+
+
+def deny_then_barrier(heard, forge, allowed, barrier_key):
+    """Send the forgeries, then an allowed message on the same key until it is heard: by
+    then the forgeries would have been heard too, had the router let them through."""
+    forge()
+    assert eventually(lambda: allowed() or BARRIER_S in heard.stamps(barrier_key), 30.0)
+    assert FORGED_S not in heard.stamps()
+
+
+def test_a_robot_publishes_its_own_state_and_no_one_elses(as_party):
+    ground, r1, r2 = as_party("ground"), as_party("r1"), as_party("r2")
+    keys = ground.keys
+    heard = Heard()
+    ground.subscribe(keys.robot_states, RobotState, heard)
+    own = keys.robot_state("r1")
+    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
+
+    def forge():  # r1 posing as r2, through a session put and raw bytes
+        r1.publish(keys.robot_state("r2"), robot_state("r2", stamp_s=FORGED_S))
+        r1.put_raw(keys.robot_state("r2"), robot_state("r2", stamp_s=FORGED_S)
+                   .model_dump_json().encode(), "application/json;RobotState")  # fmt: skip
+
+    def allowed():
+        r2.publish(keys.robot_state("r2"), robot_state("r2", stamp_s=BARRIER_S))
+
+    deny_then_barrier(heard, forge, allowed, keys.robot_state("r2"))
+
+
+def test_only_the_ground_station_sets_the_target_or_commands_the_fleet(as_party):
+    from fleet.messages import Command, TargetState
+
+    ground, r1, r2, monitor = (as_party(n) for n in ("ground", "r1", "r2", "monitor"))
+    keys = ground.keys
+    targets, commands = Heard(), Heard()
+    r2.subscribe(keys.target, TargetState, targets)
+    r2.subscribe(keys.cmd, Command, commands)
+
+    def target(stamp_s):
+        return TargetState(seq=int(stamp_s), stamp_s=stamp_s, x_m=0, y_m=0, vx_m_s=0,
+                           vy_m_s=0, source="model")  # fmt: skip
+
+    def estop(stamp_s):
+        return Command(seq=int(stamp_s), stamp_s=stamp_s, action="estop")
+
+    deny_then_barrier(
+        targets, lambda: [bus.publish(keys.target, target(FORGED_S)) for bus in (r1, monitor)],
+        lambda: ground.publish(keys.target, target(BARRIER_S)), keys.target,
+    )  # fmt: skip
+    deny_then_barrier(
+        commands, lambda: [bus.publish(keys.cmd, estop(FORGED_S)) for bus in (r1, monitor)],
+        lambda: ground.publish(keys.cmd, estop(BARRIER_S)), keys.cmd,
+    )  # fmt: skip
+
+
+def test_the_monitor_watches_every_robot(as_party):
+    monitor, r1 = as_party("monitor"), as_party("r1")
+    heard = Heard()
+    monitor.subscribe(monitor.keys.robot_states, RobotState, heard)
+    own = monitor.keys.robot_state("r1")
+    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
+    r1.declare_token(monitor.keys.alive_robot("r1"))
+    alive = monitor.keys.alive_robot("r1")
+    assert eventually(lambda: alive in monitor.liveliness_present(monitor.keys.alive_all), 30.0)
+
+
+def test_a_robot_hears_its_neighbours_and_asks_the_ground_station_for_the_mission(as_party):
+    from fleet.messages import Mission
+    from fleet.mission import load_mission
+
+    ground, r1, r2 = as_party("ground"), as_party("r1"), as_party("r2")
+    keys = ground.keys
+    mission = load_mission("paper-case-1", 0.0)
+    ground.serve(keys.mission, lambda payload: mission)
+    heard = Heard()
+    r2.subscribe(keys.robot_states, RobotState, heard, skip_key=keys.robot_state("r2"))
+    r2.declare_stream(keys.robot_state("r2"), RobotState)
+    r1.declare_stream(keys.robot_state("r1"), RobotState)  # a declared publisher, as agents use
+    own = keys.robot_state("r1")
+    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
+    answers = []
+    assert eventually(lambda: answers.extend(r2.query(keys.mission, Mission)[0]) or answers, 30.0)
+    assert answers[0].mission_id == mission.mission_id
+    seen = []
+    r2.watch_liveliness(keys.alive_robots, lambda key, alive: seen.append((key, alive)))
+    r1.declare_token(keys.alive_robot("r1"))
+    assert eventually(lambda: (keys.alive_robot("r1"), True) in seen, 30.0)
