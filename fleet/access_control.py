@@ -74,8 +74,10 @@ def access_policy(fleet_id: str, robots: list[str]) -> dict[str, Any]:
             _rule(f"{robot_id}-watch", "ingress",
                   ["declare_liveliness_subscriber", "liveliness_query"], [keys.alive_robots]),
             _rule(f"{robot_id}-tokens", "egress", ["liveliness_token"], [keys.alive_robots]),
-            # so that its declared publishers learn who listens to its own keys
-            _rule(f"{robot_id}-listeners", "egress", ["declare_subscriber"], own),
+            # so that its declared publishers learn who listens to its own keys: the notice
+            # carries the listener's pattern, which must be named as it is subscribed
+            _rule(f"{robot_id}-listeners", "egress", ["declare_subscriber"],
+                  [*own, keys.robot_states, keys.pose_fixes, keys.truths]),
         ]  # fmt: skip
         subjects.append({"id": robot_id, "cert_common_names": [robot_id]})
         policies.append({

@@ -66,6 +66,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     fleet.add_argument("--fleet-id", default="sim", help="the fleet's id (default sim)")
     fleet.add_argument(
+        "--profile", choices=("local", "secure"), default="local",
+        help="secure: mutual TLS and the fleet's access control (certificates made in "
+        "OUT/certs unless --certs DIR)",
+    )  # fmt: skip
+    fleet.add_argument("--certs", type=Path, metavar="DIR", help="the fleet's certificates")
+    fleet.add_argument(
         "--absolute-pose-hz", type=float, metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
     )  # fmt: skip
@@ -150,6 +156,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),
+        profile=args.profile, certs=args.certs,
     )  # fmt: skip
     summary = run_distributed(scenario, out_dir, options)
     _print_summary(summary, out_dir)

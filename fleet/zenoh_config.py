@@ -24,8 +24,8 @@ from typing import Any, Literal
 from fleet import defaults
 from fleet.errors import FleetError
 
-Profile = Literal["local", "wlan"]
-PROFILES: tuple[Profile, ...] = ("local", "wlan")
+Profile = Literal["local", "wlan", "secure"]
+PROFILES: tuple[Profile, ...] = ("local", "wlan", "secure")
 
 
 def _transport() -> dict[str, Any]:
@@ -51,6 +51,8 @@ def client_config_dict(
     """A client's configuration: connect to the router, wait for it if it is not up yet."""
     if profile not in PROFILES:
         raise FleetError(f"unknown Zenoh profile {profile!r}; choose one of {', '.join(PROFILES)}")
+    if profile == "secure":
+        raise FleetError("the secure profile needs the fleet's certificates: --certs DIR")
     endpoints = connect or [defaults.ZENOH_LOCAL_ROUTER]
     if profile == "wlan" and not connect:
         raise FleetError("the wlan profile needs the router's endpoint: --connect tcp/HOST:7447")
@@ -124,7 +126,7 @@ def secure_client_config_dict(
     """A client of a TLS router that proves who it is (its certificate's CN = `identity`)."""
     _require_tls(connect, "connect")
     certs.check(identity)
-    config = client_config_dict("local", connect)
+    config = client_config_dict("wlan", connect)
     # enable_mtls on the client too: without it the certificate is silently not sent
     config["transport"]["link"]["tls"] = {
         "root_ca_certificate": str(certs.ca),
@@ -173,7 +175,8 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("Zenoh")
     group.add_argument(
         "--profile", choices=PROFILES, default=None,
-        help="session profile: local (loopback, the default) or wlan (lease 1 s, fast reconnect)",
+        help="session profile: local (loopback, the default), wlan (needs --connect) or secure "
+        "(mutual TLS to a router enforcing the fleet's policy: --connect tls/…, --certs DIR)",
     )  # fmt: skip
     group.add_argument(
         "--connect", action="append", metavar="ENDPOINT",
@@ -183,11 +186,32 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         "--zenoh-config", type=Path, metavar="FILE", help="your own Zenoh json5 configuration"
     )
     group.add_argument(
+        "--certs", type=Path, metavar="DIR",
+        help="the fleet's certificates (ground-station certs init), for --profile secure",
+    )  # fmt: skip
+    group.add_argument(
         "--fleet-id", default=None, help=f"the fleet's id (default {defaults.FLEET_ID})"
     )
 
 
-def client_config_from_args(args: argparse.Namespace) -> dict[str, Any] | str:
+def client_config_from_args(
+    args: argparse.Namespace, identity: str = "ground"
+) -> dict[str, Any] | str:
+    """The session a command opens: its own json5, or a profile; under `secure` it shows
+    the certificate named `identity` (ground, monitor, or a robot's id)."""
     if getattr(args, "zenoh_config", None):
         return load_config_file(args.zenoh_config, args.connect)
-    return client_config_dict(args.profile or "local", args.connect)
+    return profile_config(args.profile or "local", args.connect, args.certs, identity)
+
+
+def profile_config(
+    profile: Profile, connect: list[str] | None, certs: Path | None, identity: str
+) -> dict[str, Any]:
+    """A client of a profile; `secure` needs `certs` and tls/ endpoints."""
+    if profile == "secure":
+        if certs is None:
+            raise FleetError("the secure profile needs the fleet's certificates: --certs DIR")
+        if not connect:
+            raise FleetError("the secure profile needs the router's endpoint: --connect tls/…")
+        return secure_client_config_dict(connect, CertPaths(certs), identity)
+    return client_config_dict(profile, connect)

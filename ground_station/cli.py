@@ -44,11 +44,12 @@ def _fleet_id(args: argparse.Namespace) -> str:
     return args.fleet_id or defaults.FLEET_ID
 
 
-def _client(args: argparse.Namespace) -> Any:
+def _client(args: argparse.Namespace, identity: str = "ground") -> Any:
+    """The command's session; under the secure profile it shows `identity`'s certificate."""
     from fleet.bus import FleetBus
     from fleet.zenoh_config import client_config_from_args
 
-    return FleetBus(client_config_from_args(args), _fleet_id(args))
+    return FleetBus(client_config_from_args(args, identity), _fleet_id(args))
 
 
 # --- router ------------------------------------------------------------------------------
@@ -84,6 +85,21 @@ def cmd_router(args: argparse.Namespace) -> int:
     return 0
 
 
+def _secure_router(args: argparse.Namespace, profile: str, mission: Any) -> dict[str, Any]:
+    """A hosted router under the secure profile: TLS with the fleet's certificates and the
+    access-control policy for the mission's robots."""
+    if profile != "secure":
+        return {}
+    from fleet.access_control import access_policy
+    from fleet.zenoh_config import CertPaths
+
+    if args.certs is None or mission is None:
+        raise FleetError("a secure ground station hosting the router needs --certs and a mission")
+    certs = CertPaths(args.certs)
+    certs.check("router")
+    return {"certs": certs, "access_control": access_policy(_fleet_id(args), mission.ring)}
+
+
 # --- run ---------------------------------------------------------------------------------
 def cmd_run(args: argparse.Namespace) -> int:
     from fleet.bus import FleetBus
@@ -98,7 +114,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     host_router = args.router if args.router is not None else profile == "local"
     if host_router:
         listen = args.listen or args.connect or [defaults.ZENOH_LOCAL_ROUTER]
-        config: Any = router_config_dict(listen)
+        config: Any = router_config_dict(listen, **_secure_router(args, profile, mission))
     else:
         config = client_config_from_args(args)
     stop = _stop_on_signals()
@@ -172,7 +188,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from ground_station.monitor import run_monitor
 
     stop = _stop_on_signals()
-    with _client(args) as bus:
+    with _client(args, "monitor") as bus:
         run_monitor(bus, stop, once_after_s=args.once)
     return 0
 

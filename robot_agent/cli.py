@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
     from fleet.bus import FleetBus
-    from fleet.zenoh_config import client_config_dict, load_config_file
+    from fleet.zenoh_config import load_config_file, profile_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
@@ -74,7 +74,9 @@ def run(args: argparse.Namespace) -> int:
     zenoh_config = (
         load_config_file(config_file, connect)
         if config_file
-        else client_config_dict(args.profile or zc.profile, connect)
+        else profile_config(
+            args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id
+        )
     )
     fleet_id = args.fleet_id or config.fleet_id
     stop = threading.Event()

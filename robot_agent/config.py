@@ -69,9 +69,10 @@ class EstimatorConfig(_Strict):
 
 
 class ZenohConfig(_Strict):
-    profile: Literal["local", "wlan"] = "local"
+    profile: Literal["local", "wlan", "secure"] = "local"
     connect: list[str] | None = None
     config_file: Path | None = None
+    certs: Path | None = None  # the secure profile: ca.pem and this robot's .pem and .key
 
 
 class RobotAgentConfig(_Strict):

@@ -26,7 +26,7 @@ from fleet.mission import mission_from_scenario
 from fleet.scenario import Scenario
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.processes import ChildGroup, command, free_tcp_port
-from fleet.zenoh_config import client_config_dict
+from fleet.zenoh_config import profile_config
 
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
 
@@ -46,6 +46,8 @@ class DistributedOptions:
     pose_fix_latency_s: float = 0.02
     plot: bool = True
     firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
+    profile: str = "local"  # local | secure (mutual TLS and the fleet's access control)
+    certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
 
     @property
     def lockstep(self) -> bool:
@@ -87,7 +89,11 @@ def run_distributed(
         raise FleetError("sim-pty runs in real time only (its firmware follows the wall clock)")
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "firmware").mkdir(exist_ok=True)
-    router = options.router or f"tcp/127.0.0.1:{free_tcp_port()}"
+    secure = options.profile == "secure"
+    if options.profile not in ("local", "secure"):
+        raise FleetError(f"unknown profile {options.profile!r}: local or secure")
+    scheme = "tls" if secure else "tcp"
+    router = options.router or f"{scheme}/127.0.0.1:{free_tcp_port()}"
     zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id]
     lockstep = options.lockstep
     t0_s = 0.0 if lockstep else time.time()
@@ -95,13 +101,23 @@ def run_distributed(
     mission_path = out_dir / "mission.json"
     mission_path.write_text(mission.model_dump_json(indent=2))
     ring = mission.ring
+    router_args = ["router", "--listen", router]
+    certs = options.certs
+    if secure:
+        if certs is None:
+            certs = out_dir / "certs"
+            _make_certs(certs, options.fleet_id, ring)
+        zenoh_args += ["--profile", "secure", "--certs", str(certs)]
+        router_args += ["--certs", str(certs), "--fleet-id", options.fleet_id,
+                        "--robots", ",".join(ring)]  # fmt: skip
+    own_session = profile_config(options.profile, [router], certs, "ground")  # type: ignore[arg-type]
     print(f"router: {router}", flush=True)
     wall_start_s = time.monotonic()
     with ChildGroup(out_dir / "logs") as children:
         if options.router is None:
-            children.start(
-                "router", command("ground_station.cli", "router", "--listen", router)
-            ).wait_for_line("router: ", START_TIMEOUT_S)
+            children.start("router", command("ground_station.cli", *router_args)).wait_for_line(
+                "router: ", START_TIMEOUT_S
+            )
         # Recorder, ground station and agents start together (each waits for the router,
         # and asks for the mission as well as listening for it); the clock waits for them.
         recorder = children.start(
@@ -150,9 +166,7 @@ def run_distributed(
         if clock is not None:
             with contextlib.ExitStack() as stack:
                 if scenario.events:
-                    bus = stack.enter_context(
-                        FleetBus(client_config_dict("local", [router]), options.fleet_id)
-                    )
+                    bus = stack.enter_context(FleetBus(own_session, options.fleet_id))
                     dropouts.follow_clock(bus)
                 clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
                 sim_start_s = time.monotonic()
@@ -162,8 +176,9 @@ def run_distributed(
                 raise FleetError(f"the lockstep clock failed ({code}); see {clock.log_path}")
         else:
             wall_s = _run_realtime(
-                children, mission, scenario.duration_s, router, options, dropouts
-            )
+                children, mission, scenario.duration_s, zenoh_args, own_session, options,
+                dropouts,
+            )  # fmt: skip
         codes = children.stop_all()
     # a process killed by a signal (a fault injected on purpose) is reported, not an error
     failed = {name: code for name, code in codes.items() if code is not None and code > 0}
@@ -186,6 +201,19 @@ def run_distributed(
     return summary
 
 
+def _make_certs(directory: Path, fleet_id: str, ring: list[str]) -> None:
+    """A fresh CA and certificates for this run, by the command an operator would use."""
+    import subprocess
+
+    result = subprocess.run(
+        command("ground_station.cli", "certs", "init", str(directory), "--fleet-id", fleet_id,
+                "--robots", ",".join(ring), "--force"),
+        capture_output=True, text=True, timeout=START_TIMEOUT_S, check=False,
+    )  # fmt: skip
+    if result.returncode != 0:
+        raise FleetError(f"could not make the run's certificates: {result.stderr.strip()}")
+
+
 def _pose_fix_args(options: DistributedOptions) -> list[str]:
     return [
         "--absolute-pose-hz", repr(options.absolute_pose_hz),
@@ -197,8 +225,8 @@ def _pose_fix_args(options: DistributedOptions) -> list[str]:
 
 
 def _run_realtime(
-    children: ChildGroup, mission: Mission, duration_s: float, router: str,
-    options: DistributedOptions, dropouts: DropoutDriver,
+    children: ChildGroup, mission: Mission, duration_s: float, zenoh_args: list[str],
+    own_session: dict[str, Any], options: DistributedOptions, dropouts: DropoutDriver,
 ) -> float:  # fmt: skip
     """Wall-clock run: hand the ground station the mission with t0 = now, start the fleet
     (as `ground-station mission push` and `start` would, from a session opened before,
@@ -207,10 +235,10 @@ def _run_realtime(
 
     if options.absolute_pose_hz:
         children.start(
-            "mocap", command("fleet.cli", "sim-clock", "--mocap-only", "--connect", router,
-                             "--fleet-id", options.fleet_id, *_pose_fix_args(options)),
+            "mocap", command("fleet.cli", "sim-clock", "--mocap-only", *zenoh_args,
+                             *_pose_fix_args(options)),
         ).wait_for_line("sim-clock: ready", START_TIMEOUT_S)  # fmt: skip
-    with FleetBus(client_config_dict("local", [router]), options.fleet_id) as bus:
+    with FleetBus(own_session, options.fleet_id) as bus:
         t0_s = time.time() + 0.2
         timed = mission.model_copy(update={"t0_s": t0_s})
         answers, errors = bus.query(bus.keys.mission_push, Mission, payload=encode(timed))

@@ -30,7 +30,7 @@ def run_fleet(out, scenario, *args, timeout_s=900):
         capture_output=True, text=True, timeout=timeout_s, check=False,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
-    assert result.stdout.startswith("router: tcp/127.0.0.1:")
+    assert result.stdout.startswith(("router: tcp/127.0.0.1:", "router: tls/127.0.0.1:"))
     return json.loads((out / "summary.json").read_text())
 
 
@@ -261,3 +261,38 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         last = max((s for s in states if s.robot_id == robot_id), key=lambda s: s.seq)
         assert last.rejected > 100, robot_id
+
+
+def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, tmp_path):
+    """Mutual TLS and the fleet's access control, with the router outside the run and a
+    monitor holding its own certificate: the firmwares get what the plain run gave them."""
+    from fleet.sim.processes import ChildGroup, free_tcp_port
+    from fleet.zenoh_config import secure_client_config_dict
+    from ground_station.certs import init_certs
+
+    ring = ["r1", "r2", "r3", "r4", "r5"]
+    certs = init_certs(tmp_path / "certs", "tls5", ring)
+    router = f"tls/127.0.0.1:{free_tcp_port()}"
+    seen = set()
+    with ChildGroup(tmp_path / "router-logs") as children:
+        children.start(
+            "router", command("ground_station.cli", "router", "--listen", router, "--certs",
+                              str(certs.directory), "--fleet-id", "tls5", "--robots", ",".join(ring)),
+        ).wait_for_line("router: ", 60.0)  # fmt: skip
+        with FleetBus(secure_client_config_dict([router], certs, "monitor"), "tls5") as monitor:
+            from fleet.messages import RobotState
+
+            monitor.subscribe(
+                monitor.keys.robot_states, RobotState, lambda k, m: seen.add(m.robot_id)
+            )
+            out = tmp_path / "out"
+            summary = run_fleet(out, "paper-case-1", "--profile", "secure", "--certs",
+                                str(certs.directory), "--router", router, "--fleet-id", "tls5",
+                                "--speedup", "max", "--duration-s", repr(FLOOD_S), "--no-plot")  # fmt: skip
+    assert summary["router"] == router and set(summary["process_exit_codes"].values()) == {0}
+    assert seen == set(ring)
+    case1_out, _ = case1
+    for robot_id in ring:
+        secure = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
+        assert secure == records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
+        assert sum(line["type"] == "SetWheelSpeeds" for line in secure) > 50

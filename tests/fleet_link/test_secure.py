@@ -175,7 +175,9 @@ def test_a_robot_publishes_its_own_state_and_no_one_elses(as_party):
     heard = Heard()
     ground.subscribe(keys.robot_states, RobotState, heard)
     own = keys.robot_state("r1")
-    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
+    r1.declare_stream(own, RobotState)  # a declared publisher, as agents use: it sends only
+    # once the router has told it of a listener, a notice the policy must let through
+    assert eventually(lambda: r1.publish(own, robot_state("r1")) or len(heard.messages) >= 10)
 
     def forge():  # r1 posing as r2, through a session put and raw bytes
         r1.publish(keys.robot_state("r2"), robot_state("r2", stamp_s=FORGED_S))
@@ -238,7 +240,7 @@ def test_a_robot_hears_its_neighbours_and_asks_the_ground_station_for_the_missio
     r2.declare_stream(keys.robot_state("r2"), RobotState)
     r1.declare_stream(keys.robot_state("r1"), RobotState)  # a declared publisher, as agents use
     own = keys.robot_state("r1")
-    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
+    assert eventually(lambda: r1.publish(own, robot_state("r1")) or len(heard.messages) >= 10)
     answers = []
     assert eventually(lambda: answers.extend(r2.query(keys.mission, Mission)[0]) or answers, 30.0)
     assert answers[0].mission_id == mission.mission_id
