@@ -1,6 +1,7 @@
 """The secure profile's transport: the fleet's certificates, a router on TLS that requires
 every client's certificate, and the clients it refuses. Real sessions on loopback."""
 
+import contextlib
 import stat
 
 import pytest
@@ -24,14 +25,21 @@ def certs(tmp_path_factory):
     return init_certs(tmp_path_factory.mktemp("certs"), FLEET, ["r1", "r2"])
 
 
-@pytest.fixture(scope="module")
-def tls_router(certs, tmp_path_factory):
+@contextlib.contextmanager
+def tls_router_process(certs, log_dir, *policy):
+    """`ground-station router` on TLS with the fleet's certificates (and `policy` flags)."""
     endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
-    with ChildGroup(tmp_path_factory.mktemp("tls-router")) as children:
+    with ChildGroup(log_dir) as children:
         children.start(
             "router", command("ground_station.cli", "router", "--listen", endpoint,
-                              "--certs", str(certs.directory)),
+                              "--certs", str(certs.directory), *policy),
         ).wait_for_line("router: ", 60.0)  # fmt: skip
+        yield endpoint
+
+
+@pytest.fixture(scope="module")
+def tls_router(certs, tmp_path_factory):
+    with tls_router_process(certs, tmp_path_factory.mktemp("tls-router")) as endpoint:
         yield endpoint
 
 
@@ -121,13 +129,8 @@ def test_the_secure_profile_refuses_plain_endpoints_and_missing_files(certs, tmp
 # --- access control -------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def acl_router(certs, tmp_path_factory):
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
-    with ChildGroup(tmp_path_factory.mktemp("acl-router")) as children:
-        children.start(
-            "router", command("ground_station.cli", "router", "--listen", endpoint,
-                              "--certs", str(certs.directory), "--fleet-id", FLEET,
-                              "--robots", "r1,r2"),
-        ).wait_for_line("router: ", 60.0)  # fmt: skip
+    logs = tmp_path_factory.mktemp("acl-router")
+    with tls_router_process(certs, logs, "--fleet-id", FLEET, "--robots", "r1,r2") as endpoint:
         yield endpoint
 
 
