@@ -195,8 +195,11 @@ def inject_garbage(router, fleet_id, ring, stop):
     state = robot_state("r1", stamp_s=1.0).model_dump_json().encode()
     targets = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix, keys.clock]
     targets += [keys.robot_state(r) for r in ring] + [keys.pose_fix(r) for r in ring]
-    sent = 0
+    sent = replayed = 0
     pushes: list[str] = []
+    # real messages of the run, heard here and played back later: replays
+    heard = [bus.subscribe_raw_queue(p, 64) for p in (keys.target, keys.robot_states, keys.status)]
+    captured: list[tuple[str, bytes, str]] = []
     try:
         while not stop.is_set():
             for key in targets:
@@ -204,12 +207,17 @@ def inject_garbage(router, fleet_id, ring, stop):
                     bus.put_raw(key, payload, encoding)
                     sent += 1
             bus.put_raw(keys.robot_state("r2"), state, "application/json;RobotState")
+            for queue in heard:
+                captured = (captured + queue.drain())[:40]  # the run's first messages
+            for key, payload, encoding in captured:
+                bus.put_raw(key, payload, encoding)
+                replayed += 1
             _, refusals = bus.query(keys.mission_push, Mission, 1.0, payload=b"\x00garbage")
             pushes.extend(refusals)
             stop.wait(0.05)
     finally:
         bus.close()
-    return sent, pushes
+    return sent, pushes, replayed
 
 
 FLOOD_S = 4.0
@@ -233,7 +241,7 @@ def flooded(tmp_path_factory, router):
         stop.set()
         injector.join(30)
     assert counts, "the injector failed"
-    return out, dict(summary, sent=counts[0][0], refusals=counts[0][1])
+    return out, dict(summary, sent=counts[0][0], refusals=counts[0][1], replayed=counts[0][2])
 
 
 def records_until(path, until_s):
@@ -246,6 +254,7 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     out, summary = flooded
     case1_out, _ = case1
     assert summary["sent"] > 1000
+    assert summary["replayed"] > 100  # the run's own messages, played back again and again
     assert any(text.startswith("refused") for text in summary["refusals"])
     assert set(summary["process_exit_codes"].values()) == {0}
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
