@@ -7,6 +7,7 @@ refreshes a rich table a few times a second, or prints it once with `--once`.
 from __future__ import annotations
 
 import math
+import sys
 import threading
 import time
 from collections.abc import Mapping
@@ -163,7 +164,8 @@ def run_monitor(
         rows, settled = fleet_rows(snapshot, mission, now_s)  # type: ignore[arg-type]
         return render(rows, settled, status, bus.rejected_total)  # type: ignore[arg-type]
 
-    console = Console()
+    # printed to a pipe or a file (--once in a script), the table keeps every column whole
+    console = Console() if sys.stdout.isatty() else Console(width=200)
     if once_after_s is not None:
         stop.wait(once_after_s)
         console.print(table())

@@ -1,0 +1,125 @@
+"""A flood of hostile input, aimed at 10,000 messages a second, on every key a running
+agent and ground station subscribe to, in real time: nothing crashes, memory stays
+bounded, every rejection is counted and shows in the monitor, and the wheels only ever
+get finite, in-limit commands."""
+
+import json
+import math
+import random
+import threading
+import time
+from pathlib import Path
+
+from tests_fleet_helpers import robot_state
+from waiting import eventually
+
+from fleet import defaults
+from fleet.bus import FleetBus
+from fleet.keys import FleetKeys
+from fleet.messages import RobotState
+from fleet.mission import mission_from_scenario
+from fleet.scenario_files import load_scenario
+from fleet.sim.distributed import motor_url, robot_config_toml
+from fleet.sim.processes import ChildGroup, command
+from fleet.zenoh_config import client_config_dict
+
+FLEET = "flood"
+RATE_HZ = 10_000.0
+FLOOD_S = 5.0
+
+
+def rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    raise AssertionError(f"no VmRSS for {pid}")
+
+
+def hostile(rng: random.Random, keys: FleetKeys) -> list[tuple[str, bytes, str]]:
+    good = robot_state("r2", stamp_s=time.time()).model_dump_json()
+    payloads = [
+        (bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 200))), "application/json"),
+        (good.replace('"x_m":1.0', '"x_m":NaN').encode(), "application/json;RobotState"),
+        (good.replace('"x_m":1.0', '"x_m":1e300').encode(), "application/json;RobotState"),
+        (b"x" * (80 * 1024), "application/json"),
+        (good.encode(), "application/json;TargetState"),  # wrong schema
+        (good.encode(), "application/json;RobotState"),  # r2's state on r1's key, below
+        (b'{"schema_version": 1, "action": "go", "seq": 0, "stamp_s": 0}', "application/json"),
+    ]
+    subscribed = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix,
+                  keys.robot_state("r1"), keys.robot_state("r3"), keys.pose_fix("r1")]  # fmt: skip
+    return [(key, payload, encoding) for key in subscribed for payload, encoding in payloads]
+
+
+def flood(router: str, stop: threading.Event, counts: list[int]) -> None:
+    keys = FleetKeys(FLEET)
+    rng = random.Random(3)
+    with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
+        messages = hostile(rng, keys)
+        start_s, sent = time.monotonic(), 0
+        while not stop.is_set():
+            for key, payload, encoding in messages:
+                bus.put_raw(key, payload, encoding)
+                sent += 1
+            behind_s = start_s + sent / RATE_HZ - time.monotonic()
+            if behind_s > 0:
+                stop.wait(behind_s)
+        counts.append(sent)
+        counts.append(round(sent / (time.monotonic() - start_s)))
+
+
+def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, tmp_path):
+    scenario = load_scenario("paper-case-1")
+    mission_path = tmp_path / "mission.json"
+    mission_path.write_text(mission_from_scenario(scenario, time.time()).model_dump_json())
+    pose = scenario.robots[0].pose
+    record = tmp_path / "r1.jsonl"
+    config = tmp_path / "r1.toml"
+    config.write_text(robot_config_toml("r1", FLEET, motor_url("loopback", 1, pose, record),
+                                        pose, router))  # fmt: skip
+    zenoh = ["--connect", router, "--fleet-id", FLEET]
+    latest: list[RobotState] = []
+    with ChildGroup(tmp_path / "logs") as children:
+        ground = children.start(
+            "ground", command("ground_station.cli", "run", str(mission_path), "--no-router",
+                              *zenoh, "--start"),
+        )  # fmt: skip
+        ground.wait_for_line("ground-station: ready", 60.0)
+        agent = children.start("r1", command("robot_agent.cli", "--config", str(config), *zenoh))
+        agent.wait_for_line("robot-agent r1: connected", 60.0)
+        with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
+            bus.subscribe(bus.keys.robot_state("r1"), RobotState, lambda k, m: latest.append(m))
+            assert eventually(lambda: latest and latest[-1].mode == "running", 60.0)
+            rss_before_mb = rss_mb(agent.process.pid)
+            stop, counts = threading.Event(), []
+            flooder = threading.Thread(target=flood, args=(router, stop, counts), daemon=True)
+            flooder.start()
+            peak_mb = rss_before_mb
+            deadline_s = time.monotonic() + FLOOD_S
+            while time.monotonic() < deadline_s:  # sample the agent's memory as it floods
+                peak_mb = max(peak_mb, rss_mb(agent.process.pid))
+                stop.wait(0.25)
+            stop.set()
+            flooder.join(30.0)
+            monitor = children.start(
+                "monitor", command("ground_station.cli", "monitor", "--once", "1.0", *zenoh)
+            )
+            assert monitor.process.wait(60.0) == 0
+            assert agent.alive() and ground.alive()
+            rejected = latest[-1].rejected
+    sent, rate_hz = counts
+    assert sent > rejected  # each bad message counted once; full rings drop the oldest unseen
+    # it reaches RATE_HZ on the development machine (10,007/s measured); a quarter of it is
+    # required, so that a machine three times slower still runs the test as it is meant
+    assert rate_hz > 0.25 * RATE_HZ, rate_hz
+    assert rejected > 1000
+    assert peak_mb - rss_before_mb < 50.0, (rss_before_mb, peak_mb)  # bounded rings
+    header = next(line for line in monitor.lines if "rejected" in line and "robot" in line)
+    row = next(line for line in monitor.lines if line.lstrip("│ ").startswith("r1"))
+    column = [c.strip() for c in header.split("┃")].index("rejected")
+    assert int(row.split("│")[column]) >= rejected  # the monitor shows r1's rejections
+    limit = defaults.MAX_WHEEL_SPEED_RAD_S
+    commands = [json.loads(line) for line in record.read_text().splitlines()]
+    speeds = [c[s] for c in commands if c["type"] == "SetWheelSpeeds"
+              for s in ("left_rad_s", "right_rad_s")]  # fmt: skip
+    assert speeds and all(math.isfinite(v) and abs(v) <= limit for v in speeds)
