@@ -251,3 +251,35 @@ def test_a_robot_hears_its_neighbours_and_asks_the_ground_station_for_the_missio
     r2.watch_liveliness(keys.alive_robots, lambda key, alive: seen.append((key, alive)))
     r1.declare_token(keys.alive_robot("r1"))
     assert eventually(lambda: (keys.alive_robot("r1"), True) in seen, 30.0)
+
+
+def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_config(certs, tmp_path):
+    """`ground-station run --router --profile secure`: the router it hosts enforces the
+    policy for the mission's ring; an agent whose robot config says `profile = "secure"`
+    joins with its own certificate and gets the mission."""
+    from fleet.messages import Mission
+    from fleet.sim.distributed import motor_url
+
+    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
+    secure = ["--profile", "secure", "--certs", str(certs.directory), "--fleet-id", FLEET]
+    config = tmp_path / "r1.toml"
+    url = motor_url("loopback", 1, (0.0, 0.0, 0.0), tmp_path / "r1.jsonl")
+    config.write_text(
+        f'robot_id = "r1"\nfleet_id = "{FLEET}"\nmotor_controller = "{url}"\n'
+        "initial_pose = [0.0, 0.0, 0.0]\n"
+        f'[zenoh]\nprofile = "secure"\nconnect = ["{endpoint}"]\ncerts = "{certs.directory}"\n'
+    )
+    with ChildGroup(tmp_path / "logs") as children:
+        children.start(
+            "ground", command("ground_station.cli", "run", "paper-case-1", "--router",
+                              "--listen", endpoint, "--connect", endpoint, *secure),
+        ).wait_for_line("ground-station: ready", 60.0)  # fmt: skip
+        agent = children.start("r1", command("robot_agent.cli", "--config", str(config)))
+        agent.wait_for_line("robot-agent r1: connected", 60.0)
+        with FleetBus(secure_client_config_dict([endpoint], certs, "r2"), FLEET) as robot:
+            answers, _ = robot.query(robot.keys.mission, Mission)
+            assert [m.mission_id for m in answers] == ["paper-case-1"]
+            heard = Heard()
+            robot.subscribe(robot.keys.robot_states, RobotState, heard)
+            assert eventually(lambda: len(heard.messages) >= 10, 30.0)  # r1's, via the policy
+        assert agent.alive()
