@@ -45,31 +45,34 @@ def access_policy(fleet_id: str, robots: list[str]) -> dict[str, Any]:
     keys = FleetKeys(fleet_id)
     everything = [f"{keys.root}/**"]
     ground_keys = [keys.mission, keys.status, keys.cmd, keys.target]
-    rules = [
+    rules: list[dict[str, Any]] = []
+    subjects: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+
+    def party(name: str, its_rules: list[dict[str, Any]]) -> None:
+        rules.extend(its_rules)
+        subjects.append({"id": name, "cert_common_names": [name]})
+        policies.append({"id": name, "rules": [r["id"] for r in its_rules], "subjects": [name]})
+
+    party(GROUND, [
         _rule("ground-in", "ingress", _ALL_MESSAGES, everything),
         _rule("ground-out", "egress", _ALL_MESSAGES, everything),
+    ])  # fmt: skip
+    party(MONITOR, [
         _rule("monitor-in", "ingress", _WATCH, everything),
         _rule("monitor-out", "egress", _HEAR, everything),
-    ]
-    subjects = [
-        {"id": GROUND, "cert_common_names": [GROUND]},
-        {"id": MONITOR, "cert_common_names": [MONITOR]},
-    ]
-    policies = [
-        {"id": "ground", "rules": ["ground-in", "ground-out"], "subjects": [GROUND]},
-        {"id": "monitor", "rules": ["monitor-in", "monitor-out"], "subjects": [MONITOR]},
-    ]
+    ])  # fmt: skip
     for robot_id in robots:
         own = [keys.robot_state(robot_id), keys.pose_fix(robot_id), keys.truth(robot_id)]
         heard = [*ground_keys, keys.robot_states, keys.pose_fix(robot_id), keys.clock]
         queried = [keys.mission, keys.status]
-        names = [f"{robot_id}-{part}" for part in ("pub", "token", "sub", "ask", "hear")]
-        rules += [
-            _rule(names[0], "ingress", ["put"], own),
-            _rule(names[1], "ingress", ["liveliness_token"], [keys.alive_robot(robot_id)]),
-            _rule(names[2], "ingress", ["declare_subscriber"], heard),
-            _rule(names[3], "ingress", ["query"], queried),
-            _rule(names[4], "egress", ["put"], heard),
+        party(robot_id, [
+            _rule(f"{robot_id}-pub", "ingress", ["put"], own),
+            _rule(f"{robot_id}-token", "ingress", ["liveliness_token"],
+                  [keys.alive_robot(robot_id)]),
+            _rule(f"{robot_id}-sub", "ingress", ["declare_subscriber"], heard),
+            _rule(f"{robot_id}-ask", "ingress", ["query"], queried),
+            _rule(f"{robot_id}-hear", "egress", ["put"], heard),
             _rule(f"{robot_id}-answers", "egress", ["reply", "declare_queryable"], queried),
             _rule(f"{robot_id}-watch", "ingress",
                   ["declare_liveliness_subscriber", "liveliness_query"], [keys.alive_robots]),
@@ -78,14 +81,7 @@ def access_policy(fleet_id: str, robots: list[str]) -> dict[str, Any]:
             # carries the listener's pattern, which must be named as it is subscribed
             _rule(f"{robot_id}-listeners", "egress", ["declare_subscriber"],
                   [*own, keys.robot_states, keys.pose_fixes, keys.truths]),
-        ]  # fmt: skip
-        subjects.append({"id": robot_id, "cert_common_names": [robot_id]})
-        policies.append({
-            "id": robot_id,
-            "rules": [*names, f"{robot_id}-answers", f"{robot_id}-watch", f"{robot_id}-tokens",
-                      f"{robot_id}-listeners"],
-            "subjects": [robot_id],
-        })  # fmt: skip
+        ])  # fmt: skip
     return {
         "enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
         "policies": policies,

@@ -25,6 +25,7 @@ DENSE_PAIRS_MAX_ROBOTS = 80
 
 # What the ring does when robots drop out (the survivors' desired phases): see for_alive.
 Dropout = Literal["hold", "redistribute"]
+_RINGS_CACHED = 64
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,10 @@ class FormationSpec:
     front_spacing_unit: ComplexArray = field(init=False, repr=False)  # e^{iΔϕ_{i−1}ᵈ}
     is_anchor: NDArray[np.bool_] = field(init=False, repr=False)  # robot 1 (first alive)
     front_index: NDArray[np.intp] = field(init=False, repr=False)  # i − 1, ring-wise
+    # the rings of `for_alive`, by alive set and dropout policy, built on first use
+    _rings: dict[tuple[bytes, str], FormationSpec] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         rho = np.asarray(self.rho_desired_m, dtype=np.float64)
@@ -84,6 +89,7 @@ class FormationSpec:
         - `redistribute`: the k-th alive robot (k = 0 … m−1) takes ϕ_aᵈ + 2πk/m, where a is
           the first alive robot and ϕ_aᵈ its own desired phase.
         Radii are kept. The entries of robots not alive are left as they were (unused).
+        Each ring is built once (the newest `_RINGS_CACHED` alive sets are kept).
         """
         flags = np.asarray(alive, dtype=bool)
         if flags.shape != (self.robots,):
@@ -92,13 +98,21 @@ class FormationSpec:
             return self
         if dropout not in ("hold", "redistribute"):
             raise ValueError(f"dropout must be 'hold' or 'redistribute', got {dropout!r}")
+        key = (flags.tobytes(), dropout)
+        ring = self._rings.get(key)
+        if ring is None:
+            if len(self._rings) >= _RINGS_CACHED:
+                self._rings.clear()  # alive sets come and go rarely; a flood cannot grow it
+            ring = self._rings[key] = self._relinked(flags, dropout)
+        return ring
+
+    def _relinked(self, flags: NDArray[np.bool_], dropout: Dropout) -> FormationSpec:
         members = np.flatnonzero(flags)
         fronts = np.roll(members, 1)
         desired = self.desired_phase_rad.copy()
         if dropout == "redistribute":
-            desired[members] = desired[members[0]] + 2.0 * np.pi * np.arange(len(members)) / len(
-                members
-            )
+            share_rad = 2.0 * np.pi / len(members)
+            desired[members] = desired[members[0]] + share_rad * np.arange(len(members))
         front_index = self.front_index.copy()
         front_index[members] = fronts
         front_spacing_unit = self.front_spacing_unit.copy()

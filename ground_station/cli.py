@@ -66,10 +66,9 @@ def cmd_router(args: argparse.Namespace) -> int:
     if args.robots is not None:
         from fleet.access_control import access_policy
 
-        robots = [r.strip() for r in args.robots.split(",") if r.strip()]
-        if certs is None or not args.fleet_id or not robots:
-            raise FleetError("--robots needs --certs DIR, --fleet-id ID and at least one robot")
-        policy = access_policy(args.fleet_id, robots)
+        if certs is None or not args.fleet_id:
+            raise FleetError("--robots needs --certs DIR and --fleet-id ID")
+        policy = access_policy(args.fleet_id, args.robots)
     stop = _stop_on_signals()
     try:
         config = router_config_dict(listen, certs=certs, access_control=policy)
@@ -224,15 +223,12 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_certs_init(args: argparse.Namespace) -> int:
-    from ground_station.certs import init_certs
+    from ground_station.certs import DEFAULT_ADDRESSES, init_certs
 
-    robots = [r.strip() for r in args.robots.split(",") if r.strip()]
-    if not robots:
-        raise FleetError("--robots needs at least one robot id: --robots r1,r2,r3")
-    addresses = tuple(args.address) if args.address else ("127.0.0.1", "localhost")
-    certs = init_certs(args.dir, args.fleet_id, robots, addresses, force=args.force)
+    addresses = tuple(args.address) if args.address else DEFAULT_ADDRESSES
+    certs = init_certs(args.dir, args.fleet_id, args.robots, addresses, force=args.force)
     print(f"certs: {certs.directory} (CA, router for {', '.join(addresses)}, ground, monitor, "
-          f"{', '.join(robots)}); keep ca.key off the robots")  # fmt: skip
+          f"{', '.join(args.robots)}); keep ca.key off the robots")  # fmt: skip
     return 0
 
 
@@ -253,6 +249,19 @@ def _positive_s(text: str) -> float:
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
     return value
+
+
+def _robot_ids(text: str) -> list[str]:
+    """`r1,r2,r3` as a list of robot ids, each a valid one."""
+    from fleet.keys import check_id
+
+    ids = [part.strip() for part in text.split(",") if part.strip()]
+    if not ids:
+        raise argparse.ArgumentTypeError("needs at least one robot id: r1,r2,r3")
+    try:
+        return [check_id(robot_id, "robot id") for robot_id in ids]
+    except FleetError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def _add_stamp_window(parser: argparse.ArgumentParser) -> None:
@@ -282,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
         "certificate required",
     )  # fmt: skip
     router.add_argument(
-        "--robots", metavar="r1,r2,…",
+        "--robots", type=_robot_ids, metavar="r1,r2,…",
         help="with --certs: enforce the fleet's access-control policy for these robots "
         "(needs --fleet-id)",
     )  # fmt: skip
@@ -364,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     init.add_argument("dir", type=Path, metavar="DIR", help="where the files go")
     init.add_argument("--fleet-id", required=True, help="the fleet's id")
-    init.add_argument("--robots", required=True, metavar="r1,r2,…", help="the robots' ids")
+    init.add_argument(
+        "--robots", type=_robot_ids, required=True, metavar="r1,r2,…", help="the robots' ids"
+    )
     init.add_argument(
         "--address", action="append", metavar="ADDR",
         help="an address clients reach the router at (repeatable; default 127.0.0.1 and "

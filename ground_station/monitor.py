@@ -67,9 +67,10 @@ def fleet_rows(
             if (
                 j != i
                 and successor is not None
-                and None not in (successor.phase_rad, state.phase_rad)
+                and successor.phase_rad is not None
+                and state.phase_rad is not None
             ):
-                spacing = successor.phase_rad - state.phase_rad  # type: ignore[operator]
+                spacing = successor.phase_rad - state.phase_rad
                 desired = spec.desired_phase_rad[j] - spec.desired_phase_rad[i]
                 spacing_err = _wrap(spacing - desired)
         age_s = now_s - state.stamp_s

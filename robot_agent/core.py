@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -21,8 +21,6 @@ from fleet.law import Gains
 from fleet.messages import Command, FleetState, FleetStatus, Mission, Mode, RobotState, TargetState
 from fleet.mission import obstacle_arrays
 
-_RINGS_CACHED = 64  # alive sets remembered; dropouts are rare, and a flood cannot grow it
-
 
 @dataclass(frozen=True)
 class MissionContext:
@@ -30,21 +28,15 @@ class MissionContext:
 
     mission: Mission
     index: int  # ring position, 0-based
-    front_id: str | None  # the robot it follows with everyone alive (None: robot 1)
     spec: FormationSpec
     gains: Gains
     obstacle_xy_m: np.ndarray
     obstacle_radius_m: np.ndarray
-    _rings: dict[tuple[bool, ...], FormationSpec] = field(default_factory=dict, repr=False)
 
-    def ring_for(self, alive: tuple[bool, ...]) -> tuple[FormationSpec, str | None]:
+    def ring_for(self, alive: list[bool]) -> tuple[FormationSpec, str | None]:
         """The formation flown with these robots alive (ring order) and whom this robot
         follows in it (None: it anchors the phase). Every agent derives it alike."""
-        spec = self._rings.get(alive)
-        if spec is None:
-            if len(self._rings) >= _RINGS_CACHED:
-                self._rings.clear()
-            spec = self._rings[alive] = self.spec.for_alive(alive, self.mission.formation.dropout)
+        spec = self.spec.for_alive(alive, self.mission.formation.dropout)
         if spec.is_anchor[self.index]:
             return spec, None
         return spec, self.mission.ring[int(spec.front_index[self.index])]
@@ -56,8 +48,8 @@ class MissionContext:
         index = mission.ring.index(robot_id)
         obstacle_xy_m, obstacle_radius_m = obstacle_arrays(mission)
         return cls(
-            mission, index, mission.ring[index - 1] if index > 0 else None,
-            mission.formation.spec(), mission.control.gains(), obstacle_xy_m, obstacle_radius_m,
+            mission, index, mission.formation.spec(), mission.control.gains(), obstacle_xy_m,
+            obstacle_radius_m,
         )  # fmt: skip
 
 
@@ -150,7 +142,7 @@ class AgentCore:
                     present is None or robot_id in present
                 ):
                     fresh.add(robot_id)
-            alive = tuple(r == self.robot_id or r in fresh for r in ctx.mission.ring)
+            alive = [r == self.robot_id or r in fresh for r in ctx.mission.ring]
             ring_spec, front_id = ctx.ring_for(alive)
         x_m, y_m, theta_rad = pose
         bias_d = ctx.gains.bias_m if ctx else 0.0

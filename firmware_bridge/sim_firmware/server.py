@@ -180,6 +180,6 @@ class FirmwareServer(ABC):
             self._seq = (self._seq + 1) & 0xFF
             frame = self.noise.apply(frame)  # and on the way out
             written = self._write(frame) if frame else 0
-            if written == len(frame):
+            if frame and written == len(frame):  # a frame the line lost delimits nothing
                 self._delimit_next = False
             self.tx_dropped_bytes += len(frame) - written

@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from fleet import defaults
 from fleet.bus import FleetBus
@@ -46,7 +46,7 @@ class DistributedOptions:
     pose_fix_latency_s: float = 0.02
     plot: bool = True
     firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
-    profile: str = "local"  # local | secure (mutual TLS and the fleet's access control)
+    profile: Literal["local", "secure"] = "local"  # secure: mutual TLS and access control
     certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
 
     @property
@@ -110,7 +110,7 @@ def run_distributed(
         zenoh_args += ["--profile", "secure", "--certs", str(certs)]
         router_args += ["--certs", str(certs), "--fleet-id", options.fleet_id,
                         "--robots", ",".join(ring)]  # fmt: skip
-    own_session = profile_config(options.profile, [router], certs, "ground")  # type: ignore[arg-type]
+    own_session = profile_config(options.profile, [router], certs, "ground")
     print(f"router: {router}", flush=True)
     wall_start_s = time.monotonic()
     with ChildGroup(out_dir / "logs") as children:

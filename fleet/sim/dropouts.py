@@ -28,7 +28,6 @@ class DropoutDriver:
         self._pending = sorted(events, key=lambda e: e.at_s)
         self._signal_robot = signal_robot
         self._lock = threading.Lock()
-        self.done: list[tuple[float, EventConfig]] = []  # (fleet time, event) as executed
         self._timers: list[threading.Timer] = []
 
     def due(self, t_s: float) -> None:
@@ -37,7 +36,6 @@ class DropoutDriver:
             while self._pending and self._pending[0].at_s <= t_s + 1e-9:
                 event = self._pending.pop(0)
                 self._signal_robot(event.robot_id, ACTIONS[event.action])
-                self.done.append((t_s, event))
 
     def follow_clock(self, bus: FleetBus) -> None:
         """Lockstep: execute the events as the clock's ticks reach them."""

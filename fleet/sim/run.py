@@ -151,12 +151,11 @@ def run_monte_carlo(
     if runs < 1:
         raise FleetError(f"--monte-carlo needs at least 1 run, got {runs}")
     out_dir = _prepare(out_dir)
-    steps = scenario.steps
-    target_m, _ = target_trajectory(scenario.target, step_times(scenario))
+    steps, t_s = scenario.steps, step_times(scenario)
+    target_m, _ = target_trajectory(scenario.target, t_s)
     metrics = MetricsAccumulator(
-        scenario.formation_spec(), scenario.dt_s, steps, (runs,),
-        **_dropouts(scenario, step_times(scenario)),
-    )  # fmt: skip
+        scenario.formation_spec(), scenario.dt_s, steps, (runs,), **_dropouts(scenario, t_s)
+    )
     sink = BlockMetricsSink(metrics, target_m, (runs, len(scenario.robots)))
     poses = random_initial_poses(scenario, runs, seed)
     wall_s = simulate(scenario, poses, sink, progress=progress)

@@ -14,7 +14,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from fleet.formation import FormationSpec, Proximity, formation_command
+from fleet.formation import Proximity, formation_command
 from fleet.kinematics import unicycle_step
 from fleet.law import Command, ComplexArray, FloatArray
 from fleet.scenario import Scenario
@@ -61,7 +61,6 @@ def simulate(
     # scheduled dropouts: a robot that has left stands still where it was (its repulsion
     # stays), the others fly the ring re-linked over it (FormationSpec.for_alive)
     alive = scenario.alive(t_s) if scenario.events else None
-    rings: dict[bytes, FormationSpec] = {}
     target_m, target_velocity_m_s = target_trajectory(scenario.target, t_s)
     position_m = poses[..., 0] + 1j * poses[..., 1]
     heading_rad = poses[..., 2].astype(np.float64)
@@ -71,12 +70,7 @@ def simulate(
     stepping_s = 0.0  # the law and the integration; the sink's work is not counted
     for k in range(last + 1):
         start = time.perf_counter()
-        ring = spec
-        if alive is not None:
-            mask = alive[k]
-            ring = rings.get(mask.tobytes()) or rings.setdefault(
-                mask.tobytes(), spec.for_alive(mask, scenario.formation.dropout)
-            )
+        ring = spec if alive is None else spec.for_alive(alive[k], scenario.formation.dropout)
         command, proximity = formation_command(
             position_m, heading_rad, target_m[k], target_velocity_m_s[k], t_s[k],
             ring, gains, obstacles,

@@ -551,3 +551,18 @@ def test_the_simulator_sends_a_delimiter_before_its_first_frame_to_each_host():
             assert frames and all(isinstance(d.message, Telemetry) for d in frames)
     finally:
         srv.stop()
+
+
+def test_a_first_frame_the_line_loses_leaves_the_delimiter_for_the_next_one():
+    from firmware_bridge.messages import Stop
+
+    srv = TcpFirmwareServer(FirmwareConfig(), seed=6)  # not started: _send is called directly
+    written = []
+    srv._write = lambda frame: written.append(frame) or len(frame)
+    lost_first = iter([b""])
+    srv.noise.apply = lambda frame: next(lost_first, frame)  # the line drops the first frame
+    srv._send([Stop(), Stop()])
+    assert len(written) == 1 and written[0][:1] == b"\x00"
+    srv._send([Stop()])
+    assert written[1][:1] != b"\x00"
+    srv.close()

@@ -283,3 +283,16 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
             robot.subscribe(robot.keys.robot_states, RobotState, heard)
             assert eventually(lambda: len(heard.messages) >= 10, 30.0)  # r1's, via the policy
         assert agent.alive()
+
+
+def test_the_certs_and_router_commands_refuse_bad_robot_lists_with_one_line(tmp_path, capsys):
+    from ground_station.cli import main
+
+    for robots in ("r1,ground", ",", "R1"):
+        with pytest.raises(SystemExit) as exit_:
+            main(["certs", "init", str(tmp_path / "c"), "--fleet-id", FLEET, "--robots", robots])
+        assert exit_.value.code == 2
+        assert "argument --robots" in capsys.readouterr().err
+    assert main(["router", "--robots", "r1"]) == 2  # no --certs: no policy to enforce
+    assert "--robots needs --certs DIR and --fleet-id ID" in capsys.readouterr().err
+    assert not (tmp_path / "c").exists()
