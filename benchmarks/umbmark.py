@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 
 from firmware_bridge.codec import Decoded
-from firmware_bridge.messages import SetWheelSpeeds, Stop, Telemetry
+from firmware_bridge.messages import Hello, SetWheelSpeeds, Stop, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
 from fleet import defaults
 from fleet.diff_drive import wheel_speeds
@@ -62,13 +62,14 @@ def drive_square(
     """Drive one UMBmark square with the simulated firmware; estimate with odometry and EKF."""
     cfg = config or FirmwareConfig()
     model = FirmwareModel(cfg, seed)
+    model.handle(Decoded(0, Hello(cfg.protocol_version)))  # a host handshakes first
     geometry = WheelGeometry(cfg.wheel_radius_m, cfg.wheel_separation_m, cfg.counts_per_rev)
     estimator = TelemetryEstimator(geometry, cfg.telemetry_hz)
     odometry = TickOdometry(geometry, cfg.telemetry_hz)
     dead_reckoning = DeadReckoning()
     run = SquareRun()
     turn = -math.pi / 2 if clockwise else math.pi / 2
-    seq = 0
+    seq = 1
 
     def send(message: SetWheelSpeeds | Stop) -> None:
         nonlocal seq

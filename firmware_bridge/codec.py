@@ -22,6 +22,7 @@ from firmware_bridge.messages import (
     HelloReply,
     Message,
     SetWheelSpeeds,
+    types_of_version,
 )
 from fleet import defaults
 
@@ -81,10 +82,22 @@ class DecoderStats:
 
 
 class StreamDecoder:
-    """Feed byte chunks, get checked messages; resynchronises at every 0x00 delimiter."""
+    """Feed byte chunks, get checked messages; resynchronises at every 0x00 delimiter.
 
-    def __init__(self, protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION) -> None:
+    It knows the message types of `protocol_version` (a newer type is an unknown type) and
+    takes a HELLO or HELLO_REPLY only of a version in `accept_versions` (default: that
+    version alone). Checks run in the order protocol §2 gives: size, stuffing, length,
+    CRC, type, payload length, version.
+    """
+
+    def __init__(
+        self,
+        protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION,
+        accept_versions: tuple[int, ...] | None = None,
+    ) -> None:
         self.protocol_version = protocol_version
+        self.accept_versions = accept_versions or (protocol_version,)
+        self._types = types_of_version(protocol_version)
         self.stats = DecoderStats()
         # The last handshake message refused for speaking another protocol version, so that
         # the caller can say which version the peer speaks.
@@ -166,7 +179,7 @@ class StreamDecoder:
         if binascii.crc_hqx(memoryview(buf)[1:-2], CRC16_INIT) != buf[-2] | (buf[-1] << 8):
             rejected["bad_crc"] += 1
             return
-        cls = BY_TYPE_ID.get(buf[1])
+        cls = self._types.get(buf[1])
         if cls is None:
             rejected["unknown_type"] += 1
             return
@@ -181,7 +194,7 @@ class StreamDecoder:
             message = cls(*fields)
         if cls is HelloReply or cls is Hello:
             assert isinstance(message, Hello | HelloReply)
-            if message.protocol_version != self.protocol_version:
+            if message.protocol_version not in self.accept_versions:
                 rejected["version"] += 1
                 self.last_version_mismatch = message
                 return

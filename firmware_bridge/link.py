@@ -30,15 +30,20 @@ from firmware_bridge.messages import (
     WATCHDOG_MS_RANGE,
     Configure,
     Fault,
+    FaultCode,
+    GetStats,
     Hello,
     HelloReply,
     Message,
     Ping,
     Pong,
     SetWheelSpeeds,
+    Stats,
     Stop,
     Telemetry,
     configure_in_range,
+    host_to_mcu,
+    max_telemetry_hz,
 )
 from fleet import defaults
 from fleet.errors import FleetError
@@ -133,6 +138,9 @@ class LinkStats:
     reopen_attempts: int  # tries to reopen the device after it went away
     reopen_backoff_s: float  # the delay before the next reopen attempt
     faults: int
+    wrong_direction: int  # well-formed frames of a host→MCU type from the MCU: dropped
+    mcu_restarts: int  # the MCU's STATS boot counter moved on (version 2)
+    mcu_stats: Stats | None  # the MCU's newest STATS reply (version 2), or None
     callback_errors: int  # on_telemetry / on_state_change raised (logged)
     command_rtt_last_s: float | None  # command sent → first telemetry that shows it applied
     command_rtt_mean_s: float | None
@@ -153,6 +161,8 @@ class _Counters:
     tx_timeouts: int = 0
     reopen_attempts: int = 0
     faults: int = 0
+    wrong_direction: int = 0
+    mcu_restarts: int = 0
     callback_errors: int = 0
     rtt_last_s: float | None = None
     rtt_sum_s: float = 0.0
@@ -172,6 +182,8 @@ class SerialLink:
         baudrate: int = defaults.SERIAL_BAUDRATE,
         handshake_timeout_s: float = defaults.SERIAL_HANDSHAKE_TIMEOUT_S,
         protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION,
+        accept_versions: tuple[int, ...] = defaults.SERIAL_SUPPORTED_PROTOCOL_VERSIONS,
+        stats_interval_s: float = defaults.SERIAL_STATS_INTERVAL_S,
         backoff_min_s: float = defaults.SERIAL_REOPEN_BACKOFF_MIN_S,
         backoff_max_s: float = defaults.SERIAL_REOPEN_BACKOFF_MAX_S,
         write_timeout_s: float = defaults.SERIAL_WRITE_TIMEOUT_S,
@@ -185,6 +197,7 @@ class SerialLink:
             "backoff_min_s": backoff_min_s,
             "backoff_max_s": backoff_max_s,
             "write_timeout_s": write_timeout_s,
+            "stats_interval_s": stats_interval_s,
         }
         bad = [f"{k}={v!r}" for k, v in times_s.items() if not (0 < v < math.inf)]
         if bad or not backoff_min_s <= backoff_max_s:
@@ -196,6 +209,8 @@ class SerialLink:
         self.baudrate = baudrate
         self.handshake_timeout_s = handshake_timeout_s
         self.protocol_version = protocol_version
+        self.accept_versions = tuple(sorted({protocol_version, *accept_versions}))
+        self.stats_interval_s = stats_interval_s
         self.backoff_min_s = backoff_min_s
         self.backoff_max_s = backoff_max_s
         self.write_timeout_s = write_timeout_s
@@ -207,7 +222,7 @@ class SerialLink:
         self.firmware: HelloReply | None = None
         self.state = LinkState.CLOSED
         self._port: Any = None
-        self._decoder = StreamDecoder(protocol_version)
+        self._decoder = StreamDecoder(protocol_version, self.accept_versions)
         self._counters = _Counters()
         self._last_error: str | None = None
         self._lock = threading.Lock()  # counters, state, latest telemetry
@@ -227,7 +242,10 @@ class SerialLink:
         self._needs_delimiter = True  # send 0x00 before the first frame on a fresh port
         self._rx_expected_seq: int | None = None
         self._configured: Configure | None = None
+        self.mcu_stats: Stats | None = None
+        self._next_stats_s = math.inf  # when to ask for STATS next (version 2 firmware only)
         self._stop = threading.Event()
+        self._restart_seen = threading.Event()  # set by FAULT HANDSHAKE_REQUIRED
         self._thread: threading.Thread | None = None
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -314,15 +332,26 @@ class SerialLink:
                 f"and telemetry_hz={telemetry_hz!r} a whole number of hertz; nothing was sent"
             )
         message = Configure(watchdog_ms, telemetry_hz_int)
-        if not configure_in_range(message.watchdog_ms, message.telemetry_hz):
+        cap_hz = self.telemetry_hz_max
+        if not configure_in_range(message.watchdog_ms, message.telemetry_hz, cap_hz):
             (wlo, whi), (tlo, thi) = WATCHDOG_MS_RANGE, TELEMETRY_HZ_RANGE
             raise FleetError(
                 f"watchdog_s must be in {wlo / 1000}..{whi / 1000} and telemetry_hz in "
-                f"{tlo}..{thi}; got {watchdog_s!r}, {telemetry_hz!r}; nothing was sent"
+                f"{tlo}..{min(thi, cap_hz)} (at most what {self.baudrate} baud carries, "
+                f"or the firmware accepts); got {watchdog_s!r}, {telemetry_hz!r}; "
+                "nothing was sent"
             )
         self._send(message)
         self._configured = message
         self._apply_configure(message)
+
+    @property
+    def telemetry_hz_max(self) -> int:
+        """The fastest telemetry rate this link configures: what the baud rate carries
+        (protocol §7), and never above what a version-2 firmware said it accepts."""
+        cap = max_telemetry_hz(self.baudrate)
+        stats = self.mcu_stats
+        return cap if stats is None else min(cap, stats.max_telemetry_hz)
 
     def ping(self, timeout_s: float = 1.0) -> float:
         """Round trip of a PING/PONG in seconds; FleetError if no answer in time."""
@@ -403,6 +432,9 @@ class SerialLink:
                 reopen_attempts=c.reopen_attempts,
                 reopen_backoff_s=self._backoff_s,
                 faults=c.faults,
+                wrong_direction=c.wrong_direction,
+                mcu_restarts=c.mcu_restarts,
+                mcu_stats=self.mcu_stats,
                 callback_errors=c.callback_errors,
                 command_rtt_last_s=c.rtt_last_s,
                 command_rtt_mean_s=c.rtt_sum_s / c.rtt_count if c.rtt_count else None,
@@ -431,9 +463,13 @@ class SerialLink:
             raise FleetError(f"cannot open serial device {self.url}: {err}") from err
         with self._lock:
             self._port = port
-            self._decoder = StreamDecoder(self.protocol_version)
+            self._decoder = StreamDecoder(self.protocol_version, self.accept_versions)
             self._rx_expected_seq = None
             self._needs_delimiter = True
+        with self._write_lock:
+            # Every session starts at seq 0 (protocol §4): the HELLO is 0, so the MCU's
+            # last_command_seq 0 after it means "no command of this session applied yet".
+            self._tx_seq = 0
         return port
 
     def _close_port(self) -> None:
@@ -480,10 +516,11 @@ class SerialLink:
                     return self._handshake_done(port, frame, decoded[k + 1 :])
             mismatch = self._decoder.last_version_mismatch
             if isinstance(mismatch, HelloReply):
+                spoken = ", ".join(str(v) for v in self.accept_versions)
                 raise FleetError(
                     f"{self.url}: firmware {mismatch.firmware_name!r} speaks serial protocol "
                     f"version {mismatch.protocol_version}, this host speaks version "
-                    f"{self.protocol_version}; update the firmware or the host"
+                    f"{spoken}; update the firmware or the host"
                 )
 
     def _handshake_done(self, port: Any, reply_frame: Decoded, rest: list[Decoded]) -> HelloReply:
@@ -494,6 +531,15 @@ class SerialLink:
         except FleetError as err:
             raise FleetError(f"{self.url}: {err}") from None
         self.firmware = reply
+        if reply.protocol_version >= 2:
+            # STATS first thing: the boot counter tells a restarted MCU from a reconnection.
+            try:
+                self._write_frame(port, GetStats())
+            except LinkDownError as err:
+                raise FleetError(f"{self.url}: asking for STATS failed: {err}") from err
+            self._next_stats_s = self._clock() + self.stats_interval_s
+        else:
+            self._next_stats_s = math.inf
         if self._configured is not None:
             try:
                 self._write_frame(port, self._configured)
@@ -539,13 +585,24 @@ class SerialLink:
                     self._backoff_s = self.backoff_min_s
                 continue
             try:
+                if self._clock() >= self._next_stats_s:
+                    self._next_stats_s = self._clock() + self.stats_interval_s
+                    with contextlib.suppress(LinkWriteTimeoutError):
+                        self._write_frame(port, GetStats())
                 chunk = port.read(port.in_waiting or 1)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+            except (
+                serial.SerialException, OSError, TypeError, AttributeError, LinkDownError
+            ) as err:  # fmt: skip
                 # TypeError/AttributeError: pyserial's internals after the fd went away.
                 self._lost(f"{self.url}: device disconnected: {err}")
                 continue
             if chunk:
                 self._decode(chunk)
+            if self._restart_seen.is_set():
+                self._restart_seen.clear()
+                # The MCU restarted behind a link that stayed up (a brown-out of the motor
+                # board): reopen, handshake and configure again, as after a reconnection.
+                self._lost(f"{self.url}: the firmware asked for a handshake (it restarted)")
 
     def _call_back(self, callback: Callable[..., None], *args: Any) -> None:
         # A failing user callback must not kill the reader thread: log it and carry on.
@@ -588,6 +645,9 @@ class SerialLink:
                 if self._rx_expected_seq is not None:
                     c.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
                 self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+                if host_to_mcu(int(decoded.message.TYPE_ID)):
+                    c.wrong_direction += 1  # an echo or a confused peer: never acted on
+                    continue
                 self._dispatch_locked(decoded.message, now)
         if self.on_telemetry is not None:
             for decoded in out:
@@ -618,6 +678,13 @@ class SerialLink:
         elif isinstance(message, Fault):
             self._faults.append(message)
             self._counters.faults += 1
+            if message.code == FaultCode.HANDSHAKE_REQUIRED:
+                self._restart_seen.set()
+        elif isinstance(message, Stats):
+            previous = self.mcu_stats
+            if previous is not None and previous.boot_count != message.boot_count:
+                self._counters.mcu_restarts += 1
+            self.mcu_stats = message
 
     def _send(self, message: Message, command: bool = False) -> int:
         port = self._port

@@ -20,10 +20,12 @@ class MessageId(IntEnum):
     STOP = 0x03
     CONFIGURE = 0x04
     PING = 0x05
+    GET_STATS = 0x06
     HELLO_REPLY = 0x81
     TELEMETRY = 0x82
     PONG = 0x83
     FAULT = 0x84
+    STATS = 0x85
 
 
 class StatusFlag(IntFlag):
@@ -31,8 +33,8 @@ class StatusFlag(IntFlag):
 
     WATCHDOG_TRIPPED = 0x01  # no valid command for watchdog_ms: wheels braked to zero
     MOTOR_FAULT = 0x02  # driver reports a fault; wheels held at zero until cleared
-    SPEED_LIMITED = 0x04  # the last command was clamped to max_wheel_speed_rad_s
-    STOPPED = 0x08  # a STOP command is in force (cleared by the next SET_WHEEL_SPEEDS)
+    SPEED_LIMITED = 0x04  # the setpoint in force was clamped to max_wheel_speed_rad_s
+    STOPPED = 0x08  # wheels held at zero by STOP or since boot, until a SET_WHEEL_SPEEDS
     RX_ERROR = 0x10  # the MCU rejected at least one frame since the previous telemetry
 
 
@@ -43,20 +45,39 @@ class FaultCode(IntEnum):
     CONFIG_OUT_OF_RANGE = 2  # a CONFIGURE field was outside its range: ignored
     MOTOR_FAULT = 3  # the motor driver reported a fault
     UNEXPECTED_MESSAGE = 4  # the host sent an MCU→host message type
+    HANDSHAKE_REQUIRED = 5  # (v2) a SET_WHEEL_SPEEDS or CONFIGURE before the handshake: ignored
 
 
 # The ranges a CONFIGURE (and a HELLO_REPLY's values in force) must lie in: one place for
 # the host link, the simulated firmware and the document.
 WATCHDOG_MS_RANGE = (10, 10_000)
 TELEMETRY_HZ_RANGE = (1, 1000)
+# Version 2: the telemetry stream may use at most this share of a UART's MCU→host capacity
+# (the rest is for PONG, FAULT and STATS replies, and slack for clock mismatch).
+TELEMETRY_LINK_SHARE_MAX = 0.75
+UART_BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
+# At most this many FAULT replies to refused frames are sent in a burst, and on average at
+# most FAULT_REPLIES_PER_S a second; the rest are counted (STATS.faults_suppressed).
+FAULT_REPLY_BURST = 5
+FAULT_REPLIES_PER_S = 20
 
 
-def configure_in_range(watchdog_ms: int, telemetry_hz: int) -> bool:
-    """Whether a CONFIGURE with these values is valid (inclusive ranges above)."""
-    return (
-        WATCHDOG_MS_RANGE[0] <= watchdog_ms <= WATCHDOG_MS_RANGE[1]
-        and TELEMETRY_HZ_RANGE[0] <= telemetry_hz <= TELEMETRY_HZ_RANGE[1]
-    )
+def max_telemetry_hz(baudrate: int) -> int:
+    """The fastest telemetry rate a UART at `baudrate` (8N1) carries within the share above:
+    196 Hz at 115200 baud, capped at the CONFIGURE range's 1000 Hz."""
+    frame_bytes = Telemetry.STRUCT.size + 6
+    carried = int(baudrate / UART_BITS_PER_BYTE * TELEMETRY_LINK_SHARE_MAX / frame_bytes)
+    return max(0, min(TELEMETRY_HZ_RANGE[1], carried))
+
+
+def configure_in_range(
+    watchdog_ms: int, telemetry_hz: int, telemetry_hz_max: int = TELEMETRY_HZ_RANGE[1]
+) -> bool:
+    """Whether a CONFIGURE with these values is valid (inclusive ranges above; in version 2
+    the telemetry rate also at most what the link carries, `telemetry_hz_max`)."""
+    return WATCHDOG_MS_RANGE[0] <= watchdog_ms <= WATCHDOG_MS_RANGE[1] and TELEMETRY_HZ_RANGE[
+        0
+    ] <= telemetry_hz <= min(TELEMETRY_HZ_RANGE[1], telemetry_hz_max)
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,9 +102,10 @@ class Hello:
 
     TYPE_ID: ClassVar[MessageId] = MessageId.HELLO
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("protocol_version", "B", "-", "protocol version the host speaks (this document: 1)"),
+        Field("protocol_version", "B", "-", "protocol version the host speaks (this document: 2)"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +121,7 @@ class SetWheelSpeeds:
         Field("right_rad_s", "f", "rad/s", "right wheel setpoint, finite; positive drives forward"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +131,7 @@ class Stop:
     TYPE_ID: ClassVar[MessageId] = MessageId.STOP
     FIELDS: ClassVar[tuple[Field, ...]] = ()
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -133,6 +157,7 @@ class Configure:
         ),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,6 +169,7 @@ class Ping:
     TYPE_ID: ClassVar[MessageId] = MessageId.PING
     FIELDS: ClassVar[tuple[Field, ...]] = (Field("token", "I", "-", "any value, echoed back"),)
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,7 +191,12 @@ class HelloReply:
         Field("protocol_version", "B", "-", "protocol version the firmware speaks"),
         Field("firmware_major", "B", "-", "firmware version, major"),
         Field("firmware_minor", "B", "-", "firmware version, minor"),
-        Field("firmware_name", "8s", "ASCII", "firmware name, NUL-padded to 8 bytes"),
+        Field(
+            "firmware_name",
+            "8s",
+            "ASCII",
+            "firmware name, printable ASCII, NUL-padded; 8 characters have no terminator",
+        ),
         Field("counts_per_rev", "I", "counts", "encoder counts per wheel revolution, > 0"),
         Field("max_wheel_speed_rad_s", "f", "rad/s", "setpoints are clamped to ± this"),
         Field("max_wheel_accel_rad_s2", "f", "rad/s²", "wheel acceleration limit"),
@@ -173,6 +204,7 @@ class HelloReply:
         Field("telemetry_hz", "H", "Hz", "telemetry rate in force"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
     def wire_fields(self) -> tuple[Any, ...]:
         return (
@@ -212,8 +244,18 @@ class Telemetry:
     TYPE_ID: ClassVar[MessageId] = MessageId.TELEMETRY
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("mcu_time_us", "I", "µs", "MCU clock at sampling; wraps modulo 2³²"),
-        Field("ticks_left", "i", "counts", "cumulative left encoder count; wraps modulo 2³²"),
-        Field("ticks_right", "i", "counts", "cumulative right encoder count; wraps modulo 2³²"),
+        Field(
+            "ticks_left",
+            "i",
+            "counts",
+            "cumulative left encoder count, rising while the wheel drives forward; wraps",
+        ),
+        Field(
+            "ticks_right",
+            "i",
+            "counts",
+            "cumulative right encoder count, rising while the wheel drives forward; wraps",
+        ),
         Field("gyro_x_rad_s", "f", "rad/s", "body rate about x (forward)"),
         Field("gyro_y_rad_s", "f", "rad/s", "body rate about y (left)"),
         Field("gyro_z_rad_s", "f", "rad/s", "body rate about z (up), mean over the period"),
@@ -221,9 +263,15 @@ class Telemetry:
         Field("accel_y_m_s2", "f", "m/s²", "specific force along y"),
         Field("accel_z_m_s2", "f", "m/s²", "specific force along z (+9.81 at rest)"),
         Field("status", "B", "flags", "StatusFlag bits"),
-        Field("last_command_seq", "B", "-", "seq of the last SET_WHEEL_SPEEDS/STOP applied"),
+        Field(
+            "last_command_seq",
+            "B",
+            "-",
+            "seq of the last SET_WHEEL_SPEEDS/STOP applied since the last HELLO, or 0",
+        ),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,6 +287,7 @@ class Pong:
         Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
 @dataclass(frozen=True, slots=True)
@@ -258,22 +307,103 @@ class Fault:
         Field("mcu_time_us", "I", "µs", "MCU clock when raised"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
 
 
-Message = Hello | SetWheelSpeeds | Stop | Configure | Ping | HelloReply | Telemetry | Pong | Fault
+@dataclass(frozen=True, slots=True)
+class GetStats:
+    """Host→MCU: (v2) ask for the MCU's boot counter and error counters; answered with STATS."""
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.GET_STATS
+    FIELDS: ClassVar[tuple[Field, ...]] = ()
+    STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 2
+
+
+_SATURATING = "saturates at 65535"
+
+
+@dataclass(frozen=True, slots=True)
+class Stats:
+    """MCU→host: (v2) boot counter, link capacity and error counters since boot."""
+
+    boot_count: int
+    mcu_time_us: int
+    max_telemetry_hz: int
+    frames_rx: int
+    rx_bad_crc: int
+    rx_bad_length: int
+    rx_unknown_type: int
+    rx_stuffing: int
+    rx_oversize: int
+    rx_version: int
+    rx_seq_gaps: int
+    faults_sent: int
+    faults_suppressed: int
+    watchdog_trips: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.STATS
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("boot_count", "I", "-", "power-ups of this MCU, kept in non-volatile memory"),
+        Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
+        Field("max_telemetry_hz", "H", "Hz", "the fastest telemetry rate CONFIGURE accepts"),
+        Field("frames_rx", "I", "frames", "frames received that passed every check"),
+        Field("rx_bad_crc", "H", "frames", f"rejected: CRC mismatch; {_SATURATING}"),
+        Field("rx_bad_length", "H", "frames", f"rejected: length; {_SATURATING}"),
+        Field("rx_unknown_type", "H", "frames", f"rejected: unknown type; {_SATURATING}"),
+        Field("rx_stuffing", "H", "frames", f"rejected: COBS error; {_SATURATING}"),
+        Field("rx_oversize", "H", "frames", f"rejected: too long; {_SATURATING}"),
+        Field("rx_version", "H", "frames", f"HELLOs of another version; {_SATURATING}"),
+        Field("rx_seq_gaps", "H", "frames", f"host frames lost, from seq gaps; {_SATURATING}"),
+        Field("faults_sent", "H", "frames", f"FAULT frames sent; {_SATURATING}"),
+        Field("faults_suppressed", "H", "frames", f"FAULTs not sent (rate limit); {_SATURATING}"),
+        Field("watchdog_trips", "H", "-", f"watchdog expiries; {_SATURATING}"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 2
+
+
+Message = (
+    Hello
+    | SetWheelSpeeds
+    | Stop
+    | Configure
+    | Ping
+    | GetStats
+    | HelloReply
+    | Telemetry
+    | Pong
+    | Fault
+    | Stats
+)
 ALL_MESSAGES: tuple[type[Any], ...] = (
     Hello,
     SetWheelSpeeds,
     Stop,
     Configure,
     Ping,
+    GetStats,
     HelloReply,
     Telemetry,
     Pong,
     Fault,
+    Stats,
 )
 for _cls in ALL_MESSAGES:
     _cls.STRUCT = _layout(_cls.FIELDS)
 BY_TYPE_ID: dict[int, type[Any]] = {int(cls.TYPE_ID): cls for cls in ALL_MESSAGES}
+U16_MAX = 0xFFFF
+
+
+def types_of_version(version: int) -> dict[int, type[Any]]:
+    """The message types a peer of protocol `version` knows, by type byte."""
+    return {tid: cls for tid, cls in BY_TYPE_ID.items() if version >= cls.SINCE_VERSION}
+
+
+def host_to_mcu(type_id: int) -> bool:
+    """Whether a type byte is one the host sends (below 0x80)."""
+    return type_id < 0x80
+
+
 HANDSHAKE_TYPES = (Hello, HelloReply)
 COMMAND_TYPES = (SetWheelSpeeds, Stop)

@@ -38,10 +38,12 @@ from firmware_bridge.link import (
     wheel_speed_limit_rad_s,
 )
 from firmware_bridge.messages import (
+    GetStats,
     Hello,
     HelloReply,
     Message,
     SetWheelSpeeds,
+    Stats,
     Stop,
     Telemetry,
 )
@@ -72,6 +74,7 @@ class MotorController(Protocol):
     """What an agent needs from its motor controller."""
 
     firmware: HelloReply | None  # the handshake's facts, once open
+    mcu_stats: Stats | None  # the newest STATS of a version-2 firmware (counters, boots)
     on_telemetry: TelemetryCallback | None
     on_state_change: StateCallback | None
 
@@ -163,14 +166,17 @@ class LoopbackMotorController:
     ) -> None:  # fmt: skip
         self.model = FirmwareModel(config, seed)
         self.firmware: HelloReply | None = None
+        self.mcu_stats: Stats | None = None
+        self._next_stats_s = float("inf")
         self.on_telemetry: TelemetryCallback | None = None
         self.on_state_change: StateCallback | None = None
         self._clock = clock
         self._record = record
         self._t0_s: float | None = None
         self._mcu_t0_us = self.model.time_us
-        self._to_mcu = StreamDecoder(config.protocol_version)
-        self._to_host = StreamDecoder(config.protocol_version)
+        self._to_host = StreamDecoder(
+            defaults.SERIAL_PROTOCOL_VERSION, defaults.SERIAL_SUPPORTED_PROTOCOL_VERSIONS
+        )
         self.noise = LineNoise(config.frame_fault_rate, seed)  # the "wire", both ways
         self._tx_seq = 0
         self._mcu_seq = 0
@@ -203,8 +209,17 @@ class LoopbackMotorController:
             raise FleetError("loopback firmware did not answer HELLO")
         validate_hello_reply(hello[0])
         self.firmware = hello[0]
+        if self.firmware.protocol_version >= 2:
+            self._ask_stats()
         self._set_state(LinkState.CONNECTED)
         return hello[0]
+
+    def _ask_stats(self) -> None:
+        # As SerialLink does: after the handshake and then every SERIAL_STATS_INTERVAL_S.
+        for reply in self._exchange(GetStats()):
+            if isinstance(reply, Stats):
+                self.mcu_stats = reply
+        self._next_stats_s = self._clock() + defaults.SERIAL_STATS_INTERVAL_S
 
     def _mcu_now_us(self) -> int:
         if self._t0_s is None:
@@ -230,18 +245,15 @@ class LoopbackMotorController:
         if self._state is not LinkState.CONNECTED:
             return
         self._deliver(self._to_host_bytes(list(self.model.advance_to(self._mcu_now_us()))))
+        if self._clock() >= self._next_stats_s:
+            self._ask_stats()
 
     def _exchange(self, message: Message) -> list[Message]:
         """Let time pass to now, then hand one host frame to the firmware; return replies."""
         before = self._to_host_bytes(list(self.model.advance_to(self._mcu_now_us())))
         frame = encode(message, self._tx_seq)
         self._tx_seq = (self._tx_seq + 1) & 0xFF
-        replies: list[Message] = []
-        rejected_before = self._to_mcu.stats.rejected_total
-        for decoded in self._to_mcu.feed(self.noise.apply(frame)):
-            replies.extend(self.model.handle(decoded))
-        if self._to_mcu.stats.rejected_total != rejected_before:
-            self.model.note_rx_error()
+        replies = self.model.receive(self.noise.apply(frame))
         self._deliver(before)
         return self._to_host_bytes(replies)
 

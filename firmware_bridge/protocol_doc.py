@@ -18,12 +18,14 @@ from firmware_bridge.messages import (
     Configure,
     Fault,
     FaultCode,
+    GetStats,
     Hello,
     HelloReply,
     Message,
     Ping,
     Pong,
     SetWheelSpeeds,
+    Stats,
     StatusFlag,
     Stop,
     Telemetry,
@@ -45,12 +47,13 @@ _SIZES = {"B": 1, "H": 2, "I": 4, "i": 4, "f": 4, "8s": 8}
 
 # One vector per message: (seq, message). Values are exact in float32.
 VECTORS: tuple[tuple[int, Message], ...] = (
-    (0, Hello(1)),
+    (0, Hello(2)),
     (1, SetWheelSpeeds(1.5, -2.25)),
     (2, Stop()),
     (3, Configure(200, 100)),
     (4, Ping(0xDEADBEEF)),
-    (0, HelloReply(1, 1, 0, "fleetsim", 1440, 20.0, 60.0, 200, 100)),
+    (5, GetStats()),
+    (0, HelloReply(2, 1, 0, "fleetsim", 1440, 20.0, 60.0, 200, 100)),
     (
         5,
         Telemetry(
@@ -69,6 +72,7 @@ VECTORS: tuple[tuple[int, Message], ...] = (
     ),
     (6, Pong(0xDEADBEEF, 1_000_500)),
     (7, Fault(int(FaultCode.NON_FINITE_COMMAND), 0x02, 9, 1_000_600)),
+    (8, Stats(7, 1_000_700, 196, 1234, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10)),
 )
 
 

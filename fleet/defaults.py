@@ -39,7 +39,12 @@ MONTE_CARLO_REDRAWS_MAX = 1000
 
 # --- Firmware bridge: serial protocol, simulated motor controller, EKF -------------------
 # (firmware_bridge/ and robot_agent/ read their defaults from this section)
-SERIAL_PROTOCOL_VERSION = 1
+SERIAL_PROTOCOL_VERSION = 2
+# Firmware versions this host commands: version 1 firmware in compatibility mode (no STATS,
+# no handshake requirement, telemetry rate checked against the host's own baud rate).
+SERIAL_SUPPORTED_PROTOCOL_VERSIONS = (1, 2)
+SERIAL_STATS_INTERVAL_S = 1.0  # a version-2 host asks for the MCU's STATS this often
+SIM_BOOT_COUNT = 1  # the simulated MCU's boot counter at start
 SERIAL_BAUDRATE = 115200
 SERIAL_HANDSHAKE_TIMEOUT_S = 1.0
 SERIAL_REOPEN_BACKOFF_MIN_S = 0.05

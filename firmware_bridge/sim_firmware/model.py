@@ -13,11 +13,15 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from firmware_bridge.codec import Decoded
+from firmware_bridge.codec import Decoded, StreamDecoder
 from firmware_bridge.messages import (
+    FAULT_REPLIES_PER_S,
+    FAULT_REPLY_BURST,
+    U16_MAX,
     Configure,
     Fault,
     FaultCode,
+    GetStats,
     Hello,
     HelloReply,
     Message,
@@ -25,10 +29,13 @@ from firmware_bridge.messages import (
     Ping,
     Pong,
     SetWheelSpeeds,
+    Stats,
     StatusFlag,
     Stop,
     Telemetry,
     configure_in_range,
+    host_to_mcu,
+    max_telemetry_hz,
 )
 from firmware_bridge.sim_firmware.parameters import config_problems
 from fleet import defaults
@@ -70,6 +77,10 @@ class FirmwareConfig:
     watchdog_s: float = defaults.WATCHDOG_S
     telemetry_hz: float = defaults.TELEMETRY_HZ
     protocol_version: int = defaults.SERIAL_PROTOCOL_VERSION
+    # the UART rate the MCU runs at, which bounds the telemetry rate (version 2)
+    baudrate: int = defaults.SERIAL_BAUDRATE
+    # power-ups so far, this one included (an MCU keeps it in non-volatile memory)
+    boot_count: int = defaults.SIM_BOOT_COUNT
     firmware_name: str = defaults.SIM_FIRMWARE_NAME
     firmware_major: int = 1
     firmware_minor: int = 0
@@ -88,8 +99,19 @@ class FirmwareConfig:
         # Every field is checked against its declaration in `parameters.CONFIG_PARAMETERS`.
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         problems = config_problems(values)
+        v2 = self.protocol_version >= 2
+        if not problems and v2 and self.telemetry_hz > self.max_telemetry_hz:
+            problems.append(
+                f"telemetry_hz={self.telemetry_hz:g} is more than {self.baudrate} baud carries "
+                f"(at most {self.max_telemetry_hz} Hz)"
+            )
         if problems:
             raise FleetError(f"simulated firmware: {'; '.join(problems)}")
+
+    @property
+    def max_telemetry_hz(self) -> int:
+        """The fastest telemetry rate this MCU accepts (its UART's capacity, version 2)."""
+        return max_telemetry_hz(self.baudrate)
 
     @property
     def watchdog_ms(self) -> int:
@@ -186,8 +208,18 @@ class FirmwareModel:
         self.telemetry_period_us = round(1e6 / self.telemetry_hz)
         self.next_telemetry_us = self.time_us + self.telemetry_period_us
         self.last_command_us = self.time_us
+        # Boot state (protocol §5): no command yet, wheels held, not handshaken.
         self.last_command_seq = 0
-        self.status = StatusFlag(0)
+        self.status = StatusFlag.STOPPED
+        self.handshaken = cfg.protocol_version < 2  # version 1 obeys without a handshake
+        self.decoder = StreamDecoder(cfg.protocol_version)
+        self._rx_expected_seq: int | None = None
+        self.rx_seq_gaps = 0
+        self.faults_sent = 0
+        self.faults_suppressed = 0
+        self.watchdog_trips = 0
+        self._fault_tokens = float(FAULT_REPLY_BURST)
+        self._fault_tokens_us = self.time_us
         # Every message received, with its MCU time: the newest `received_log_max`.
         self.received: collections.deque[ReceivedMessage] = collections.deque(
             maxlen=cfg.received_log_max
@@ -215,14 +247,59 @@ class FirmwareModel:
             telemetry_hz=self.telemetry_hz,
         )
 
+    def receive(self, data: bytes) -> list[Message]:
+        """Bytes from the line at the current MCU time: decode, apply, return the replies.
+
+        A frame the decoder rejected raises RX_ERROR in the next telemetry; a HELLO of
+        another version is answered anyway (protocol §5), without raising RX_ERROR.
+        """
+        decoder = self.decoder
+        rejected = decoder.stats.rejected
+        corrupt_before = decoder.stats.rejected_total - rejected["version"]
+        replies: list[Message] = []
+        for decoded in decoder.feed(data):
+            replies.extend(self.handle(decoded))
+        if decoder.stats.rejected_total - rejected["version"] != corrupt_before:
+            self.note_rx_error()
+        if isinstance(decoder.last_version_mismatch, Hello):
+            decoder.last_version_mismatch = None
+            replies.append(self.hello_reply())
+        return replies
+
     def handle(self, decoded: Decoded) -> list[Message]:
         """Apply one received frame at the current MCU time; return the replies to send."""
         msg = decoded.message
         self.received.append(ReceivedMessage(self.time_us, decoded.seq, msg))
+        if self._rx_expected_seq is not None:
+            self.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
+        self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+        if not host_to_mcu(int(msg.TYPE_ID)):
+            return self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)
+        if isinstance(msg, Hello):
+            # A HELLO of this version starts a host session (version 2): the host's seq
+            # restarts, so the last session's command seq means nothing to it any more.
+            if self.config.protocol_version >= 2:
+                self.handshaken = True
+                self.last_command_seq = 0
+                self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+            return [self.hello_reply()]
+        if isinstance(msg, Ping):
+            return [Pong(msg.token, self.time_us % _U32)]
+        if isinstance(msg, GetStats):
+            return [self.stats()]
+        if isinstance(msg, Stop):
+            # Stopping is always safe, so STOP is obeyed before a handshake too.
+            self._brake()
+            self.status = (self.status | StatusFlag.STOPPED) & ~StatusFlag.WATCHDOG_TRIPPED
+            self._command_applied(decoded.seq)
+            return []
+        if not self.handshaken:
+            return self._fault(FaultCode.HANDSHAKE_REQUIRED, decoded)
         if isinstance(msg, SetWheelSpeeds):
             speeds = (msg.left_rad_s, msg.right_rad_s)
             if not all(math.isfinite(s) for s in speeds):
-                return [self._fault(FaultCode.NON_FINITE_COMMAND, decoded)]
+                # refused whole: a command with one good wheel is not half-applied
+                return self._fault(FaultCode.NON_FINITE_COMMAND, decoded)
             limit = self.config.max_wheel_speed_rad_s
             clamped = [max(-limit, min(limit, s)) for s in speeds]
             self.status &= ~(StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED)
@@ -235,30 +312,47 @@ class FirmwareModel:
                 self.left.setpoint_rad_s, self.right.setpoint_rad_s = clamped
             self._command_applied(decoded.seq)
             return []
-        if isinstance(msg, Stop):
-            self._brake()
-            self.status = (self.status | StatusFlag.STOPPED) & ~StatusFlag.WATCHDOG_TRIPPED
-            self._command_applied(decoded.seq)
-            return []
         if isinstance(msg, Configure):
-            if not configure_in_range(msg.watchdog_ms, msg.telemetry_hz):
-                return [self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)]
+            cap = self.config.max_telemetry_hz if self.config.protocol_version >= 2 else 1000
+            if not configure_in_range(msg.watchdog_ms, msg.telemetry_hz, cap):
+                return self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)
             self.watchdog_ms, self.telemetry_hz = msg.watchdog_ms, msg.telemetry_hz
             self.watchdog_us = msg.watchdog_ms * 1000
             self.telemetry_period_us = round(1e6 / msg.telemetry_hz)
             self.next_telemetry_us = self.time_us + self.telemetry_period_us
             return []
-        if isinstance(msg, Ping):
-            return [Pong(msg.token, self.time_us % _U32)]
-        if isinstance(msg, Hello):
-            return [self.hello_reply()]
-        return [self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)]
+        return self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)
+
+    def stats(self) -> Stats:
+        """The STATS reply as of now (counters saturate at their field's maximum)."""
+        rejected = self.decoder.stats.rejected
+
+        def u16(n: int) -> int:
+            return min(n, U16_MAX)
+
+        return Stats(
+            boot_count=self.config.boot_count,
+            mcu_time_us=self.time_us % _U32,
+            max_telemetry_hz=self.config.max_telemetry_hz,
+            frames_rx=self.decoder.stats.frames % _U32,
+            rx_bad_crc=u16(rejected["bad_crc"]),
+            rx_bad_length=u16(rejected["bad_length"]),
+            rx_unknown_type=u16(rejected["unknown_type"]),
+            rx_stuffing=u16(rejected["stuffing"]),
+            rx_oversize=u16(rejected["oversize"]),
+            rx_version=u16(rejected["version"]),
+            rx_seq_gaps=u16(self.rx_seq_gaps),
+            faults_sent=u16(self.faults_sent),
+            faults_suppressed=u16(self.faults_suppressed),
+            watchdog_trips=u16(self.watchdog_trips),
+        )
 
     def set_motor_fault(self, faulted: bool) -> list[Message]:
         """Simulate the motor driver reporting (or clearing) a fault."""
         if faulted:
             self._brake()
             self.status |= StatusFlag.MOTOR_FAULT
+            self.faults_sent += 1  # a driver fault is always reported: no rate limit
             return [Fault(FaultCode.MOTOR_FAULT, 0, 0, self.time_us % _U32)]
         self.status &= ~StatusFlag.MOTOR_FAULT
         return []
@@ -271,13 +365,29 @@ class FirmwareModel:
         self.last_command_us = self.time_us
         self.last_command_seq = seq
 
-    def _fault(self, code: FaultCode, decoded: Decoded) -> Fault:
-        return Fault(code, int(decoded.message.TYPE_ID), decoded.seq, self.time_us % _U32)
+    def _fault(self, code: FaultCode, decoded: Decoded) -> list[Message]:
+        """The FAULT reply to a refused frame, unless the rate limit holds it back (v2):
+        a burst of FAULT_REPLY_BURST, then FAULT_REPLIES_PER_S on average."""
+        if self.config.protocol_version >= 2:
+            elapsed_s = (self.time_us - self._fault_tokens_us) * 1e-6
+            self._fault_tokens_us = self.time_us
+            self._fault_tokens = min(
+                float(FAULT_REPLY_BURST), self._fault_tokens + elapsed_s * FAULT_REPLIES_PER_S
+            )
+            if self._fault_tokens < 1.0:
+                self.faults_suppressed += 1
+                return []
+            self._fault_tokens -= 1.0
+        self.faults_sent += 1
+        return [Fault(code, int(decoded.message.TYPE_ID), decoded.seq, self.time_us % _U32)]
 
     def _brake(self) -> None:
+        # Immediate, as protocol §6 says of STOP and the watchdog: setpoints and the drive
+        # go to zero at once (a real driver brakes the motor), with no ramp.
         for wheel in (self.left, self.right):
             wheel.setpoint_rad_s = 0.0
             wheel.speed_rad_s = 0.0
+        self.status &= ~StatusFlag.SPEED_LIMITED
 
     # --- time -----------------------------------------------------------------------------
     def advance_to(self, mcu_time_us: int) -> list[Telemetry]:
@@ -307,6 +417,7 @@ class FirmwareModel:
         ):
             self._brake()
             self.status |= StatusFlag.WATCHDOG_TRIPPED
+            self.watchdog_trips += 1
         lag = 1.0 - math.exp(-h / cfg.wheel_time_constant_s)
         max_change = cfg.max_wheel_accel_rad_s2 * h
         slip_std = cfg.wheel_slip_std

@@ -434,7 +434,21 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "-",
         defaults.SERIAL_PROTOCOL_VERSION,
         Integer(0, _U8_MAX),
-        "protocol version to claim (to try a host's version check)",
+        "protocol version to speak: 2, or 1 to act as a version-1 firmware",
+    ),
+    FirmwareParameter(
+        "baudrate",
+        "baud",
+        defaults.SERIAL_BAUDRATE,
+        Integer(1200, 12_000_000),
+        "UART rate the MCU runs at; bounds the telemetry rate it accepts (version 2)",
+    ),
+    FirmwareParameter(
+        "boot_count",
+        "-",
+        defaults.SIM_BOOT_COUNT,
+        Integer(0, _U32_MAX),
+        "power-ups so far, reported in STATS (a restarted MCU reports one more)",
     ),
     FirmwareParameter(
         "firmware_name",

@@ -16,8 +16,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 from types import TracebackType
 
-from firmware_bridge.codec import StreamDecoder, encode
-from firmware_bridge.messages import Hello, Message
+from firmware_bridge.codec import encode
+from firmware_bridge.messages import Message
 from firmware_bridge.sim_firmware.line_noise import LineNoise
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
 from fleet import defaults
@@ -34,7 +34,6 @@ class FirmwareServer(ABC):
     ) -> None:
         self.config = config or FirmwareConfig()
         self.model = FirmwareModel(self.config, seed)
-        self.decoder = StreamDecoder(self.config.protocol_version)
         self.noise = LineNoise(self.config.frame_fault_rate, seed)
         self.lock = threading.Lock()
         self.tx_dropped_bytes = 0
@@ -150,27 +149,12 @@ class FirmwareServer(ABC):
             with self.lock:
                 data = self.noise.apply(data)  # what the line did to it on the way in
                 self._send(self.model.advance_to(now_us()))  # telemetry due before the input
-                rejected_before = self._corrupt_rejections()
-                for decoded in self.decoder.feed(data):
-                    self._send(self.model.handle(decoded))
-                if self._corrupt_rejections() != rejected_before:
-                    self.model.note_rx_error()
-                mismatch = self.decoder.last_version_mismatch
-                if isinstance(mismatch, Hello):
-                    # Answer anyway, so the host can say which version this firmware speaks
-                    # (protocol §5). Counted as a `version` rejection, but it is a well-formed
-                    # frame, so it does not raise RX_ERROR (which reports corrupted input).
-                    self.decoder.last_version_mismatch = None
-                    self._send([self.model.hello_reply()])
-
-    def _corrupt_rejections(self) -> int:
-        rejected = self.decoder.stats.rejected
-        return self.decoder.stats.rejected_total - rejected["version"]
+                self._send(self.model.receive(data))
 
     def _new_host(self) -> None:
         """A transport calls this when another host may be listening from now on."""
         self._delimit_next = True
-        self.decoder.discard_partial()  # the last host's unfinished frame is not this one's
+        self.model.decoder.discard_partial()  # the last host's unfinished frame is not this one's
 
     def _send(self, messages: Sequence[Message]) -> None:
         for message in messages:

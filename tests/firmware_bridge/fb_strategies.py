@@ -5,6 +5,7 @@ from __future__ import annotations
 from hypothesis import strategies as st
 
 from firmware_bridge.messages import ALL_MESSAGES, Hello, HelloReply
+from fleet import defaults
 
 _BY_CODE = {
     "B": st.integers(0, 0xFF),
@@ -19,7 +20,8 @@ _BY_CODE = {
 def message_of(cls: type) -> st.SearchStrategy:
     fields = [_BY_CODE[f.code] for f in cls.FIELDS]
     if cls in (Hello, HelloReply):
-        fields[0] = st.just(1)  # the decoder under test speaks version 1
+        # the decoder under test speaks this host's version
+        fields[0] = st.just(defaults.SERIAL_PROTOCOL_VERSION)
     return st.builds(cls, *fields)
 
 

@@ -116,7 +116,7 @@ def _raw_frame(body: bytes) -> bytes:
         ("unknown_type", _raw_frame(b"\x7f\x01")),
         ("stuffing", b"\x09\x01\x02\x00"),
         ("oversize", b"\x55" * (MAX_STUFFED_FRAME_BYTES + 1) + b"\x00"),
-        ("version", encode(HelloReply(2, 1, 0, "x", 1440, 20.0, 60.0, 200, 100), 0)),
+        ("version", encode(HelloReply(3, 1, 0, "x", 1440, 20.0, 60.0, 200, 100), 0)),
         ("version", encode(Hello(9), 0)),
     ],
 )

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from benchmarks.ekf_filterpy import FilterpyPlanarEkf
 from benchmarks.umbmark import drive_square
-from firmware_bridge.messages import StatusFlag, Telemetry
+from firmware_bridge.messages import Hello, StatusFlag, Telemetry
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
 from fleet import defaults
 from fleet.kinematics import arc_step
@@ -425,6 +425,7 @@ def _sim_mean_pose_nees(wheels_rad_s: tuple[float, float], noise: ProcessNoise) 
     nees = []
     for seed in range(SIM_NEES_RUNS):
         model = FirmwareModel(FirmwareConfig(), seed=100 + seed)
+        model.handle(Decoded(0, Hello(model.config.protocol_version)))  # as a host does
         p0 = default_initial_covariance(position_std_m=1e-6, heading_std_rad=1e-6)
         est = TelemetryEstimator(GEOMETRY, ekf=PlanarEkf(P0=p0, noise=noise))
         for telemetry in model.advance_to(1_500_000):  # stand still: learn the bias

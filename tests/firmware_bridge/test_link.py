@@ -74,7 +74,7 @@ def link(server, link_path, collector):
 def test_handshake_reports_firmware_identity_and_limits(server, link):
     fw = link.firmware
     assert fw is not None
-    assert (fw.protocol_version, fw.firmware_name, fw.counts_per_rev) == (1, "fleetsim", 1440)
+    assert (fw.protocol_version, fw.firmware_name, fw.counts_per_rev) == (2, "fleetsim", 1440)
     assert fw.watchdog_ms == 200 and fw.telemetry_hz == 100
     assert fw.max_wheel_speed_rad_s == pytest.approx(20.0)
     assert link.state is LinkState.CONNECTED
@@ -188,9 +188,9 @@ def test_closed_device_is_reported_and_link_recovers_on_a_new_one(server, link, 
 
 
 def test_protocol_version_mismatch_is_refused_with_a_clear_error(link_path):
-    with PtyFirmwareServer(FirmwareConfig(protocol_version=2), link_path=link_path):
+    with PtyFirmwareServer(FirmwareConfig(protocol_version=3), link_path=link_path):
         lnk = SerialLink(link_path, handshake_timeout_s=2.0)
-        with pytest.raises(FleetError, match=r"speaks serial protocol version 2.*version 1"):
+        with pytest.raises(FleetError, match=r"speaks serial protocol version 3.*version 1, 2"):
             lnk.open()
         assert lnk.state is LinkState.CLOSED
 
@@ -224,7 +224,7 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
         assert eventually(rx_error_reported)
     finally:
         port.close()
-    assert server.decoder.stats.rejected["bad_crc"] == 1
+    assert server.model.decoder.stats.rejected["bad_crc"] == 1
     assert [r.message for r in server.received()] == [SetWheelSpeeds(1.0, 1.0)]
 
 
@@ -518,8 +518,8 @@ def test_a_hello_of_another_version_is_answered_but_not_flagged_as_corrupt(serve
 
     port = serial.serial_for_url(link_path, timeout=0.05)
     try:
-        port.write(encode(Hello(2), 0))
-        decoder = StreamDecoder(protocol_version=1)
+        port.write(encode(Hello(9), 0))
+        decoder = StreamDecoder()
         seen: list = []
 
         def answered_and_three_frames_later() -> bool:
@@ -530,7 +530,7 @@ def test_a_hello_of_another_version_is_answered_but_not_flagged_as_corrupt(serve
         assert eventually(answered_and_three_frames_later)
     finally:
         port.close()
-    assert server.decoder.stats.rejected["version"] == 1
+    assert server.model.decoder.stats.rejected["version"] == 1
     telemetry = [m for m in seen if isinstance(m, Telemetry)]
     assert telemetry and not any(t.status & StatusFlag.RX_ERROR for t in telemetry)
 

@@ -76,7 +76,7 @@ def test_the_host_sends_a_delimiter_before_its_first_frame():
             pass
         raw = fw.raw_bytes()
         assert raw[:1] == b"\x00"
-        assert raw[1:].startswith(encode(Hello(1), 0))
+        assert raw[1:].startswith(encode(Hello(defaults.SERIAL_PROTOCOL_VERSION), 0))
     finally:
         fw.close()
 

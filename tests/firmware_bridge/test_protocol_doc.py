@@ -49,3 +49,22 @@ def test_document_states_the_crc_check_value_and_size_limits():
     assert f"0x{CRC16_CHECK:04X}" in DOC
     assert f"longer than {MAX_STUFFED_FRAME_BYTES} bytes" in DOC
     assert "CRC-16/CCITT-FALSE" in DOC and "0x1021" in DOC and "0xFFFF" in DOC
+
+
+def test_the_documented_v2_figures_are_the_codes():
+    from firmware_bridge.messages import (
+        FAULT_REPLIES_PER_S,
+        FAULT_REPLY_BURST,
+        TELEMETRY_LINK_SHARE_MAX,
+        max_telemetry_hz,
+    )
+    from fleet import defaults
+
+    text = " ".join(DOC.split())  # the figures as prose states them, across line breaks
+    assert DOC.splitlines()[0].endswith(f"version {defaults.SERIAL_PROTOCOL_VERSION}")
+    assert f"**{max_telemetry_hz(115_200)} Hz at 115200 baud**" in text
+    assert f"at most {round(TELEMETRY_LINK_SHARE_MAX * 100)} % of it" in text
+    assert f"a burst of at most {FAULT_REPLY_BURST}, refilled at {FAULT_REPLIES_PER_S} a" in text
+    assert max_telemetry_hz(921_600) == 1000 and "1000 Hz (the range's top) from 921600" in text
+    assert "every second (`fleet.defaults.SERIAL_STATS_INTERVAL_S`)" in text
+    assert defaults.SERIAL_STATS_INTERVAL_S == 1.0

@@ -28,6 +28,9 @@ from fleet.errors import FleetError
 
 
 def _cmd(model: FirmwareModel, message, seq: int = 1):
+    """Hand the model one frame, as a host would: after its handshake (version 2)."""
+    if not model.handshaken:
+        model.handle(Decoded(0, Hello(model.config.protocol_version)))
     return model.handle(Decoded(seq, message))
 
 
@@ -223,14 +226,17 @@ def test_the_received_record_is_bounded_to_the_newest_messages():
     assert FirmwareModel().received.maxlen == defaults.SIM_RECEIVED_LOG_MAX
 
 
-def test_a_hello_mid_session_changes_nothing_and_configure_restarts_telemetry():
+def test_a_hello_mid_session_starts_a_host_session_only_and_configure_restarts_telemetry():
     m = FirmwareModel(FirmwareConfig().noiseless())
     _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=7)
     m.advance_to(55_000)
-    before = (m.left.setpoint_rad_s, m.last_command_us, m.last_command_seq, m.status)
-    (reply,) = _cmd(m, Hello(1), seq=8)
+    before = (m.left.setpoint_rad_s, m.last_command_us, m.status)
+    assert m.last_command_seq == 7
+    (reply,) = _cmd(m, Hello(2), seq=0)
     assert isinstance(reply, HelloReply)
-    assert (m.left.setpoint_rad_s, m.last_command_us, m.last_command_seq, m.status) == before
+    # Wheels, watchdog and flags are untouched; only the old session's command seq is gone.
+    assert (m.left.setpoint_rad_s, m.last_command_us, m.status) == before
+    assert m.last_command_seq == 0
     # CONFIGURE at 55 ms: the next frame one new period (20 ms) later, then every 20 ms.
     _cmd(m, Configure(200, 50), seq=9)
     frames = m.advance_to(140_000)

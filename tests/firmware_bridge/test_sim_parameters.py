@@ -79,7 +79,9 @@ def test_values_the_handshake_cannot_carry_are_refused_not_rounded(field, value,
 
 @pytest.mark.parametrize(("watchdog_s", "telemetry_hz"), [(0.7, 30), (0.01, 1.0), (10.0, 1000)])
 def test_exact_values_reach_the_handshake_unchanged(watchdog_s, telemetry_hz):
-    model = FirmwareModel(FirmwareConfig(watchdog_s=watchdog_s, telemetry_hz=telemetry_hz))
+    # 1000 Hz of telemetry needs a link faster than 115200 baud
+    config = FirmwareConfig(watchdog_s=watchdog_s, telemetry_hz=telemetry_hz, baudrate=921_600)
+    model = FirmwareModel(config)
     hello = model.hello_reply()
     assert (hello.watchdog_ms / 1000, hello.telemetry_hz) == (watchdog_s, telemetry_hz)
 

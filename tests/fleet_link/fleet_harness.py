@@ -121,8 +121,11 @@ class LockstepFleet:
         )
 
     def record(self, robot_id: str) -> list[dict[str, object]]:
+        """The handshakes and wheel commands a robot's firmware received (its host's
+        once-a-second STATS requests left out)."""
         path = self.out / "firmware" / f"{robot_id}.jsonl"
-        return [json.loads(line) for line in path.read_text().splitlines()]
+        lines = [json.loads(line) for line in path.read_text().splitlines()]
+        return [line for line in lines if line["type"] != "GetStats"]
 
     def stop(self) -> dict[str, int]:
         if self.bus is not None:
