@@ -1,4 +1,5 @@
-"""`fleet bench sim|serial|ekf`: benchmarks that print tables, or one JSON object with --json."""
+"""`fleet bench sim|serial|agent|faults|ekf`: benchmarks that print tables, or one JSON object
+with --json."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     _add(which, "sim", sim_bench)
     _add(which, "serial", serial_bench)
     _add(which, "agent", agent_bench)
+    _add_faults(which)
     # The EKF benchmark and its filterpy baseline are benchmark-only code: they live in
     # `benchmarks`, which a source checkout has and the wheel does not.
     try:
@@ -35,6 +37,18 @@ def _add(which: argparse._SubParsersAction, name: str, module: ModuleType) -> No
     sub.add_argument("--json", action="store_true", help="print one JSON object")
     module.add_arguments(sub)
     sub.set_defaults(func=module.run)
+
+
+def _add_faults(which: argparse._SubParsersAction) -> None:
+    # The fault bench lives in `fleet`, which does not import the serial bridge: its serial
+    # part is handed in here, where the packages are wired together.
+    from firmware_bridge import fault_bench as serial_faults
+    from fleet.sim import fault_bench
+
+    _add(which, "faults", fault_bench)
+    which.choices["faults"].set_defaults(
+        func=lambda args: fault_bench.run(args, serial_faults.measure)
+    )
 
 
 def _not_installed(args: argparse.Namespace) -> int:

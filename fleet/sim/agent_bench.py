@@ -221,6 +221,8 @@ class StateWatch:
         self.cv = threading.Condition()
         self.mode: dict[str, str] = {}
         self.reason: dict[str, str] = {}
+        self.front: dict[str, str | None] = {}  # the robot each one follows in its ring
+        self.arrived_s: dict[str, float] = {}  # monotonic time its newest state arrived
         self.first_estop_s: dict[str, float] = {}
 
     def __enter__(self) -> StateWatch:
@@ -243,14 +245,22 @@ class StateWatch:
         with self.cv:
             self.mode[robot] = mode
             self.reason[robot] = str(state.get("reason", ""))
+            front = state.get("front_id")
+            self.front[robot] = front if isinstance(front, str) else None
+            self.arrived_s[robot] = time.monotonic()
             if mode == "estop" and robot not in self.first_estop_s:
                 self.first_estop_s[robot] = stamp_s
             self.cv.notify_all()
 
-    def wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> None:
+    def wait(self, done: Callable[[], bool], timeout_s: float, what: str) -> float:
+        """Wait until `done()` (called under the lock, at each state); FleetError naming
+        `what` if not within `timeout_s`. Returns the monotonic time it became true."""
         with self.cv:
             if not self.cv.wait_for(done, timeout=timeout_s):
-                raise FleetError(f"{what} within {timeout_s:g} s; modes now {self.mode}")
+                raise FleetError(
+                    f"{what} within {timeout_s:g} s; modes now {self.mode}, fronts {self.front}"
+                )
+            return time.monotonic()
 
 
 class LatencyProbe:

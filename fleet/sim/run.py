@@ -18,7 +18,7 @@ import numpy as np
 from fleet import defaults
 from fleet.errors import FleetError
 from fleet.scenario import Scenario
-from fleet.sim.metrics import MetricsAccumulator, RunMetrics
+from fleet.sim.metrics import FormationErrors, MetricsAccumulator, RunMetrics
 from fleet.sim.simulator import simulate, step_times
 from fleet.sim.trace import BlockMetricsSink, Trace, save_trace
 from fleet.starts import starts_usable
@@ -52,14 +52,9 @@ def run_scenario(
             f"{defaults.TRACE_MAX_BYTES / 1024**3:.0f} GiB); shorten duration_s or lengthen dt_s"
         )
     out_dir = _prepare(out_dir)
-    trace = Trace(steps, (robots,))
-    wall_s = simulate(scenario, scenario.initial_poses(), trace, progress=progress)
-
-    t_s = step_times(scenario)
-    target_m, _ = target_trajectory(scenario.target, t_s)
-    metrics = MetricsAccumulator(spec, scenario.dt_s, steps, (), **_dropouts(scenario, t_s))
-    errors = trace.fold(metrics, 0, steps + 1, target_m)
-    summary = _summary(scenario, metrics.result(), wall_s)
+    judged = simulate_and_judge(scenario, progress)
+    trace, t_s, target_m, errors = judged.trace, judged.t_s, judged.target_m, judged.errors
+    summary = _summary(scenario, judged.metrics, judged.wall_s)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     save_trace(
         out_dir / "trace.npz", trace, errors, t_s, target_m, spec.rho_desired_m,
@@ -70,6 +65,30 @@ def run_scenario(
 
         plots.plot_run(out_dir, scenario, t_s, target_m, trace, errors)
     return RunResult(summary, trace)
+
+
+@dataclass
+class Judged:
+    """A simulated run and its errors and metrics (judged on the alive ring)."""
+
+    trace: Trace
+    t_s: np.ndarray
+    target_m: np.ndarray
+    errors: FormationErrors
+    metrics: RunMetrics
+    wall_s: float
+
+
+def simulate_and_judge(scenario: Scenario, progress: Progress | None = None) -> Judged:
+    """Run the scenario from its initial poses in memory and judge every step."""
+    spec, steps = scenario.formation_spec(), scenario.steps
+    trace = Trace(steps, (len(scenario.robots),))
+    wall_s = simulate(scenario, scenario.initial_poses(), trace, progress=progress)
+    t_s = step_times(scenario)
+    target_m, _ = target_trajectory(scenario.target, t_s)
+    metrics = MetricsAccumulator(spec, scenario.dt_s, steps, (), **_dropouts(scenario, t_s))
+    errors = trace.fold(metrics, 0, steps + 1, target_m)
+    return Judged(trace, t_s, target_m, errors, metrics.result(), wall_s)
 
 
 def _dropouts(scenario: Scenario, t_s: np.ndarray) -> dict[str, Any]:

@@ -10,7 +10,6 @@ import threading
 import time
 from pathlib import Path
 
-from tests_fleet_helpers import robot_state
 from waiting import eventually
 
 from fleet import defaults
@@ -19,6 +18,7 @@ from fleet.keys import FleetKeys
 from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
+from fleet.sim import hostile
 from fleet.sim.distributed import motor_url, robot_config_toml
 from fleet.sim.processes import ChildGroup, command
 from fleet.zenoh_config import client_config_dict
@@ -35,27 +35,11 @@ def rss_mb(pid: int) -> float:
     raise AssertionError(f"no VmRSS for {pid}")
 
 
-def hostile(rng: random.Random, keys: FleetKeys) -> list[tuple[str, bytes, str]]:
-    good = robot_state("r2", stamp_s=time.time()).model_dump_json()
-    payloads = [
-        (bytes(rng.getrandbits(8) for _ in range(rng.randint(1, 200))), "application/json"),
-        (good.replace('"x_m":1.0', '"x_m":NaN').encode(), "application/json;RobotState"),
-        (good.replace('"x_m":1.0', '"x_m":1e300').encode(), "application/json;RobotState"),
-        (b"x" * (80 * 1024), "application/json"),
-        (good.encode(), "application/json;TargetState"),  # wrong schema
-        (good.encode(), "application/json;RobotState"),  # r2's state on r1's key, below
-        (b'{"schema_version": 1, "action": "go", "seq": 0, "stamp_s": 0}', "application/json"),
-    ]
-    subscribed = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix,
-                  keys.robot_state("r1"), keys.robot_state("r3"), keys.pose_fix("r1")]  # fmt: skip
-    return [(key, payload, encoding) for key in subscribed for payload, encoding in payloads]
-
-
 def flood(router: str, stop: threading.Event, counts: list[int]) -> None:
     keys = FleetKeys(FLEET)
     rng = random.Random(3)
     with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
-        messages = hostile(rng, keys)
+        messages = hostile.cases(rng, keys, ["r1", "r3"])
         start_s, sent = time.monotonic(), 0
         while not stop.is_set():
             for key, payload, encoding in messages:

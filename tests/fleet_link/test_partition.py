@@ -6,7 +6,6 @@ import json
 import threading
 import time
 
-from tcp_relay import TcpRelay
 from waiting import eventually
 
 from fleet.bus import FleetBus
@@ -15,6 +14,7 @@ from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
 from fleet.sim.processes import ChildGroup, command
+from fleet.sim.tcp_relay import TcpRelay
 from fleet.zenoh_config import client_config_dict
 
 FLEET = "part"
