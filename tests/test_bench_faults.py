@@ -63,7 +63,10 @@ def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     record = json.loads(done.stdout)
     assert set(record) == KEYS
-    assert set(record["details"]["faults"]) == {"freeze", "kill", "partition"}
+    faults = record["details"]["faults"]
+    assert set(faults) == {"freeze", "kill", "partition", "ground station"}
+    dropouts = ("freeze", "kill", "partition")  # the ground station's loss is not a dropout
+    assert record["dropout_detect_s"] == max(faults[k]["detect_s"] for k in dropouts)
     assert 0.0 < record["dropout_detect_s"] <= fault_bench.AIM_DROPOUT_DETECT_S
     assert record["estop_latency_ms"] > 0 and record["router_restart_recover_s"] >= 0
     assert 0.0 <= record["serial_reconnect_s"] < 10.0

@@ -19,7 +19,9 @@ Three parts, each on the real thing:
   killed (SIGKILL) and started again, r4 partitioned (the relay drops everything) and
   healed; each time `dropout_detect_s` runs from the fault to the first state of its
   successor in the ring naming another robot as its front, and the rejoin from the
-  thaw / restart / heal to its successor following it again. Then `--repeats` e-stops
+  thaw / restart / heal to its successor following it again. The ground station killed
+  (detect: until every agent is `waiting`) and a new one started (recover: from its ready
+  line until every agent runs again). Then `--repeats` e-stops
   (`estop_latency_ms`: Command published → the last robot's first `estop` state, whose
   stamp is the tick that sent the Stop, as `fleet bench agent` measures it); the router
   killed and a new one started on the same port (`router_restart_recover_s`: from the new
@@ -217,7 +219,7 @@ def fleet_part(
     ring = list(mission.ring)
     poses = {r: scenario.robots[k].pose for k, r in enumerate(ring)}
     result: dict[str, Any] = {}
-    on_purpose = {DROPPED, "router"}  # killed by the bench: not crashes
+    on_purpose = {DROPPED, "router", "ground"}  # killed by the bench: not crashes
     with ChildGroup(out / "logs") as children, TcpRelay(port) as relay:
         children.start("router", command("ground_station.cli", "router", "--listen", router))
         children.children[-1].wait_for_line("router: ", START_TIMEOUT_S)
@@ -262,6 +264,26 @@ def fleet_part(
                 fleet.wait(
                     lambda: fleet.follows(PARTITION_SUCCESSOR, PARTITIONED),
                     f"{PARTITIONED} did not rejoin",
+                )
+                - t_s
+            )
+            log("killing the ground station")
+            t_s = time.monotonic()
+            children.children[1].signal(signal.SIGKILL)
+            faults["ground station"] = {
+                "detect_s": fleet.wait(
+                    lambda: all(watch.mode.get(r) == "waiting" for r in ring),
+                    "the agents did not wait for the ground station",
+                )
+                - t_s
+            }
+            again = children.start("ground-again", command("ground_station.cli", *ground))
+            again.wait_for_line("ground-station: ready", START_TIMEOUT_S)
+            t_s = time.monotonic()
+            faults["ground station"]["rejoin_s"] = (
+                fleet.wait(
+                    lambda: all(watch.mode.get(r) == "running" for r in ring),
+                    "the agents did not run again with the new ground station",
                 )
                 - t_s
             )
@@ -361,7 +383,9 @@ def measure(args: argparse.Namespace, serial_part: SerialPart, out: Path) -> dic
     fleet = fleet_part(out / "fleet", args.repeats, args.fuzz_s, args.fuzz_hz, log)
     faults = fleet["faults"]
     return {
-        "dropout_detect_s": round(max(f["detect_s"] for f in faults.values()), 3),
+        "dropout_detect_s": round(
+            max(faults[k]["detect_s"] for k in ("freeze", "kill", "partition")), 3
+        ),
         "reform_settle_s": formation["reform_settle_s"],
         "rejoin_settle_s": formation["rejoin_settle_s"],
         "router_restart_recover_s": round(fleet["router_restart_recover_s"], 3),
