@@ -42,6 +42,7 @@ import random
 import signal
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -343,14 +344,13 @@ def _fuzz(router: str, ring: list[str], seconds: float, hz: float) -> dict[str, 
     rng = random.Random(defaults.SIM_SEED)
     with FleetBus(client_config_dict("local", [router]), FLEET_ID) as bus:
         cases = hostile.cases(rng, bus.keys, ring)
-        sent, start_s = 0, time.monotonic()
-        while time.monotonic() - start_s < seconds:
-            for key, payload, encoding in cases:
-                bus.put_raw(key, payload, encoding)
-                sent += 1
-            behind_s = start_s + sent / hz - time.monotonic()
-            if behind_s > 0:
-                time.sleep(behind_s)
+        stop = threading.Event()
+        timer = threading.Timer(seconds, stop.set)
+        timer.start()
+        try:
+            sent = hostile.flood(bus, cases, hz, stop)
+        finally:
+            timer.cancel()
     return {"sent": sent, "kinds": len(cases)}
 
 

@@ -9,7 +9,9 @@ with every key an agent or the ground station subscribes to.
 from __future__ import annotations
 
 import random
+import threading
 import time
+from typing import Protocol
 
 from fleet.keys import FleetKeys
 from fleet.messages import RobotState
@@ -60,3 +62,21 @@ def cases(rng: random.Random, keys: FleetKeys, robots: list[str]) -> list[Case]:
     return [
         (key, payload, enc) for key in subscribed_keys(keys, robots) for _, payload, enc in kinds
     ]
+
+
+class RawPutter(Protocol):
+    def put_raw(self, key: str, payload: bytes, encoding: str = "application/json") -> None: ...
+
+
+def flood(bus: RawPutter, cases: list[Case], hz: float, stop: threading.Event) -> int:
+    """Put the cases over and over at `hz` (no catching up in bursts beyond it) until
+    `stop` is set; return how many were put."""
+    start_s, sent = time.monotonic(), 0
+    while not stop.is_set():
+        for key, payload, encoding in cases:
+            bus.put_raw(key, payload, encoding)
+            sent += 1
+        behind_s = start_s + sent / hz - time.monotonic()
+        if behind_s > 0:
+            stop.wait(behind_s)
+    return sent

@@ -36,18 +36,10 @@ def rss_mb(pid: int) -> float:
 
 
 def flood(router: str, stop: threading.Event, counts: list[int]) -> None:
-    keys = FleetKeys(FLEET)
     rng = random.Random(3)
     with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
-        messages = hostile.cases(rng, keys, ["r1", "r3"])
-        start_s, sent = time.monotonic(), 0
-        while not stop.is_set():
-            for key, payload, encoding in messages:
-                bus.put_raw(key, payload, encoding)
-                sent += 1
-            behind_s = start_s + sent / RATE_HZ - time.monotonic()
-            if behind_s > 0:
-                stop.wait(behind_s)
+        start_s = time.monotonic()
+        sent = hostile.flood(bus, hostile.cases(rng, FleetKeys(FLEET), ["r1", "r3"]), RATE_HZ, stop)
         counts.append(sent)
         counts.append(round(sent / (time.monotonic() - start_s)))
 
