@@ -90,13 +90,24 @@ class FleetBus:
             self.rejected[kind] += 1
 
     # --- data -----------------------------------------------------------------------------
-    def declare_stream(self, key: str, model: type[FleetMessage]) -> None:
+    def declare_stream(
+        self, key: str, model: type[FleetMessage], latest_wins: bool = False
+    ) -> None:
         """Declare a publisher for a key this process puts on every tick (cheaper than a
-        session put); declared early, so the router knows its subscribers by the first put."""
+        session put); declared early, so the router knows its subscribers by the first put.
+
+        `latest_wins`: each message replaces the last (a robot's state, the target), so
+        under congestion an old one is dropped rather than held: a subscriber whose link
+        is gone never makes the router wait on this stream. Otherwise (the lockstep clock,
+        truths) nothing is dropped and a full queue blocks, as a session put does.
+        """
         if key not in self._publishers:
+            congestion = (
+                zenoh.CongestionControl.DROP if latest_wins else zenoh.CongestionControl.BLOCK
+            )
             publisher = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(model.encoding()),
-                congestion_control=zenoh.CongestionControl.BLOCK, express=True,
+                congestion_control=congestion, express=True,
             )  # fmt: skip
             self._publishers[key] = publisher
             self._handles.append(publisher)

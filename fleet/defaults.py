@@ -130,6 +130,11 @@ ZENOH_KEEP_ALIVE = 4
 # again; zenoh's default (10 s) kept a robot whose link healed away for up to 10 s more,
 # stuck in a handshake whose first message the partition had swallowed.
 ZENOH_OPEN_TIMEOUT_MS = 1000
+# A message sent with BLOCK congestion control to a link whose queue stays full (a robot
+# whose network vanished: its TCP buffer fills) waits at most this long, then that link is
+# closed. Zenoh's default (5 s) held the router's forwarding of everyone else's traffic
+# for 5 s when one robot's veth link went down; a lease's worth bounds the stall.
+ZENOH_BLOCK_WAIT_BEFORE_CLOSE_US = ZENOH_LEASE_MS * 1000
 # Reconnect pacing: a restarted router is rejoined within about 0.35 s.
 ZENOH_RETRY_PERIOD_INIT_MS = 100
 ZENOH_RETRY_PERIOD_MAX_MS = 500

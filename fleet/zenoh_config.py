@@ -8,6 +8,12 @@
 - `--zenoh-config FILE`: a user's own json5, taken as it is (endpoints given on the
   command line still override its connect endpoints).
 
+Every profile bounds how long a message with BLOCK congestion control may wait on a link
+whose queue stays full (`ZENOH_BLOCK_WAIT_BEFORE_CLOSE_US`, one lease): a robot whose
+network vanished must not hold the router's forwarding of everyone else's traffic. The
+per-tick streams (robot states, the target) are sent with DROP in real time anyway
+(`FleetBus.declare_stream(latest_wins=True)`).
+
 Robots are clients of the router, never peers (peers open direct links that a router's
 access control cannot see). Multicast scouting is off unless asked for, and every listen
 endpoint is explicit: a router listens where it is told, clients listen nowhere.
@@ -31,7 +37,17 @@ PROFILES: tuple[Profile, ...] = ("local", "wlan", "secure")
 def _transport() -> dict[str, Any]:
     return {
         "unicast": {"open_timeout": defaults.ZENOH_OPEN_TIMEOUT_MS},
-        "link": {"tx": {"lease": defaults.ZENOH_LEASE_MS, "keep_alive": defaults.ZENOH_KEEP_ALIVE}},
+        "link": {
+            "tx": {
+                "lease": defaults.ZENOH_LEASE_MS,
+                "keep_alive": defaults.ZENOH_KEEP_ALIVE,
+                "queue": {
+                    "congestion_control": {
+                        "block": {"wait_before_close": defaults.ZENOH_BLOCK_WAIT_BEFORE_CLOSE_US}
+                    }
+                },
+            }
+        },
     }
 
 

@@ -96,7 +96,8 @@ class GroundStation:
 
     def connect_target_only(self) -> None:
         """What publishing the target needs: the tracker's fixes, the lockstep clock."""
-        self.bus.declare_stream(self.keys.target, TargetState)
+        # in real time the next target replaces this one; in lockstep each is a tick's input
+        self.bus.declare_stream(self.keys.target, TargetState, latest_wins=not self.sim_time)
         if self.relay_fixes:
             self.bus.subscribe(self.fix_key, PositionFix, self._on_fix)
         if self.sim_time:

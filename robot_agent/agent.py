@@ -168,7 +168,10 @@ class RobotAgent:
             # who is there: a robot whose token goes leaves the ring at once. In lockstep
             # the ring follows the states' simulated stamps alone, so every run is the same.
             bus.watch_liveliness(keys.alive_robots, self._on_alive)
-        bus.declare_stream(keys.robot_state(self.robot_id), RobotState)
+        # in real time the next state replaces this one; in lockstep each is a tick's input
+        bus.declare_stream(
+            keys.robot_state(self.robot_id), RobotState, latest_wins=not self.sim_time
+        )
         bus.declare_stream(keys.truth(self.robot_id), SimTruth)
         missions, _ = bus.query(keys.mission, Mission)
         statuses, _ = bus.query(keys.status, FleetStatus)
