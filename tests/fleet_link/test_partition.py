@@ -1,11 +1,21 @@
-"""One robot partitioned from the rest, in real time: its link to the router goes silent
-(a loopback TCP relay that drops everything), then heals. The robot stops within its
-timeouts, the others re-link the ring over it, and on heal it rejoins."""
+"""One robot partitioned from the rest, in real time: its link to the router goes silent,
+then heals. The robot stops within its timeouts, the others re-link the ring over it, and
+on heal it rejoins.
 
+The partitioned agent runs in a network namespace of its own, joined to the router by a
+veth pair whose link is taken down and up (as root, which CI is); where namespaces are
+not available, it reaches the router through a loopback TCP relay that drops everything.
+"""
+
+import contextlib
 import json
 import threading
 import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
+import netns
+import pytest
 from waiting import eventually
 
 from fleet.bus import FleetBus
@@ -13,7 +23,7 @@ from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command
+from fleet.sim.processes import ChildGroup, command, free_tcp_port
 from fleet.sim.tcp_relay import TcpRelay
 from fleet.zenoh_config import client_config_dict
 
@@ -51,15 +61,50 @@ class Watch:
             return self.fronts[-1][1] if self.fronts else None
 
 
-def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(router, tmp_path):
+@dataclass
+class Partition:
+    """How the partitioned robot reaches the router, and how its link is cut."""
+
+    router: str  # what everyone else connects to
+    endpoint: str  # what the partitioned robot connects to
+    wrap: Callable[[list[str]], list[str]]  # how its agent is started
+    cut: Callable[[], None]
+    heal: Callable[[], None]
+
+
+@pytest.fixture
+def partition(tmp_path) -> Iterator[Partition]:
+    if not netns.available():
+        port = free_tcp_port()
+        router = f"tcp/127.0.0.1:{port}"
+        with TcpRelay(port) as relay, _router(tmp_path, [router]):
+            yield Partition(router, relay.endpoint, lambda argv: argv, relay.cut, relay.heal)
+        return
+    with netns.VethNamespace() as ns:
+        router = f"tcp/127.0.0.1:{free_tcp_port()}"
+        veth = f"tcp/{ns.host_ip}:{free_tcp_port()}"
+        with _router(tmp_path, [router, veth]):
+            yield Partition(router, veth, ns.wrap, ns.cut, ns.heal)
+
+
+@contextlib.contextmanager
+def _router(tmp_path, listen: list[str]) -> Iterator[None]:
+    with ChildGroup(tmp_path / "router-logs") as children:
+        argv = ["router", *(arg for endpoint in listen for arg in ("--listen", endpoint))]
+        children.start("router", command("ground_station.cli", *argv))
+        children.children[-1].wait_for_line("router: ", 60.0)
+        yield
+
+
+def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(partition, tmp_path):
     scenario = load_scenario("paper-case-1")
     mission = mission_from_scenario(scenario, time.time())
     mission_path = tmp_path / "mission.json"
     mission_path.write_text(mission.model_dump_json())
-    router_port = int(router.rsplit(":", 1)[1])
+    router = partition.router
     zenoh = ["--fleet-id", FLEET]
     watch = Watch()
-    with TcpRelay(router_port) as relay, ChildGroup(tmp_path / "logs") as children:
+    with ChildGroup(tmp_path / "logs") as children:
         children.start(
             "ground", command("ground_station.cli", "run", str(mission_path), "--no-router",
                               "--connect", router, *zenoh, "--start"),
@@ -67,19 +112,21 @@ def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(rout
         for k, robot_id in enumerate(RING):
             pose = scenario.robots[k].pose
             record = tmp_path / f"{robot_id}.jsonl"
-            endpoint = relay.endpoint if robot_id == "r3" else router
+            endpoint = partition.endpoint if robot_id == "r3" else router
+            wrap = partition.wrap if robot_id == "r3" else (lambda argv: argv)
             config = tmp_path / f"{robot_id}.toml"
             config.write_text(robot_config_toml(
                 robot_id, FLEET, motor_url("loopback", k + 1, pose, record), pose, endpoint
             ))  # fmt: skip
-            children.start(robot_id, command("robot_agent.cli", "--config", str(config), *zenoh))
+            argv = command("robot_agent.cli", "--config", str(config), *zenoh)
+            children.start(robot_id, wrap(argv))
         for child in children.children[1:]:
             child.wait_for_line(f"robot-agent {child.name}: connected", 60.0)
         with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
             bus.subscribe(bus.keys.robot_states, RobotState, watch.on_state)
             assert eventually(lambda: all(watch.mode(r) == "running" for r in RING), 60.0)
             assert eventually(lambda: watch.front_of_r4() == "r3", 10.0)
-            relay.cut()
+            partition.cut()
             cut_s = time.monotonic()
             assert eventually(lambda: watch.front_of_r4() == "r2", 10.0)
             relinked_s = next(t for t, front in watch.fronts if t > cut_s and front == "r2")
@@ -90,7 +137,7 @@ def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(rout
             assert eventually(lambda: alive_r3 not in bus.liveliness_present(alive_r3), 10.0)
             outlasted_s = cut_s + 3 * mission.target_timeout_s + 0.5
             assert eventually(lambda: time.monotonic() > outlasted_s, 10.0)
-            relay.heal()
+            partition.heal()
             healed_unix_s = time.time()
             assert eventually(lambda: watch.fresh_since("r3", healed_unix_s) == "running", 30.0)
             assert eventually(lambda: watch.front_of_r4() == "r3", 10.0)
