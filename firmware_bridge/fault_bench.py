@@ -4,9 +4,9 @@
 - `reconnect_s`: for each repeat, a `SerialLink` (the agent's defaults) to the simulated
   firmware on a pty whose device vanishes for `gone_s`, then a new MCU (one boot later)
   appears on the same path: from its appearance to the link connected again;
-- `fuzz_cases`, `fuzz_crashes`, `bad_wheel_commands`, `wheel_commands`: `fuzz_frames`
+- `fuzz_cases`, `fuzz_crashes`, `bad_wheel_commands`, `wheel_setpoints`: `fuzz_frames`
   hostile frames (random bytes; valid frames with one bit flipped; wheel commands with a
-  valid CRC around random float32 bits, NaN, infinities and 1e38 among them; truncated
+  valid CRC around random float32 bits, NaN, ±∞ and 1e38 among them; truncated
   frames) fed to a handshaken firmware model and to the host's decoder, time passing
   between them; an exception is a crash, and after every frame both wheel setpoints must
   be finite and within the firmware's limit.
@@ -49,9 +49,9 @@ def reconnect_times(out: Path, repeats: int, gone_s: float) -> list[float]:
                 raise FleetError("the serial link did not notice its device was gone")
             time.sleep(gone_s)  # the fault's length, chosen: the link backs off meanwhile
             config = FirmwareConfig(boot_count=k + 2)
+            back_s = time.monotonic()  # the device path appears as the server is made
             server = PtyFirmwareServer(config, seed=k + 2, link_path=link_path)
             server.start()
-            back_s = time.monotonic()
             if not link.wait_state(LinkState.CONNECTED, _TIMEOUT_S):
                 raise FleetError(f"the serial link did not reconnect within {_TIMEOUT_S:g} s")
             times.append(time.monotonic() - back_s)
@@ -75,8 +75,12 @@ def hostile_frame(rng: random.Random, k: int, valid: list[bytes]) -> bytes:
         frame[rng.randrange(len(frame) - 1)] ^= 1 << rng.randrange(8)
         return bytes(frame)
     if kind == 2:
-        special = rng.choice([b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f", b"\x99\x76\x96\x7e"])
-        payload = rng.randbytes(4) + (special if rng.random() < 0.5 else rng.randbytes(4))
+        # NaN, +inf, -inf, 1e38 in either wheel's slot, or random float32 bits
+        special = rng.choice([b"\x00\x00\xc0\x7f", b"\x00\x00\x80\x7f", b"\x00\x00\x80\xff",
+                              b"\x99\x76\x96\x7e"])  # fmt: skip
+        wheels = [rng.randbytes(4), special if rng.random() < 0.5 else rng.randbytes(4)]
+        rng.shuffle(wheels)
+        payload = wheels[0] + wheels[1]
         return _framed(bytes([int(MessageId.SET_WHEEL_SPEEDS), k & 0xFF]) + payload)
     frame = rng.choice(valid)
     return frame[: rng.randrange(1, len(frame) - 1)] + b"\x00"
@@ -93,7 +97,9 @@ def fuzz(frames: int, seed: int = defaults.SIM_SEED) -> dict[str, int]:
     limit = model.config.max_wheel_speed_rad_s
     crashes = bad = checked = 0
     for k in range(frames):
-        data = hostile_frame(rng, k, valid)
+        # a delimiter first, so each hostile frame is judged on its own, not glued to the
+        # remains of the last one
+        data = b"\x00" + hostile_frame(rng, k, valid)
         try:
             model.receive(data)
             host.feed(data)
@@ -104,7 +110,7 @@ def fuzz(frames: int, seed: int = defaults.SIM_SEED) -> dict[str, int]:
             checked += 1
             bad += not (math.isfinite(value) and abs(value) <= limit)
     return {"fuzz_cases": frames, "fuzz_crashes": crashes, "bad_wheel_commands": bad,
-            "wheel_commands": checked, "rejected": model.decoder.stats.rejected_total,
+            "wheel_setpoints": checked, "rejected": model.decoder.stats.rejected_total,
             "accepted": model.decoder.stats.frames,
             "faults_sent": model.faults_sent}  # fmt: skip
 

@@ -242,7 +242,8 @@ class SerialLink:
         self._needs_delimiter = True  # send 0x00 before the first frame on a fresh port
         self._rx_expected_seq: int | None = None
         self._configured: Configure | None = None
-        self.mcu_stats: Stats | None = None
+        self.mcu_stats: Stats | None = None  # this session's newest STATS
+        self._boot_count: int | None = None  # the last boot counter seen, any session
         self._next_stats_s = math.inf  # when to ask for STATS next (version 2 firmware only)
         self._stop = threading.Event()
         self._restart_seen = threading.Event()  # set by FAULT HANDSHAKE_REQUIRED
@@ -466,6 +467,7 @@ class SerialLink:
             self._decoder = StreamDecoder(self.protocol_version, self.accept_versions)
             self._rx_expected_seq = None
             self._needs_delimiter = True
+            self.mcu_stats = None  # until this device answers (a version-1 one never does)
         with self._write_lock:
             # Every session starts at seq 0 (protocol §4): the HELLO is 0, so the MCU's
             # last_command_seq 0 after it means "no command of this session applied yet".
@@ -585,7 +587,8 @@ class SerialLink:
                     self._backoff_s = self.backoff_min_s
                 continue
             try:
-                if self._clock() >= self._next_stats_s:
+                if self._clock() >= self._next_stats_s and not self._write_lock.locked():
+                    # only when no command is being written: the reader never waits its turn
                     self._next_stats_s = self._clock() + self.stats_interval_s
                     with contextlib.suppress(LinkWriteTimeoutError):
                         self._write_frame(port, GetStats())
@@ -642,12 +645,14 @@ class SerialLink:
             for decoded in out:
                 c.frames_rx += 1
                 _append(self._rx_times, now)
+                if host_to_mcu(int(decoded.message.TYPE_ID)):
+                    # an echo or a confused peer: never acted on, and its seq (the host's
+                    # own, for an echo) says nothing about the MCU's frames
+                    c.wrong_direction += 1
+                    continue
                 if self._rx_expected_seq is not None:
                     c.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
                 self._rx_expected_seq = (decoded.seq + 1) & 0xFF
-                if host_to_mcu(int(decoded.message.TYPE_ID)):
-                    c.wrong_direction += 1  # an echo or a confused peer: never acted on
-                    continue
                 self._dispatch_locked(decoded.message, now)
         if self.on_telemetry is not None:
             for decoded in out:
@@ -681,9 +686,14 @@ class SerialLink:
             if message.code == FaultCode.HANDSHAKE_REQUIRED:
                 self._restart_seen.set()
         elif isinstance(message, Stats):
-            previous = self.mcu_stats
-            if previous is not None and previous.boot_count != message.boot_count:
+            if self._boot_count is not None and self._boot_count != message.boot_count:
                 self._counters.mcu_restarts += 1
+                if self.mcu_stats is not None:
+                    # It restarted within this session, behind a live link, maybe parked
+                    # (STOP is obeyed unhandshaken, so no FAULT may ever tell): handshake
+                    # and configure it again, as after a reconnection.
+                    self._restart_seen.set()
+            self._boot_count = message.boot_count
             self.mcu_stats = message
 
     def _send(self, message: Message, command: bool = False) -> int:

@@ -353,7 +353,7 @@ class Stats:
         Field("rx_unknown_type", "H", "frames", f"rejected: unknown type; {_SATURATING}"),
         Field("rx_stuffing", "H", "frames", f"rejected: COBS error; {_SATURATING}"),
         Field("rx_oversize", "H", "frames", f"rejected: too long; {_SATURATING}"),
-        Field("rx_version", "H", "frames", f"HELLOs of another version; {_SATURATING}"),
+        Field("rx_version", "H", "frames", f"handshakes of another version; {_SATURATING}"),
         Field("rx_seq_gaps", "H", "frames", f"host frames lost, from seq gaps; {_SATURATING}"),
         Field("faults_sent", "H", "frames", f"FAULT frames sent; {_SATURATING}"),
         Field("faults_suppressed", "H", "frames", f"FAULTs not sent (rate limit); {_SATURATING}"),

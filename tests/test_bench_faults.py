@@ -24,7 +24,7 @@ KEYS = {
 def test_serial_fuzz_reaches_the_command_path_and_never_sets_a_bad_wheel_speed():
     result = serial_faults.fuzz(2000, seed=4)
     assert (result["fuzz_crashes"], result["bad_wheel_commands"]) == (0, 0)
-    assert result["wheel_commands"] == 4000
+    assert result["wheel_setpoints"] == 4000
     # the frames were not all thrown away at the door: many pass every check, and the
     # non-finite wheel commands among them were refused with a FAULT
     assert result["rejected"] > 100 and result["accepted"] > 100 and result["faults_sent"] > 0
@@ -72,7 +72,7 @@ def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):
     assert 0.0 <= record["serial_reconnect_s"] < 10.0
     assert record["fuzz_cases"] > 200 and record["details"]["zenoh_fuzz_cases"] > 0
     assert (record["fuzz_crashes"], record["bad_wheel_commands"]) == (0, 0)
-    assert record["details"]["wheel_commands_checked"] > 1000
+    assert record["details"]["wheel_setpoints_checked"] > 1000
     assert {r["policy"] for r in record["reform_settle_s"]} == {"hold", "redistribute"}
     # the firmware records the bench judged are kept; the r3 killed with SIGKILL wrote
     # none (its commands are lost with it), the r3 started again did

@@ -270,7 +270,9 @@ class FirmwareModel:
         """Apply one received frame at the current MCU time; return the replies to send."""
         msg = decoded.message
         self.received.append(ReceivedMessage(self.time_us, decoded.seq, msg))
-        if self._rx_expected_seq is not None:
+        # A HELLO of version 2 starts a host session whose seq restarts: no frames lost.
+        new_session = isinstance(msg, Hello) and self.config.protocol_version >= 2
+        if self._rx_expected_seq is not None and not new_session:
             self.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
         self._rx_expected_seq = (decoded.seq + 1) & 0xFF
         if not host_to_mcu(int(msg.TYPE_ID)):
@@ -278,10 +280,9 @@ class FirmwareModel:
         if isinstance(msg, Hello):
             # A HELLO of this version starts a host session (version 2): the host's seq
             # restarts, so the last session's command seq means nothing to it any more.
-            if self.config.protocol_version >= 2:
+            if new_session:
                 self.handshaken = True
                 self.last_command_seq = 0
-                self._rx_expected_seq = (decoded.seq + 1) & 0xFF
             return [self.hello_reply()]
         if isinstance(msg, Ping):
             return [Pong(msg.token, self.time_us % _U32)]

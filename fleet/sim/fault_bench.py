@@ -334,7 +334,7 @@ def fleet_part(
         {*dead, *(n for n, code in codes.items() if n not in on_purpose and code != 0)}
     )
     result["crashed"] = crashed
-    result["bad_wheel_commands"], result["wheel_commands"] = _bad_commands(out / "firmware")
+    result["bad_wheel_commands"], result["wheel_setpoints"] = _bad_commands(out / "firmware")
     return result
 
 
@@ -404,7 +404,7 @@ def measure(args: argparse.Namespace, serial_part: SerialPart, out: Path) -> dic
             "zenoh_fuzz_kinds": fleet["fuzz"]["kinds"],
             "serial_fuzz_cases": serial["fuzz_cases"],
             "crashed": fleet["crashed"],
-            "wheel_commands_checked": fleet["wheel_commands"] + serial["wheel_commands"],
+            "wheel_setpoints_checked": fleet["wheel_setpoints"] + serial["wheel_setpoints"],
         },
     }
 
@@ -456,7 +456,7 @@ def render(record: dict[str, Any]) -> str:
         f"Zenoh, {d['serial_fuzz_cases']:,} serial frames)",
         f"crashes                   {record['fuzz_crashes']} ({aim('fuzz_crashes')})",
         f"bad wheel commands        {record['bad_wheel_commands']} of "
-        f"{d['wheel_commands_checked']:,} ({aim('bad_wheel_commands')})",
+        f"{d['wheel_setpoints_checked']:,} ({aim('bad_wheel_commands')})",
     ]
     return "\n".join(lines)
 

@@ -3,6 +3,7 @@ firmware model and through the real serial link to the simulated firmware on a p
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 
@@ -187,6 +188,15 @@ def test_stats_count_every_rejection_kind_seq_gaps_and_the_boot_counter():
     assert stats.max_telemetry_hz == 196 and stats.mcu_time_us == m.time_us
 
 
+def test_a_new_host_session_counts_no_lost_frames():
+    m = _model()
+    m.receive(encode(Hello(2), 0))
+    m.receive(encode(Stop(), 57))  # 56 frames of the first host lost
+    m.receive(encode(Hello(2), 0))  # a second host: its seq starts again
+    m.receive(encode(Stop(), 1))
+    assert m.stats().rx_seq_gaps == 56
+
+
 def test_stats_counters_saturate():
     m = _handshaken()
     m.rx_seq_gaps = 70_000
@@ -250,9 +260,10 @@ def test_the_host_keeps_the_mcus_stats_current(link_path):
 
 def test_an_mcu_that_restarts_behind_a_live_link_is_handshaken_and_configured_again(link_path):
     server = PtyFirmwareServer(FirmwareConfig(), seed=5, link_path=link_path)
-    with server, SerialLink(link_path, stats_interval_s=0.05, backoff_max_s=0.1) as lnk:
+    # STATS only after each handshake here, so the FAULT alone can tell of the restart
+    with server, SerialLink(link_path, stats_interval_s=60.0, backoff_max_s=0.1) as lnk:
         lnk.configure(watchdog_s=0.5, telemetry_hz=50)
-        assert eventually(lambda: lnk.mcu_stats is not None)
+        assert eventually(lambda: lnk.mcu_stats is not None and server.model.watchdog_ms == 500)
         with server.lock:  # a brown-out of the motor board: a fresh MCU, one boot later
             server.model = FirmwareModel(dataclasses.replace(server.config, boot_count=2), 5)
 
@@ -271,13 +282,35 @@ def test_an_mcu_that_restarts_behind_a_live_link_is_handshaken_and_configured_ag
         assert any(f.code == FaultCode.HANDSHAKE_REQUIRED for f in lnk.faults())
 
 
+def test_a_parked_robots_mcu_that_restarts_is_found_by_its_boot_counter(link_path):
+    server = PtyFirmwareServer(FirmwareConfig(), seed=8, link_path=link_path)
+    with server, SerialLink(link_path, stats_interval_s=0.05, backoff_max_s=0.1) as lnk:
+        lnk.configure(watchdog_s=0.5, telemetry_hz=50)
+        assert eventually(lambda: lnk.mcu_stats is not None and server.model.watchdog_ms == 500)
+        with server.lock:
+            server.model = FirmwareModel(dataclasses.replace(server.config, boot_count=2), 8)
+
+        def parked_and_handshaken() -> bool:
+            with contextlib.suppress(FleetError):
+                lnk.stop()  # parked: STOP only, which the fresh MCU obeys without a FAULT
+            with server.lock:
+                return server.model.handshaken and server.model.watchdog_ms == 500
+
+        assert eventually(parked_and_handshaken)
+        assert lnk.stats().mcu_restarts == 1
+        assert not any(f.code == FaultCode.HANDSHAKE_REQUIRED for f in lnk.faults())
+
+
 def test_the_host_drops_frames_of_a_host_type_from_the_mcu(link_path):
     server = PtyFirmwareServer(FirmwareConfig(), seed=6, link_path=link_path)
     with server, SerialLink(link_path) as lnk:
         with server.lock:
-            server._send([SetWheelSpeeds(1.0, 1.0), Ping(3)])  # an echo, say
+            # an echo of the host's own frames, with the host's seqs
+            server._write(encode(SetWheelSpeeds(1.0, 1.0), 200) + encode(Ping(3), 201))
         assert eventually(lambda: lnk.stats().wrong_direction == 2)
         assert lnk.faults() == []
+        assert lnk.wait_telemetry(1.0) is not None
+        assert lnk.stats().rx_seq_gaps == 0  # the echoes' seqs are not the MCU's
 
 
 def test_the_host_refuses_a_telemetry_rate_its_baud_rate_cannot_carry(link_path):
