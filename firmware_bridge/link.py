@@ -35,6 +35,7 @@ from firmware_bridge.messages import (
     Hello,
     HelloReply,
     Message,
+    MessageId,
     Ping,
     Pong,
     SetWheelSpeeds,
@@ -242,6 +243,7 @@ class SerialLink:
         self._needs_delimiter = True  # send 0x00 before the first frame on a fresh port
         self._rx_expected_seq: int | None = None
         self._configured: Configure | None = None
+        self._before_configure: HelloReply | None = None
         self.mcu_stats: Stats | None = None  # this session's newest STATS
         self._boot_count: int | None = None  # the last boot counter seen, any session
         self._next_stats_s = math.inf  # when to ask for STATS next (version 2 firmware only)
@@ -559,7 +561,9 @@ class SerialLink:
         return reply
 
     def _apply_configure(self, message: Configure) -> None:
-        # Keep the link's view of the firmware current (what HELLO_REPLY would say now).
+        # Keep the link's view of the firmware current (what HELLO_REPLY would say now);
+        # if the MCU refuses the CONFIGURE, the values before it are still in force.
+        self._before_configure = self.firmware
         if self.firmware is not None:
             self.firmware = dataclasses.replace(
                 self.firmware, watchdog_ms=message.watchdog_ms, telemetry_hz=message.telemetry_hz
@@ -685,6 +689,10 @@ class SerialLink:
             self._counters.faults += 1
             if message.code == FaultCode.HANDSHAKE_REQUIRED:
                 self._restart_seen.set()
+            refused = message.code == FaultCode.CONFIG_OUT_OF_RANGE
+            if refused and message.related_type == MessageId.CONFIGURE and self._before_configure:
+                # a CONFIGURE re-sent to a device that cannot take it (a slower link, say)
+                self.firmware = self._before_configure
         elif isinstance(message, Stats):
             if self._boot_count is not None and self._boot_count != message.boot_count:
                 self._counters.mcu_restarts += 1

@@ -11,7 +11,7 @@ import pytest
 from waiting import eventually
 
 from firmware_bridge.codec import Decoded, encode
-from firmware_bridge.link import SerialLink
+from firmware_bridge.link import LinkState, SerialLink
 from firmware_bridge.messages import (
     FAULT_REPLIES_PER_S,
     FAULT_REPLY_BURST,
@@ -311,6 +311,27 @@ def test_the_host_drops_frames_of_a_host_type_from_the_mcu(link_path):
         assert lnk.faults() == []
         assert lnk.wait_telemetry(1.0) is not None
         assert lnk.stats().rx_seq_gaps == 0  # the echoes' seqs are not the MCU's
+
+
+def test_a_configure_the_next_device_refuses_leaves_its_own_values_in_force(link_path):
+    server = PtyFirmwareServer(FirmwareConfig(), seed=9, link_path=link_path)
+    server.start()
+    try:
+        with SerialLink(link_path, backoff_max_s=0.1) as lnk:
+            lnk.configure(watchdog_s=0.2, telemetry_hz=50)
+            assert eventually(lambda: server.model.telemetry_hz == 50)
+            server.stop()
+            assert lnk.wait_state(LinkState.DISCONNECTED, 5.0)
+            # the device that comes back runs at 9600 baud: at most 16 Hz of telemetry
+            slow = FirmwareConfig(baudrate=9600, telemetry_hz=10)
+            server = PtyFirmwareServer(slow, seed=10, link_path=link_path)
+            server.start()
+            assert lnk.wait_state(LinkState.CONNECTED, 5.0)
+            assert eventually(lambda: lnk.faults() and lnk.firmware.telemetry_hz == 10)
+            assert lnk.faults()[-1].code == FaultCode.CONFIG_OUT_OF_RANGE
+            assert server.model.telemetry_hz == 10
+    finally:
+        server.stop()
 
 
 def test_the_host_refuses_a_telemetry_rate_its_baud_rate_cannot_carry(link_path):
