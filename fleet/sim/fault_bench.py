@@ -1,6 +1,6 @@
-"""`fleet bench faults [--json]`: every fault of docs/reliability.md injected for real, timed.
+"""Every fault injected for real and timed: the record of docs/reliability.md.
 
-Three parts, each on the real thing:
+`fleet bench faults [--json]`. Three parts, each on the real thing:
 
 - **The formation** (in-process simulator, formation time): `paper-case-1` settled, then
   r3 leaves at `LEAVE_AT_S` under each dropout policy (`reform_settle_s`: from the leave
