@@ -102,6 +102,7 @@ class StreamDecoder:
         # The last handshake message refused for speaking another protocol version, so that
         # the caller can say which version the peer speaks.
         self.last_version_mismatch: Hello | HelloReply | None = None
+        self.hellos_of_other_versions = 0  # HELLOs refused for their version (an MCU answers each)
         self._pending = bytearray()
         self._discarding = False
 
@@ -197,6 +198,7 @@ class StreamDecoder:
             if message.protocol_version not in self.accept_versions:
                 rejected["version"] += 1
                 self.last_version_mismatch = message
+                self.hellos_of_other_versions += cls is Hello
                 return
         self.stats.frames += 1
         out.append(Decoded(buf[2], message))

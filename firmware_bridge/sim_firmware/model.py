@@ -256,14 +256,14 @@ class FirmwareModel:
         decoder = self.decoder
         rejected = decoder.stats.rejected
         corrupt_before = decoder.stats.rejected_total - rejected["version"]
+        hellos_before = decoder.hellos_of_other_versions
         replies: list[Message] = []
         for decoded in decoder.feed(data):
             replies.extend(self.handle(decoded))
         if decoder.stats.rejected_total - rejected["version"] != corrupt_before:
             self.note_rx_error()
-        if isinstance(decoder.last_version_mismatch, Hello):
-            decoder.last_version_mismatch = None
-            replies.append(self.hello_reply())
+        # each HELLO of another version gets its HELLO_REPLY (after this chunk's others)
+        replies += [self.hello_reply()] * (decoder.hellos_of_other_versions - hellos_before)
         return replies
 
     def handle(self, decoded: Decoded) -> list[Message]:

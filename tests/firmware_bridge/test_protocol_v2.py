@@ -82,6 +82,9 @@ def test_a_hello_of_another_version_is_answered_and_does_not_open_the_session():
     (reply,) = m.receive(encode(Hello(1), 0))
     assert reply.protocol_version == 2 and not m.handshaken
     assert m.decoder.stats.rejected["version"] == 1
+    # every one of them is answered, also several in one read
+    replies = m.receive(encode(Hello(1), 1) + encode(Hello(3), 2) + encode(Ping(5), 3))
+    assert [type(r).__name__ for r in replies] == ["Pong", "HelloReply", "HelloReply"]
 
 
 # --- commands ----------------------------------------------------------------------------------
