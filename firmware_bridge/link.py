@@ -248,7 +248,8 @@ class SerialLink:
         self._boot_count: int | None = None  # the last boot counter seen, any session
         self._next_stats_s = math.inf  # when to ask for STATS next (version 2 firmware only)
         self._stop = threading.Event()
-        self._restart_seen = threading.Event()  # set by FAULT HANDSHAKE_REQUIRED
+        # set when the MCU restarted behind a live link (its FAULT or its boot counter says so)
+        self._restart_seen = threading.Event()
         self._thread: threading.Thread | None = None
 
     # --- lifecycle ------------------------------------------------------------------------

@@ -75,9 +75,8 @@ def configure_in_range(
 ) -> bool:
     """Whether a CONFIGURE with these values is valid (inclusive ranges above; in version 2
     the telemetry rate also at most what the link carries, `telemetry_hz_max`)."""
-    return WATCHDOG_MS_RANGE[0] <= watchdog_ms <= WATCHDOG_MS_RANGE[1] and TELEMETRY_HZ_RANGE[
-        0
-    ] <= telemetry_hz <= min(TELEMETRY_HZ_RANGE[1], telemetry_hz_max)
+    (wlo, whi), (tlo, thi) = WATCHDOG_MS_RANGE, TELEMETRY_HZ_RANGE
+    return wlo <= watchdog_ms <= whi and tlo <= telemetry_hz <= min(thi, telemetry_hz_max)
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,7 +104,7 @@ class Hello:
         Field("protocol_version", "B", "-", "protocol version the host speaks (this document: 2)"),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1
+    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added the message
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +120,7 @@ class SetWheelSpeeds:
         Field("right_rad_s", "f", "rad/s", "right wheel setpoint, finite; positive drives forward"),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,7 +130,7 @@ class Stop:
     TYPE_ID: ClassVar[MessageId] = MessageId.STOP
     FIELDS: ClassVar[tuple[Field, ...]] = ()
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,7 +156,7 @@ class Configure:
         ),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,7 +168,7 @@ class Ping:
     TYPE_ID: ClassVar[MessageId] = MessageId.PING
     FIELDS: ClassVar[tuple[Field, ...]] = (Field("token", "I", "-", "any value, echoed back"),)
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -204,7 +203,7 @@ class HelloReply:
         Field("telemetry_hz", "H", "Hz", "telemetry rate in force"),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
     def wire_fields(self) -> tuple[Any, ...]:
         return (
@@ -271,7 +270,7 @@ class Telemetry:
         ),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -287,7 +286,7 @@ class Pong:
         Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -307,7 +306,7 @@ class Fault:
         Field("mcu_time_us", "I", "µs", "MCU clock when raised"),
     )
     STRUCT: ClassVar[struct.Struct]
-    SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added it
+    SINCE_VERSION: ClassVar[int] = 1
 
 
 @dataclass(frozen=True, slots=True)

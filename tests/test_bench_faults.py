@@ -65,8 +65,8 @@ def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):
     assert set(record) == KEYS
     faults = record["details"]["faults"]
     assert set(faults) == {"freeze", "kill", "partition", "ground station"}
-    dropouts = ("freeze", "kill", "partition")  # the ground station's loss is not a dropout
-    assert record["dropout_detect_s"] == max(faults[k]["detect_s"] for k in dropouts)
+    assert fault_bench.DROPOUTS == ("freeze", "kill", "partition")  # not the ground station
+    assert record["dropout_detect_s"] == max(faults[k]["detect_s"] for k in fault_bench.DROPOUTS)
     assert 0.0 < record["dropout_detect_s"] <= fault_bench.AIM_DROPOUT_DETECT_S
     assert record["estop_latency_ms"] > 0 and record["router_restart_recover_s"] >= 0
     assert 0.0 <= record["serial_reconnect_s"] < 10.0

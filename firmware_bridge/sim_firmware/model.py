@@ -17,6 +17,7 @@ from firmware_bridge.codec import Decoded, StreamDecoder
 from firmware_bridge.messages import (
     FAULT_REPLIES_PER_S,
     FAULT_REPLY_BURST,
+    TELEMETRY_HZ_RANGE,
     U16_MAX,
     Configure,
     Fault,
@@ -99,8 +100,7 @@ class FirmwareConfig:
         # Every field is checked against its declaration in `parameters.CONFIG_PARAMETERS`.
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         problems = config_problems(values)
-        v2 = self.protocol_version >= 2
-        if not problems and v2 and self.telemetry_hz > self.max_telemetry_hz:
+        if not problems and self.telemetry_hz > self.max_telemetry_hz:
             problems.append(
                 f"telemetry_hz={self.telemetry_hz:g} is more than {self.baudrate} baud carries "
                 f"(at most {self.max_telemetry_hz} Hz)"
@@ -109,9 +109,15 @@ class FirmwareConfig:
             raise FleetError(f"simulated firmware: {'; '.join(problems)}")
 
     @property
+    def speaks_v2(self) -> bool:
+        """Whether it follows version 2's rules (handshake required, STATS, rate limits)."""
+        return self.protocol_version >= 2
+
+    @property
     def max_telemetry_hz(self) -> int:
-        """The fastest telemetry rate this MCU accepts (its UART's capacity, version 2)."""
-        return max_telemetry_hz(self.baudrate)
+        """The fastest telemetry rate this MCU accepts: its UART's capacity in version 2,
+        the CONFIGURE range's top in version 1 (which knew no bound by the link)."""
+        return max_telemetry_hz(self.baudrate) if self.speaks_v2 else TELEMETRY_HZ_RANGE[1]
 
     @property
     def watchdog_ms(self) -> int:
@@ -208,10 +214,10 @@ class FirmwareModel:
         self.telemetry_period_us = round(1e6 / self.telemetry_hz)
         self.next_telemetry_us = self.time_us + self.telemetry_period_us
         self.last_command_us = self.time_us
-        # Boot state (protocol §5): no command yet, wheels held, not handshaken.
+        # Boot state (protocol §7): no command yet, wheels held, not handshaken.
         self.last_command_seq = 0
         self.status = StatusFlag.STOPPED
-        self.handshaken = cfg.protocol_version < 2  # version 1 obeys without a handshake
+        self.handshaken = not cfg.speaks_v2  # version 1 obeys without a handshake
         self.decoder = StreamDecoder(cfg.protocol_version)
         self._rx_expected_seq: int | None = None
         self.rx_seq_gaps = 0
@@ -271,7 +277,7 @@ class FirmwareModel:
         msg = decoded.message
         self.received.append(ReceivedMessage(self.time_us, decoded.seq, msg))
         # A HELLO of version 2 starts a host session whose seq restarts: no frames lost.
-        new_session = isinstance(msg, Hello) and self.config.protocol_version >= 2
+        new_session = isinstance(msg, Hello) and self.config.speaks_v2
         if self._rx_expected_seq is not None and not new_session:
             self.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
         self._rx_expected_seq = (decoded.seq + 1) & 0xFF
@@ -314,7 +320,7 @@ class FirmwareModel:
             self._command_applied(decoded.seq)
             return []
         if isinstance(msg, Configure):
-            cap = self.config.max_telemetry_hz if self.config.protocol_version >= 2 else 1000
+            cap = self.config.max_telemetry_hz
             if not configure_in_range(msg.watchdog_ms, msg.telemetry_hz, cap):
                 return self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)
             self.watchdog_ms, self.telemetry_hz = msg.watchdog_ms, msg.telemetry_hz
@@ -369,7 +375,7 @@ class FirmwareModel:
     def _fault(self, code: FaultCode, decoded: Decoded) -> list[Message]:
         """The FAULT reply to a refused frame, unless the rate limit holds it back (v2):
         a burst of FAULT_REPLY_BURST, then FAULT_REPLIES_PER_S on average."""
-        if self.config.protocol_version >= 2:
+        if self.config.speaks_v2:
             elapsed_s = (self.time_us - self._fault_tokens_us) * 1e-6
             self._fault_tokens_us = self.time_us
             self._fault_tokens = min(

@@ -46,7 +46,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -57,7 +57,7 @@ from fleet.scenario_files import load_scenario
 from fleet.sim import hostile
 from fleet.sim.agent_bench import START_TIMEOUT_S, StateWatch, _sigterm_stops_children
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
 from fleet.sim.run import simulate_and_judge
 from fleet.sim.tcp_relay import TcpRelay
 from fleet.zenoh_config import client_config_dict
@@ -151,14 +151,18 @@ def formation_part(scenario: Scenario) -> dict[str, Any]:
 
 
 # --- the fleet over Zenoh ---------------------------------------------------------------------
-class _Fleet:
-    """The running fleet: its children, the watch on its states, the relay to r4."""
+DROPOUTS = ("freeze", "kill", "partition")  # the faults `dropout_detect_s` is the worst of
+Action = Literal["start", "stop", "estop", "clear"]
 
-    def __init__(self, out: Path, children: ChildGroup, watch: StateWatch, relay: TcpRelay) -> None:
-        self.out, self.children, self.watch, self.relay = out, children, watch, relay
+
+class _Fleet:
+    """The running fleet: its children and the watch on its states."""
+
+    def __init__(self, out: Path, children: ChildGroup, watch: StateWatch) -> None:
+        self.out, self.children, self.watch = out, children, watch
         self.command_seq = 0
 
-    def child(self, name: str) -> Any:
+    def child(self, name: str) -> Child:
         return next(c for c in reversed(self.children.children) if c.name == name)
 
     def wait(self, done: Callable[[], bool], what: str) -> float:
@@ -167,12 +171,33 @@ class _Fleet:
     def follows(self, robot: str, front: str) -> bool:
         return self.watch.front.get(robot) == front and self.watch.mode.get(front) == "running"
 
-    def command(self, action: str) -> float:
+    def all_in(self, ring: list[str], mode: str) -> bool:
+        return all(self.watch.mode.get(r) == mode for r in ring)
+
+    def command(self, action: Action) -> float:
         self.command_seq += 1
         sent_s = time.time()
         bus = self.watch.bus
-        bus.publish(bus.keys.cmd, Command(seq=self.command_seq, stamp_s=sent_s, action=action))  # type: ignore[arg-type]
+        bus.publish(bus.keys.cmd, Command(seq=self.command_seq, stamp_s=sent_s, action=action))
         return sent_s
+
+    def outage(
+        self, name: str, inject: Callable[[], object], gone: Callable[[], bool],
+        restore: Callable[[], object], back: Callable[[], bool], log: Callable[[str], None],
+    ) -> dict[str, float]:  # fmt: skip
+        """One fault: from a fleet where `back()` holds, `inject()`, time until `gone()`;
+        then `restore()`, time from its return until `back()` holds again."""
+        self.wait(back, f"not ready for the {name}")
+        log(name)
+        t_s = time.monotonic()
+        inject()
+        detect_s = self.wait(gone, f"the {name} was not noticed") - t_s
+        restore()
+        t_s = time.monotonic()
+        return {
+            "detect_s": detect_s,
+            "rejoin_s": self.wait(back, f"no recovery from the {name}") - t_s,
+        }
 
 
 def _start_agent(
@@ -184,26 +209,6 @@ def _start_agent(
     config.write_text(robot_config_toml(robot_id, FLEET_ID, url, pose, connect))
     argv = ["--config", str(config), "--connect", connect, "--fleet-id", FLEET_ID]
     fleet.children.start(name, command("robot_agent.cli", *argv))
-
-
-def _dropouts(fleet: _Fleet, log: Callable[[str], None]) -> dict[str, dict[str, float]]:
-    w, r3 = fleet.watch, fleet.child(DROPPED)
-    out: dict[str, dict[str, float]] = {}
-    fleet.wait(lambda: fleet.follows(SUCCESSOR, DROPPED), "r4 did not follow r3")
-    log("freezing r3")
-    t_s = time.monotonic()
-    r3.signal(signal.SIGSTOP)
-    detect = fleet.wait(lambda: w.front.get(SUCCESSOR) != DROPPED, "r4 did not re-link") - t_s
-    t_s = time.monotonic()
-    r3.signal(signal.SIGCONT)
-    back = fleet.wait(lambda: fleet.follows(SUCCESSOR, DROPPED), "r3 did not rejoin") - t_s
-    out["freeze"] = {"detect_s": detect, "rejoin_s": back}
-    log("killing r3")
-    t_s = time.monotonic()
-    r3.signal(signal.SIGKILL)
-    detect = fleet.wait(lambda: w.front.get(SUCCESSOR) != DROPPED, "r4 did not re-link") - t_s
-    out["kill"] = {"detect_s": detect}
-    return out
 
 
 def fleet_part(
@@ -229,105 +234,92 @@ def fleet_part(
         children.start("ground", command("ground_station.cli", *ground))
         children.children[-1].wait_for_line("ground-station: ready", START_TIMEOUT_S)
         with StateWatch(router, FLEET_ID) as watch:
-            fleet = _Fleet(out, children, watch, relay)
+            fleet = _Fleet(out, children, watch)
             for k, robot_id in enumerate(ring):
                 connect = relay.endpoint if robot_id == PARTITIONED else router
                 _start_agent(fleet, robot_id, robot_id, k, poses[robot_id], connect)
             log("starting the fleet")
             watch.wait(
-                lambda: all(watch.mode.get(r) == "running" for r in ring),
-                START_TIMEOUT_S, "not every agent ran",
-            )  # fmt: skip
-            faults = _dropouts(fleet, log)
-            t_s = time.monotonic()
-            index = ring.index(DROPPED)
-            _start_agent(fleet, "r3-again", DROPPED, index, poses[DROPPED], router)
-            faults["kill"]["rejoin_s"] = (
-                fleet.wait(lambda: fleet.follows(SUCCESSOR, DROPPED), "r3 did not rejoin") - t_s
+                lambda: fleet.all_in(ring, "running"), START_TIMEOUT_S, "not every agent ran"
             )
-            fleet.wait(
-                lambda: fleet.follows(PARTITION_SUCCESSOR, PARTITIONED),
-                f"{PARTITION_SUCCESSOR} did not follow {PARTITIONED}",
-            )
-            log(f"partitioning {PARTITIONED}")
-            t_s = time.monotonic()
-            relay.cut()
-            faults["partition"] = {
-                "detect_s": fleet.wait(
+            r3 = fleet.child(DROPPED)
+
+            def r3_again() -> None:
+                index = ring.index(DROPPED)
+                _start_agent(fleet, "r3-again", DROPPED, index, poses[DROPPED], router)
+
+            def ground_again() -> None:
+                again = children.start("ground-again", command("ground_station.cli", *ground))
+                again.wait_for_line("ground-station: ready", START_TIMEOUT_S)
+
+            def r4_relinked() -> bool:
+                return watch.front.get(SUCCESSOR) != DROPPED
+
+            def r4_follows_r3() -> bool:
+                return fleet.follows(SUCCESSOR, DROPPED)
+
+            faults = {
+                "freeze": fleet.outage(
+                    "freeze of r3", lambda: r3.signal(signal.SIGSTOP), r4_relinked,
+                    lambda: r3.signal(signal.SIGCONT), r4_follows_r3, log,
+                ),
+                "kill": fleet.outage(
+                    "kill of r3", lambda: r3.signal(signal.SIGKILL), r4_relinked,
+                    r3_again, r4_follows_r3, log,
+                ),
+                "partition": fleet.outage(
+                    f"partition of {PARTITIONED}", relay.cut,
                     lambda: watch.front.get(PARTITION_SUCCESSOR) != PARTITIONED,
-                    f"{PARTITION_SUCCESSOR} did not re-link",
-                )
-                - t_s
-            }
-            t_s = time.monotonic()
-            relay.heal()
-            faults["partition"]["rejoin_s"] = (
-                fleet.wait(
-                    lambda: fleet.follows(PARTITION_SUCCESSOR, PARTITIONED),
-                    f"{PARTITIONED} did not rejoin",
-                )
-                - t_s
-            )
-            log("killing the ground station")
-            t_s = time.monotonic()
-            children.children[1].signal(signal.SIGKILL)
-            faults["ground station"] = {
-                "detect_s": fleet.wait(
-                    lambda: all(watch.mode.get(r) == "waiting" for r in ring),
-                    "the agents did not wait for the ground station",
-                )
-                - t_s
-            }
-            again = children.start("ground-again", command("ground_station.cli", *ground))
-            again.wait_for_line("ground-station: ready", START_TIMEOUT_S)
-            t_s = time.monotonic()
-            faults["ground station"]["rejoin_s"] = (
-                fleet.wait(
-                    lambda: all(watch.mode.get(r) == "running" for r in ring),
-                    "the agents did not run again with the new ground station",
-                )
-                - t_s
-            )
+                    relay.heal, lambda: fleet.follows(PARTITION_SUCCESSOR, PARTITIONED), log,
+                ),
+                "ground station": fleet.outage(
+                    "kill of the ground station",
+                    lambda: fleet.child("ground").signal(signal.SIGKILL),
+                    lambda: fleet.all_in(ring, "waiting"), ground_again,
+                    lambda: fleet.all_in(ring, "running"), log,
+                ),
+            }  # fmt: skip
             result["faults"] = faults
             log(f"e-stopping {repeats} times")
             estops = []
             for _ in range(repeats):
-                watch.first_estop_s.clear()
+                with watch.cv:
+                    watch.first_estop_s.clear()
                 sent_s = fleet.command("estop")
                 fleet.wait(lambda: set(ring) <= set(watch.first_estop_s), "no e-stop everywhere")
                 estops.append((max(watch.first_estop_s.values()) - sent_s) * 1e3)
                 fleet.command("clear")
-                fleet.wait(lambda: all(watch.mode.get(r) == "idle" for r in ring), "no clear")
+                fleet.wait(lambda: fleet.all_in(ring, "idle"), "no clear")
                 fleet.command("start")
-                fleet.wait(lambda: all(watch.mode.get(r) == "running" for r in ring), "no start")
+                fleet.wait(lambda: fleet.all_in(ring, "running"), "no start")
             result["estop_ms"] = estops
         # The router alone: killed, and a new one on the same port. A fresh watch (its own
         # session) sees the fleet come back; the relay to r4 reconnects upstream by itself.
         log("restarting the router")
         killed_s = time.monotonic()
-        children.children[0].signal(signal.SIGKILL)
-        children.children[0].process.wait(10.0)
+        old_router = fleet.child("router")
+        old_router.signal(signal.SIGKILL)
+        old_router.process.wait(10.0)
         new_router = children.start(
             "router-again", command("ground_station.cli", "router", "--listen", router)
         )
         new_router.wait_for_line("router: ", START_TIMEOUT_S)
         up_s = time.monotonic()
         with StateWatch(router, FLEET_ID) as watch:
+            fleet.watch = watch
             recovered = watch.wait(
-                lambda: all(
-                    watch.arrived_s.get(r, 0.0) > up_s and watch.mode.get(r) == "running"
-                    for r in ring
-                ),
+                lambda: all(watch.arrived_s.get(r, 0.0) > up_s for r in ring)
+                and fleet.all_in(ring, "running"),
                 FAULT_TIMEOUT_S, "the fleet did not recover from the router restart",
             )  # fmt: skip
             result["router_restart_recover_s"] = recovered - up_s
             result["router_down_s"] = up_s - killed_s  # kill → the new router ready
             log(f"hostile input for {fuzz_s:g} s")
             result["fuzz"] = _fuzz(router, ring, fuzz_s, fuzz_hz)
-            watch.wait(
-                lambda: all(watch.mode.get(r) == "running" for r in ring),
-                FAULT_TIMEOUT_S, "the fleet did not run on after the hostile input",
-            )  # fmt: skip
+            fleet.wait(
+                lambda: fleet.all_in(ring, "running"),
+                "the fleet did not run on after the hostile input",
+            )
         dead = [c.name for c in children.children if c.name not in on_purpose and not c.alive()]
         codes = children.stop_all(last=("router-again",))
     crashed = sorted(
@@ -383,9 +375,7 @@ def measure(args: argparse.Namespace, serial_part: SerialPart, out: Path) -> dic
     fleet = fleet_part(out / "fleet", args.repeats, args.fuzz_s, args.fuzz_hz, log)
     faults = fleet["faults"]
     return {
-        "dropout_detect_s": round(
-            max(faults[k]["detect_s"] for k in ("freeze", "kill", "partition")), 3
-        ),
+        "dropout_detect_s": round(max(faults[k]["detect_s"] for k in DROPOUTS), 3),
         "reform_settle_s": formation["reform_settle_s"],
         "rejoin_settle_s": formation["rejoin_settle_s"],
         "router_restart_recover_s": round(fleet["router_restart_recover_s"], 3),
