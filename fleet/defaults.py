@@ -120,6 +120,11 @@ STATE_TIMEOUT_S = 0.5  # a neighbour's state older than this is ignored
 # (real time only; an e-stop never is): clocks synchronised by chrony agree to milliseconds
 STAMP_WINDOW_S = 5.0
 FLEET_ID = "sim"
+# The live Foxglove view (`ground-station view`): loopback unless told otherwise, on
+# Foxglove's usual port, redrawn this often.
+VIEW_HOST = "127.0.0.1"
+VIEW_PORT = 8765
+VIEW_HZ = 20.0
 MESSAGE_MAX_BYTES = 64 * 1024  # a payload above this is dropped before it is parsed
 ZENOH_LOCAL_ROUTER = "tcp/127.0.0.1:7447"
 # Transport lease (ms) and keep-alives per lease: a frozen or unreachable node is noticed

@@ -8,6 +8,8 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fleet import defaults
+
 if TYPE_CHECKING:
     from fleet.scenario import Scenario
 
@@ -71,6 +73,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "OUT/certs unless --certs DIR)",
     )  # fmt: skip
     fleet.add_argument("--certs", type=Path, metavar="DIR", help="the fleet's certificates")
+    view_at = f"{defaults.VIEW_HOST}:{defaults.VIEW_PORT}"
+    fleet.add_argument(
+        "--view", nargs="?", const=view_at, metavar="HOST:PORT",
+        help=f"the ground station serves the live Foxglove view (default {view_at}); off "
+        "unless asked for",
+    )  # fmt: skip
     fleet.add_argument(
         "--absolute-pose-hz", type=float, metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
@@ -156,7 +164,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),
-        profile=args.profile, certs=args.certs,
+        profile=args.profile, certs=args.certs, view=args.view,
     )  # fmt: skip
     summary = run_distributed(scenario, out_dir, options)
     _print_summary(summary, out_dir)

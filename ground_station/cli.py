@@ -6,6 +6,7 @@ ground-station run MISSION            the long-running ground station (router in
 ground-station mission push FILE      hand a mission to the running ground station
 ground-station target                 publish the target (a motion model, or --from KEY)
 ground-station monitor                live fleet table
+ground-station view                   the live Foxglove view (with --view on run, too)
 ground-station estop|clear|start|stop [--robot ID]
 ground-station record OUT.mcap        every fleet key to MCAP
 ground-station plot RUN.mcap          the paper's six panels from a recording
@@ -107,6 +108,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ground_station.recorder import start_recording
     from ground_station.station import GroundStation
 
+    if args.view:
+        _require_view()
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.mission, t0_s) if args.mission else None
     profile = args.profile or "local"
@@ -131,12 +134,59 @@ def cmd_run(args: argparse.Namespace) -> int:
             stamp_window_s=args.stamp_window_s,
         )  # fmt: skip
         station.connect()
+        view = _start_view(args, bus, stop) if args.view else None
         print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
         try:
             station.run(stop)
         finally:
+            if view is not None:
+                view.close()
             if recorder is not None:
                 recorder.close()
+    return 0
+
+
+# --- view --------------------------------------------------------------------------------
+def _require_view() -> None:
+    """Before any session opens: the view's dependency is an extra a robot does not have."""
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        raise FleetError(
+            "the view needs the `view` extra (foxglove-sdk is not installed): "
+            "uv sync --extra view, or pip install 'zenoh-fleet[view]'"
+        ) from None
+
+
+def _start_view(args: argparse.Namespace, bus: Any, stop: threading.Event) -> Any:
+    """The Foxglove view on `bus`, its loop in a thread of its own (`close()` it)."""
+    from ground_station.view import FleetView, ViewTls, parse_listen, start_view_thread
+
+    host, port = parse_listen(args.view_listen)
+    if (args.view_tls_cert is None) != (args.view_tls_key is None):
+        raise FleetError("--view-tls-cert and --view-tls-key go together")
+    tls = None
+    if args.view_tls_cert is not None:
+        tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
+    view = FleetView(bus, host=host, port=port, view_hz=args.view_hz, tls=tls)
+    print(f"view: {view.url}", flush=True)
+    if view.server is not None:
+        print(f"view app: {view.server.app_url()}", flush=True)
+    if not view.services_offered:
+        print("view: operator services off (not on loopback, and no --view-tls-cert)", flush=True)
+    start_view_thread(view, stop)
+    return view
+
+
+def cmd_view(args: argparse.Namespace) -> int:
+    _require_view()
+    stop = _stop_on_signals()
+    with _client(args) as bus:
+        view = _start_view(args, bus, stop)
+        try:
+            stop.wait()
+        finally:
+            view.close()
     return 0
 
 
@@ -241,14 +291,22 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive_s(text: str) -> float:
+def _positive(text: str, what: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, got {text}")
+        raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
     return value
+
+
+def _positive_s(text: str) -> float:
+    return _positive(text, "number of seconds")
+
+
+def _positive_hz(text: str) -> float:
+    return _positive(text, "rate in Hz")
 
 
 def _robot_ids(text: str) -> list[str]:
@@ -270,6 +328,23 @@ def _add_stamp_window(parser: argparse.ArgumentParser) -> None:
         help="drop commands and fixes stamped further than S from this machine's clock "
         f"(real time; default {defaults.STAMP_WINDOW_S:g})",
     )  # fmt: skip
+
+
+def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--view-listen", default=f"{defaults.VIEW_HOST}:{defaults.VIEW_PORT}",
+        metavar="HOST:PORT",
+        help="where the view serves (default %(default)s, loopback; port 0 takes a free one)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-hz", type=_positive_hz, default=defaults.VIEW_HZ,
+        help="frames a second (default %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-tls-cert", type=Path, metavar="PEM",
+        help="serve wss:// with this certificate (needed for the operator services off loopback)",
+    )  # fmt: skip
+    parser.add_argument("--view-tls-key", type=Path, metavar="PEM", help="its PKCS#8 key")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -321,7 +396,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-target", action="store_true", help="publish no target (`target` does it)"
     )
     _add_stamp_window(run)
+    run.add_argument("--view", action="store_true", help="serve the live Foxglove view too")
+    _add_view_arguments(run)
     run.set_defaults(func=cmd_run)
+
+    view = sub.add_parser("view", help="the live Foxglove view of the fleet")
+    _add_view_arguments(view)
+    view.set_defaults(func=cmd_view)
 
     mission = sub.add_parser("mission", help="hand a mission to the running ground station")
     mission_sub = mission.add_subparsers(dest="mission_command", required=True, metavar="ACTION")
@@ -384,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--force", action="store_true", help="replace an existing CA")
     init.set_defaults(func=cmd_certs_init)
 
-    for command in (run, push, target, monitor, record, *_action_parsers(sub)):
+    for command in (run, push, target, monitor, view, record, *_action_parsers(sub)):
         add_zenoh_arguments(command)
     return parser
 

@@ -26,6 +26,7 @@ class Row:
     radius_err_m: float | None
     spacing_err_rad: float | None  # to its successor in the ring the alive robots fly
     phase_rad: float | None
+    phase_err_rad: float | None  # ϕᵢ − ϕᵢᵈ(t): against its slot, turning with the formation
     age_s: float  # since its newest state: for a robot that is out, how long it has been
     front_id: str | None  # whom it follows, as it reported
     link: str
@@ -56,11 +57,14 @@ def fleet_rows(
     settled = bool(mission) and any(alive)
     for robot_id in ids:
         state = states[robot_id]
-        radius_err = spacing_err = None
+        radius_err = spacing_err = phase_err = None
         out = robot_id in ring and robot_id not in fresh
         if spec is not None and robot_id in ring and not out and state.radius_m is not None:
             i = ring.index(robot_id)
             radius_err = state.radius_m - mission.formation.radii_m[i]
+            if state.phase_rad is not None:
+                turned_rad = spec.rotation_rad_s * (now_s - mission.t0_s)
+                phase_err = _wrap(state.phase_rad - spec.desired_phase_rad[i] - turned_rad)
             # its successor: the robot that follows it in the ring flown now
             j = next((k for k in range(len(ring)) if alive[k] and spec.front_index[k] == i), i)
             successor = states.get(ring[j])
@@ -94,13 +98,19 @@ def fleet_rows(
         row = Row(
             robot_id, "out" if out else state.mode,
             f"no state for {age_s:.1f} s (was {state.mode})" if out else state.reason,
-            radius_err, spacing_err, state.phase_rad, age_s, state.front_id, state.link,
+            radius_err, spacing_err, state.phase_rad, phase_err, age_s, state.front_id, state.link,
             state.rejected, state.deadline_misses,
         )  # fmt: skip
         rows.append(row)
     if mission is not None and any(r not in states for r in ring):
         settled = False  # never heard of: not part of a settled formation
     return rows, settled
+
+
+def fleet_now_s(newest_stamp_s: float, wall_s: float) -> float:
+    """The fleet's time: simulated fleets stamp with simulated time (small numbers), so
+    their ages are measured against the newest stamp heard; real fleets against the wall."""
+    return wall_s if newest_stamp_s > 1e9 else newest_stamp_s
 
 
 def _num(value: float | None, digits: int = 3) -> str:
@@ -159,9 +169,8 @@ def run_monitor(
             mission = latest.get("Mission")
             status = latest.get("FleetStatus")
             snapshot = dict(states)
-        newest = max((s.stamp_s for s in snapshot.values()), default=time.time())
-        # simulated fleets stamp with simulated time: measure ages against their newest
-        now_s = time.time() if newest > 1e9 else newest
+        wall_s = time.time()
+        now_s = fleet_now_s(max((s.stamp_s for s in snapshot.values()), default=wall_s), wall_s)
         rows, settled = fleet_rows(snapshot, mission, now_s)  # type: ignore[arg-type]
         return render(rows, settled, status, bus.rejected_total)  # type: ignore[arg-type]
 

@@ -102,3 +102,23 @@ def test_fleet_without_the_benchmarks_package_says_what_is_missing():
     )
     assert done.returncode == 2, done.stderr
     assert "the EKF benchmark is not installed" in done.stderr
+
+
+def test_a_robot_needs_neither_the_view_nor_the_certificate_tools():
+    """A robot installs no extras: everything but the ground station's view imports without
+    foxglove-sdk and cryptography, and asking for the view says which extra it needs."""
+    modules = [
+        m for package in ("fleet", "robot_agent", "firmware_bridge", "ground_station")
+        for m in modules_of(package) if not m.startswith("ground_station.view")
+    ]  # fmt: skip
+    refused = ("foxglove", "cryptography", *DEV_ONLY)
+    failed = json.loads(
+        run_without(refused, _IMPORT_EACH.format(modules=modules)).stdout.splitlines()[-1]
+    )
+    assert "robot_agent.cli" in modules and "ground_station.cli" in modules
+    assert failed == {}, "\n".join(f"{name}:\n{tb}" for name, tb in failed.items())
+    done = run_without(refused, "from ground_station.cli import main\nsys.exit(main(['view']))\n")
+    assert done.returncode == 2, done.stderr
+    assert "the view needs the `view` extra" in done.stderr
+    negative = run_without(refused, "import ground_station.view\n")
+    assert "foxglove is not installed here" in negative.stderr

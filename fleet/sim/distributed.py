@@ -48,6 +48,7 @@ class DistributedOptions:
     firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
     profile: Literal["local", "secure"] = "local"  # secure: mutual TLS and access control
     certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
+    view: str | None = None  # HOST:PORT: the ground station serves the Foxglove view there
 
     @property
     def lockstep(self) -> bool:
@@ -128,6 +129,8 @@ def run_distributed(
         ground_args += ["--t0-s", repr(t0_s)]
         if lockstep:
             ground_args += ["--sim-time", "--start"]
+        if options.view is not None:
+            ground_args += ["--view", "--view-listen", options.view]
         ground = children.start("ground", command("ground_station.cli", *ground_args))
         agents = []
         for k, robot_id in enumerate(ring):
@@ -157,6 +160,8 @@ def run_distributed(
                 clock_args += _pose_fix_args(options)
             clock = children.start("clock", command("fleet.cli", *clock_args))
         ground.wait_for_line("ground-station: ready", START_TIMEOUT_S)
+        if options.view is not None:
+            print(ground.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
         for agent in agents:
             agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
         by_id = {agent.name: agent for agent in agents}

@@ -1,0 +1,273 @@
+"""The live Foxglove view (`ground-station view`): the fleet's Zenoh keys in, a Foxglove
+WebSocket server out, with the operator's commands as Foxglove services.
+
+The fleet's streams (states, truths, the target) are kept in Zenoh rings and drained by the
+view's own loop, which at `view_hz` freezes a `Picture` and logs it on one SDK `Context`:
+`/fleet/scene` and `/tf` (typed protobuf schemas), `/fleet/robot/<id>/errors` (JSON, for
+the Plot panel), `/fleet/log` (events). Every sink on that context gets the same bytes:
+the live server, and an MCAP file when one is attached (`mcap_path`). Nothing the view does
+waits for a viewer: a slow viewer loses its own frames (the SDK's per-client backlog).
+
+Services (`estop`, `clear`, `start`, `stop`; request `{"robot_id": ID}` or `{}` for every
+robot) publish the same `Command` as `ground-station estop` and friends, from the server's
+thread, whatever the view's loop is doing. They are offered only on a loopback address or
+over TLS (`tls_cert`/`tls_key`): never open on a network without it.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import itertools
+import json
+import logging
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import foxglove
+from foxglove import Capability, Context, MessageSchema, Schema, Service, ServiceSchema
+from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+
+from fleet import defaults
+from fleet.bus import FleetBus
+from fleet.errors import FleetError
+from fleet.keys import check_id
+from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
+from ground_station import view_scene
+from ground_station.station import send_command
+from ground_station.view_model import FleetPicture, Picture, events
+
+_log = logging.getLogger(__name__)
+
+SCENE_TOPIC = "/fleet/scene"
+TF_TOPIC = "/tf"
+LOG_TOPIC = "/fleet/log"
+ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
+ACTIONS = ("estop", "clear", "start", "stop")
+STATIC_PERIOD_S = 1.0  # obstacles again, for viewers that joined since
+_ERROR_CHANNELS_MAX = 1000
+
+_REQUEST_SCHEMA = {
+    "title": "FleetAction",
+    "type": "object",
+    "properties": {"robot_id": {"type": ["string", "null"], "pattern": r"^[a-z0-9_-]{1,32}$"}},
+    "additionalProperties": False,
+}
+_RESPONSE_SCHEMA = {
+    "title": "FleetActionSent",
+    "type": "object",
+    "properties": {"action": {"type": "string"}, "robot_id": {"type": ["string", "null"]}},
+}
+
+
+def _json_schema(schema: dict[str, Any]) -> MessageSchema:
+    data = json.dumps(schema).encode()
+    return MessageSchema(
+        encoding="json", schema=Schema(name=schema["title"], encoding="jsonschema", data=data)
+    )
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def parse_listen(text: str) -> tuple[str, int]:
+    """`HOST:PORT` (`[::1]:PORT` for IPv6) → (host, port); port 0 takes a free one."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host:
+        raise FleetError(f"--view-listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8765")
+    host = host.strip("[]")
+    try:
+        number = int(port)
+    except ValueError:
+        raise FleetError(f"--view-listen {text!r}: the port is not a number") from None
+    if not 0 <= number <= 65535:
+        raise FleetError(f"--view-listen {text!r}: the port must be 0…65535")
+    return host, number
+
+
+@dataclass(frozen=True)
+class ViewTls:
+    cert_pem: bytes
+    key_pem: bytes  # PKCS#8
+
+    @classmethod
+    def load(cls, cert: Path, key: Path) -> ViewTls:
+        try:
+            return cls(cert.read_bytes(), key.read_bytes())
+        except OSError as err:
+            raise FleetError(f"view TLS: {err}") from None
+
+
+class FleetView:
+    """Feeds the Foxglove channels from the fleet; `run(stop)` in a thread, then `close()`."""
+
+    def __init__(
+        self,
+        bus: FleetBus,
+        *,
+        host: str = defaults.VIEW_HOST,
+        port: int = defaults.VIEW_PORT,
+        view_hz: float = defaults.VIEW_HZ,
+        tls: ViewTls | None = None,
+        serve: bool = True,
+        mcap_path: Path | None = None,
+    ) -> None:
+        if not view_hz > 0:
+            raise FleetError(f"view rate must be positive, got {view_hz}")
+        self.bus = bus
+        self.view_hz = view_hz
+        self.picture = FleetPicture()
+        self.context = Context()
+        self.scene = SceneUpdateChannel(SCENE_TOPIC, context=self.context)
+        self.tf = FrameTransformsChannel(TF_TOPIC, context=self.context)
+        self.log = LogChannel(LOG_TOPIC, context=self.context)
+        self.errors: dict[str, foxglove.Channel] = {}
+        self.frames = 0
+        self._seq = itertools.count(1)
+        self._last_log_ns = -1
+        self._last_static_s = -float("inf")
+        self._last_picture: Picture | None = None
+        keys = bus.keys
+        self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
+        self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
+        self._targets = bus.subscribe_queue(keys.target, TargetState, 256)
+        bus.subscribe(keys.mission, Mission, self.picture.on_mission)
+        bus.subscribe(keys.status, FleetStatus, self.picture.on_status)
+        for key, model, store in (
+            (keys.mission, Mission, self.picture.on_mission),
+            (keys.status, FleetStatus, self.picture.on_status),
+        ):
+            answers, _ = bus.query(key, model, timeout_s=1.0)
+            if answers:
+                store(key, answers[0])  # type: ignore[operator]
+        self.mcap = None
+        if mcap_path is not None:
+            self.mcap = foxglove.open_mcap(mcap_path, allow_overwrite=True, context=self.context)
+        self.server = None
+        self.services_offered = serve and (is_loopback(host) or tls is not None)
+        if serve:
+            services = [self._service(action) for action in ACTIONS]
+            self.server = foxglove.start_server(
+                name=f"zenoh-fleet {keys.fleet_id}", host=host, port=port,
+                context=self.context,
+                capabilities=[Capability.Services] if self.services_offered else [],
+                supported_encodings=["json"],
+                services=services if self.services_offered else None,
+                tls_cert=tls.cert_pem if tls else None, tls_key=tls.key_pem if tls else None,
+            )  # fmt: skip
+            self.scheme = "wss" if tls else "ws"
+            self.host = host
+
+    @property
+    def url(self) -> str:
+        assert self.server is not None
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.scheme}://{host}:{self.server.port}"
+
+    # --- services -------------------------------------------------------------------------
+    def _service(self, action: str) -> Service:
+        def handle(request: foxglove.ServiceRequest) -> bytes:
+            robot_id = None
+            if request.payload.strip():
+                try:
+                    body = json.loads(request.payload)
+                except ValueError:
+                    raise FleetError("the request is not JSON") from None
+                if not isinstance(body, dict) or set(body) - {"robot_id"}:
+                    raise FleetError('expected {"robot_id": ID} or {} for every robot')
+                robot_id = body.get("robot_id")
+            if robot_id is not None:
+                if not isinstance(robot_id, str):
+                    raise FleetError("robot_id must be a string or null")
+                check_id(robot_id)
+            command = send_command(self.bus, action, robot_id, next(self._seq))
+            _log.info("view: %s sent to %s", action, robot_id or "every robot")
+            return json.dumps({"action": command.action, "robot_id": command.robot_id}).encode()
+
+        schema = ServiceSchema(
+            name="fleet.Action",
+            request=_json_schema(_REQUEST_SCHEMA),
+            response=_json_schema(_RESPONSE_SCHEMA),
+        )
+        return Service(action, schema=schema, handler=handle)
+
+    # --- the loop -------------------------------------------------------------------------
+    def _drain(self) -> None:
+        for key, state in self._states.drain():
+            self.picture.on_state(key, state)
+        for key, truth in self._truths.drain():
+            self.picture.on_truth(key, truth)
+        for key, target in self._targets.drain():
+            self.picture.on_target(key, target)
+
+    def _errors_channel(self, robot_id: str) -> foxglove.Channel | None:
+        channel = self.errors.get(robot_id)
+        if channel is None and len(self.errors) < _ERROR_CHANNELS_MAX:
+            channel = self.errors[robot_id] = foxglove.Channel(
+                ERRORS_TOPIC.format(robot_id=robot_id),
+                schema=view_scene.ERRORS_SCHEMA, context=self.context,
+            )  # fmt: skip
+        return channel
+
+    def frame(self, wall_s: float | None = None) -> Picture:
+        """Take what arrived and log one frame on every channel (and the events)."""
+        self._drain()
+        picture = self.picture.picture(time.time() if wall_s is None else wall_s,
+                                       self.bus.rejected_total)  # fmt: skip
+        # one log time per frame, increasing even when the fleet's clock stands still
+        log_ns = max(int(picture.now_s * 1e9), self._last_log_ns + 1)
+        self._last_log_ns = log_ns
+        t_s = log_ns / 1e9
+        if picture.mission is not None and t_s - self._last_static_s >= STATIC_PERIOD_S:
+            self._last_static_s = t_s
+            self.scene.log(view_scene.static_update(picture.mission, t_s), log_time=log_ns)
+        self.scene.log(view_scene.scene_update(picture), log_time=log_ns)
+        self.tf.log(view_scene.frame_transforms(picture), log_time=log_ns)
+        for robot in picture.robots:
+            channel = self._errors_channel(robot.row.robot_id)
+            if channel is not None:
+                channel.log(view_scene.errors_row(robot), log_time=log_ns)
+        for level, text in events(self._last_picture, picture):
+            self.log.log(view_scene.log_line(level, text, t_s), log_time=log_ns)
+        self._last_picture = picture
+        self.frames += 1
+        return picture
+
+    def run(self, stop: threading.Event) -> None:
+        period_s = 1.0 / self.view_hz
+        next_s = time.monotonic()
+        while not stop.is_set():
+            next_s += period_s
+            delay_s = next_s - time.monotonic()
+            if delay_s > 0:
+                stop.wait(delay_s)
+            elif -delay_s > period_s:
+                next_s = time.monotonic()  # late: no burst of frames to catch up
+            if stop.is_set():
+                break
+            try:
+                self.frame()
+            except Exception:  # a bad frame must not end the view (nor the e-stop service)
+                _log.exception("view: frame failed")
+
+    def close(self) -> None:
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+        if self.mcap is not None:
+            self.mcap.close()
+            self.mcap = None
+
+
+def start_view_thread(view: FleetView, stop: threading.Event) -> threading.Thread:
+    thread = threading.Thread(target=view.run, args=(stop,), name="view", daemon=True)
+    thread.start()
+    return thread

@@ -1,0 +1,274 @@
+"""A `Picture` as Foxglove messages: the 3-D scene, frame transforms, plot rows, log lines.
+
+Pure: builds the SDK's typed (protobuf) messages and plain JSON dicts, logs nothing. The
+fleet frame is `world` (x east, y north, z up, metres); every robot has a frame of its own
+from its estimated pose (`<id>`) and, in simulation, one from its true pose
+(`<id>/truth`), so the localization error shows as the gap between the two.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from foxglove.messages import (
+    ArrowPrimitive,
+    Color,
+    CubePrimitive,
+    CylinderPrimitive,
+    Duration,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    TextPrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from fleet.messages import Mission
+from ground_station.view_model import Level, Picture, RobotPicture
+
+FRAME = "world"
+CIRCLE_POINTS = 48
+# Dynamic entities live this long unless republished: a robot left out of the picture
+# (silent longer than `OUT_SHOWN_S`) disappears instead of freezing where it was.
+ENTITY_LIFETIME_S = 1.0
+BODY_M = (0.16, 0.13, 0.08)  # drawn robot body, length × width × height
+TARGET_DIAMETER_M = 0.12
+
+_RGBA = {
+    "running": (0.18, 0.75, 0.30, 1.0),
+    "waiting": (0.95, 0.70, 0.10, 1.0),
+    "idle": (0.45, 0.55, 0.75, 1.0),
+    "stopped": (0.25, 0.45, 0.95, 1.0),
+    "estop": (0.90, 0.12, 0.12, 1.0),
+    "fault": (0.80, 0.10, 0.80, 1.0),
+    "out": (0.55, 0.55, 0.55, 0.5),
+}
+_LEVELS = {"info": LogLevel.Info, "warning": LogLevel.Warning, "error": LogLevel.Error}
+
+# The Plot panel's rows, one channel per robot (`/fleet/robot/<id>/errors`).
+_NUMBER_OR_NULL = {"type": ["number", "null"]}
+ERRORS_SCHEMA: dict[str, Any] = {
+    "title": "RobotErrors",
+    "type": "object",
+    "properties": {
+        "robot_id": {"type": "string"},
+        "mode": {"type": "string"},
+        "radius_err_m": _NUMBER_OR_NULL,
+        "spacing_err_rad": _NUMBER_OR_NULL,
+        "phase_err_rad": _NUMBER_OR_NULL,
+        "v_m_s": _NUMBER_OR_NULL,
+        "w_rad_s": _NUMBER_OR_NULL,
+        "state_age_s": {"type": "number"},
+        "target_age_s": _NUMBER_OR_NULL,
+        "rejected": {"type": "integer"},
+    },
+    "required": ["robot_id", "mode", "state_age_s", "rejected"],
+    "additionalProperties": False,
+}
+
+
+def stamp(t_s: float) -> Timestamp:
+    sec = math.floor(t_s)
+    return Timestamp(sec=max(sec, 0), nsec=min(int((t_s - sec) * 1e9), 999_999_999))
+
+
+def _color(mode: str, alpha: float | None = None) -> Color:
+    r, g, b, a = _RGBA.get(mode, _RGBA["fault"])
+    return Color(r=r, g=g, b=b, a=a if alpha is None else alpha)
+
+
+def _yaw(yaw_rad: float) -> Quaternion:
+    """A turn about z (up) by yaw_rad."""
+    return Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw_rad), w=math.cos(0.5 * yaw_rad))
+
+
+def _pose(x_m: float, y_m: float, z_m: float = 0.0, yaw_rad: float = 0.0) -> Pose:
+    return Pose(position=Vector3(x=x_m, y=y_m, z=z_m), orientation=_yaw(yaw_rad))
+
+
+def _finite(*values: float | None) -> bool:
+    return all(v is not None and math.isfinite(v) for v in values)
+
+
+def _line(
+    points: list[tuple[float, float]], rgba: Color, thickness_m: float, loop: bool = False
+) -> LinePrimitive:
+    return LinePrimitive(
+        type=LinePrimitiveLineType.LineLoop if loop else LinePrimitiveLineType.LineStrip,
+        pose=_pose(0.0, 0.0),
+        thickness=thickness_m,
+        points=[Point3(x=x, y=y, z=0.0) for x, y in points],
+        color=rgba,
+    )
+
+
+def _entity(entity_id: str, t_s: float, lifetime_s: float | None, **primitives: Any) -> SceneEntity:
+    lifetime = None
+    if lifetime_s is not None:
+        lifetime = Duration(sec=int(lifetime_s), nsec=int((lifetime_s % 1.0) * 1e9))
+    return SceneEntity(
+        timestamp=stamp(t_s), frame_id=FRAME, id=entity_id, lifetime=lifetime, **primitives
+    )
+
+
+def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
+    state, mode = robot.state, robot.row.mode
+    out: list[SceneEntity] = []
+    if _finite(state.x_m, state.y_m, state.theta_rad):
+        x, y, theta = float(state.x_m), float(state.y_m), float(state.theta_rad)  # type: ignore[arg-type]
+        label = f"{state.robot_id} {mode}"
+        body = CubePrimitive(
+            pose=_pose(x, y, BODY_M[2] / 2, theta),
+            size=Vector3(x=BODY_M[0], y=BODY_M[1], z=BODY_M[2]), color=_color(mode),
+        )  # fmt: skip
+        heading = ArrowPrimitive(
+            pose=_pose(x, y, BODY_M[2], theta), shaft_length=0.12, shaft_diameter=0.015,
+            head_length=0.05, head_diameter=0.04, color=_color(mode),
+        )  # fmt: skip
+        text = TextPrimitive(
+            pose=_pose(x, y, BODY_M[2] + 0.12), billboard=True, font_size=14.0,
+            scale_invariant=True, color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=label,
+        )  # fmt: skip
+        robot_id = f"robot/{state.robot_id}"
+        out.append(
+            _entity(robot_id, t_s, ENTITY_LIFETIME_S, cubes=[body], arrows=[heading], texts=[text])
+        )
+    if _finite(state.bias_x_m, state.bias_y_m):
+        bx, by = float(state.bias_x_m), float(state.bias_y_m)  # type: ignore[arg-type]
+        point = SpherePrimitive(
+            pose=_pose(bx, by, 0.02), size=Vector3(x=0.04, y=0.04, z=0.04), color=_color(mode)
+        )
+        out.append(_entity(f"bias/{state.robot_id}", t_s, ENTITY_LIFETIME_S, spheres=[point]))
+    if len(robot.trail_xy_m) >= 2:
+        trail = _line(list(robot.trail_xy_m), _color(mode, 0.5), 0.01)
+        out.append(_entity(f"trail/{state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[trail]))
+    return out
+
+
+def _circle(center: tuple[float, float], radius_m: float) -> list[tuple[float, float]]:
+    return [
+        (
+            center[0] + radius_m * math.cos(math.tau * k / CIRCLE_POINTS),
+            center[1] + radius_m * math.sin(math.tau * k / CIRCLE_POINTS),
+        )
+        for k in range(CIRCLE_POINTS)
+    ]
+
+
+def scene_update(picture: Picture) -> SceneUpdate:
+    """Everything that moves: robots, bias points, trails, desired circles, target, ring."""
+    t_s = picture.now_s
+    entities: list[SceneEntity] = []
+    for robot in picture.robots:
+        entities.extend(_robot_entities(robot, t_s))
+        if picture.target_xy_m is not None and robot.desired_radius_m is not None:
+            circle = _line(
+                _circle(picture.target_xy_m, robot.desired_radius_m),
+                _color(robot.row.mode, 0.35), 0.008, loop=True,
+            )  # fmt: skip
+            entities.append(
+                _entity(f"circle/{robot.state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[circle])
+            )
+    if picture.target_xy_m is not None:
+        tx, ty = picture.target_xy_m
+        target = SpherePrimitive(
+            pose=_pose(tx, ty, TARGET_DIAMETER_M / 2),
+            size=Vector3(x=TARGET_DIAMETER_M, y=TARGET_DIAMETER_M, z=TARGET_DIAMETER_M),
+            color=Color(r=1.0, g=0.35, b=0.0, a=1.0),
+        )
+        lines = []
+        if len(picture.target_path_xy_m) >= 2:
+            lines.append(
+                _line(list(picture.target_path_xy_m), Color(r=1.0, g=0.35, b=0.0, a=0.5), 0.01)
+            )
+        entities.append(_entity("target", t_s, ENTITY_LIFETIME_S, spheres=[target], lines=lines))
+    if picture.mission is not None:
+        ring_xy = []
+        for robot_id in picture.mission.ring:
+            robot = next((r for r in picture.robots if r.state.robot_id == robot_id), None)
+            if robot is None or robot.row.mode == "out":
+                continue
+            if _finite(robot.state.bias_x_m, robot.state.bias_y_m):
+                ring_xy.append((float(robot.state.bias_x_m), float(robot.state.bias_y_m)))  # type: ignore[arg-type]
+        if len(ring_xy) >= 2:
+            ring = _line(ring_xy, Color(r=0.8, g=0.8, b=0.8, a=0.6), 0.006, loop=len(ring_xy) > 2)
+            entities.append(_entity("ring", t_s, ENTITY_LIFETIME_S, lines=[ring]))
+    return SceneUpdate(entities=entities)
+
+
+def static_update(mission: Mission, t_s: float) -> SceneUpdate:
+    """What does not move: obstacles and their ρ₀ zones. No lifetime; the view republishes
+    it about once a second, since the protocol has no latching for late viewers."""
+    rho0_m = mission.control.rho0_m
+    entities = []
+    for k, obstacle in enumerate(mission.obstacles):
+        x, y = obstacle.position_m
+        r = obstacle.radius_m
+        body = CylinderPrimitive(
+            pose=_pose(x, y, 0.15), size=Vector3(x=2 * r, y=2 * r, z=0.3),
+            bottom_scale=1.0, top_scale=1.0, color=Color(r=0.35, g=0.30, b=0.28, a=1.0),
+        )  # fmt: skip
+        zone = CylinderPrimitive(
+            pose=_pose(x, y, 0.005), size=Vector3(x=2 * (r + rho0_m), y=2 * (r + rho0_m), z=0.01),
+            bottom_scale=1.0, top_scale=1.0, color=Color(r=0.9, g=0.3, b=0.2, a=0.15),
+        )  # fmt: skip
+        entities.append(_entity(f"obstacle/{k}", t_s, None, cylinders=[body, zone]))
+    return SceneUpdate(entities=entities)
+
+
+def frame_transforms(picture: Picture) -> FrameTransforms:
+    """`world` → `<id>` (estimated pose) and `world` → `<id>/truth` (simulation)."""
+    transforms = []
+    when = stamp(picture.now_s)
+    for robot in picture.robots:
+        state, truth = robot.state, robot.truth
+        poses = []
+        if _finite(state.x_m, state.y_m, state.theta_rad):
+            poses.append((state.robot_id, state.x_m, state.y_m, state.theta_rad))
+        if truth is not None:
+            poses.append((f"{truth.robot_id}/truth", truth.x_m, truth.y_m, truth.theta_rad))
+        for child, x, y, theta in poses:
+            transform = FrameTransform(
+                timestamp=when, parent_frame_id=FRAME, child_frame_id=child,
+                translation=Vector3(x=float(x), y=float(y), z=0.0),  # type: ignore[arg-type]
+                rotation=_yaw(float(theta)),  # type: ignore[arg-type]
+            )  # fmt: skip
+            transforms.append(transform)
+    return FrameTransforms(transforms=transforms)
+
+
+def _number(value: float | None) -> float | None:
+    """JSON has no NaN (browsers refuse it): unknown is null."""
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def errors_row(robot: RobotPicture) -> dict[str, Any]:
+    """One robot's plot row (`ERRORS_SCHEMA`)."""
+    row, state = robot.row, robot.state
+    return {
+        "robot_id": row.robot_id,
+        "mode": row.mode,
+        "radius_err_m": _number(row.radius_err_m),
+        "spacing_err_rad": _number(row.spacing_err_rad),
+        "phase_err_rad": _number(row.phase_err_rad),
+        "v_m_s": _number(state.v_m_s),
+        "w_rad_s": _number(state.w_rad_s),
+        "state_age_s": _number(row.age_s) or 0.0,
+        "target_age_s": _number(state.target_age_s),
+        "rejected": row.rejected,
+    }
+
+
+def log_line(level: Level, text: str, t_s: float) -> Log:
+    return Log(timestamp=stamp(t_s), level=_LEVELS[level], message=text, name="fleet")
