@@ -46,7 +46,7 @@ TF_TOPIC = "/tf"
 LOG_TOPIC = "/fleet/log"
 ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
 ACTIONS = ("estop", "clear", "start", "stop")
-STATIC_PERIOD_S = 1.0  # obstacles again, for viewers that joined since
+STATIC_PERIOD_S = 1.0  # wall time: obstacles again, for viewers that joined since
 _ERROR_CHANNELS_MAX = 1000
 
 _REQUEST_SCHEMA = {
@@ -76,6 +76,11 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def services_allowed(host: str, tls: bool) -> bool:
+    """The operator's services: on loopback, or over TLS; never open on a network."""
+    return is_loopback(host) or tls
 
 
 def parse_listen(text: str) -> tuple[str, int]:
@@ -133,7 +138,7 @@ class FleetView:
         self.frames = 0
         self._seq = itertools.count(1)
         self._last_log_ns = -1
-        self._last_static_s = -float("inf")
+        self._last_static_wall_s = -float("inf")
         self._last_picture: Picture | None = None
         keys = bus.keys
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
@@ -152,7 +157,7 @@ class FleetView:
         if mcap_path is not None:
             self.mcap = foxglove.open_mcap(mcap_path, allow_overwrite=True, context=self.context)
         self.server = None
-        self.services_offered = serve and (is_loopback(host) or tls is not None)
+        self.services_offered = serve and services_allowed(host, tls is not None)
         if serve:
             services = [self._service(action) for action in ACTIONS]
             self.server = foxglove.start_server(
@@ -226,8 +231,9 @@ class FleetView:
         log_ns = max(int(picture.now_s * 1e9), self._last_log_ns + 1)
         self._last_log_ns = log_ns
         t_s = log_ns / 1e9
-        if picture.mission is not None and t_s - self._last_static_s >= STATIC_PERIOD_S:
-            self._last_static_s = t_s
+        wall_s = time.monotonic()
+        if picture.mission is not None and wall_s - self._last_static_wall_s >= STATIC_PERIOD_S:
+            self._last_static_wall_s = wall_s
             self.scene.log(view_scene.static_update(picture.mission, t_s), log_time=log_ns)
         self.scene.log(view_scene.scene_update(picture), log_time=log_ns)
         self.tf.log(view_scene.frame_transforms(picture), log_time=log_ns)

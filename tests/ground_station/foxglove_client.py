@@ -44,6 +44,7 @@ class Channel:
 @dataclass
 class ViewClient:
     url: str
+    ssl: Any = None  # an ssl.SSLContext for wss://
     channels: dict[int, Channel] = field(default_factory=dict)
     services: dict[str, dict[str, Any]] = field(default_factory=dict)
     received: list[Received] = field(default_factory=list)
@@ -63,7 +64,9 @@ class ViewClient:
         self._reader = asyncio.run_coroutine_threadsafe(self._read(), self._loop)
 
     async def _connect(self) -> None:
-        self._ws = await websockets.connect(self.url, subprotocols=[SUBPROTOCOL], max_size=None)
+        self._ws = await websockets.connect(
+            self.url, subprotocols=[SUBPROTOCOL], max_size=None, ssl=self.ssl
+        )
 
     async def _read(self) -> None:
         try:
@@ -154,7 +157,9 @@ class ViewClient:
         with self._lock:
             return {c.topic for c in self.channels.values()}
 
-    def call(self, service: str, request: dict[str, Any], timeout_s: float = 10.0) -> tuple[str, bytes]:
+    def call(
+        self, service: str, request: dict[str, Any], timeout_s: float = 10.0
+    ) -> tuple[str, bytes]:
         """Call a service; ("ok", response bytes) or ("failure", message)."""
         self.wait_for(lambda c: service in c.services, timeout_s)
         service_id = self.services[service]["id"]

@@ -1,0 +1,261 @@
+"""The Foxglove view on a real Zenoh session (no links: its own puts come back to it) and
+a real WebSocket server, read by a headless client that speaks the protocol."""
+
+import contextlib
+import json
+import math
+import re
+import ssl
+from pathlib import Path
+
+import pytest
+from foxglove_client import ViewClient
+
+from fleet.bus import FleetBus
+from fleet.messages import Command, FleetStatus, RobotState, SimTruth, TargetState
+from fleet.mission import mission_from_scenario
+from fleet.scenario_files import load_scenario
+from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
+from ground_station.view_model import OUT_SHOWN_S, FleetPicture, events
+
+ROOT = Path(__file__).resolve().parents[2]
+ISOLATED = {
+    "mode": "peer",
+    "scouting": {"multicast": {"enabled": False}},
+    "listen": {"endpoints": []},
+    "connect": {"endpoints": []},
+}
+
+
+def documented_topics():
+    """The topics docs/foxglove.md lists in its channel table, as patterns."""
+    text = (ROOT / "docs" / "foxglove.md").read_text(encoding="utf-8")
+    table = text.split("## Channels", 1)[1].split("\n\n", 2)[1]
+    topics = re.findall(r"^\| `(/[^`]*)`", table, flags=re.M)
+    return [re.compile("^" + re.escape(t).replace(re.escape("<id>"), "[a-z0-9_-]{1,32}") + "$")
+            for t in topics]  # fmt: skip
+
+
+def strict_json(payload):
+    def refuse(name):
+        raise ValueError(f"{name} in JSON")
+
+    return json.loads(payload, parse_constant=refuse)
+
+
+def mission_with_obstacles():
+    scenario = load_scenario("paper-case-2")
+    mission = mission_from_scenario(scenario, 0.0)
+    assert mission.obstacles, "paper-case-2 has obstacles"
+    return mission
+
+
+def state(robot_id, t_s, x_m=1.0, y_m=0.0, mode="running", seq=0, **extra):
+    known = x_m is not None
+    fields = dict(
+        robot_id=robot_id, seq=seq, stamp_s=t_s, x_m=x_m, y_m=y_m,
+        theta_rad=0.5 if known else None, bias_x_m=x_m + 0.05 if known else None,
+        bias_y_m=y_m, phase_rad=0.1 if known else None, radius_m=1.0 if known else None,
+        v_m_s=0.1, w_rad_s=0.0, mode=mode, reason="" if mode == "running" else "x",
+        front_id=None, target_age_s=0.0, link="connected", rejected=0, deadline_misses=0,
+    )  # fmt: skip
+    fields.update(extra)
+    return RobotState(**fields)
+
+
+def target(t_s, x_m=0.0, seq=0):
+    return TargetState(seq=seq, stamp_s=t_s, x_m=x_m, y_m=0.0, vx_m_s=0.1, vy_m_s=0.0,
+                       source="model")  # fmt: skip
+
+
+# --- the picture and its events (pure) -------------------------------------------------------
+def test_a_silent_robot_goes_out_then_leaves_the_picture():
+    mission = mission_with_obstacles()
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    r1, r2 = mission.ring[:2]
+    fleet.on_state("k", state(r1, 10.0))
+    fleet.on_state("k", state(r2, 10.0))
+    first = fleet.picture(10.0)
+    assert [r.row.mode for r in first.robots] == ["running", "running"]
+    fleet.on_state("k", state(r1, 11.0, seq=1))
+    second = fleet.picture(11.0)
+    modes = {r.row.robot_id: r.row.mode for r in second.robots}
+    assert modes == {r1: "running", r2: "out"}
+    said = events(first, second)
+    assert ("warning", f"{r2}: dropped out (no state for 1.0 s (was running))") in said
+    fleet.on_state("k", state(r1, 10.0 + OUT_SHOWN_S + 0.5, seq=2))
+    third = fleet.picture(0.0)
+    assert [r.row.robot_id for r in third.robots] == [r1]
+    assert any("no longer shown" in text for _, text in events(second, third))
+    fleet.on_state("k", state(r2, 16.0, seq=3))
+    back = fleet.picture(0.0)
+    assert any(text.startswith(f"{r2}: heard") for _, text in events(third, back))
+
+
+def test_events_name_mode_link_and_rejection_changes_and_the_fleet_status():
+    mission = mission_with_obstacles()
+    r1 = mission.ring[0]
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    fleet.on_status("s", FleetStatus(seq=1, stamp_s=1.0, state="running"))
+    fleet.on_state("k", state(r1, 1.0))
+    before = fleet.picture(1.0)
+    fleet.on_status("s", FleetStatus(seq=2, stamp_s=1.1, state="estop"))
+    fleet.on_state("k", state(r1, 1.1, mode="estop", link="reconnecting", rejected=3, seq=1))
+    said = events(before, fleet.picture(1.1))
+    assert ("error", "fleet: running → estop") in said
+    assert ("error", f"{r1}: running → estop: x") in said
+    assert ("warning", f"{r1}: motor controller link connected → reconnecting") in said
+    assert ("warning", f"{r1}: dropped 3 malformed messages") in said
+    assert events(fleet.picture(1.1), fleet.picture(1.1)) == []
+
+
+def test_the_target_is_drawn_where_it_is_now_and_trails_keep_only_real_moves():
+    fleet = FleetPicture()
+    fleet.on_target("t", target(2.0))
+    assert fleet.picture(0.0).target_xy_m == pytest.approx((0.0, 0.0))
+    fleet.on_state("k", state("r1", 3.0))
+    assert fleet.picture(0.0).target_xy_m == pytest.approx((0.1, 0.0))  # moved on 1 s (Eq. 2)
+    for k in range(5):
+        fleet.on_state("k", state("r1", 3.0 + k * 0.02, x_m=1.0 + k * 0.001, seq=k))
+    assert len(fleet.picture(0.0).robots[0].trail_xy_m) == 1  # 4 mm of jitter is no trail
+    fleet.on_state("k", state("r1", 4.0, x_m=1.5, seq=9))
+    assert len(fleet.picture(0.0).robots[0].trail_xy_m) == 2
+
+
+def test_services_are_offered_on_loopback_or_over_tls_only():
+    assert services_allowed("127.0.0.1", tls=False)
+    assert services_allowed("::1", tls=False)
+    assert services_allowed("localhost", tls=False)
+    assert not services_allowed("0.0.0.0", tls=False)
+    assert not services_allowed("192.168.1.20", tls=False)
+    assert services_allowed("192.168.1.20", tls=True)
+    assert parse_listen("[::1]:0") == ("::1", 0)
+    for bad in ("8765", "host:port", "127.0.0.1:70000", ":8765"):
+        with pytest.raises(Exception, match="view-listen"):
+            parse_listen(bad)
+
+
+# --- the live view, read by a protocol client ------------------------------------------------
+@pytest.fixture
+def live_view():
+    mission = mission_with_obstacles()
+    with FleetBus(ISOLATED, "v") as bus:
+        commands = []
+        bus.subscribe(bus.keys.cmd, Command, lambda key, c: commands.append(c))
+        view = FleetView(bus, port=0, view_hz=50.0)
+        view.picture.on_mission("m", mission)
+        try:
+            yield view, bus, mission, commands
+        finally:
+            view.close()
+
+
+def feed(bus, mission, t_s, seq):
+    """One tick of a fleet: every ring robot's state and truth, and the target."""
+    bus.publish(bus.keys.target, target(t_s, seq=seq))
+    for k, robot_id in enumerate(mission.ring):
+        angle = 2 * math.pi * k / len(mission.ring)
+        x, y = 0.1 * t_s + math.cos(angle), math.sin(angle)
+        extra = {}
+        if k == 1:  # one robot does not know where it is: nulls, no NaN anywhere
+            x = y = None
+        bus.publish(bus.keys.robot_state(robot_id), state(robot_id, t_s, x, y, seq=seq, **extra))
+        bus.publish(
+            bus.keys.truth(robot_id),
+            SimTruth(robot_id=robot_id, stamp_s=t_s, x_m=math.cos(angle), y_m=math.sin(angle),
+                     theta_rad=0.0, v_m_s=0.1, w_rad_s=0.0),
+        )  # fmt: skip
+
+
+def run_frames(view, bus, mission, client, condition, start_seq=0):
+    seq = start_seq
+    while not condition(client):
+        seq += 1
+        feed(bus, mission, 100.0 + 0.02 * seq, seq)
+        view.frame()
+        with contextlib.suppress(TimeoutError):
+            client.wait_for(condition, 0.02)
+        assert seq < start_seq + 2000, "the client never got what it waited for"
+    return seq
+
+
+def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_view):
+    view, bus, mission, _ = live_view
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        client.wait_for(lambda c: {"/fleet/scene", "/tf", "/fleet/log"} <= c.topics())
+        obstacles = {f"obstacle/{k}" for k in range(len(mission.obstacles))}
+
+        def enough(c):
+            scenes = c.messages("/fleet/scene")
+            return len(scenes) >= 30 and obstacles <= {
+                e.id for m in scenes for e in m.decoded.entities
+            }
+
+        run_frames(view, bus, mission, client, enough)
+        patterns = documented_topics()
+        assert len(patterns) == 4
+        for topic in client.topics():
+            assert any(p.match(topic) for p in patterns), f"{topic} is not in docs/foxglove.md"
+        ids = {e.id for m in client.messages("/fleet/scene") for e in m.decoded.entities}
+        unknown = mission.ring[1]
+        for robot_id in mission.ring:
+            assert f"circle/{robot_id}" in ids
+            if robot_id != unknown:
+                assert {f"robot/{robot_id}", f"bias/{robot_id}", f"trail/{robot_id}"} <= ids
+        assert f"robot/{unknown}" not in ids  # no pose, no body drawn
+        assert {"target", "ring"} <= ids
+        frames = [f.child_frame_id for m in client.messages("/tf") for f in m.decoded.transforms]
+        assert f"{mission.ring[0]}" in frames and f"{mission.ring[0]}/truth" in frames
+        assert f"{unknown}/truth" in frames and unknown not in frames
+        for topic in client.topics():
+            times = [m.log_time_ns for m in client.messages(topic)]
+            assert times == sorted(times), topic
+            if topic == "/tf" or topic.endswith("/errors"):  # one a frame: each a later time
+                assert len(set(times)) == len(times), topic
+        rows = client.messages(f"/fleet/robot/{unknown}/errors")
+        assert rows
+        for message in rows:
+            row = strict_json(message.payload)
+            assert row["robot_id"] == unknown and row["radius_err_m"] is None
+        for robot_id in mission.ring:
+            for message in client.messages(f"/fleet/robot/{robot_id}/errors"):
+                strict_json(message.payload)  # no NaN, no Infinity
+        logs = [m.decoded.message for m in client.messages("/fleet/log")]
+        assert logs and all(isinstance(text, str) for text in logs)
+
+
+def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
+    view, _, mission, commands = live_view
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        assert set(client.wait_for(lambda c: len(c.services) == 4 and c.services)) == {
+            "estop", "clear", "start", "stop",
+        }  # fmt: skip
+        assert client.call("estop", {}) == ("ok", b'{"action": "estop", "robot_id": null}')
+        status, _ = client.call("stop", {"robot_id": mission.ring[2]})
+        assert status == "ok"
+        for bad in ({"robot_id": "R1!"}, {"robot": "r1"}, {"robot_id": 3}):
+            status, why = client.call("start", bad)
+            assert status == "failure" and b"robot" in why, (bad, why)
+        client.wait_for(lambda c: len(commands) >= 2)
+    assert [(c.action, c.robot_id) for c in commands] == [
+        ("estop", None), ("stop", mission.ring[2]),
+    ]  # fmt: skip
+    assert commands[0].seq < commands[1].seq  # one session, counting: never taken for a replay
+
+
+def test_a_view_over_tls_serves_wss_with_the_fleet_certificates(tmp_path):
+    from ground_station.certs import init_certs
+
+    certs = init_certs(tmp_path / "certs", "v", ["r1"], ("127.0.0.1", "localhost"))
+    tls = ViewTls.load(certs.directory / "router.pem", certs.directory / "router.key")
+    with FleetBus(ISOLATED, "v") as bus:
+        view = FleetView(bus, port=0, tls=tls)
+        try:
+            assert view.url.startswith("wss://127.0.0.1:") and view.services_offered
+            context = ssl.create_default_context(cafile=str(certs.directory / "ca.pem"))
+            with ViewClient(view.url, ssl=context) as client:
+                assert client.wait_for(lambda c: c.server_info)["capabilities"] == ["services"]
+        finally:
+            view.close()
