@@ -222,11 +222,14 @@ class FleetView:
             )  # fmt: skip
         return channel
 
-    def frame(self, wall_s: float | None = None) -> Picture:
-        """Take what arrived and log one frame on every channel (and the events)."""
+    def frame(self, wall_s: float | None = None) -> Picture | None:
+        """Take what arrived and log one frame on every channel (and the events); nothing
+        until the fleet's clock is known (a first state or target)."""
         self._drain()
         picture = self.picture.picture(time.time() if wall_s is None else wall_s,
                                        self.bus.rejected_total)  # fmt: skip
+        if picture is None:
+            return None
         # one log time per frame, increasing even when the fleet's clock stands still
         log_ns = max(int(picture.now_s * 1e9), self._last_log_ns + 1)
         self._last_log_ns = log_ns

@@ -110,8 +110,9 @@ class FleetPicture:
                 self.target_path.append(point)
 
     # --- read by the view's loop ------------------------------------------------------------
-    def picture(self, wall_s: float, rejected: int = 0) -> Picture:
-        """The picture now: at the newest stamp heard in a simulated fleet, else `wall_s`."""
+    def picture(self, wall_s: float, rejected: int = 0) -> Picture | None:
+        """The picture now: at the newest stamp heard in a simulated fleet, else `wall_s`;
+        None until a state or a target is heard (whose stamps say which clock it is)."""
         with self._lock:
             mission, status, target = self.mission, self.status, self.target
             states = dict(self.states)
@@ -121,7 +122,9 @@ class FleetPicture:
         stamps = [s.stamp_s for s in states.values()]
         if target is not None:
             stamps.append(target.stamp_s)
-        now_s = fleet_now_s(max(stamps, default=wall_s), wall_s)
+        if not stamps:
+            return None
+        now_s = fleet_now_s(max(stamps), wall_s)
         rows, settled = fleet_rows(states, mission, now_s)
         ring = mission.ring if mission else []
         robots = []

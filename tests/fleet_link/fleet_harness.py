@@ -40,7 +40,7 @@ class LockstepFleet:
         self._lock = threading.Lock()
         self.bus: FleetBus | None = None
 
-    def start(self, robots: list[str]) -> None:
+    def start(self, robots: list[str], ground_args: tuple[str, ...] = ()) -> None:
         c = self.children
         c.start("router", command("ground_station.cli", "router", "--listen", self.router))
         c.children[-1].wait_for_line("router: ", START_S)
@@ -49,7 +49,7 @@ class LockstepFleet:
             command("ground_station.cli", "record", str(self.out / "run.mcap"), *self.zenoh),
         )
         c.children[-1].wait_for_line("recording: ", START_S)
-        self.start_ground("ground")
+        self.start_ground("ground", *ground_args)
         for robot_id in robots:
             self.add_agent(robot_id)
         self.bus = FleetBus(client_config_dict("local", [self.router]), self.fleet_id).open()
@@ -71,13 +71,13 @@ class LockstepFleet:
         )
         c.children[-1].wait_for_line("sim-clock: ready", START_S)
 
-    def start_ground(self, name: str) -> Child:
+    def start_ground(self, name: str, *extra: str) -> Child:
         """A ground station (again: after one was killed, under another name)."""
         child = self.children.start(
             name,
             command(
                 "ground_station.cli", "run", str(self.mission_path), "--no-router", *self.zenoh,
-                "--sim-time", "--start", "--t0-s", "0.0",
+                "--sim-time", "--start", "--t0-s", "0.0", *extra,
             ),
         )  # fmt: skip
         child.wait_for_line("ground-station: ready", START_S)

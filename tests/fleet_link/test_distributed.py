@@ -8,10 +8,12 @@ import json
 import random
 import subprocess
 import threading
+import time
 
 import jsonschema
 import numpy as np
 import pytest
+from foxglove_client import ViewClient
 from tests_fleet_helpers import robot_state
 
 from fleet.bus import FleetBus
@@ -24,14 +26,51 @@ from fleet.sim.processes import command
 from fleet.zenoh_config import client_config_dict
 
 
-def run_fleet(out, scenario, *args, timeout_s=900):
-    result = subprocess.run(
-        command("fleet.cli", "sim", scenario, "--distributed", "--out", str(out), *args),
-        capture_output=True, text=True, timeout=timeout_s, check=False,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert result.stdout.startswith(("router: tcp/127.0.0.1:", "router: tls/127.0.0.1:"))
-    return json.loads((out / "summary.json").read_text())
+def run_fleet(out, scenario, *args, timeout_s=900, viewer=None):
+    """Run the command; with `viewer`, the run serves its view and `viewer(url, done)` is
+    called in a thread of its own as soon as the view is up; `done` is set when the run is
+    over, and what the viewer returns is `summary["viewer"]`."""
+    argv = command("fleet.cli", "sim", scenario, "--distributed", "--out", str(out), *args)
+    if viewer is not None:
+        argv += ["--view", "127.0.0.1:0"]
+    process = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, bufsize=1
+    )
+    seen = []
+    threads = []
+    done = threading.Event()
+
+    def watch(line):
+        if viewer is not None and line.startswith("view: ws://"):
+            url = line.split()[1]
+            thread = threading.Thread(target=lambda: seen.append(viewer(url, done)), daemon=True)
+            thread.start()
+            threads.append(thread)
+
+    lines, errors = [], []
+    readers = [
+        threading.Thread(target=lambda: [(lines.append(x), watch(x)) for x in process.stdout]),
+        threading.Thread(target=lambda: errors.extend(process.stderr)),
+    ]
+    for reader in readers:
+        reader.start()
+    try:
+        process.wait(timeout=timeout_s)
+    finally:
+        done.set()
+        process.kill()
+        for reader in readers:
+            reader.join(10)
+    for thread in threads:
+        thread.join(60)
+    stdout, stderr = "".join(lines), "".join(errors)
+    assert process.returncode == 0, stdout + stderr
+    assert stdout.startswith(("router: tcp/127.0.0.1:", "router: tls/127.0.0.1:"))
+    summary = json.loads((out / "summary.json").read_text())
+    if viewer is not None:
+        assert seen, "the view never came up, or the viewer failed: " + stdout
+        summary["viewer"] = seen[0]
+    return summary
 
 
 def assert_settles_like_the_simulator(summary, truth=False):
@@ -51,11 +90,20 @@ def assert_truth_within_localization(summary):
     assert summary["min_obstacle_clearance_m"] > 0 and summary["min_robot_separation_m"] > 0
 
 
+def stuck_viewer(url, done):
+    """A viewer that connects and then never reads again while the run lasts."""
+    with ViewClient(url) as client:
+        client.paused.set()
+        done.wait()
+        return {"received": len(client.received)}
+
+
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
+    """With a stuck viewer on its view all along: the runs it is compared with have none."""
     out = tmp_path_factory.mktemp("case1")
     return out, run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s", "28",
-                          "--no-plot")  # fmt: skip
+                          "--no-plot", viewer=stuck_viewer)  # fmt: skip
 
 
 def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1):
@@ -65,6 +113,9 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     assert set(summary["process_exit_codes"].values()) == {0}
+    # its viewer was stuck (the view served on regardless: the firmware records of this
+    # run equal those of the runs without a view, below)
+    assert summary["viewer"]["received"] < 100
 
 
 def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
@@ -152,11 +203,31 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     assert judged[(t_s >= 3.0) & (t_s < 3.45)].all()
 
 
+def viewer_stuck_for_10_s(url, done):
+    """Reads the view, stops reading for 10 s, reads again: when, and whether what it got
+    next was current (log times are UNIX time in a real-time fleet)."""
+    with ViewClient(url) as client:
+        client.wait_for(lambda c: c.messages("/fleet/scene"), 60)
+        stuck_s = time.time()
+        client.paused.set()
+        done.wait(10.0)
+        client.paused.clear()
+        resumed_s = time.time()
+        current = client.wait_for(
+            lambda c: [m for m in c.messages("/fleet/scene") if m.log_time_ns >= resumed_s * 1e9],
+            5.0,
+        )
+        return {"stuck_s": stuck_s, "resumed_s": resumed_s, "current_after_s":
+                current[0].log_time_ns * 1e-9 - resumed_s}  # fmt: skip
+
+
 def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
     """The real serial path (a pty per robot), with 1 % of the frames damaged each way:
-    the agents drive on the good frames and the formation settles like the simulator."""
+    the agents drive on the good frames and the formation settles like the simulator.
+    A viewer of the run's view stops reading for 10 s: the agents keep their deadlines."""
     summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "30",
-                        "--firmware", "frame_fault_rate=0.01", "--no-plot")  # fmt: skip
+                        "--firmware", "frame_fault_rate=0.01", "--no-plot",
+                        viewer=viewer_stuck_for_10_s)  # fmt: skip
     assert not summary["lockstep"] and summary["backend"] == "sim-pty"
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
@@ -168,6 +239,17 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
         lines = (tmp_path / "firmware" / f"{robot_id}.jsonl").read_text().splitlines()
         commands = [x for x in map(json.loads, lines) if x["type"] in ("SetWheelSpeeds", "Stop")]
         assert 0.95 * ticks < len(commands) < ticks, robot_id
+    viewer = summary["viewer"]
+    assert viewer["resumed_s"] - viewer["stuck_s"] >= 9.9
+    missed = ticks_in = 0
+    for robot_id in ("r1", "r2", "r3", "r4", "r5"):
+        during = [s for s in states if s.robot_id == robot_id
+                  and viewer["stuck_s"] <= s.stamp_s <= viewer["resumed_s"]]  # fmt: skip
+        assert len(during) > 400, robot_id  # it ran all along, at about 50 Hz
+        missed += during[-1].deadline_misses - during[0].deadline_misses
+        ticks_in += len(during)
+    assert missed <= 0.001 * ticks_in  # the fleet's own budget: misses under 0.1 %
+    assert viewer["current_after_s"] < 2.0  # and the viewer got current frames at once
 
 
 # --- malformed input and reproducibility ---------------------------------------------------

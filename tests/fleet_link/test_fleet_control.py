@@ -1,16 +1,22 @@
 """E-stop, a ground station that dies, a late joiner: a lockstep fleet of real processes,
 judged on the fleet clock from the recording and the simulated firmwares' records."""
 
+import json
+import re
 import signal
+from pathlib import Path
 
 import pytest
 from fleet_harness import LockstepFleet
+from foxglove_client import ViewClient
 from waiting import eventually
 
 from fleet.messages import Command, RobotState, SimClock, TargetState
 from fleet.recording import read_recording
 
 PERIOD_S = 0.02
+VIEW_HZ = 10.0
+ROOT = Path(__file__).resolve().parents[2]
 EARLY = ["r1", "r2", "r3", "r4"]
 ALL = [*EARLY, "r5"]
 
@@ -28,10 +34,15 @@ def scripted_fleet(tmp_path_factory):
     """Run the script once; the tests below read what it left."""
     fleet = LockstepFleet(tmp_path_factory.mktemp("control"), "paper-case-1", "ctl", 600.0)
     events = {}
+    client = None
     try:
-        fleet.start(EARLY)
+        view_args = ("--view", "--view-listen", "127.0.0.1:0", "--view-hz", str(VIEW_HZ))
+        fleet.start(EARLY, ground_args=view_args)
+        ground = next(c for c in fleet.children.children if c.name == "ground")
+        client = ViewClient(ground.wait_for_line("view: ws://", 30).split()[1])
         assert eventually(lambda: fleet.all_in_mode(EARLY, "running"), 120)
-        assert fleet.cli("estop").returncode == 0
+        # the operator's e-stop from the Foxglove view's service, as the layout's button
+        assert client.call("estop", {})[0] == "ok"
         assert eventually(lambda: fleet.all_in_mode(EARLY, "estop"), 60)
         late = fleet.add_agent("r5")  # joins an e-stopped fleet
         assert eventually(lambda: fleet.all_in_mode(["r5"], "estop"), 60)
@@ -45,6 +56,9 @@ def scripted_fleet(tmp_path_factory):
         assert eventually(lambda: fleet.all_in_mode(ALL, "running"), 60)
         t = fleet.fleet_time_s()
         assert eventually(lambda: fleet.fleet_time_s() > t + 2.0, 60)
+        events["view"] = view_seen(client)
+        client.close()
+        client = None
         for child in fleet.children.children:
             if child.name == "ground":
                 child.signal(signal.SIGKILL)
@@ -59,9 +73,28 @@ def scripted_fleet(tmp_path_factory):
         assert eventually(lambda: fleet.fleet_time_s() > t + 0.5, 60)
         assert all(child.alive() for child in fleet.children.children if child.name in ALL)
     finally:
+        if client is not None:
+            client.close()
         events["codes"] = fleet.stop()
     events["recording"] = read_recording(fleet.out / "run.mcap")
     return fleet, events
+
+
+def view_seen(client):
+    """What the headless viewer got from the fleet's view, for the tests below."""
+    scene = client.messages("/fleet/scene")
+    errors = client.messages("/fleet/robot/r1/errors")  # one a frame
+    return {
+        "rate_hz": (len(errors) - 1) / (errors[-1].received_s - errors[0].received_s),
+        "topics": client.topics(),
+        "services": set(client.services),
+        "entities": {e.id for m in scene for e in m.decoded.entities},
+        "log_times": {t: [m.log_time_ns for m in client.messages(t)] for t in client.topics()},
+        "errors_rows": [
+            m.payload for t in client.topics() if t.endswith("/errors") for m in client.messages(t)
+        ],
+        "log": [m.decoded.message for m in client.messages("/fleet/log")],
+    }
 
 
 def states_of(events, robot_id):
@@ -190,3 +223,61 @@ def test_recording_holds_the_clock_and_each_message_kind(scripted_fleet):
     assert isinstance(recorded["TargetState"][0].message, TargetState)
     assert {r.message.action for r in recorded["Command"]} >= {"estop", "clear", "start"}
     assert all(isinstance(r.message, Command) for r in recorded["Command"])
+
+
+# --- the live view of this fleet ---------------------------------------------------------------
+def refuse_non_finite(name):
+    raise AssertionError(f"{name} in a JSON row")
+
+
+def test_the_view_shows_every_robot_and_the_target_in_documented_channels(scripted_fleet):
+    _, events = scripted_fleet
+    seen = events["view"]
+    text = (ROOT / "docs" / "foxglove.md").read_text(encoding="utf-8")
+    documented = re.findall(r"^\| `(/[^`]*)` \| `", text, flags=re.M)
+    patterns = [re.compile("^" + re.escape(t).replace(re.escape("<id>"), "r[0-9]") + "$")
+                for t in documented]  # fmt: skip
+    assert len(patterns) == 4
+    assert seen["topics"] and all(any(p.match(t) for p in patterns) for t in seen["topics"])
+    assert {f"/fleet/robot/{r}/errors" for r in ALL} <= seen["topics"]  # r5 joined later
+    for robot_id in ALL:
+        assert {f"robot/{robot_id}", f"bias/{robot_id}", f"circle/{robot_id}"} <= seen["entities"]
+    assert {"target", "ring"} <= seen["entities"]
+    for topic, times in seen["log_times"].items():
+        assert times and times == sorted(times), topic
+    assert seen["errors_rows"]
+    for payload in seen["errors_rows"]:
+        json.loads(payload, parse_constant=refuse_non_finite)
+    assert "fleet: running → estop" in seen["log"]
+    assert any(line.startswith("r5: heard (estop)") for line in seen["log"])
+    assert seen["services"] == {"estop", "clear", "start", "stop"}
+
+
+def test_the_view_draws_at_the_configured_rate(scripted_fleet):
+    _, events = scripted_fleet
+    assert 0.3 * VIEW_HZ <= events["view"]["rate_hz"] <= 1.1 * VIEW_HZ
+
+
+def test_the_shipped_layout_names_only_topics_the_view_advertises(scripted_fleet):
+    _, events = scripted_fleet
+    layout = json.loads((ROOT / "docs" / "foxglove" / "zenoh-fleet-layout.json").read_text())
+    named = set()
+
+    def walk(node):
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key in ("topicToRender", "value") and isinstance(value, str):
+                    named.add(value.split(".")[0])
+                elif key == "topics" and isinstance(value, dict):
+                    named.update(value)
+                else:
+                    walk(value)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item)
+
+    walk(layout["configById"])
+    assert {"/fleet/scene", "/tf", "/fleet/log", "/fleet/robot/r1/errors"} <= named
+    assert named <= events["view"]["topics"], named - events["view"]["topics"]
+    services = {c["serviceName"] for k, c in layout["configById"].items() if k.startswith("Call")}
+    assert services and services <= events["view"]["services"]

@@ -28,6 +28,7 @@ class Received:
     log_time_ns: int
     payload: bytes
     decoded: Any
+    received_s: float  # monotonic, when the client read it
 
 
 @dataclass
@@ -125,7 +126,9 @@ class ViewClient:
             else:
                 decoded = json.loads(payload)
             with self._lock:
-                self.received.append(Received(channel.topic, log_time_ns, payload, decoded))
+                self.received.append(
+                    Received(channel.topic, log_time_ns, payload, decoded, time.monotonic())
+                )
                 self._lock.notify_all()
         elif op == 0x03:  # service call response
             _service, call, length = struct.unpack_from("<III", frame, 1)
