@@ -3,8 +3,10 @@
 `McapRecorder` is what `ground-station record` writes with: every valid message on the
 fleet's keys, `json` message encoding, the `jsonschema` schema generated from the
 message's pydantic model, zstd chunks flushed about once a second (a recorder that is
-killed loses at most about a second). `read_recording` gives the messages back, typed,
-for summaries and plots; a file opens in Foxglove as it is.
+killed loses at most about a second). Next to them, `record_encoded` writes messages
+already encoded elsewhere, with their own schema: the live view's channels (the scene,
+the plot rows), byte for byte as the view served them. `read_recording` gives the fleet
+messages back, typed, for summaries and plots; a file opens in Foxglove as it is.
 """
 
 from __future__ import annotations
@@ -45,6 +47,15 @@ def model_for_encoding(encoding: str) -> type[FleetMessage] | None:
     return _MODELS.get(name)
 
 
+@dataclass(frozen=True, slots=True)
+class EncodedSchema:
+    """A schema as MCAP stores it: `protobuf` (a FileDescriptorSet), `jsonschema`, …"""
+
+    name: str
+    encoding: str
+    data: bytes
+
+
 class McapRecorder:
     """Writes fleet messages to an MCAP file; thread-safe `record`, `close` to finish."""
 
@@ -83,6 +94,32 @@ class McapRecorder:
             )
         return channel
 
+    def record_encoded(
+        self, topic: str, schema: EncodedSchema, message_encoding: str, payload: bytes,
+        log_time_ns: int,
+    ) -> None:  # fmt: skip
+        """Record a message encoded elsewhere (a view channel), as it is."""
+        with self._lock:
+            if self._closed:
+                return
+            channel = self._channels.get(topic)
+            if channel is None:
+                schema_id = self._schemas.get(schema.name)
+                if schema_id is None:
+                    schema_id = self._schemas[schema.name] = self._writer.register_schema(
+                        name=schema.name, encoding=schema.encoding, data=schema.data
+                    )
+                channel = self._channels[topic] = self._writer.register_channel(
+                    topic=topic, message_encoding=message_encoding, schema_id=schema_id
+                )
+            self._sequence[topic] += 1
+            self._writer.add_message(
+                channel_id=channel, log_time=log_time_ns, data=payload, publish_time=log_time_ns,
+                sequence=self._sequence[topic],
+            )  # fmt: skip
+            self.recorded += 1
+            self._flush_if_due()
+
     def record(
         self, key: str, payload: bytes, encoding: str, log_time_ns: int | None = None
     ) -> bool:
@@ -117,10 +154,13 @@ class McapRecorder:
                 sequence=self._sequence[key],
             )  # fmt: skip
             self.recorded += 1
-            if time.monotonic() - self._last_flush_s >= self._flush_period_s:
-                self._writer.flush()
-                self._last_flush_s = time.monotonic()
+            self._flush_if_due()
         return True
+
+    def _flush_if_due(self) -> None:
+        if time.monotonic() - self._last_flush_s >= self._flush_period_s:
+            self._writer.flush()
+            self._last_flush_s = time.monotonic()
 
     def close(self) -> None:
         with self._lock:
@@ -175,16 +215,16 @@ def _messages(
     return dict(out)
 
 
-def schemas_of(path: Path) -> dict[str, tuple[str, dict[str, Any]]]:
-    """topic → (schema encoding, schema) of every channel in a recording."""
+def schemas_of(path: Path) -> dict[str, tuple[str, Any]]:
+    """topic → (schema encoding, schema) of every channel in a recording: a JSON Schema
+    parsed, any other (a protobuf FileDescriptorSet) as its bytes."""
     with path.open("rb") as stream:
         summary = make_reader(stream).get_summary()
     if summary is None:
         raise FleetError(f"{path}: no summary section (was the recording finished?)")
-    return {
-        channel.topic: (
-            summary.schemas[channel.schema_id].encoding,
-            json.loads(summary.schemas[channel.schema_id].data),
-        )
-        for channel in summary.channels.values()
-    }
+    out: dict[str, tuple[str, Any]] = {}
+    for channel in summary.channels.values():
+        schema = summary.schemas[channel.schema_id]
+        data = json.loads(schema.data) if schema.encoding == "jsonschema" else schema.data
+        out[channel.topic] = (schema.encoding, data)
+    return out

@@ -134,7 +134,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             stamp_window_s=args.stamp_window_s,
         )  # fmt: skip
         station.connect()
-        view = _start_view(args, bus, stop) if args.view else None
+        view = _recording_view(args, bus, stop, recorder)
         print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
         try:
             station.run(stop)
@@ -147,19 +147,29 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 # --- view --------------------------------------------------------------------------------
-def _require_view() -> None:
-    """Before any session opens: the view's dependency is an extra a robot does not have."""
+def _view_installed() -> bool:
     try:
         import foxglove  # noqa: F401
     except ImportError:
+        return False
+    return True
+
+
+def _require_view() -> None:
+    """Before any session opens: the view's dependency is an extra a robot does not have."""
+    if not _view_installed():
         raise FleetError(
             "the view needs the `view` extra (foxglove-sdk is not installed): "
             "uv sync --extra view, or pip install 'zenoh-fleet[view]'"
-        ) from None
+        )
 
 
-def _start_view(args: argparse.Namespace, bus: Any, stop: threading.Event) -> Any:
-    """The Foxglove view on `bus`, its loop in a thread of its own (`close()` it)."""
+def _start_view(
+    args: argparse.Namespace, bus: Any, stop: threading.Event, recording: Any = None,
+    serve: bool = True,
+) -> Any:  # fmt: skip
+    """The Foxglove view on `bus`, its loop in a thread of its own (`close()` it): served
+    live, and/or written into `recording` next to the raw keys (the same frames)."""
     from ground_station.view import FleetView, ViewTls, parse_listen, start_view_thread
 
     host, port = parse_listen(args.view_listen)
@@ -168,14 +178,28 @@ def _start_view(args: argparse.Namespace, bus: Any, stop: threading.Event) -> An
     tls = None
     if args.view_tls_cert is not None:
         tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
-    view = FleetView(bus, host=host, port=port, view_hz=args.view_hz, tls=tls)
-    print(f"view: {view.url}", flush=True)
+    view = FleetView(
+        bus, host=host, port=port, view_hz=args.view_hz, tls=tls, serve=serve,
+        recorder=recording.recorder if recording is not None else None,
+    )  # fmt: skip
     if view.server is not None:
+        print(f"view: {view.url}", flush=True)
         print(f"view app: {view.server.app_url()}", flush=True)
-    if not view.services_offered:
-        print("view: operator services off (not on loopback, and no --view-tls-cert)", flush=True)
+        if not view.services_offered:
+            print("view: operator services off (not on loopback, and no --view-tls-cert)",
+                  flush=True)  # fmt: skip
     start_view_thread(view, stop)
     return view
+
+
+def _recording_view(
+    args: argparse.Namespace, bus: Any, stop: threading.Event, recording: Any
+) -> Any:
+    """The view a command runs: served with --view, and recorded whenever it records and
+    the view extra is there (a recording then opens in Foxglove like the live view)."""
+    if args.view or (recording is not None and _view_installed()):
+        return _start_view(args, bus, stop, recording, serve=args.view)
+    return None
 
 
 def cmd_view(args: argparse.Namespace) -> int:
@@ -260,13 +284,19 @@ def cmd_action(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from ground_station.recorder import start_recording
 
+    if args.view:
+        _require_view()
     stop = _stop_on_signals()
     with _client(args) as bus:
         recorder = start_recording(bus, args.out)
+        view = _recording_view(args, bus, stop, recorder)
         print(f"recording: {args.out}", flush=True)
         try:
             stop.wait(args.duration_s)
         finally:
+            stop.set()
+            if view is not None:
+                view.close()
             recorder.close()
     print(f"recorded {recorder.recorded} messages ({recorder.rejected} malformed, dropped)")
     return 0
@@ -440,6 +470,11 @@ def build_parser() -> argparse.ArgumentParser:
     record = sub.add_parser("record", help="record every fleet key to MCAP")
     record.add_argument("out", type=Path, metavar="OUT.mcap")
     record.add_argument("--duration-s", type=float, help="stop after this long (default: never)")
+    record.add_argument(
+        "--view", action="store_true",
+        help="serve the live Foxglove view too (the recording holds its frames either way)",
+    )  # fmt: skip
+    _add_view_arguments(record)
     record.set_defaults(func=cmd_record)
 
     plot = sub.add_parser("plot", help="the paper's six panels from a recording")

@@ -4,9 +4,10 @@ WebSocket server out, with the operator's commands as Foxglove services.
 The fleet's streams (states, truths, the target) are kept in Zenoh rings and drained by the
 view's own loop, which at `view_hz` freezes a `Picture` and logs it on one SDK `Context`:
 `/fleet/scene` and `/tf` (typed protobuf schemas), `/fleet/robot/<id>/errors` (JSON, for
-the Plot panel), `/fleet/log` (events). Every sink on that context gets the same bytes:
-the live server, and an MCAP file when one is attached (`mcap_path`). Nothing the view does
-waits for a viewer: a slow viewer loses its own frames (the SDK's per-client backlog).
+the Plot panel), `/fleet/log` (events). Each message is encoded once and the same bytes,
+with the same log time, go to the live server and to a recording when one is attached
+(`recorder`, next to the raw fleet keys). Nothing the view does waits for a viewer: a slow
+viewer loses its own frames (the SDK's per-client backlog).
 
 Services (`estop`, `clear`, `start`, `stop`; request `{"robot_id": ID}` or `{}` for every
 robot) publish the same `Command` as `ground-station estop` and friends, from the server's
@@ -28,13 +29,14 @@ from typing import Any
 
 import foxglove
 from foxglove import Capability, Context, MessageSchema, Schema, Service, ServiceSchema
-from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+from foxglove.messages import FrameTransforms, Log, SceneUpdate
 
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.keys import check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
+from fleet.recording import EncodedSchema, McapRecorder
 from ground_station import view_scene
 from ground_station.station import send_command
 from ground_station.view_model import FleetPicture, Picture, events
@@ -47,6 +49,7 @@ LOG_TOPIC = "/fleet/log"
 ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
 ACTIONS = ("estop", "clear", "start", "stop")
 STATIC_PERIOD_S = 1.0  # wall time: obstacles again, for viewers that joined since
+STOP_WAIT_S = 2.0  # for the server to close its connections at exit
 _ERROR_CHANNELS_MAX = 1000
 
 _REQUEST_SCHEMA = {
@@ -98,6 +101,44 @@ def parse_listen(text: str) -> tuple[str, int]:
     return host, number
 
 
+def _typed(message_type: Any) -> EncodedSchema:
+    schema = message_type.get_schema()
+    return EncodedSchema(schema.name, schema.encoding, schema.data)
+
+
+_ERRORS_ENCODED = EncodedSchema(
+    "RobotErrors", "jsonschema", json.dumps(view_scene.ERRORS_SCHEMA).encode()
+)
+
+
+class ViewChannel:
+    """One of the view's topics: a message encoded once goes to every sink of the view's
+    context (the live server) and to the recorder, the same bytes at the same log time."""
+
+    def __init__(
+        self, topic: str, schema: EncodedSchema, context: Context, recorder: McapRecorder | None
+    ) -> None:
+        self.topic = topic
+        self.schema = schema
+        self.message_encoding = "json" if schema.encoding == "jsonschema" else schema.encoding
+        self.recorder = recorder
+        self.channel = foxglove.Channel(
+            topic, schema=Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+            message_encoding=self.message_encoding, context=context,
+        )  # fmt: skip
+
+    def log(self, message: Any, log_ns: int) -> None:
+        if isinstance(message, dict):
+            payload = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
+        else:
+            payload = message.encode()
+        self.channel.log(payload, log_time=log_ns)
+        if self.recorder is not None:
+            self.recorder.record_encoded(
+                self.topic, self.schema, self.message_encoding, payload, log_ns
+            )
+
+
 @dataclass(frozen=True)
 class ViewTls:
     cert_pem: bytes
@@ -123,7 +164,7 @@ class FleetView:
         view_hz: float = defaults.VIEW_HZ,
         tls: ViewTls | None = None,
         serve: bool = True,
-        mcap_path: Path | None = None,
+        recorder: McapRecorder | None = None,
     ) -> None:
         if not view_hz > 0:
             raise FleetError(f"view rate must be positive, got {view_hz}")
@@ -131,10 +172,11 @@ class FleetView:
         self.view_hz = view_hz
         self.picture = FleetPicture()
         self.context = Context()
-        self.scene = SceneUpdateChannel(SCENE_TOPIC, context=self.context)
-        self.tf = FrameTransformsChannel(TF_TOPIC, context=self.context)
-        self.log = LogChannel(LOG_TOPIC, context=self.context)
-        self.errors: dict[str, foxglove.Channel] = {}
+        self.recorder = recorder
+        self.scene = ViewChannel(SCENE_TOPIC, _typed(SceneUpdate), self.context, recorder)
+        self.tf = ViewChannel(TF_TOPIC, _typed(FrameTransforms), self.context, recorder)
+        self.log = ViewChannel(LOG_TOPIC, _typed(Log), self.context, recorder)
+        self.errors: dict[str, ViewChannel] = {}
         self.frames = 0
         self._seq = itertools.count(1)
         self._last_log_ns = -1
@@ -146,16 +188,8 @@ class FleetView:
         self._targets = bus.subscribe_queue(keys.target, TargetState, 256)
         bus.subscribe(keys.mission, Mission, self.picture.on_mission)
         bus.subscribe(keys.status, FleetStatus, self.picture.on_status)
-        for key, model, store in (
-            (keys.mission, Mission, self.picture.on_mission),
-            (keys.status, FleetStatus, self.picture.on_status),
-        ):
-            answers, _ = bus.query(key, model, timeout_s=1.0)
-            if answers:
-                store(key, answers[0])  # type: ignore[operator]
-        self.mcap = None
-        if mcap_path is not None:
-            self.mcap = foxglove.open_mcap(mcap_path, allow_overwrite=True, context=self.context)
+        # asked for in the background: a view starts at once, answered or not
+        threading.Thread(target=self._ask_fleet, name="view-query", daemon=True).start()
         self.server = None
         self.services_offered = serve and services_allowed(host, tls is not None)
         if serve:
@@ -170,6 +204,21 @@ class FleetView:
             )  # fmt: skip
             self.scheme = "wss" if tls else "ws"
             self.host = host
+
+    def _ask_fleet(self) -> None:
+        """The mission and the fleet status, which are published only on change."""
+        keys = self.bus.keys
+        for key, model, store in (
+            (keys.mission, Mission, self.picture.on_mission),
+            (keys.status, FleetStatus, self.picture.on_status),
+        ):
+            try:
+                answers, _ = self.bus.query(key, model, timeout_s=1.0)
+            except Exception as err:  # the session closed under it: nothing to show then
+                _log.debug("view: no %s by query: %s", model.__name__, err)
+                return
+            if answers:
+                store(key, answers[0])  # type: ignore[operator]
 
     @property
     def url(self) -> str:
@@ -213,13 +262,12 @@ class FleetView:
         for key, target in self._targets.drain():
             self.picture.on_target(key, target)
 
-    def _errors_channel(self, robot_id: str) -> foxglove.Channel | None:
+    def _errors_channel(self, robot_id: str) -> ViewChannel | None:
         channel = self.errors.get(robot_id)
         if channel is None and len(self.errors) < _ERROR_CHANNELS_MAX:
-            channel = self.errors[robot_id] = foxglove.Channel(
-                ERRORS_TOPIC.format(robot_id=robot_id),
-                schema=view_scene.ERRORS_SCHEMA, context=self.context,
-            )  # fmt: skip
+            topic = ERRORS_TOPIC.format(robot_id=robot_id)
+            channel = ViewChannel(topic, _ERRORS_ENCODED, self.context, self.recorder)
+            self.errors[robot_id] = channel
         return channel
 
     def frame(self, wall_s: float | None = None) -> Picture | None:
@@ -237,15 +285,15 @@ class FleetView:
         wall_s = time.monotonic()
         if picture.mission is not None and wall_s - self._last_static_wall_s >= STATIC_PERIOD_S:
             self._last_static_wall_s = wall_s
-            self.scene.log(view_scene.static_update(picture.mission, t_s), log_time=log_ns)
-        self.scene.log(view_scene.scene_update(picture), log_time=log_ns)
-        self.tf.log(view_scene.frame_transforms(picture), log_time=log_ns)
+            self.scene.log(view_scene.static_update(picture.mission, t_s), log_ns)
+        self.scene.log(view_scene.scene_update(picture), log_ns)
+        self.tf.log(view_scene.frame_transforms(picture), log_ns)
         for robot in picture.robots:
             channel = self._errors_channel(robot.row.robot_id)
             if channel is not None:
-                channel.log(view_scene.errors_row(robot), log_time=log_ns)
+                channel.log(view_scene.errors_row(robot), log_ns)
         for level, text in events(self._last_picture, picture):
-            self.log.log(view_scene.log_line(level, text, t_s), log_time=log_ns)
+            self.log.log(view_scene.log_line(level, text, t_s), log_ns)
         self._last_picture = picture
         self.frames += 1
         return picture
@@ -268,12 +316,24 @@ class FleetView:
                 _log.exception("view: frame failed")
 
     def close(self) -> None:
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
-        if self.mcap is not None:
-            self.mcap.close()
-            self.mcap = None
+        """Stop serving (the recorder, if any, is its owner's to close).
+
+        The SDK's `stop()` waits for every client's connection to close, and one whose
+        viewer stopped reading never does (foxglove-sdk 0.30.3: still waiting after 15 s):
+        it gets `STOP_WAIT_S`, then the process goes on without it (its sockets close
+        when it exits)."""
+        server, self.server = self.server, None
+        if server is None:
+            return
+        stopped = threading.Event()
+
+        def stop() -> None:
+            server.stop()
+            stopped.set()
+
+        threading.Thread(target=stop, name="view-stop", daemon=True).start()
+        if not stopped.wait(STOP_WAIT_S):
+            _log.warning("view: a viewer that does not read held the server; left behind")
 
 
 def start_view_thread(view: FleetView, stop: threading.Event) -> threading.Thread:

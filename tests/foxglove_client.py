@@ -174,11 +174,18 @@ class ViewClient:
         return self.wait_for(lambda c: c._replies.get(call_id), timeout_s)
 
     def close(self) -> None:
+        """Close the connection (a stuck viewer reads again first, to take the server's
+        close frame; a server already gone leaves nothing to wait for)."""
+        self.paused.clear()
+
         async def shut() -> None:
-            await self._ws.close()
+            try:
+                await asyncio.wait_for(self._ws.close(), 5)
+            except TimeoutError:
+                self._ws.transport.abort()
 
         try:
-            asyncio.run_coroutine_threadsafe(shut(), self._loop).result(5)
+            asyncio.run_coroutine_threadsafe(shut(), self._loop).result(10)
         finally:
             self._loop.call_soon_threadsafe(self._loop.stop)
             self._thread.join(5)

@@ -48,7 +48,7 @@ class DistributedOptions:
     firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
     profile: Literal["local", "secure"] = "local"  # secure: mutual TLS and access control
     certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
-    view: str | None = None  # HOST:PORT: the ground station serves the Foxglove view there
+    view: str | None = None  # HOST:PORT: the recorder serves the Foxglove view there
 
     @property
     def lockstep(self) -> bool:
@@ -121,16 +121,14 @@ def run_distributed(
             )
         # Recorder, ground station and agents start together (each waits for the router,
         # and asks for the mission as well as listening for it); the clock waits for them.
-        recorder = children.start(
-            "recorder",
-            command("ground_station.cli", "record", str(out_dir / "run.mcap"), *zenoh_args),
-        )
+        record_args = ["record", str(out_dir / "run.mcap"), *zenoh_args]
+        if options.view is not None:  # served by the recorder: the recording has its frames
+            record_args += ["--view", "--view-listen", options.view]
+        recorder = children.start("recorder", command("ground_station.cli", *record_args))
         ground_args = ["run", str(mission_path), "--no-router", *zenoh_args]
         ground_args += ["--t0-s", repr(t0_s)]
         if lockstep:
             ground_args += ["--sim-time", "--start"]
-        if options.view is not None:
-            ground_args += ["--view", "--view-listen", options.view]
         ground = children.start("ground", command("ground_station.cli", *ground_args))
         agents = []
         for k, robot_id in enumerate(ring):
@@ -161,7 +159,7 @@ def run_distributed(
             clock = children.start("clock", command("fleet.cli", *clock_args))
         ground.wait_for_line("ground-station: ready", START_TIMEOUT_S)
         if options.view is not None:
-            print(ground.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
+            print(recorder.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
         for agent in agents:
             agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
         by_id = {agent.name: agent for agent in agents}

@@ -95,7 +95,8 @@ def stuck_viewer(url, done):
     with ViewClient(url) as client:
         client.paused.set()
         done.wait()
-        return {"received": len(client.received)}
+        received = len(client.received)
+    return {"received": received}
 
 
 @pytest.fixture(scope="module")
@@ -125,9 +126,13 @@ def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
     for topic in (keys.robot_state("r1"), keys.target, keys.mission, keys.status, keys.clock,
                   keys.truth("r5")):  # fmt: skip
         assert schemas[topic][0] == "jsonschema"
+    # and the view's frames, as a live viewer would have had them
+    assert schemas["/fleet/scene"][0] == "protobuf" and schemas["/tf"][0] == "protobuf"
+    assert schemas["/fleet/robot/r1/errors"][0] == "jsonschema"
     validators = {
-        topic: jsonschema.Draft202012Validator(schema) for topic, (_, schema) in schemas.items()
-    }
+        topic: jsonschema.Draft202012Validator(schema)
+        for topic, (encoding, schema) in schemas.items() if encoding == "jsonschema"
+    }  # fmt: skip
     recorded = read_recording(out / "run.mcap")
     count = 0
     for records in recorded.values():

@@ -6,14 +6,17 @@ import json
 import math
 import re
 import ssl
+import threading
 from pathlib import Path
 
 import pytest
 from foxglove_client import ViewClient
+from mcap.reader import make_reader
 
 from fleet.bus import FleetBus
 from fleet.messages import Command, FleetStatus, RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
+from fleet.recording import McapRecorder
 from fleet.scenario_files import load_scenario
 from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
 from ground_station.view_model import OUT_SHOWN_S, FleetPicture, events
@@ -139,17 +142,20 @@ def test_services_are_offered_on_loopback_or_over_tls_only():
 
 # --- the live view, read by a protocol client ------------------------------------------------
 @pytest.fixture
-def live_view():
+def live_view(tmp_path):
+    """A view served and recorded (`view.recorder.path`), its bus, mission, commands seen."""
     mission = mission_with_obstacles()
+    recorder = McapRecorder(tmp_path / "view.mcap")
     with FleetBus(ISOLATED, "v") as bus:
         commands = []
         bus.subscribe(bus.keys.cmd, Command, lambda key, c: commands.append(c))
-        view = FleetView(bus, port=0, view_hz=50.0)
+        view = FleetView(bus, port=0, view_hz=50.0, recorder=recorder)
         view.picture.on_mission("m", mission)
         try:
             yield view, bus, mission, commands
         finally:
             view.close()
+            recorder.close()
 
 
 def feed(bus, mission, t_s, seq):
@@ -224,6 +230,61 @@ def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_v
                 strict_json(message.payload)  # no NaN, no Infinity
         logs = [m.decoded.message for m in client.messages("/fleet/log")]
         assert logs and all(isinstance(text, str) for text in logs)
+
+
+def test_the_recording_holds_every_message_the_viewer_got_byte_for_byte(live_view):
+    view, bus, mission, _ = live_view
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        client.wait_for(lambda c: {"/fleet/scene", "/tf", "/fleet/log"} <= c.topics())
+        run_frames(view, bus, mission, client, lambda c: len(c.messages("/fleet/log")) >= 3
+                   and len(c.messages("/fleet/scene")) >= 20)  # fmt: skip
+        got = [(m.topic, m.log_time_ns, m.payload) for m in client.received]
+    view.recorder.close()
+    with view.recorder.path.open("rb") as stream:
+        reader = make_reader(stream)
+        recorded = {(c.topic, m.log_time, m.data) for _, c, m in reader.iter_messages()}
+        encodings = {c.topic: (s.name, c.message_encoding) for s, c, _ in reader.iter_messages()}
+    missing = [g[:2] for g in got if g not in recorded]
+    assert not missing
+    assert {t for t, _, _ in got} >= {"/fleet/scene", "/tf", "/fleet/log"}
+    assert encodings["/fleet/scene"] == ("foxglove.SceneUpdate", "protobuf")
+    assert encodings[f"/fleet/robot/{mission.ring[0]}/errors"] == ("RobotErrors", "json")
+
+
+def test_a_stuck_viewer_holds_up_nothing_and_gets_current_frames_when_it_reads_again(live_view):
+    view, bus, mission, _ = live_view
+    client = ViewClient(f"ws://127.0.0.1:{view.server.port}")
+
+    def frames_unread(first, count):
+        """`count` frames while the viewer reads nothing, in a thread: False if they hang."""
+
+        def frames():
+            for k in range(first, first + count):
+                feed(bus, mission, 100.0 + 0.02 * k, k)
+                view.frame()
+
+        worker = threading.Thread(target=frames, daemon=True)
+        worker.start()
+        worker.join(120)
+        return not worker.is_alive()
+
+    try:
+        run_frames(view, bus, mission, client, lambda c: c.messages("/fleet/scene"))
+        client.paused.set()
+        assert frames_unread(10_000, 600), "a viewer that does not read held the view up"
+        newest_ns = view._last_log_ns
+        client.paused.clear()
+        client.wait_for(lambda c: any(m.log_time_ns == newest_ns for m in c.received), 30)
+        # stuck again, until far more than the socket and the server's backlog hold:
+        # closing must not wait for it
+        client.paused.set()
+        assert frames_unread(20_000, 2000)
+        closer = threading.Thread(target=view.close, daemon=True)
+        closer.start()
+        closer.join(30)
+        assert not closer.is_alive(), "closing waited for the stuck viewer"
+    finally:
+        client.close()
 
 
 def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
