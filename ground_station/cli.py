@@ -204,6 +204,8 @@ def _recording_view(
 
 def cmd_view(args: argparse.Namespace) -> int:
     _require_view()
+    if args.recording is not None:
+        return _replay(args)
     stop = _stop_on_signals()
     with _client(args) as bus:
         view = _start_view(args, bus, stop)
@@ -211,6 +213,28 @@ def cmd_view(args: argparse.Namespace) -> int:
             stop.wait()
         finally:
             view.close()
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from ground_station.view import parse_listen
+    from ground_station.view_replay import Replay
+
+    host, port = parse_listen(args.view_listen)
+    stop = _stop_on_signals()
+    replay = Replay(args.recording, host, port, speed=args.speed)
+    try:
+        shown = f"[{host}]" if ":" in host else host
+        print(f"view: ws://{shown}:{replay.server.port}", flush=True)
+        print(f"view app: {replay.server.app_url()}", flush=True)
+        print(f"replay: {len(replay.frames)} messages; playing when a viewer subscribes",
+              flush=True)  # fmt: skip
+        if replay.play(stop):
+            print(f"replay: done ({replay.played} messages); Ctrl-C to stop serving", flush=True)
+            if not args.exit_at_end:
+                stop.wait()
+    finally:
+        replay.close()
     return 0
 
 
@@ -430,7 +454,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_view_arguments(run)
     run.set_defaults(func=cmd_run)
 
-    view = sub.add_parser("view", help="the live Foxglove view of the fleet")
+    view = sub.add_parser("view", help="the live Foxglove view of the fleet, or of a recording")
+    view.add_argument(
+        "recording", nargs="?", type=Path, metavar="RUN.mcap",
+        help="replay this recording's view channels instead of watching the fleet",
+    )  # fmt: skip
+    view.add_argument(
+        "--speed", type=lambda text: _positive(text, "speed-up"), default=1.0, metavar="K",
+        help="replay at K times real time (default 1)",
+    )  # fmt: skip
+    view.add_argument(
+        "--exit-at-end", action="store_true", help="stop serving once the replay is over"
+    )
     _add_view_arguments(view)
     view.set_defaults(func=cmd_view)
 

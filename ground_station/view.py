@@ -316,24 +316,26 @@ class FleetView:
                 _log.exception("view: frame failed")
 
     def close(self) -> None:
-        """Stop serving (the recorder, if any, is its owner's to close).
-
-        The SDK's `stop()` waits for every client's connection to close, and one whose
-        viewer stopped reading never does (foxglove-sdk 0.30.3: still waiting after 15 s):
-        it gets `STOP_WAIT_S`, then the process goes on without it (its sockets close
-        when it exits)."""
+        """Stop serving (the recorder, if any, is its owner's to close)."""
         server, self.server = self.server, None
-        if server is None:
-            return
-        stopped = threading.Event()
+        if server is not None:
+            stop_server(server)
 
-        def stop() -> None:
-            server.stop()
-            stopped.set()
 
-        threading.Thread(target=stop, name="view-stop", daemon=True).start()
-        if not stopped.wait(STOP_WAIT_S):
-            _log.warning("view: a viewer that does not read held the server; left behind")
+def stop_server(server: Any) -> None:
+    """`server.stop()`, given `STOP_WAIT_S`. The SDK's `stop()` waits for every client's
+    connection to close, and one whose viewer stopped reading never does (foxglove-sdk
+    0.30.3: still waiting after 15 s): the process then goes on without it (its sockets
+    close when it exits)."""
+    stopped = threading.Event()
+
+    def stop() -> None:
+        server.stop()
+        stopped.set()
+
+    threading.Thread(target=stop, name="view-stop", daemon=True).start()
+    if not stopped.wait(STOP_WAIT_S):
+        _log.warning("view: a viewer that does not read held the server; left behind")
 
 
 def start_view_thread(view: FleetView, stop: threading.Event) -> threading.Thread:

@@ -287,6 +287,54 @@ def test_a_stuck_viewer_holds_up_nothing_and_gets_current_frames_when_it_reads_a
         client.close()
 
 
+def test_a_recording_replays_into_a_live_view_as_it_was_recorded(live_view, tmp_path):
+    from ground_station.view_replay import Replay
+
+    view, bus, mission, _ = live_view
+    for k in range(1, 120):
+        feed(bus, mission, 100.0 + 0.02 * k, k)
+        view.frame()
+    view.recorder.close()
+    with view.recorder.path.open("rb") as stream:
+        recorded = [
+            (c.topic, m.log_time, m.data)
+            for _, c, m in make_reader(stream).iter_messages(log_time_order=True)
+            if not c.topic.startswith("fleet/")  # the raw keys are not replayed
+        ]
+    assert len(recorded) > 500
+    replay = Replay(view.recorder.path, port=0, speed=10.0)
+    stop = threading.Event()
+    try:
+        with ViewClient(f"ws://127.0.0.1:{replay.server.port}") as client:
+            player = threading.Thread(target=replay.play, args=(stop, 30.0), daemon=True)
+            player.start()
+            player.join(60)
+            assert replay.played == len(recorded)
+            client.wait_for(lambda c: len(c.received) >= len(recorded), 30)
+            got = [(m.topic, m.log_time_ns, m.payload) for m in client.received]
+        assert sorted(got) == sorted(recorded)
+    finally:
+        stop.set()
+        replay.close()
+
+
+def test_a_recording_without_view_channels_is_refused_clearly(tmp_path):
+    from fleet.errors import FleetError
+    from ground_station.view_replay import Replay
+
+    raw = McapRecorder(tmp_path / "raw.mcap")
+    message = target(1.0)
+    raw.record("fleet/v/ground/target", message.model_dump_json().encode(), message.encoding())
+    raw.close()
+    with pytest.raises(FleetError, match="holds no view channels"):
+        Replay(tmp_path / "raw.mcap", port=0)
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(FleetError, match="not a readable recording"):
+        Replay(tmp_path / "junk.mcap", port=0)
+    with pytest.raises(FleetError, match="cannot read recording"):
+        Replay(tmp_path / "missing.mcap", port=0)
+
+
 def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
     view, _, mission, commands = live_view
     with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
