@@ -2,12 +2,10 @@
 WebSocket server out, with the operator's commands as Foxglove services.
 
 The fleet's streams (states, truths, the target) are kept in Zenoh rings and drained by the
-view's own loop, which at `view_hz` freezes a `Picture` and logs it on one SDK `Context`:
-`/fleet/scene` and `/tf` (typed protobuf schemas), `/fleet/robot/<id>/errors` (JSON, for
-the Plot panel), `/fleet/log` (events). Each message is encoded once and the same bytes,
-with the same log time, go to the live server and to a recording when one is attached
-(`recorder`, next to the raw fleet keys). Nothing the view does waits for a viewer: a slow
-viewer loses its own frames (the SDK's per-client backlog).
+view's own loop, which at `view_hz` freezes a `Picture` and logs it (`ViewFrames`) on one
+SDK `Context` served live, and into a recording when one is attached (`recorder`, next to
+the raw fleet keys): the same bytes at the same log times. Nothing the view does waits
+for a viewer: a slow viewer loses its own frames (the SDK's per-client backlog).
 
 Services (`estop`, `clear`, `start`, `stop`; request `{"robot_id": ID}` or `{}` for every
 robot) publish the same `Command` as `ground-station estop` and friends, from the server's
@@ -29,28 +27,21 @@ from typing import Any
 
 import foxglove
 from foxglove import Capability, Context, MessageSchema, Schema, Service, ServiceSchema
-from foxglove.messages import FrameTransforms, Log, SceneUpdate
 
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.keys import check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
-from fleet.recording import EncodedSchema, McapRecorder
-from ground_station import view_scene
+from fleet.recording import McapRecorder
 from ground_station.station import send_command
-from ground_station.view_model import FleetPicture, Picture, events
+from ground_station.view_frames import ViewFrames
+from ground_station.view_model import FleetPicture, Picture
 
 _log = logging.getLogger(__name__)
 
-SCENE_TOPIC = "/fleet/scene"
-TF_TOPIC = "/tf"
-LOG_TOPIC = "/fleet/log"
-ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
 ACTIONS = ("estop", "clear", "start", "stop")
-STATIC_PERIOD_S = 1.0  # wall time: obstacles again, for viewers that joined since
 STOP_WAIT_S = 2.0  # for the server to close its connections at exit
-_ERROR_CHANNELS_MAX = 1000
 
 _REQUEST_SCHEMA = {
     "title": "FleetAction",
@@ -101,44 +92,6 @@ def parse_listen(text: str) -> tuple[str, int]:
     return host, number
 
 
-def _typed(message_type: Any) -> EncodedSchema:
-    schema = message_type.get_schema()
-    return EncodedSchema(schema.name, schema.encoding, schema.data)
-
-
-_ERRORS_ENCODED = EncodedSchema(
-    "RobotErrors", "jsonschema", json.dumps(view_scene.ERRORS_SCHEMA).encode()
-)
-
-
-class ViewChannel:
-    """One of the view's topics: a message encoded once goes to every sink of the view's
-    context (the live server) and to the recorder, the same bytes at the same log time."""
-
-    def __init__(
-        self, topic: str, schema: EncodedSchema, context: Context, recorder: McapRecorder | None
-    ) -> None:
-        self.topic = topic
-        self.schema = schema
-        self.message_encoding = "json" if schema.encoding == "jsonschema" else schema.encoding
-        self.recorder = recorder
-        self.channel = foxglove.Channel(
-            topic, schema=Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
-            message_encoding=self.message_encoding, context=context,
-        )  # fmt: skip
-
-    def log(self, message: Any, log_ns: int) -> None:
-        if isinstance(message, dict):
-            payload = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
-        else:
-            payload = message.encode()
-        self.channel.log(payload, log_time=log_ns)
-        if self.recorder is not None:
-            self.recorder.record_encoded(
-                self.topic, self.schema, self.message_encoding, payload, log_ns
-            )
-
-
 @dataclass(frozen=True)
 class ViewTls:
     cert_pem: bytes
@@ -173,15 +126,8 @@ class FleetView:
         self.picture = FleetPicture()
         self.context = Context()
         self.recorder = recorder
-        self.scene = ViewChannel(SCENE_TOPIC, _typed(SceneUpdate), self.context, recorder)
-        self.tf = ViewChannel(TF_TOPIC, _typed(FrameTransforms), self.context, recorder)
-        self.log = ViewChannel(LOG_TOPIC, _typed(Log), self.context, recorder)
-        self.errors: dict[str, ViewChannel] = {}
-        self.frames = 0
+        self.frames = ViewFrames(self.context, recorder)
         self._seq = itertools.count(1)
-        self._last_log_ns = -1
-        self._last_static_wall_s = -float("inf")
-        self._last_picture: Picture | None = None
         keys = bus.keys
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
         self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
@@ -262,40 +208,14 @@ class FleetView:
         for key, target in self._targets.drain():
             self.picture.on_target(key, target)
 
-    def _errors_channel(self, robot_id: str) -> ViewChannel | None:
-        channel = self.errors.get(robot_id)
-        if channel is None and len(self.errors) < _ERROR_CHANNELS_MAX:
-            topic = ERRORS_TOPIC.format(robot_id=robot_id)
-            channel = ViewChannel(topic, _ERRORS_ENCODED, self.context, self.recorder)
-            self.errors[robot_id] = channel
-        return channel
-
     def frame(self, wall_s: float | None = None) -> Picture | None:
         """Take what arrived and log one frame on every channel (and the events); nothing
         until the fleet's clock is known (a first state or target)."""
         self._drain()
         picture = self.picture.picture(time.time() if wall_s is None else wall_s,
                                        self.bus.rejected_total)  # fmt: skip
-        if picture is None:
-            return None
-        # one log time per frame, increasing even when the fleet's clock stands still
-        log_ns = max(int(picture.now_s * 1e9), self._last_log_ns + 1)
-        self._last_log_ns = log_ns
-        t_s = log_ns / 1e9
-        wall_s = time.monotonic()
-        if picture.mission is not None and wall_s - self._last_static_wall_s >= STATIC_PERIOD_S:
-            self._last_static_wall_s = wall_s
-            self.scene.log(view_scene.static_update(picture.mission, t_s), log_ns)
-        self.scene.log(view_scene.scene_update(picture), log_ns)
-        self.tf.log(view_scene.frame_transforms(picture), log_ns)
-        for robot in picture.robots:
-            channel = self._errors_channel(robot.row.robot_id)
-            if channel is not None:
-                channel.log(view_scene.errors_row(robot), log_ns)
-        for level, text in events(self._last_picture, picture):
-            self.log.log(view_scene.log_line(level, text, t_s), log_ns)
-        self._last_picture = picture
-        self.frames += 1
+        if picture is not None:
+            self.frames.log(picture)
         return picture
 
     def run(self, stop: threading.Event) -> None:

@@ -272,7 +272,7 @@ def test_a_stuck_viewer_holds_up_nothing_and_gets_current_frames_when_it_reads_a
         run_frames(view, bus, mission, client, lambda c: c.messages("/fleet/scene"))
         client.paused.set()
         assert frames_unread(10_000, 600), "a viewer that does not read held the view up"
-        newest_ns = view._last_log_ns
+        newest_ns = view.frames.last_log_ns
         client.paused.clear()
         client.wait_for(lambda c: any(m.log_time_ns == newest_ns for m in c.received), 30)
         # stuck again, until far more than the socket and the server's backlog hold:
