@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
+from fleet.errors import FleetError
 
 if TYPE_CHECKING:
     from fleet.scenario import Scenario
@@ -73,6 +74,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "OUT/certs unless --certs DIR)",
     )  # fmt: skip
     fleet.add_argument("--certs", type=Path, metavar="DIR", help="the fleet's certificates")
+    sim.add_argument(
+        "--mcap", action="store_true",
+        help="also write OUT/run.mcap as a fleet records it: the fleet's keys and the view's "
+        "channels, for Foxglove and `ground-station plot` (in-process runs; costs more than "
+        "the stepping)",
+    )  # fmt: skip
     view_at = f"{defaults.VIEW_HOST}:{defaults.VIEW_PORT}"
     fleet.add_argument(
         "--view", nargs="?", const=view_at, metavar="HOST:PORT",
@@ -113,6 +120,16 @@ def list_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _require_view_extra() -> None:
+    try:
+        import foxglove  # noqa: F401
+    except ImportError:
+        raise FleetError(
+            "--mcap writes the view's channels and needs the `view` extra (foxglove-sdk): "
+            "uv sync --extra view"
+        ) from None
+
+
 def run_sim(args: argparse.Namespace) -> int:
     from fleet.scenario_files import load_scenario
 
@@ -121,14 +138,27 @@ def run_sim(args: argparse.Namespace) -> int:
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = args.out or Path("runs") / f"{scenario.name}-{stamp}"
     if args.distributed:
+        if args.mcap:
+            raise FleetError("--mcap is for in-process runs: a distributed run records run.mcap")
         return _run_distributed(scenario, out_dir, args)
     runs = args.monte_carlo
+    if args.mcap and runs is not None:
+        raise FleetError("--mcap records one run, not a Monte-Carlo batch")
+    if args.mcap:
+        _require_view_extra()
     robot_steps = (runs or 1) * len(scenario.robots) * (scenario.steps + 1)
     with _ProgressBar(scenario.steps + 1, robot_steps, f"{scenario.name}") as progress:
         if runs is None:
             from fleet.sim.run import run_scenario
 
-            summary = run_scenario(scenario, out_dir, not args.no_plot, progress).summary
+            result = run_scenario(scenario, out_dir, not args.no_plot, progress)
+            summary = result.summary
+            if args.mcap:
+                from ground_station.sim_recording import write_run_mcap
+
+                write_run_mcap(
+                    out_dir / "run.mcap", scenario, result.t_s, result.target_m, result.trace
+                )
         else:
             from fleet.sim.run import run_monte_carlo
 
@@ -142,7 +172,6 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace) -> int:
-    from fleet.errors import FleetError
     from fleet.keys import check_id
     from fleet.sim.distributed import DistributedOptions, run_distributed
 
@@ -176,7 +205,6 @@ _SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from t
 
 def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
     """--firmware NAME=VALUE pairs; the agents' firmware checks names and values."""
-    from fleet.errors import FleetError
 
     options = []
     for text in texts:

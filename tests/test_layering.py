@@ -7,7 +7,7 @@
 - `benchmarks` (benchmark-only code, not shipped) may import any of them, and nothing
   shipped imports it.
 
-Command-line entry points (every `cli.py`, and `fleet/bench_cli.py`) wire packages
+Command-line entry points (every `cli.py`, `fleet/bench_cli.py` and `fleet/sim_cli.py`) wire packages
 together and may import anything. Every import counts: at module level, inside functions,
 under `if TYPE_CHECKING:`, and `importlib.import_module("...")` with a literal name.
 Third-party and standard-library imports are not restricted here.
@@ -31,7 +31,7 @@ ALLOWED: dict[str, frozenset[str]] = {
     ),
 }
 FIRST_PARTY = frozenset(ALLOWED)
-ENTRY_POINTS = frozenset({Path("fleet/bench_cli.py")})
+ENTRY_POINTS = frozenset({Path("fleet/bench_cli.py"), Path("fleet/sim_cli.py")})
 
 
 def is_entry_point(relative: Path) -> bool:

@@ -185,3 +185,13 @@ def test_large_formation_separation_is_exact_below_rho0(tmp_path):
     # separation is a number, and the one every pair gives.
     assert brute <= scenario.control.rho0_m
     assert result.summary["min_robot_separation_m"] == pytest.approx(brute)
+
+
+def test_mcap_is_refused_where_it_would_not_record_one_run(tmp_path, capsys):
+    for extra, said in (
+        (["--monte-carlo", "3"], "not a Monte-Carlo batch"),
+        (["--distributed"], "a distributed run records run.mcap"),
+    ):
+        assert main(["sim", "paper-case-1", "--mcap", "--out", str(tmp_path), *extra]) == 2
+        assert said in capsys.readouterr().err
+    assert not (tmp_path / "run.mcap").exists()

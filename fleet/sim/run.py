@@ -37,6 +37,8 @@ def _number(value: Any) -> float | None:
 class RunResult:
     summary: dict[str, Any]
     trace: Trace
+    t_s: np.ndarray
+    target_m: np.ndarray
 
 
 def run_scenario(
@@ -64,7 +66,7 @@ def run_scenario(
         from fleet.sim import plots
 
         plots.plot_run(out_dir, scenario, t_s, target_m, trace, errors)
-    return RunResult(summary, trace)
+    return RunResult(summary, trace, t_s, target_m)
 
 
 @dataclass

@@ -142,6 +142,29 @@ def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
     assert count > 2 * 5 * 200  # every robot's state and truth at every tick, and more
 
 
+def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(flooded, tmp_path):
+    """`fleet sim --mcap`: the same view channels with the same schemas, and the fleet keys
+    a plot needs, so both open alike (in Foxglove, in `ground-station plot`)."""
+    out, _ = flooded
+    from fleet.cli import main
+
+    assert main(["sim", "paper-case-1", "--mcap", "--duration-s", "2", "--no-plot",
+                 "--out", str(tmp_path / "inproc")]) == 0  # fmt: skip
+    inproc = schemas_of(tmp_path / "inproc" / "run.mcap")
+    distributed = schemas_of(out / "run.mcap")
+
+    def view(schemas):
+        return {t: s for t, s in schemas.items() if t.startswith("/")}
+
+    assert view(inproc) == view(distributed) and len(view(inproc)) == 8
+    raw = {t.replace("fleet/sim/", "fleet/g/") for t in inproc if not t.startswith("/")}
+    assert raw <= set(distributed)
+    recorded = read_recording(tmp_path / "inproc" / "run.mcap")
+    steps = round(2 / load_scenario("paper-case-1").dt_s) + 1  # every step, every robot
+    assert len(recorded["RobotState"]) == 5 * steps == len(recorded["SimTruth"])
+    assert recorded["Mission"][0].message.ring == ["r1", "r2", "r3", "r4", "r5"]
+
+
 def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
     out, _ = flooded
     result = subprocess.run(
