@@ -1,4 +1,4 @@
-"""`fleet bench sim|serial|agent|faults|ekf`: benchmarks that print tables, or one JSON object
+"""`fleet bench sim|serial|agent|faults|ekf|view`: benchmarks that print tables, or one JSON object
 with --json."""
 
 from __future__ import annotations
@@ -18,17 +18,28 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     _add(which, "serial", serial_bench)
     _add(which, "agent", agent_bench)
     _add_faults(which)
-    # The EKF benchmark and its filterpy baseline are benchmark-only code: they live in
-    # `benchmarks`, which a source checkout has and the wheel does not.
+    # The EKF benchmark with its filterpy baseline, and the view's with its headless viewer,
+    # are benchmark-only code: they live in `benchmarks`, which a source checkout has and
+    # the wheel does not.
+    _add_benchmark_only(which, "ekf", "EKF benchmark")
+    _add_benchmark_only(which, "view", "live view benchmark")
+
+
+def _add_benchmark_only(which: argparse._SubParsersAction, name: str, what: str) -> None:
+    import importlib
+
     try:
-        from benchmarks import ekf as ekf_bench
+        module = importlib.import_module(
+            {"ekf": "benchmarks.ekf", "view": "benchmarks.view_bench"}[name]
+        )
     except ModuleNotFoundError as err:
         if err.name != "benchmarks":
             raise
-        summary = "EKF benchmark (not installed: it needs a source checkout)"
-        which.add_parser("ekf", help=summary, description=summary).set_defaults(func=_not_installed)
+        summary = f"{what} (not installed: it needs a source checkout)"
+        parser = which.add_parser(name, help=summary, description=summary)
+        parser.set_defaults(func=_not_installed, missing=what)
     else:
-        _add(which, "ekf", ekf_bench)
+        _add(which, name, module)
 
 
 def _add(which: argparse._SubParsersAction, name: str, module: ModuleType) -> None:
@@ -55,6 +66,6 @@ def _not_installed(args: argparse.Namespace) -> int:
     from fleet.errors import FleetError
 
     raise FleetError(
-        "the EKF benchmark is not installed: run it from a source checkout with the dev "
+        f"the {args.missing} is not installed: run it from a source checkout with the dev "
         "dependencies (uv sync --group dev)"
     )

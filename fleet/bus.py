@@ -293,6 +293,24 @@ class MessageQueue(Generic[M]):
                 continue
             out.append((key, message))
 
+    def drain_newest(self) -> list[tuple[str, M]]:
+        """The newest valid sample of each key since the last drain; the older ones are
+        dropped unparsed (a reader that wants only the present, as the live view). A
+        newest sample that is malformed is counted, and the one before it is taken."""
+        samples = []
+        while (sample := self._subscriber.try_recv()) is not None:
+            samples.append(sample)
+        newest: dict[str, M] = {}
+        for sample in reversed(samples):
+            key = str(sample.key_expr)
+            if key in newest or key == self._skip_key:
+                continue
+            try:
+                newest[key] = self._bus.validate(self._model, key, sample)
+            except MessageRejectedError as err:
+                self._bus.count_rejection(err.kind)
+        return list(newest.items())[::-1]
+
 
 class RawQueue:
     """The newest samples of one subscription as (key, payload, encoding)."""

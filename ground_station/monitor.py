@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from fleet import defaults
 from fleet.bus import FleetBus
+from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
 
 
@@ -39,20 +40,25 @@ def _wrap(angle_rad: float) -> float:
 
 
 def fleet_rows(
-    states: Mapping[str, RobotState], mission: Mission | None, now_s: float
-) -> tuple[list[Row], bool]:
+    states: Mapping[str, RobotState], mission: Mission | None, now_s: float,
+    spec: FormationSpec | None = None,
+) -> tuple[list[Row], bool]:  # fmt: skip
     """One row per robot (ring order first), and whether the formation is settled.
 
     A ring member is out when its newest state is older than the mission's
     `state_timeout_s`, as the agents judge it; errors are those of the ring the others
     fly then (`FormationSpec.for_alive`, the mission's `dropout`), and the formation is
-    settled when every robot still in it is."""
+    settled when every robot still in it is. `spec` is the mission's formation, if the
+    caller keeps it (built from the mission otherwise)."""
     ring = mission.ring if mission else []
     timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
     ids = [r for r in ring if r in states] + sorted(set(states) - set(ring))
     fresh = {r for r, state in states.items() if now_s - state.stamp_s <= timeout_s}
     alive = [r in fresh for r in ring]
-    spec = mission.formation.spec().for_alive(alive, mission.formation.dropout) if mission else None
+    if mission is not None:
+        spec = (spec or mission.formation.spec()).for_alive(alive, mission.formation.dropout)
+    else:
+        spec = None
     rows = []
     settled = bool(mission) and any(alive)
     for robot_id in ids:

@@ -201,11 +201,12 @@ class FleetView:
 
     # --- the loop -------------------------------------------------------------------------
     def _drain(self) -> None:
-        for key, state in self._states.drain():
+        # a frame shows the present: of each key only the newest valid sample is parsed
+        for key, state in self._states.drain_newest():
             self.picture.on_state(key, state)
-        for key, truth in self._truths.drain():
+        for key, truth in self._truths.drain_newest():
             self.picture.on_truth(key, truth)
-        for key, target in self._targets.drain():
+        for key, target in self._targets.drain_newest():
             self.picture.on_target(key, target)
 
     def frame(self, wall_s: float | None = None) -> Picture | None:

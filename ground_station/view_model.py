@@ -16,6 +16,7 @@ import threading
 from dataclasses import dataclass
 from typing import Literal
 
+from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from ground_station.monitor import Row, fleet_now_s, fleet_rows
 
@@ -66,6 +67,7 @@ class FleetPicture:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.mission: Mission | None = None
+        self.spec: FormationSpec | None = None  # the mission's formation, built once
         self.status: FleetStatus | None = None
         self.states: dict[str, RobotState] = {}
         self.truths: dict[str, SimTruth] = {}
@@ -77,8 +79,10 @@ class FleetPicture:
 
     # --- fed by the view's callbacks --------------------------------------------------------
     def on_mission(self, key: str, mission: Mission) -> None:
+        spec = None if mission == self.mission else mission.formation.spec()
         with self._lock:
-            self.mission = mission
+            if spec is not None:
+                self.mission, self.spec = mission, spec
 
     def on_status(self, key: str, status: FleetStatus) -> None:
         with self._lock:
@@ -114,7 +118,7 @@ class FleetPicture:
         """The picture now: at the newest stamp heard in a simulated fleet, else `wall_s`;
         None until a state or a target is heard (whose stamps say which clock it is)."""
         with self._lock:
-            mission, status, target = self.mission, self.status, self.target
+            mission, spec, status, target = self.mission, self.spec, self.status, self.target
             states = dict(self.states)
             truths = dict(self.truths)
             trails = {robot_id: tuple(trail) for robot_id, trail in self.trails.items()}
@@ -125,7 +129,7 @@ class FleetPicture:
         if not stamps:
             return None
         now_s = fleet_now_s(max(stamps), wall_s)
-        rows, settled = fleet_rows(states, mission, now_s)
+        rows, settled = fleet_rows(states, mission, now_s, spec)
         ring = mission.ring if mission else []
         robots = []
         for row in rows:

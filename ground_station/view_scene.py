@@ -8,6 +8,7 @@ from its estimated pose (`<id>`) and, in simulation, one from its true pose
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any
 
@@ -101,16 +102,30 @@ def _finite(*values: float | None) -> bool:
     return all(v is not None and math.isfinite(v) for v in values)
 
 
+@functools.lru_cache(maxsize=1 << 17)  # every trail point of a thousand robots
+def _point(x_m: float, y_m: float) -> Point3:
+    return Point3(x=x_m, y=y_m, z=0.0)
+
+
+# Lines are the bulk of a frame (trails, circles, the target's path) and most do not
+# change from one frame to the next: each is built once and reused while it is the same.
+@functools.lru_cache(maxsize=4096)
 def _line(
-    points: list[tuple[float, float]], rgba: Color, thickness_m: float, loop: bool = False
-) -> LinePrimitive:
+    points: tuple[tuple[float, float], ...], rgba: tuple[float, float, float, float],
+    thickness_m: float, loop: bool = False,
+) -> LinePrimitive:  # fmt: skip
     return LinePrimitive(
         type=LinePrimitiveLineType.LineLoop if loop else LinePrimitiveLineType.LineStrip,
         pose=_pose(0.0, 0.0),
         thickness=thickness_m,
-        points=[Point3(x=x, y=y, z=0.0) for x, y in points],
-        color=rgba,
+        points=[_point(x, y) for x, y in points],
+        color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
     )
+
+
+def _rgba(mode: str, alpha: float) -> tuple[float, float, float, float]:
+    r, g, b, _ = _RGBA.get(mode, _RGBA["fault"])
+    return (r, g, b, alpha)
 
 
 def _entity(entity_id: str, t_s: float, lifetime_s: float | None, **primitives: Any) -> SceneEntity:
@@ -151,19 +166,29 @@ def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
         )
         out.append(_entity(f"bias/{state.robot_id}", t_s, ENTITY_LIFETIME_S, spheres=[point]))
     if len(robot.trail_xy_m) >= 2:
-        trail = _line(list(robot.trail_xy_m), _color(mode, 0.5), 0.01)
+        trail = _line(robot.trail_xy_m, _rgba(mode, 0.5), 0.01)
         out.append(_entity(f"trail/{state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[trail]))
     return out
 
 
-def _circle(center: tuple[float, float], radius_m: float) -> list[tuple[float, float]]:
-    return [
-        (
-            center[0] + radius_m * math.cos(math.tau * k / CIRCLE_POINTS),
-            center[1] + radius_m * math.sin(math.tau * k / CIRCLE_POINTS),
-        )
+@functools.lru_cache(maxsize=1024)
+def _circle_points(radius_m: float) -> tuple[Point3, ...]:
+    """A circle about the origin; the line's pose puts it about the target."""
+    return tuple(
+        _point(radius_m * math.cos(math.tau * k / CIRCLE_POINTS),
+               radius_m * math.sin(math.tau * k / CIRCLE_POINTS))
         for k in range(CIRCLE_POINTS)
-    ]
+    )  # fmt: skip
+
+
+def _circle(
+    center: tuple[float, float], radius_m: float, rgba: tuple[float, float, float, float]
+) -> LinePrimitive:
+    return LinePrimitive(
+        type=LinePrimitiveLineType.LineLoop, pose=_pose(*center), thickness=0.008,
+        points=list(_circle_points(radius_m)),
+        color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
+    )  # fmt: skip
 
 
 def scene_update(picture: Picture) -> SceneUpdate:
@@ -173,10 +198,9 @@ def scene_update(picture: Picture) -> SceneUpdate:
     for robot in picture.robots:
         entities.extend(_robot_entities(robot, t_s))
         if picture.target_xy_m is not None and robot.desired_radius_m is not None:
-            circle = _line(
-                _circle(picture.target_xy_m, robot.desired_radius_m),
-                _color(robot.row.mode, 0.35), 0.008, loop=True,
-            )  # fmt: skip
+            circle = _circle(
+                picture.target_xy_m, robot.desired_radius_m, _rgba(robot.row.mode, 0.35)
+            )
             entities.append(
                 _entity(f"circle/{robot.state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[circle])
             )
@@ -189,9 +213,7 @@ def scene_update(picture: Picture) -> SceneUpdate:
         )
         lines = []
         if len(picture.target_path_xy_m) >= 2:
-            lines.append(
-                _line(list(picture.target_path_xy_m), Color(r=1.0, g=0.35, b=0.0, a=0.5), 0.01)
-            )
+            lines.append(_line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01))
         entities.append(_entity("target", t_s, ENTITY_LIFETIME_S, spheres=[target], lines=lines))
     if picture.mission is not None:
         ring_xy = []
@@ -202,7 +224,7 @@ def scene_update(picture: Picture) -> SceneUpdate:
             if _finite(robot.state.bias_x_m, robot.state.bias_y_m):
                 ring_xy.append((float(robot.state.bias_x_m), float(robot.state.bias_y_m)))  # type: ignore[arg-type]
         if len(ring_xy) >= 2:
-            ring = _line(ring_xy, Color(r=0.8, g=0.8, b=0.8, a=0.6), 0.006, loop=len(ring_xy) > 2)
+            ring = _line(tuple(ring_xy), (0.8, 0.8, 0.8, 0.6), 0.006, loop=len(ring_xy) > 2)
             entities.append(_entity("ring", t_s, ENTITY_LIFETIME_S, lines=[ring]))
     return SceneUpdate(entities=entities)
 

@@ -13,9 +13,9 @@ import time
 import jsonschema
 import numpy as np
 import pytest
-from foxglove_client import ViewClient
 from tests_fleet_helpers import robot_state
 
+from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
 from fleet.keys import FleetKeys
 from fleet.messages import Mission

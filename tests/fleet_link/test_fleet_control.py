@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 from fleet_harness import LockstepFleet
-from foxglove_client import ViewClient
 from waiting import eventually
 
+from benchmarks.foxglove_client import ViewClient
 from fleet.messages import Command, RobotState, SimClock, TargetState
 from fleet.recording import read_recording
 

@@ -10,9 +10,9 @@ import threading
 from pathlib import Path
 
 import pytest
-from foxglove_client import ViewClient
 from mcap.reader import make_reader
 
+from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
 from fleet.messages import Command, FleetStatus, RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario

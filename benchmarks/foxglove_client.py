@@ -1,8 +1,10 @@
-"""A headless Foxglove client for tests: the `foxglove.sdk.v1` protocol over `websockets`.
+"""A headless Foxglove client: the `foxglove.sdk.v1` protocol over `websockets`.
 
 It subscribes to every advertised channel, decodes each message (protobuf from the
-advertised FileDescriptorSet, JSON as JSON) and calls services. Runs its own asyncio loop
-in a thread, so a test drives it with plain calls.
+advertised FileDescriptorSet, JSON as JSON) and calls services; with `keep=False` it only
+counts what it read (the view benchmark's viewer). Runs its own asyncio loop in a thread,
+so a test or a benchmark drives it with plain calls. Benchmark and test code only: it
+needs `websockets` and `protobuf`, which the dev group has.
 """
 
 from __future__ import annotations
@@ -51,6 +53,9 @@ class ViewClient:
     received: list[Received] = field(default_factory=list)
     server_info: dict[str, Any] | None = None
     paused: threading.Event = field(default_factory=threading.Event)
+    keep: bool = True  # False: count messages and bytes, keep and decode nothing
+    bytes_read: int = 0  # every frame's length, text and binary
+    messages_read: int = 0
 
     def __post_init__(self) -> None:
         self._lock = threading.Condition()
@@ -74,6 +79,7 @@ class ViewClient:
             async for frame in self._ws:
                 while self.paused.is_set():  # a stuck viewer: the server's buffer fills
                     await asyncio.sleep(0.05)
+                self.bytes_read += len(frame)
                 if isinstance(frame, str):
                     await self._on_text(json.loads(frame))
                 else:
@@ -117,6 +123,9 @@ class ViewClient:
     def _on_binary(self, frame: bytes) -> None:
         op = frame[0]
         if op == 0x01:  # message data: subscription id, log time, payload
+            self.messages_read += 1
+            if not self.keep:
+                return
             subscription, log_time_ns = struct.unpack_from("<IQ", frame, 1)
             payload = bytes(frame[13:])
             with self._lock:
@@ -177,6 +186,8 @@ class ViewClient:
         """Close the connection (a stuck viewer reads again first, to take the server's
         close frame; a server already gone leaves nothing to wait for)."""
         self.paused.clear()
+        if not self._thread.is_alive():
+            return  # closed already
 
         async def shut() -> None:
             try:
