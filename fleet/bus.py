@@ -275,6 +275,11 @@ class MessageQueue(Generic[M]):
         self._model = model
         self._skip_key = skip_key
         self._scoped = "{robot_id}" in model.key_template and "robot_id" in model.model_fields
+        self.rejected = 0  # this queue's own, also counted in the bus's `rejected`
+
+    def _reject(self, err: MessageRejectedError) -> None:
+        self.rejected += 1
+        self._bus.count_rejection(err.kind)
 
     def drain(self) -> list[tuple[str, M]]:
         """Every sample that arrived since the last drain, valid ones only, oldest first."""
@@ -289,7 +294,7 @@ class MessageQueue(Generic[M]):
             try:
                 message = self._bus.validate(self._model, key, sample)
             except MessageRejectedError as err:
-                self._bus.count_rejection(err.kind)
+                self._reject(err)
                 continue
             out.append((key, message))
 
@@ -308,7 +313,7 @@ class MessageQueue(Generic[M]):
             try:
                 newest[key] = self._bus.validate(self._model, key, sample)
             except MessageRejectedError as err:
-                self._bus.count_rejection(err.kind)
+                self._reject(err)
         return list(newest.items())[::-1]
 
 

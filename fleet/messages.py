@@ -129,6 +129,18 @@ class RuntimeSettings(_Runtime):
     model_config = ConfigDict(strict=True, extra="forbid", allow_inf_nan=False, frozen=True)
 
 
+def ring_problem(ring: list[str], radii_m: list[float]) -> str | None:
+    """Why a ring cannot fly this formation (a robot twice, a radius per robot), or None."""
+    if len(set(ring)) != len(ring):
+        return "ring names a robot twice"
+    if len(ring) != len(radii_m):
+        return (
+            f"ring has {len(ring)} robots but formation.radii_m has {len(radii_m)} entries: "
+            "one radius per robot"
+        )
+    return None
+
+
 class Mission(_Runtime, FleetMessage):
     """What the fleet is to do: the ring, the formation, the gains, the obstacles."""
 
@@ -145,6 +157,9 @@ class Mission(_Runtime, FleetMessage):
 
     @model_validator(mode="after")
     def _usable_start(self) -> Mission:
+        problem = ring_problem(self.ring, list(self.formation.radii_m))
+        if problem is not None:
+            raise ValueError(problem)
         if self.initial_poses:
             ids = list(self.initial_poses)
             poses = [self.initial_poses[robot_id] for robot_id in ids]

@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from fleet.errors import FleetError
 from fleet.keys import check_id
-from fleet.messages import Mission, RobotId, RuntimeSettings
+from fleet.messages import Mission, RobotId, RuntimeSettings, ring_problem
 from fleet.scenario import (
     ControlConfig,
     FormationConfig,
@@ -56,13 +56,9 @@ class MissionFile(BaseModel):
     def _consistent(self) -> MissionFile:
         for robot in self.ring:
             check_id(robot)
-        if len(set(self.ring)) != len(self.ring):
-            raise ValueError("ring names a robot twice")
-        if len(self.ring) != len(self.formation.radii_m):
-            raise ValueError(
-                f"ring has {len(self.ring)} robots but formation.radii_m has "
-                f"{len(self.formation.radii_m)} entries: one radius per robot"
-            )
+        problem = ring_problem(self.ring, list(self.formation.radii_m))
+        if problem is not None:
+            raise ValueError(problem)
         return self
 
 

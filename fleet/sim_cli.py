@@ -83,8 +83,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     view_at = f"{defaults.VIEW_HOST}:{defaults.VIEW_PORT}"
     fleet.add_argument(
         "--view", nargs="?", const=view_at, metavar="HOST:PORT",
-        help=f"the ground station serves the live Foxglove view (default {view_at}); off "
-        "unless asked for",
+        help=f"serve the live Foxglove view (default {view_at}; the recorder serves it, so "
+        "run.mcap holds the same frames); off unless asked for",
     )  # fmt: skip
     fleet.add_argument(
         "--absolute-pose-hz", type=float, metavar="F",
@@ -120,16 +120,6 @@ def list_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
-def _require_view_extra() -> None:
-    try:
-        import foxglove  # noqa: F401
-    except ImportError:
-        raise FleetError(
-            "--mcap writes the view's channels and needs the `view` extra (foxglove-sdk): "
-            "uv sync --extra view"
-        ) from None
-
-
 def run_sim(args: argparse.Namespace) -> int:
     from fleet.scenario_files import load_scenario
 
@@ -137,7 +127,13 @@ def run_sim(args: argparse.Namespace) -> int:
     scenario = _with_overrides(scenario, args)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = args.out or Path("runs") / f"{scenario.name}-{stamp}"
+    if args.view is not None and not args.distributed:
+        raise FleetError("--view serves a distributed fleet's view: add --distributed")
     if args.distributed:
+        if args.view is not None:
+            from fleet.extras import require
+
+            require("foxglove", "--view")
         if args.mcap:
             raise FleetError("--mcap is for in-process runs: a distributed run records run.mcap")
         return _run_distributed(scenario, out_dir, args)
@@ -145,7 +141,9 @@ def run_sim(args: argparse.Namespace) -> int:
     if args.mcap and runs is not None:
         raise FleetError("--mcap records one run, not a Monte-Carlo batch")
     if args.mcap:
-        _require_view_extra()
+        from fleet.extras import require
+
+        require("foxglove", "--mcap (it writes the view's channels)")
     robot_steps = (runs or 1) * len(scenario.robots) * (scenario.steps + 1)
     with _ProgressBar(scenario.steps + 1, robot_steps, f"{scenario.name}") as progress:
         if runs is None:
@@ -154,7 +152,7 @@ def run_sim(args: argparse.Namespace) -> int:
             result = run_scenario(scenario, out_dir, not args.no_plot, progress)
             summary = result.summary
             if args.mcap:
-                from ground_station.sim_recording import write_run_mcap
+                from ground_station.view_sim_recording import write_run_mcap
 
                 write_run_mcap(
                     out_dir / "run.mcap", scenario, result.t_s, result.target_m, result.trace

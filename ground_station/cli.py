@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -108,8 +109,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from ground_station.recorder import start_recording
     from ground_station.station import GroundStation
 
-    if args.view:
-        _require_view()
+    view_settings = _view_settings(args, args.record is not None)
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.mission, t0_s) if args.mission else None
     profile = args.profile or "local"
@@ -121,24 +121,26 @@ def cmd_run(args: argparse.Namespace) -> int:
         config = client_config_from_args(args)
     stop = _stop_on_signals()
     bus = FleetBus(config, _fleet_id(args))
-    recorder = None
+    recorder = view = None
     with bus:
         if host_router:
             for endpoint in config["listen"]["endpoints"]:
                 print(f"router: {endpoint}", flush=True)
-        if args.record:
-            recorder = start_recording(bus, args.record)
-        station = GroundStation(
-            bus, mission, start=args.start, sim_time=args.sim_time,
-            relay_fixes=args.relay_fixes, publish_target=not args.no_target,
-            stamp_window_s=args.stamp_window_s,
-        )  # fmt: skip
-        station.connect()
-        view = _recording_view(args, bus, stop, recorder)
-        print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
         try:
+            if args.record:
+                recorder = start_recording(bus, args.record, sim_time=args.sim_time)
+            station = GroundStation(
+                bus, mission, start=args.start, sim_time=args.sim_time,
+                relay_fixes=args.relay_fixes, publish_target=not args.no_target,
+                stamp_window_s=args.stamp_window_s,
+            )  # fmt: skip
+            station.connect()
+            if view_settings is not None:
+                view = _start_view(view_settings, bus, stop, recorder)
+            print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
             station.run(stop)
         finally:
+            stop.set()  # the view's loop ends with the station, whatever ended it
             if view is not None:
                 view.close()
             if recorder is not None:
@@ -147,30 +149,33 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 # --- view --------------------------------------------------------------------------------
-def _view_installed() -> bool:
-    try:
-        import foxglove  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def _require_view() -> None:
     """Before any session opens: the view's dependency is an extra a robot does not have."""
-    if not _view_installed():
-        raise FleetError(
-            "the view needs the `view` extra (foxglove-sdk is not installed): "
-            "uv sync --extra view, or pip install 'zenoh-fleet[view]'"
-        )
+    from fleet.extras import require
+
+    require("foxglove", "the view")
 
 
-def _start_view(
-    args: argparse.Namespace, bus: Any, stop: threading.Event, recording: Any = None,
-    serve: bool = True,
-) -> Any:  # fmt: skip
-    """The Foxglove view on `bus`, its loop in a thread of its own (`close()` it): served
-    live, and/or written into `recording` next to the raw keys (the same frames)."""
-    from ground_station.view import FleetView, ViewTls, parse_listen, start_view_thread
+@dataclass(frozen=True)
+class _ViewSettings:
+    host: str
+    port: int
+    view_hz: float
+    tls: Any  # ViewTls | None
+    serve: bool  # live; else only into the recording
+
+
+def _view_settings(args: argparse.Namespace, recording: bool) -> _ViewSettings | None:
+    """The view a command runs, checked before any session opens: served with --view,
+    and written into the recording whenever it records and the view extra is there (a
+    recording then opens in Foxglove like the live view). None: no view."""
+    from fleet.extras import installed
+
+    if args.view:
+        _require_view()
+    elif not (recording and installed("foxglove")):
+        return None
+    from ground_station.view import ViewTls, parse_listen
 
     host, port = parse_listen(args.view_listen)
     if (args.view_tls_cert is None) != (args.view_tls_key is None):
@@ -178,13 +183,24 @@ def _start_view(
     tls = None
     if args.view_tls_cert is not None:
         tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
+    return _ViewSettings(host, port, args.view_hz, tls, serve=bool(args.view))
+
+
+def _start_view(
+    settings: _ViewSettings, bus: Any, stop: threading.Event, recording: Any = None
+) -> Any:
+    """The Foxglove view on `bus`, its loop in a thread of its own (`close()` it): served
+    live, and/or written into `recording` next to the raw keys (the same frames)."""
+    from ground_station.view import FleetView, app_url, start_view_thread
+
     view = FleetView(
-        bus, host=host, port=port, view_hz=args.view_hz, tls=tls, serve=serve,
+        bus, host=settings.host, port=settings.port, view_hz=settings.view_hz,
+        tls=settings.tls, serve=settings.serve,
         recorder=recording.recorder if recording is not None else None,
     )  # fmt: skip
     if view.server is not None:
         print(f"view: {view.url}", flush=True)
-        print(f"view app: {view.server.app_url()}", flush=True)
+        print(f"view app: {app_url(view.url)}", flush=True)
         if not view.services_offered:
             print("view: operator services off (not on loopback, and no --view-tls-cert)",
                   flush=True)  # fmt: skip
@@ -192,23 +208,16 @@ def _start_view(
     return view
 
 
-def _recording_view(
-    args: argparse.Namespace, bus: Any, stop: threading.Event, recording: Any
-) -> Any:
-    """The view a command runs: served with --view, and recorded whenever it records and
-    the view extra is there (a recording then opens in Foxglove like the live view)."""
-    if args.view or (recording is not None and _view_installed()):
-        return _start_view(args, bus, stop, recording, serve=args.view)
-    return None
-
-
 def cmd_view(args: argparse.Namespace) -> int:
     _require_view()
     if args.recording is not None:
         return _replay(args)
+    args.view = True
+    settings = _view_settings(args, recording=False)
+    assert settings is not None
     stop = _stop_on_signals()
     with _client(args) as bus:
-        view = _start_view(args, bus, stop)
+        view = _start_view(settings, bus, stop)
         try:
             stop.wait()
         finally:
@@ -217,17 +226,17 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from ground_station.view import parse_listen
+    from ground_station.view import app_url, parse_listen, ws_url
     from ground_station.view_replay import Replay
 
     host, port = parse_listen(args.view_listen)
     stop = _stop_on_signals()
     replay = Replay(args.recording, host, port, speed=args.speed)
     try:
-        shown = f"[{host}]" if ":" in host else host
-        print(f"view: ws://{shown}:{replay.server.port}", flush=True)
-        print(f"view app: {replay.server.app_url()}", flush=True)
-        print(f"replay: {len(replay.frames)} messages; playing when a viewer subscribes",
+        url = ws_url(host, replay.server.port)
+        print(f"view: {url}", flush=True)
+        print(f"view app: {app_url(url)}", flush=True)
+        print(f"replay: {replay.messages} messages; playing when a viewer subscribes",
               flush=True)  # fmt: skip
         if replay.play(stop):
             print(f"replay: done ({replay.played} messages); Ctrl-C to stop serving", flush=True)
@@ -308,14 +317,15 @@ def cmd_action(args: argparse.Namespace) -> int:
 def cmd_record(args: argparse.Namespace) -> int:
     from ground_station.recorder import start_recording
 
-    if args.view:
-        _require_view()
+    view_settings = _view_settings(args, recording=True)
     stop = _stop_on_signals()
     with _client(args) as bus:
-        recorder = start_recording(bus, args.out)
-        view = _recording_view(args, bus, stop, recorder)
-        print(f"recording: {args.out}", flush=True)
+        recorder = start_recording(bus, args.out, sim_time=args.sim_time)
+        view = None
         try:
+            if view_settings is not None:
+                view = _start_view(view_settings, bus, stop, recorder)
+            print(f"recording: {args.out}", flush=True)
             stop.wait(args.duration_s)
         finally:
             stop.set()
@@ -508,6 +518,11 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument(
         "--view", action="store_true",
         help="serve the live Foxglove view too (the recording holds its frames either way)",
+    )  # fmt: skip
+    record.add_argument(
+        "--sim-time", action="store_true",
+        help="a lockstep simulation: log every message at the fleet clock's time, as the "
+        "view's frames are",
     )  # fmt: skip
     _add_view_arguments(record)
     record.set_defaults(func=cmd_record)

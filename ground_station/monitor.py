@@ -69,7 +69,8 @@ def fleet_rows(
             i = ring.index(robot_id)
             radius_err = state.radius_m - mission.formation.radii_m[i]
             if state.phase_rad is not None:
-                turned_rad = spec.rotation_rad_s * (now_s - mission.t0_s)
+                # its slot where it was when it reported: at the state's own time
+                turned_rad = spec.rotation_rad_s * (state.stamp_s - mission.t0_s)
                 phase_err = _wrap(state.phase_rad - spec.desired_phase_rad[i] - turned_rad)
             # its successor: the robot that follows it in the ring flown now
             j = next((k for k in range(len(ring)) if alive[k] and spec.front_index[k] == i), i)

@@ -1,4 +1,9 @@
-"""Recording the fleet: every data key of the fleet into an MCAP file, as it arrives."""
+"""Recording the fleet: every data key of the fleet into an MCAP file, as it arrives.
+
+Each message is logged at the time it arrived (UNIX time), or, recording a lockstep
+simulation (`sim_time`), at the fleet clock's time (the newest `SimClock` heard, within a
+tick of the message's own stamp), so the raw keys and the view's frames share one
+timeline."""
 
 from __future__ import annotations
 
@@ -6,7 +11,7 @@ import threading
 from pathlib import Path
 
 from fleet.bus import FleetBus
-from fleet.messages import FleetStatus, Mission, encode
+from fleet.messages import FleetStatus, MessageRejectedError, Mission, SimClock, decode, encode
 from fleet.recording import McapRecorder
 
 # The recorder takes what arrived this often: one wake-up for many messages, instead of
@@ -17,15 +22,20 @@ DRAIN_PERIOD_S = 0.02
 class FleetRecording:
     """Records every fleet key into an MCAP file from a thread of its own; `close()`."""
 
-    def __init__(self, bus: FleetBus, path: Path) -> None:
+    def __init__(self, bus: FleetBus, path: Path, sim_time: bool = False) -> None:
         self.recorder = McapRecorder(path, bus.keys)
-        self._queues = [bus.subscribe_raw_queue(p) for p in bus.keys.recorded_patterns()]
+        self._sim_time = sim_time
+        self._fleet_ns = 0  # sim_time: the fleet clock's newest time
+        self._clock_key = bus.keys.clock
+        # the clock first: what arrived after a tick is logged at that tick's time
+        patterns = sorted(bus.keys.recorded_patterns(), key=lambda p: p != bus.keys.clock)
+        self._queues = [bus.subscribe_raw_queue(p) for p in patterns]
         # Mission and status are published only on change: ask for them too, so that a
         # recording started late still holds the mission that plots need.
         for key, model in ((bus.keys.mission, Mission), (bus.keys.status, FleetStatus)):
             answers, _ = bus.query(key, model, timeout_s=1.0)
             for answer in answers:
-                self.recorder.record(key, encode(answer), answer.encoding())
+                self.recorder.record(key, encode(answer), answer.encoding(), self._log_time())
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -38,10 +48,19 @@ class FleetRecording:
     def rejected(self) -> int:
         return self.recorder.rejected
 
+    def _log_time(self) -> int | None:
+        return self._fleet_ns if self._sim_time else None  # None: the arrival time
+
     def _drain(self) -> None:
         for queue in self._queues:
             for key, payload, encoding in queue.drain():
-                self.recorder.record(key, payload, encoding)
+                if self._sim_time and key == self._clock_key:
+                    try:
+                        tick = decode(SimClock, payload, encoding)
+                        self._fleet_ns = max(self._fleet_ns, round(tick.t_s * 1e9))
+                    except MessageRejectedError:
+                        pass  # the recorder counts it below
+                self.recorder.record(key, payload, encoding, self._log_time())
 
     def _run(self) -> None:
         while not self._stop.wait(DRAIN_PERIOD_S):
@@ -54,6 +73,6 @@ class FleetRecording:
         self.recorder.close()
 
 
-def start_recording(bus: FleetBus, path: Path) -> FleetRecording:
+def start_recording(bus: FleetBus, path: Path, sim_time: bool = False) -> FleetRecording:
     """Record every valid message on the fleet's keys until `close()`."""
-    return FleetRecording(bus, path)
+    return FleetRecording(bus, path, sim_time)

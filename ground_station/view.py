@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import foxglove
 from foxglove import Capability, Context, MessageSchema, Schema, Service, ServiceSchema
@@ -31,7 +32,7 @@ from foxglove import Capability, Context, MessageSchema, Schema, Service, Servic
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
-from fleet.keys import check_id
+from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from fleet.recording import McapRecorder
 from ground_station.station import send_command
@@ -46,7 +47,7 @@ STOP_WAIT_S = 2.0  # for the server to close its connections at exit
 _REQUEST_SCHEMA = {
     "title": "FleetAction",
     "type": "object",
-    "properties": {"robot_id": {"type": ["string", "null"], "pattern": r"^[a-z0-9_-]{1,32}$"}},
+    "properties": {"robot_id": {"type": ["string", "null"], "pattern": f"^{ID_PATTERN}$"}},
     "additionalProperties": False,
 }
 _RESPONSE_SCHEMA = {
@@ -70,6 +71,18 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def ws_url(host: str, port: int, tls: bool = False) -> str:
+    """Where a viewer connects (an IPv6 address in brackets)."""
+    shown = f"[{host}]" if ":" in host else host
+    return f"{'wss' if tls else 'ws'}://{shown}:{port}"
+
+
+def app_url(url: str) -> str:
+    """The Foxglove app's link that opens a connection to `url` (the SDK's own
+    `app_url()` leaves an IPv6 address unbracketed)."""
+    return f"https://app.foxglove.dev?ds=foxglove-websocket&ds.url={quote(url, safe='')}"
 
 
 def services_allowed(host: str, tls: bool) -> bool:
@@ -132,8 +145,9 @@ class FleetView:
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
         self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
         self._targets = bus.subscribe_queue(keys.target, TargetState, 256)
-        bus.subscribe(keys.mission, Mission, self.picture.on_mission)
-        bus.subscribe(keys.status, FleetStatus, self.picture.on_status)
+        self._rejected_here = 0  # mission and status messages the view refused
+        bus.subscribe(keys.mission, Mission, self.picture.on_mission, self._on_reject)
+        bus.subscribe(keys.status, FleetStatus, self.picture.on_status, self._on_reject)
         # asked for in the background: a view starts at once, answered or not
         threading.Thread(target=self._ask_fleet, name="view-query", daemon=True).start()
         self.server = None
@@ -148,8 +162,17 @@ class FleetView:
                 services=services if self.services_offered else None,
                 tls_cert=tls.cert_pem if tls else None, tls_key=tls.key_pem if tls else None,
             )  # fmt: skip
-            self.scheme = "wss" if tls else "ws"
+            self.tls = tls is not None
             self.host = host
+
+    def _on_reject(self, key: str, kind: str, why: str) -> None:
+        self._rejected_here += 1
+
+    @property
+    def rejected(self) -> int:
+        """Malformed messages the view itself dropped (not its process's other parts')."""
+        queues = (self._states, self._truths, self._targets)
+        return self._rejected_here + sum(queue.rejected for queue in queues)
 
     def _ask_fleet(self) -> None:
         """The mission and the fleet status, which are published only on change."""
@@ -162,15 +185,14 @@ class FleetView:
                 answers, _ = self.bus.query(key, model, timeout_s=1.0)
             except Exception as err:  # the session closed under it: nothing to show then
                 _log.debug("view: no %s by query: %s", model.__name__, err)
-                return
+                continue
             if answers:
                 store(key, answers[0])  # type: ignore[operator]
 
     @property
     def url(self) -> str:
         assert self.server is not None
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"{self.scheme}://{host}:{self.server.port}"
+        return ws_url(self.host, self.server.port, self.tls)
 
     # --- services -------------------------------------------------------------------------
     def _service(self, action: str) -> Service:
@@ -213,8 +235,7 @@ class FleetView:
         """Take what arrived and log one frame on every channel (and the events); nothing
         until the fleet's clock is known (a first state or target)."""
         self._drain()
-        picture = self.picture.picture(time.time() if wall_s is None else wall_s,
-                                       self.bus.rejected_total)  # fmt: skip
+        picture = self.picture.picture(time.time() if wall_s is None else wall_s, self.rejected)
         if picture is not None:
             self.frames.log(picture)
         return picture

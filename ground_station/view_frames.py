@@ -86,6 +86,7 @@ class ViewFrames:
         self.last_log_ns = -1
         self._static_wall_s = -float("inf")
         self._static_log_ns = -1
+        self._static_mission: object = None
         self._last_picture: Picture | None = None
 
     def _errors_channel(self, robot_id: str) -> ViewChannel | None:
@@ -105,9 +106,11 @@ class ViewFrames:
         due = (
             wall_s - self._static_wall_s >= STATIC_PERIOD_S
             or log_ns - self._static_log_ns >= STATIC_PERIOD_S * 1e9
+            or picture.mission is not self._static_mission  # a new mission: at once
         )
         if picture.mission is not None and due:
             self._static_wall_s, self._static_log_ns = wall_s, log_ns
+            self._static_mission = picture.mission
             self.scene.log(view_scene.static_update(picture.mission, t_s), log_ns)
         self.scene.log(view_scene.scene_update(picture), log_ns)
         self.tf.log(view_scene.frame_transforms(picture), log_ns)

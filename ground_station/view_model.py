@@ -57,7 +57,8 @@ class Picture:
     rejected: int  # malformed messages the view itself dropped
 
 
-def _finite(*values: float | None) -> bool:
+def finite(*values: float | None) -> bool:
+    """Every value known and finite."""
     return all(v is not None and math.isfinite(v) for v in values)
 
 
@@ -93,7 +94,7 @@ class FleetPicture:
             if state.robot_id not in self.states and len(self.states) >= _ROBOTS_MAX:
                 return
             self.states[state.robot_id] = state
-            if _finite(state.bias_x_m, state.bias_y_m):
+            if finite(state.bias_x_m, state.bias_y_m):
                 point = (float(state.bias_x_m), float(state.bias_y_m))  # type: ignore[arg-type]
                 trail = self.trails.setdefault(
                     state.robot_id, collections.deque(maxlen=TRAIL_POINTS)

@@ -24,11 +24,14 @@ from mcap.reader import make_reader
 from fleet import defaults
 from fleet.errors import FleetError
 from ground_station.view import stop_server
+from ground_station.view_frames import ERRORS_TOPIC, LOG_TOPIC, SCENE_TOPIC, TF_TOPIC
+
+_ERRORS_PREFIX, _, _ERRORS_SUFFIX = ERRORS_TOPIC.partition("{robot_id}")
 
 
 def is_view_topic(topic: str) -> bool:
-    return topic in ("/fleet/scene", "/tf", "/fleet/log") or (
-        topic.startswith("/fleet/robot/") and topic.endswith("/errors")
+    return topic in (SCENE_TOPIC, TF_TOPIC, LOG_TOPIC) or (
+        topic.startswith(_ERRORS_PREFIX) and topic.endswith(_ERRORS_SUFFIX)
     )
 
 
@@ -98,19 +101,21 @@ class Replay:
         self.speed = speed
         self.context = Context()
         self.channels: dict[str, foxglove.Channel] = {}
-        frames = list(view_messages(path))
-        if not frames:
-            raise FleetError(
-                f"{path} holds no view channels (recorded where the view extra was not "
-                "installed?): open it in Foxglove's file loader instead"
-            )
-        self.frames = frames
-        for frame in frames:  # advertise every channel before a viewer comes
+        # a first pass advertises every channel before a viewer comes; playing streams the
+        # file again, so a long recording is never held in memory
+        self.messages = 0
+        for frame in view_messages(path):
+            self.messages += 1
             if frame.topic not in self.channels:
                 self.channels[frame.topic] = foxglove.Channel(
                     frame.topic, schema=frame.schema, message_encoding=frame.message_encoding,
                     context=self.context,
                 )  # fmt: skip
+        if not self.messages:
+            raise FleetError(
+                f"{path} holds no view channels (recorded where the view extra was not "
+                "installed?): open it in Foxglove's file loader instead"
+            )
         self.listener = _Subscriptions()
         self.server = foxglove.start_server(
             name=f"zenoh-fleet replay {path.name}", host=host, port=port, context=self.context,
@@ -130,8 +135,10 @@ class Replay:
         if stop.is_set():
             return False
         start_wall_s = time.monotonic()
-        start_log_ns = self.frames[0].log_time_ns
-        for frame in self.frames:
+        start_log_ns = None
+        for frame in view_messages(self.path):
+            if start_log_ns is None:
+                start_log_ns = frame.log_time_ns
             due_s = start_wall_s + (frame.log_time_ns - start_log_ns) * 1e-9 / self.speed
             delay_s = due_s - time.monotonic()
             if delay_s > 0 and stop.wait(delay_s):

@@ -36,13 +36,16 @@ from foxglove.messages import (
 )
 
 from fleet.messages import Mission
-from ground_station.view_model import Level, Picture, RobotPicture
+from ground_station.view_model import Level, Picture, RobotPicture, finite
 
 FRAME = "world"
 CIRCLE_POINTS = 48
 # Dynamic entities live this long unless republished: a robot left out of the picture
 # (silent longer than `OUT_SHOWN_S`) disappears instead of freezing where it was.
 ENTITY_LIFETIME_S = 1.0
+# What does not move (obstacles) is republished about once a second and lives three times
+# that: a mission without one of them lets it fade instead of leaving it drawn forever.
+STATIC_LIFETIME_S = 3.0
 BODY_M = (0.16, 0.13, 0.08)  # drawn robot body, length × width × height
 TARGET_DIAMETER_M = 0.12
 
@@ -85,8 +88,8 @@ def stamp(t_s: float) -> Timestamp:
 
 
 def _color(mode: str, alpha: float | None = None) -> Color:
-    r, g, b, a = _RGBA.get(mode, _RGBA["fault"])
-    return Color(r=r, g=g, b=b, a=a if alpha is None else alpha)
+    r, g, b, a = _rgba(mode, alpha)
+    return Color(r=r, g=g, b=b, a=a)
 
 
 def _yaw(yaw_rad: float) -> Quaternion:
@@ -96,10 +99,6 @@ def _yaw(yaw_rad: float) -> Quaternion:
 
 def _pose(x_m: float, y_m: float, z_m: float = 0.0, yaw_rad: float = 0.0) -> Pose:
     return Pose(position=Vector3(x=x_m, y=y_m, z=z_m), orientation=_yaw(yaw_rad))
-
-
-def _finite(*values: float | None) -> bool:
-    return all(v is not None and math.isfinite(v) for v in values)
 
 
 @functools.lru_cache(maxsize=1 << 17)  # every trail point of a thousand robots
@@ -123,9 +122,10 @@ def _line(
     )
 
 
-def _rgba(mode: str, alpha: float) -> tuple[float, float, float, float]:
-    r, g, b, _ = _RGBA.get(mode, _RGBA["fault"])
-    return (r, g, b, alpha)
+def _rgba(mode: str, alpha: float | None = None) -> tuple[float, float, float, float]:
+    """A mode's colour (an unknown mode: the fault colour), with `alpha` if given."""
+    r, g, b, a = _RGBA.get(mode, _RGBA["fault"])
+    return (r, g, b, a if alpha is None else alpha)
 
 
 def _entity(entity_id: str, t_s: float, lifetime_s: float | None, **primitives: Any) -> SceneEntity:
@@ -140,7 +140,7 @@ def _entity(entity_id: str, t_s: float, lifetime_s: float | None, **primitives: 
 def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
     state, mode = robot.state, robot.row.mode
     out: list[SceneEntity] = []
-    if _finite(state.x_m, state.y_m, state.theta_rad):
+    if finite(state.x_m, state.y_m, state.theta_rad):
         x, y, theta = float(state.x_m), float(state.y_m), float(state.theta_rad)  # type: ignore[arg-type]
         label = f"{state.robot_id} {mode}"
         body = CubePrimitive(
@@ -159,7 +159,7 @@ def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
         out.append(
             _entity(robot_id, t_s, ENTITY_LIFETIME_S, cubes=[body], arrows=[heading], texts=[text])
         )
-    if _finite(state.bias_x_m, state.bias_y_m):
+    if finite(state.bias_x_m, state.bias_y_m):
         bx, by = float(state.bias_x_m), float(state.bias_y_m)  # type: ignore[arg-type]
         point = SpherePrimitive(
             pose=_pose(bx, by, 0.02), size=Vector3(x=0.04, y=0.04, z=0.04), color=_color(mode)
@@ -221,7 +221,7 @@ def scene_update(picture: Picture) -> SceneUpdate:
             robot = next((r for r in picture.robots if r.state.robot_id == robot_id), None)
             if robot is None or robot.row.mode == "out":
                 continue
-            if _finite(robot.state.bias_x_m, robot.state.bias_y_m):
+            if finite(robot.state.bias_x_m, robot.state.bias_y_m):
                 ring_xy.append((float(robot.state.bias_x_m), float(robot.state.bias_y_m)))  # type: ignore[arg-type]
         if len(ring_xy) >= 2:
             ring = _line(tuple(ring_xy), (0.8, 0.8, 0.8, 0.6), 0.006, loop=len(ring_xy) > 2)
@@ -230,8 +230,8 @@ def scene_update(picture: Picture) -> SceneUpdate:
 
 
 def static_update(mission: Mission, t_s: float) -> SceneUpdate:
-    """What does not move: obstacles and their ρ₀ zones. No lifetime; the view republishes
-    it about once a second, since the protocol has no latching for late viewers."""
+    """What does not move: obstacles and their ρ₀ zones, republished by the view about once
+    a second (the protocol has no latching for late viewers), each living three seconds."""
     rho0_m = mission.control.rho0_m
     entities = []
     for k, obstacle in enumerate(mission.obstacles):
@@ -245,7 +245,7 @@ def static_update(mission: Mission, t_s: float) -> SceneUpdate:
             pose=_pose(x, y, 0.005), size=Vector3(x=2 * (r + rho0_m), y=2 * (r + rho0_m), z=0.01),
             bottom_scale=1.0, top_scale=1.0, color=Color(r=0.9, g=0.3, b=0.2, a=0.15),
         )  # fmt: skip
-        entities.append(_entity(f"obstacle/{k}", t_s, None, cylinders=[body, zone]))
+        entities.append(_entity(f"obstacle/{k}", t_s, STATIC_LIFETIME_S, cylinders=[body, zone]))
     return SceneUpdate(entities=entities)
 
 
@@ -256,7 +256,7 @@ def frame_transforms(picture: Picture) -> FrameTransforms:
     for robot in picture.robots:
         state, truth = robot.state, robot.truth
         poses = []
-        if _finite(state.x_m, state.y_m, state.theta_rad):
+        if finite(state.x_m, state.y_m, state.theta_rad):
             poses.append((state.robot_id, state.x_m, state.y_m, state.theta_rad))
         if truth is not None:
             poses.append((f"{truth.robot_id}/truth", truth.x_m, truth.y_m, truth.theta_rad))

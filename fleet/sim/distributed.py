@@ -122,6 +122,8 @@ def run_distributed(
         # Recorder, ground station and agents start together (each waits for the router,
         # and asks for the mission as well as listening for it); the clock waits for them.
         record_args = ["record", str(out_dir / "run.mcap"), *zenoh_args]
+        if lockstep:
+            record_args.append("--sim-time")
         if options.view is not None:  # served by the recorder: the recording has its frames
             record_args += ["--view", "--view-listen", options.view]
         recorder = children.start("recorder", command("ground_station.cli", *record_args))
@@ -160,6 +162,7 @@ def run_distributed(
         ground.wait_for_line("ground-station: ready", START_TIMEOUT_S)
         if options.view is not None:
             print(recorder.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
+            print(recorder.wait_for_line("view app: ", START_TIMEOUT_S).strip(), flush=True)
         for agent in agents:
             agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
         by_id = {agent.name: agent for agent in agents}

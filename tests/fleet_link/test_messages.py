@@ -162,6 +162,18 @@ def test_a_scenario_becomes_a_mission_with_ring_ids_and_poses():
     assert decode(Mission, encode(mission)) == mission
 
 
+def test_a_mission_message_whose_ring_cannot_fly_its_formation_is_rejected():
+    """A ring with more robots than radii, or a robot twice, would break every reader's
+    formation (the agents', the view's): the message is refused where it is parsed."""
+    mission = load_mission("paper-case-1", t0_s=0.0)
+    data = json.loads(encode(mission))
+    for ring, why in ((["r1", "r2", "r3", "r4", "r5", "r6"], "one radius per robot"),
+                      (["r1", "r1", "r3", "r4", "r5"], "names a robot twice")):  # fmt: skip
+        payload = json.dumps(dict(data, ring=ring, initial_poses=None)).encode()
+        with pytest.raises(MessageRejectedError, match=why):
+            decode(Mission, payload, mission.encoding())
+
+
 def test_a_mission_file_is_validated_with_one_clear_error(tmp_path):
     path = tmp_path / "m.toml"
     path.write_text(

@@ -127,6 +127,44 @@ def test_the_target_is_drawn_where_it_is_now_and_trails_keep_only_real_moves():
     assert len(fleet.picture(0.0).robots[0].trail_xy_m) == 2
 
 
+def scene_class():
+    """The protobuf class of foxglove.SceneUpdate, from the SDK's own descriptor."""
+    from foxglove.messages import SceneUpdate
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
+    pool = descriptor_pool.DescriptorPool()
+    for proto in descriptor_pb2.FileDescriptorSet.FromString(SceneUpdate.get_schema().data).file:
+        pool.Add(proto)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName("foxglove.SceneUpdate"))
+
+
+def test_obstacles_fade_unless_republished_and_a_new_mission_sends_its_own_at_once(monkeypatch):
+    from foxglove import Context
+
+    from ground_station import view_frames, view_scene
+
+    statics = []
+    real = view_scene.static_update
+    monkeypatch.setattr(view_scene, "static_update",
+                        lambda m, t: statics.append(m) or real(m, t))  # fmt: skip
+    mission = mission_with_obstacles()
+    fewer = mission.model_copy(update={"obstacles": mission.obstacles[:1]})
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    frames = view_frames.ViewFrames(Context())
+    for t_s in (1.0, 1.1, 1.2):
+        fleet.on_state("k", state(mission.ring[0], t_s, seq=int(t_s * 10)))
+        frames.log(fleet.picture(0.0))
+    assert statics == [mission]  # once, not every frame
+    fleet.on_mission("m", fewer)
+    fleet.on_state("k", state(mission.ring[0], 1.3, seq=13))
+    frames.log(fleet.picture(0.0))
+    assert statics == [mission, fewer]  # the new mission's obstacles at once
+    decoded = scene_class().FromString(real(mission, 1.0).encode())
+    assert len(decoded.entities) == len(mission.obstacles)
+    assert all(e.lifetime.seconds == 3 for e in decoded.entities)  # the old ones fade
+
+
 def test_services_are_offered_on_loopback_or_over_tls_only():
     assert services_allowed("127.0.0.1", tls=False)
     assert services_allowed("::1", tls=False)
