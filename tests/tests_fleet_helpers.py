@@ -1,9 +1,12 @@
-"""Message factories shared by the fleet tests."""
+"""Message factories and doc readers shared by the fleet tests."""
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
 from typing import Any
 
+from fleet.keys import ID_PATTERN
 from fleet.messages import RobotState
 
 
@@ -16,3 +19,12 @@ def robot_state(robot_id: str = "r1", **overrides: Any) -> RobotState:
     )  # fmt: skip
     fields.update(overrides)
     return RobotState(**fields)
+
+
+def documented_view_topics() -> list[re.Pattern[str]]:
+    """The topics docs/foxglove.md lists in its channel table, `<id>` as any robot id."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "foxglove.md").read_text("utf-8")
+    table = text.split("## Channels", 1)[1].split("\n\n", 2)[1]
+    topics = re.findall(r"^\| `(/[^`]*)`", table, flags=re.M)
+    return [re.compile("^" + re.escape(t).replace(re.escape("<id>"), ID_PATTERN) + "$")
+            for t in topics]  # fmt: skip

@@ -2,12 +2,12 @@
 judged on the fleet clock from the recording and the simulated firmwares' records."""
 
 import json
-import re
 import signal
 from pathlib import Path
 
 import pytest
 from fleet_harness import LockstepFleet
+from tests_fleet_helpers import documented_view_topics
 from waiting import eventually
 
 from benchmarks.foxglove_client import ViewClient
@@ -233,10 +233,7 @@ def refuse_non_finite(name):
 def test_the_view_shows_every_robot_and_the_target_in_documented_channels(scripted_fleet):
     _, events = scripted_fleet
     seen = events["view"]
-    text = (ROOT / "docs" / "foxglove.md").read_text(encoding="utf-8")
-    documented = re.findall(r"^\| `(/[^`]*)` \| `", text, flags=re.M)
-    patterns = [re.compile("^" + re.escape(t).replace(re.escape("<id>"), "r[0-9]") + "$")
-                for t in documented]  # fmt: skip
+    patterns = documented_view_topics()
     assert len(patterns) == 4
     assert seen["topics"] and all(any(p.match(t) for p in patterns) for t in seen["topics"])
     assert {f"/fleet/robot/{r}/errors" for r in ALL} <= seen["topics"]  # r5 joined later

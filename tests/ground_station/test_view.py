@@ -4,13 +4,13 @@ a real WebSocket server, read by a headless client that speaks the protocol."""
 import contextlib
 import json
 import math
-import re
 import ssl
 import threading
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from tests_fleet_helpers import documented_view_topics
 
 from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
@@ -28,15 +28,6 @@ ISOLATED = {
     "listen": {"endpoints": []},
     "connect": {"endpoints": []},
 }
-
-
-def documented_topics():
-    """The topics docs/foxglove.md lists in its channel table, as patterns."""
-    text = (ROOT / "docs" / "foxglove.md").read_text(encoding="utf-8")
-    table = text.split("## Channels", 1)[1].split("\n\n", 2)[1]
-    topics = re.findall(r"^\| `(/[^`]*)`", table, flags=re.M)
-    return [re.compile("^" + re.escape(t).replace(re.escape("<id>"), "[a-z0-9_-]{1,32}") + "$")
-            for t in topics]  # fmt: skip
 
 
 def strict_json(payload):
@@ -238,7 +229,7 @@ def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_v
             }
 
         run_frames(view, bus, mission, client, enough)
-        patterns = documented_topics()
+        patterns = documented_view_topics()
         assert len(patterns) == 4
         for topic in client.topics():
             assert any(p.match(topic) for p in patterns), f"{topic} is not in docs/foxglove.md"
