@@ -8,6 +8,7 @@ import ssl
 import threading
 from pathlib import Path
 
+import jsonschema
 import pytest
 from mcap.reader import make_reader
 from tests_fleet_helpers import documented_view_topics
@@ -19,6 +20,7 @@ from fleet.mission import mission_from_scenario
 from fleet.recording import McapRecorder
 from fleet.scenario_files import load_scenario
 from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
+from ground_station.view_frames import STATIC_PERIOD_S
 from ground_station.view_model import OUT_SHOWN_S, FleetPicture, events
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -254,9 +256,22 @@ def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_v
         for message in rows:
             row = strict_json(message.payload)
             assert row["robot_id"] == unknown and row["radius_err_m"] is None
-        for robot_id in mission.ring:
-            for message in client.messages(f"/fleet/robot/{robot_id}/errors"):
-                strict_json(message.payload)  # no NaN, no Infinity
+        json_channels = [c for c in client.channels.values() if c.encoding == "json"]
+        assert {c.topic for c in json_channels} == {
+            f"/fleet/robot/{r}/errors" for r in mission.ring
+        }
+        for channel in json_channels:  # each row valid against the schema it advertised
+            assert channel.schema_encoding == "jsonschema"
+            validator = jsonschema.Draft202012Validator(json.loads(channel.schema))
+            rows = client.messages(channel.topic)
+            assert rows
+            for message in rows:
+                validator.validate(strict_json(message.payload))  # and no NaN, no Infinity
+        # a late viewer has every obstacle within about a second of its first frame
+        scenes = client.messages("/fleet/scene")
+        first_obstacles = next(m for m in scenes if any(
+            e.id.startswith("obstacle/") for e in m.decoded.entities))  # fmt: skip
+        assert first_obstacles.received_s - scenes[0].received_s <= STATIC_PERIOD_S + 0.5
         logs = [m.decoded.message for m in client.messages("/fleet/log")]
         assert logs and all(isinstance(text, str) for text in logs)
 
