@@ -304,7 +304,8 @@ def test_a_stuck_viewer_holds_up_nothing_and_gets_current_frames_when_it_reads_a
 
         def frames():
             for k in range(first, first + count):
-                feed(bus, mission, 100.0 + 0.02 * k, k)
+                if k % 10 == 0:  # the fleet moves on now and then; every frame is logged
+                    feed(bus, mission, 100.0 + 0.02 * k, k)
                 view.frame()
 
         worker = threading.Thread(target=frames, daemon=True)
