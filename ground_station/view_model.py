@@ -20,9 +20,11 @@ from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from ground_station.monitor import Row, fleet_now_s, fleet_rows
 
-TRAIL_POINTS = 200  # per robot: its bias point's recent path
-TRAIL_MIN_STEP_M = 0.02  # a trail point is kept when the robot moved this far
-TARGET_PATH_POINTS = 300
+# Per robot: its bias point's recent path, a point each time it moved this far (5 m of
+# path). A trail is redrawn only when it gains a point: coarser points, fewer redraws.
+TRAIL_POINTS = 100
+TRAIL_MIN_STEP_M = 0.05
+TARGET_PATH_POINTS = 150
 # A robot that stopped reporting is shown greyed out this long, then left out of the
 # scene (its entities' lifetime ends and it fades away rather than freezing in place).
 OUT_SHOWN_S = 5.0

@@ -39,6 +39,7 @@ from fleet.messages import Mission
 from ground_station.view_model import Level, Picture, RobotPicture, finite
 
 FRAME = "world"
+TARGET_FRAME = "target"  # at the target, moved on to the frame's time (Eq. 2)
 CIRCLE_POINTS = 48
 # Dynamic entities live this long unless republished: a robot left out of the picture
 # (silent longer than `OUT_SHOWN_S`) disappears instead of freezing where it was.
@@ -49,6 +50,7 @@ STATIC_LIFETIME_S = 3.0
 BODY_M = (0.16, 0.13, 0.08)  # drawn robot body, length × width × height
 TARGET_DIAMETER_M = 0.12
 
+_BIAS_SIZE = Vector3(x=0.04, y=0.04, z=0.04)
 _RGBA = {
     "running": (0.18, 0.75, 0.30, 1.0),
     "waiting": (0.95, 0.70, 0.10, 1.0),
@@ -88,8 +90,7 @@ def stamp(t_s: float) -> Timestamp:
 
 
 def _color(mode: str, alpha: float | None = None) -> Color:
-    r, g, b, a = _rgba(mode, alpha)
-    return Color(r=r, g=g, b=b, a=a)
+    return _color_cached(mode, alpha)
 
 
 def _yaw(yaw_rad: float) -> Quaternion:
@@ -128,42 +129,59 @@ def _rgba(mode: str, alpha: float | None = None) -> tuple[float, float, float, f
     return (r, g, b, a if alpha is None else alpha)
 
 
-def _entity(entity_id: str, t_s: float, lifetime_s: float | None, **primitives: Any) -> SceneEntity:
+def _entity(
+    entity_id: str, t_s: float, lifetime_s: float | None, frame_id: str = FRAME,
+    **primitives: Any,
+) -> SceneEntity:  # fmt: skip
+    """An entity in `frame_id`; one in a moving frame (a robot's, the target's) moves with
+    it (`frame_locked`)."""
     lifetime = None
     if lifetime_s is not None:
         lifetime = Duration(sec=int(lifetime_s), nsec=int((lifetime_s % 1.0) * 1e9))
     return SceneEntity(
-        timestamp=stamp(t_s), frame_id=FRAME, id=entity_id, lifetime=lifetime, **primitives
-    )
+        timestamp=stamp(t_s), frame_id=frame_id, id=entity_id, lifetime=lifetime,
+        frame_locked=frame_id != FRAME, **primitives,
+    )  # fmt: skip
+
+
+@functools.lru_cache(maxsize=4096)
+def _color_cached(mode: str, alpha: float | None) -> Color:
+    r, g, b, a = _rgba(mode, alpha)
+    return Color(r=r, g=g, b=b, a=a)
+
+
+@functools.lru_cache(maxsize=4096)
+def _robot_body(mode: str, label: str) -> tuple[CubePrimitive, ArrowPrimitive, TextPrimitive]:
+    """A robot's body, heading and label in its own frame: built once per mode and label,
+    moved by the robot's frame transform (`/tf`), not rebuilt every frame."""
+    body = CubePrimitive(
+        pose=_pose(0.0, 0.0, BODY_M[2] / 2), size=Vector3(x=BODY_M[0], y=BODY_M[1], z=BODY_M[2]),
+        color=_color(mode),
+    )  # fmt: skip
+    heading = ArrowPrimitive(
+        pose=_pose(0.0, 0.0, BODY_M[2]), shaft_length=0.12, shaft_diameter=0.015,
+        head_length=0.05, head_diameter=0.04, color=_color(mode),
+    )  # fmt: skip
+    text = TextPrimitive(
+        pose=_pose(0.0, 0.0, BODY_M[2] + 0.12), billboard=True, font_size=14.0,
+        scale_invariant=True, color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=label,
+    )  # fmt: skip
+    return body, heading, text
 
 
 def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
     state, mode = robot.state, robot.row.mode
     out: list[SceneEntity] = []
-    if finite(state.x_m, state.y_m, state.theta_rad):
-        x, y, theta = float(state.x_m), float(state.y_m), float(state.theta_rad)  # type: ignore[arg-type]
-        label = f"{state.robot_id} {mode}"
-        body = CubePrimitive(
-            pose=_pose(x, y, BODY_M[2] / 2, theta),
-            size=Vector3(x=BODY_M[0], y=BODY_M[1], z=BODY_M[2]), color=_color(mode),
+    if finite(state.x_m, state.y_m, state.theta_rad):  # else it has no frame to be drawn in
+        body, heading, text = _robot_body(mode, f"{state.robot_id} {mode}")
+        entity = _entity(
+            f"robot/{state.robot_id}", t_s, ENTITY_LIFETIME_S, frame_id=state.robot_id,
+            cubes=[body], arrows=[heading], texts=[text],
         )  # fmt: skip
-        heading = ArrowPrimitive(
-            pose=_pose(x, y, BODY_M[2], theta), shaft_length=0.12, shaft_diameter=0.015,
-            head_length=0.05, head_diameter=0.04, color=_color(mode),
-        )  # fmt: skip
-        text = TextPrimitive(
-            pose=_pose(x, y, BODY_M[2] + 0.12), billboard=True, font_size=14.0,
-            scale_invariant=True, color=Color(r=1.0, g=1.0, b=1.0, a=1.0), text=label,
-        )  # fmt: skip
-        robot_id = f"robot/{state.robot_id}"
-        out.append(
-            _entity(robot_id, t_s, ENTITY_LIFETIME_S, cubes=[body], arrows=[heading], texts=[text])
-        )
+        out.append(entity)
     if finite(state.bias_x_m, state.bias_y_m):
         bx, by = float(state.bias_x_m), float(state.bias_y_m)  # type: ignore[arg-type]
-        point = SpherePrimitive(
-            pose=_pose(bx, by, 0.02), size=Vector3(x=0.04, y=0.04, z=0.04), color=_color(mode)
-        )
+        point = SpherePrimitive(pose=_pose(bx, by, 0.02), size=_BIAS_SIZE, color=_color(mode))
         out.append(_entity(f"bias/{state.robot_id}", t_s, ENTITY_LIFETIME_S, spheres=[point]))
     if len(robot.trail_xy_m) >= 2:
         trail = _line(robot.trail_xy_m, _rgba(mode, 0.5), 0.01)
@@ -171,24 +189,22 @@ def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
     return out
 
 
-@functools.lru_cache(maxsize=1024)
-def _circle_points(radius_m: float) -> tuple[Point3, ...]:
-    """A circle about the origin; the line's pose puts it about the target."""
-    return tuple(
-        _point(radius_m * math.cos(math.tau * k / CIRCLE_POINTS),
-               radius_m * math.sin(math.tau * k / CIRCLE_POINTS))
+@functools.lru_cache(maxsize=4096)
+def _circle(radius_m: float, rgba: tuple[float, float, float, float]) -> LinePrimitive:
+    """A circle about the origin of the target's frame: built once per radius and colour."""
+    points = tuple(
+        (radius_m * math.cos(math.tau * k / CIRCLE_POINTS),
+         radius_m * math.sin(math.tau * k / CIRCLE_POINTS))
         for k in range(CIRCLE_POINTS)
     )  # fmt: skip
+    return _line(points, rgba, 0.008, loop=True)
 
 
-def _circle(
-    center: tuple[float, float], radius_m: float, rgba: tuple[float, float, float, float]
-) -> LinePrimitive:
-    return LinePrimitive(
-        type=LinePrimitiveLineType.LineLoop, pose=_pose(*center), thickness=0.008,
-        points=list(_circle_points(radius_m)),
-        color=Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]),
-    )  # fmt: skip
+_TARGET = SpherePrimitive(
+    pose=_pose(0.0, 0.0, TARGET_DIAMETER_M / 2),
+    size=Vector3(x=TARGET_DIAMETER_M, y=TARGET_DIAMETER_M, z=TARGET_DIAMETER_M),
+    color=Color(r=1.0, g=0.35, b=0.0, a=1.0),
+)
 
 
 def scene_update(picture: Picture) -> SceneUpdate:
@@ -198,23 +214,19 @@ def scene_update(picture: Picture) -> SceneUpdate:
     for robot in picture.robots:
         entities.extend(_robot_entities(robot, t_s))
         if picture.target_xy_m is not None and robot.desired_radius_m is not None:
-            circle = _circle(
-                picture.target_xy_m, robot.desired_radius_m, _rgba(robot.row.mode, 0.35)
-            )
-            entities.append(
-                _entity(f"circle/{robot.state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[circle])
-            )
+            circle = _circle(robot.desired_radius_m, _rgba(robot.row.mode, 0.35))
+            entity = _entity(
+                f"circle/{robot.state.robot_id}", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME,
+                lines=[circle],
+            )  # fmt: skip
+            entities.append(entity)
     if picture.target_xy_m is not None:
-        tx, ty = picture.target_xy_m
-        target = SpherePrimitive(
-            pose=_pose(tx, ty, TARGET_DIAMETER_M / 2),
-            size=Vector3(x=TARGET_DIAMETER_M, y=TARGET_DIAMETER_M, z=TARGET_DIAMETER_M),
-            color=Color(r=1.0, g=0.35, b=0.0, a=1.0),
+        entities.append(
+            _entity("target", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME, spheres=[_TARGET])
         )
-        lines = []
         if len(picture.target_path_xy_m) >= 2:
-            lines.append(_line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01))
-        entities.append(_entity("target", t_s, ENTITY_LIFETIME_S, spheres=[target], lines=lines))
+            path = _line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01)
+            entities.append(_entity("target_path", t_s, ENTITY_LIFETIME_S, lines=[path]))
     if picture.mission is not None:
         ring_xy = []
         for robot_id in picture.mission.ring:
@@ -250,9 +262,18 @@ def static_update(mission: Mission, t_s: float) -> SceneUpdate:
 
 
 def frame_transforms(picture: Picture) -> FrameTransforms:
-    """`world` → `<id>` (estimated pose) and `world` → `<id>/truth` (simulation)."""
+    """`world` → `<id>` (estimated pose), `world` → `<id>/truth` (simulation) and
+    `world` → `target`."""
     transforms = []
     when = stamp(picture.now_s)
+    if picture.target_xy_m is not None:
+        tx, ty = picture.target_xy_m
+        transforms.append(
+            FrameTransform(
+                timestamp=when, parent_frame_id=FRAME, child_frame_id=TARGET_FRAME,
+                translation=Vector3(x=tx, y=ty, z=0.0), rotation=_yaw(0.0),
+            )
+        )  # fmt: skip
     for robot in picture.robots:
         state, truth = robot.state, robot.truth
         poses = []
