@@ -4,6 +4,7 @@ Each fixture runs the real command once; the tests judge its summary, its record
 the simulated firmwares' records.
 """
 
+import contextlib
 import json
 import random
 import subprocess
@@ -399,6 +400,19 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
         assert last.rejected > 100, robot_id
 
 
+def viewer_of_every_robot(url, done):
+    """The scene's entity ids once every robot of paper-case-1 is drawn (or the run ends)."""
+    wanted = {f"robot/r{k}" for k in range(1, 6)}
+    with ViewClient(url) as client:
+
+        def ids(c):
+            return {e.id for m in c.messages("/fleet/scene") for e in m.decoded.entities}
+
+        with contextlib.suppress(TimeoutError):
+            client.wait_for(lambda c: wanted <= ids(c) or done.is_set(), 60)
+        return ids(client)
+
+
 def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, tmp_path):
     """Mutual TLS and the fleet's access control, with the router outside the run and a
     monitor holding its own certificate: the firmwares get what the plain run gave them."""
@@ -424,9 +438,12 @@ def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, 
             out = tmp_path / "out"
             summary = run_fleet(out, "paper-case-1", "--profile", "secure", "--certs",
                                 str(certs.directory), "--router", router, "--fleet-id", "tls5",
-                                "--speedup", "max", "--duration-s", repr(FLOOD_S), "--no-plot")  # fmt: skip
+                                "--speedup", "max", "--duration-s", repr(FLOOD_S), "--no-plot",
+                                viewer=viewer_of_every_robot)  # fmt: skip
     assert summary["router"] == router and set(summary["process_exit_codes"].values()) == {0}
     assert seen == set(ring)
+    # the view's session, with the ground station's certificate, may read every robot
+    assert summary["viewer"] >= {f"robot/{r}" for r in ring}
     case1_out, _ = case1
     for robot_id in ring:
         secure = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
