@@ -315,9 +315,13 @@ def cmd_action(args: argparse.Namespace) -> int:
 
 # --- record and plot ---------------------------------------------------------------------
 def cmd_record(args: argparse.Namespace) -> int:
+    from fleet.extras import installed
     from ground_station.recorder import start_recording
 
-    view_settings = _view_settings(args, recording=True)
+    # A lockstep simulation's frames are drawn from the recording once it is closed, so
+    # drawing takes no CPU from a fleet that runs as fast as it can (unless it is watched).
+    afterwards = args.sim_time and not args.view and installed("foxglove")
+    view_settings = None if afterwards else _view_settings(args, recording=True)
     stop = _stop_on_signals()
     with _client(args) as bus:
         recorder = start_recording(bus, args.out, sim_time=args.sim_time)
@@ -333,6 +337,10 @@ def cmd_record(args: argparse.Namespace) -> int:
                 view.close()
             recorder.close()
     print(f"recorded {recorder.recorded} messages ({recorder.rejected} malformed, dropped)")
+    if afterwards:
+        from ground_station.view_rebuild import add_view_frames
+
+        print(f"view frames drawn from the recording: {add_view_frames(args.out)}", flush=True)
     return 0
 
 

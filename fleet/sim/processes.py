@@ -135,9 +135,13 @@ class ChildGroup:
                 return child.stop()
         return None
 
-    def stop_all(self, last: tuple[str, ...] = ("recorder", "router")) -> dict[str, int]:
+    def stop_all(
+        self, last: tuple[str, ...] = ("recorder", "router"), last_timeout_s: float = 120.0
+    ) -> dict[str, int]:
         """SIGTERM every child at once and wait for them; the `last` ones (which must
-        outlive the others: the recorder hears their final messages) after, in order."""
+        outlive the others: the recorder hears their final messages) after, in order,
+        each given `last_timeout_s` (a recorder may finish its file: view frames drawn
+        from a lockstep run's recording)."""
         running = [c for c in reversed(self.children) if not c._log.closed]
         first = [c for c in running if c.name not in last]
         for child in first:
@@ -146,7 +150,7 @@ class ChildGroup:
         for name in last:
             for child in running:
                 if child.name == name:
-                    codes[name] = child.stop()
+                    codes[name] = child.stop(last_timeout_s)
         return codes
 
     def __enter__(self) -> ChildGroup:

@@ -413,3 +413,52 @@ def test_a_view_over_tls_serves_wss_with_the_fleet_certificates(tmp_path):
                 assert client.wait_for(lambda c: c.server_info)["capabilities"] == ["services"]
         finally:
             view.close()
+
+
+def raw_recording(path, mission, seconds=2.0, hz=50.0):
+    """A lockstep recorder's file: mission, target, states and truths at simulated times."""
+    from fleet.keys import FleetKeys
+    from fleet.messages import encode
+
+    keys = FleetKeys("v")
+    recorder = McapRecorder(path, keys)
+    recorder.record(keys.mission, encode(mission), mission.encoding(), 0)
+    for k in range(round(seconds * hz)):
+        t = k / hz
+        messages = [(keys.target, target(t, seq=k))]
+        for i, robot_id in enumerate(mission.ring):
+            x, y = 0.01 * k + math.cos(i), math.sin(i)
+            messages.append((keys.robot_state(robot_id), state(robot_id, t, x, y, seq=k)))
+            truth = SimTruth(robot_id=robot_id, stamp_s=t, x_m=x, y_m=y, theta_rad=0.0,
+                             v_m_s=0.1, w_rad_s=0.0)  # fmt: skip
+            messages.append((keys.truth(robot_id), truth))
+        for key, message in messages:
+            recorder.record(key, encode(message), message.encoding(), round(t * 1e9))
+    recorder.close()
+
+
+def test_a_lockstep_recording_gets_its_frames_drawn_afterwards_the_same_each_time(tmp_path):
+    from ground_station.view_rebuild import add_view_frames
+
+    mission = mission_with_obstacles()
+    first, second = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    raw_recording(first, mission)
+    raw_recording(second, mission)
+    assert add_view_frames(first) == add_view_frames(second) == 40  # 2 s at 20 Hz
+
+    def contents(path):
+        with path.open("rb") as stream:
+            return [(c.topic, m.log_time, m.data)
+                    for _, c, m in make_reader(stream).iter_messages(log_time_order=True)]  # fmt: skip
+
+    a, b = contents(first), contents(second)
+    view_a = [x for x in a if x[0].startswith("/")]
+    assert view_a == [x for x in b if x[0].startswith("/")]  # the same run, the same frames
+    assert sum(1 for x in a if x[0] == "/tf") == 40
+    raw = [x for x in a if not x[0].startswith("/")]
+    assert len(raw) == 1 + 100 * (1 + 2 * len(mission.ring))  # every original message kept
+    scene = scene_class()
+    ids = {e.id for t, _, d in view_a if t == "/fleet/scene" for e in scene.FromString(d).entities}
+    assert {f"robot/{r}" for r in mission.ring} | {"target", "obstacle/0"} <= ids
+    assert add_view_frames(first) == 0  # frames there already: left as it is
+    assert contents(first) == a
