@@ -25,7 +25,9 @@ import re
 from fleet.errors import FleetError
 
 ID_PATTERN = r"[a-z0-9_-]{1,32}"
-RESERVED_IDS = frozenset({"ground", "router", "monitor", "ca"})
+# the fleet's own identities, and the frames of the live view's scene (a robot's frame is
+# named by its id: one called `world` or `target` would be drawn as something else)
+RESERVED_IDS = frozenset({"ground", "router", "monitor", "ca", "world", "target"})
 _ID = re.compile(rf"^{ID_PATTERN}$")
 
 

@@ -78,6 +78,7 @@ class McapRecorder:
         self._last_flush_s = time.monotonic()
         self.recorded = 0
         self.rejected = 0
+        self._last_log_ns = 0
         self._closed = False
 
     def _channel(self, key: str, model: type[FleetMessage]) -> int:
@@ -121,9 +122,12 @@ class McapRecorder:
             self._flush_if_due()
 
     def record(
-        self, key: str, payload: bytes, encoding: str, log_time_ns: int | None = None
-    ) -> bool:
-        """Record one sample if it is a valid fleet message; False (counted) if not."""
+        self, key: str, payload: bytes, encoding: str, log_time_ns: int | None = None,
+        at_stamp: bool = False,
+    ) -> bool:  # fmt: skip
+        """Record one sample if it is a valid fleet message; False (counted) if not. It is
+        logged at `log_time_ns`, or with `at_stamp` at its own `stamp_s` (one without a
+        stamp: at the last log time), or else now (UNIX time)."""
         model = model_for_encoding(encoding)
         try:
             if model is None:
@@ -142,8 +146,14 @@ class McapRecorder:
                 self.rejected += 1
             return False
         stamp = getattr(message, "stamp_s", None)
-        now_ns = time.time_ns() if log_time_ns is None else log_time_ns
+        if log_time_ns is not None:
+            now_ns = log_time_ns
+        elif at_stamp:
+            now_ns = round(stamp * 1e9) if stamp is not None else self._last_log_ns
+        else:
+            now_ns = time.time_ns()
         with self._lock:
+            self._last_log_ns = now_ns
             if self._closed:
                 return False
             channel = self._channel(key, model)

@@ -340,7 +340,12 @@ def cmd_record(args: argparse.Namespace) -> int:
     if afterwards:
         from ground_station.view_rebuild import add_view_frames
 
-        print(f"view frames drawn from the recording: {add_view_frames(args.out)}", flush=True)
+        # a signal now interrupts the drawing (which then leaves the recording as it was)
+        # instead of setting a stop nobody waits for
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        drawn = add_view_frames(args.out, args.view_hz)
+        print(f"view frames drawn from the recording: {drawn}", flush=True)
     return 0
 
 

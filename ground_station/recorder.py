@@ -1,9 +1,10 @@
 """Recording the fleet: every data key of the fleet into an MCAP file, as it arrives.
 
 Each message is logged at the time it arrived (UNIX time), or, recording a lockstep
-simulation (`sim_time`), at the fleet clock's time (the newest `SimClock` heard, within a
-tick of the message's own stamp), so the raw keys and the view's frames share one
-timeline."""
+simulation (`sim_time`), at the fleet clock's time: the newest `SimClock` heard when it
+was taken from its queue (the clock's queue first), so a message lands at its own tick or
+a tick or two after it; before the first tick, at its own stamp. The raw keys and the
+view's frames then share one timeline."""
 
 from __future__ import annotations
 
@@ -25,7 +26,7 @@ class FleetRecording:
     def __init__(self, bus: FleetBus, path: Path, sim_time: bool = False) -> None:
         self.recorder = McapRecorder(path, bus.keys)
         self._sim_time = sim_time
-        self._fleet_ns = 0  # sim_time: the fleet clock's newest time
+        self._fleet_ns: int | None = None  # sim_time: the fleet clock's newest time
         self._clock_key = bus.keys.clock
         # the clock first: what arrived after a tick is logged at that tick's time
         patterns = sorted(bus.keys.recorded_patterns(), key=lambda p: p != bus.keys.clock)
@@ -35,7 +36,7 @@ class FleetRecording:
         for key, model in ((bus.keys.mission, Mission), (bus.keys.status, FleetStatus)):
             answers, _ = bus.query(key, model, timeout_s=1.0)
             for answer in answers:
-                self.recorder.record(key, encode(answer), answer.encoding(), self._log_time())
+                self._record(key, encode(answer), answer.encoding())
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
@@ -48,8 +49,13 @@ class FleetRecording:
     def rejected(self) -> int:
         return self.recorder.rejected
 
-    def _log_time(self) -> int | None:
-        return self._fleet_ns if self._sim_time else None  # None: the arrival time
+    def _record(self, key: str, payload: bytes, encoding: str) -> None:
+        if not self._sim_time:
+            self.recorder.record(key, payload, encoding)  # at its arrival
+        elif self._fleet_ns is None:
+            self.recorder.record(key, payload, encoding, at_stamp=True)  # no tick yet
+        else:
+            self.recorder.record(key, payload, encoding, self._fleet_ns)
 
     def _drain(self) -> None:
         for queue in self._queues:
@@ -57,10 +63,10 @@ class FleetRecording:
                 if self._sim_time and key == self._clock_key:
                     try:
                         tick = decode(SimClock, payload, encoding)
-                        self._fleet_ns = max(self._fleet_ns, round(tick.t_s * 1e9))
+                        self._fleet_ns = max(self._fleet_ns or 0, round(tick.t_s * 1e9))
                     except MessageRejectedError:
                         pass  # the recorder counts it below
-                self.recorder.record(key, payload, encoding, self._log_time())
+                self._record(key, payload, encoding)
 
     def _run(self) -> None:
         while not self._stop.wait(DRAIN_PERIOD_S):

@@ -146,6 +146,7 @@ class FleetView:
         self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
         self._targets = bus.subscribe_queue(keys.target, TargetState, 256)
         self._rejected_here = 0  # mission and status messages the view refused
+        self._reject_lock = threading.Lock()
         bus.subscribe(keys.mission, Mission, self.picture.on_mission, self._on_reject)
         bus.subscribe(keys.status, FleetStatus, self.picture.on_status, self._on_reject)
         # asked for in the background: a view starts at once, answered or not
@@ -166,7 +167,8 @@ class FleetView:
             self.host = host
 
     def _on_reject(self, key: str, kind: str, why: str) -> None:
-        self._rejected_here += 1
+        with self._reject_lock:  # callbacks of two subscriptions, on Zenoh's threads
+            self._rejected_here += 1
 
     @property
     def rejected(self) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from typing import Any
 
 import foxglove
@@ -75,7 +76,13 @@ class ViewChannel:
 class ViewFrames:
     """Logs pictures as frames on the view's channels."""
 
-    def __init__(self, context: Context, recorder: McapRecorder | None = None) -> None:
+    def __init__(
+        self, context: Context, recorder: McapRecorder | None = None,
+        wall_clock: Callable[[], float] | None = time.monotonic,
+    ) -> None:  # fmt: skip
+        """`wall_clock` None: obstacles by log time alone (frames drawn from a file: the
+        same file gives the same frames)."""
+        self.wall_clock = wall_clock
         self.context = context
         self.recorder = recorder
         self.scene = ViewChannel(SCENE_TOPIC, _typed(SceneUpdate), context, recorder)
@@ -102,9 +109,9 @@ class ViewFrames:
         log_ns = max(int(picture.now_s * 1e9), self.last_log_ns + 1)
         self.last_log_ns = log_ns
         t_s = log_ns / 1e9
-        wall_s = time.monotonic()
+        wall_s = self.wall_clock() if self.wall_clock is not None else -float("inf")
         due = (
-            wall_s - self._static_wall_s >= STATIC_PERIOD_S
+            (self.wall_clock is not None and wall_s - self._static_wall_s >= STATIC_PERIOD_S)
             or log_ns - self._static_log_ns >= STATIC_PERIOD_S * 1e9
             or picture.mission is not self._static_mission  # a new mission: at once
         )

@@ -138,7 +138,7 @@ def test_ids_are_checked_and_reserved_words_refused():
     for bad in ("", "R1", "a" * 33, "r/1", "r 1"):
         with pytest.raises(FleetError, match="must match"):
             check_id(bad)
-    for reserved in ("ground", "router", "monitor", "ca"):
+    for reserved in ("ground", "router", "monitor", "ca", "world", "target"):
         with pytest.raises(FleetError, match="reserved"):
             check_id(reserved)
     with pytest.raises(FleetError):

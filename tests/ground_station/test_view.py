@@ -6,6 +6,7 @@ import json
 import math
 import ssl
 import threading
+import time
 from pathlib import Path
 
 import jsonschema
@@ -267,13 +268,27 @@ def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_v
             assert rows
             for message in rows:
                 validator.validate(strict_json(message.payload))  # and no NaN, no Infinity
-        # a late viewer has every obstacle within about a second of its first frame
-        scenes = client.messages("/fleet/scene")
-        first_obstacles = next(m for m in scenes if any(
-            e.id.startswith("obstacle/") for e in m.decoded.entities))  # fmt: skip
-        assert first_obstacles.received_s - scenes[0].received_s <= STATIC_PERIOD_S + 0.5
-        logs = [m.decoded.message for m in client.messages("/fleet/log")]
-        assert logs and all(isinstance(text, str) for text in logs)
+        # every entity drawn in a frame of its own has that frame in /tf at the same time
+        transforms = {m.log_time_ns: {f.child_frame_id for f in m.decoded.transforms}
+                      for m in client.messages("/tf")}  # fmt: skip
+        for message in client.messages("/fleet/scene"):
+            for entity in message.decoded.entities:
+                if entity.frame_id != "world":
+                    assert entity.frame_locked, entity.id
+                    assert entity.frame_id in transforms[message.log_time_ns], entity.id
+    # a late viewer, subscribing after the obstacles went out, has them within a second
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as late:
+        sent_before_s = view.frames._static_wall_s
+        late.wait_for(lambda c: "/fleet/scene" in c.topics())
+        subscribed_s = time.monotonic()
+        assert sent_before_s < subscribed_s
+
+        def has_obstacles(c):
+            return any(e.id.startswith("obstacle/") for m in c.messages("/fleet/scene")
+                       for e in m.decoded.entities)  # fmt: skip
+
+        run_frames(view, bus, mission, late, has_obstacles, 5000)
+        assert time.monotonic() - subscribed_s <= STATIC_PERIOD_S + 0.5
 
 
 def test_the_recording_holds_every_message_the_viewer_got_byte_for_byte(live_view):
@@ -462,3 +477,30 @@ def test_a_lockstep_recording_gets_its_frames_drawn_afterwards_the_same_each_tim
     assert {f"robot/{r}" for r in mission.ring} | {"target", "obstacle/0"} <= ids
     assert add_view_frames(first) == 0  # frames there already: left as it is
     assert contents(first) == a
+
+
+def test_a_recorder_before_the_first_tick_logs_at_the_messages_own_stamps(tmp_path):
+    from fleet.messages import encode
+
+    mission = mission_with_obstacles()
+    recorder = McapRecorder(tmp_path / "r.mcap")
+    early = target(3.5)
+    assert recorder.record("fleet/v/ground/target", encode(early), early.encoding(),
+                           at_stamp=True)  # fmt: skip
+    assert recorder.record("fleet/v/ground/mission", encode(mission), mission.encoding(),
+                           at_stamp=True)  # fmt: skip
+    recorder.close()
+    with (tmp_path / "r.mcap").open("rb") as stream:
+        times = {c.topic: m.log_time for _, c, m in make_reader(stream).iter_messages()}
+    # the target at its stamp; the mission, which has none, at the last time logged
+    assert times == {
+        "fleet/v/ground/target": 3_500_000_000,
+        "fleet/v/ground/mission": 3_500_000_000,
+    }
+
+
+def test_frames_drawn_afterwards_follow_the_asked_rate(tmp_path):
+    from ground_station.view_rebuild import add_view_frames
+
+    raw_recording(tmp_path / "a.mcap", mission_with_obstacles())
+    assert add_view_frames(tmp_path / "a.mcap", view_hz=10.0) == 20  # 2 s at 10 Hz
