@@ -5,6 +5,8 @@ The CLI prints such an error as one line and exits non-zero, never with a traceb
 
 from __future__ import annotations
 
+import faulthandler
+import signal
 import sys
 from collections.abc import Callable
 
@@ -13,9 +15,16 @@ class FleetError(Exception):
     """An error caused by user input or the environment, reported as one clear message."""
 
 
+def dump_stacks_on_sigusr1() -> None:
+    """SIGUSR1 writes every thread's stack to stderr: a process that will not stop can be
+    asked where it is stuck before it is killed (`Child.stop` does)."""
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
+
+
 def run_command(program: str, func: Callable[[], int | None]) -> int:
     """Run a command's handler: a FleetError is one line on stderr and exit status 2, a
     Ctrl-C is 130, never a traceback."""
+    dump_stacks_on_sigusr1()
     try:
         return int(func() or 0)
     except FleetError as err:

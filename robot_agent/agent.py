@@ -168,11 +168,12 @@ class RobotAgent:
             # who is there: a robot whose token goes leaves the ring at once. In lockstep
             # the ring follows the states' simulated stamps alone, so every run is the same.
             bus.watch_liveliness(keys.alive_robots, self._on_alive)
-        # in real time the next state replaces this one; in lockstep each is a tick's input
+        # in real time the next state (and truth) replaces this one, so congestion towards a
+        # slow subscriber never holds the loop up; in lockstep each is a tick's input
         bus.declare_stream(
             keys.robot_state(self.robot_id), RobotState, latest_wins=not self.sim_time
         )
-        bus.declare_stream(keys.truth(self.robot_id), SimTruth)
+        bus.declare_stream(keys.truth(self.robot_id), SimTruth, latest_wins=not self.sim_time)
         missions, _ = bus.query(keys.mission, Mission)
         statuses, _ = bus.query(keys.status, FleetStatus)
         if missions:

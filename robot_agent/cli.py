@@ -19,7 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from fleet.errors import FleetError
+from fleet.errors import FleetError, dump_stacks_on_sigusr1
 
 if TYPE_CHECKING:
     from fleet.bus import FleetBus
@@ -51,6 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    dump_stacks_on_sigusr1()
     try:
         return run(args)
     except FleetError as err:

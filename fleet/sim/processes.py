@@ -109,6 +109,11 @@ class Child:
         try:
             code = self.process.wait(timeout_s)
         except subprocess.TimeoutExpired:
+            # where it is stuck, into its log, before it goes (our commands dump their
+            # threads' stacks on SIGUSR1)
+            self.signal(signal.SIGUSR1)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self.process.wait(1.0)
             self.signal(signal.SIGKILL)
             code = self.process.wait(5.0)
         self._reader.join(timeout=5.0)
