@@ -5,6 +5,7 @@ The CLI prints such an error as one line and exits non-zero, never with a traceb
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import signal
 import sys
@@ -18,7 +19,12 @@ class FleetError(Exception):
 def dump_stacks_on_sigusr1() -> None:
     """SIGUSR1 writes every thread's stack to stderr: a process that will not stop can be
     asked where it is stuck before it is killed (`Child.stop` does)."""
-    faulthandler.register(signal.SIGUSR1, all_threads=True)
+    stream = sys.__stderr__  # the process's own, even where a caller swapped sys.stderr
+    if stream is None:
+        return
+    # io.UnsupportedOperation (an OSError and a ValueError): a stream with no descriptor
+    with contextlib.suppress(OSError, ValueError):
+        faulthandler.register(signal.SIGUSR1, file=stream, all_threads=True)
 
 
 def run_command(program: str, func: Callable[[], int | None]) -> int:
