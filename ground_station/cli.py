@@ -239,7 +239,8 @@ def _replay(args: argparse.Namespace) -> int:
         print(f"replay: {replay.messages} messages; playing when a viewer subscribes",
               flush=True)  # fmt: skip
         if replay.play(stop):
-            print(f"replay: done ({replay.played} messages); Ctrl-C to stop serving", flush=True)
+            more = "" if args.exit_at_end else "; Ctrl-C to stop serving"
+            print(f"replay: done ({replay.played} messages){more}", flush=True)
             if not args.exit_at_end:
                 stop.wait()
     finally:
