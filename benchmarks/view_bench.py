@@ -40,6 +40,7 @@ from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
+from fleet.pacing import Pacer
 from fleet.sim.agent_bench import cpu_time_s, ring_scenario
 from fleet.sim.processes import ChildGroup, command, free_tcp_port
 from fleet.zenoh_config import client_config_dict
@@ -71,7 +72,7 @@ class FleetPlayer:
         self.mission = mission_from_scenario(scenario, time.time())
         self.radii_m = list(self.mission.formation.radii_m)
         self.stop = threading.Event()
-        self.late_s = 0.0
+        self.pacer = Pacer()
         self.thread = threading.Thread(target=self._run, name="fleet-player", daemon=True)
 
     def start(self) -> None:
@@ -82,11 +83,9 @@ class FleetPlayer:
         for robot_id in ring:
             bus.declare_stream(keys.robot_state(robot_id), RobotState)
             bus.declare_stream(keys.truth(robot_id), SimTruth)
-        period_s = 1.0 / FLEET_HZ
-        next_s = time.monotonic()
         last_mission_s = -math.inf
         seq = 0
-        while not self.stop.is_set():
+        while self.pacer.wait(1.0 / FLEET_HZ, self.stop):
             now_s = time.time()
             if now_s - last_mission_s >= 1.0:
                 bus.publish(keys.mission, self.mission)
@@ -114,13 +113,6 @@ class FleetPlayer:
                 bus.publish(keys.robot_state(robot_id), state)
                 bus.publish(keys.truth(robot_id), truth)
             seq += 1
-            next_s += period_s
-            delay_s = next_s - time.monotonic()
-            if delay_s > 0:
-                self.stop.wait(delay_s)
-            else:
-                self.late_s = max(self.late_s, -delay_s)
-                next_s = time.monotonic()
 
     def close(self) -> None:
         self.stop.set()
@@ -168,7 +160,7 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
             "live_bytes_per_s": (bytes1 - bytes0) / wall_s,
             "mcap_bytes_per_hour": (size1 - size0) * 3600.0 / wall_s,
             "viewer_messages": viewer.messages_read,
-            "player_late_max_s": player.late_s,
+            "player_late_max_s": player.pacer.late_max_s,
         }
 
 

@@ -31,6 +31,7 @@ from fleet.messages import (
     TargetState,
     decode,
 )
+from fleet.pacing import Pacer
 from fleet.sim.tick_follower import TickFollower
 from fleet.target import target_trajectory
 from ground_station.target_filter import TargetVelocityFilter
@@ -188,17 +189,12 @@ class GroundStation:
                 if self.clock.next_tick(stop) is not None:
                     self.publish_target()
             return
-        next_s = time.monotonic()
-        while not stop.is_set():
-            mission = self.mission
-            next_s += 1.0 / (mission.target_hz if mission else defaults.TARGET_HZ)
-            delay_s = next_s - time.monotonic()
-            if delay_s > 0:
-                stop.wait(delay_s)
-            else:
-                next_s = time.monotonic()
-            if not stop.is_set():
-                self.publish_target()
+        pacer = Pacer()
+        while pacer.wait(1.0 / self._target_hz(), stop):
+            self.publish_target()
+
+    def _target_hz(self) -> float:
+        return self.mission.target_hz if self.mission else defaults.TARGET_HZ
 
 
 def send_command(bus: FleetBus, action: str, robot_id: str | None, seq: int) -> Command:

@@ -34,6 +34,7 @@ from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
+from fleet.pacing import Pacer
 from fleet.recording import McapRecorder
 from ground_station.station import send_command
 from ground_station.view_frames import ViewFrames
@@ -243,17 +244,8 @@ class FleetView:
         return picture
 
     def run(self, stop: threading.Event) -> None:
-        period_s = 1.0 / self.view_hz
-        next_s = time.monotonic()
-        while not stop.is_set():
-            next_s += period_s
-            delay_s = next_s - time.monotonic()
-            if delay_s > 0:
-                stop.wait(delay_s)
-            elif -delay_s > period_s:
-                next_s = time.monotonic()  # late: no burst of frames to catch up
-            if stop.is_set():
-                break
+        pacer = Pacer()
+        while pacer.wait(1.0 / self.view_hz, stop):
             try:
                 self.frame()
             except Exception:  # a bad frame must not end the view (nor the e-stop service)

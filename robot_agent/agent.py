@@ -40,6 +40,7 @@ from fleet.messages import (
     SimTruth,
     TargetState,
 )
+from fleet.pacing import Pacer
 from fleet.sim.tick_follower import TickFollower
 from robot_agent.config import RobotAgentConfig
 from robot_agent.core import AgentCore, TickResult
@@ -291,19 +292,10 @@ class RobotAgent:
             self._run_realtime(stop)
 
     def _run_realtime(self, stop: threading.Event) -> None:
-        next_s = time.monotonic()
-        while not stop.is_set():
-            period_s = 1.0 / self._loop_hz()
-            next_s += period_s
-            delay_s = next_s - time.monotonic()
-            if delay_s > 0:
-                stop.wait(delay_s)
-            elif -delay_s > period_s:
-                self.deadline_misses += 1
-                next_s = time.monotonic()  # do not try to catch up with a burst of ticks
-            if stop.is_set():
-                break
-            self.stats.jitter_ms.append((time.monotonic() - next_s) * 1e3)
+        pacer = Pacer()
+        while pacer.wait(1.0 / self._loop_hz(), stop):
+            self.deadline_misses = pacer.misses  # a tick more than one period late
+            self.stats.jitter_ms.append(pacer.lateness_s * 1e3)
             self.tick(None)
 
     def _run_lockstep(self, stop: threading.Event) -> None:

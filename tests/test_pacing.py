@@ -1,0 +1,26 @@
+"""The fixed-rate loops' clock: ticks a period apart, a late one is a miss, no bursts."""
+
+import threading
+import time
+
+from fleet.pacing import Pacer
+
+
+def test_a_late_tick_is_one_miss_and_the_schedule_restarts_without_a_burst():
+    pacer, stop = Pacer(), threading.Event()
+    assert pacer.wait(0.01, stop)  # on schedule
+    time.sleep(0.05)  # the loop's work ran five periods long
+    started = time.monotonic()
+    assert pacer.wait(0.01, stop)
+    assert pacer.misses == 1 and pacer.late_max_s > 0.03
+    assert pacer.wait(0.01, stop)  # the next tick is a period after the late one ...
+    assert time.monotonic() - started >= 0.009  # ... not at once, to catch up
+    assert pacer.misses == 1
+
+
+def test_a_set_stop_ends_the_wait_at_once():
+    pacer, stop = Pacer(), threading.Event()
+    stop.set()
+    started = time.monotonic()
+    assert not pacer.wait(10.0, stop)
+    assert time.monotonic() - started < 5.0
