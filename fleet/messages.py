@@ -109,6 +109,11 @@ class TargetState(FleetMessage):
     source: Literal["model", "relay"]
     sim_tick: Seq | None = None
 
+    def position_at(self, t_s: float) -> tuple[float, float]:
+        """Where the target is at `t_s`: this state moved on by its velocity (Eq. 2)."""
+        age_s = t_s - self.stamp_s
+        return (self.x_m + self.vx_m_s * age_s, self.y_m + self.vy_m_s * age_s)
+
 
 Rate_hz = Annotated[float, Field(gt=0.0, le=1000.0)]
 Timeout_s = Annotated[float, Field(gt=0.0, le=3600.0)]

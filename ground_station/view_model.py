@@ -136,20 +136,16 @@ class FleetPicture:
         ring = mission.ring if mission else []
         robots = []
         for row in rows:
-            if row.mode == "out" and row.age_s > OUT_SHOWN_S:
+            silent = row.mode == "out" or row.robot_id not in ring  # out, or a stranger
+            if silent and row.age_s > OUT_SHOWN_S:
                 continue
-            if row.robot_id not in ring and row.age_s > OUT_SHOWN_S:
-                continue  # a stranger that went quiet
             radius_m = None
             if mission is not None and row.robot_id in ring:
                 radius_m = mission.formation.radii_m[ring.index(row.robot_id)]
             trail = trails.get(row.robot_id, ())
             state, truth = states[row.robot_id], truths.get(row.robot_id)
             robots.append(RobotPicture(row, state, truth, trail, radius_m))
-        target_xy = None
-        if target is not None:
-            age_s = now_s - target.stamp_s
-            target_xy = (target.x_m + target.vx_m_s * age_s, target.y_m + target.vy_m_s * age_s)
+        target_xy = None if target is None else target.position_at(now_s)
         return Picture(
             now_s, mission, status, tuple(robots), target, target_xy, target_path, settled,
             rejected,

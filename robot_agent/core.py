@@ -152,12 +152,8 @@ class AgentCore:
         target_age_s = None if target is None else now_s - target.stamp_s
         target_xy = target_velocity = None
         if target is not None and target_age_s is not None:
-            # the target as it is now: its last state moved on by its velocity (Eq. 2)
             target_velocity = (target.vx_m_s, target.vy_m_s)
-            target_xy = (
-                target.x_m + target.vx_m_s * target_age_s,
-                target.y_m + target.vy_m_s * target_age_s,
-            )
+            target_xy = target.position_at(now_s)  # the target as it is now
         phase_rad = radius_m = None
         if target_xy is not None and _finite(*bias):
             dx, dy = bias[0] - target_xy[0], bias[1] - target_xy[1]
