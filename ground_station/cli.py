@@ -212,8 +212,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     _require_view()
     if args.recording is not None:
         return _replay(args)
-    args.view = True
-    settings = _view_settings(args, recording=False)
+    settings = _view_settings(args, recording=False)  # served: the parser sets `view`
     assert settings is not None
     stop = _stop_on_signals()
     with _client(args) as bus:
@@ -491,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--exit-at-end", action="store_true", help="stop serving once the replay is over"
     )
     _add_view_arguments(view)
-    view.set_defaults(func=cmd_view)
+    view.set_defaults(func=cmd_view, view=True)  # what this command is: a served view
 
     mission = sub.add_parser("mission", help="hand a mission to the running ground station")
     mission_sub = mission.add_subparsers(dest="mission_command", required=True, metavar="ACTION")

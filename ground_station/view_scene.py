@@ -89,8 +89,11 @@ def stamp(t_s: float) -> Timestamp:
     return Timestamp(sec=max(sec, 0), nsec=min(int((t_s - sec) * 1e9), 999_999_999))
 
 
+@functools.lru_cache(maxsize=256)
 def _color(mode: str, alpha: float | None = None) -> Color:
-    return _color_cached(mode, alpha)
+    """A mode's colour, built once."""
+    r, g, b, a = _rgba(mode, alpha)
+    return Color(r=r, g=g, b=b, a=a)
 
 
 def _yaw(yaw_rad: float) -> Quaternion:
@@ -142,12 +145,6 @@ def _entity(
         timestamp=stamp(t_s), frame_id=frame_id, id=entity_id, lifetime=lifetime,
         frame_locked=frame_id != FRAME, **primitives,
     )  # fmt: skip
-
-
-@functools.lru_cache(maxsize=4096)
-def _color_cached(mode: str, alpha: float | None) -> Color:
-    r, g, b, a = _rgba(mode, alpha)
-    return Color(r=r, g=g, b=b, a=a)
 
 
 @functools.lru_cache(maxsize=4096)
