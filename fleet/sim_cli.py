@@ -154,9 +154,7 @@ def run_sim(args: argparse.Namespace) -> int:
             if args.mcap:
                 from ground_station.view_sim_recording import write_run_mcap
 
-                write_run_mcap(
-                    out_dir / "run.mcap", scenario, result.t_s, result.target_m, result.trace
-                )
+                write_run_mcap(out_dir / "run.mcap", scenario, result.t_s, result.trace)
         else:
             from fleet.sim.run import run_monte_carlo
 

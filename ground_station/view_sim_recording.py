@@ -1,9 +1,10 @@
 """An in-process simulated run as a fleet recording (`fleet sim SCENARIO --mcap`).
 
 The simulator's trace becomes what a distributed run records: the mission, the target
-and, for every robot still in the fleet, a `RobotState` and a `SimTruth` each step (the
-simulator has no estimator: the state is the truth), on the fleet's keys, and the view's
-frames (`ViewFrames`) at `view_hz` of simulated time, built from those same messages. So
+(its motion model's position and velocity) and, for every robot still in the fleet, a
+`RobotState` and a `SimTruth` each step (the simulator has no estimator: the state is the
+truth), on the fleet's keys; then the view's frames at `view_hz` of simulated time are
+drawn from those messages (`add_view_frames`), as from a lockstep fleet's recording. So
 an in-process run, a distributed run and a live fleet open alike in Foxglove and in
 `ground-station plot`. It costs more than the stepping does: off unless asked for.
 """
@@ -14,7 +15,6 @@ import math
 from pathlib import Path
 
 import numpy as np
-from foxglove import Context
 
 from fleet import defaults
 from fleet.formation import FormationSpec
@@ -24,61 +24,47 @@ from fleet.mission import mission_from_scenario
 from fleet.recording import McapRecorder
 from fleet.scenario import Scenario
 from fleet.sim.trace import Trace
-from ground_station.view_frames import ViewFrames
-from ground_station.view_model import FleetPicture
+from fleet.target import target_trajectory
+from ground_station.view_rebuild import add_view_frames
 
 
 def write_run_mcap(
-    path: Path, scenario: Scenario, t_s: np.ndarray, target_m: np.ndarray, trace: Trace,
+    path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace,
     fleet_id: str = defaults.FLEET_ID, view_hz: float = defaults.VIEW_HZ,
 ) -> int:  # fmt: skip
-    """Write the run; returns the number of messages recorded."""
+    """Write the run; returns the number of fleet messages recorded."""
     keys = FleetKeys(fleet_id)
     mission = mission_from_scenario(scenario, 0.0)
     ring = mission.ring
     spec = mission.formation.spec()
     alive = scenario.alive(t_s) if scenario.events else np.ones((len(t_s), len(ring)), bool)
-    velocity = np.gradient(target_m, t_s) if len(t_s) > 1 else np.zeros_like(target_m)
+    target_m, velocity = target_trajectory(scenario.target, t_s)
     recorder = McapRecorder(path, keys)
-    frames = ViewFrames(Context(), recorder)
-    picture = FleetPicture()
 
     def record(key: str, message: FleetMessage, t: float) -> None:
         recorder.record(key, encode(message), message.encoding(), log_time_ns=round(t * 1e9))
 
     try:
         record(keys.mission, mission, 0.0)
-        picture.on_mission(keys.mission, mission)
-        status = FleetStatus(seq=0, stamp_s=0.0, state="running")
-        record(keys.status, status, 0.0)
-        picture.on_status(keys.status, status)
-        next_frame_s = 0.0
+        record(keys.status, FleetStatus(seq=0, stamp_s=0.0, state="running"), 0.0)
         for k, t in enumerate(t_s.tolist()):
             target = TargetState(
                 seq=k, stamp_s=t, x_m=float(target_m[k].real), y_m=float(target_m[k].imag),
                 vx_m_s=float(velocity[k].real), vy_m_s=float(velocity[k].imag), source="model",
             )  # fmt: skip
             record(keys.target, target, t)
-            picture.on_target(keys.target, target)
             ring_now = spec.for_alive(alive[k], mission.formation.dropout)
             for i, robot_id in enumerate(ring):
                 if not alive[k, i]:
                     continue  # it has left: it says nothing, as an agent that is gone
                 for key, message in _robot_messages(
-                    keys, robot_id, i, k, t, trace, target_m[k], ring_now, ring
+                    keys, robot_id, i, k, t, trace, complex(target_m[k]), ring_now, ring
                 ):
                     record(key, message, t)
-                    if isinstance(message, RobotState):
-                        picture.on_state(key, message)
-                    else:
-                        picture.on_truth(key, message)  # type: ignore[arg-type]
-            if t >= next_frame_s - 1e-9:
-                next_frame_s += 1.0 / view_hz
-                frame = picture.picture(t)
-                if frame is not None:
-                    frames.log(frame)
     finally:
         recorder.close()
+    # the frames, drawn from those messages as from any lockstep recording
+    add_view_frames(path, view_hz)
     return recorder.recorded
 
 

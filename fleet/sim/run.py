@@ -38,7 +38,6 @@ class RunResult:
     summary: dict[str, Any]
     trace: Trace
     t_s: np.ndarray
-    target_m: np.ndarray
 
 
 def run_scenario(
@@ -66,7 +65,7 @@ def run_scenario(
         from fleet.sim import plots
 
         plots.plot_run(out_dir, scenario, t_s, target_m, trace, errors)
-    return RunResult(summary, trace, t_s, target_m)
+    return RunResult(summary, trace, t_s)
 
 
 @dataclass
