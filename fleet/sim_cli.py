@@ -134,6 +134,9 @@ def run_sim(args: argparse.Namespace) -> int:
             from fleet.extras import require
 
             require("foxglove", "--view")
+            from ground_station.view import parse_listen
+
+            parse_listen(args.view, "--view")  # a bad HOST:PORT said now, not by a child process
         if args.mcap:
             raise FleetError("--mcap is for in-process runs: a distributed run records run.mcap")
         return _run_distributed(scenario, out_dir, args)

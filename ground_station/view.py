@@ -91,18 +91,18 @@ def services_allowed(host: str, tls: bool) -> bool:
     return is_loopback(host) or tls
 
 
-def parse_listen(text: str) -> tuple[str, int]:
+def parse_listen(text: str, flag: str = "--view-listen") -> tuple[str, int]:
     """`HOST:PORT` (`[::1]:PORT` for IPv6) → (host, port); port 0 takes a free one."""
     host, sep, port = text.rpartition(":")
     if not sep or not host:
-        raise FleetError(f"--view-listen {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8765")
+        raise FleetError(f"{flag} {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8765")
     host = host.strip("[]")
     try:
         number = int(port)
     except ValueError:
-        raise FleetError(f"--view-listen {text!r}: the port is not a number") from None
+        raise FleetError(f"{flag} {text!r}: the port is not a number") from None
     if not 0 <= number <= 65535:
-        raise FleetError(f"--view-listen {text!r}: the port must be 0…65535")
+        raise FleetError(f"{flag} {text!r}: the port must be 0…65535")
     return host, number
 
 

@@ -195,3 +195,6 @@ def test_mcap_is_refused_where_it_would_not_record_one_run(tmp_path, capsys):
         assert main(["sim", "paper-case-1", "--mcap", "--out", str(tmp_path), *extra]) == 2
         assert said in capsys.readouterr().err
     assert not (tmp_path / "run.mcap").exists()
+    assert main(["sim", "paper-case-1", "--distributed", "--view", "nowhere",
+                 "--out", str(tmp_path)]) == 2  # fmt: skip
+    assert "--view 'nowhere': expected HOST:PORT" in capsys.readouterr().err
