@@ -2,8 +2,9 @@
 this machine makes code that wakes up at 50 Hz.
 
 `uv run python -m benchmarks.cadence [--period-ms 20] [--rounds 300]`. Two workloads of
-the robot agent's size: two EKF steps (numpy on 6×6 matrices, what an agent does per
-tick) and a pure-Python loop. Each is timed with the thread's CPU clock (so time spent
+the robot agent's size: two EKF steps (what an agent does per tick, in plain floats), the
+same filter's matrix algebra done with numpy on 6×6 arrays (as the EKF was first
+written), and a pure-Python loop. Each is timed with the thread's CPU clock (so time spent
 waiting for a core is not counted): `hot`, run again and again; `cadenced`, run once after
 sleeping one period, as an agent's tick is. The rounds alternate between the two, so the
 machine's load falls on both alike. A ratio near 1 means the machine keeps a sleeping
@@ -18,16 +19,36 @@ import math
 import time
 from collections.abc import Callable
 
-from robot_agent.ekf import PlanarEkf
+import numpy as np
+
+from robot_agent.ekf import H_VELOCITY, PlanarEkf
 
 
 def _ekf_steps() -> Callable[[], None]:
-    ekf = PlanarEkf()
-    ekf.x[3], ekf.x[4] = 0.2, 0.1
+    ekf = PlanarEkf(x0=(0.0, 0.0, 0.0, 0.2, 0.1, 0.0))
 
     def run() -> None:
         ekf.step(0.01, (0.2, 0.1, 0.1), (1e-4, 1e-3, 1e-4))
         ekf.step(0.01, (0.2, 0.1, 0.1), (1e-4, 1e-3, 1e-4))
+
+    return run
+
+
+def _numpy_steps() -> Callable[[], None]:
+    H = H_VELOCITY
+    P = np.eye(6) * 1e-2
+    F = np.eye(6)
+    F[0, 2], F[1, 2], F[2, 4] = 0.01, 0.02, 0.01
+    R = np.diag([1e-4, 1e-3, 1e-4])
+
+    def run() -> None:
+        for _ in range(2):  # predict-update-move, as two EKF steps
+            pht = P @ H.T
+            K = pht @ np.linalg.inv(H @ pht + R)
+            IKH = np.eye(6) - K @ H
+            updated = IKH @ P @ IKH.T + K @ R @ K.T
+            moved = F @ updated @ F.T
+            _ = (moved + moved.T) * 0.5
 
     return run
 
@@ -70,7 +91,12 @@ def main() -> None:
     parser.add_argument("--period-ms", type=float, default=20.0)
     parser.add_argument("--rounds", type=int, default=300)
     args = parser.parse_args()
-    for name, work in (("two EKF steps", _ekf_steps()), ("pure-Python loop", _python_loop)):
+    workloads = (
+        ("two EKF steps", _ekf_steps()),
+        ("numpy 6×6 algebra", _numpy_steps()),
+        ("pure-Python loop", _python_loop),
+    )
+    for name, work in workloads:
         r = measure(work, args.period_ms / 1e3, args.rounds)
         print(
             f"{name:17s} hot p50 {r['hot_p50_us']:7.1f} µs; once per {args.period_ms:g} ms: "

@@ -13,9 +13,9 @@ from filterpy.kalman import ExtendedKalmanFilter
 from robot_agent.ekf import (
     H_VELOCITY,
     ProcessNoise,
-    add_systematic_noise,
+    arc_motion,
     default_initial_covariance,
-    move_along_arc,
+    systematic_noise,
 )
 
 
@@ -74,8 +74,18 @@ class FilterpyPlanarEkf:
         kf.Q = np.diag(self._q * dt_s)
         kf.predict()
         kf.update(np.asarray(z, dtype=float), _h_jacobian, _hx, R=np.diag(r_diag))
+        x = kf.x
+        dx, dy, theta, jacobian = arc_motion(float(x[2]), float(x[3]), float(x[4]), dt_s)
+        x[0] += dx
+        x[1] += dy
+        x[2] = theta
         F = np.eye(6)
-        move_along_arc(kf.x, F, dt_s)
+        F[0, 2], F[1, 2], F[0, 3], F[1, 3], F[0, 4], F[1, 4], F[2, 4] = jacobian
         kf.P = F @ kf.P @ F.T
-        add_systematic_noise(kf.P, kf.x, dt_s, *self._systematic)
+        xx, yy, xy, tt = systematic_noise(theta, float(x[3]), float(x[4]), dt_s, *self._systematic)
+        kf.P[0, 0] += xx
+        kf.P[1, 1] += yy
+        kf.P[0, 1] += xy
+        kf.P[1, 0] += xy
+        kf.P[2, 2] += tt
         return True

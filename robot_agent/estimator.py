@@ -122,7 +122,7 @@ class TelemetryEstimator:
             # A broken gyro sample must not lose the interval's wheel motion: fuse the
             # odometry alone (the gyro row gets its own prediction and no weight).
             self.bad_gyro_frames += 1
-            gyro_z = float(self.ekf.x[4] + self.ekf.x[5])
+            gyro_z = self.ekf.yaw_rate_rad_s
         moved = sample.delta_ticks_left != 0 or sample.delta_ticks_right != 0
         self.still_frames = 0 if moved else self.still_frames + 1
         stationary = (

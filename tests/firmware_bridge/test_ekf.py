@@ -337,18 +337,19 @@ def test_covariance_stays_positive_definite_across_a_long_gap(gap_s):
         assert np.linalg.eigvalsh(ekf.P).min() > 0.0, k
 
 
-def test_move_along_arc_jacobian_matches_finite_differences():
-    from robot_agent.ekf import move_along_arc
+def test_arc_motion_jacobian_matches_finite_differences():
+    from robot_agent.ekf import arc_motion
 
     def moved(state):
-        x = np.array(state, dtype=float)
-        move_along_arc(x, np.eye(6), 0.05)
-        return x
+        dx, dy, theta, _ = arc_motion(state[2], state[3], state[4], 0.05)
+        return np.array([state[0] + dx, state[1] + dy, theta])
 
     for w in (0.0, 1e-7, 0.3, -2.0, 40.0):
         s0 = np.array([0.1, -0.2, 0.7, 0.4, w, 0.0])
         F = np.eye(6)
-        move_along_arc(s0.copy(), F, 0.05)
+        F[0, 2], F[1, 2], F[0, 3], F[1, 3], F[0, 4], F[1, 4], F[2, 4] = arc_motion(
+            0.7, 0.4, w, 0.05
+        )[3]
         eps = 1e-7
         for j in range(5):
             d = np.zeros(6)

@@ -1,0 +1,140 @@
+"""One robot agent's tick in-process, hot and once per period, with where its time goes.
+
+`uv run python -m benchmarks.tick [--rounds 400] [--profile]`. A `RobotAgent` on a real
+Zenoh session with no links (nothing leaves the process) and a loopback motor controller
+on simulated time runs `paper-case-1`'s robot 1 in mode `running`: every tick it gets a
+fresh target and the four other robots' states (already parsed, as the loop drains them),
+runs the EKF on the telemetry, the control law, commands the wheels and publishes its
+RobotState and SimTruth. Each tick's CPU time is taken with the thread's clock (as `fleet
+bench agent` does): `hot`, ticks back to back; `cadenced`, one tick after sleeping a
+period (20 ms), as the agent's loop does. Rounds alternate, so the machine's load falls
+on both alike. `--profile` prints a cProfile of the hot ticks by cumulative time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import cProfile
+import math
+import pstats
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+from firmware_bridge.motor import open_motor_controller
+from fleet.bus import FleetBus
+from fleet.messages import Command, RobotState, TargetState
+from fleet.mission import mission_from_scenario
+from fleet.scenario_files import load_scenario
+from fleet.sim.distributed import motor_url, robot_config_toml
+from robot_agent.agent import AgentClock, RobotAgent
+from robot_agent.config import load_robot_config
+
+ISOLATED = {
+    "mode": "peer",
+    "scouting": {"multicast": {"enabled": False}},
+    "listen": {"endpoints": []},
+    "connect": {"endpoints": []},
+}
+PERIOD_S = 0.02
+
+
+@contextlib.contextmanager
+def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], float]]:
+    """Robot 1 of `paper-case-1`, running, and the other robots' states to feed it."""
+    scenario = load_scenario("paper-case-1")
+    pose = scenario.robots[0].pose
+    url = motor_url("loopback", 1, pose, folder / "r1.jsonl")
+    path = folder / "r1.toml"
+    path.write_text(robot_config_toml("r1", "t", url, pose, "tcp/127.0.0.1:9"))
+    config = load_robot_config(path)
+    clock = AgentClock(sim_time=True)
+    mission = mission_from_scenario(scenario, 0.0)
+    with FleetBus(ISOLATED, "t") as bus:
+        motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)
+        agent = RobotAgent(config, bus, motor, clock)
+        agent._on_mission(bus.keys.mission, mission)
+        agent._on_command(bus.keys.cmd, Command(session_id="0" * 16, seq=1, stamp_s=0.0,
+                                                action="start"))  # fmt: skip
+        agent.open_motor()
+        others = []
+        for k, robot in enumerate(scenario.robots[1:], start=2):
+            x, y, theta = robot.pose
+            others.append(RobotState(
+                robot_id=f"r{k}", seq=0, stamp_s=0.0, x_m=x, y_m=y, theta_rad=theta,
+                bias_x_m=x, bias_y_m=y, phase_rad=math.atan2(y, x), radius_m=math.hypot(x, y),
+                v_m_s=0.0, w_rad_s=0.0, mode="running", reason="", front_id=None,
+                target_age_s=0.0, link="connected", rejected=0, deadline_misses=0,
+            ))  # fmt: skip
+        try:
+            yield agent, others, config.estimator.still_at_start_s
+        finally:
+            agent.shutdown()
+
+
+def _feed(agent: RobotAgent, others: list[RobotState], tick: int) -> None:
+    now_s = tick * PERIOD_S
+    agent.time.sim_now_s = now_s
+    agent._on_target("t", TargetState(session_id="0" * 16, seq=tick, stamp_s=now_s, x_m=0.0,
+                                      y_m=0.0, vx_m_s=0.0, vy_m_s=0.0, source="model"))  # fmt: skip
+    for state in others:
+        agent._on_state("s", state.model_copy(update={"stamp_s": now_s, "seq": tick}))
+
+
+def _tick_cpu_us(agent: RobotAgent, others: list[RobotState], tick: int) -> tuple[float, float]:
+    """The tick's CPU time, and that without the motor controller's calls (µs)."""
+    _feed(agent, others, tick)
+    result = agent.tick(None)
+    assert result.mode == "running", result.reason
+    total_us = agent.stats.tick_cpu_ms[-1] * 1e3
+    return total_us, total_us - agent.stats.motor_cpu_ms[-1] * 1e3
+
+
+def _q(values: list[float], p: float) -> float:
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, int(p * len(ordered)))]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=400)
+    parser.add_argument("--profile", action="store_true")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder, running_agent(Path(folder)) as run:
+        agent, others, still_s = run
+        tick = 0
+        while tick * PERIOD_S <= still_s + 0.1:  # past the gyro-bias stand-still
+            tick += 1
+            _feed(agent, others, tick)
+            agent.tick(None)
+        hot: list[tuple[float, float]] = []
+        cadenced: list[tuple[float, float]] = []
+        for _ in range(args.rounds):
+            tick += 1
+            _tick_cpu_us(agent, others, tick)  # warm
+            tick += 1
+            hot.append(_tick_cpu_us(agent, others, tick))
+            time.sleep(PERIOD_S)
+            tick += 1
+            cadenced.append(_tick_cpu_us(agent, others, tick))
+        for column, what in ((0, "tick"), (1, "without motor calls")):
+            h = [sample[column] for sample in hot]
+            c = [sample[column] for sample in cadenced]
+            print(f"{what:20s} hot p50 {_q(h, 0.5):7.1f} µs p99 {_q(h, 0.99):7.1f} µs; once "
+                  f"per {PERIOD_S * 1e3:g} ms p50 {_q(c, 0.5):7.1f} µs p99 "
+                  f"{_q(c, 0.99):7.1f} µs")  # fmt: skip
+        if args.profile:
+            profile = cProfile.Profile()
+            profile.enable()
+            for _ in range(args.rounds):
+                tick += 1
+                _feed(agent, others, tick)
+                agent.tick(None)
+            profile.disable()
+            pstats.Stats(profile).sort_stats("cumulative").print_stats(45)
+
+
+if __name__ == "__main__":
+    main()
