@@ -8,9 +8,11 @@ compose the same functions of `fleet.law`; there is no second copy of the law.
 
 from __future__ import annotations
 
+import cmath
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -28,6 +30,16 @@ Dropout = Literal["hold", "redistribute"]
 _RINGS_CACHED = 64
 
 
+class RobotTerms(NamedTuple):
+    """One robot's part of a `FormationSpec`, in scalars."""
+
+    rho_desired_m: float
+    desired_unit_at_0: complex  # e^{iϕᵢᵈ} at t = 0
+    front_spacing_unit: complex
+    is_anchor: bool
+    front_index: int
+
+
 @dataclass(frozen=True)
 class FormationSpec:
     """The desired formation (ρᵈ, Δϕᵈ, ϕ₁ᵈ) of §2 in ring order, with the spacing law."""
@@ -43,7 +55,10 @@ class FormationSpec:
     is_anchor: NDArray[np.bool_] = field(init=False, repr=False)  # robot 1 (first alive)
     front_index: NDArray[np.intp] = field(init=False, repr=False)  # i − 1, ring-wise
     # the rings of `for_alive`, by alive set and dropout policy, built on first use
-    _rings: dict[tuple[bytes, str], FormationSpec] = field(
+    _rings: dict[tuple[tuple[bool, ...], str], FormationSpec] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    _robot_terms: dict[int, RobotTerms] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
 
@@ -78,6 +93,17 @@ class FormationSpec:
         """e^{iϕᵢᵈ(t)} for every robot, the desired phases advancing at the rotation rate."""
         return self._desired_unit * self.rotation_unit(t_s)
 
+    def robot_terms(self, index: int) -> RobotTerms:
+        """Robot `index`'s entries as Python scalars (what `robot_command` reads)."""
+        terms = self._robot_terms.get(index)
+        if terms is None:
+            terms = self._robot_terms[index] = RobotTerms(
+                float(self.rho_desired_m[index]), complex(self._desired_unit[index]),
+                complex(self.front_spacing_unit[index]), bool(self.is_anchor[index]),
+                int(self.front_index[index]),
+            )  # fmt: skip
+        return terms
+
     def for_alive(self, alive: ArrayLike, dropout: Dropout) -> FormationSpec:
         """The formation the robots still alive fly, the ring re-linked over the gaps.
 
@@ -91,19 +117,23 @@ class FormationSpec:
         Radii are kept. The entries of robots not alive are left as they were (unused).
         Each ring is built once (the newest `_RINGS_CACHED` alive sets are kept).
         """
+        # an agent asks every tick: the cache is looked up before numpy is touched
+        key = (tuple(bool(flag) for flag in alive), dropout)
+        ring = self._rings.get(key)
+        if ring is not None:
+            return ring
         flags = np.asarray(alive, dtype=bool)
         if flags.shape != (self.robots,):
             raise ValueError(f"need one alive flag per robot ({self.robots}), got {flags.shape}")
         if flags.all() or not flags.any():
-            return self
-        if dropout not in ("hold", "redistribute"):
+            ring = self
+        elif dropout not in ("hold", "redistribute"):
             raise ValueError(f"dropout must be 'hold' or 'redistribute', got {dropout!r}")
-        key = (flags.tobytes(), dropout)
-        ring = self._rings.get(key)
-        if ring is None:
-            if len(self._rings) >= _RINGS_CACHED:
-                self._rings.clear()  # alive sets come and go rarely; a flood cannot grow it
-            ring = self._rings[key] = self._relinked(flags, dropout)
+        else:
+            ring = self._relinked(flags, dropout)
+        if len(self._rings) >= _RINGS_CACHED:
+            self._rings.clear()  # alive sets come and go rarely; a flood cannot grow it
+        self._rings[key] = ring
         return ring
 
     def _relinked(self, flags: NDArray[np.bool_], dropout: Dropout) -> FormationSpec:
@@ -307,34 +337,49 @@ def robot_command(
     """
     if not 0 <= index < spec.robots:
         raise ValueError(f"robot index {index} is outside the formation's 0..{spec.robots - 1}")
-    # corrupted inputs (NaN, ±inf) are expected here and end in a stop command: no warnings
-    with np.errstate(all="ignore"):
-        x_m, y_m, theta_rad = (float(value) for value in pose)
-        heading = law.unit(theta_rad)
-        bias_m = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
-        target_m = complex(*target_position_m)
-        rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
-        front_radial: complex | ComplexArray = complex(np.nan, np.nan)
-        if front_bias_m is not None:
-            _, front_radial = law.polar_at_bias(complex(*front_bias_m), target_m)
-        reference = law.reference_direction(
-            spec.spacing_law,
-            spec.desired_unit(t_s)[index],
-            front_radial,
-            spec.front_spacing_unit[index],
-            bool(spec.is_anchor[index]),
-        )
-        repellers = np.asarray(repellers_m, dtype=np.float64).reshape(-1, 2)
-        radii_m = (
-            np.zeros(len(repellers)) if repeller_radii_m is None else np.asarray(repeller_radii_m)
-        )
-        if radii_m.shape != (len(repellers),):
-            raise ValueError(f"{len(repellers)} repellers but {radii_m.size} radii")
-        known = np.isfinite(repellers).all(axis=1) & np.isfinite(radii_m)
-        offset = bias_m - (repellers[known, 0] + 1j * repellers[known, 1])
-        u_rep = law.repulsion(offset, np.abs(offset), radii_m[known], gains)
-        velocity_m_s = complex(*target_velocity_m_s)
-        return law.command(
-            heading, bias_m, rho_m, radial, velocity_m_s, spec.rho_desired_m[index],
-            reference, u_rep, gains, spec.rotation_rad_s,
-        )  # fmt: skip
+    # In Python scalars throughout (the law's functions take them as they take arrays):
+    # for one robot, numpy's per-call overhead would be most of the cost. Corrupted inputs
+    # (NaN, ±inf) are expected here and end in a stop command.
+    terms = spec.robot_terms(index)
+    x_m, y_m, theta_rad = (float(value) for value in pose)
+    heading = law.unit(theta_rad)
+    bias_m = law.bias_point(complex(x_m, y_m), heading, gains.bias_m)
+    target_m = complex(float(target_position_m[0]), float(target_position_m[1]))
+    rho_m, radial = law.polar_at_bias(bias_m, target_m, heading)
+    front_radial = complex(math.nan, math.nan)
+    if front_bias_m is not None:
+        front_m = complex(float(front_bias_m[0]), float(front_bias_m[1]))
+        if cmath.isfinite(front_m):
+            _, front_radial = law.polar_at_bias(front_m, target_m)
+    reference = law.reference_direction(
+        spec.spacing_law,
+        terms.desired_unit_at_0 * spec.rotation_unit(t_s),
+        front_radial,
+        terms.front_spacing_unit,
+        terms.is_anchor,
+    )
+    repellers = [(float(px), float(py)) for px, py in repellers_m]
+    radii_m = (
+        [0.0] * len(repellers)
+        if repeller_radii_m is None
+        else [float(r) for r in np.asarray(repeller_radii_m).reshape(-1)]
+    )
+    if len(radii_m) != len(repellers):
+        raise ValueError(f"{len(repellers)} repellers but {len(radii_m)} radii")
+    u_rep = 0j
+    reach_m = gains.rho0_m  # Eq. 24 is 0 beyond ρ₀ from the surface: those terms add nothing
+    if cmath.isfinite(bias_m):
+        for (px, py), radius_m in zip(repellers, radii_m, strict=True):
+            if not (math.isfinite(px) and math.isfinite(py) and math.isfinite(radius_m)):
+                continue  # unknown: no push
+            offset = bias_m - complex(px, py)
+            distance_m = law.magnitude(offset)
+            if distance_m - radius_m < reach_m:
+                u_rep += law.repulsion_terms(offset, distance_m, radius_m, gains)
+    else:
+        u_rep = complex(math.nan, math.nan)
+    velocity_m_s = complex(float(target_velocity_m_s[0]), float(target_velocity_m_s[1]))
+    return law.command(
+        heading, bias_m, rho_m, radial, velocity_m_s, terms.rho_desired_m,
+        reference, u_rep, gains, spec.rotation_rad_s,
+    )  # fmt: skip

@@ -1,8 +1,11 @@
-"""The paper's formation control law (Eqs. 3–25), as pure numpy functions.
+"""The paper's formation control law (Eqs. 3–25), as pure functions of numpy arrays or scalars.
 
 Every function works on arrays with any leading axes (robots, Monte-Carlo runs, …) and
-on plain scalars, so the same code serves one robot computing its own command and a
-simulator stepping thousands of robots at once.
+on plain Python scalars, so the same code serves one robot computing its own command and
+a simulator stepping thousands of robots at once. The equations are written once, with
+operators that mean the same on both; where numpy needs a function (a mask, a clip), a
+Python scalar takes the `math` equivalent, since numpy's per-call overhead on one robot is
+most of the work, and several times that in an agent's loop that wakes up cold.
 
 Planar vectors are complex numbers: a point (x, y) is x + iy, a heading θ is the unit
 vector e^{iθ}, and rotating by 90° is multiplying by 1j. This keeps the equations close
@@ -20,6 +23,8 @@ How the paper's equations are read (docs/control-law.md gives the same reading):
 
 from __future__ import annotations
 
+import cmath
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -51,6 +56,17 @@ class Gains:
     w_max_rad_s: float
 
 
+def magnitude(value: ArrayLike) -> FloatArray:
+    """|z| of a complex array or scalar; +inf (as numpy gives) where Python's abs() of a
+    complex scalar would raise OverflowError."""
+    if isinstance(value, complex):
+        try:
+            return abs(value)
+        except OverflowError:
+            return math.inf
+    return np.abs(value)
+
+
 def bias_point(position_m: ArrayLike, heading: ArrayLike, bias_m: float) -> ComplexArray:
     """Eq. 3: the point at distance d ahead of the wheel axle centre.
 
@@ -60,7 +76,11 @@ def bias_point(position_m: ArrayLike, heading: ArrayLike, bias_m: float) -> Comp
 
 
 def unit(angle_rad: ArrayLike) -> ComplexArray:
-    """The unit vector e^{iθ} of an angle."""
+    """The unit vector e^{iθ} of an angle (NaN + NaN·i for a non-finite one)."""
+    if isinstance(angle_rad, float | int):
+        if not math.isfinite(angle_rad):
+            return complex(math.nan, math.nan)
+        return complex(math.cos(angle_rad), math.sin(angle_rad))
     return np.exp(1j * np.asarray(angle_rad, dtype=np.float64))
 
 
@@ -73,7 +93,9 @@ def polar_at_bias(
     e_r, so the law drives it forward and off the target instead of leaving it stuck.
     """
     relative = bias_m - target_m
-    rho_m = np.abs(relative)
+    rho_m = magnitude(relative)
+    if isinstance(rho_m, float):
+        return (rho_m, relative / rho_m) if rho_m else (0.0, complex(heading))
     if rho_m.all():
         return rho_m, relative / rho_m
     on_target = rho_m == 0.0
@@ -99,7 +121,11 @@ def reference_direction(
     e^{iΔϕ_{i−1}ᵈ}; the paper's law does not read `front_radial` (it may be None).
     """
     if law == "paper" or front_radial is None:
-        return np.asarray(desired)
+        return desired if isinstance(desired, complex) else np.asarray(desired)
+    if isinstance(front_radial, complex) and isinstance(is_anchor, bool):
+        from_front_one = front_radial * front_spacing
+        use_front_one = not is_anchor and cmath.isfinite(from_front_one)
+        return from_front_one if use_front_one else desired
     from_front = np.asarray(front_radial) * front_spacing
     use_front = np.logical_and(np.logical_not(is_anchor), np.isfinite(from_front))
     return np.where(use_front, from_front, desired)
@@ -114,7 +140,7 @@ def phase_rate(
     rate is a feed-forward term so that a rotating formation tracks its phases with no
     steady lag (with rotation_rad_s = 0 this is the paper's law exactly).
     """
-    rate = kphi * (reference * np.conj(radial)).imag
+    rate = kphi * (reference * radial.conjugate()).imag
     return rate + rotation_rad_s if rotation_rad_s else rate
 
 
@@ -130,9 +156,7 @@ def circular_motion(
 
     Written as v₀ + e_r·(k_p(ρᵢᵈ − ρᵢ) + i·ϕ̇ᵢ*·ρᵢᵈ): radial and tangential parts at once.
     """
-    in_polar = kp * np.subtract(rho_desired_m, rho_m) + 1j * np.multiply(
-        phase_rate_rad_s, rho_desired_m
-    )
+    in_polar = kp * (rho_desired_m - rho_m) + 1j * (phase_rate_rad_s * rho_desired_m)
     return target_velocity_m_s + radial * in_polar
 
 
@@ -146,9 +170,11 @@ def repulsion_gain(
       magnitude k_rep·(1/ρ − 1/ρ₀)/ρ².
     For an obstacle of radius r, ρ is the distance to its surface (centre distance − r).
     """
-    surface_m = np.maximum(surface_m, MIN_SURFACE_DISTANCE_M)
+    # max() keeps a NaN first argument, as np.maximum does
+    maximum = max if isinstance(surface_m, float) else np.maximum
+    surface_m = maximum(surface_m, MIN_SURFACE_DISTANCE_M)
     # k_rep·(1/ρ − 1/ρ₀) = (k_rep/ρ₀)·(ρ₀ − ρ)/ρ; clipping ρ₀ − ρ at 0 is the "0 beyond ρ₀"
-    gain = np.maximum(rho0_m - surface_m, 0.0) * (krep / rho0_m)
+    gain = maximum(rho0_m - surface_m, 0.0) * (krep / rho0_m)
     gain /= surface_m * surface_m
     if kind == "gradient":
         gain /= surface_m
@@ -163,10 +189,13 @@ def repulsion_terms(
     `centre_distance_m` is |offset| (passed in because callers already have it); +inf
     marks an entry that is no repeller (padding, the robot itself).
     """
-    centre_distance_m = np.asarray(centre_distance_m)
+    scalar = isinstance(centre_distance_m, float)
+    maximum = max if scalar else np.maximum
+    if not scalar:
+        centre_distance_m = np.asarray(centre_distance_m)
     gain = repulsion_gain(centre_distance_m - radius_m, gains.krep, gains.rho0_m, gains.repulsion)
     # offset / |offset| is the direction; coincident points (offset 0) get no push
-    return (gain / np.maximum(centre_distance_m, MIN_SURFACE_DISTANCE_M)) * offset
+    return (gain / maximum(centre_distance_m, MIN_SURFACE_DISTANCE_M)) * offset
 
 
 def repulsion(
@@ -187,7 +216,7 @@ def unicycle_command(
 
     Both are the components of u in the robot's frame: u·e^{−iθ} = v + i·d·ω.
     """
-    in_body = u_m_s * np.conj(heading)
+    in_body = u_m_s * heading.conjugate()
     return in_body.real, in_body.imag / bias_m
 
 
@@ -198,6 +227,13 @@ def saturate(
 
     Any non-finite command becomes 0 (stop): a robot never receives NaN or ±inf.
     """
+    if isinstance(v_m_s, float) and isinstance(w_rad_s, float):
+        v_m_s = v_m_s if math.isfinite(v_m_s) else 0.0
+        w_rad_s = w_rad_s if math.isfinite(w_rad_s) else 0.0
+        return (
+            min(max(v_m_s, -v_max_m_s), v_max_m_s),
+            min(max(w_rad_s, -w_max_rad_s), w_max_rad_s),
+        )
     v_m_s = np.where(np.isfinite(v_m_s), v_m_s, 0.0)
     w_rad_s = np.where(np.isfinite(w_rad_s), w_rad_s, 0.0)
     return (
@@ -238,6 +274,8 @@ def command(
     )
     v_m_s, w_rad_s = unicycle_command(u_final, heading, gains.bias_m)
     v_m_s, w_rad_s = saturate(v_m_s, w_rad_s, gains.v_max_m_s, gains.w_max_rad_s)
+    if isinstance(u_final, complex):  # one robot, in scalars
+        return Command(v_m_s, w_rad_s, bias_m, rho_m, radial, u_final)
     return Command(
         v_m_s, w_rad_s, np.asarray(bias_m), np.asarray(rho_m), np.asarray(radial), u_final
     )

@@ -13,8 +13,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-import numpy as np
-
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
 from fleet.formation import FormationSpec, robot_command
 from fleet.law import Gains
@@ -30,16 +28,15 @@ class MissionContext:
     index: int  # ring position, 0-based
     spec: FormationSpec
     gains: Gains
-    obstacle_xy_m: np.ndarray
-    obstacle_radius_m: np.ndarray
+    obstacle_xy_m: list[tuple[float, float]]
+    obstacle_radius_m: list[float]
 
     def ring_for(self, alive: list[bool]) -> tuple[FormationSpec, str | None]:
         """The formation flown with these robots alive (ring order) and whom this robot
         follows in it (None: it anchors the phase). Every agent derives it alike."""
         spec = self.spec.for_alive(alive, self.mission.formation.dropout)
-        if spec.is_anchor[self.index]:
-            return spec, None
-        return spec, self.mission.ring[int(spec.front_index[self.index])]
+        terms = spec.robot_terms(self.index)
+        return spec, None if terms.is_anchor else self.mission.ring[terms.front_index]
 
     @classmethod
     def build(cls, mission: Mission, robot_id: str) -> MissionContext | None:
@@ -48,8 +45,8 @@ class MissionContext:
         index = mission.ring.index(robot_id)
         obstacle_xy_m, obstacle_radius_m = obstacle_arrays(mission)
         return cls(
-            mission, index, mission.formation.spec(), mission.control.gains(), obstacle_xy_m,
-            obstacle_radius_m,
+            mission, index, mission.formation.spec(), mission.control.gains(),
+            [(float(x), float(y)) for x, y in obstacle_xy_m], obstacle_radius_m.tolist(),
         )  # fmt: skip
 
 
@@ -200,8 +197,8 @@ class AgentCore:
             repellers.append(other)
             if robot_id == front_id and robot_id in fresh:
                 front_bias = other
-        repeller_xy = np.concatenate((ctx.obstacle_xy_m, np.array(repellers).reshape(-1, 2)))
-        repeller_r = np.concatenate((ctx.obstacle_radius_m, np.zeros(len(repellers))))
+        repeller_xy = ctx.obstacle_xy_m + repellers
+        repeller_r = ctx.obstacle_radius_m + [0.0] * len(repellers)
         assert ring_spec is not None  # set with ctx
         command = robot_command(
             ctx.index, pose, target_xy, target_velocity, now_s - mission.t0_s, ring_spec,
