@@ -5,10 +5,12 @@ Zenoh session with no links (nothing leaves the process) and a loopback motor co
 on simulated time runs `paper-case-1`'s robot 1 in mode `running`: every tick it gets a
 fresh target and the four other robots' states (already parsed, as the loop drains them),
 runs the EKF on the telemetry, the control law, commands the wheels and publishes its
-RobotState and SimTruth. Each tick's CPU time is taken with the thread's clock (as `fleet
-bench agent` does): `hot`, ticks back to back; `cadenced`, one tick after sleeping a
-period (20 ms), as the agent's loop does. Rounds alternate, so the machine's load falls
-on both alike. `--profile` prints a cProfile of the hot ticks by cumulative time.
+RobotState and SimTruth through declared publishers, as the agent does. Each tick's CPU
+time is taken with the thread's clock (as `fleet bench agent` does), whole and without
+the motor controller's calls (with `loopback://`, the simulated firmware's physics):
+`hot`, ticks back to back; `once per 20 ms`, one tick after sleeping a period, as the
+agent's loop does. Rounds alternate, so the machine's load falls on both alike.
+`--profile` prints a cProfile of the hot ticks by cumulative time.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from pathlib import Path
 
 from firmware_bridge.motor import open_motor_controller
 from fleet.bus import FleetBus
-from fleet.messages import Command, RobotState, TargetState
+from fleet.messages import Command, RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
@@ -55,6 +57,9 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
     with FleetBus(ISOLATED, "t") as bus:
         motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)
         agent = RobotAgent(config, bus, motor, clock)
+        # its own streams through declared publishers, as `RobotAgent.connect` declares them
+        bus.declare_stream(bus.keys.robot_state("r1"), RobotState, latest_wins=True)
+        bus.declare_stream(bus.keys.truth("r1"), SimTruth, latest_wins=True)
         agent._on_mission(bus.keys.mission, mission)
         agent._on_command(bus.keys.cmd, Command(session_id="0" * 16, seq=1, stamp_s=0.0,
                                                 action="start"))  # fmt: skip
