@@ -43,29 +43,35 @@ ISOLATED = {
 PERIOD_S = 0.02
 
 
-@contextlib.contextmanager
-def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], float]]:
-    """Robot 1 of `paper-case-1`, running, and the other robots' states to feed it."""
+def paper_case_agent(folder: Path, bus: FleetBus) -> RobotAgent:
+    """Robot 1 of `paper-case-1` on `bus`: a loopback motor controller (opened) on
+    simulated time, and the mission (not started). The tests use it too."""
     scenario = load_scenario("paper-case-1")
     pose = scenario.robots[0].pose
     url = motor_url("loopback", 1, pose, folder / "r1.jsonl")
     path = folder / "r1.toml"
-    path.write_text(robot_config_toml("r1", "t", url, pose, "tcp/127.0.0.1:9"))
+    path.write_text(robot_config_toml("r1", bus.keys.fleet_id, url, pose, "tcp/127.0.0.1:9"))
     config = load_robot_config(path)
     clock = AgentClock(sim_time=True)
-    mission = mission_from_scenario(scenario, 0.0)
+    motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)
+    agent = RobotAgent(config, bus, motor, clock)
+    agent._on_mission(bus.keys.mission, mission_from_scenario(scenario, 0.0))
+    agent.open_motor()
+    return agent
+
+
+@contextlib.contextmanager
+def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], float]]:
+    """Robot 1 of `paper-case-1`, running, and the other robots' states to feed it."""
     with FleetBus(ISOLATED, "t") as bus:
-        motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)
-        agent = RobotAgent(config, bus, motor, clock)
+        agent = paper_case_agent(folder, bus)
         # its own streams through declared publishers, as `RobotAgent.connect` declares them
         bus.declare_stream(bus.keys.robot_state("r1"), RobotState, latest_wins=True)
         bus.declare_stream(bus.keys.truth("r1"), SimTruth, latest_wins=True)
-        agent._on_mission(bus.keys.mission, mission)
         agent._on_command(bus.keys.cmd, Command(session_id="0" * 16, seq=1, stamp_s=0.0,
                                                 action="start"))  # fmt: skip
-        agent.open_motor()
         others = []
-        for k, robot in enumerate(scenario.robots[1:], start=2):
+        for k, robot in enumerate(load_scenario("paper-case-1").robots[1:], start=2):
             x, y, theta = robot.pose
             others.append(RobotState(
                 robot_id=f"r{k}", seq=0, stamp_s=0.0, x_m=x, y_m=y, theta_rad=theta,
@@ -74,7 +80,7 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
                 target_age_s=0.0, link="connected", rejected=0, deadline_misses=0,
             ))  # fmt: skip
         try:
-            yield agent, others, config.estimator.still_at_start_s
+            yield agent, others, agent.config.estimator.still_at_start_s
         finally:
             agent.shutdown()
 

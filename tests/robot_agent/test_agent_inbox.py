@@ -4,37 +4,15 @@ links (nothing leaves the process) and a loopback motor controller on simulated 
 import pytest
 from waiting import eventually
 
-from firmware_bridge.motor import open_motor_controller
+from benchmarks.tick import ISOLATED, paper_case_agent
 from fleet.bus import FleetBus
 from fleet.messages import Command, FleetStatus
-from fleet.mission import mission_from_scenario
-from fleet.scenario_files import load_scenario
-from fleet.sim.distributed import motor_url, robot_config_toml
-from robot_agent.agent import AgentClock, RobotAgent
-from robot_agent.config import load_robot_config
-
-ISOLATED = {
-    "mode": "peer",
-    "scouting": {"multicast": {"enabled": False}},
-    "listen": {"endpoints": []},
-    "connect": {"endpoints": []},
-}
 
 
 @pytest.fixture
 def agent(tmp_path):
-    scenario = load_scenario("paper-case-1")
-    pose = scenario.robots[0].pose
-    url = motor_url("loopback", 1, pose, tmp_path / "r1.jsonl")
-    path = tmp_path / "r1.toml"
-    path.write_text(robot_config_toml("r1", "t", url, pose, "tcp/127.0.0.1:9"))
-    config = load_robot_config(path)
-    clock = AgentClock(sim_time=True)
     with FleetBus(ISOLATED, "t") as bus:
-        robot = RobotAgent(config, bus, open_motor_controller(config.motor_controller,
-                                                              clock=clock.motor_s), clock)  # fmt: skip
-        robot._on_mission(bus.keys.mission, mission_from_scenario(scenario, 0.0))
-        robot.open_motor()
+        robot = paper_case_agent(tmp_path, bus)
         yield robot
         robot.shutdown()
 
