@@ -147,6 +147,9 @@ def run_sim(args: argparse.Namespace) -> int:
         from fleet.extras import require
 
         require("foxglove", "--mcap (it writes the view's channels)")
+    from fleet.sim.allocator import retain_freed_memory
+
+    retain_freed_memory()  # a batch's large temporaries reuse freed pages (see the module)
     robot_steps = (runs or 1) * len(scenario.robots) * (scenario.steps + 1)
     with _ProgressBar(scenario.steps + 1, robot_steps, f"{scenario.name}") as progress:
         if runs is None:

@@ -5,13 +5,15 @@ The measurements behind `fleet bench sim` (see fleet/sim/bench.py for the comman
 The baseline is the straightforward way to write a simulator: a Python loop over the
 robots that calls `fleet.formation.robot_command` (the same law) with the neighbours
 found by checking every other robot, then integrates that robot. Both run in this
-process on the same formations, so the ratio is what the vectorisation buys.
+process on the same formations, so the ratio is what the vectorisation buys; every
+figure is the best of `ROUNDS` runs, the two sides alternating.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -20,6 +22,7 @@ from fleet import defaults
 from fleet.formation import robot_command
 from fleet.kinematics import unicycle_step
 from fleet.scenario import Scenario
+from fleet.sim.allocator import retain_freed_memory
 from fleet.sim.run import random_initial_poses
 from fleet.sim.simulator import NullSink, simulate, step_times
 from fleet.target import target_trajectory
@@ -132,28 +135,44 @@ def baseline_rate(scenario: Scenario, poses: np.ndarray, steps: int) -> float:
 # (robots, vectorised steps, baseline steps): a few baseline steps are enough at large n
 CASES = ((5, 3000, 300), (50, 1000, 20), (500, 200, 2))
 BATCH_RUNS, BATCH_STEPS, BATCH_BASELINE_RUNS, BATCH_BASELINE_STEPS = 1000, 300, 3, 100
+ROUNDS = 3  # the machine is shared: each figure is the best of this many, interleaved
+
+
+def _best_of_rounds(
+    vectorised: Callable[[], float], baseline: Callable[[], float]
+) -> dict[str, float]:
+    rates: list[float] = []
+    baselines: list[float] = []
+    for _ in range(ROUNDS):
+        rates.append(vectorised())
+        baselines.append(baseline())
+    return {"robot_steps_per_s": max(rates), "baseline_robot_steps_per_s": max(baselines)}
 
 
 def measure() -> dict[str, Any]:
     """Every figure of `fleet bench sim --json`."""
+    retain_freed_memory()  # as `fleet sim` does before stepping
     results: dict[str, Any] = {}
     for robots, steps, baseline_steps in CASES:
         scenario, poses = bench_scenario(robots)
-        results[f"robots_{robots}"] = {
-            "robot_steps_per_s": vectorised_rate(scenario, poses, steps),
-            "baseline_robot_steps_per_s": baseline_rate(scenario, poses, baseline_steps),
-        }
+        results[f"robots_{robots}"] = _best_of_rounds(
+            lambda: vectorised_rate(scenario, poses, steps),  # noqa: B023 (called at once)
+            lambda: baseline_rate(scenario, poses, baseline_steps),  # noqa: B023
+        )
     from fleet.scenario_files import load_scenario
 
     case = load_scenario("paper-case-1")
     poses = random_initial_poses(case, BATCH_RUNS, seed=7)
-    baseline = [
-        baseline_rate(case, poses[r], BATCH_BASELINE_STEPS) for r in range(BATCH_BASELINE_RUNS)
-    ]
-    results[f"batch_{BATCH_RUNS}x5"] = {
-        "robot_steps_per_s": vectorised_rate(case, poses, BATCH_STEPS),
-        "baseline_robot_steps_per_s": float(np.median(baseline)),
-    }
-    one_run_s = simulate(case, case.initial_poses(), NullSink())
+
+    def batch_baseline() -> float:  # the median over a few runs' starts
+        return float(np.median([
+            baseline_rate(case, poses[r], BATCH_BASELINE_STEPS)
+            for r in range(BATCH_BASELINE_RUNS)
+        ]))  # fmt: skip
+
+    results[f"batch_{BATCH_RUNS}x5"] = _best_of_rounds(
+        lambda: vectorised_rate(case, poses, BATCH_STEPS), batch_baseline
+    )
+    one_run_s = min(simulate(case, case.initial_poses(), NullSink()) for _ in range(ROUNDS))
     results["paper_case_1_realtime_factor"] = case.duration_s / one_run_s
     return results
