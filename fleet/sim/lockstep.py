@@ -78,7 +78,22 @@ class LockstepClock:
             return
         with self.cv:
             self.reported.setdefault(tick, set()).add(who)
-            self.cv.notify_all()
+            # wake the clock once a tick, at its last report, not at every one: on a
+            # loaded machine each wake of a sleeping thread costs a cold start
+            if not self._missing(tick):
+                self.cv.notify_all()
+
+    def _done(self, tick: int) -> set[str]:
+        """Who has reported tick `tick` (under `cv`); with motion capture a robot's
+        truth is part of its report."""
+        done = self.reported.get(tick, set())
+        if self.mocap is not None:
+            truths = self.truth_reported.get(tick, set())
+            done = {who for who in done if who == GROUND or who in truths}
+        return done
+
+    def _missing(self, tick: int) -> set[str]:
+        return self.alive - self._done(tick)
 
     def _on_truth(self, key: str, truth: SimTruth) -> None:
         assert self.mocap is not None
@@ -86,7 +101,8 @@ class LockstepClock:
             self.mocap.add(truth)
             if truth.sim_tick is not None:
                 self.truth_reported.setdefault(truth.sim_tick, set()).add(truth.robot_id)
-                self.cv.notify_all()
+                if not self._missing(truth.sim_tick):
+                    self.cv.notify_all()
 
     def _on_state(self, key: str, state: RobotState) -> None:
         self._report(state.robot_id, state.sim_tick)
@@ -151,10 +167,7 @@ class LockstepClock:
         next_republish_s = time.monotonic() + REPUBLISH_S
         with self.cv:
             while True:
-                done = self.reported.get(tick, set())
-                if self.mocap is not None:  # a robot's truth is part of its report
-                    truths = self.truth_reported.get(tick, set())
-                    done = {who for who in done if who == GROUND or who in truths}
+                done = self._done(tick)
                 missing = self.alive - done
                 if not missing or stop.is_set():
                     return set(done)
