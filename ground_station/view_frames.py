@@ -32,6 +32,8 @@ ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
 # Obstacles again after this much wall time or log time, whichever comes first: a late
 # live viewer, or a recording played from its middle, has them within a second.
 STATIC_PERIOD_S = 1.0
+# trails, desired circles and the target's path: sent this often (their lifetime is 1 s)
+LINES_PERIOD_S = 0.25
 _ERROR_CHANNELS_MAX = 1000
 
 
@@ -93,6 +95,8 @@ class ViewFrames:
         self.last_log_ns = -1
         self._static_wall_s = -float("inf")
         self._static_log_ns = -1
+        self._lines_log_ns = -1
+        self._lines_robots: frozenset[str] = frozenset()
         self._static_mission: object = None
         self._last_picture: Picture | None = None
 
@@ -119,7 +123,14 @@ class ViewFrames:
             self._static_wall_s, self._static_log_ns = wall_s, log_ns
             self._static_mission = picture.mission
             self.scene.log(view_scene.static_update(picture.mission, t_s), log_ns)
-        self.scene.log(view_scene.scene_update(picture), log_ns)
+        robots = frozenset(robot.row.robot_id for robot in picture.robots)
+        lines = (
+            log_ns - self._lines_log_ns >= LINES_PERIOD_S * 1e9
+            or not robots <= self._lines_robots  # a robot new in the picture: at once
+        )
+        if lines:
+            self._lines_log_ns, self._lines_robots = log_ns, robots
+        self.scene.log(view_scene.scene_update(picture, lines), log_ns)
         self.tf.log(view_scene.frame_transforms(picture), log_ns)
         for robot in picture.robots:
             channel = self._errors_channel(robot.row.robot_id)

@@ -166,7 +166,7 @@ def _robot_body(mode: str, label: str) -> tuple[CubePrimitive, ArrowPrimitive, T
     return body, heading, text
 
 
-def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
+def _robot_entities(robot: RobotPicture, t_s: float, lines: bool) -> list[SceneEntity]:
     state, mode = robot.state, robot.row.mode
     out: list[SceneEntity] = []
     if finite(state.x_m, state.y_m, state.theta_rad):  # else it has no frame to be drawn in
@@ -180,7 +180,7 @@ def _robot_entities(robot: RobotPicture, t_s: float) -> list[SceneEntity]:
         bx, by = float(state.bias_x_m), float(state.bias_y_m)  # type: ignore[arg-type]
         point = SpherePrimitive(pose=_pose(bx, by, 0.02), size=_BIAS_SIZE, color=_color(mode))
         out.append(_entity(f"bias/{state.robot_id}", t_s, ENTITY_LIFETIME_S, spheres=[point]))
-    if len(robot.trail_xy_m) >= 2:
+    if lines and len(robot.trail_xy_m) >= 2:
         trail = _line(robot.trail_xy_m, _rgba(mode, 0.5), 0.01)
         out.append(_entity(f"trail/{state.robot_id}", t_s, ENTITY_LIFETIME_S, lines=[trail]))
     return out
@@ -204,13 +204,19 @@ _TARGET = SpherePrimitive(
 )
 
 
-def scene_update(picture: Picture) -> SceneUpdate:
-    """Everything that moves: robots, bias points, trails, desired circles, target, ring."""
+def scene_update(picture: Picture, lines: bool = True) -> SceneUpdate:
+    """Everything that moves: robots, bias points, target, ring, and with `lines` the
+    trails, desired circles and the target's path.
+
+    Those three are most of a frame's points (a hundred per trail, 48 per circle) and
+    change slowly (a trail gains a point every 5 cm; a circle moves with the target's
+    frame, which `/tf` carries), so the view sends them a few times a second rather than
+    every frame; their lifetime outlasts the gap."""
     t_s = picture.now_s
     entities: list[SceneEntity] = []
     for robot in picture.robots:
-        entities.extend(_robot_entities(robot, t_s))
-        if picture.target_xy_m is not None and robot.desired_radius_m is not None:
+        entities.extend(_robot_entities(robot, t_s, lines))
+        if lines and picture.target_xy_m is not None and robot.desired_radius_m is not None:
             circle = _circle(robot.desired_radius_m, _rgba(robot.row.mode, 0.35))
             entity = _entity(
                 f"circle/{robot.state.robot_id}", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME,
@@ -221,7 +227,7 @@ def scene_update(picture: Picture) -> SceneUpdate:
         entities.append(
             _entity("target", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME, spheres=[_TARGET])
         )
-        if len(picture.target_path_xy_m) >= 2:
+        if lines and len(picture.target_path_xy_m) >= 2:
             path = _line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01)
             entities.append(_entity("target_path", t_s, ENTITY_LIFETIME_S, lines=[path]))
     if picture.mission is not None:
