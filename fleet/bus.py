@@ -91,8 +91,9 @@ class FleetBus:
 
     # --- data -----------------------------------------------------------------------------
     def declare_stream(
-        self, key: str, model: type[FleetMessage], latest_wins: bool = False
-    ) -> None:
+        self, key: str, model: type[FleetMessage], latest_wins: bool = False,
+        batched: bool = False,
+    ) -> None:  # fmt: skip
         """Declare a publisher for a key this process puts on every tick (cheaper than a
         session put); declared early, so the router knows its subscribers by the first put.
 
@@ -100,6 +101,14 @@ class FleetBus:
         under congestion an old one is dropped rather than held: a subscriber whose link
         is gone never makes the router wait on this stream. Otherwise (the lockstep clock,
         truths) nothing is dropped and a full queue blocks, as a session put does.
+
+        `batched`: Zenoh may carry this stream's messages in one batch with others bound
+        for the same link, instead of each in its own (express). For the real-time
+        streams of a fleet at tens of Hz: every receiver and the router wake once for a
+        batch rather than once a message (the live view's Zenoh ingest of 50 robots went
+        from a fifth of a core to a twentieth), at a batching delay far inside a 20 ms
+        period. Lockstep streams stay express: there each message's latency is the
+        simulation's speed.
         """
         if key not in self._publishers:
             congestion = (
@@ -107,7 +116,7 @@ class FleetBus:
             )
             publisher = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(model.encoding()),
-                congestion_control=congestion, express=True,
+                congestion_control=congestion, express=not batched,
             )  # fmt: skip
             self._publishers[key] = publisher
             self._handles.append(publisher)

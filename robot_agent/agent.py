@@ -170,11 +170,15 @@ class RobotAgent:
             # the ring follows the states' simulated stamps alone, so every run is the same.
             bus.watch_liveliness(keys.alive_robots, self._on_alive)
         # in real time the next state (and truth) replaces this one, so congestion towards a
-        # slow subscriber never holds the loop up; in lockstep each is a tick's input
+        # slow subscriber never holds the loop up, and it may share a batch with others; in
+        # lockstep each is a tick's input, sent at once
+        realtime = not self.sim_time
         bus.declare_stream(
-            keys.robot_state(self.robot_id), RobotState, latest_wins=not self.sim_time
+            keys.robot_state(self.robot_id), RobotState, latest_wins=realtime, batched=realtime
         )
-        bus.declare_stream(keys.truth(self.robot_id), SimTruth, latest_wins=not self.sim_time)
+        bus.declare_stream(
+            keys.truth(self.robot_id), SimTruth, latest_wins=realtime, batched=realtime
+        )
         missions, _ = bus.query(keys.mission, Mission)
         statuses, _ = bus.query(keys.status, FleetStatus)
         if missions:

@@ -285,8 +285,8 @@ class LatencyProbe:
         self.receiver.open()
         self.sender.open()
         self.receiver.subscribe_raw(self.key, self._on_sample)
-        # a declared, express publisher: the agents' streams go the same way
-        self.sender.declare_stream(self.key, PositionFix)
+        # a declared publisher, batched with DROP: the agents' real-time streams go that way
+        self.sender.declare_stream(self.key, PositionFix, latest_wins=True, batched=True)
         return self
 
     def __exit__(self, *exc: object) -> None:
