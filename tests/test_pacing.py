@@ -24,3 +24,11 @@ def test_a_set_stop_ends_the_wait_at_once():
     started = time.monotonic()
     assert not pacer.wait(10.0, stop)
     assert time.monotonic() - started < 5.0
+
+
+def test_a_stop_set_during_a_long_wait_ends_it_long_before_the_period():
+    pacer, stop = Pacer(), threading.Event()
+    threading.Timer(0.05, stop.set).start()
+    started = time.monotonic()
+    assert not pacer.wait(30.0, stop)  # looked at stop every STOP_CHECK_S, not after 30 s
+    assert time.monotonic() - started < 10.0
