@@ -61,6 +61,15 @@ def fleet_rows(
         spec = None
     rows = []
     settled = bool(mission) and any(alive)
+    # the spec's arrays as Python lists once (numpy's scalar indexing, robot by robot,
+    # was most of a frame's picture), and each ring slot's successor in the ring flown now
+    desired_rad: list[float] = [] if spec is None else spec.desired_phase_rad.tolist()
+    successor_of: dict[int, int] = {}
+    if spec is not None:
+        for k, front in enumerate(spec.front_index.tolist()):
+            if alive[k]:
+                successor_of.setdefault(front, k)
+    alone = sum(alive) == 1  # no one to keep a spacing to
     for robot_id in ids:
         state = states[robot_id]
         radius_err = spacing_err = phase_err = None
@@ -71,9 +80,9 @@ def fleet_rows(
             if state.phase_rad is not None:
                 # its slot where it was when it reported: at the state's own time
                 turned_rad = spec.rotation_rad_s * (state.stamp_s - mission.t0_s)
-                phase_err = _wrap(state.phase_rad - spec.desired_phase_rad[i] - turned_rad)
+                phase_err = _wrap(state.phase_rad - desired_rad[i] - turned_rad)
             # its successor: the robot that follows it in the ring flown now
-            j = next((k for k in range(len(ring)) if alive[k] and spec.front_index[k] == i), i)
+            j = successor_of.get(i, i)
             successor = states.get(ring[j])
             if (
                 j != i
@@ -82,10 +91,9 @@ def fleet_rows(
                 and state.phase_rad is not None
             ):
                 spacing = successor.phase_rad - state.phase_rad
-                desired = spec.desired_phase_rad[j] - spec.desired_phase_rad[i]
+                desired = desired_rad[j] - desired_rad[i]
                 spacing_err = _wrap(spacing - desired)
         age_s = now_s - state.stamp_s
-        alone = sum(alive) == 1  # no one to keep a spacing to
         limit = defaults.SETTLE_SPACING_ERR_RAD
         if (
             robot_id in ring

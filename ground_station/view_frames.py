@@ -35,6 +35,8 @@ STATIC_PERIOD_S = 1.0
 # trails, desired circles and the target's path: sent this often (their lifetime is 1 s)
 LINES_PERIOD_S = 0.25
 _ERROR_CHANNELS_MAX = 1000
+# one encoder for every JSON row (json.dumps with options builds one per call); NaN refused
+_JSON = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 
 
 def _typed(message_type: Any) -> EncodedSchema:
@@ -64,10 +66,7 @@ class ViewChannel:
         )  # fmt: skip
 
     def log(self, message: Any, log_ns: int) -> None:
-        if isinstance(message, dict):
-            payload = json.dumps(message, allow_nan=False, separators=(",", ":")).encode()
-        else:
-            payload = message.encode()
+        payload = _JSON.encode(message).encode() if isinstance(message, dict) else message.encode()
         self.channel.log(payload, log_time=log_ns)
         if self.recorder is not None:
             self.recorder.record_encoded(
