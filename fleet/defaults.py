@@ -125,6 +125,9 @@ FLEET_ID = "sim"
 VIEW_HOST = "127.0.0.1"
 VIEW_PORT = 8765
 VIEW_HZ = 20.0
+# Messages a viewer may fall behind before the view's server drops its oldest (the SDK's
+# own default): a viewer that stops reading loses its frames, never the fleet's time.
+VIEW_BACKLOG_MESSAGES = 1024
 MESSAGE_MAX_BYTES = 64 * 1024  # a payload above this is dropped before it is parsed
 ZENOH_LOCAL_ROUTER = "tcp/127.0.0.1:7447"
 # Transport lease (ms) and keep-alives per lease: a frozen or unreachable node is noticed

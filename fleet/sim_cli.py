@@ -87,6 +87,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "run.mcap holds the same frames); off unless asked for",
     )  # fmt: skip
     fleet.add_argument(
+        "--view-backlog", type=int, default=defaults.VIEW_BACKLOG_MESSAGES, metavar="MESSAGES",
+        help="with --view: messages a viewer may fall behind before it loses its oldest "
+        "(default %(default)s)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--absolute-pose-hz", type=float, metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
     )  # fmt: skip
@@ -137,6 +142,8 @@ def run_sim(args: argparse.Namespace) -> int:
             from ground_station.view import parse_listen
 
             parse_listen(args.view, "--view")  # a bad HOST:PORT said now, not by a child process
+        if args.view_backlog < 1:
+            raise FleetError(f"--view-backlog must be at least 1, got {args.view_backlog}")
         if args.mcap:
             raise FleetError("--mcap is for in-process runs: a distributed run records run.mcap")
         return _run_distributed(scenario, out_dir, args)
@@ -196,6 +203,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),
         profile=args.profile, certs=args.certs, view=args.view,
+        view_backlog_messages=args.view_backlog,
     )  # fmt: skip
     summary = run_distributed(scenario, out_dir, options)
     _print_summary(summary, out_dir)

@@ -161,6 +161,7 @@ class _ViewSettings:
     host: str
     port: int
     view_hz: float
+    backlog_messages: int
     tls: Any  # ViewTls | None
     serve: bool  # live; else only into the recording
 
@@ -183,7 +184,7 @@ def _view_settings(args: argparse.Namespace, recording: bool) -> _ViewSettings |
     tls = None
     if args.view_tls_cert is not None:
         tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
-    return _ViewSettings(host, port, args.view_hz, tls, serve=bool(args.view))
+    return _ViewSettings(host, port, args.view_hz, args.view_backlog, tls, serve=bool(args.view))
 
 
 def _start_view(
@@ -195,7 +196,7 @@ def _start_view(
 
     view = FleetView(
         bus, host=settings.host, port=settings.port, view_hz=settings.view_hz,
-        tls=settings.tls, serve=settings.serve,
+        tls=settings.tls, serve=settings.serve, backlog_messages=settings.backlog_messages,
         recorder=recording.recorder if recording is not None else None,
     )  # fmt: skip
     if view.server is not None:
@@ -230,7 +231,9 @@ def _replay(args: argparse.Namespace) -> int:
 
     host, port = parse_listen(args.view_listen)
     stop = _stop_on_signals()
-    replay = Replay(args.recording, host, port, speed=args.speed)
+    replay = Replay(
+        args.recording, host, port, speed=args.speed, backlog_messages=args.view_backlog
+    )
     try:
         url = ws_url(host, replay.server.port)
         print(f"view: {url}", flush=True)
@@ -378,6 +381,17 @@ def _positive(text: str, what: str) -> float:
     return value
 
 
+def positive_count(text: str) -> int:
+    """A whole number of at least 1, for argparse."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
+
+
 def _positive_s(text: str) -> float:
     return _positive(text, "number of seconds")
 
@@ -416,6 +430,12 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--view-hz", type=_positive_hz, default=defaults.VIEW_HZ,
         help="frames a second (default %(default)s)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        metavar="MESSAGES",
+        help="messages a viewer may fall behind before it loses its oldest (default "
+        "%(default)s)",
     )  # fmt: skip
     parser.add_argument(
         "--view-tls-cert", type=Path, metavar="PEM",

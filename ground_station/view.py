@@ -132,6 +132,7 @@ class FleetView:
         tls: ViewTls | None = None,
         serve: bool = True,
         recorder: McapRecorder | None = None,
+        backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES,
     ) -> None:
         if not view_hz > 0:
             raise FleetError(f"view rate must be positive, got {view_hz}")
@@ -163,6 +164,7 @@ class FleetView:
                 supported_encodings=["json"],
                 services=services if self.services_offered else None,
                 tls_cert=tls.cert_pem if tls else None, tls_key=tls.key_pem if tls else None,
+                message_backlog_size=backlog_messages,
             )  # fmt: skip
             self.tls = tls is not None
             self.host = host

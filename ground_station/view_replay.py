@@ -93,7 +93,7 @@ class Replay:
 
     def __init__(
         self, path: Path, host: str = defaults.VIEW_HOST, port: int = defaults.VIEW_PORT,
-        speed: float = 1.0,
+        speed: float = 1.0, backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES,
     ) -> None:  # fmt: skip
         if not speed > 0:
             raise FleetError(f"replay speed must be positive, got {speed}")
@@ -119,7 +119,7 @@ class Replay:
         self.listener = _Subscriptions()
         self.server = foxglove.start_server(
             name=f"zenoh-fleet replay {path.name}", host=host, port=port, context=self.context,
-            server_listener=self.listener,
+            server_listener=self.listener, message_backlog_size=backlog_messages,
         )  # fmt: skip
         self.played = 0
 

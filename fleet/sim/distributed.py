@@ -49,6 +49,7 @@ class DistributedOptions:
     profile: Literal["local", "secure"] = "local"  # secure: mutual TLS and access control
     certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
     view: str | None = None  # HOST:PORT: the recorder serves the Foxglove view there
+    view_backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES  # per viewer, in its server
 
     @property
     def lockstep(self) -> bool:
@@ -125,7 +126,8 @@ def run_distributed(
         if lockstep:
             record_args.append("--sim-time")
         if options.view is not None:  # served by the recorder: the recording has its frames
-            record_args += ["--view", "--view-listen", options.view]
+            record_args += ["--view", "--view-listen", options.view, "--view-backlog",
+                            str(options.view_backlog_messages)]  # fmt: skip
         recorder = children.start("recorder", command("ground_station.cli", *record_args))
         ground_args = ["run", str(mission_path), "--no-router", *zenoh_args]
         ground_args += ["--t0-s", repr(t0_s)]

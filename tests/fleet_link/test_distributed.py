@@ -92,6 +92,11 @@ def assert_truth_within_localization(summary):
     assert summary["min_obstacle_clearance_m"] > 0 and summary["min_robot_separation_m"] > 0
 
 
+# case1's view keeps this few messages for a viewer that falls behind, so its stuck viewer
+# overflows early: inside the first FLOOD_S, over which its firmware records are compared
+STUCK_BACKLOG_MESSAGES = 64
+
+
 def stuck_viewer(url, done):
     """A viewer that subscribes, reads its first frame, then never reads again while the
     run lasts (the server's buffer for it fills and it loses frames)."""
@@ -108,7 +113,8 @@ def case1(tmp_path_factory):
     """With a stuck viewer on its view all along: the runs it is compared with have none."""
     out = tmp_path_factory.mktemp("case1")
     return out, run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s", "28",
-                          "--no-plot", viewer=stuck_viewer)  # fmt: skip
+                          "--no-plot", "--view-backlog", str(STUCK_BACKLOG_MESSAGES),
+                          viewer=stuck_viewer)  # fmt: skip
 
 
 def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1):
@@ -376,6 +382,19 @@ def records_until(path, until_s):
     """A firmware record's commands up to `until_s` of MCU time (the run's own end aside)."""
     lines = [json.loads(line) for line in path.read_text().splitlines()]
     return [line for line in lines if line["mcu_time_us"] <= until_s * 1e6 - 1]
+
+
+def test_the_stuck_viewer_lost_frames_inside_the_compared_window(case1):
+    """case1's firmware records are compared with runs that had no stuck viewer up to
+    FLOOD_S: well before then its view had logged more than the viewer's
+    backlog holds, so the server was dropping the stuck viewer's frames in that window."""
+    case1_out, summary = case1
+    with (case1_out / "run.mcap").open("rb") as stream:
+        logged = sum(
+            1 for _, channel, m in make_reader(stream).iter_messages()
+            if channel.topic.startswith("/") and m.log_time < 0.5 * FLOOD_S * 1e9
+        )  # fmt: skip
+    assert logged > 2 * (STUCK_BACKLOG_MESSAGES + summary["viewer"]["received"])
 
 
 def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(flooded, case1):
