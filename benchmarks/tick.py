@@ -66,8 +66,8 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
     with FleetBus(ISOLATED, "t") as bus:
         agent = paper_case_agent(folder, bus)
         # its own streams through declared publishers, as `RobotAgent.connect` declares them
-        bus.declare_stream(bus.keys.robot_state("r1"), RobotState, latest_wins=True, batched=True)
-        bus.declare_stream(bus.keys.truth("r1"), SimTruth, latest_wins=True, batched=True)
+        bus.declare_stream(bus.keys.robot_state("r1"), RobotState, realtime=True)
+        bus.declare_stream(bus.keys.truth("r1"), SimTruth, realtime=True)
         agent._on_command(bus.keys.cmd, Command(session_id="0" * 16, seq=1, stamp_s=0.0,
                                                 action="start"))  # fmt: skip
         others = []

@@ -81,11 +81,10 @@ class FleetPlayer:
     def _run(self) -> None:
         bus, keys, ring = self.bus, self.bus.keys, self.mission.ring
         # as a real-time fleet sends them: the agents' streams and the ground station's
-        bus.declare_stream(keys.target, TargetState, latest_wins=True, batched=True)
+        bus.declare_stream(keys.target, TargetState, realtime=True)
         for robot_id in ring:
-            bus.declare_stream(keys.robot_state(robot_id), RobotState, latest_wins=True,
-                               batched=True)  # fmt: skip
-            bus.declare_stream(keys.truth(robot_id), SimTruth, latest_wins=True, batched=True)
+            bus.declare_stream(keys.robot_state(robot_id), RobotState, realtime=True)
+            bus.declare_stream(keys.truth(robot_id), SimTruth, realtime=True)
         last_mission_s = -math.inf
         seq = 0
         while self.pacer.wait(1.0 / FLEET_HZ, self.stop):

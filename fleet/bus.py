@@ -90,33 +90,26 @@ class FleetBus:
             self.rejected[kind] += 1
 
     # --- data -----------------------------------------------------------------------------
-    def declare_stream(
-        self, key: str, model: type[FleetMessage], latest_wins: bool = False,
-        batched: bool = False,
-    ) -> None:  # fmt: skip
+    def declare_stream(self, key: str, model: type[FleetMessage], realtime: bool = False) -> None:
         """Declare a publisher for a key this process puts on every tick (cheaper than a
         session put); declared early, so the router knows its subscribers by the first put.
 
-        `latest_wins`: each message replaces the last (a robot's state, the target), so
-        under congestion an old one is dropped rather than held: a subscriber whose link
-        is gone never makes the router wait on this stream. Otherwise (the lockstep clock,
-        truths) nothing is dropped and a full queue blocks, as a session put does.
-
-        `batched`: Zenoh may carry this stream's messages in one batch with others bound
-        for the same link, instead of each in its own (express). For the real-time
-        streams of a fleet at tens of Hz: every receiver and the router wake once for a
-        batch rather than once a message (the live view's Zenoh ingest of 50 robots went
-        from a fifth of a core to a twentieth), at a batching delay far inside a 20 ms
-        period. Lockstep streams stay express: there each message's latency is the
-        simulation's speed.
+        `realtime`: a stream of a fleet in real time (states, truths, the target), where
+        each message replaces the last. Under congestion an old one is dropped rather than
+        held, so a subscriber whose link is gone never makes the router wait on it; and
+        Zenoh may carry its messages in one batch with others bound for the same link, so
+        every receiver and the router wake once a batch rather than once a message (the
+        live view's Zenoh ingest of 50 robots went from a fifth of a core to a twentieth),
+        at a batching delay far inside a 20 ms period. Otherwise (the lockstep clock, and
+        every stream of a lockstep fleet: each message is a tick's input) nothing is
+        dropped, a full queue blocks as a session put does, and each message goes out at
+        once (express), since there its latency is the simulation's speed.
         """
         if key not in self._publishers:
-            congestion = (
-                zenoh.CongestionControl.DROP if latest_wins else zenoh.CongestionControl.BLOCK
-            )
+            congestion = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
             publisher = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(model.encoding()),
-                congestion_control=congestion, express=not batched,
+                congestion_control=congestion, express=not realtime,
             )  # fmt: skip
             self._publishers[key] = publisher
             self._handles.append(publisher)

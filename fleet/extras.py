@@ -3,7 +3,7 @@ error that says which extra to install when a command needs it."""
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 
 from fleet.errors import FleetError
 
@@ -12,10 +12,13 @@ EXTRAS = {"foxglove": ("view", "foxglove-sdk")}
 
 
 def installed(module: str) -> bool:
+    """Whether `module` imports: found is not enough, a package whose native library will
+    not load is found and then fails to import."""
     try:
-        return importlib.util.find_spec(module) is not None
-    except ImportError:  # a finder that refuses it outright
+        importlib.import_module(module)
+    except ImportError:
         return False
+    return True
 
 
 def require(module: str, needed_for: str) -> None:

@@ -2,8 +2,8 @@
 
 `Pacer.wait(period_s, stop)` sleeps until the next tick (the period may change from one
 call to the next) and says whether to go on; a `stop` set meanwhile is seen within
-`STOP_CHECK_S`. A tick already more than one period late
-is a miss: the schedule starts again from now instead of firing a burst of late ticks.
+`STOP_CHECK_S`. A tick already more than one period late is a miss: the schedule starts
+again from now instead of firing a burst of late ticks.
 """
 
 from __future__ import annotations

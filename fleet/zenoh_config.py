@@ -12,7 +12,7 @@ Every profile bounds how long a message with BLOCK congestion control may wait o
 whose queue stays full (`ZENOH_BLOCK_WAIT_BEFORE_CLOSE_US`, one lease): a robot whose
 network vanished must not hold the router's forwarding of everyone else's traffic. The
 per-tick streams (robot states, truths, the target) are sent with DROP in real time anyway,
-and batched (`FleetBus.declare_stream(latest_wins=True, batched=True)`).
+and batched (`FleetBus.declare_stream(realtime=True)`).
 
 Robots are clients of the router, never peers (peers open direct links that a router's
 access control cannot see). Multicast scouting is off unless asked for, and every listen

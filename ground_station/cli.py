@@ -381,7 +381,7 @@ def _positive(text: str, what: str) -> float:
     return value
 
 
-def positive_count(text: str) -> int:
+def _positive_count(text: str) -> int:
     """A whole number of at least 1, for argparse."""
     try:
         value = int(text)
@@ -432,7 +432,7 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
         help="frames a second (default %(default)s)",
     )  # fmt: skip
     parser.add_argument(
-        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        "--view-backlog", type=_positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
         metavar="MESSAGES",
         help="messages a viewer may fall behind before it loses its oldest (default "
         "%(default)s)",

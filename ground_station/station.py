@@ -98,10 +98,7 @@ class GroundStation:
     def connect_target_only(self) -> None:
         """What publishing the target needs: the tracker's fixes, the lockstep clock."""
         # in real time the next target replaces this one; in lockstep each is a tick's input
-        realtime = not self.sim_time
-        self.bus.declare_stream(
-            self.keys.target, TargetState, latest_wins=realtime, batched=realtime
-        )
+        self.bus.declare_stream(self.keys.target, TargetState, realtime=not self.sim_time)
         if self.relay_fixes:
             self.bus.subscribe(self.fix_key, PositionFix, self._on_fix)
         if self.sim_time:

@@ -90,9 +90,9 @@ def stamp(t_s: float) -> Timestamp:
 
 
 @functools.lru_cache(maxsize=256)
-def _color(mode: str, alpha: float | None = None) -> Color:
+def _color(mode: str) -> Color:
     """A mode's colour, built once."""
-    r, g, b, a = _rgba(mode, alpha)
+    r, g, b, a = _rgba(mode)
     return Color(r=r, g=g, b=b, a=a)
 
 
@@ -110,9 +110,8 @@ def _point(x_m: float, y_m: float) -> Point3:
     return Point3(x=x_m, y=y_m, z=0.0)
 
 
-# Lines are the bulk of a frame (trails, circles, the target's path) and most do not
-# change from one frame to the next: each is built once and reused while it is the same.
-@functools.lru_cache(maxsize=4096)
+# Lines are the bulk of a frame's points. The trails, the ring and the target's path change
+# whenever they are drawn, so they are built each time; circles do not (`_circle`).
 def _line(
     points: tuple[tuple[float, float], ...], rgba: tuple[float, float, float, float],
     thickness_m: float, loop: bool = False,

@@ -28,16 +28,13 @@ from fleet.target import target_trajectory
 from ground_station.view_rebuild import add_view_frames
 
 
-def write_run_mcap(
-    path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace,
-    fleet_id: str = defaults.FLEET_ID, view_hz: float = defaults.VIEW_HZ,
-) -> int:  # fmt: skip
+def write_run_mcap(path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace) -> int:
     """Write the run; returns the number of fleet messages recorded."""
-    keys = FleetKeys(fleet_id)
+    keys = FleetKeys(defaults.FLEET_ID)
     mission = mission_from_scenario(scenario, 0.0)
     ring = mission.ring
     spec = mission.formation.spec()
-    alive = scenario.alive(t_s) if scenario.events else np.ones((len(t_s), len(ring)), bool)
+    alive = scenario.alive(t_s)
     target_m, velocity = target_trajectory(scenario.target, t_s)
     recorder = McapRecorder(path, keys)
 
@@ -64,7 +61,7 @@ def write_run_mcap(
     finally:
         recorder.close()
     # the frames, drawn from those messages as from any lockstep recording
-    add_view_frames(path, view_hz)
+    add_view_frames(path, defaults.VIEW_HZ)
     return recorder.recorded
 
 

@@ -173,12 +173,8 @@ class RobotAgent:
         # slow subscriber never holds the loop up, and it may share a batch with others; in
         # lockstep each is a tick's input, sent at once
         realtime = not self.sim_time
-        bus.declare_stream(
-            keys.robot_state(self.robot_id), RobotState, latest_wins=realtime, batched=realtime
-        )
-        bus.declare_stream(
-            keys.truth(self.robot_id), SimTruth, latest_wins=realtime, batched=realtime
-        )
+        bus.declare_stream(keys.robot_state(self.robot_id), RobotState, realtime=realtime)
+        bus.declare_stream(keys.truth(self.robot_id), SimTruth, realtime=realtime)
         missions, _ = bus.query(keys.mission, Mission)
         statuses, _ = bus.query(keys.status, FleetStatus)
         if missions:

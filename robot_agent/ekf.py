@@ -201,8 +201,8 @@ def _joseph_update(
 
 class PlanarEkf:
     """The filter. `x` and `P` read the state and its covariance as (read-only) numpy
-    arrays; inside, they are plain floats, which on a 6-state filter run a step several
-    times faster than numpy's small-matrix calls when the loop wakes up cold."""
+    arrays; inside, they are plain floats: as fast as numpy's 6×6 calls in a tight loop,
+    and twice as fast once per tick, when the agent's loop wakes up cold."""
 
     def __init__(
         self,

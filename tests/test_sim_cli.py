@@ -198,3 +198,10 @@ def test_mcap_is_refused_where_it_would_not_record_one_run(tmp_path, capsys):
     assert main(["sim", "paper-case-1", "--distributed", "--view", "nowhere",
                  "--out", str(tmp_path)]) == 2  # fmt: skip
     assert "--view 'nowhere': expected HOST:PORT" in capsys.readouterr().err
+
+
+def test_a_view_backlog_below_one_is_refused_before_any_process_starts(tmp_path, capsys):
+    assert main(["sim", "paper-case-1", "--distributed", "--view", "127.0.0.1:0",
+                 "--view-backlog", "0", "--out", str(tmp_path)]) == 2  # fmt: skip
+    assert "--view-backlog must be at least 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "run.mcap").exists()

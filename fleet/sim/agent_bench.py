@@ -285,8 +285,8 @@ class LatencyProbe:
         self.receiver.open()
         self.sender.open()
         self.receiver.subscribe_raw(self.key, self._on_sample)
-        # a declared publisher, batched with DROP: the agents' real-time streams go that way
-        self.sender.declare_stream(self.key, PositionFix, latest_wins=True, batched=True)
+        # a declared real-time stream (batched, DROP): the agents' streams go that way
+        self.sender.declare_stream(self.key, PositionFix, realtime=True)
         return self
 
     def __exit__(self, *exc: object) -> None:

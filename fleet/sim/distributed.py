@@ -25,7 +25,13 @@ from fleet.messages import Mission
 from fleet.mission import mission_from_scenario
 from fleet.scenario import Scenario
 from fleet.sim.dropouts import DropoutDriver
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import (
+    RECORDER_FINISH_TIMEOUT_S,
+    STOP_TIMEOUT_S,
+    ChildGroup,
+    command,
+    free_tcp_port,
+)
 from fleet.zenoh_config import profile_config
 
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
@@ -187,7 +193,9 @@ def run_distributed(
                 children, mission, scenario.duration_s, zenoh_args, own_session, options,
                 dropouts,
             )  # fmt: skip
-        codes = children.stop_all()
+        codes = children.stop_all(
+            last_timeout_s=RECORDER_FINISH_TIMEOUT_S if options.lockstep else STOP_TIMEOUT_S
+        )
     # a process killed by a signal (a fault injected on purpose) is reported, not an error
     failed = {name: code for name, code in codes.items() if code is not None and code > 0}
     from fleet.sim.fleet_run import load_fleet_run, plot_fleet_run, summarise

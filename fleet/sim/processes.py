@@ -19,6 +19,11 @@ from pathlib import Path
 
 from fleet.errors import FleetError
 
+STOP_TIMEOUT_S = 10.0  # from SIGTERM to SIGKILL
+# A lockstep recorder draws the view's frames from its file as it closes (seconds for a
+# run of minutes): it is given this long before it is killed.
+RECORDER_FINISH_TIMEOUT_S = 120.0
+
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that nothing listens on right now."""
@@ -103,7 +108,7 @@ class Child:
             self.signal(signal.SIGCONT)  # a frozen child must be able to handle SIGTERM
             self.signal(signal.SIGTERM)
 
-    def stop(self, timeout_s: float = 10.0) -> int:
+    def stop(self, timeout_s: float = STOP_TIMEOUT_S) -> int:
         """SIGTERM, wait, SIGKILL if it will not go; returns the exit code."""
         self.terminate()
         try:
@@ -141,12 +146,13 @@ class ChildGroup:
         return None
 
     def stop_all(
-        self, last: tuple[str, ...] = ("recorder", "router"), last_timeout_s: float = 120.0
-    ) -> dict[str, int]:
+        self, last: tuple[str, ...] = ("recorder", "router"),
+        last_timeout_s: float = STOP_TIMEOUT_S,
+    ) -> dict[str, int]:  # fmt: skip
         """SIGTERM every child at once and wait for them; the `last` ones (which must
         outlive the others: the recorder hears their final messages) after, in order,
-        each given `last_timeout_s` (a recorder may finish its file: view frames drawn
-        from a lockstep run's recording)."""
+        each given `last_timeout_s` (RECORDER_FINISH_TIMEOUT_S where a lockstep recorder
+        draws the view's frames from its file as it closes)."""
         running = [c for c in reversed(self.children) if not c._log.closed]
         first = [c for c in running if c.name not in last]
         for child in first:

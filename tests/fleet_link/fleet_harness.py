@@ -17,7 +17,7 @@ from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
+from fleet.sim.processes import RECORDER_FINISH_TIMEOUT_S, Child, ChildGroup, command, free_tcp_port
 from fleet.zenoh_config import client_config_dict
 
 START_S = 60.0
@@ -131,4 +131,4 @@ class LockstepFleet:
         if self.bus is not None:
             self.bus.close()
             self.bus = None
-        return self.children.stop_all()
+        return self.children.stop_all(last_timeout_s=RECORDER_FINISH_TIMEOUT_S)  # lockstep

@@ -73,3 +73,14 @@ def test_the_table_renders_the_follows_column():
     console.print(render(rows, settled, None, 0))
     text = console.export_text()
     assert "follows" in text and "r9" in text
+
+
+def test_a_rotating_formations_phase_error_is_judged_at_each_states_own_stamp():
+    rate_rad_s = 0.1
+    turning = MISSION.model_copy(update={
+        "formation": MISSION.formation.model_copy(update={"rotation_rad_s": rate_rad_s})
+    })  # fmt: skip
+    stamp_s = NOW_S - 0.5  # heard half a second ago, when its slot was half a step back
+    states = {r: on_slot(r, stamp_s, phase_offset_rad=rate_rad_s * stamp_s) for r in MISSION.ring}
+    rows, _ = fleet_rows(states, turning, NOW_S)
+    assert all(abs(row.phase_err_rad) < 1e-9 for row in rows)  # on its slot when it reported

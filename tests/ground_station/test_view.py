@@ -504,3 +504,40 @@ def test_frames_drawn_afterwards_follow_the_asked_rate(tmp_path):
 
     raw_recording(tmp_path / "a.mcap", mission_with_obstacles())
     assert add_view_frames(tmp_path / "a.mcap", view_hz=10.0) == 20  # 2 s at 10 Hz
+
+
+def test_a_view_backlog_below_one_is_refused_by_the_parser(capsys):
+    from ground_station.cli import build_parser
+
+    for text, said in (("0", "must be at least 1, got 0"), ("many", "not a whole number")):
+        with pytest.raises(SystemExit) as exit_:
+            build_parser().parse_args(["view", "--view-backlog", text])
+        assert exit_.value.code == 2 and said in capsys.readouterr().err
+    assert build_parser().parse_args(["view", "--view-backlog", "64"]).view_backlog == 64
+
+
+def test_lines_go_out_four_times_a_second_and_at_once_for_a_robot_new_in_the_picture(
+    monkeypatch,
+):
+    from foxglove import Context
+
+    from ground_station import view_frames, view_scene
+
+    drawn = []
+    real = view_scene.scene_update
+    monkeypatch.setattr(view_scene, "scene_update",
+                        lambda p, lines=True: drawn.append(lines) or real(p, lines))  # fmt: skip
+    mission = mission_with_obstacles()
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    frames = view_frames.ViewFrames(Context(), wall_clock=None)
+    first, second = mission.ring[0], mission.ring[1]
+    for k in range(11):  # 20 Hz over half a second
+        t_s = 1.0 + 0.05 * k
+        fleet.on_state("k", state(first, t_s, seq=k))
+        if k == 2:
+            fleet.on_state("k", state(second, t_s, seq=k))  # joins on the third frame
+        frames.log(fleet.picture(0.0))
+    # every 0.25 s of log time from the last time they went out: the join at 1.10 s is one
+    lines_at = [1.0, 1.10, 1.35]
+    assert drawn == [round(1.0 + 0.05 * k, 2) in lines_at for k in range(11)]
