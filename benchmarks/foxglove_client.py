@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
+import re
 import struct
 import threading
 import time
@@ -22,6 +23,7 @@ import websockets
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 SUBPROTOCOL = "foxglove.sdk.v1"
+_RESUBSCRIBE_S = 0.05  # after an "Unknown channel ID" status, before subscribing again
 
 
 @dataclass
@@ -56,6 +58,7 @@ class ViewClient:
     keep: bool = True  # False: count messages and bytes, keep and decode nothing
     bytes_read: int = 0  # every frame's length, text and binary
     messages_read: int = 0
+    resubscribed: int = 0  # subscriptions the server refused as unknown and got again
 
     def __post_init__(self) -> None:
         self._lock = threading.Condition()
@@ -115,6 +118,19 @@ class ViewClient:
                 for service in message["services"]:
                     self.services[service["name"]] = service
                 self._lock.notify_all()
+        elif op == "status":
+            # The SDK's server can advertise a channel made while this client is connected
+            # (a robot that joins) and then refuse its subscription as unknown: a race in
+            # the server, which says so with a status. Subscribe again once it knows it.
+            unknown = re.fullmatch(r"Unknown channel ID: (\d+)", message.get("message", ""))
+            if unknown is not None and int(unknown.group(1)) in self.channels:
+                self.resubscribed += 1
+                await asyncio.sleep(_RESUBSCRIBE_S)
+                channel_id = int(unknown.group(1))
+                subscription = {"id": channel_id, "channelId": channel_id}
+                await self._ws.send(
+                    json.dumps({"op": "subscribe", "subscriptions": [subscription]})
+                )
         elif op == "serviceCallFailure":
             with self._lock:
                 self._replies[message["callId"]] = ("failure", message["message"].encode())

@@ -117,3 +117,31 @@ def test_a_guarded_bus_drops_replays_and_stale_stamps_and_counts_them(bus_factor
     assert eventually(lambda: got[-1] == barrier)
     assert got[-2:] == [newest, barrier]
     assert before == 0 and dict(receiver.rejected) == {"replay": 2, "stale": 1}
+
+
+def test_drain_newest_parses_only_each_keys_newest_and_falls_back_past_a_malformed_one(
+    bus_factory,
+):
+    sender, receiver = bus_factory(), bus_factory()
+    keys = receiver.keys
+    arrived = []
+    receiver.subscribe_raw(keys.robot_states, lambda key, payload, encoding: arrived.append(key))
+    queue = receiver.subscribe_queue(keys.robot_states, RobotState, 64)
+    assert eventually(
+        lambda: sender.publish(keys.robot_state("r1"), robot_state("r1", seq=0)) or arrived
+    )
+    queue.drain()  # the routes are up: start from an empty queue
+    arrived.clear()
+    for message in (robot_state("r1", seq=1), robot_state("r1", seq=2), robot_state("r2", seq=1)):
+        sender.publish(keys.robot_state(message.robot_id), message)
+    sender.put_raw(keys.robot_state("r2"), b"{not json")
+    # a last sample on a third key: once the callback has it, the four before it are in the
+    # queue too (one session dispatches each sample to all its subscribers in turn)
+    sender.publish(keys.robot_state("r3"), robot_state("r3"))
+    assert eventually(lambda: keys.robot_state("r3") in arrived)
+    newest = [(key, m) for key, m in queue.drain_newest() if key != keys.robot_state("r3")]
+    assert [(key, m.seq) for key, m in newest] == [
+        (keys.robot_state("r1"), 2), (keys.robot_state("r2"), 1)
+    ]  # fmt: skip
+    assert queue.rejected == 1 and receiver.rejected_total == 1
+    assert queue.drain_newest() == []  # the older ones went with the drain, unparsed

@@ -94,7 +94,7 @@ def assert_truth_within_localization(summary):
 
 # case1's view keeps this few messages for a viewer that falls behind, so its stuck viewer
 # overflows early: inside the first FLOOD_S, over which its firmware records are compared
-STUCK_BACKLOG_MESSAGES = 64
+STUCK_BACKLOG_MESSAGES = 16
 
 
 def stuck_viewer(url, done):
