@@ -118,6 +118,12 @@ class ViewFrames:
             or log_ns - self._static_log_ns >= STATIC_PERIOD_S * 1e9
             or picture.mission is not self._static_mission  # a new mission: at once
         )
+        if picture.mission is not None and picture.mission is not self._static_mission:
+            # every ring robot's plot channel now, before its first row: the SDK's server
+            # (0.30.3) can refuse a viewer's subscription to a channel made while that
+            # viewer is connected, and a mission usually comes before any viewer does
+            for robot_id in picture.mission.ring:
+                self._errors_channel(robot_id)
         if picture.mission is not None and due:
             self._static_wall_s, self._static_log_ns = wall_s, log_ns
             self._static_mission = picture.mission

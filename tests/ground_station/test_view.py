@@ -13,6 +13,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 from tests_fleet_helpers import documented_view_topics
+from waiting import eventually
 
 from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
@@ -289,6 +290,16 @@ def test_a_viewer_gets_every_robot_circle_obstacle_and_the_target_decoded(live_v
 
         run_frames(view, bus, mission, late, has_obstacles, 5000)
         assert time.monotonic() - subscribed_s <= STATIC_PERIOD_S + 0.5
+
+
+def test_every_ring_robots_plot_channel_is_advertised_before_its_first_state(live_view):
+    view, bus, mission, _ = live_view
+    bus.publish(bus.keys.target, target(100.0))  # a clock for the picture, no robot yet
+    assert eventually(lambda: view.frame() is not None, 10.0)
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        wanted = {f"/fleet/robot/{robot_id}/errors" for robot_id in mission.ring}
+        client.wait_for(lambda c: wanted <= c.topics())
+        assert all(not client.messages(topic) for topic in wanted)  # no row yet: none sent
 
 
 def test_the_recording_holds_every_message_the_viewer_got_byte_for_byte(live_view):
