@@ -121,30 +121,39 @@ class McapRecorder:
             self.recorded += 1
             self._flush_if_due()
 
+    def check(self, key: str, payload: bytes, encoding: str) -> FleetMessage:
+        """The sample decoded, if it is a valid fleet message on its key; raises
+        `MessageRejectedError` (not counted: `record` counts) if not."""
+        model = model_for_encoding(encoding)
+        if model is None:
+            raise MessageRejectedError("schema", f"unknown encoding {encoding!r}")
+        message = decode(model, payload, encoding)
+        scoped = (
+            self._keys is not None
+            and "{robot_id}" in model.key_template
+            and "robot_id" in model.model_fields
+        )
+        if scoped and getattr(message, "robot_id", None) != self._keys.robot_of(key):  # type: ignore[union-attr]
+            raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
+        return message
+
     def record(
         self, key: str, payload: bytes, encoding: str, log_time_ns: int | None = None,
-        at_stamp: bool = False,
+        at_stamp: bool = False, checked: FleetMessage | None = None,
     ) -> bool:  # fmt: skip
         """Record one sample if it is a valid fleet message; False (counted) if not. It is
         logged at `log_time_ns`, or with `at_stamp` at its own `stamp_s` (one without a
-        stamp: at the last log time), or else now (UNIX time)."""
-        model = model_for_encoding(encoding)
-        try:
-            if model is None:
-                raise MessageRejectedError("schema", f"unknown encoding {encoding!r}")
-            message = decode(model, payload, encoding)
-            robot_id = getattr(message, "robot_id", None)
-            scoped = (
-                self._keys is not None
-                and "{robot_id}" in model.key_template
-                and "robot_id" in model.model_fields
-            )
-            if scoped and robot_id != self._keys.robot_of(key):  # type: ignore[union-attr]
-                raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
-        except MessageRejectedError:
-            with self._lock:
-                self.rejected += 1
-            return False
+        stamp: at the last log time), or else now (UNIX time). `checked`: the sample as
+        `check` decoded it already (it is not decoded again)."""
+        message = checked
+        if message is None:
+            try:
+                message = self.check(key, payload, encoding)
+            except MessageRejectedError:
+                with self._lock:
+                    self.rejected += 1
+                return False
+        model = type(message)
         stamp = getattr(message, "stamp_s", None)
         if log_time_ns is not None:
             now_ns = log_time_ns

@@ -8,11 +8,19 @@ view's frames then share one timeline."""
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from pathlib import Path
 
 from fleet.bus import FleetBus
-from fleet.messages import FleetStatus, MessageRejectedError, Mission, SimClock, decode, encode
+from fleet.messages import (
+    FleetMessage,
+    FleetStatus,
+    MessageRejectedError,
+    Mission,
+    SimClock,
+    encode,
+)
 from fleet.recording import McapRecorder
 
 # The recorder takes what arrived this often: one wake-up for many messages, instead of
@@ -49,24 +57,27 @@ class FleetRecording:
     def rejected(self) -> int:
         return self.recorder.rejected
 
-    def _record(self, key: str, payload: bytes, encoding: str) -> None:
+    def _record(
+        self, key: str, payload: bytes, encoding: str, checked: FleetMessage | None = None
+    ) -> None:
+        record = self.recorder.record
         if not self._sim_time:
-            self.recorder.record(key, payload, encoding)  # at its arrival
+            record(key, payload, encoding, checked=checked)  # at its arrival
         elif self._fleet_ns is None:
-            self.recorder.record(key, payload, encoding, at_stamp=True)  # no tick yet
+            record(key, payload, encoding, at_stamp=True, checked=checked)  # no tick yet
         else:
-            self.recorder.record(key, payload, encoding, self._fleet_ns)
+            record(key, payload, encoding, self._fleet_ns, checked=checked)
 
     def _drain(self) -> None:
         for queue in self._queues:
             for key, payload, encoding in queue.drain():
+                checked = None
                 if self._sim_time and key == self._clock_key:
-                    try:
-                        tick = decode(SimClock, payload, encoding)
-                        self._fleet_ns = max(self._fleet_ns or 0, round(tick.t_s * 1e9))
-                    except MessageRejectedError:
-                        pass  # the recorder counts it below
-                self._record(key, payload, encoding)
+                    with contextlib.suppress(MessageRejectedError):  # counted below
+                        checked = self.recorder.check(key, payload, encoding)
+                    if isinstance(checked, SimClock):  # a tick: logged at its own time
+                        self._fleet_ns = max(self._fleet_ns or 0, round(checked.t_s * 1e9))
+                self._record(key, payload, encoding, checked)
 
     def _run(self) -> None:
         while not self._stop.wait(DRAIN_PERIOD_S):
