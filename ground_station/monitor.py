@@ -51,8 +51,9 @@ def fleet_rows(
     settled when every robot still in it is. `spec` is the mission's formation, if the
     caller keeps it (built from the mission otherwise)."""
     ring = mission.ring if mission else []
+    slot = {robot_id: k for k, robot_id in enumerate(ring)}
     timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
-    ids = [r for r in ring if r in states] + sorted(set(states) - set(ring))
+    ids = [r for r in ring if r in states] + sorted(set(states) - slot.keys())
     fresh = {r for r, state in states.items() if now_s - state.stamp_s <= timeout_s}
     alive = [r in fresh for r in ring]
     if mission is not None:
@@ -73,9 +74,9 @@ def fleet_rows(
     for robot_id in ids:
         state = states[robot_id]
         radius_err = spacing_err = phase_err = None
-        out = robot_id in ring and robot_id not in fresh
-        if spec is not None and robot_id in ring and not out and state.radius_m is not None:
-            i = ring.index(robot_id)
+        i = slot.get(robot_id)  # its place in the ring, None for a stranger
+        out = i is not None and robot_id not in fresh
+        if spec is not None and i is not None and not out and state.radius_m is not None:
             radius_err = state.radius_m - mission.formation.radii_m[i]
             if state.phase_rad is not None:
                 # its slot where it was when it reported: at the state's own time
@@ -96,7 +97,7 @@ def fleet_rows(
         age_s = now_s - state.stamp_s
         limit = defaults.SETTLE_SPACING_ERR_RAD
         if (
-            robot_id in ring
+            i is not None
             and not out
             and not (
                 state.mode == "running"

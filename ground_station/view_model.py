@@ -10,7 +10,6 @@ Foxglove: `view_scene` turns a picture into messages.
 
 from __future__ import annotations
 
-import collections
 import math
 import threading
 from dataclasses import dataclass
@@ -74,11 +73,11 @@ class FleetPicture:
         self.status: FleetStatus | None = None
         self.states: dict[str, RobotState] = {}
         self.truths: dict[str, SimTruth] = {}
-        self.trails: dict[str, collections.deque[tuple[float, float]]] = {}
+        # paths kept as tuples, rebuilt only when they gain a point (every 5 cm): a picture
+        # 20 times a second takes them as they are instead of copying every point
+        self.trails: dict[str, tuple[tuple[float, float], ...]] = {}
         self.target: TargetState | None = None
-        self.target_path: collections.deque[tuple[float, float]] = collections.deque(
-            maxlen=TARGET_PATH_POINTS
-        )
+        self.target_path: tuple[tuple[float, float], ...] = ()
 
     # --- fed by the view's callbacks --------------------------------------------------------
     def on_mission(self, key: str, mission: Mission) -> None:
@@ -98,11 +97,9 @@ class FleetPicture:
             self.states[state.robot_id] = state
             if finite(state.bias_x_m, state.bias_y_m):
                 point = (float(state.bias_x_m), float(state.bias_y_m))  # type: ignore[arg-type]
-                trail = self.trails.setdefault(
-                    state.robot_id, collections.deque(maxlen=TRAIL_POINTS)
-                )
+                trail = self.trails.get(state.robot_id, ())
                 if not trail or math.dist(trail[-1], point) >= TRAIL_MIN_STEP_M:
-                    trail.append(point)
+                    self.trails[state.robot_id] = (*trail[1 - TRAIL_POINTS :], point)
 
     def on_truth(self, key: str, truth: SimTruth) -> None:
         with self._lock:
@@ -113,8 +110,9 @@ class FleetPicture:
         with self._lock:
             self.target = target
             point = (target.x_m, target.y_m)
-            if not self.target_path or math.dist(self.target_path[-1], point) >= TRAIL_MIN_STEP_M:
-                self.target_path.append(point)
+            path = self.target_path
+            if not path or math.dist(path[-1], point) >= TRAIL_MIN_STEP_M:
+                self.target_path = (*path[1 - TARGET_PATH_POINTS :], point)
 
     # --- read by the view's loop ------------------------------------------------------------
     def picture(self, wall_s: float, rejected: int = 0) -> Picture | None:
@@ -124,8 +122,8 @@ class FleetPicture:
             mission, spec, status, target = self.mission, self.spec, self.status, self.target
             states = dict(self.states)
             truths = dict(self.truths)
-            trails = {robot_id: tuple(trail) for robot_id, trail in self.trails.items()}
-            target_path = tuple(self.target_path)
+            trails = dict(self.trails)
+            target_path = self.target_path
         stamps = [s.stamp_s for s in states.values()]
         if target is not None:
             stamps.append(target.stamp_s)
@@ -133,15 +131,16 @@ class FleetPicture:
             return None
         now_s = fleet_now_s(max(stamps), wall_s)
         rows, settled = fleet_rows(states, mission, now_s, spec)
-        ring = mission.ring if mission else []
+        slot = {robot_id: k for k, robot_id in enumerate(mission.ring)} if mission else {}
         robots = []
         for row in rows:
-            silent = row.mode == "out" or row.robot_id not in ring  # out, or a stranger
+            k = slot.get(row.robot_id)
+            silent = row.mode == "out" or k is None  # out, or a stranger
             if silent and row.age_s > OUT_SHOWN_S:
                 continue
             radius_m = None
-            if mission is not None and row.robot_id in ring:
-                radius_m = mission.formation.radii_m[ring.index(row.robot_id)]
+            if mission is not None and k is not None:
+                radius_m = mission.formation.radii_m[k]
             trail = trails.get(row.robot_id, ())
             state, truth = states[row.robot_id], truths.get(row.robot_id)
             robots.append(RobotPicture(row, state, truth, trail, radius_m))

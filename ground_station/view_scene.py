@@ -231,8 +231,9 @@ def scene_update(picture: Picture, lines: bool = True) -> SceneUpdate:
             entities.append(_entity("target_path", t_s, ENTITY_LIFETIME_S, lines=[path]))
     if picture.mission is not None:
         ring_xy = []
+        drawn = {robot.state.robot_id: robot for robot in picture.robots}
         for robot_id in picture.mission.ring:
-            robot = next((r for r in picture.robots if r.state.robot_id == robot_id), None)
+            robot = drawn.get(robot_id)
             if robot is None or robot.row.mode == "out":
                 continue
             if finite(robot.state.bias_x_m, robot.state.bias_y_m):

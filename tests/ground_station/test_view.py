@@ -23,7 +23,13 @@ from fleet.recording import McapRecorder
 from fleet.scenario_files import load_scenario
 from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
 from ground_station.view_frames import STATIC_PERIOD_S
-from ground_station.view_model import OUT_SHOWN_S, FleetPicture, events
+from ground_station.view_model import (
+    OUT_SHOWN_S,
+    TARGET_PATH_POINTS,
+    TRAIL_POINTS,
+    FleetPicture,
+    events,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 ISOLATED = {
@@ -120,6 +126,24 @@ def test_the_target_is_drawn_where_it_is_now_and_trails_keep_only_real_moves():
     assert len(fleet.picture(0.0).robots[0].trail_xy_m) == 1  # 4 mm of jitter is no trail
     fleet.on_state("k", state("r1", 4.0, x_m=1.5, seq=9))
     assert len(fleet.picture(0.0).robots[0].trail_xy_m) == 2
+
+
+def test_trails_and_the_target_path_keep_their_newest_points_only():
+    fleet = FleetPicture()
+    for k in range(TRAIL_POINTS + 30):  # each 10 cm on: a point each time
+        fleet.on_state("k", state("r1", 3.0 + k, x_m=1.0 + 0.1 * k, seq=k))
+    for k in range(TARGET_PATH_POINTS + 30):
+        fleet.on_target("t", target(0.5 * k, x_m=0.1 * k, seq=k))  # older than the states
+    picture = fleet.picture(0.0)
+    trail = picture.robots[0].trail_xy_m
+    assert len(trail) == TRAIL_POINTS
+    assert trail[-1] == pytest.approx((1.05 + 0.1 * (TRAIL_POINTS + 29), 0.0))  # bias point
+    assert trail[0] == pytest.approx((1.05 + 0.1 * 30, 0.0))
+    path = picture.target_path_xy_m
+    assert len(path) == TARGET_PATH_POINTS
+    assert path[0] == pytest.approx((3.0, 0.0)) and path[-1][0] == pytest.approx(
+        0.1 * (TARGET_PATH_POINTS + 29)
+    )
 
 
 def scene_class():
