@@ -16,7 +16,10 @@ subscribes to every channel the view advertises. Once the view draws every robot
 - `mcap_bytes_per_hour`: the recording's growth over the window (it flushes once a
   second) × 3600 / the window: the fleet's keys and the view's frames together;
 - `view_cpu_by_thread_percent`: the same CPU split by the view's threads (`thread_cpu_s`):
-  Python (validation, building), Zenoh's runtime (ingest), the SDK's server.
+  Python (validation, building), Zenoh's runtime (ingest), the SDK's server;
+- `viewer_messages_per_s`: the messages the viewer read / the window;
+- `player_late_max_s`: the stand-in fleet's worst lateness in the window (well under its
+  20 ms period, or it sent less than a fleet would and the view's figure is too low).
 
 Aims: the view at most 6 % of a core at 5 robots and 25 % at 50.
 """
@@ -41,7 +44,7 @@ from fleet.errors import FleetError
 from fleet.messages import RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
 from fleet.pacing import Pacer
-from fleet.sim.agent_bench import cpu_time_s, ring_scenario
+from fleet.sim.agent_bench import cpu_time_s, ring_scenario, stat_cpu_s
 from fleet.sim.processes import ChildGroup, command, free_tcp_port
 from fleet.zenoh_config import client_config_dict
 
@@ -143,16 +146,17 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
         player.start()
         stack.callback(player.close)
         wanted = {f"/fleet/robot/{r}/errors" for r in player.mission.ring}
-        with ViewClient(url) as watcher:  # it keeps everything: the measured viewer nothing
-            watcher.wait_for(lambda c: wanted <= c.topics(), START_S)
-        viewer = stack.enter_context(ViewClient(url, keep=False))
+        viewer = stack.enter_context(ViewClient(url, keep=False))  # counts, keeps nothing
+        viewer.wait_for(lambda c: wanted <= c.topics(), START_S)
         viewer.wait_for(lambda c: c.messages_read > 10 * robots, START_S)
         pid = view.process.pid
         cpu0, bytes0, size0 = cpu_time_s(pid), viewer.bytes_read, _size(recording)
-        threads0, wall0 = thread_cpu_s(pid), time.monotonic()
+        threads0, messages0, wall0 = thread_cpu_s(pid), viewer.messages_read, time.monotonic()
+        player.pacer.late_max_s = 0.0  # the player's lateness within the window only
         time.sleep(seconds)  # the measured window: nothing to wait for but time
         cpu1, bytes1, size1 = cpu_time_s(pid), viewer.bytes_read, _size(recording)
-        threads1, wall_s = thread_cpu_s(pid), time.monotonic() - wall0
+        threads1, messages1 = thread_cpu_s(pid), viewer.messages_read
+        wall_s = time.monotonic() - wall0
         return {
             "robots": robots,
             "percent": 100.0 * (cpu1 - cpu0) / wall_s,
@@ -161,7 +165,7 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
             },
             "live_bytes_per_s": (bytes1 - bytes0) / wall_s,
             "mcap_bytes_per_hour": (size1 - size0) * 3600.0 / wall_s,
-            "viewer_messages": viewer.messages_read,
+            "viewer_messages_per_s": (messages1 - messages0) / wall_s,
             "player_late_max_s": player.pacer.late_max_s,
         }
 
@@ -170,16 +174,12 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     """utime + stime of a process's threads, summed by what they are: `python` (the
     interpreter's threads: validation, building the frames), `zenoh` (its runtime: rx, tx,
     net, app), `server` (the SDK's tokio workers: encoding, serving), `other`."""
-    ticks = os.sysconf("SC_CLK_TCK")
     out = {"python": 0.0, "zenoh": 0.0, "server": 0.0, "other": 0.0}
     for tid in os.listdir(f"/proc/{pid}/task"):
         try:
-            stat = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+            name, seconds = stat_cpu_s(Path(f"/proc/{pid}/task/{tid}/stat"))
         except FileNotFoundError:
             continue  # a thread that ended meanwhile
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat.rsplit(")", 1)[1].split()
-        seconds = (int(fields[11]) + int(fields[12])) / ticks
         if name.startswith("python") or name.startswith("Thread"):
             kind = "python"
         elif name.split("-")[0] in ("rx", "tx", "net", "app", "acc"):
@@ -215,6 +215,10 @@ def run(args: argparse.Namespace) -> int:
         "live_bytes_per_s": per_size("live_bytes_per_s"),
         "mcap_bytes_per_hour": per_size("mcap_bytes_per_hour"),
         "view_cpu_by_thread_percent": per_size("by_thread_percent", "percent"),
+        "viewer_messages_per_s": per_size("viewer_messages_per_s"),
+        # the stand-in fleet's worst lateness in the window: well under its 20 ms period,
+        # or it sent fewer messages than a fleet would and the view's figure is too low
+        "player_late_max_s": per_size("player_late_max_s"),
         "seconds": args.seconds,
         "view_hz": VIEW_HZ,
         "fleet_hz": FLEET_HZ,

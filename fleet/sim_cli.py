@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
+from fleet.cli_args import positive_count
 from fleet.errors import FleetError
 
 if TYPE_CHECKING:
@@ -87,7 +88,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "run.mcap holds the same frames); off unless asked for",
     )  # fmt: skip
     fleet.add_argument(
-        "--view-backlog", type=int, default=defaults.VIEW_BACKLOG_MESSAGES, metavar="MESSAGES",
+        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        metavar="MESSAGES",
         help="with --view: messages a viewer may fall behind before it loses its oldest "
         "(default %(default)s)",
     )  # fmt: skip
@@ -142,8 +144,6 @@ def run_sim(args: argparse.Namespace) -> int:
             from ground_station.view import parse_listen
 
             parse_listen(args.view, "--view")  # a bad HOST:PORT said now, not by a child process
-        if args.view_backlog < 1:
-            raise FleetError(f"--view-backlog must be at least 1, got {args.view_backlog}")
         if args.mcap:
             raise FleetError("--mcap is for in-process runs: a distributed run records run.mcap")
         return _run_distributed(scenario, out_dir, args)

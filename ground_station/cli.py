@@ -15,7 +15,6 @@ ground-station plot RUN.mcap          the paper's six panels from a recording
 from __future__ import annotations
 
 import argparse
-import math
 import signal
 import sys
 import threading
@@ -27,6 +26,7 @@ from types import FrameType
 from typing import Any
 
 from fleet import defaults
+from fleet.cli_args import positive, positive_count
 from fleet.errors import FleetError, run_command
 from fleet.zenoh_config import add_zenoh_arguments
 
@@ -371,33 +371,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str, what: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
-    return value
-
-
-def _positive_count(text: str) -> int:
-    """A whole number of at least 1, for argparse."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
-    return value
-
-
 def _positive_s(text: str) -> float:
-    return _positive(text, "number of seconds")
+    return positive(text, "number of seconds")
 
 
 def _positive_hz(text: str) -> float:
-    return _positive(text, "rate in Hz")
+    return positive(text, "rate in Hz")
 
 
 def _robot_ids(text: str) -> list[str]:
@@ -432,7 +411,7 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
         help="frames a second (default %(default)s)",
     )  # fmt: skip
     parser.add_argument(
-        "--view-backlog", type=_positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
         metavar="MESSAGES",
         help="messages a viewer may fall behind before it loses its oldest (default "
         "%(default)s)",
@@ -503,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="replay this recording's view channels instead of watching the fleet",
     )  # fmt: skip
     view.add_argument(
-        "--speed", type=lambda text: _positive(text, "speed-up"), default=1.0, metavar="K",
+        "--speed", type=lambda text: positive(text, "speed-up"), default=1.0, metavar="K",
         help="replay at K times real time (default 1)",
     )  # fmt: skip
     view.add_argument(

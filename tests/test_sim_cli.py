@@ -201,7 +201,9 @@ def test_mcap_is_refused_where_it_would_not_record_one_run(tmp_path, capsys):
 
 
 def test_a_view_backlog_below_one_is_refused_before_any_process_starts(tmp_path, capsys):
-    assert main(["sim", "paper-case-1", "--distributed", "--view", "127.0.0.1:0",
-                 "--view-backlog", "0", "--out", str(tmp_path)]) == 2  # fmt: skip
-    assert "--view-backlog must be at least 1, got 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:  # refused by the parser, as in ground-station
+        main(["sim", "paper-case-1", "--distributed", "--view", "127.0.0.1:0",
+              "--view-backlog", "0", "--out", str(tmp_path)])  # fmt: skip
+    assert exit_.value.code == 2
+    assert "argument --view-backlog: must be at least 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "run.mcap").exists()

@@ -170,11 +170,19 @@ def percentile(values: list[float], q: float, what: str) -> float:
     return float(np.percentile(np.asarray(values, dtype=np.float64), q))
 
 
+def stat_cpu_s(stat_path: Path) -> tuple[str, float]:
+    """The command name and utime + stime (s) in a /proc `stat` file: a process's
+    (`/proc/<pid>/stat`, every thread) or one thread's (`/proc/<pid>/task/<tid>/stat`)."""
+    stat = stat_path.read_text()
+    name = stat[stat.index("(") + 1 : stat.rindex(")")]  # a name may hold spaces, ")"
+    fields = stat[stat.rindex(")") + 1 :].split()
+    # after the command name: state is field 3, utime 14 and stime 15 (1-based)
+    return name, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def cpu_time_s(pid: int) -> float:
     """utime + stime of a process (every thread), from /proc/<pid>/stat."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    # after the command name: state is field 3, utime 14 and stime 15 (1-based)
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return stat_cpu_s(Path(f"/proc/{pid}/stat"))[1]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,30 @@
+"""Value types for the command lines' options: a bad value is refused while the
+arguments are parsed (argparse's usage line and exit code 2), naming what was expected,
+before anything starts."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def positive(text: str, what: str) -> float:
+    """A finite number above 0; `what` names it in the error ("rate in Hz")."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
+    return value
+
+
+def positive_count(text: str) -> int:
+    """A whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
+    return value
