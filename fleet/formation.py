@@ -21,9 +21,14 @@ from fleet import law
 from fleet.law import ComplexArray, FloatArray, Gains, SpacingLaw
 from fleet.neighbours import pairs_within
 
-# Up to this many robots, robot–robot repulsion looks at all n² pairs; above it, a
-# spatial index finds the pairs within ρ₀. The two cost the same near 90 robots here.
+# Up to this many robots, robot–robot repulsion looks at all n(n − 1)/2 pairs; above it,
+# a spatial index finds the pairs within ρ₀. For one run the two cost the same near 90
+# robots here; for a batch of 100 runs near 55.
 DENSE_PAIRS_MAX_ROBOTS = 80
+# Below this many robot–repeller entries (n·(n + m)·runs) one pass over them all costs
+# less than computing each robot pair once in more numpy calls: about 60 runs of 5 robots.
+PAIR_PASS_MIN_ENTRIES = 4096
+IntArray = NDArray[np.intp]
 
 # What the ring does when robots drop out (the survivors' desired phases): see for_alive.
 Dropout = Literal["hold", "redistribute"]
@@ -162,8 +167,11 @@ class Obstacles:
 
     position_m: ComplexArray
     radius_m: FloatArray
-    # the dense pass's constants for each (robots, run axes), built on first use
-    _layouts: dict[tuple[int, int], _DenseLayout] = field(
+    # the dense passes' constants for each (robots, run axes), built on first use
+    _one_pass_layouts: dict[tuple[int, int], _OnePassLayout] = field(
+        default_factory=dict, init=False, repr=False, compare=False
+    )
+    _pair_layouts: dict[tuple[int, int], _PairLayout] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
 
@@ -192,14 +200,17 @@ def repulsion_and_proximity(
     """Eq. 24 over static obstacles and the other robots' bias points (the paper counts
     neighbouring robots among the obstacles), for robots of any leading shape.
 
-    Small formations put robots and obstacles in one dense pass; large ones find robot
-    pairs within ρ₀ with a spatial index. A robot whose bias point is not finite (a
+    Small formations look at every robot and obstacle (one run or a few in one pass, a
+    batch each robot pair once); large ones find robot pairs within ρ₀ with a spatial
+    index. A robot whose bias point is not finite (a
     corrupted pose) repels no one; its own command comes out non-finite and is stopped
     by `law.saturate`.
     """
     robots = bias_m.shape[-1]
     if robots <= DENSE_PAIRS_MAX_ROBOTS:
-        return _dense_repulsion(bias_m, obstacles, gains)
+        if robots * (robots + obstacles.count) * (bias_m.size // robots) < PAIR_PASS_MIN_ENTRIES:
+            return _one_pass_repulsion(bias_m, obstacles, gains)
+        return _pair_repulsion(bias_m, obstacles, gains)
 
     u_rep = np.zeros_like(bias_m)
     clearance_m = np.full(bias_m.shape, np.inf)
@@ -220,21 +231,17 @@ def repulsion_and_proximity(
     return u_rep, Proximity(clearance_m, separation_m.reshape(bias_m.shape))
 
 
-def _dense_repulsion(
+def _one_pass_repulsion(
     bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
-    """All robot pairs and all obstacles in one (n, n + m) pass.
-
-    The arrays are laid out robots-first, (n, n + m, runs…) — `.T` of the usual
-    (runs…, n) — so that sums and minima over the repellers run across contiguous rows
-    of runs: the same arithmetic, several times faster for a Monte-Carlo batch than
-    reducing a short last axis, and no different for a single run.
-    """
+    """Every robot against every robot and obstacle, one (n, n + m, runs…) pass: twice the
+    arithmetic of `_pair_repulsion` in the fewest numpy calls, for one run or a few (a
+    5-robot step costs its calls, not its arithmetic)."""
     robots = bias_m.shape[-1]
     by_robot = bias_m.T  # (n, runs…)
-    layout = obstacles._layouts.get((robots, bias_m.ndim - 1))
+    layout = obstacles._one_pass_layouts.get((robots, bias_m.ndim - 1))
     if layout is None:
-        layout = obstacles._layouts[robots, bias_m.ndim - 1] = _dense_layout(
+        layout = obstacles._one_pass_layouts[robots, bias_m.ndim - 1] = _one_pass_layout(
             robots, obstacles, bias_m.ndim - 1
         )
     repellers = by_robot
@@ -246,8 +253,7 @@ def _dense_repulsion(
     offset = by_robot[:, None] - repellers[None, :]  # (n, n + m, runs…)
     distance_m = np.abs(offset) + layout.self_mask
     if not np.isfinite(bias_m).all():  # a corrupted robot repels no one
-        broken = ~np.isfinite(offset)
-        offset[broken], distance_m[broken] = 0.0, np.inf
+        _disarm(offset, distance_m)
     u_rep = law.repulsion(offset, distance_m, layout.radius_m, gains, axis=1)
     separation_m = np.minimum.reduce(distance_m[:, :robots], axis=1)
     if obstacles.count:
@@ -259,8 +265,8 @@ def _dense_repulsion(
 
 
 @dataclass(frozen=True)
-class _DenseLayout:
-    """Constants of the dense pass, shaped (n, n + m, 1…) to broadcast over the runs."""
+class _OnePassLayout:
+    """Constants of the one-pass repulsion, shaped (n, n + m, 1…) to broadcast over runs."""
 
     self_mask: FloatArray  # +inf where a robot meets itself: it is not its own repeller
     radius_m: FloatArray  # each column's repeller radius (0 for robots)
@@ -268,16 +274,90 @@ class _DenseLayout:
     obstacle_radius_m: FloatArray
 
 
-def _dense_layout(robots: int, obstacles: Obstacles, run_axes: int) -> _DenseLayout:
+def _one_pass_layout(robots: int, obstacles: Obstacles, run_axes: int) -> _OnePassLayout:
     runs = (1,) * run_axes
     mask = np.zeros((robots, robots + obstacles.count))
     mask[:, :robots][np.eye(robots, dtype=bool)] = np.inf
-    return _DenseLayout(
+    return _OnePassLayout(
         mask.reshape(*mask.shape, *runs),
         np.concatenate((np.zeros(robots), obstacles.radius_m)).reshape(-1, *runs),
         obstacles.position_m.reshape(-1, *runs),
         obstacles.radius_m.reshape(-1, *runs),
     )
+
+
+def _pair_repulsion(
+    bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
+) -> tuple[ComplexArray, Proximity]:
+    """Every robot pair once and every robot–obstacle pair: half the arithmetic of
+    `_one_pass_repulsion` in more numpy calls, for batches.
+
+    The two terms of Eq. 24 between robots i and j are opposite (the same distance, the
+    offset of the other sign, a robot's radius 0), so each pair i < j is computed once
+    and given to both, signed. The arrays are laid out robots-first, (pairs, runs…) and
+    (n, m, runs…) — `.T` of the usual (runs…, n) — so that sums and minima over the
+    repellers run across contiguous rows of runs: several times faster for a
+    Monte-Carlo batch than reducing a short last axis, and no different for one run.
+    """
+    robots = bias_m.shape[-1]
+    by_robot = bias_m.T  # (n, runs…)
+    layout = obstacles._pair_layouts.get((robots, bias_m.ndim - 1))
+    if layout is None:
+        layout = obstacles._pair_layouts[robots, bias_m.ndim - 1] = _pair_layout(
+            robots, obstacles, bias_m.ndim - 1
+        )
+    corrupted = not np.isfinite(bias_m).all()
+    offset = by_robot[layout.first] - by_robot[layout.second]  # (pairs, runs…)
+    distance_m = np.abs(offset)
+    if corrupted:  # a corrupted robot repels no one
+        _disarm(offset, distance_m)
+    terms = law.repulsion_terms(offset, distance_m, 0.0, gains)
+    # robot i's pairs (n, n − 1, runs…), each term as seen from i, summed in j order
+    u_rep = np.add.reduce(terms[layout.pairs_of] * layout.sign, axis=1)
+    separation_m = np.minimum.reduce(distance_m[layout.pairs_of], axis=1, initial=np.inf)
+    if obstacles.count:
+        offset = by_robot[:, None] - layout.obstacle_position_m  # (n, m, runs…)
+        distance_m = np.abs(offset)
+        if corrupted:
+            _disarm(offset, distance_m)
+        u_rep += law.repulsion(offset, distance_m, layout.obstacle_radius_m, gains, axis=1)
+        clearance_m = np.minimum.reduce(distance_m - layout.obstacle_radius_m, axis=1)
+    else:
+        clearance_m = np.full(by_robot.shape, np.inf)
+    return u_rep.T, Proximity(clearance_m.T, separation_m.T)
+
+
+def _disarm(offset: ComplexArray, distance_m: FloatArray) -> None:
+    """Entries with a non-finite end: no push (offset 0) and never the nearest (+inf)."""
+    broken = ~np.isfinite(offset)
+    offset[broken], distance_m[broken] = 0.0, np.inf
+
+
+@dataclass(frozen=True)
+class _PairLayout:
+    """Index arrays and constants of the pair repulsion, shaped to broadcast over runs."""
+
+    first: IntArray  # each robot pair (i, j), i < j
+    second: IntArray
+    pairs_of: IntArray  # (n, n − 1): robot i's pairs, in the order of the other robot
+    sign: FloatArray  # (n, n − 1, 1…): +1 where i is the pair's first, −1 where second
+    obstacle_position_m: ComplexArray  # (m, 1…)
+    obstacle_radius_m: FloatArray
+
+
+def _pair_layout(robots: int, obstacles: Obstacles, run_axes: int) -> _PairLayout:
+    runs = (1,) * run_axes
+    first, second = np.triu_indices(robots, 1)
+    pair_index = np.zeros((robots, robots), dtype=np.intp)
+    pair_index[first, second] = pair_index[second, first] = np.arange(len(first))
+    others = ~np.eye(robots, dtype=bool)
+    pairs_of = pair_index[others].reshape(robots, robots - 1)
+    is_first = (np.arange(robots)[:, None] < np.arange(robots)[None, :])[others]
+    sign = np.where(is_first, 1.0, -1.0).reshape(robots, robots - 1, *runs)
+    return _PairLayout(
+        first, second, pairs_of, sign,
+        obstacles.position_m.reshape(-1, *runs), obstacles.radius_m.reshape(-1, *runs),
+    )  # fmt: skip
 
 
 def formation_command(

@@ -2,6 +2,7 @@
 index agrees with all pairs, and no finite state ever yields a bad command."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -162,10 +163,21 @@ def test_any_finite_state_gives_finite_commands_within_limits(n, data, law, repu
     assert np.all(np.abs(result.v_m_s) <= v_max) and np.all(np.abs(result.w_rad_s) <= w_max)
 
 
+# the three ways repulsion is computed: (DENSE_PAIRS_MAX_ROBOTS, PAIR_PASS_MIN_ENTRIES)
+ONE_PASS, PAIR_PASS, SPATIAL_INDEX = (10_000, 10**12), (10_000, 0), (0, 0)
+REPULSION_PATHS = [ONE_PASS, PAIR_PASS, SPATIAL_INDEX]
+
+
+def _use_path(patch, path):
+    patch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", path[0])
+    patch.setattr(formation, "PAIR_PASS_MIN_ENTRIES", path[1])
+
+
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # corrupted inputs on purpose
-@pytest.mark.parametrize("dense_max", [10_000, 0])
-def test_a_corrupted_robot_stops_and_the_others_carry_on(monkeypatch, dense_max):
-    monkeypatch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", dense_max)
+@pytest.mark.parametrize("path", REPULSION_PATHS, ids=["one-pass", "pairs", "index"])
+def test_a_corrupted_robot_stops_and_the_others_carry_on(monkeypatch, path):
+    _use_path(monkeypatch, path)
+    dense_max = path[0]
     n = 6
     spec = _spec(n, "neighbour")
     position, heading = _crowded_state(n, seed=5)
@@ -197,6 +209,29 @@ def test_a_corrupted_robot_stops_and_the_others_carry_on(monkeypatch, dense_max)
     u_without = repulsion_only(position[healthy], heading[healthy])
     assert np.count_nonzero(u_without) > 0
     assert np.allclose(u_corrupted, u_without, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # corrupted inputs on purpose
+@pytest.mark.parametrize("n", [1, 2, 5, 17])
+@pytest.mark.parametrize("obstacles", [OBSTACLES, formation.Obstacles.none()], ids=["obst", "none"])
+def test_each_pair_once_gives_what_one_pass_over_all_gives(monkeypatch, n, obstacles):
+    rng = np.random.default_rng(n)
+    runs = 7
+    spread_m = GAINS.rho0_m * max(1.0, math.sqrt(n) / 2)  # crowded: many pairs within rho0
+    bias_m = spread_m * (rng.normal(size=(runs, n)) + 1j * rng.normal(size=(runs, n)))
+    bias_m[3, 0] = complex(np.nan, 0.0)  # a corrupted robot in one run
+    got = {}
+    for path in (ONE_PASS, PAIR_PASS):
+        _use_path(monkeypatch, path)
+        got[path] = formation.repulsion_and_proximity(bias_m, obstacles, GAINS)
+    (u_one, near_one), (u_pairs, near_pairs) = got[ONE_PASS], got[PAIR_PASS]
+    healthy = np.isfinite(bias_m)
+    if n >= 5:  # not a vacuous comparison: some robots do push each other
+        assert np.count_nonzero(u_one[healthy]) > runs
+    assert np.allclose(u_pairs[healthy], u_one[healthy], rtol=1e-12, atol=1e-12)
+    assert np.array_equal(near_pairs.robot_separation_m, near_one.robot_separation_m)
+    assert np.array_equal(near_pairs.obstacle_clearance_m, near_one.obstacle_clearance_m)
+    assert np.isnan(u_pairs[3, 0]) == np.isnan(u_one[3, 0])
 
 
 def test_formation_spec_refuses_mismatched_lengths():
@@ -248,10 +283,10 @@ def test_indexed_and_batched_paths_give_finite_commands_within_limits(n, runs, s
     position[rng.random((runs, n)) < 0.1] = complex(np.nan, np.nan)
     heading[rng.random((runs, n)) < 0.1] = np.inf
     spec = FormationSpec(rng.uniform(0.1, 10, n), np.full(n, 2 * np.pi / n), 0.3, law, 0.1)
-    for dense_max in (10_000, 0):
+    for path in REPULSION_PATHS:
         # hypothesis runs the body many times per test: a monkeypatch context per run
         with pytest.MonkeyPatch.context() as patch:
-            patch.setattr(formation, "DENSE_PAIRS_MAX_ROBOTS", dense_max)
+            _use_path(patch, path)
             result, _ = formation_command(
                 position, heading, 0.5 + 0j, 0.1 + 0j, 3.0, spec, GAINS, OBSTACLES
             )
