@@ -10,16 +10,18 @@ is logged before would be lost), and runs once.
 from __future__ import annotations
 
 import math
+import struct
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import foxglove
 from foxglove import Context, Schema
-from mcap.reader import make_reader
+from mcap.exceptions import EndOfFile
+from mcap.reader import NonSeekingReader, make_reader
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -44,16 +46,31 @@ class _Frame:
     data: bytes
 
 
-def view_messages(path: Path) -> Iterator[_Frame]:
-    """The view channels' messages of a recording, in log-time order."""
+def _open(path: Path) -> BinaryIO:
     try:
-        stream = path.open("rb")
+        return path.open("rb")
     except OSError as err:
         raise FleetError(f"cannot read recording {path}: {err.strerror or err}") from None
-    with stream:
+
+
+def _records(stream: BinaryIO) -> Iterator[tuple[Any, Any, Any]]:
+    """A recording's messages in log-time order; one without its summary (its recorder
+    was killed) in file order, up to its last whole record."""
+    try:
+        reader = make_reader(stream)
+        reader.get_summary()  # found through the footer, which a killed recorder never wrote
+        return reader.iter_messages(log_time_order=True)
+    except Exception:
+        stream.seek(0)
+        return NonSeekingReader(stream).iter_messages(log_time_order=False)  # never all in memory
+
+
+def view_messages(path: Path) -> Iterator[_Frame]:
+    """The view channels' messages of a recording, in log-time order (file order for a
+    recording cut short)."""
+    with _open(path) as stream:
         try:
-            reader = make_reader(stream)
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
+            for schema, channel, message in _records(stream):
                 if schema is None or not is_view_topic(channel.topic):
                     continue
                 yield _Frame(
@@ -61,10 +78,52 @@ def view_messages(path: Path) -> Iterator[_Frame]:
                     Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
                     channel.message_encoding, message.log_time, message.data,
                 )  # fmt: skip
+        except (EndOfFile, struct.error):
+            return  # cut short inside its last record: everything before it was played
         except FleetError:
             raise
         except Exception as err:
             raise FleetError(f"{path}: not a readable recording: {err}") from None
+
+
+@dataclass(frozen=True, slots=True)
+class ViewChannels:
+    """A recording's view channels (topic → schema, message encoding) and their messages."""
+
+    channels: dict[str, tuple[Schema, str]]
+    messages: int
+    from_summary: bool  # False: the file had no summary and was read through
+
+
+def view_channels(path: Path) -> ViewChannels:
+    """The view channels of a recording: from its MCAP summary (a recording closed
+    cleanly has one, so nothing else is read), else by reading it through (a recorder
+    killed mid-run leaves chunks but no summary)."""
+    with _open(path) as stream:
+        try:
+            summary = make_reader(stream).get_summary()
+        except Exception:  # truncated: no footer to find the summary by
+            summary = None
+    if summary is not None and summary.statistics is not None:
+        counts = summary.statistics.channel_message_counts
+        channels: dict[str, tuple[Schema, str]] = {}
+        messages = 0
+        for channel_id, channel in summary.channels.items():
+            schema = summary.schemas.get(channel.schema_id)
+            if schema is None or not is_view_topic(channel.topic):
+                continue
+            messages += counts.get(channel_id, 0)
+            if channel.topic not in channels:
+                channels[channel.topic] = (
+                    Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+                    channel.message_encoding,
+                )
+        return ViewChannels(channels, messages, from_summary=True)
+    channels, messages = {}, 0
+    for frame in view_messages(path):
+        messages += 1
+        channels.setdefault(frame.topic, (frame.schema, frame.message_encoding))
+    return ViewChannels(channels, messages, from_summary=False)
 
 
 # Playback starts once a viewer's subscriptions have come in: the first, and no other for
@@ -100,17 +159,16 @@ class Replay:
         self.path = path
         self.speed = speed
         self.context = Context()
-        self.channels: dict[str, foxglove.Channel] = {}
-        # a first pass advertises every channel before a viewer comes; playing streams the
-        # file again, so a long recording is never held in memory
-        self.messages = 0
-        for frame in view_messages(path):
-            self.messages += 1
-            if frame.topic not in self.channels:
-                self.channels[frame.topic] = foxglove.Channel(
-                    frame.topic, schema=frame.schema, message_encoding=frame.message_encoding,
-                    context=self.context,
-                )  # fmt: skip
+        # every channel advertised before a viewer comes (from the file's summary); playing
+        # streams the file, so a long recording is never held in memory
+        found = view_channels(path)
+        self.messages = found.messages
+        self.channels: dict[str, foxglove.Channel] = {
+            topic: foxglove.Channel(
+                topic, schema=schema, message_encoding=encoding, context=self.context
+            )
+            for topic, (schema, encoding) in found.channels.items()
+        }
         if not self.messages:
             raise FleetError(
                 f"{path} holds no view channels (recorded where the view extra was not "

@@ -398,6 +398,7 @@ def test_a_recording_replays_into_a_live_view_as_it_was_recorded(live_view, tmp_
         ]
     assert len(recorded) > 500
     replay = Replay(view.recorder.path, port=0, speed=10.0)
+    assert replay.messages == len(recorded)  # counted from the file's summary
     stop = threading.Event()
     try:
         with ViewClient(f"ws://127.0.0.1:{replay.server.port}") as client:
@@ -411,6 +412,45 @@ def test_a_recording_replays_into_a_live_view_as_it_was_recorded(live_view, tmp_
     finally:
         stop.set()
         replay.close()
+
+
+def test_a_recording_without_its_summary_is_read_through_for_its_channels(tmp_path):
+    from foxglove import Context
+
+    from ground_station.view_frames import ViewFrames
+    from ground_station.view_replay import view_channels, view_messages
+
+    mission = mission_with_obstacles()
+    path = tmp_path / "frames.mcap"
+    recorder = McapRecorder(path, flush_period_s=0.0)  # a chunk per message: many chunks
+    frames = ViewFrames(Context(), recorder, wall_clock=None)
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    for k in range(60):
+        t_s = 100.0 + 0.05 * k
+        fleet.on_target("t", target(t_s, seq=k))
+        for robot_id in mission.ring:
+            fleet.on_state("k", state(robot_id, t_s, x_m=1.0 + 0.01 * k, seq=k))
+        frames.log(fleet.picture(t_s))
+    recorder.close()
+    whole = view_channels(path)
+    assert whole.from_summary
+    topics = {"/fleet/scene", "/tf", "/fleet/log"} | {
+        f"/fleet/robot/{robot_id}/errors" for robot_id in mission.ring
+    }
+    assert set(whole.channels) == topics
+    assert whole.messages == sum(1 for _ in view_messages(path)) > 60 * len(topics) - 60
+    # a recorder killed mid-run leaves its chunks but no summary: the channels are found
+    # by reading the file through, up to where it ends, and its frames still play
+    data = path.read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    partial = view_channels(cut)
+    assert not partial.from_summary
+    assert set(partial.channels) == topics  # all of them in the first frame
+    assert whole.messages // 3 < partial.messages < whole.messages
+    times = [frame.log_time_ns for frame in view_messages(cut)]
+    assert len(times) == partial.messages and times == sorted(times)
 
 
 def test_a_recording_without_view_channels_is_refused_clearly(tmp_path):
