@@ -3,8 +3,9 @@
 The simulator's trace becomes what a distributed run records: the mission, the target
 (its motion model's position and velocity) and, for every robot still in the fleet, a
 `RobotState` and a `SimTruth` each step (the simulator has no estimator: the state is the
-truth), on the fleet's keys; then the view's frames at `view_hz` of simulated time are
-drawn from those messages (`add_view_frames`), as from a lockstep fleet's recording. So
+truth), on the fleet's keys, with the view's frames at `view_hz` of simulated time drawn
+from those messages as they are written (`FrameDrawer`), as `add_view_frames` draws a
+lockstep fleet's recording. So
 an in-process run, a distributed run and a live fleet open alike in Foxglove and in
 `ground-station plot`. It costs more than the stepping does: off unless asked for.
 """
@@ -25,7 +26,7 @@ from fleet.recording import McapRecorder
 from fleet.scenario import Scenario
 from fleet.sim.trace import Trace
 from fleet.target import target_trajectory
-from ground_station.view_rebuild import add_view_frames
+from ground_station.view_rebuild import FrameDrawer
 
 
 def write_run_mcap(path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace) -> int:
@@ -37,9 +38,21 @@ def write_run_mcap(path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace
     alive = scenario.alive(t_s)
     target_m, velocity = target_trajectory(scenario.target, t_s)
     recorder = McapRecorder(path, keys)
+    # the frames drawn as the messages are recorded, as from any lockstep recording
+    # (`add_view_frames`), without reading the file back
+    drawer = FrameDrawer(recorder, defaults.VIEW_HZ)
+    recorded = 0
 
     def record(key: str, message: FleetMessage, t: float) -> None:
-        recorder.record(key, encode(message), message.encoding(), log_time_ns=round(t * 1e9))
+        nonlocal recorded
+        log_ns = round(t * 1e9)
+        drawer.before(log_ns)
+        # built here from the trace, so valid already: recorded without decoding it again
+        payload = encode(message)
+        recorded += recorder.record(
+            key, payload, message.encoding(), log_time_ns=log_ns, checked=message
+        )
+        drawer.feed(key, message)
 
     try:
         record(keys.mission, mission, 0.0)
@@ -58,11 +71,10 @@ def write_run_mcap(path: Path, scenario: Scenario, t_s: np.ndarray, trace: Trace
                     keys, robot_id, i, k, t, trace, complex(target_m[k]), ring_now, ring
                 ):
                     record(key, message, t)
+        drawer.finish()
     finally:
         recorder.close()
-    # the frames, drawn from those messages as from any lockstep recording
-    add_view_frames(path, defaults.VIEW_HZ)
-    return recorder.recorded
+    return recorded
 
 
 def _robot_messages(

@@ -574,6 +574,41 @@ def test_a_recorder_before_the_first_tick_logs_at_the_messages_own_stamps(tmp_pa
     }
 
 
+def test_an_in_process_run_draws_the_frames_its_recording_would_get_afterwards(tmp_path):
+    from fleet.sim.run import run_scenario
+    from ground_station.view_rebuild import add_view_frames
+    from ground_station.view_replay import is_view_topic
+    from ground_station.view_sim_recording import write_run_mcap
+
+    scenario = load_scenario("paper-case-2").model_copy(update={"duration_s": 1.0})
+    result = run_scenario(scenario, tmp_path / "run", plot=False)
+    drawn = tmp_path / "drawn.mcap"
+    recorded = write_run_mcap(drawn, scenario, result.t_s, result.trace)
+    assert recorded == 2 + (scenario.steps + 1) * (1 + 2 * len(scenario.robots))
+    # the same run's fleet keys alone, as a lockstep recorder writes them, then the frames
+    # drawn afterwards: the very messages written while the run was recorded
+    raw = McapRecorder(tmp_path / "raw.mcap")
+    with drawn.open("rb") as stream:
+        for schema, channel, message in make_reader(stream).iter_messages(log_time_order=True):
+            if not is_view_topic(channel.topic):
+                encoding = f"application/json;{schema.name}"
+                assert raw.record(channel.topic, message.data, encoding, message.log_time)
+    raw.close()
+    assert add_view_frames(tmp_path / "raw.mcap") > 20  # 1 s at 20 Hz, and the end
+
+    def view_messages_of(path):
+        with path.open("rb") as stream:
+            return sorted(
+                (c.topic, m.log_time, m.data)
+                for _, c, m in make_reader(stream).iter_messages()
+                if is_view_topic(c.topic)
+            )
+
+    frames = view_messages_of(drawn)
+    assert len(frames) > 20 * (2 + len(scenario.robots))  # scene, /tf, a row per robot
+    assert frames == view_messages_of(tmp_path / "raw.mcap")
+
+
 def test_frames_drawn_afterwards_follow_the_asked_rate(tmp_path):
     from ground_station.view_rebuild import add_view_frames
 
