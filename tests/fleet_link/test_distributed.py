@@ -93,8 +93,13 @@ def assert_truth_within_localization(summary):
 
 
 # case1's view keeps this few messages for a viewer that falls behind, so its stuck viewer
-# overflows early: inside the first FLOOD_S, over which its firmware records are compared
+# overflows within its first seconds
 STUCK_BACKLOG_MESSAGES = 16
+# case1 and the flooded run: long enough for paper-case-1 to settle; case1 at most twice
+# real time, so its viewer is stuck at least 14 s of wall time on any machine, and its
+# firmware records are compared with the flooded run's (which has no viewer) all along
+CASE1_S = 28.0
+CASE1_SPEEDUP = "2"
 
 
 def stuck_viewer(url, done):
@@ -103,16 +108,19 @@ def stuck_viewer(url, done):
     with ViewClient(url) as client:
         client.wait_for(lambda c: c.messages("/fleet/scene"), 60)
         client.paused.set()
+        stuck_from_s = time.monotonic()
         done.wait()
+        stuck_s = time.monotonic() - stuck_from_s
         received = len(client.received)
-    return {"received": received}
+    return {"received": received, "stuck_s": stuck_s}
 
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
     """With a stuck viewer on its view all along: the runs it is compared with have none."""
     out = tmp_path_factory.mktemp("case1")
-    return out, run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s", "28",
+    return out, run_fleet(out, "paper-case-1", "--speedup", CASE1_SPEEDUP, "--duration-s",
+                          repr(CASE1_S),
                           "--no-plot", "--view-backlog", str(STUCK_BACKLOG_MESSAGES),
                           viewer=stuck_viewer)  # fmt: skip
 
@@ -174,7 +182,7 @@ def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(floode
     for path in (out / "run.mcap", tmp_path / "inproc" / "run.mcap"):
         with path.open("rb") as stream:
             times = [m.log_time for _, _, m in make_reader(stream).iter_messages()]
-        assert min(times) >= 0 and max(times) <= (FLOOD_S + 2) * 1e9, path
+        assert min(times) >= 0 and max(times) <= (CASE1_S + 2) * 1e9, path
     recorded = read_recording(tmp_path / "inproc" / "run.mcap")
     steps = round(2 / load_scenario("paper-case-1").dt_s) + 1  # every step, every robot
     assert len(recorded["RobotState"]) == 5 * steps == len(recorded["SimTruth"])
@@ -354,12 +362,20 @@ def inject_garbage(router, fleet_id, ring, stop):
     return sent, pushes, replayed
 
 
-FLOOD_S = 4.0
+# the secure run: as long as it takes the plain one to move every robot, compared with
+# case1's first seconds
+SHORT_S = 4.0
+
+
+# the flood's length, from before the fleet starts (its processes coming up are flooded
+# too) into its first seconds of running; the rest of the run is compared clean
+FLOOD_WALL_S = 8.0
 
 
 @pytest.fixture(scope="module")
 def flooded(tmp_path_factory, router):
-    """paper-case-1 for its first seconds, every subscribed key flooded with garbage."""
+    """paper-case-1 as long as case1, every subscribed key flooded with garbage from
+    before the fleet starts until `FLOOD_WALL_S` later."""
     out = tmp_path_factory.mktemp("flooded")
     ring = ["r1", "r2", "r3", "r4", "r5"]
     stop = threading.Event()
@@ -368,11 +384,14 @@ def flooded(tmp_path_factory, router):
         target=lambda: counts.append(inject_garbage(router, "g", ring, stop)), daemon=True
     )
     injector.start()
+    ends = threading.Timer(FLOOD_WALL_S, stop.set)
+    ends.start()
     try:
         summary = run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s",
-                            repr(FLOOD_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
+                            repr(CASE1_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
     finally:
         stop.set()
+        ends.cancel()
         injector.join(30)
     assert counts, "the injector failed"
     return out, dict(summary, sent=counts[0][0], refusals=counts[0][1], replayed=counts[0][2])
@@ -384,15 +403,17 @@ def records_until(path, until_s):
     return [line for line in lines if line["mcu_time_us"] <= until_s * 1e6 - 1]
 
 
-def test_the_stuck_viewer_lost_frames_inside_the_compared_window(case1):
-    """case1's firmware records are compared with runs that had no stuck viewer up to
-    FLOOD_S: well before then its view had logged more than the viewer's
-    backlog holds, so the server was dropping the stuck viewer's frames in that window."""
+def test_the_stuck_viewer_was_stuck_ten_seconds_and_lost_frames_early(case1):
+    """case1's firmware records are compared with the flooded run's, which had no viewer,
+    over the whole run: its viewer was stuck for more than 10 s of it, and from its first
+    seconds on the view had logged more than the viewer's backlog holds, so the server was
+    dropping the stuck viewer's frames almost all along."""
     case1_out, summary = case1
+    assert summary["viewer"]["stuck_s"] >= 10.0
     with (case1_out / "run.mcap").open("rb") as stream:
         logged = sum(
             1 for _, channel, m in make_reader(stream).iter_messages()
-            if channel.topic.startswith("/") and m.log_time < 0.5 * FLOOD_S * 1e9
+            if channel.topic.startswith("/") and m.log_time < 2.0 * 1e9
         )  # fmt: skip
     assert logged > 2 * (STUCK_BACKLOG_MESSAGES + summary["viewer"]["received"])
 
@@ -404,15 +425,16 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     assert summary["replayed"] > 100  # the run's own messages, played back again and again
     assert any(text.startswith("refused") for text in summary["refusals"])
     assert set(summary["process_exit_codes"].values()) == {0}
+    # garbage on every key in one run, a stuck viewer in the other: the same commands
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
-        flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
-        clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
+        flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", CASE1_S)
+        clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", CASE1_S)
         assert flooded_record == clean_record
-        assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 50
-    # the same seed gives the same summary: the clean run's first seconds, summarised alike
-    clean = summarise(load_fleet_run(case1_out / "run.mcap", until_s=FLOOD_S), 1.0)
-    dirty = summarise(load_fleet_run(out / "run.mcap", until_s=FLOOD_S), 1.0)
-    assert clean == dirty and clean["final"]["radius_err_max_m"] is not None
+        assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 1000
+    # the same seed gives the same summary (their runs' wall times aside)
+    clean = summarise(load_fleet_run(case1_out / "run.mcap"), 1.0)
+    dirty = summarise(load_fleet_run(out / "run.mcap"), 1.0)
+    assert clean == dirty and clean["settle_time_s"] is not None
     states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         last = max((s for s in states if s.robot_id == robot_id), key=lambda s: s.seq)
@@ -457,7 +479,7 @@ def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, 
             out = tmp_path / "out"
             summary = run_fleet(out, "paper-case-1", "--profile", "secure", "--certs",
                                 str(certs.directory), "--router", router, "--fleet-id", "tls5",
-                                "--speedup", "max", "--duration-s", repr(FLOOD_S), "--no-plot",
+                                "--speedup", "max", "--duration-s", repr(SHORT_S), "--no-plot",
                                 viewer=viewer_of_every_robot)  # fmt: skip
     assert summary["router"] == router and set(summary["process_exit_codes"].values()) == {0}
     assert seen == set(ring)
@@ -465,6 +487,6 @@ def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, 
     assert summary["viewer"] >= {f"robot/{r}" for r in ring}
     case1_out, _ = case1
     for robot_id in ring:
-        secure = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
-        assert secure == records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOOD_S)
+        secure = records_until(out / "firmware" / f"{robot_id}.jsonl", SHORT_S)
+        assert secure == records_until(case1_out / "firmware" / f"{robot_id}.jsonl", SHORT_S)
         assert sum(line["type"] == "SetWheelSpeeds" for line in secure) > 50
