@@ -59,14 +59,16 @@ def handler(args: argparse.Namespace) -> int:
         except OSError as err:
             raise FleetError(f"cannot set up the simulated device: {err}") from err
     stop = threading.Event()
-    # SIGTERM (systemd, docker, kill) ends the simulator as cleanly as Ctrl-C does.
-    previous = signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    # Ctrl-C and SIGTERM (systemd, docker, kill) end the simulator alike, within one pass of
+    # its loop. Both are set here, as the other commands do: a process started in the
+    # background by a shell inherits SIGINT ignored, and would never see Ctrl-C otherwise.
+    stopping = (signal.SIGINT, signal.SIGTERM)
+    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in stopping}
     print(server.address, flush=True)
     try:
         server.serve(stop)
-    except KeyboardInterrupt:
-        pass
     finally:
         server.close()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return 0

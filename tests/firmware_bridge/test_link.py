@@ -229,13 +229,21 @@ def test_corrupted_frames_to_the_firmware_are_counted_and_flagged(server, link_p
 
 
 @contextlib.contextmanager
-def firmware_sim_process(*options: str) -> Iterator[tuple[subprocess.Popen[str], str]]:
-    """The real `fleet firmware-sim` command in its own process, and the address it prints."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "fleet.cli", "firmware-sim", *options],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
+def firmware_sim_process(
+    *options: str, sigint_ignored: bool = False
+) -> Iterator[tuple[subprocess.Popen[str], str]]:
+    """The real `fleet firmware-sim` command in its own process, and the address it prints.
+    `sigint_ignored`: started as a shell starts a background job, SIGINT ignored."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if sigint_ignored else None
+    try:  # an ignored signal stays ignored across exec: the child starts with it so
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "fleet.cli", "firmware-sim", *options],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
     try:
         assert proc.stdout is not None
         yield proc, proc.stdout.readline().strip()
@@ -247,9 +255,15 @@ def firmware_sim_process(*options: str) -> Iterator[tuple[subprocess.Popen[str],
             proc.stdout.close()
 
 
-@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "term"])
-def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal):
-    with firmware_sim_process("--link", link_path, "--seed", "3") as (proc, address):
+@pytest.mark.parametrize(
+    ("stop_signal", "sigint_ignored"),
+    [(signal.SIGINT, False), (signal.SIGTERM, False), (signal.SIGINT, True)],
+    ids=["ctrl-c", "term", "ctrl-c-started-in-the-background"],
+)
+def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal, sigint_ignored):
+    with firmware_sim_process(
+        "--link", link_path, "--seed", "3", sigint_ignored=sigint_ignored
+    ) as (proc, address):
         assert address == link_path
         with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
             assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
