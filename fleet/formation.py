@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import cmath
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Literal, NamedTuple
+from typing import Literal, NamedTuple, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -231,6 +231,21 @@ def repulsion_and_proximity(
     return u_rep, Proximity(clearance_m, separation_m.reshape(bias_m.shape))
 
 
+Layout = TypeVar("Layout")
+
+
+def _layout(
+    cache: dict[tuple[int, int], Layout], build: Callable[[int, Obstacles, int], Layout],
+    bias_m: ComplexArray, obstacles: Obstacles,
+) -> Layout:  # fmt: skip
+    """A dense pass's constants for these robots and run axes, built on first use."""
+    key = (bias_m.shape[-1], bias_m.ndim - 1)
+    layout = cache.get(key)
+    if layout is None:
+        layout = cache[key] = build(key[0], obstacles, key[1])
+    return layout
+
+
 def _one_pass_repulsion(
     bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
@@ -239,11 +254,7 @@ def _one_pass_repulsion(
     5-robot step costs its calls, not its arithmetic)."""
     robots = bias_m.shape[-1]
     by_robot = bias_m.T  # (n, runs…)
-    layout = obstacles._one_pass_layouts.get((robots, bias_m.ndim - 1))
-    if layout is None:
-        layout = obstacles._one_pass_layouts[robots, bias_m.ndim - 1] = _one_pass_layout(
-            robots, obstacles, bias_m.ndim - 1
-        )
+    layout = _layout(obstacles._one_pass_layouts, _one_pass_layout, bias_m, obstacles)
     repellers = by_robot
     if obstacles.count:
         placed = layout.obstacle_position_m
@@ -299,13 +310,8 @@ def _pair_repulsion(
     repellers run across contiguous rows of runs: several times faster for a
     Monte-Carlo batch than reducing a short last axis, and no different for one run.
     """
-    robots = bias_m.shape[-1]
     by_robot = bias_m.T  # (n, runs…)
-    layout = obstacles._pair_layouts.get((robots, bias_m.ndim - 1))
-    if layout is None:
-        layout = obstacles._pair_layouts[robots, bias_m.ndim - 1] = _pair_layout(
-            robots, obstacles, bias_m.ndim - 1
-        )
+    layout = _layout(obstacles._pair_layouts, _pair_layout, bias_m, obstacles)
     corrupted = not np.isfinite(bias_m).all()
     offset = by_robot[layout.first] - by_robot[layout.second]  # (pairs, runs…)
     distance_m = np.abs(offset)
