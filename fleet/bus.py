@@ -22,7 +22,14 @@ from fleet import defaults
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.keys import FleetKeys
-from fleet.messages import Command, FleetMessage, MessageRejectedError, decode, encode
+from fleet.messages import (
+    Command,
+    FleetMessage,
+    MessageRejectedError,
+    decode,
+    encode,
+    robot_scoped,
+)
 from fleet.zenoh_config import to_zenoh
 
 M = TypeVar("M", bound=FleetMessage)
@@ -171,8 +178,7 @@ class FleetBus:
         """A sample as `model`, or MessageRejectedError (counted by the caller)."""
         message = decode(model, sample.payload.to_bytes(), str(sample.encoding))
         # a message that names its robot, on that robot's own key: the two must agree
-        scoped = "{robot_id}" in model.key_template and "robot_id" in model.model_fields
-        if scoped and getattr(message, "robot_id", None) != self.keys.robot_of(key):
+        if robot_scoped(model) and getattr(message, "robot_id", None) != self.keys.robot_of(key):
             raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
         if self._freshness is not None:
             with self._lock:  # callbacks and the loop's drains validate from several threads
@@ -276,7 +282,6 @@ class MessageQueue(Generic[M]):
         self._subscriber = subscriber
         self._model = model
         self._skip_key = skip_key
-        self._scoped = "{robot_id}" in model.key_template and "robot_id" in model.model_fields
         self.rejected = 0  # this queue's own, also counted in the bus's `rejected`
 
     def _reject(self, err: MessageRejectedError) -> None:

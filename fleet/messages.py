@@ -11,6 +11,7 @@ No I/O here: `encode` and `decode` work on bytes.
 
 from __future__ import annotations
 
+import functools
 import secrets
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
@@ -275,6 +276,14 @@ class MessageRejectedError(ValueError):
 
 def encode(message: FleetMessage) -> bytes:
     return message.model_dump_json().encode()
+
+
+@functools.cache
+def robot_scoped(model: type[FleetMessage]) -> bool:
+    """A message that names its robot and goes on that robot's own key (a state, a truth):
+    the two must agree. Cached: pydantic's `model_fields` costs microseconds a lookup,
+    and every message received asks."""
+    return "{robot_id}" in model.key_template and "robot_id" in model.model_fields
 
 
 def decode(

@@ -33,6 +33,7 @@ from fleet.messages import (
     FleetMessage,
     MessageRejectedError,
     decode,
+    robot_scoped,
 )
 
 _MODELS: dict[str, type[FleetMessage]] = {model.__name__: model for model in MESSAGE_TYPES}
@@ -128,12 +129,12 @@ class McapRecorder:
         if model is None:
             raise MessageRejectedError("schema", f"unknown encoding {encoding!r}")
         message = decode(model, payload, encoding)
-        scoped = (
-            self._keys is not None
-            and "{robot_id}" in model.key_template
-            and "robot_id" in model.model_fields
-        )
-        if scoped and getattr(message, "robot_id", None) != self._keys.robot_of(key):  # type: ignore[union-attr]
+        keys = self._keys
+        if (
+            keys is not None
+            and robot_scoped(model)
+            and getattr(message, "robot_id", None) != keys.robot_of(key)
+        ):
             raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
         return message
 
