@@ -32,7 +32,8 @@ ERRORS_TOPIC = "/fleet/robot/{robot_id}/errors"
 # Obstacles again after this much wall time or log time, whichever comes first: a late
 # live viewer, or a recording played from its middle, has them within a second.
 STATIC_PERIOD_S = 1.0
-# trails, desired circles and the target's path: sent this often (their lifetime is 1 s)
+# trails, desired circles, the target's path, and what /tf moves (bodies, the target):
+# sent this often (their lifetime is 1 s), bodies also at once when one would look different
 LINES_PERIOD_S = 0.25
 _ERROR_CHANNELS_MAX = 1000
 # one encoder for every JSON row (json.dumps with options builds one per call); NaN refused
@@ -96,6 +97,7 @@ class ViewFrames:
         self._static_log_ns = -1
         self._lines_log_ns = -1
         self._lines_robots: frozenset[str] = frozenset()
+        self._bodies_shown: object = None
         self._static_mission: object = None
         self._last_picture: Picture | None = None
 
@@ -135,7 +137,15 @@ class ViewFrames:
         )
         if lines:
             self._lines_log_ns, self._lines_robots = log_ns, robots
-        self.scene.log(view_scene.scene_update(picture, lines), log_ns)
+        # what the bodies show: each robot's mode (colour, label) and whether it has a frame
+        shown = (
+            picture.target_xy_m is not None,
+            tuple((r.row.robot_id, r.row.mode, view_scene.has_frame(r)) for r in picture.robots),
+        )
+        bodies = lines or shown != self._bodies_shown
+        if bodies:
+            self._bodies_shown = shown
+        self.scene.log(view_scene.scene_update(picture, lines, bodies), log_ns)
         self.tf.log(view_scene.frame_transforms(picture), log_ns)
         for robot in picture.robots:
             channel = self._errors_channel(robot.row.robot_id)

@@ -165,10 +165,18 @@ def _robot_body(mode: str, label: str) -> tuple[CubePrimitive, ArrowPrimitive, T
     return body, heading, text
 
 
-def _robot_entities(robot: RobotPicture, t_s: float, lines: bool) -> list[SceneEntity]:
+def has_frame(robot: RobotPicture) -> bool:
+    """Its pose is known, so it has a frame of its own to be drawn in (`/tf`)."""
+    state = robot.state
+    return finite(state.x_m, state.y_m, state.theta_rad)
+
+
+def _robot_entities(
+    robot: RobotPicture, t_s: float, lines: bool, bodies: bool
+) -> list[SceneEntity]:
     state, mode = robot.state, robot.row.mode
     out: list[SceneEntity] = []
-    if finite(state.x_m, state.y_m, state.theta_rad):  # else it has no frame to be drawn in
+    if bodies and has_frame(robot):
         body, heading, text = _robot_body(mode, f"{state.robot_id} {mode}")
         entity = _entity(
             f"robot/{state.robot_id}", t_s, ENTITY_LIFETIME_S, frame_id=state.robot_id,
@@ -203,18 +211,20 @@ _TARGET = SpherePrimitive(
 )
 
 
-def scene_update(picture: Picture, lines: bool = True) -> SceneUpdate:
-    """Everything that moves: robots, bias points, target, ring, and with `lines` the
-    trails, desired circles and the target's path.
+def scene_update(picture: Picture, lines: bool = True, bodies: bool = True) -> SceneUpdate:
+    """What moves in the world's frame: bias points and the ring; with `bodies` what moves
+    with a frame of its own (each robot's body, heading and label, the target); with
+    `lines` the trails, desired circles and the target's path.
 
-    Those three are most of a frame's points (a hundred per trail, 48 per circle) and
-    change slowly (a trail gains a point every 5 cm; a circle moves with the target's
-    frame, which `/tf` carries), so the view sends them a few times a second rather than
-    every frame; their lifetime outlasts the gap."""
+    Bodies are moved by `/tf` (every frame) and change only with a robot's mode; lines are
+    most of a frame's points (a hundred per trail, 48 per circle) and change slowly (a
+    trail gains a point every 5 cm; a circle moves with the target's frame). So the view
+    sends both a few times a second rather than every frame (their lifetime outlasts the
+    gap), and bodies at once when one would look different."""
     t_s = picture.now_s
     entities: list[SceneEntity] = []
     for robot in picture.robots:
-        entities.extend(_robot_entities(robot, t_s, lines))
+        entities.extend(_robot_entities(robot, t_s, lines, bodies))
         if lines and picture.target_xy_m is not None and robot.desired_radius_m is not None:
             circle = _circle(robot.desired_radius_m, _rgba(robot.row.mode, 0.35))
             entity = _entity(
@@ -222,7 +232,7 @@ def scene_update(picture: Picture, lines: bool = True) -> SceneUpdate:
                 lines=[circle],
             )  # fmt: skip
             entities.append(entity)
-    if picture.target_xy_m is not None:
+    if picture.target_xy_m is not None and bodies:
         entities.append(
             _entity("target", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME, spheres=[_TARGET])
         )
@@ -280,7 +290,7 @@ def frame_transforms(picture: Picture) -> FrameTransforms:
     for robot in picture.robots:
         state, truth = robot.state, robot.truth
         poses = []
-        if finite(state.x_m, state.y_m, state.theta_rad):
+        if has_frame(robot):
             poses.append((state.robot_id, state.x_m, state.y_m, state.theta_rad))
         if truth is not None:
             poses.append((f"{truth.robot_id}/truth", truth.x_m, truth.y_m, truth.theta_rad))

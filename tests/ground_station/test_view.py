@@ -636,7 +636,7 @@ def test_lines_go_out_four_times_a_second_and_at_once_for_a_robot_new_in_the_pic
     drawn = []
     real = view_scene.scene_update
     monkeypatch.setattr(view_scene, "scene_update",
-                        lambda p, lines=True: drawn.append(lines) or real(p, lines))  # fmt: skip
+                        lambda p, lines, bodies: drawn.append(lines) or real(p, lines, bodies))  # fmt: skip
     mission = mission_with_obstacles()
     fleet = FleetPicture()
     fleet.on_mission("m", mission)
@@ -651,3 +651,35 @@ def test_lines_go_out_four_times_a_second_and_at_once_for_a_robot_new_in_the_pic
     # every 0.25 s of log time from the last time they went out: the join at 1.10 s is one
     lines_at = [1.0, 1.10, 1.35]
     assert drawn == [round(1.0 + 0.05 * k, 2) in lines_at for k in range(11)]
+
+
+def test_bodies_go_out_with_the_lines_and_at_once_when_a_robot_would_look_different():
+    from foxglove import Context
+
+    from ground_station import view_frames
+
+    mission = mission_with_obstacles()
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    frames = view_frames.ViewFrames(Context(), wall_clock=None)
+    sent = []
+
+    def kinds(message, log_ns):  # what each scene message of the moving things holds
+        ids = {e.id.split("/")[0] for e in scene_class().FromString(message.encode()).entities}
+        if ids != {"obstacle"}:
+            sent.append(ids)
+
+    frames.scene.log = kinds
+    first = mission.ring[0]
+    for k in range(11):  # 20 Hz over half a second
+        t_s = 1.0 + 0.05 * k
+        mode = "estop" if k >= 3 else "running"  # its colour changes on the fourth frame
+        fleet.on_target("t", target(t_s, seq=k))
+        fleet.on_state("k", state(first, t_s, x_m=1.0 + 0.1 * k, seq=k, mode=mode))
+        frames.log(fleet.picture(0.0))
+    bodies_at = [k for k, ids in enumerate(sent) if "robot" in ids]
+    # at 1.0 s and every 0.25 s after it (lines and bodies), and at once on the change
+    assert bodies_at == [0, 3, 5, 10]
+    assert [k for k, ids in enumerate(sent) if "target" in ids] == bodies_at
+    assert all("bias" in ids for ids in sent)  # the bias points move in the world: every frame
+    assert [k for k, ids in enumerate(sent) if "trail" in ids] == [5, 10]  # two points on
