@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import math
 
+from fleet import defaults
+
 
 def positive(text: str, what: str) -> float:
     """A finite number above 0; `what` names it in the error ("rate in Hz")."""
@@ -28,3 +30,16 @@ def positive_count(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
     return value
+
+
+def add_view_backlog(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, when: str = ""
+) -> None:
+    """`--view-backlog MESSAGES`, as every command that serves the view takes it; `when`
+    says when it applies ("with --view: ")."""
+    parser.add_argument(
+        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        metavar="MESSAGES",
+        help=f"{when}messages a viewer may fall behind before it loses its oldest "
+        "(default %(default)s)",
+    )  # fmt: skip

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
-from fleet.cli_args import positive_count
+from fleet.cli_args import add_view_backlog
 from fleet.errors import FleetError
 
 if TYPE_CHECKING:
@@ -87,12 +87,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help=f"serve the live Foxglove view (default {view_at}; the recorder serves it, so "
         "run.mcap holds the same frames); off unless asked for",
     )  # fmt: skip
-    fleet.add_argument(
-        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
-        metavar="MESSAGES",
-        help="with --view: messages a viewer may fall behind before it loses its oldest "
-        "(default %(default)s)",
-    )  # fmt: skip
+    add_view_backlog(fleet, when="with --view: ")
     fleet.add_argument(
         "--absolute-pose-hz", type=float, metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",

@@ -26,7 +26,7 @@ from types import FrameType
 from typing import Any
 
 from fleet import defaults
-from fleet.cli_args import positive, positive_count
+from fleet.cli_args import add_view_backlog, positive
 from fleet.errors import FleetError, run_command
 from fleet.zenoh_config import add_zenoh_arguments
 
@@ -410,12 +410,7 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
         "--view-hz", type=_positive_hz, default=defaults.VIEW_HZ,
         help="frames a second (default %(default)s)",
     )  # fmt: skip
-    parser.add_argument(
-        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
-        metavar="MESSAGES",
-        help="messages a viewer may fall behind before it loses its oldest (default "
-        "%(default)s)",
-    )  # fmt: skip
+    add_view_backlog(parser)
     parser.add_argument(
         "--view-tls-cert", type=Path, metavar="PEM",
         help="serve wss:// with this certificate (needed for the operator services off loopback)",
