@@ -18,8 +18,9 @@ subscribes to every channel the view advertises. Once the view draws every robot
 - `view_cpu_by_thread_percent`: the same CPU split by the view's threads (`thread_cpu_s`):
   Python (validation, building), Zenoh's runtime (ingest), the SDK's server;
 - `viewer_messages_per_s`: the messages the viewer read / the window;
-- `player_late_max_s`: the stand-in fleet's worst lateness in the window (well under its
-  20 ms period, or it sent less than a fleet would and the view's figure is too low).
+- `player_late_max_s`: how late the stand-in fleet started its worst tick in the window
+  (well under its 20 ms period, or it sent less than a fleet would and the view's figure
+  is too low).
 
 Aims: the view at most 6 % of a core at 5 robots and 25 % at 50.
 """
@@ -76,6 +77,10 @@ class FleetPlayer:
         self.radii_m = list(self.mission.formation.radii_m)
         self.stop = threading.Event()
         self.pacer = Pacer()
+        # `measuring`: set by the bench when its window opens; the lateness is written by
+        # the player's thread alone
+        self.measuring = False
+        self.window_late_max_s = 0.0  # how late a tick started, worst, while measuring
         self.thread = threading.Thread(target=self._run, name="fleet-player", daemon=True)
 
     def start(self) -> None:
@@ -91,6 +96,8 @@ class FleetPlayer:
         last_mission_s = -math.inf
         seq = 0
         while self.pacer.wait(1.0 / FLEET_HZ, self.stop):
+            if self.measuring:
+                self.window_late_max_s = max(self.window_late_max_s, self.pacer.lateness_s)
             now_s = time.time()
             if now_s - last_mission_s >= 1.0:
                 bus.publish(keys.mission, self.mission)
@@ -152,7 +159,7 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
         pid = view.process.pid
         cpu0, bytes0, size0 = cpu_time_s(pid), viewer.bytes_read, _size(recording)
         threads0, messages0, wall0 = thread_cpu_s(pid), viewer.messages_read, time.monotonic()
-        player.pacer.late_max_s = 0.0  # the player's lateness within the window only
+        player.measuring = True  # the player's lateness within the window only
         time.sleep(seconds)  # the measured window: nothing to wait for but time
         cpu1, bytes1, size1 = cpu_time_s(pid), viewer.bytes_read, _size(recording)
         threads1, messages1 = thread_cpu_s(pid), viewer.messages_read
@@ -166,7 +173,7 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
             "live_bytes_per_s": (bytes1 - bytes0) / wall_s,
             "mcap_bytes_per_hour": (size1 - size0) * 3600.0 / wall_s,
             "viewer_messages_per_s": (messages1 - messages0) / wall_s,
-            "player_late_max_s": player.pacer.late_max_s,
+            "player_late_max_s": player.window_late_max_s,
         }
 
 

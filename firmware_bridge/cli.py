@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
 
 from firmware_bridge.sim_firmware import parameters
 
@@ -34,6 +32,7 @@ def handler(args: argparse.Namespace) -> int:
     from firmware_bridge.sim_firmware.server import FirmwareServer
     from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
     from fleet.errors import FleetError
+    from fleet.signals import stop_on_signals
 
     # The flags go the way a simulated motor controller's URL options go.
     options = parameters.options_from_arguments(args)
@@ -58,17 +57,10 @@ def handler(args: argparse.Namespace) -> int:
             server = PtyFirmwareServer(config, seed=seed, link_path=args.link)
         except OSError as err:
             raise FleetError(f"cannot set up the simulated device: {err}") from err
-    stop = threading.Event()
-    # Ctrl-C and SIGTERM (systemd, docker, kill) end the simulator alike, within one pass of
-    # its loop. Both are set here, as the other commands do: a process started in the
-    # background by a shell inherits SIGINT ignored, and would never see Ctrl-C otherwise.
-    stopping = (signal.SIGINT, signal.SIGTERM)
-    previous = {sig: signal.signal(sig, lambda signum, frame: stop.set()) for sig in stopping}
+    stop = stop_on_signals()  # Ctrl-C and SIGTERM alike, within one pass of its loop
     print(server.address, flush=True)
     try:
         server.serve(stop)
     finally:
         server.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0

@@ -23,10 +23,13 @@ from fleet.neighbours import pairs_within
 
 # Up to this many robots, robot–robot repulsion looks at all n(n − 1)/2 pairs; above it,
 # a spatial index finds the pairs within ρ₀. For one run the two cost the same near 90
-# robots here; for a batch of 100 runs near 55.
+# robots here (set for that: large formations are simulated one run at a time); for a
+# batch of 100 runs near 55.
 DENSE_PAIRS_MAX_ROBOTS = 80
 # Below this many robot–repeller entries (n·(n + m)·runs) one pass over them all costs
-# less than computing each robot pair once in more numpy calls: about 60 runs of 5 robots.
+# less than computing each robot pair once in more numpy calls; the two cross between
+# 2,500 and 10,000 entries with the shape. 5 robots and 3 obstacles switch at 103 runs,
+# one run at 63 robots.
 PAIR_PASS_MIN_ENTRIES = 4096
 IntArray = NDArray[np.intp]
 
@@ -200,9 +203,9 @@ def repulsion_and_proximity(
     """Eq. 24 over static obstacles and the other robots' bias points (the paper counts
     neighbouring robots among the obstacles), for robots of any leading shape.
 
-    Small formations look at every robot and obstacle (one run or a few in one pass, a
-    batch each robot pair once); large ones find robot pairs within ρ₀ with a spatial
-    index. A robot whose bias point is not finite (a
+    Formations of up to `DENSE_PAIRS_MAX_ROBOTS` look at every robot and obstacle (small
+    arrays in one pass, large ones each robot pair once); larger ones find robot pairs
+    within ρ₀ with a spatial index. A robot whose bias point is not finite (a
     corrupted pose) repels no one; its own command comes out non-finite and is stopped
     by `law.saturate`.
     """
@@ -250,7 +253,7 @@ def _one_pass_repulsion(
     bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
     """Every robot against every robot and obstacle, one (n, n + m, runs…) pass: twice the
-    arithmetic of `_pair_repulsion` in the fewest numpy calls, for one run or a few (a
+    arithmetic of `_pair_repulsion` in the fewest numpy calls, for small arrays (a
     5-robot step costs its calls, not its arithmetic)."""
     robots = bias_m.shape[-1]
     by_robot = bias_m.T  # (n, runs…)
@@ -301,7 +304,7 @@ def _pair_repulsion(
     bias_m: ComplexArray, obstacles: Obstacles, gains: Gains
 ) -> tuple[ComplexArray, Proximity]:
     """Every robot pair once and every robot–obstacle pair: half the arithmetic of
-    `_one_pass_repulsion` in more numpy calls, for batches.
+    `_one_pass_repulsion` in more numpy calls, for large arrays (a batch, a big run).
 
     The two terms of Eq. 24 between robots i and j are opposite (the same distance, the
     offset of the other sign, a robot's radius 0), so each pair i < j is computed once

@@ -8,10 +8,8 @@ sends them in real time from the latest true poses.
 from __future__ import annotations
 
 import argparse
-import signal
 import threading
 import time
-from types import FrameType
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -53,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     from fleet import defaults
     from fleet.bus import FleetBus
     from fleet.errors import FleetError
+    from fleet.signals import stop_on_signals
     from fleet.sim.lockstep import LockstepClock
     from fleet.sim.mocap import MocapFeed
     from fleet.zenoh_config import client_config_from_args
@@ -60,13 +59,7 @@ def run(args: argparse.Namespace) -> int:
     speedup = None if args.speedup == "max" else float(args.speedup)
     if speedup is not None and not speedup > 0:
         raise FleetError(f"--speedup must be positive or max, got {args.speedup}")
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals()
     mocap = None
     if args.absolute_pose_hz:
         mocap = MocapFeed(

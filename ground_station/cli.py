@@ -22,24 +22,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 from fleet import defaults
 from fleet.cli_args import add_view_backlog, positive
 from fleet.errors import FleetError, run_command
+from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
-
-
-def _stop_on_signals() -> threading.Event:
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    return stop
 
 
 def _fleet_id(args: argparse.Namespace) -> str:
@@ -71,7 +60,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         if certs is None or not args.fleet_id:
             raise FleetError("--robots needs --certs DIR and --fleet-id ID")
         policy = access_policy(args.fleet_id, args.robots)
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     try:
         config = router_config_dict(listen, certs=certs, access_control=policy)
         session = zenoh.open(to_zenoh(config))
@@ -119,7 +108,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         config: Any = router_config_dict(listen, **_secure_router(args, profile, mission))
     else:
         config = client_config_from_args(args)
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     bus = FleetBus(config, _fleet_id(args))
     recorder = view = None
     with bus:
@@ -215,7 +204,7 @@ def cmd_view(args: argparse.Namespace) -> int:
         return _replay(args)
     settings = _view_settings(args, recording=False)  # served: the parser sets `view`
     assert settings is not None
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     with _client(args) as bus:
         view = _start_view(settings, bus, stop)
         try:
@@ -230,7 +219,7 @@ def _replay(args: argparse.Namespace) -> int:
     from ground_station.view_replay import Replay
 
     host, port = parse_listen(args.view_listen)
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     replay = Replay(
         args.recording, host, port, speed=args.speed, backlog_messages=args.view_backlog
     )
@@ -238,6 +227,9 @@ def _replay(args: argparse.Namespace) -> int:
         url = ws_url(host, replay.server.port)
         print(f"view: {url}", flush=True)
         print(f"view app: {app_url(url)}", flush=True)
+        if not replay.from_summary:
+            print(f"replay: {args.recording} has no summary (its recorder was killed?): "
+                  "played in file order, up to where it ends", flush=True)  # fmt: skip
         print(f"replay: {replay.messages} messages; playing when a viewer subscribes",
               flush=True)  # fmt: skip
         if replay.play(stop):
@@ -273,7 +265,7 @@ def cmd_target(args: argparse.Namespace) -> int:
     from fleet.mission import load_mission
     from ground_station.station import GroundStation
 
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     with _client(args) as bus:
         if args.mission:
             t0_s = args.t0_s if args.t0_s is not None else time.time()
@@ -296,7 +288,7 @@ def cmd_target(args: argparse.Namespace) -> int:
 def cmd_monitor(args: argparse.Namespace) -> int:
     from ground_station.monitor import run_monitor
 
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     with _client(args, "monitor") as bus:
         run_monitor(bus, stop, once_after_s=args.once)
     return 0
@@ -325,7 +317,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     # drawing takes no CPU from a fleet that runs as fast as it can (unless it is watched).
     afterwards = args.sim_time and not args.view and installed("foxglove")
     view_settings = None if afterwards else _view_settings(args, recording=True)
-    stop = _stop_on_signals()
+    stop = stop_on_signals()
     with _client(args) as bus:
         recorder = start_recording(bus, args.out, sim_time=args.sim_time)
         view = None

@@ -20,8 +20,9 @@ from typing import Any, BinaryIO
 
 import foxglove
 from foxglove import Context, Schema
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
+from mcap.summary import Summary
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -53,16 +54,27 @@ def _open(path: Path) -> BinaryIO:
         raise FleetError(f"cannot read recording {path}: {err.strerror or err}") from None
 
 
-def _records(stream: BinaryIO) -> Iterator[tuple[Any, Any, Any]]:
-    """A recording's messages in log-time order; one without its summary (its recorder
-    was killed) in file order, up to its last whole record."""
+# what reading a file's summary raises when the file has none to find (its end is missing)
+_NO_SUMMARY = (McapError, struct.error, ValueError, OSError)  # OSError: shorter than an end
+
+
+def _summary(stream: BinaryIO) -> Summary | None:
+    """The file's MCAP summary, found through its footer; None for a file cut short (a
+    recorder killed mid-run never wrote its end)."""
     try:
-        reader = make_reader(stream)
-        reader.get_summary()  # found through the footer, which a killed recorder never wrote
-        return reader.iter_messages(log_time_order=True)
-    except Exception:
+        return make_reader(stream).get_summary()
+    except _NO_SUMMARY:
+        return None
+    finally:
         stream.seek(0)
-        return NonSeekingReader(stream).iter_messages(log_time_order=False)  # never all in memory
+
+
+def _records(stream: BinaryIO) -> Iterator[tuple[Any, Any, Any]]:
+    """A recording's messages in log-time order; one without its summary in file order,
+    up to its last whole record."""
+    if _summary(stream) is not None:
+        return make_reader(stream).iter_messages(log_time_order=True)
+    return NonSeekingReader(stream).iter_messages(log_time_order=False)  # never all in memory
 
 
 def view_messages(path: Path) -> Iterator[_Frame]:
@@ -99,11 +111,10 @@ def view_channels(path: Path) -> ViewChannels:
     """The view channels of a recording: from its MCAP summary (a recording closed
     cleanly has one, so nothing else is read), else by reading it through (a recorder
     killed mid-run leaves chunks but no summary)."""
+    if path.is_file() and path.stat().st_size == 0:
+        raise FleetError(f"{path} is empty: not a recording")
     with _open(path) as stream:
-        try:
-            summary = make_reader(stream).get_summary()
-        except Exception:  # truncated: no footer to find the summary by
-            summary = None
+        summary = _summary(stream)
     if summary is not None and summary.statistics is not None:
         counts = summary.statistics.channel_message_counts
         channels: dict[str, tuple[Schema, str]] = {}
@@ -169,6 +180,12 @@ class Replay:
             )
             for topic, (schema, encoding) in found.channels.items()
         }
+        self.from_summary = found.from_summary
+        if not self.messages and not found.from_summary:
+            raise FleetError(
+                f"{path} has no summary and no view frames before it ends: its recorder "
+                "was stopped before it wrote any (killed?)"
+            )
         if not self.messages:
             raise FleetError(
                 f"{path} holds no view channels (recorded where the view extra was not "

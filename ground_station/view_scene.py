@@ -236,9 +236,9 @@ def scene_update(picture: Picture, lines: bool = True, bodies: bool = True) -> S
         entities.append(
             _entity("target", t_s, ENTITY_LIFETIME_S, frame_id=TARGET_FRAME, spheres=[_TARGET])
         )
-        if lines and len(picture.target_path_xy_m) >= 2:
-            path = _line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01)
-            entities.append(_entity("target_path", t_s, ENTITY_LIFETIME_S, lines=[path]))
+    if lines and picture.target_xy_m is not None and len(picture.target_path_xy_m) >= 2:
+        path = _line(picture.target_path_xy_m, (1.0, 0.35, 0.0, 0.5), 0.01)
+        entities.append(_entity("target_path", t_s, ENTITY_LIFETIME_S, lines=[path]))
     if picture.mission is not None:
         ring_xy = []
         drawn = {robot.state.robot_id: robot for robot in picture.robots}

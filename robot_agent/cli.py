@@ -10,16 +10,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import TYPE_CHECKING
 
 from fleet.errors import FleetError, dump_stacks_on_sigusr1
+from fleet.signals import stop_on_signals
 
 if TYPE_CHECKING:
     from fleet.bus import FleetBus
@@ -80,13 +79,7 @@ def run(args: argparse.Namespace) -> int:
         )
     )
     fleet_id = args.fleet_id or config.fleet_id
-    stop = threading.Event()
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = stop_on_signals()
     bus = FleetBus(zenoh_config, fleet_id)
     agent: RobotAgent | None = None
     motor = None

@@ -231,7 +231,26 @@ def test_each_pair_once_gives_what_one_pass_over_all_gives(monkeypatch, n, obsta
     assert np.allclose(u_pairs[healthy], u_one[healthy], rtol=1e-12, atol=1e-12)
     assert np.array_equal(near_pairs.robot_separation_m, near_one.robot_separation_m)
     assert np.array_equal(near_pairs.obstacle_clearance_m, near_one.obstacle_clearance_m)
-    assert np.isnan(u_pairs[3, 0]) == np.isnan(u_one[3, 0])
+    assert u_pairs[3, 0] == u_one[3, 0] == 0  # the corrupted robot: disarmed in both
+
+
+def test_one_large_run_takes_the_pair_pass_and_gives_what_one_pass_gives(monkeypatch):
+    n = 70  # n·(n + m) entries above PAIR_PASS_MIN_ENTRIES in one run, below the index's n
+    assert n * (n + OBSTACLES.count) >= formation.PAIR_PASS_MIN_ENTRIES
+    assert n <= formation.DENSE_PAIRS_MAX_ROBOTS
+    rng = np.random.default_rng(3)
+    bias_m = 2.0 * (rng.normal(size=n) + 1j * rng.normal(size=n))  # one run: (n,)
+    chosen = []
+    real = formation._pair_repulsion
+    monkeypatch.setattr(formation, "_pair_repulsion", lambda *a: chosen.append(1) or real(*a))
+    u_pairs, near_pairs = formation.repulsion_and_proximity(bias_m, OBSTACLES, GAINS)
+    assert chosen and u_pairs.shape == (n,)
+    _use_path(monkeypatch, ONE_PASS)
+    u_one, near_one = formation.repulsion_and_proximity(bias_m, OBSTACLES, GAINS)
+    assert np.count_nonzero(u_one) > n // 2
+    assert np.allclose(u_pairs, u_one, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(near_pairs.robot_separation_m, near_one.robot_separation_m)
+    assert np.array_equal(near_pairs.obstacle_clearance_m, near_one.obstacle_clearance_m)
 
 
 def test_formation_spec_refuses_mismatched_lengths():

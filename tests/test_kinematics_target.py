@@ -21,6 +21,28 @@ def test_arc_displacement_is_the_exact_integral(turn):
     assert exact == pytest.approx(_integrate(0.8, 0.3, turn, 1.7), abs=1e-9)
 
 
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the non-finite entries
+@pytest.mark.parametrize(
+    ("speed", "heading", "turn"),
+    [
+        (0.8, np.array([0.3, -2.0, math.nan, 1e3]), np.array([0.0, 1.5, 0.2, -0.7])),
+        (np.array([0.1, 0.5, -0.3, 0.0]), np.array([0.3, -2.0, math.inf, 1e3]), 0.4),
+        (np.array([[0.1], [0.5], [-0.3]]), np.array([0.3, -2.0, 1.0, 3.0]), 0.4),  # wider
+        (np.float64(0.7), np.float64(0.3), np.float64(0.0)),  # numpy scalars
+    ],
+    ids=["arrays", "scalar-turn", "broadcast-wider", "numpy-scalars"],
+)
+def test_arrays_give_what_each_element_alone_gives(speed, heading, turn):
+    got = arc_displacement(speed, heading, turn, 0.02)
+    shape = np.broadcast_shapes(np.shape(speed), np.shape(heading), np.shape(turn))
+    assert np.shape(got) == shape
+    expected = np.empty(shape, dtype=complex)
+    for index in np.ndindex(shape):
+        parts = [float(np.broadcast_to(a, shape)[index]) for a in (speed, heading, turn)]
+        expected[index] = arc_displacement(parts[0], parts[1], parts[2], 0.02)
+    assert np.array_equal(got, expected, equal_nan=True)  # bit for bit, NaN where NaN
+
+
 def test_full_circle_returns_to_start_and_half_circle_by_hand():
     position, heading = unicycle_step(
         np.array([1 + 1j]), np.array([0.0]), np.array([1.0]), np.array([1.0]), 2 * math.pi

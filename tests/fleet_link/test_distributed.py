@@ -179,10 +179,10 @@ def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(floode
     assert raw <= set(distributed)
     # a lockstep recording logs the fleet's keys and the view's frames on one timeline:
     # the fleet's clock (simulated seconds, as the in-process run's)
-    for path in (out / "run.mcap", tmp_path / "inproc" / "run.mcap"):
+    for path, duration_s in ((out / "run.mcap", CASE1_S), (tmp_path / "inproc" / "run.mcap", 2)):
         with path.open("rb") as stream:
             times = [m.log_time for _, _, m in make_reader(stream).iter_messages()]
-        assert min(times) >= 0 and max(times) <= (CASE1_S + 2) * 1e9, path
+        assert min(times) >= 0 and max(times) <= (duration_s + 2) * 1e9, path
     recorded = read_recording(tmp_path / "inproc" / "run.mcap")
     steps = round(2 / load_scenario("paper-case-1").dt_s) + 1  # every step, every robot
     assert len(recorded["RobotState"]) == 5 * steps == len(recorded["SimTruth"])

@@ -468,6 +468,13 @@ def test_a_recording_without_view_channels_is_refused_clearly(tmp_path):
         Replay(tmp_path / "junk.mcap", port=0)
     with pytest.raises(FleetError, match="cannot read recording"):
         Replay(tmp_path / "missing.mcap", port=0)
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(FleetError, match="is empty"):
+        Replay(tmp_path / "empty.mcap", port=0)
+    # a recorder killed before its first chunk: the header alone
+    (tmp_path / "header.mcap").write_bytes((tmp_path / "raw.mcap").read_bytes()[:40])
+    with pytest.raises(FleetError, match="no summary and no view frames before it ends"):
+        Replay(tmp_path / "header.mcap", port=0)
 
 
 def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
