@@ -27,21 +27,7 @@ def arc_displacement(
         np.sin(half_turn_rad), half_turn_rad, out=np.ones_like(half_turn_rad),
         where=half_turn_rad != 0.0,
     )  # fmt: skip
-    turn_rad = heading_rad + half_turn_rad
-    length_m = speed_m_s * duration_s * sinc
-    if not (
-        isinstance(turn_rad, np.ndarray)
-        and turn_rad.ndim
-        and np.shape(length_m) in (turn_rad.shape, ())
-    ):
-        return length_m * np.exp(1j * turn_rad)  # a scalar, or shapes that broadcast wider
-    # e^{i·turn} with cos and sin written into its parts: np.exp(1j·turn)'s values without
-    # its complex temporary (the simulator integrates every robot of a batch here)
-    step = np.empty(turn_rad.shape, dtype=np.complex128)
-    np.cos(turn_rad, out=step.real)
-    np.sin(turn_rad, out=step.imag)
-    step *= length_m
-    return step
+    return (speed_m_s * duration_s * sinc) * np.exp(1j * (heading_rad + half_turn_rad))
 
 
 def unicycle_step(
