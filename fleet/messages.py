@@ -161,6 +161,11 @@ class Mission(_Runtime, FleetMessage):
     t0_s: Stamp_s  # when the formation's time starts, so rotating phases agree
     # and the runtime settings: loop_hz, target_hz, target_timeout_s, state_timeout_s
 
+    @functools.cached_property
+    def ring_slot(self) -> dict[str, int]:
+        """Each ring robot's place in the ring by id (0 for robot 1); not sent."""
+        return {robot_id: k for k, robot_id in enumerate(self.ring)}
+
     @model_validator(mode="after")
     def _usable_start(self) -> Mission:
         problem = ring_problem(self.ring, list(self.formation.radii_m))

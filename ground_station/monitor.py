@@ -51,7 +51,7 @@ def fleet_rows(
     settled when every robot still in it is. `spec` is the mission's formation, if the
     caller keeps it (built from the mission otherwise)."""
     ring = mission.ring if mission else []
-    slot = {robot_id: k for k, robot_id in enumerate(ring)}
+    slot = mission.ring_slot if mission else {}
     timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
     ids = [r for r in ring if r in states] + sorted(set(states) - slot.keys())
     fresh = {r for r, state in states.items() if now_s - state.stamp_s <= timeout_s}

@@ -131,7 +131,7 @@ class FleetPicture:
             return None
         now_s = fleet_now_s(max(stamps), wall_s)
         rows, settled = fleet_rows(states, mission, now_s, spec)
-        slot = {robot_id: k for k, robot_id in enumerate(mission.ring)} if mission else {}
+        slot = mission.ring_slot if mission else {}
         robots = []
         for row in rows:
             k = slot.get(row.robot_id)
