@@ -6,6 +6,7 @@ the simulated firmwares' records.
 
 import contextlib
 import json
+import math
 import random
 import subprocess
 import threading
@@ -20,7 +21,7 @@ from tests_fleet_helpers import robot_state
 from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
 from fleet.keys import FleetKeys
-from fleet.messages import Mission
+from fleet.messages import Mission, SimClock
 from fleet.recording import read_recording, schemas_of
 from fleet.scenario_files import load_scenario
 from fleet.sim.fleet_run import load_fleet_run, summarise
@@ -330,9 +331,12 @@ def garbage_payloads(rng):
     yield good.encode(), "application/json;TargetState"  # right bytes, wrong schema
 
 
-def inject_garbage(router, fleet_id, ring, stop):
+def inject_garbage(router, fleet_id, ring, stop, running_s=None):
+    """Garbage on every key until `stop`, or until `running_s` after the run's first tick."""
     keys = FleetKeys(fleet_id)
     bus = FleetBus(client_config_dict("local", [router]), fleet_id).open()
+    ticks = bus.subscribe_queue(keys.clock, SimClock, 16)  # only the run's clock sends valid ones
+    until_s = math.inf
     rng = random.Random(7)
     state = robot_state("r1", stamp_s=1.0).model_dump_json().encode()
     targets = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix, keys.clock]
@@ -343,7 +347,9 @@ def inject_garbage(router, fleet_id, ring, stop):
     heard = [bus.subscribe_raw_queue(p, 64) for p in (keys.target, keys.robot_states, keys.status)]
     captured: list[tuple[str, bytes, str]] = []
     try:
-        while not stop.is_set():
+        while not stop.is_set() and time.monotonic() < until_s:
+            if running_s is not None and until_s == math.inf and ticks.drain():
+                until_s = time.monotonic() + running_s  # the fleet is running: from now
             for key in targets:
                 for payload, encoding in garbage_payloads(rng):
                     bus.put_raw(key, payload, encoding)
@@ -367,31 +373,29 @@ def inject_garbage(router, fleet_id, ring, stop):
 SHORT_S = 4.0
 
 
-# the flood's length, from before the fleet starts (its processes coming up are flooded
-# too) into its first seconds of running; the rest of the run is compared clean
-FLOOD_WALL_S = 8.0
+# the flood goes on from before the fleet starts (its processes coming up are flooded too)
+# until this long after its first tick, on any machine; the rest of the run is clean
+FLOOD_RUNNING_S = 4.0
 
 
 @pytest.fixture(scope="module")
 def flooded(tmp_path_factory, router):
     """paper-case-1 as long as case1, every subscribed key flooded with garbage from
-    before the fleet starts until `FLOOD_WALL_S` later."""
+    before the fleet starts until `FLOOD_RUNNING_S` after its first tick."""
     out = tmp_path_factory.mktemp("flooded")
     ring = ["r1", "r2", "r3", "r4", "r5"]
     stop = threading.Event()
     counts = []
     injector = threading.Thread(
-        target=lambda: counts.append(inject_garbage(router, "g", ring, stop)), daemon=True
+        target=lambda: counts.append(inject_garbage(router, "g", ring, stop, FLOOD_RUNNING_S)),
+        daemon=True,
     )
     injector.start()
-    ends = threading.Timer(FLOOD_WALL_S, stop.set)
-    ends.start()
     try:
         summary = run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s",
                             repr(CASE1_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
     finally:
         stop.set()
-        ends.cancel()
         injector.join(30)
     assert counts, "the injector failed"
     return out, dict(summary, sent=counts[0][0], refusals=counts[0][1], replayed=counts[0][2])
