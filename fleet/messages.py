@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import functools
 import secrets
+from collections.abc import Mapping
+from types import MappingProxyType
 from typing import Annotated, Any, ClassVar, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -147,6 +149,11 @@ def ring_problem(ring: list[str], radii_m: list[float]) -> str | None:
     return None
 
 
+@functools.lru_cache(maxsize=64)
+def _ring_slots(ring: tuple[str, ...]) -> Mapping[str, int]:
+    return MappingProxyType({robot_id: k for k, robot_id in enumerate(ring)})
+
+
 class Mission(_Runtime, FleetMessage):
     """What the fleet is to do: the ring, the formation, the gains, the obstacles."""
 
@@ -161,10 +168,11 @@ class Mission(_Runtime, FleetMessage):
     t0_s: Stamp_s  # when the formation's time starts, so rotating phases agree
     # and the runtime settings: loop_hz, target_hz, target_timeout_s, state_timeout_s
 
-    @functools.cached_property
-    def ring_slot(self) -> dict[str, int]:
-        """Each ring robot's place in the ring by id (0 for robot 1); not sent."""
-        return {robot_id: k for k, robot_id in enumerate(self.ring)}
+    @property
+    def ring_slot(self) -> Mapping[str, int]:
+        """Each ring robot's place in the ring by id (0 for robot 1); not sent. Built once
+        per ring (not cached on the instance: `model_copy` would carry a stale one)."""
+        return _ring_slots(tuple(self.ring))
 
     @model_validator(mode="after")
     def _usable_start(self) -> Mission:

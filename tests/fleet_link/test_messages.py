@@ -160,6 +160,11 @@ def test_a_scenario_becomes_a_mission_with_ring_ids_and_poses():
     assert mission.initial_poses["r2"] == (4.0, -2.0, math.pi)
     assert mission.t0_s == 100.0 and mission.loop_hz == defaults.LOOP_HZ
     assert decode(Mission, encode(mission)) == mission
+    assert dict(mission.ring_slot) == {"r1": 0, "r2": 1, "r3": 2, "r4": 3, "r5": 4}
+    assert "ring_slot" not in json.loads(encode(mission))  # not sent: not a field
+    # a copy with another ring has that ring's slots, never the original's
+    renamed = mission.model_copy(update={"ring": ["a", "b", "c", "d", "e"], "initial_poses": None})
+    assert renamed.ring_slot["e"] == 4 and "r1" not in renamed.ring_slot
 
 
 def test_a_mission_message_whose_ring_cannot_fly_its_formation_is_rejected():
