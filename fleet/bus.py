@@ -26,9 +26,9 @@ from fleet.messages import (
     Command,
     FleetMessage,
     MessageRejectedError,
+    check_robot_key,
     decode,
     encode,
-    robot_scoped,
 )
 from fleet.zenoh_config import to_zenoh
 
@@ -177,9 +177,7 @@ class FleetBus:
     def validate(self, model: type[M], key: str, sample: Any) -> M:
         """A sample as `model`, or MessageRejectedError (counted by the caller)."""
         message = decode(model, sample.payload.to_bytes(), str(sample.encoding))
-        # a message that names its robot, on that robot's own key: the two must agree
-        if robot_scoped(model) and getattr(message, "robot_id", None) != self.keys.robot_of(key):
-            raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
+        check_robot_key(message, key, self.keys)
         if self._freshness is not None:
             with self._lock:  # callbacks and the loop's drains validate from several threads
                 why = self._freshness.check(key, message)

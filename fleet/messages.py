@@ -20,7 +20,7 @@ from typing import Annotated, Any, ClassVar, Literal, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from fleet import defaults
-from fleet.keys import ID_PATTERN
+from fleet.keys import ID_PATTERN, FleetKeys
 from fleet.scenario import (
     ControlConfig,
     FormationConfig,
@@ -297,6 +297,13 @@ def robot_scoped(model: type[FleetMessage]) -> bool:
     the two must agree. Cached: pydantic's `model_fields` costs microseconds a lookup,
     and every message received asks."""
     return "{robot_id}" in model.key_template and "robot_id" in model.model_fields
+
+
+def check_robot_key(message: FleetMessage, key: str, keys: FleetKeys) -> None:
+    """Raise MessageRejectedError (`key_mismatch`) if a state or truth names a robot other
+    than the one of the key it came on (a command's robot_id only says whom it is for)."""
+    if robot_scoped(type(message)) and getattr(message, "robot_id", None) != keys.robot_of(key):
+        raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
 
 
 def decode(

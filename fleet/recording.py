@@ -32,8 +32,8 @@ from fleet.messages import (
     MESSAGE_TYPES,
     FleetMessage,
     MessageRejectedError,
+    check_robot_key,
     decode,
-    robot_scoped,
 )
 
 _MODELS: dict[str, type[FleetMessage]] = {model.__name__: model for model in MESSAGE_TYPES}
@@ -129,13 +129,8 @@ class McapRecorder:
         if model is None:
             raise MessageRejectedError("schema", f"unknown encoding {encoding!r}")
         message = decode(model, payload, encoding)
-        keys = self._keys
-        if (
-            keys is not None
-            and robot_scoped(model)
-            and getattr(message, "robot_id", None) != keys.robot_of(key)
-        ):
-            raise MessageRejectedError("key_mismatch", f"robot_id differs from {key}")
+        if self._keys is not None:
+            check_robot_key(message, key, self._keys)
         return message
 
     def record(

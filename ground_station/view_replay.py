@@ -21,7 +21,7 @@ from typing import Any, BinaryIO
 import foxglove
 from foxglove import Context, Schema
 from mcap.exceptions import EndOfFile, McapError
-from mcap.reader import NonSeekingReader, make_reader
+from mcap.reader import McapReader, NonSeekingReader, make_reader
 from mcap.summary import Summary
 
 from fleet import defaults
@@ -58,22 +58,27 @@ def _open(path: Path) -> BinaryIO:
 _NO_SUMMARY = (McapError, struct.error, ValueError, OSError)  # OSError: shorter than an end
 
 
-def _summary(stream: BinaryIO) -> Summary | None:
-    """The file's MCAP summary, found through its footer; None for a file cut short (a
-    recorder killed mid-run never wrote its end)."""
+def _summary_reader(stream: BinaryIO) -> tuple[McapReader, Summary] | None:
+    """A reader of the file with its MCAP summary (read once: the reader keeps it), found
+    through the footer; None for a file cut short (a recorder killed mid-run never wrote
+    its end), the stream back at its start."""
     try:
-        return make_reader(stream).get_summary()
+        reader = make_reader(stream)
+        summary = reader.get_summary()
     except _NO_SUMMARY:
-        return None
-    finally:
+        summary = None
+    if summary is None:
         stream.seek(0)
+        return None
+    return reader, summary
 
 
 def _records(stream: BinaryIO) -> Iterator[tuple[Any, Any, Any]]:
     """A recording's messages in log-time order; one without its summary in file order,
     up to its last whole record."""
-    if _summary(stream) is not None:
-        return make_reader(stream).iter_messages(log_time_order=True)
+    found = _summary_reader(stream)
+    if found is not None:
+        return found[0].iter_messages(log_time_order=True)
     return NonSeekingReader(stream).iter_messages(log_time_order=False)  # never all in memory
 
 
@@ -114,7 +119,8 @@ def view_channels(path: Path) -> ViewChannels:
     if path.is_file() and path.stat().st_size == 0:
         raise FleetError(f"{path} is empty: not a recording")
     with _open(path) as stream:
-        summary = _summary(stream)
+        found = _summary_reader(stream)
+    summary = found[1] if found is not None else None
     if summary is not None and summary.statistics is not None:
         counts = summary.statistics.channel_message_counts
         channels: dict[str, tuple[Schema, str]] = {}

@@ -17,9 +17,9 @@ ISOLATED = {
 }
 
 
-def robot_state(stamp_s: float, seq: int) -> RobotState:
+def robot_state(stamp_s: float, seq: int, robot_id: str = "r1") -> RobotState:
     return RobotState(
-        robot_id="r1", seq=seq, stamp_s=stamp_s, x_m=0.0, y_m=0.0, theta_rad=0.0,
+        robot_id=robot_id, seq=seq, stamp_s=stamp_s, x_m=0.0, y_m=0.0, theta_rad=0.0,
         bias_x_m=0.0, bias_y_m=0.0, phase_rad=0.0, radius_m=1.0, v_m_s=0.0, w_rad_s=0.0,
         mode="idle", reason="no mission", front_id=None, target_age_s=None,
         link="connected", rejected=0, deadline_misses=0,
@@ -51,8 +51,9 @@ def test_a_lockstep_recording_logs_each_message_at_the_newest_tick_heard(tmp_pat
         put(keys.clock, SimClock(tick=1, t_s=10.02, period_s=0.02))
         put(keys.clock, SimClock(tick=0, t_s=10.0, period_s=0.02))  # older: at the newest
         put(keys.robot_state("r1"), robot_state(99.0, 3))
+        put(keys.robot_state("r1"), robot_state(99.0, 4, robot_id="r2"))  # on another's key
         recording.close()
-    assert recording.rejected == 1
+    assert recording.rejected == 2  # the malformed tick and the state on the wrong key
     with path.open("rb") as stream:
         logged = [(c.topic, m.log_time) for _, c, m in make_reader(stream).iter_messages()]
     assert logged == [
