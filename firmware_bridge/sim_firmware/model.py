@@ -40,9 +40,9 @@ from firmware_bridge.messages import (
 )
 from firmware_bridge.sim_firmware.parameters import config_problems
 from fleet import defaults
-from fleet.diff_drive import DiffDriveGeometry, body_velocity
+from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
-from fleet.kinematics import arc_step
+from fleet.kinematics import ARC_SERIES_HALF_TURN_RAD
 
 GRAVITY_M_S2 = 9.80665
 _U32 = 1 << 32
@@ -400,62 +400,101 @@ class FirmwareModel:
     def advance_to(self, mcu_time_us: int) -> list[Telemetry]:
         """Run physics up to `mcu_time_us`; return the telemetry frames due on the way."""
         out: list[Telemetry] = []
-        step_us_max = max(1, round(self.config.physics_step_s * 1e6))
         while self.time_us < mcu_time_us:
-            step_us = min(step_us_max, mcu_time_us - self.time_us)
-            step_us = min(step_us, self.next_telemetry_us - self.time_us)
-            self._physics(step_us)
+            self._physics_until(min(mcu_time_us, self.next_telemetry_us))
             if self.time_us >= self.next_telemetry_us:
                 out.append(self._sample_telemetry())
                 self.next_telemetry_us += self.telemetry_period_us
         return out
 
-    def _physics(self, step_us: int) -> None:
-        # The hot loop of every simulated robot (a thousand calls a simulated second):
-        # constants are looked up once, the watchdog's cheap time test comes first, and
-        # the arithmetic is that of body_velocity and arc_step, in the same order, so the
-        # result is the same to the last bit.
+    def _physics_until(self, end_us: int) -> None:
+        """Physics steps of at most `physics_step_s` up to `end_us`.
+
+        The hot loop of every simulated robot (a thousand steps a simulated second): the
+        state lives in local variables for the run of steps and is written back once, the
+        constants of a whole step are computed once, and the arithmetic is that of
+        `body_velocity` and `arc_step`, in the same order, so the result is the same to
+        the last bit as calling them step by step.
+        """
         cfg = self.config
-        h = step_us * 1e-6
-        self.time_us += step_us
-        if (
-            self.time_us - self.last_command_us >= self.watchdog_us
-            and not self.status & StatusFlag.WATCHDOG_TRIPPED
-        ):
-            self._brake()
-            self.status |= StatusFlag.WATCHDOG_TRIPPED
-            self.watchdog_trips += 1
-        lag = 1.0 - math.exp(-h / cfg.wheel_time_constant_s)
-        max_change = cfg.max_wheel_accel_rad_s2 * h
+        step_us_max = max(1, round(cfg.physics_step_s * 1e6))
+        time_constant_s = cfg.wheel_time_constant_s
+        accel_rad_s2 = cfg.max_wheel_accel_rad_s2
         slip_std = cfg.wheel_slip_std
-        left, right = self.left, self.right
-        change = (left.setpoint_rad_s - left.speed_rad_s) * lag
-        left.speed_rad_s += max(-max_change, min(max_change, change))
-        left.angle_rad += left.speed_rad_s * h
-        ground_left = left.speed_rad_s * (
-            1.0 + (self._rng.gauss(0.0, slip_std) if slip_std else 0.0)
+        walk = cfg.gyro_bias_walk_rad_s_sqrt_s
+        gauss = self._rng.gauss
+        geometry = self._true_geometry
+        left_radius_m, right_radius_m = geometry.left_radius_m, geometry.right_radius_m
+        separation_m = geometry.wheel_separation_m
+        remainder, cos, sin, sqrt, tau = math.remainder, math.cos, math.sin, math.sqrt, math.tau
+        series_below = ARC_SERIES_HALF_TURN_RAD
+        full_h = step_us_max * 1e-6
+        full_lag = 1.0 - math.exp(-full_h / time_constant_s)
+        full_max_change = accel_rad_s2 * full_h
+        full_sqrt_h = sqrt(full_h)
+        left, right, pose = self.left, self.right, self.pose
+        x, y, theta = pose.x_m, pose.y_m, pose.theta_rad
+        v, omega = pose.v_m_s, pose.omega_rad_s
+        left_set, right_set = left.setpoint_rad_s, right.setpoint_rad_s
+        left_speed, right_speed = left.speed_rad_s, right.speed_rad_s
+        left_angle, right_angle = left.angle_rad, right.angle_rad
+        yaw_rad, bias_rad_s = self._yaw_integral_rad, self.gyro_bias_rad_s
+        t_us = self.time_us
+        start_us = t_us
+        # the step at which the watchdog trips, if it has not yet
+        trip_us = (
+            None
+            if self.status & StatusFlag.WATCHDOG_TRIPPED
+            else self.last_command_us + self.watchdog_us
         )
-        change = (right.setpoint_rad_s - right.speed_rad_s) * lag
-        right.speed_rad_s += max(-max_change, min(max_change, change))
-        right.angle_rad += right.speed_rad_s * h
-        ground_right = right.speed_rad_s * (
-            1.0 + (self._rng.gauss(0.0, slip_std) if slip_std else 0.0)
-        )
-        v, omega = body_velocity(ground_left, ground_right, self._true_geometry)
-        pose = self.pose
-        if v == 0.0 and omega == 0.0:
-            theta = pose.theta_rad  # standing still: arc_step would return the same pose
-        else:
-            pose.x_m, pose.y_m, theta = arc_step(pose.x_m, pose.y_m, pose.theta_rad, v, omega, h)
-        pose.theta_rad = math.remainder(theta, math.tau)
-        pose.v_m_s = v
-        pose.omega_rad_s = omega
-        self._yaw_integral_rad += omega * h
-        self._since_telemetry_us += step_us
-        if cfg.gyro_bias_walk_rad_s_sqrt_s:
-            self.gyro_bias_rad_s += self._rng.gauss(0.0, cfg.gyro_bias_walk_rad_s_sqrt_s) * (
-                math.sqrt(h)
-            )
+        while t_us < end_us:
+            step_us = min(step_us_max, end_us - t_us)
+            if step_us == step_us_max:
+                h, lag, max_change, sqrt_h = full_h, full_lag, full_max_change, full_sqrt_h
+            else:
+                h = step_us * 1e-6
+                lag = 1.0 - math.exp(-h / time_constant_s)
+                max_change, sqrt_h = accel_rad_s2 * h, sqrt(h)
+            t_us += step_us
+            if trip_us is not None and t_us >= trip_us:
+                self._brake()  # (writes the wheels and the status; the locals follow)
+                self.status |= StatusFlag.WATCHDOG_TRIPPED
+                self.watchdog_trips += 1
+                trip_us = None
+                left_set = right_set = left_speed = right_speed = 0.0
+            change = (left_set - left_speed) * lag
+            left_speed += max(-max_change, min(max_change, change))
+            left_angle += left_speed * h
+            ground_left = left_speed * (1.0 + (gauss(0.0, slip_std) if slip_std else 0.0))
+            change = (right_set - right_speed) * lag
+            right_speed += max(-max_change, min(max_change, change))
+            right_angle += right_speed * h
+            ground_right = right_speed * (1.0 + (gauss(0.0, slip_std) if slip_std else 0.0))
+            left_m_s = left_radius_m * ground_left
+            right_m_s = right_radius_m * ground_right
+            v = (left_m_s + right_m_s) / 2.0
+            omega = (right_m_s - left_m_s) / separation_m
+            if v != 0.0 or omega != 0.0:  # standing still, arc_step returns the same pose
+                half_turn_rad = 0.5 * omega * h
+                if abs(half_turn_rad) < series_below:
+                    sinc = 1.0 - half_turn_rad * half_turn_rad / 6.0
+                else:
+                    sinc = sin(half_turn_rad) / half_turn_rad
+                chord_m = v * h * sinc
+                mid_rad = theta + half_turn_rad
+                x, y = x + chord_m * cos(mid_rad), y + chord_m * sin(mid_rad)
+                theta += omega * h
+            theta = remainder(theta, tau)
+            yaw_rad += omega * h
+            if walk:
+                bias_rad_s += gauss(0.0, walk) * sqrt_h
+        pose.x_m, pose.y_m, pose.theta_rad = x, y, theta
+        pose.v_m_s, pose.omega_rad_s = v, omega
+        left.speed_rad_s, right.speed_rad_s = left_speed, right_speed
+        left.angle_rad, right.angle_rad = left_angle, right_angle
+        self._yaw_integral_rad, self.gyro_bias_rad_s = yaw_rad, bias_rad_s
+        self._since_telemetry_us += t_us - start_us
+        self.time_us = t_us
 
     def ticks(self) -> tuple[int, int]:
         """Encoder counts as the MCU would report them (quantised, wrapped to int32)."""

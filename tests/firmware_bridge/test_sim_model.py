@@ -256,3 +256,79 @@ def test_motor_fault_clears_only_from_the_driver_and_the_wheels_wait_for_a_comma
     assert frames[-1].ticks_left == frame.ticks_left  # still at zero until commanded
     _cmd(m, SetWheelSpeeds(5.0, 5.0), seq=3)
     assert m.advance_to(120_000)[-1].ticks_left > frame.ticks_left
+
+
+def _reference_steps(m: FirmwareModel, end_us: int, rng) -> None:
+    """The physics one step at a time through `body_velocity` and `arc_step`, as the model
+    computed it before its loop kept the state in local variables (no telemetry)."""
+    from fleet.diff_drive import body_velocity
+    from fleet.kinematics import arc_step
+
+    cfg = m.config
+    step_max = round(cfg.physics_step_s * 1e6)
+    while m.time_us < end_us:
+        step_us = min(step_max, end_us - m.time_us)
+        h = step_us * 1e-6
+        m.time_us += step_us
+        tripped = m.status & StatusFlag.WATCHDOG_TRIPPED
+        if m.time_us - m.last_command_us >= m.watchdog_us and not tripped:
+            m._brake()
+            m.status |= StatusFlag.WATCHDOG_TRIPPED
+            m.watchdog_trips += 1
+        lag = 1.0 - math.exp(-h / cfg.wheel_time_constant_s)
+        max_change = cfg.max_wheel_accel_rad_s2 * h
+        ground = []
+        for wheel in (m.left, m.right):
+            change = (wheel.setpoint_rad_s - wheel.speed_rad_s) * lag
+            wheel.speed_rad_s += max(-max_change, min(max_change, change))
+            wheel.angle_rad += wheel.speed_rad_s * h
+            slip = rng.gauss(0.0, cfg.wheel_slip_std) if cfg.wheel_slip_std else 0.0
+            ground.append(wheel.speed_rad_s * (1.0 + slip))
+        v, omega = body_velocity(*ground, m._true_geometry)
+        pose = m.pose
+        theta = pose.theta_rad
+        if v != 0.0 or omega != 0.0:
+            pose.x_m, pose.y_m, theta = arc_step(pose.x_m, pose.y_m, theta, v, omega, h)
+        pose.theta_rad = math.remainder(theta, math.tau)
+        pose.v_m_s, pose.omega_rad_s = v, omega
+        m._yaw_integral_rad += omega * h
+        m._since_telemetry_us += step_us
+        if cfg.gyro_bias_walk_rad_s_sqrt_s:
+            m.gyro_bias_rad_s += rng.gauss(0.0, cfg.gyro_bias_walk_rad_s_sqrt_s) * math.sqrt(h)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"wheel_slip_std": 0.02}, {"physics_step_s": 0.0025, "gyro_bias_walk_rad_s_sqrt_s": 0.0}],
+)
+def test_physics_loop_is_step_by_step_kinematics_to_the_last_bit(overrides):
+    """The model's hot loop computes, bit for bit, what `body_velocity` and `arc_step`
+    give step by step: wheel lag and acceleration limit, slip, watchdog trips, stops."""
+    import random
+
+    cfg = FirmwareConfig(**overrides)
+    fast, slow = FirmwareModel(cfg, 7), FirmwareModel(cfg, 7)
+    slow_rng = slow._rng
+    commands = random.Random(3)
+    t_us = 0
+    trips = 0
+    for k in range(400):
+        # chunks of every kind: sub-step, whole steps, a whole tick, past the watchdog
+        t_us += commands.choice([1, 7, 999, 1000, 1500, 20_000, 20_000, 333_333])
+        fast._physics_until(t_us)
+        _reference_steps(slow, t_us, slow_rng)
+        state = [
+            (m.time_us, m.pose.x_m, m.pose.y_m, m.pose.theta_rad, m.pose.v_m_s,
+             m.pose.omega_rad_s, m.left.speed_rad_s, m.right.speed_rad_s, m.left.angle_rad,
+             m.right.angle_rad, m.gyro_bias_rad_s, m._yaw_integral_rad,
+             m._since_telemetry_us, int(m.status), m.watchdog_trips)
+            for m in (fast, slow)
+        ]  # fmt: skip
+        assert state[0] == state[1], k
+        trips = fast.watchdog_trips
+        message = SetWheelSpeeds(commands.uniform(-30, 30), commands.uniform(-30, 30))
+        if commands.random() < 0.1:
+            message = Stop()
+        for m in (fast, slow):
+            _cmd(m, message, seq=k % 256)
+    assert trips > 0 and fast.pose.x_m != 0.0  # the watchdog tripped; the robot moved
