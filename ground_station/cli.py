@@ -94,6 +94,7 @@ def _secure_router(args: argparse.Namespace, profile: str, mission: Any) -> dict
 def cmd_run(args: argparse.Namespace) -> int:
     from fleet.bus import FleetBus
     from fleet.mission import load_mission
+    from fleet.pacing import freeze_startup_objects
     from fleet.zenoh_config import client_config_from_args, router_config_dict
     from ground_station.recorder import start_recording
     from ground_station.station import GroundStation
@@ -127,6 +128,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             if view_settings is not None:
                 view = _start_view(view_settings, bus, stop, recorder)
             print(f"ground-station: ready (fleet {bus.keys.fleet_id})", flush=True)
+            freeze_startup_objects()
             station.run(stop)
         finally:
             stop.set()  # the view's loop ends with the station, whatever ended it
@@ -263,6 +265,7 @@ def cmd_mission_push(args: argparse.Namespace) -> int:
 def cmd_target(args: argparse.Namespace) -> int:
     from fleet.messages import Mission
     from fleet.mission import load_mission
+    from fleet.pacing import freeze_startup_objects
     from ground_station.station import GroundStation
 
     stop = stop_on_signals()
@@ -280,6 +283,7 @@ def cmd_target(args: argparse.Namespace) -> int:
             stamp_window_s=args.stamp_window_s,
         )  # fmt: skip
         station.connect_target_only()
+        freeze_startup_objects()
         station.run(stop)
     return 0
 

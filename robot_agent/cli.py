@@ -63,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
     from fleet.bus import FleetBus
+    from fleet.pacing import freeze_startup_objects
     from fleet.zenoh_config import load_config_file, profile_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
@@ -100,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
             os._exit(0)
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
+        freeze_startup_objects()
         agent.run(stop)
     finally:
         if agent is not None:

@@ -32,3 +32,20 @@ def test_a_stop_set_during_a_long_wait_ends_it_long_before_the_period():
     started = time.monotonic()
     assert not pacer.wait(30.0, stop)  # looked at stop every STOP_CHECK_S, not after 30 s
     assert time.monotonic() - started < 10.0
+
+
+def test_freeze_startup_objects_leaves_them_out_of_later_collections():
+    import gc
+
+    from fleet.pacing import freeze_startup_objects
+
+    startup = [[k] for k in range(1000)]  # containers the collector tracks
+    try:
+        freeze_startup_objects()
+        assert gc.get_freeze_count() >= len(startup)
+        tracked = {id(o) for o in gc.get_objects()}
+        assert not any(id(o) in tracked for o in startup)
+        made_later = [0]
+        assert gc.is_tracked(made_later) and id(made_later) in {id(o) for o in gc.get_objects()}
+    finally:
+        gc.unfreeze()
