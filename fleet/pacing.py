@@ -3,13 +3,14 @@
 `Pacer.wait(period_s, stop)` sleeps until the next tick (the period may change from one
 call to the next) and says whether to go on; a `stop` set meanwhile is seen within
 `STOP_CHECK_S`. A tick already more than one period late is a miss: the schedule starts
-again from now instead of firing a burst of late ticks. `freeze_startup_objects()` is
-what a process calls once before its loop starts.
+again from now instead of firing a burst of late ticks. `freeze_startup_objects()` and
+`run_thread_realtime()` are what a process calls once before its loop starts.
 """
 
 from __future__ import annotations
 
 import gc
+import os
 import threading
 import time
 
@@ -45,6 +46,25 @@ def freeze_startup_objects() -> None:
     """
     gc.collect()
     gc.freeze()
+
+
+def run_thread_realtime(priority: int) -> str | None:
+    """Put the calling thread (only it: threads made before keep their policy) under
+    SCHED_FIFO at `priority`; None if done, else why not.
+
+    As ros2_control's controller manager does for its update loop: a FIFO thread is not
+    preempted by the machine's ordinary processes, so a tick starts on time and runs
+    through; the loop sleeps between ticks, so it never holds a core.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "this system has no SCHED_FIFO (Linux only)"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return "not permitted (raise the rtprio limit: LimitRTPRIO in a systemd unit)"
+    except OSError as err:
+        return f"refused: {err.strerror or err}"
+    return None
 
 
 class Pacer:

@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
     from fleet.bus import FleetBus
-    from fleet.pacing import freeze_startup_objects
+    from fleet.pacing import freeze_startup_objects, run_thread_realtime
     from fleet.zenoh_config import load_config_file, profile_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
@@ -102,6 +102,16 @@ def run(args: argparse.Namespace) -> int:
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
         freeze_startup_objects()
+        priority = config.loop.realtime_priority
+        if priority is not None:
+            why_not = run_thread_realtime(priority)
+            print(
+                f"robot-agent {config.robot_id}: loop at SCHED_FIFO priority {priority}"
+                if why_not is None
+                else f"robot-agent {config.robot_id}: loop on the normal scheduler: "
+                f"SCHED_FIFO priority {priority} {why_not}",
+                flush=True,
+            )
         agent.run(stop)
     finally:
         if agent is not None:

@@ -17,6 +17,9 @@
     [estimator]
     still_at_start_s = 1.0                 # stand still first: the EKF learns the gyro bias
 
+    [loop]
+    realtime_priority = 50                 # SCHED_FIFO for the control loop (off if absent)
+
     [zenoh]
     profile = "wlan"                       # local | wlan
     connect = ["tcp/192.168.1.10:7447"]    # the router on the ground station
@@ -68,6 +71,14 @@ class EstimatorConfig(_Strict):
     still_at_start_s: Annotated[float, Strict(), Field(ge=0.0)] = defaults.AGENT_STILL_AT_START_S
 
 
+class LoopConfig(_Strict):
+    # The control loop's thread under SCHED_FIFO at this priority (1–99; ros2_control's
+    # controller manager asks for 50), so other processes never delay a tick; None: the
+    # normal scheduler. Needs the rtprio limit (docs/deploy.md); without it the agent says
+    # so and runs on the normal scheduler.
+    realtime_priority: Annotated[int, Strict(), Field(ge=1, le=99)] | None = None
+
+
 class ZenohConfig(_Strict):
     profile: Literal["local", "wlan", "secure"] = "local"
     connect: list[str] | None = None
@@ -83,6 +94,7 @@ class RobotAgentConfig(_Strict):
     wheels: WheelsConfig = WheelsConfig()
     timeouts: TimeoutsConfig = TimeoutsConfig()
     estimator: EstimatorConfig = EstimatorConfig()
+    loop: LoopConfig = LoopConfig()
     zenoh: ZenohConfig = ZenohConfig()
 
     @field_validator("robot_id")

@@ -49,3 +49,26 @@ def test_freeze_startup_objects_leaves_them_out_of_later_collections():
         assert gc.is_tracked(made_later) and id(made_later) in {id(o) for o in gc.get_objects()}
     finally:
         gc.unfreeze()
+
+
+def test_run_thread_realtime_changes_the_calling_thread_alone():
+    import os
+
+    from fleet.pacing import run_thread_realtime
+
+    seen: dict[str, object] = {}
+
+    def loop_thread() -> None:
+        seen["why_not"] = run_thread_realtime(10)
+        seen["policy"] = os.sched_getscheduler(0)
+        seen["priority"] = os.sched_getparam(0).sched_priority
+
+    before = os.sched_getscheduler(0)
+    thread = threading.Thread(target=loop_thread)
+    thread.start()
+    thread.join()
+    if seen["why_not"] is None:
+        assert (seen["policy"], seen["priority"]) == (os.SCHED_FIFO, 10)
+    else:  # a user without the rtprio limit: told why, and nothing changed
+        assert "not permitted" in str(seen["why_not"]) and seen["policy"] == before
+    assert os.sched_getscheduler(0) == before  # the caller's other threads keep theirs

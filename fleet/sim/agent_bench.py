@@ -111,6 +111,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--repeats", type=int, default=3, help="lockstep runs per size; the best is kept"
     )
     parser.add_argument(
+        "--realtime-priority", type=int, choices=range(1, 100), metavar="1-99",
+        help="run each real-time agent's loop under SCHED_FIFO at this priority, as a robot "
+        "configured with [loop] realtime_priority does (default: the normal scheduler)",
+    )  # fmt: skip
+    parser.add_argument(
         "--keep", type=Path, metavar="DIR",
         help="keep every run's files (logs, missions, stats) and figures.json, every size's "
         "figures, in DIR (default: a temporary folder)",
@@ -354,10 +359,13 @@ class LatencyProbe:
             self.cv.wait_for(lambda: self.received >= self.sent, timeout=1.0)
 
 
-def _agent_config(robot_id: str, motor: str, pose: tuple[float, float, float], router: str) -> str:
+def _agent_config(
+    robot_id: str, motor: str, pose: tuple[float, float, float], router: str,
+    realtime_priority: int | None,
+) -> str:  # fmt: skip
     from fleet.sim.distributed import robot_config_toml
 
-    return robot_config_toml(robot_id, FLEET_ID, motor, pose, router)
+    return robot_config_toml(robot_id, FLEET_ID, motor, pose, router, realtime_priority)
 
 
 def _wait_started(
@@ -395,7 +403,12 @@ def _wait_started(
 
 
 def run_fleet(
-    robots: int, seconds: float, probe_hz: float, out_dir: Path, log: Callable[[str], None]
+    robots: int,
+    seconds: float,
+    probe_hz: float,
+    out_dir: Path,
+    log: Callable[[str], None],
+    realtime_priority: int | None = None,
 ) -> FleetFigures:
     """One real-time fleet of `robots` agents; every process stopped before it returns."""
     from fleet.messages import Command
@@ -430,7 +443,8 @@ def run_fleet(
                 pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
                 url = motor_url("loopback", k + 1, pose, out_dir / "firmware" / f"{robot_id}.jsonl")
                 config_path = out_dir / f"{robot_id}.toml"
-                config_path.write_text(_agent_config(robot_id, url, pose, router))
+                config_text = _agent_config(robot_id, url, pose, router, realtime_priority)
+                config_path.write_text(config_text)
                 stats_paths[robot_id] = out_dir / f"{robot_id}.stats.json"
                 argv = [
                     "--config", str(config_path), "--stats-out", str(stats_paths[robot_id]),
@@ -439,6 +453,11 @@ def run_fleet(
                 spawned_s[robot_id] = time.monotonic()
                 agents.append(children.start(robot_id, command("robot_agent.cli", *argv)))
             spawn_to_command = _wait_started(agents, spawned_s, watch)
+        if realtime_priority is not None:
+            for agent in agents:  # figures of a fleet that fell back would be mislabelled
+                line = agent.wait_for_line(f"robot-agent {agent.name}: loop ", START_TIMEOUT_S)
+                if "normal scheduler" in line:
+                    raise FleetError(f"--realtime-priority: {line}")
         log(f"{robots} agents: running; measuring for {seconds:g} s")
         with LatencyProbe(router, FLEET_ID) as probe:
             probe.warm_up()
@@ -567,8 +586,9 @@ def run(args: argparse.Namespace) -> int:
             root.mkdir(parents=True, exist_ok=True)
         else:
             root = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bench-agent-")))
+        priority = args.realtime_priority
         fleets = [
-            run_fleet(n, args.seconds, args.probe_hz, root / f"realtime-{n}", log)
+            run_fleet(n, args.seconds, args.probe_hz, root / f"realtime-{n}", log, priority)
             for n in args.sizes
         ]
         lockstep: dict[int, list[float]] = {}

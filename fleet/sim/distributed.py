@@ -64,14 +64,18 @@ class DistributedOptions:
 
 def robot_config_toml(
     robot_id: str, fleet_id: str, motor_url: str, pose: tuple[float, float, float],
-    router: str,
+    router: str, realtime_priority: int | None = None,
 ) -> str:  # fmt: skip
     x, y, theta = pose
+    loop = ""
+    if realtime_priority is not None:
+        loop = f"[loop]\nrealtime_priority = {realtime_priority}\n\n"
     return (
         f'robot_id = "{robot_id}"\n'
         f'fleet_id = "{fleet_id}"\n'
         f'motor_controller = "{motor_url}"\n'
         f"initial_pose = [{x!r}, {y!r}, {theta!r}]\n\n"
+        f"{loop}"
         "[zenoh]\n"
         'profile = "local"\n'
         f'connect = ["{router}"]\n'

@@ -25,7 +25,8 @@ def test_an_agent_whose_serial_device_goes_waits_and_resumes_when_it_returns(rou
     device = tmp_path / "ttyFLEET0"  # the firmware's pty appears here, as a USB device would
     pose = scenario.robots[0].pose
     config = tmp_path / "r1.toml"
-    config.write_text(robot_config_toml("r1", FLEET, str(device), pose, router))
+    # as a robot is deployed: the loop under SCHED_FIFO where the user may have it
+    config.write_text(robot_config_toml("r1", FLEET, str(device), pose, router, 20))
     zenoh = ["--connect", router, "--fleet-id", FLEET]
     latest: list[RobotState] = []
     lock = threading.Lock()
@@ -51,9 +52,9 @@ def test_an_agent_whose_serial_device_goes_waits_and_resumes_when_it_returns(rou
             "ground", command("ground_station.cli", "run", str(mission_path), "--no-router",
                               *zenoh, "--start"),
         ).wait_for_line("ground-station: ready", 60.0)  # fmt: skip
-        children.start(
-            "r1", command("robot_agent.cli", "--config", str(config), *zenoh)
-        ).wait_for_line("robot-agent r1: connected", 60.0)
+        agent = children.start("r1", command("robot_agent.cli", "--config", str(config), *zenoh))
+        loop = agent.wait_for_line("robot-agent r1: loop ", 60.0)
+        assert loop.endswith("loop at SCHED_FIFO priority 20") or "not permitted" in loop
         with FleetBus(client_config_dict("local", [router]), FLEET) as bus:
             bus.subscribe(bus.keys.robot_state("r1"), RobotState, on_state)
             assert eventually(lambda: in_mode("running"), 60.0)

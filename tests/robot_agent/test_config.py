@@ -28,6 +28,12 @@ def test_a_robot_config_is_read_with_its_wheel_geometry():
     assert config.zenoh.profile == "wlan" and config.estimator.still_at_start_s == 1.0
 
 
+def test_the_loop_runs_on_the_normal_scheduler_unless_a_realtime_priority_is_given():
+    assert parse_robot_config(GOOD, "robot.toml").loop.realtime_priority is None
+    text = GOOD.replace("[zenoh]", "[loop]\nrealtime_priority = 50\n\n[zenoh]")
+    assert parse_robot_config(text, "robot.toml").loop.realtime_priority == 50
+
+
 def test_first_pose_fix_is_an_initial_pose():
     text = GOOD.replace("[0.5, -1.0, 0.25]", '"first_pose_fix"')
     assert parse_robot_config(text, "robot.toml").initial_pose == "first_pose_fix"
@@ -43,6 +49,8 @@ def test_first_pose_fix_is_an_initial_pose():
         (('profile = "wlan"', 'profile = "mesh"'), "zenoh.profile"),
         (("[wheels]", "[wheels]\nwheel_diameter = 0.07"), "wheels.wheel_diameter"),
         (('motor_controller = "/dev/serial/by-id/usb-FTDI-if00"\n', ""), "motor_controller"),
+        (("[zenoh]", "[loop]\nrealtime_priority = 0\n[zenoh]"), "loop.realtime_priority"),
+        (("[zenoh]", "[loop]\nrealtime_priority = 50.0\n[zenoh]"), "loop.realtime_priority"),
     ],
 )
 def test_a_bad_field_is_named_with_the_file(change, field):
