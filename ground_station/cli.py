@@ -201,6 +201,8 @@ def _start_view(
 
 
 def cmd_view(args: argparse.Namespace) -> int:
+    from fleet.pacing import freeze_startup_objects
+
     _require_view()
     if args.recording is not None:
         return _replay(args)
@@ -209,6 +211,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     with _client(args) as bus:
         view = _start_view(settings, bus, stop)
+        freeze_startup_objects()
         try:
             stop.wait()
         finally:
