@@ -32,6 +32,17 @@ def positive_count(text: str) -> int:
     return value
 
 
+def realtime_priority(text: str) -> int:
+    """A SCHED_FIFO priority: a whole number from 1 to 99."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if not 1 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"must be from 1 to 99, got {text}")
+    return value
+
+
 def add_view_backlog(
     parser: argparse.ArgumentParser | argparse._ArgumentGroup, when: str = ""
 ) -> None:

@@ -22,6 +22,7 @@ from fleet.signals import stop_on_signals
 
 if TYPE_CHECKING:
     from fleet.bus import FleetBus
+    from robot_agent.config import RobotAgentConfig
 
 # Taken before the heavy imports (numpy, zenoh, pydantic models): start-up time counts them.
 _STARTED_S = time.monotonic()
@@ -63,7 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
     from fleet.bus import FleetBus
-    from fleet.pacing import freeze_startup_objects, run_thread_realtime
+    from fleet.pacing import freeze_startup_objects
     from fleet.zenoh_config import load_config_file, profile_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
@@ -99,19 +100,10 @@ def run(args: argparse.Namespace) -> int:
             agent.shutdown()
             sys.stdout.flush()
             os._exit(0)
+        _set_loop_scheduler(config, args.sim_time)  # after Zenoh's threads exist
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
         freeze_startup_objects()
-        priority = config.loop.realtime_priority
-        if priority is not None:
-            why_not = run_thread_realtime(priority)
-            print(
-                f"robot-agent {config.robot_id}: loop at SCHED_FIFO priority {priority}"
-                if why_not is None
-                else f"robot-agent {config.robot_id}: loop on the normal scheduler: "
-                f"SCHED_FIFO priority {priority} {why_not}",
-                flush=True,
-            )
         agent.run(stop)
     finally:
         if agent is not None:
@@ -122,6 +114,29 @@ def run(args: argparse.Namespace) -> int:
             motor.close()
         bus.close()
     return 0
+
+
+def _set_loop_scheduler(config: RobotAgentConfig, sim_time: bool) -> None:
+    """The calling thread (the loop's) under SCHED_FIFO if the configuration asks, and say
+    what it got. Not under --sim-time: lockstep waits on the others' messages, not on the
+    wall clock, and its motor controller opens in the loop, whose threads would inherit
+    the policy."""
+    from fleet.pacing import run_thread_realtime
+
+    priority = config.loop.realtime_priority
+    if priority is None:
+        return
+    said = f"robot-agent {config.robot_id}: loop"
+    if sim_time:
+        print(f"{said} on the normal scheduler: realtime_priority is for wall-clock time, "
+              "not --sim-time", flush=True)  # fmt: skip
+        return
+    why_not = run_thread_realtime(priority)
+    if why_not is None:
+        print(f"{said} at SCHED_FIFO priority {priority}", flush=True)
+    else:
+        print(f"{said} on the normal scheduler: SCHED_FIFO priority {priority} {why_not}",
+              flush=True)  # fmt: skip
 
 
 def _open_or_stop(bus: FleetBus, stop: threading.Event) -> bool:

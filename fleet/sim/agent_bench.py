@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from fleet import defaults
+from fleet.cli_args import realtime_priority
 from fleet.errors import FleetError
 from fleet.scenario import Scenario
 from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
@@ -111,7 +112,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--repeats", type=int, default=3, help="lockstep runs per size; the best is kept"
     )
     parser.add_argument(
-        "--realtime-priority", type=int, choices=range(1, 100), metavar="1-99",
+        "--realtime-priority", type=realtime_priority, metavar="1-99",
         help="run each real-time agent's loop under SCHED_FIFO at this priority, as a robot "
         "configured with [loop] realtime_priority does (default: the normal scheduler)",
     )  # fmt: skip

@@ -74,3 +74,19 @@ def test_an_agent_whose_serial_device_goes_waits_and_resumes_when_it_returns(rou
     assert cut.x_m is not None and back.x_m is not None
     # the EKF took the new counters as a new baseline: no jump from the old ones
     assert math.hypot(back.x_m - cut.x_m, back.y_m - cut.y_m) < 0.3
+
+
+def test_a_lockstep_agent_keeps_the_normal_scheduler_and_says_why(router, tmp_path):
+    """`realtime_priority` is for wall-clock loops: under --sim-time the motor controller
+    opens inside the loop, whose threads would inherit the policy, so it is not applied."""
+    from fleet.sim.distributed import motor_url
+
+    pose = (0.0, 0.0, 0.0)
+    config = tmp_path / "r1.toml"
+    url = motor_url("loopback", 1, pose, tmp_path / "r1.jsonl")
+    config.write_text(robot_config_toml("r1", FLEET, url, pose, router, 20))
+    argv = ["--config", str(config), "--connect", router, "--fleet-id", FLEET, "--sim-time"]
+    with ChildGroup(tmp_path / "logs") as children:
+        agent = children.start("r1", command("robot_agent.cli", *argv))
+        loop = agent.wait_for_line("robot-agent r1: loop ", 60.0)
+    assert loop.endswith("realtime_priority is for wall-clock time, not --sim-time")

@@ -51,6 +51,7 @@ def test_first_pose_fix_is_an_initial_pose():
         (('motor_controller = "/dev/serial/by-id/usb-FTDI-if00"\n', ""), "motor_controller"),
         (("[zenoh]", "[loop]\nrealtime_priority = 0\n[zenoh]"), "loop.realtime_priority"),
         (("[zenoh]", "[loop]\nrealtime_priority = 50.0\n[zenoh]"), "loop.realtime_priority"),
+        (("[zenoh]", "[loop]\nrealtime_priority = 100\n[zenoh]"), "loop.realtime_priority"),
     ],
 )
 def test_a_bad_field_is_named_with_the_file(change, field):
