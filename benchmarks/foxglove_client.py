@@ -59,9 +59,6 @@ class ViewClient:
     bytes_read: int = 0  # every frame's length, text and binary
     messages_read: int = 0
     resubscribed: int = 0  # subscriptions the server refused as unknown and got again
-    # False: a refused subscription is not asked for again, as the Foxglove app does not
-    retry_refused: bool = True
-    refused: int = 0  # "Unknown channel ID" statuses received
 
     def __post_init__(self) -> None:
         self._lock = threading.Condition()
@@ -116,11 +113,6 @@ class ViewClient:
                     subscriptions.append({"id": channel.id, "channelId": channel.id})
                 self._lock.notify_all()
             await self._ws.send(json.dumps({"op": "subscribe", "subscriptions": subscriptions}))
-        elif op == "unadvertise":
-            with self._lock:
-                for channel_id in message["channelIds"]:
-                    self.channels.pop(channel_id, None)
-                self._lock.notify_all()
         elif op == "advertiseServices":
             with self._lock:
                 for service in message["services"]:
@@ -131,12 +123,7 @@ class ViewClient:
             # (a robot that joins) and then refuse its subscription as unknown: a race in
             # the server, which says so with a status. Subscribe again once it knows it.
             unknown = re.fullmatch(r"Unknown channel ID: (\d+)", message.get("message", ""))
-            self.refused += unknown is not None
-            if (
-                unknown is not None
-                and self.retry_refused
-                and int(unknown.group(1)) in self.channels
-            ):
+            if unknown is not None and int(unknown.group(1)) in self.channels:
                 self.resubscribed += 1
                 await asyncio.sleep(_RESUBSCRIBE_S)
                 channel_id = int(unknown.group(1))
@@ -158,9 +145,7 @@ class ViewClient:
             subscription, log_time_ns = struct.unpack_from("<IQ", frame, 1)
             payload = bytes(frame[13:])
             with self._lock:
-                channel = self.channels.get(subscription)  # subscription id = channel id
-            if channel is None:
-                return  # sent before the channel's unadvertise reached this client
+                channel = self.channels[subscription]  # subscription id = channel id
             if channel.message_class is not None:
                 decoded: Any = channel.message_class.FromString(payload)
             else:
@@ -199,12 +184,6 @@ class ViewClient:
     def topics(self) -> set[str]:
         with self._lock:
             return {c.topic for c in self.channels.values()}
-
-    def subscribe(self, channel_id: int, timeout_s: float = 10.0) -> None:
-        """Ask for a channel by id, advertised or not (the server refuses an unknown one)."""
-        subscription = {"id": channel_id, "channelId": channel_id}
-        text = json.dumps({"op": "subscribe", "subscriptions": [subscription]})
-        asyncio.run_coroutine_threadsafe(self._ws.send(text), self._loop).result(timeout_s)
 
     def call(
         self, service: str, request: dict[str, Any], timeout_s: float = 10.0

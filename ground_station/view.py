@@ -39,7 +39,6 @@ from fleet.recording import McapRecorder
 from ground_station.station import send_command
 from ground_station.view_frames import ViewFrames
 from ground_station.view_model import FleetPicture, Picture
-from ground_station.view_refusals import RefusedChannels
 
 _log = logging.getLogger(__name__)
 
@@ -155,10 +154,8 @@ class FleetView:
         # asked for in the background: a view starts at once, answered or not
         threading.Thread(target=self._ask_fleet, name="view-query", daemon=True).start()
         self.server = None
-        self._refused: RefusedChannels | None = None
         self.services_offered = serve and services_allowed(host, tls is not None)
         if serve:
-            self._refused = RefusedChannels().attach()
             services = [self._service(action) for action in ACTIONS]
             self.server = foxglove.start_server(
                 name=f"zenoh-fleet {keys.fleet_id}", host=host, port=port,
@@ -243,10 +240,6 @@ class FleetView:
         """Take what arrived and log one frame on every channel (and the events); nothing
         until the fleet's clock is known (a first state or target)."""
         self._drain()
-        if self._refused is not None and (refused := self._refused.take()):
-            made_again = self.frames.reopen(refused)
-            if made_again:
-                _log.info("view: %d channel(s) refused to a viewer, advertised anew", made_again)
         picture = self.picture.picture(time.time() if wall_s is None else wall_s, self.rejected)
         if picture is not None:
             self.frames.log(picture)
@@ -263,8 +256,6 @@ class FleetView:
     def close(self) -> None:
         """Stop serving (the recorder, if any, is its owner's to close)."""
         server, self.server = self.server, None
-        if self._refused is not None:
-            self._refused.detach()
         if server is not None:
             stop_server(server)
 

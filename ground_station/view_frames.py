@@ -61,21 +61,10 @@ class ViewChannel:
         self.schema = schema
         self.message_encoding = "json" if schema.encoding == "jsonschema" else schema.encoding
         self.recorder = recorder
-        self.context = context
-        self.channel = self._open()
-
-    def _open(self) -> foxglove.Channel:
-        schema = self.schema
-        return foxglove.Channel(
-            self.topic, schema=Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
-            message_encoding=self.message_encoding, context=self.context,
+        self.channel = foxglove.Channel(
+            topic, schema=Schema(name=schema.name, encoding=schema.encoding, data=schema.data),
+            message_encoding=self.message_encoding, context=context,
         )  # fmt: skip
-
-    def reopen(self) -> None:
-        """Close the SDK channel and make it again: a new id, advertised to every viewer
-        anew (`view_refusals`). The recording, keyed by topic, does not notice."""
-        self.channel.close()
-        self.channel = self._open()
 
     def log(self, message: Any, log_ns: int) -> None:
         payload = _JSON.encode(message).encode() if isinstance(message, dict) else message.encode()
@@ -102,7 +91,6 @@ class ViewFrames:
         self.tf = ViewChannel(TF_TOPIC, _typed(FrameTransforms), context, recorder)
         self.log_channel = ViewChannel(LOG_TOPIC, _typed(Log), context, recorder)
         self.errors: dict[str, ViewChannel] = {}
-        self.reopened = 0  # channels made again after the server refused one to a viewer
         self.count = 0
         self.last_log_ns = -1
         self._static_wall_s = -float("inf")
@@ -112,16 +100,6 @@ class ViewFrames:
         self._bodies_shown: object = None
         self._static_mission: object = None
         self._last_picture: Picture | None = None
-
-    def reopen(self, channel_ids: set[int]) -> int:
-        """Make each of these SDK channels again (a viewer was refused it); how many."""
-        channels = [self.scene, self.tf, self.log_channel, *self.errors.values()]
-        by_id = {channel.channel.id(): channel for channel in channels}
-        reopened = [by_id[i] for i in channel_ids if i in by_id]
-        for channel in reopened:
-            channel.reopen()
-        self.reopened += len(reopened)
-        return len(reopened)
 
     def _errors_channel(self, robot_id: str) -> ViewChannel | None:
         channel = self.errors.get(robot_id)
@@ -145,8 +123,7 @@ class ViewFrames:
         if picture.mission is not None and picture.mission is not self._static_mission:
             # every ring robot's plot channel now, before its first row: the SDK's server
             # (0.30.3) can refuse a viewer's subscription to a channel made while that
-            # viewer is connected (`view_refusals` makes it again then), and a mission
-            # usually comes before any viewer does
+            # viewer is connected, and a mission usually comes before any viewer does
             for robot_id in picture.mission.ring:
                 self._errors_channel(robot_id)
         if picture.mission is not None and due:

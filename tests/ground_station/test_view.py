@@ -326,55 +326,6 @@ def test_every_ring_robots_plot_channel_is_advertised_before_its_first_state(liv
         assert all(not client.messages(topic) for topic in wanted)  # no row yet: none sent
 
 
-def test_a_plot_channel_refused_to_a_viewer_is_advertised_anew_and_reaches_it(live_view):
-    """The SDK's server can refuse a viewer a channel made while it is connected (a race in
-    foxglove-sdk 0.30.3) and the Foxglove app does not ask again: the view makes that
-    channel again, and the viewer, subscribing to what is advertised, gets its rows."""
-    import logging
-
-    from ground_station.view_refusals import SDK_LOGGER
-
-    view, bus, mission, _ = live_view
-    said: list[str] = []
-
-    class Said(logging.Handler):
-        def emit(self, record: logging.LogRecord) -> None:
-            said.append(record.getMessage())
-
-    sdk_log = logging.getLogger(SDK_LOGGER)
-    listener = Said(level=logging.ERROR)
-    sdk_log.addHandler(listener)
-    try:
-        with ViewClient(f"ws://127.0.0.1:{view.server.port}", retry_refused=False) as client:
-            topic = f"/fleet/robot/{mission.ring[0]}/errors"
-            run_frames(view, bus, mission, client, lambda c: c.messages(topic))
-            # the server's own words for a refusal, asked for an id nobody has
-            client.subscribe(999_999)
-            assert eventually(lambda: any("999999" in text for text in said), 10.0)
-            assert client.wait_for(lambda c: c.refused == 1)
-            view.frame()  # an id the view does not have: nothing is made again
-            assert view.frames.reopened == 0
-            (old_id,) = [i for i, c in client.channels.items() if c.topic == topic]
-            # the same words, now for this channel, as the race would have them
-            sdk_log.error(next(t for t in said if "999999" in t).replace("999999", str(old_id)))
-            received_before = len(client.messages(topic))
-            seq = run_frames(
-                view, bus, mission, client,
-                lambda c: len(c.messages(topic)) > received_before
-                and old_id not in c.channels and topic in c.topics(),
-            )  # fmt: skip
-            assert view.frames.reopened == 1
-            (new_id,) = [i for i, c in client.channels.items() if c.topic == topic]
-            assert new_id != old_id
-            # the other channels were left alone, and rows keep coming on the new one
-            assert {c.topic for c in client.channels.values()} >= {"/fleet/scene", "/tf"}
-            count = len(client.messages(topic))
-            run_frames(view, bus, mission, client,
-                       lambda c: len(c.messages(topic)) > count + 3, seq)  # fmt: skip
-    finally:
-        sdk_log.removeHandler(listener)
-
-
 def test_the_recording_holds_every_message_the_viewer_got_byte_for_byte(live_view):
     view, bus, mission, _ = live_view
     with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
