@@ -100,9 +100,14 @@ def run(args: argparse.Namespace) -> int:
             agent.shutdown()
             sys.stdout.flush()
             os._exit(0)
-        _set_loop_scheduler(config, args.sim_time)  # after Zenoh's threads exist
+        if args.sim_time:
+            _set_loop_scheduler(config, sim_time=True)  # says it is not applied, at once
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
+        if not args.sim_time:
+            # after connect: the session's and the subscriptions' threads exist by now,
+            # and a thread made later by this one would inherit its policy
+            _set_loop_scheduler(config, sim_time=False)
         freeze_startup_objects()
         agent.run(stop)
     finally:
