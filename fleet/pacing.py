@@ -54,7 +54,9 @@ def run_thread_realtime(priority: int) -> str | None:
 
     As ros2_control's controller manager does for its update loop: a FIFO thread is not
     preempted by the machine's ordinary processes, so a tick starts on time and runs
-    through; the loop sleeps between ticks, so it never holds a core.
+    through. The loop sleeps between ticks; only ticks that each took longer than the
+    period would keep it from sleeping, and then the kernel's real-time throttling still
+    leaves the core's other threads 5 % of it.
     """
     if not hasattr(os, "sched_setscheduler"):
         return "this system has no SCHED_FIFO (Linux only)"
