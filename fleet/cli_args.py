@@ -33,13 +33,14 @@ def positive_count(text: str) -> int:
 
 
 def realtime_priority(text: str) -> int:
-    """A SCHED_FIFO priority: a whole number from 1 to 99."""
+    """A SCHED_FIFO priority, as `[loop] realtime_priority` takes it."""
+    low, high = defaults.REALTIME_PRIORITY_MIN, defaults.REALTIME_PRIORITY_MAX
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not 1 <= value <= 99:
-        raise argparse.ArgumentTypeError(f"must be from 1 to 99, got {text}")
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be from {low} to {high}, got {text}")
     return value
 
 

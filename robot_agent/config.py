@@ -76,7 +76,14 @@ class LoopConfig(_Strict):
     # controller manager asks for 50), so other processes never delay a tick; None: the
     # normal scheduler. Needs the rtprio limit (docs/deploy.md); without it the agent says
     # so and runs on the normal scheduler.
-    realtime_priority: Annotated[int, Strict(), Field(ge=1, le=99)] | None = None
+    realtime_priority: (
+        Annotated[
+            int,
+            Strict(),
+            Field(ge=defaults.REALTIME_PRIORITY_MIN, le=defaults.REALTIME_PRIORITY_MAX),
+        ]
+        | None
+    ) = None
 
 
 class ZenohConfig(_Strict):

@@ -5,6 +5,8 @@ import json
 import math
 import os
 
+import pytest
+
 from fleet.cli import main
 
 KEYS = {
@@ -54,3 +56,11 @@ def test_bench_agent_tiny_run_reports_every_key(capsys):
     for run in report["lockstep_realtime_factor"]:
         assert set(run) == {"robots", "factor"}
         assert _positive(run["factor"])
+
+
+@pytest.mark.parametrize("bad", ["0", "100", "fifty"])
+def test_bench_agent_refuses_a_realtime_priority_linux_does_not_take(bad, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["bench", "agent", "--realtime-priority", bad])
+    assert exit_.value.code == 2
+    assert "--realtime-priority" in capsys.readouterr().err
