@@ -6,8 +6,9 @@ on simulated time runs `paper-case-1`'s robot 1 in mode `running`: every tick it
 fresh target and the four other robots' states (already parsed, as the loop drains them),
 runs the EKF on the telemetry, the control law, commands the wheels and publishes its
 RobotState and SimTruth through declared publishers, as the agent does. Each tick's CPU
-time is taken with the thread's clock (as `fleet bench agent` does), whole and without
-the motor controller's calls (with `loopback://`, the simulated firmware's physics):
+time is taken with the thread's clock (as `fleet bench agent` does), whole and less what
+the thread spent standing in for the MCU (the loopback firmware's physics and its side of
+the wire: what a robot's agent would not compute):
 `hot`, ticks back to back; `once per 20 ms`, one tick after sleeping a period, as the
 agent's loop does. Rounds alternate, so the machine's load falls on both alike.
 `--profile` prints a cProfile of the hot ticks by cumulative time.
@@ -95,12 +96,12 @@ def _feed(agent: RobotAgent, others: list[RobotState], tick: int) -> None:
 
 
 def _tick_cpu_us(agent: RobotAgent, others: list[RobotState], tick: int) -> tuple[float, float]:
-    """The tick's CPU time, and that without the motor controller's calls (µs)."""
+    """The tick's CPU time, and that less the simulated MCU's (µs)."""
     _feed(agent, others, tick)
     result = agent.tick(None)
     assert result.mode == "running", result.reason
     total_us = agent.stats.tick_cpu_ms[-1] * 1e3
-    return total_us, total_us - agent.stats.motor_cpu_ms[-1] * 1e3
+    return total_us, total_us - agent.stats.simulated_cpu_ms[-1] * 1e3
 
 
 def _q(values: list[float], p: float) -> float:
@@ -130,7 +131,7 @@ def main() -> None:
             time.sleep(PERIOD_S)
             tick += 1
             cadenced.append(_tick_cpu_us(agent, others, tick))
-        for column, what in ((0, "tick"), (1, "without motor calls")):
+        for column, what in ((0, "tick"), (1, "less simulated MCU")):
             h = [sample[column] for sample in hot]
             c = [sample[column] for sample in cadenced]
             print(f"{what:20s} hot p50 {_q(h, 0.5):7.1f} µs p99 {_q(h, 0.99):7.1f} µs; once "

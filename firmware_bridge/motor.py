@@ -92,6 +92,13 @@ class MotorController(Protocol):
     def truth(self) -> TrueState | None: ...
     def close(self) -> None: ...
 
+    @property
+    def simulated_cpu_s(self) -> float:
+        """CPU time the caller's thread has spent standing in for the MCU: the simulated
+        firmware's physics and its side of the wire (0 on hardware, and where the firmware
+        runs in a thread or process of its own). What a robot's agent would not spend."""
+        ...
+
 
 # --- the real serial link ------------------------------------------------------------------
 class SerialMotorController(SerialLink):
@@ -106,6 +113,10 @@ class SerialMotorController(SerialLink):
 
     def truth(self) -> TrueState | None:
         return None
+
+    @property
+    def simulated_cpu_s(self) -> float:
+        return 0.0
 
 
 # --- the firmware's record of what it received -----------------------------------------------
@@ -183,6 +194,7 @@ class LoopbackMotorController:
         self._state = LinkState.CLOSED
         self.commands_clamped = 0
         self.commands_refused = 0
+        self._simulated_cpu_s = 0.0  # see MotorController.simulated_cpu_s
 
     @property
     def link_state(self) -> str:
@@ -226,14 +238,31 @@ class LoopbackMotorController:
             raise LinkDownError("loopback motor controller is not open")
         return self._mcu_t0_us + round((self._clock() - self._t0_s) * 1e6)
 
-    def _to_host_bytes(self, messages: list[Message]) -> list[Message]:
-        """Encode what the firmware sends and decode it on the host side, as a wire would."""
-        out: list[Message] = []
+    def _mcu_frames(self, messages: list[Message]) -> list[bytes]:
+        """What the firmware sends, encoded by it and through the noisy wire."""
+        frames = []
         for message in messages:
-            frame = encode(message, self._mcu_seq)
+            frames.append(self.noise.apply(encode(message, self._mcu_seq)))
             self._mcu_seq = (self._mcu_seq + 1) & 0xFF
-            out.extend(decoded.message for decoded in self._to_host.feed(self.noise.apply(frame)))
+        return frames
+
+    def _host_receive(self, frames: list[bytes]) -> list[Message]:
+        """The frames decoded on the host side, as they would come off a serial line."""
+        out: list[Message] = []
+        for frame in frames:
+            out.extend(decoded.message for decoded in self._to_host.feed(frame))
         return out
+
+    def _advance(self) -> list[bytes]:
+        """The firmware's time caught up with the clock: the frames it sent meanwhile."""
+        started_s = time.thread_time()
+        frames = self._mcu_frames(self.model.advance_to(self._mcu_now_us()))
+        self._simulated_cpu_s += time.thread_time() - started_s
+        return frames
+
+    @property
+    def simulated_cpu_s(self) -> float:
+        return self._simulated_cpu_s
 
     def _deliver(self, messages: list[Message]) -> None:
         now_s = self._clock()
@@ -244,18 +273,20 @@ class LoopbackMotorController:
     def poll(self) -> None:
         if self._state is not LinkState.CONNECTED:
             return
-        self._deliver(self._to_host_bytes(list(self.model.advance_to(self._mcu_now_us()))))
+        self._deliver(self._host_receive(self._advance()))
         if self._clock() >= self._next_stats_s:
             self._ask_stats()
 
     def _exchange(self, message: Message) -> list[Message]:
         """Let time pass to now, then hand one host frame to the firmware; return replies."""
-        before = self._to_host_bytes(list(self.model.advance_to(self._mcu_now_us())))
+        before = self._host_receive(self._advance())
         frame = encode(message, self._tx_seq)
         self._tx_seq = (self._tx_seq + 1) & 0xFF
-        replies = self.model.receive(self.noise.apply(frame))
+        started_s = time.thread_time()
+        replies = self._mcu_frames(self.model.receive(self.noise.apply(frame)))
+        self._simulated_cpu_s += time.thread_time() - started_s
         self._deliver(before)
-        return self._to_host_bytes(replies)
+        return self._host_receive(replies)
 
     def set_wheel_speeds(self, left_rad_s: float, right_rad_s: float) -> int:
         speeds, clamped = limited_wheel_speeds(left_rad_s, right_rad_s, self.max_wheel_speed_rad_s)

@@ -357,11 +357,9 @@ class RobotAgent:
     def tick(self, sim_tick: int | None) -> TickResult:
         started = time.perf_counter()
         started_cpu = time.thread_time()
+        simulated_cpu_before_s = self.motor.simulated_cpu_s
         self._drain_streams()
-        motor_started, motor_started_cpu = time.perf_counter(), time.thread_time()
         self.motor.poll()
-        motor_s = time.perf_counter() - motor_started
-        motor_cpu_s = time.thread_time() - motor_started_cpu
         estimator = self.estimator
         if estimator is not None:
             if self._rebaseline:
@@ -407,7 +405,6 @@ class RobotAgent:
             now_s, pose, link_ok, link_state, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
         )  # fmt: skip
-        motor_started, motor_started_cpu = time.perf_counter(), time.thread_time()
         if result.wheels_rad_s is None:
             self._stop_wheels()
         else:
@@ -419,12 +416,11 @@ class RobotAgent:
             except FleetError:
                 self.command_errors += 1
                 self._stop_wheels()
-        motor_s += time.perf_counter() - motor_started
-        motor_cpu_s += time.thread_time() - motor_started_cpu
         self._publish(result, pose, now_s, link_state, sim_tick)
         self.stats.tick_done(
-            time.perf_counter() - started, time.thread_time() - started_cpu, motor_s, motor_cpu_s
-        )
+            time.perf_counter() - started, time.thread_time() - started_cpu,
+            self.motor.simulated_cpu_s - simulated_cpu_before_s,
+        )  # fmt: skip
         self.last_result = result
         self.ticks += 1
         return result

@@ -22,20 +22,19 @@ class AgentStats:
         # leaves out the time the process waited for a core (two cores, many processes)
         self.tick_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
         self.tick_cpu_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
-        # the part of each tick spent in motor-controller calls (with loopback:// the simulated
-        # firmware's physics, which on a robot the MCU does), wall and CPU
-        self.motor_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
-        self.motor_cpu_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
+        # the part of each tick's CPU spent standing in for the MCU (with loopback:// the
+        # simulated firmware's physics and its side of the wire, which on a robot the MCU
+        # does); the tick less this is what the agent itself computes
+        self.simulated_cpu_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
         self.jitter_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
         self.target_age_ms: collections.deque[float] = collections.deque(maxlen=SAMPLES_MAX)
         self.first_command_s: float | None = None  # process start → first wheel command
         self.first_drive_s: float | None = None  # process start → first non-zero command
 
-    def tick_done(self, wall_s: float, cpu_s: float, motor_s: float, motor_cpu_s: float) -> None:
+    def tick_done(self, wall_s: float, cpu_s: float, simulated_cpu_s: float) -> None:
         self.tick_ms.append(wall_s * 1e3)
         self.tick_cpu_ms.append(cpu_s * 1e3)
-        self.motor_ms.append(motor_s * 1e3)
-        self.motor_cpu_ms.append(motor_cpu_s * 1e3)
+        self.simulated_cpu_ms.append(simulated_cpu_s * 1e3)
 
     def command_sent(self, driving: bool) -> None:
         now = time.monotonic() - self.process_start_s
@@ -53,8 +52,7 @@ class AgentStats:
                     "deadline_misses": deadline_misses,
                     "tick_ms": list(self.tick_ms),
                     "tick_cpu_ms": list(self.tick_cpu_ms),
-                    "motor_ms": list(self.motor_ms),
-                    "motor_cpu_ms": list(self.motor_cpu_ms),
+                    "simulated_cpu_ms": list(self.simulated_cpu_ms),
                     "jitter_ms": list(self.jitter_ms),
                     "target_age_ms": list(self.target_age_ms),
                     "rss_mb": rss_mb,

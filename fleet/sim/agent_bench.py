@@ -18,13 +18,15 @@ is stopped (SIGTERM; the agents write their stats) and the stats are read.
 
 Tick cost (`tick_p50_ms`, `tick_p99_ms`: the tick's compute, the CPU time of the loop's
 thread from taking its inputs to publishing its state; its wall time, which adds the
-time the process waited for a core, is in the table), loop jitter (how late each tick
-started), target age at command time, memory
-(`ru_maxrss`) and deadline misses come from the agents' `--stats-out` files, over their
-whole run. Start-up (`agent_start_s`) is from spawning the process to its first wheel
-command (the Stop at open, after which the agent prints `waiting for the router`),
-interpreter and imports included; the stats' own `first_command_s` counts from the
-agent object's construction, after the imports, and is shown next to it in the table.
+time the process waited for a core, is in the table, and so is the compute less what the
+loop's thread spent standing in for the MCU, the loopback firmware's physics and its side
+of the wire: what the agent itself computes, as it would on a robot), loop jitter (how
+late each tick started), target age at command time, memory (`ru_maxrss`) and deadline
+misses come from the agents' `--stats-out` files, over their whole run. Start-up
+(`agent_start_s`) is from spawning the process to its first wheel command (the Stop at
+open, after which the agent prints `waiting for the router`), interpreter and imports
+included; the stats' own `first_command_s` counts from the agent object's construction,
+after the imports, and is shown next to it in the table.
 
 The top-level figures (tick cost, jitter, target age, Zenoh latency, e-stop, memory and
 start-up) are those of the reference fleet: the size closest to `--reference-robots`
@@ -198,7 +200,9 @@ class FleetFigures:
     robots: int
     tick_p50_ms: float  # compute: CPU time of the loop's thread for one tick
     tick_p99_ms: float
-    agent_tick_p50_ms: float  # the same without its motor-controller calls
+    # the same less what the loop's thread spent standing in for the MCU (the loopback
+    # firmware's physics and its side of the wire): what a robot's agent computes
+    agent_tick_p50_ms: float
     agent_tick_p99_ms: float
     tick_wall_p50_ms: float  # wall time of one tick: compute + waiting for a core
     tick_wall_p99_ms: float
@@ -490,7 +494,7 @@ def run_fleet(
     ticks = sum(int(s["ticks"]) for s in stats)
     tick_ms = [v for s in stats for v in s["tick_cpu_ms"]]
     agent_tick_ms = [
-        t - m for s in stats for t, m in zip(s["tick_cpu_ms"], s["motor_cpu_ms"], strict=True)
+        t - m for s in stats for t, m in zip(s["tick_cpu_ms"], s["simulated_cpu_ms"], strict=True)
     ]
     tick_wall_ms = [v for s in stats for v in s["tick_ms"]]
     jitter_ms = [v for s in stats for v in s["jitter_ms"]]
@@ -502,8 +506,8 @@ def run_fleet(
         robots=robots,
         tick_p50_ms=percentile(tick_ms, 50, "tick compute"),
         tick_p99_ms=percentile(tick_ms, 99, "tick compute"),
-        agent_tick_p50_ms=percentile(agent_tick_ms, 50, "tick compute without the motor"),
-        agent_tick_p99_ms=percentile(agent_tick_ms, 99, "tick compute without the motor"),
+        agent_tick_p50_ms=percentile(agent_tick_ms, 50, "the agent's own tick compute"),
+        agent_tick_p99_ms=percentile(agent_tick_ms, 99, "the agent's own tick compute"),
         tick_wall_p50_ms=percentile(tick_wall_ms, 50, "tick wall time"),
         tick_wall_p99_ms=percentile(tick_wall_ms, 99, "tick wall time"),
         jitter_p99_ms=percentile(jitter_ms, 99, "loop jitter"),
@@ -651,7 +655,7 @@ def _print_tables(
         table.add_column(str(f.robots), justify="right")
     rows: list[tuple[str, Callable[[FleetFigures], str]]] = [
         ("tick compute p50 / p99 ms", lambda f: f"{f.tick_p50_ms:.2f} / {f.tick_p99_ms:.2f}"),
-        ("… without motor calls p50 / p99 ms",
+        ("… less the simulated MCU p50 / p99 ms",
          lambda f: f"{f.agent_tick_p50_ms:.2f} / {f.agent_tick_p99_ms:.2f}"),
         ("tick wall time p50 / p99 ms",
          lambda f: f"{f.tick_wall_p50_ms:.2f} / {f.tick_wall_p99_ms:.2f}"),

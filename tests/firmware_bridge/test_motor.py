@@ -1,4 +1,5 @@
 import math
+import time
 
 import pytest
 from waiting import eventually
@@ -133,3 +134,21 @@ def test_sim_pty_runs_the_real_serial_path(tmp_path):
     messages = [line["type"] for line in read_record(record)]
     assert messages[0] == "Hello" and "SetWheelSpeeds" in messages and messages[-1] == "Stop"
     assert isinstance(SetWheelSpeeds(1.0, 1.0), SetWheelSpeeds) and isinstance(Stop(), Stop)
+
+
+def test_the_simulated_mcus_cpu_is_counted_apart_from_the_hosts():
+    clock = FakeClock()
+    motor = open_motor_controller("loopback://seed=4", clock=clock)
+    motor.open()
+    motor.set_wheel_speeds(5.0, 5.0)
+    before_s, thread_before_s = motor.simulated_cpu_s, time.thread_time()
+    for _ in range(50):
+        clock.now_s += 0.02  # a tick's physics (twenty 1 ms steps) and its telemetry
+        motor.poll()
+        motor.set_wheel_speeds(5.0, 5.0)
+    simulated_s = motor.simulated_cpu_s - before_s
+    # a part of what the thread spent, and not nothing: the physics alone is most of it
+    assert 0.0 < simulated_s < time.thread_time() - thread_before_s
+    motor.close()
+    hardware = open_motor_controller("socket://127.0.0.1:9")
+    assert hardware.simulated_cpu_s == 0.0  # a robot's MCU runs on the MCU
