@@ -292,10 +292,17 @@ def _separation(summary: dict[str, Any]) -> str:
     return _fmt(summary["min_robot_separation_m"], " m")
 
 
+def speed_text(realtime_factor: float) -> str:
+    """`2.8× real time`: a distributed run goes a few times real time (a tenth matters),
+    the in-process one hundreds of times."""
+    digits = 1 if realtime_factor < 10 else 0
+    return f"{realtime_factor:.{digits}f}× real time"
+
+
 def _print_summary(summary: dict[str, Any], out_dir: Path) -> None:
     final = summary["final"]
     settle_s = summary["settle_time_s"]
-    wall = f"{summary['sim_wall_time_s']:.3f} s ({summary['realtime_factor']:.0f}× real time)"
+    wall = f"{summary['sim_wall_time_s']:.3f} s ({speed_text(summary['realtime_factor'])})"
     rows = [
         ("settle time", "never" if settle_s is None else _fmt(settle_s, " s")),
         ("final radius error (max)", _fmt(final["radius_err_max_m"], " m")),

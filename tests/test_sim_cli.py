@@ -9,6 +9,7 @@ import pytest
 
 from fleet.cli import main
 from fleet.scenario_files import builtin_names
+from fleet.sim_cli import speed_text
 
 SUMMARY_KEYS = {
     "scenario", "robots", "duration_s", "dt_s", "settle_time_s", "final", "min_obstacle_clearance_m",
@@ -207,3 +208,9 @@ def test_a_view_backlog_below_one_is_refused_before_any_process_starts(tmp_path,
     assert exit_.value.code == 2
     assert "argument --view-backlog: must be at least 1, got 0" in capsys.readouterr().err
     assert not (tmp_path / "run.mcap").exists()
+
+
+def test_the_speed_keeps_a_tenth_where_it_matters():
+    # a lockstep fleet at 2.84× must not read as 3×, the aim it would then seem to meet
+    assert speed_text(2.84) == "2.8× real time"
+    assert speed_text(512.4) == "512× real time"
