@@ -230,12 +230,20 @@ def _with_overrides(scenario: Scenario, args: argparse.Namespace) -> Scenario:
         control = control.model_copy(update={"repulsion": args.repulsion})
     update: dict[str, Any] = {"formation": formation, "control": control}
     if args.duration_s is not None:
-        from fleet.scenario import Scenario
+        from pydantic import ValidationError
+
+        from fleet.scenario import Scenario, describe_validation_error
 
         data = scenario.model_dump()
         data.update(formation=formation.model_dump(), control=control.model_dump())
         data["duration_s"] = args.duration_s
-        return Scenario.model_validate(data)  # checked again: a whole number of steps
+        try:
+            return Scenario.model_validate(data)  # checked again: a whole number of steps
+        except ValidationError as err:
+            raise FleetError(
+                f"--duration-s {args.duration_s:g}: not a duration for {scenario.name}\n"
+                f"{describe_validation_error(err)}"
+            ) from None
     return scenario.model_copy(update=update)
 
 

@@ -153,6 +153,17 @@ def test_bad_monte_carlo_count(tmp_path, capsys):
     assert "at least 1 run" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("duration", "complaint"),
+    [("-1", "greater than 0"), ("nan", "finite"), ("0.013", "whole number")],
+)
+def test_a_bad_duration_override_is_one_clear_error(tmp_path, capsys, duration, complaint):
+    args = ["sim", "paper-case-1", "--duration-s", duration, "--out", str(tmp_path)]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"--duration-s {duration}" in err and complaint in err and "Traceback" not in err
+
+
 def test_progress_bar_only_on_a_terminal_and_only_for_long_runs(monkeypatch):
     from fleet import sim_cli
 
