@@ -59,6 +59,33 @@ def _retry() -> dict[str, Any]:
     }
 
 
+# Zenoh's link protocols: those addressed by HOST:PORT, and those addressed otherwise.
+_IP_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_OTHER_PROTOCOLS = ("unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_endpoint(endpoint: str, listening: bool = False) -> str:
+    """`endpoint` if it can be a Zenoh endpoint (`tcp/192.168.1.10:7447`, `tls/[::1]:7447`,
+    with `?metadata` or `#config` after it), else FleetError saying why. A client told to
+    wait for its router would otherwise wait forever on an address that cannot exist."""
+    protocol, slash, rest = str(endpoint).partition("/")
+    address = rest.split("?", 1)[0].split("#", 1)[0]
+    if not slash or not protocol or not address:
+        raise FleetError(f"endpoint {endpoint!r} is not PROTOCOL/ADDRESS, e.g. tcp/HOST:7447")
+    if protocol in _OTHER_PROTOCOLS:
+        return endpoint
+    if protocol not in _IP_PROTOCOLS:
+        known = ", ".join((*_IP_PROTOCOLS, *_OTHER_PROTOCOLS))
+        raise FleetError(f"endpoint {endpoint!r}: unknown protocol {protocol!r} ({known})")
+    host, colon, port = address.rpartition(":")
+    lowest = 0 if listening else 1  # a listener may ask for any free port with 0
+    if not colon or not host or not port.isdigit() or not lowest <= int(port) <= 65535:
+        raise FleetError(
+            f"endpoint {endpoint!r} needs HOST:PORT with a port from {lowest} to 65535"
+        )
+    return endpoint
+
+
 def client_config_dict(
     profile: Profile = "local",
     connect: list[str] | None = None,
@@ -69,7 +96,7 @@ def client_config_dict(
         raise FleetError(f"unknown Zenoh profile {profile!r}; choose one of {', '.join(PROFILES)}")
     if profile == "secure":
         raise FleetError("the secure profile needs the fleet's certificates: --certs DIR")
-    endpoints = connect or [defaults.ZENOH_LOCAL_ROUTER]
+    endpoints = [check_endpoint(e) for e in connect or [defaults.ZENOH_LOCAL_ROUTER]]
     if profile == "wlan" and not connect:
         raise FleetError("the wlan profile needs the router's endpoint: --connect tcp/HOST:7447")
     return {
@@ -91,6 +118,7 @@ def router_config_dict(
     certificate required (mutual TLS), and with `access_control`, that policy."""
     if not listen:
         raise FleetError("a router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447")
+    listen = [check_endpoint(e, listening=True) for e in listen]
     config: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": listen},
@@ -166,7 +194,7 @@ def load_config_file(path: Path, connect: list[str] | None = None) -> dict[str, 
     except OSError as err:
         raise FleetError(f"cannot read Zenoh config {path}: {err.strerror or err}") from None
     if connect:
-        return {"__json5__": text, "connect/endpoints": connect}
+        return {"__json5__": text, "connect/endpoints": [check_endpoint(e) for e in connect]}
     return text
 
 

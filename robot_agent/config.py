@@ -40,6 +40,7 @@ from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
 from fleet.keys import check_id
 from fleet.scenario import parse_toml_model
+from fleet.zenoh_config import check_endpoint
 
 Real = Annotated[float, Strict()]
 Positive = Annotated[float, Strict(), Field(gt=0.0)]
@@ -91,6 +92,14 @@ class ZenohConfig(_Strict):
     connect: list[str] | None = None
     config_file: Path | None = None
     certs: Path | None = None  # the secure profile: ca.pem and this robot's .pem and .key
+
+    @field_validator("connect")
+    @classmethod
+    def _endpoints(cls, value: list[str] | None) -> list[str] | None:
+        try:
+            return None if value is None else [check_endpoint(e) for e in value]
+        except FleetError as err:
+            raise ValueError(str(err)) from None
 
 
 class RobotAgentConfig(_Strict):

@@ -52,6 +52,8 @@ def test_first_pose_fix_is_an_initial_pose():
         (("[zenoh]", "[loop]\nrealtime_priority = 0\n[zenoh]"), "loop.realtime_priority"),
         (("[zenoh]", "[loop]\nrealtime_priority = 50.0\n[zenoh]"), "loop.realtime_priority"),
         (("[zenoh]", "[loop]\nrealtime_priority = 100\n[zenoh]"), "loop.realtime_priority"),
+        (("tcp/192.0.2.10:7447", "tcp/192.0.2.10:74470"), "zenoh.connect"),
+        (("tcp/192.0.2.10:7447", "192.0.2.10:7447"), "zenoh.connect"),
     ],
 )
 def test_a_bad_field_is_named_with_the_file(change, field):

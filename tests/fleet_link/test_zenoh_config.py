@@ -1,0 +1,53 @@
+"""Endpoints are checked where they are configured: a client told to wait for its router
+would otherwise wait forever on an address that cannot exist."""
+
+import pytest
+
+from fleet.errors import FleetError
+from fleet.zenoh_config import (
+    check_endpoint,
+    client_config_dict,
+    load_config_file,
+    router_config_dict,
+)
+
+
+@pytest.mark.parametrize(
+    "endpoint",
+    ["tcp/127.0.0.1:7447", "tls/[::1]:7447", "udp/robot-3.local:7447",
+     "tcp/192.168.1.10:7447?iface=wlan0", "tcp/10.0.0.1:7447#so_sndbuf=65000",
+     "unixsock-stream//tmp/zenoh.sock"],
+)  # fmt: skip
+def test_good_endpoints_pass_as_they_are(endpoint):
+    assert check_endpoint(endpoint) == endpoint
+
+
+@pytest.mark.parametrize(
+    ("endpoint", "complaint"),
+    [
+        ("127.0.0.1:7447", "PROTOCOL/ADDRESS"),
+        ("tcp/", "PROTOCOL/ADDRESS"),
+        ("tpc/127.0.0.1:7447", "unknown protocol 'tpc'"),
+        ("tcp/127.0.0.1", "HOST:PORT"),
+        ("tcp/127.0.0.1:99999", "port from 1 to 65535"),
+        ("tcp/127.0.0.1:0", "port from 1 to 65535"),
+        ("tcp/:7447", "HOST:PORT"),
+        ("tcp/127.0.0.1:74a7", "HOST:PORT"),
+    ],
+)
+def test_a_bad_endpoint_is_refused_saying_why(endpoint, complaint):
+    with pytest.raises(FleetError, match=complaint):
+        check_endpoint(endpoint)
+
+
+def test_every_way_in_checks_its_endpoints(tmp_path):
+    with pytest.raises(FleetError, match="99999"):
+        client_config_dict("wlan", ["tcp/192.0.2.1:99999"])
+    with pytest.raises(FleetError, match="unknown protocol"):
+        router_config_dict(["tpc/127.0.0.1:7447"])
+    # a listener may take any free port
+    assert router_config_dict(["tcp/127.0.0.1:0"])["listen"]["endpoints"] == ["tcp/127.0.0.1:0"]
+    own = tmp_path / "zenoh.json5"
+    own.write_text("{mode: 'client'}")
+    with pytest.raises(FleetError, match="HOST:PORT"):
+        load_config_file(own, ["tcp/192.0.2.1"])
