@@ -8,6 +8,8 @@ import argparse
 import math
 
 from fleet import defaults
+from fleet.errors import FleetError
+from fleet.keys import check_feed_key
 
 
 def positive(text: str, what: str) -> float:
@@ -42,6 +44,14 @@ def realtime_priority(text: str) -> int:
     if not low <= value <= high:
         raise argparse.ArgumentTypeError(f"must be from {low} to {high}, got {text}")
     return value
+
+
+def feed_key(text: str) -> str:
+    """One Zenoh key of an outside feed (no wildcards)."""
+    try:
+        return check_feed_key(text)
+    except FleetError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def add_view_backlog(

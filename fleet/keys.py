@@ -42,6 +42,21 @@ def check_id(value: str, what: str = "robot id", allow_reserved: bool = False) -
     return value
 
 
+_KEY_CHUNK = re.compile(r"^[^*$?#/]+$")
+
+
+def check_feed_key(key: str) -> str:
+    """Return `key` if it names one key (an outside feed's, e.g. `mocap/target`), else
+    raise FleetError saying why: no wildcard, no empty chunk or leading or trailing
+    slash, none of the characters Zenoh reserves (`* $ ? #`)."""
+    if not key or not all(_KEY_CHUNK.match(chunk) for chunk in key.split("/")):
+        raise FleetError(
+            f"key {key!r} must be one key: chunks separated by single slashes, "
+            "without wildcards or the characters * $ ? #"
+        )
+    return key
+
+
 class FleetKeys:
     """Keys and patterns of one fleet."""
 

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet import defaults
-from fleet.cli_args import add_view_backlog, positive
+from fleet.cli_args import add_view_backlog, feed_key, positive
 from fleet.errors import FleetError, run_command
 from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
@@ -495,7 +495,7 @@ def build_parser() -> argparse.ArgumentParser:
     target = sub.add_parser("target", help="publish the target state")
     target.add_argument("--mission", help="take the motion model from this mission file")
     target.add_argument(
-        "--from", dest="relay", metavar="KEY",
+        "--from", dest="relay", metavar="KEY", type=feed_key,
         help="relay PositionFix messages from KEY, with a velocity filter",
     )  # fmt: skip
     target.add_argument("--t0-s", type=float, help="time 0 of the motion model (default now)")

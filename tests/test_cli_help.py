@@ -52,3 +52,12 @@ def test_fleet_schema_prints_every_message_with_its_key():
     catalogue = json.loads(result.stdout)
     assert catalogue["TargetState"]["key"] == "fleet/{fleet_id}/ground/target"
     assert catalogue["RobotState"]["schema"]["title"] == "RobotState"
+
+
+def test_a_wildcard_or_malformed_feed_key_is_refused_before_anything_starts():
+    done = subprocess.run(
+        [sys.executable, "-m", "ground_station.cli", "target", "--from", "a//b"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "--from: key 'a//b' must be one key" in done.stderr

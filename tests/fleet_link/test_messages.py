@@ -5,7 +5,7 @@ import pytest
 
 from fleet import defaults
 from fleet.errors import FleetError
-from fleet.keys import FleetKeys, check_id
+from fleet.keys import FleetKeys, check_feed_key, check_id
 from fleet.messages import (
     MESSAGE_TYPES,
     PROCESS_SESSION_ID,
@@ -197,3 +197,11 @@ def test_commands_and_targets_validate():
     assert command.robot_id is None
     target = TargetState(seq=0, stamp_s=1.0, x_m=0, y_m=0, vx_m_s=0.2, vy_m_s=0, source="model")
     assert decode(TargetState, encode(target)).vx_m_s == 0.2
+
+
+def test_an_outside_feeds_key_is_one_key():
+    for good in ("mocap/target", "vicon/rigid_body-3/pose", "gnss"):
+        assert check_feed_key(good) == good
+    for bad in ("", "a//b", "/a", "a/", "mocap/*", "fleet/**", "a$b", "a?b", "a#b"):
+        with pytest.raises(FleetError, match="one key"):
+            check_feed_key(bad)
