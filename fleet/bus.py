@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import sys
 import threading
+import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Generic, TypeVar
@@ -19,7 +21,7 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from fleet import defaults
-from fleet.errors import FleetError
+from fleet.errors import FleetError, StoppedEarly
 from fleet.freshness import Freshness
 from fleet.keys import FleetKeys
 from fleet.messages import (
@@ -33,6 +35,8 @@ from fleet.messages import (
 from fleet.zenoh_config import to_zenoh
 
 M = TypeVar("M", bound=FleetMessage)
+_OPEN_POLL_S = 0.1  # how often a session waiting for its router looks for a stop
+_SAY_WAITING_AFTER_S = 1.0
 
 
 class FleetBus:
@@ -40,6 +44,7 @@ class FleetBus:
 
     def __init__(self, config: dict[str, Any] | str, fleet_id: str) -> None:
         self.keys = FleetKeys(fleet_id)
+        self._config = config
         self._zconfig = to_zenoh(config)
         self._session: Any = None
         self._lock = threading.Lock()
@@ -52,13 +57,55 @@ class FleetBus:
         """From now on, drop (and count) replayed and stale messages on every subscription."""
         self._freshness = freshness
 
-    def open(self) -> FleetBus:
-        """Open the session; with the default profiles this waits for the router."""
-        try:
-            self._session = zenoh.open(self._zconfig)
-        except Exception as err:
-            raise FleetError(f"cannot open a Zenoh session: {err}") from None
+    def open(
+        self, stop: threading.Event | None = None, timeout_s: float | None = None,
+        who: str | None = None,
+    ) -> FleetBus:  # fmt: skip
+        """Open the session; with the default profiles this waits for the router: until
+        it answers, `stop` is set (StoppedEarly), or `timeout_s` has passed (FleetError).
+
+        zenoh.open blocks in native code, where no signal handler of this thread can
+        run: it runs in a thread of its own while this one waits in short slices, so a
+        Ctrl-C or a SIGTERM is heard (a session abandoned that way is left to the
+        process's exit). `who` names the command in a line on stderr once the wait has
+        lasted a second."""
+        done = threading.Event()
+        outcome: list[Any] = []
+
+        def open_session() -> None:
+            try:
+                outcome.append(zenoh.open(self._zconfig))
+            except Exception as err:
+                outcome.append(err)
+            finally:
+                done.set()
+
+        threading.Thread(target=open_session, name="zenoh-open", daemon=True).start()
+        started_s = time.monotonic()
+        said = who is None
+        while not done.wait(_OPEN_POLL_S):
+            waited_s = time.monotonic() - started_s
+            if stop is not None and stop.is_set():
+                raise StoppedEarly(f"stopped while waiting for the router at {self._router()}")
+            if timeout_s is not None and waited_s >= timeout_s:
+                raise FleetError(f"no router answered at {self._router()} in {timeout_s:g} s")
+            if not said and waited_s >= _SAY_WAITING_AFTER_S:
+                print(f"{who}: waiting for the router at {self._router()}", file=sys.stderr,
+                      flush=True)  # fmt: skip
+                said = True
+        if isinstance(outcome[0], Exception):
+            raise FleetError(f"cannot open a Zenoh session: {outcome[0]}") from None
+        self._session = outcome[0]
         return self
+
+    def _router(self) -> str:
+        """Where the session looks for its router, as its configuration says."""
+        config = self._config
+        if isinstance(config, dict) and "connect" in config:
+            return ", ".join(config["connect"].get("endpoints") or []) or "(no endpoint)"
+        if isinstance(config, dict) and "connect/endpoints" in config:
+            return ", ".join(config["connect/endpoints"])
+        return "the endpoints of its configuration file"
 
     def __enter__(self) -> FleetBus:
         return self.open() if self._session is None else self

@@ -148,6 +148,9 @@ ZENOH_RETRY_PERIOD_INIT_MS = 100
 ZENOH_RETRY_PERIOD_MAX_MS = 500
 ZENOH_RETRY_PERIOD_INCREASE = 1.5
 QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
+# A one-shot command (estop, mission push) gives up on an absent router after this long,
+# saying that nothing was sent; the long-running ones wait for it as long as it takes.
+ONE_SHOT_ROUTER_WAIT_S = 5.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
 # Lockstep: how long (wall s) an agent waits for the previous tick's states it was told of
 # before it goes on without them (a participant that died between two ticks).

@@ -16,6 +16,11 @@ class FleetError(Exception):
     """An error caused by user input or the environment, reported as one clear message."""
 
 
+class StoppedEarly(Exception):  # noqa: N818 (not an error: the command was asked to stop)
+    """A signal asked the command to stop before it had started (while it waited for the
+    router): it leaves with status 0, as it would have from its loop."""
+
+
 def dump_stacks_on_sigusr1() -> None:
     """SIGUSR1 writes every thread's stack to stderr: a process that will not stop can be
     asked where it is stuck before it is killed (`Child.stop` does)."""
@@ -29,12 +34,16 @@ def dump_stacks_on_sigusr1() -> None:
 
 def run_command(program: str, func: Callable[[], int | None]) -> int:
     """Run a command's handler: a FleetError is one line on stderr and exit status 2, a
-    Ctrl-C is 130, never a traceback."""
+    stop before it started (`StoppedEarly`) one line and 0, a Ctrl-C 130, never a
+    traceback."""
     dump_stacks_on_sigusr1()
     try:
         return int(func() or 0)
     except FleetError as err:
         print(f"{program}: error: {err}", file=sys.stderr)
         return 2
+    except StoppedEarly as stopped:
+        print(f"{program}: {stopped}", file=sys.stderr)
+        return 0
     except KeyboardInterrupt:
         return 130

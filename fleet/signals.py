@@ -8,8 +8,10 @@ a shell starts in the background inherits SIGINT ignored, and would never see Ct
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import threading
+from collections.abc import Iterator
 from types import FrameType
 
 
@@ -23,3 +25,25 @@ def stop_on_signals() -> threading.Event:
     for stopping in (signal.SIGINT, signal.SIGTERM):
         signal.signal(stopping, on_signal)
     return stop
+
+
+@contextlib.contextmanager
+def termination_unwinds() -> Iterator[None]:
+    """Inside the block, SIGTERM and SIGHUP (a closed terminal) unwind like Ctrl-C, so the
+    `finally` and `with` blocks of a process that started children run and stop them.
+    By default either signal ends the process on the spot, leaving its children (each in
+    a session of its own) running. Only the main thread can set handlers; elsewhere the
+    block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)

@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
             args.pose_fix_latency_s, args.seed,
         )  # fmt: skip
     fleet_id = args.fleet_id or defaults.FLEET_ID
-    with FleetBus(client_config_from_args(args), fleet_id) as bus:
+    with FleetBus(client_config_from_args(args), fleet_id).open(stop, who="sim-clock") as bus:
         if args.mocap_only:
             if mocap is None:
                 raise FleetError("--mocap-only needs --absolute-pose-hz")

@@ -112,7 +112,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     bus = FleetBus(config, _fleet_id(args))
     recorder = view = None
-    with bus:
+    with bus.open(stop, who="ground-station run"):
         if host_router:
             for endpoint in config["listen"]["endpoints"]:
                 print(f"router: {endpoint}", flush=True)
@@ -209,7 +209,7 @@ def cmd_view(args: argparse.Namespace) -> int:
     settings = _view_settings(args, recording=False)  # served: the parser sets `view`
     assert settings is not None
     stop = stop_on_signals()
-    with _client(args) as bus:
+    with _client(args).open(stop, who="ground-station view") as bus:
         view = _start_view(settings, bus, stop)
         freeze_startup_objects()
         try:
@@ -254,7 +254,11 @@ def cmd_mission_push(args: argparse.Namespace) -> int:
 
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.file, t0_s)
-    with _client(args) as bus:
+    try:
+        bus = _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
+    except FleetError as err:
+        raise FleetError(f"mission {mission.mission_id} NOT pushed: {err}") from None
+    with bus:
         answers, errors = bus.query(bus.keys.mission_push, Mission, payload=encode(mission))
     if errors:
         raise FleetError(f"the ground station refused the mission: {'; '.join(errors)}")
@@ -272,7 +276,7 @@ def cmd_target(args: argparse.Namespace) -> int:
     from ground_station.station import GroundStation
 
     stop = stop_on_signals()
-    with _client(args) as bus:
+    with _client(args).open(stop, who="ground-station target") as bus:
         if args.mission:
             t0_s = args.t0_s if args.t0_s is not None else time.time()
             mission = load_mission(args.mission, t0_s)
@@ -296,7 +300,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from ground_station.monitor import run_monitor
 
     stop = stop_on_signals()
-    with _client(args, "monitor") as bus:
+    with _client(args, "monitor").open(stop, who="ground-station monitor") as bus:
         run_monitor(bus, stop, once_after_s=args.once)
     return 0
 
@@ -309,7 +313,11 @@ def cmd_action(args: argparse.Namespace) -> int:
         from fleet.keys import check_id
 
         check_id(args.robot)
-    with _client(args) as bus:
+    try:
+        bus = _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
+    except FleetError as err:
+        raise FleetError(f"{args.action} NOT sent: {err}") from None
+    with bus:
         command = send_command(bus, args.action, args.robot, seq=0)
     print(f"{command.action} sent to {args.robot or 'every robot'}")
     return 0
@@ -325,7 +333,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     afterwards = args.sim_time and not args.view and installed("foxglove")
     view_settings = None if afterwards else _view_settings(args, recording=True)
     stop = stop_on_signals()
-    with _client(args) as bus:
+    with _client(args).open(stop, who="ground-station record") as bus:
         recorder = start_recording(bus, args.out, sim_time=args.sim_time)
         view = None
         try:

@@ -9,19 +9,16 @@ session closed, and the process exits 0.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fleet.errors import FleetError, dump_stacks_on_sigusr1
+from fleet.errors import FleetError, StoppedEarly, dump_stacks_on_sigusr1
 from fleet.signals import stop_on_signals
 
 if TYPE_CHECKING:
-    from fleet.bus import FleetBus
     from robot_agent.config import RobotAgentConfig
 
 # Taken before the heavy imports (numpy, zenoh, pydantic models): start-up time counts them.
@@ -57,6 +54,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except FleetError as err:
         print(f"robot-agent: error: {err}", file=sys.stderr)
         return 2
+    except StoppedEarly as stopped:  # the wheels were stopped on the way out
+        print(f"robot-agent: {stopped}", file=sys.stderr)
+        return 0
     except KeyboardInterrupt:
         return 0
 
@@ -94,12 +94,7 @@ def run(args: argparse.Namespace) -> int:
         if not args.sim_time:
             agent.open_motor()  # wheels stopped before anything else
         print(f"robot-agent {config.robot_id}: waiting for the router", flush=True)
-        if not _open_or_stop(bus, stop):
-            # stopped before the router appeared: wheels stopped below, then leave without
-            # waiting for the thread still inside zenoh.open
-            agent.shutdown()
-            sys.stdout.flush()
-            os._exit(0)
+        bus.open(stop)  # stopped first: StoppedEarly, the wheels stopped below, exit 0
         if args.sim_time:
             _set_loop_scheduler(config, sim_time=True)  # says it is not applied, at once
         agent.connect(stop)
@@ -142,28 +137,6 @@ def _set_loop_scheduler(config: RobotAgentConfig, sim_time: bool) -> None:
     else:
         print(f"{said} on the normal scheduler: SCHED_FIFO priority {priority} {why_not}",
               flush=True)  # fmt: skip
-
-
-def _open_or_stop(bus: FleetBus, stop: threading.Event) -> bool:
-    """Open the session (which waits for the router) unless a signal comes first."""
-    done = threading.Event()
-    failure: list[FleetError] = []
-
-    def open_bus() -> None:
-        try:
-            bus.open()
-        except FleetError as err:
-            failure.append(err)
-        finally:
-            done.set()
-
-    threading.Thread(target=open_bus, name="zenoh-open", daemon=True).start()
-    while not done.wait(0.1):
-        if stop.is_set():
-            return False
-    if failure:
-        raise failure[0]
-    return True
 
 
 if __name__ == "__main__":

@@ -47,15 +47,13 @@ import io
 import json
 import math
 import os
-import signal
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -64,6 +62,7 @@ from fleet import defaults
 from fleet.cli_args import realtime_priority
 from fleet.errors import FleetError
 from fleet.scenario import Scenario
+from fleet.signals import termination_unwinds
 from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
 
 FLEET_ID = "bench"
@@ -557,23 +556,6 @@ def lockstep_factor(robots: int, duration_s: float, out_dir: Path) -> float:
 
 
 # --- the command ------------------------------------------------------------------------------
-@contextlib.contextmanager
-def _sigterm_stops_children() -> Iterator[None]:
-    """SIGTERM to the bench unwinds like Ctrl-C, so every child it started is stopped."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def on_term(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def run(args: argparse.Namespace) -> int:
     if not args.sizes:
         raise FleetError("--sizes needs at least one fleet size")
@@ -585,7 +567,7 @@ def run(args: argparse.Namespace) -> int:
     def log(text: str) -> None:
         print(f"fleet bench agent: {text}", file=sys.stderr, flush=True)
 
-    with contextlib.ExitStack() as stack, _sigterm_stops_children():
+    with contextlib.ExitStack() as stack, termination_unwinds():
         if args.keep is not None:
             root = args.keep
             root.mkdir(parents=True, exist_ok=True)

@@ -54,8 +54,9 @@ from fleet.messages import Command
 from fleet.mission import mission_from_scenario
 from fleet.scenario import Scenario
 from fleet.scenario_files import load_scenario
+from fleet.signals import termination_unwinds
 from fleet.sim import hostile
-from fleet.sim.agent_bench import START_TIMEOUT_S, StateWatch, _sigterm_stops_children
+from fleet.sim.agent_bench import START_TIMEOUT_S, StateWatch
 from fleet.sim.distributed import motor_url, robot_config_toml
 from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
 from fleet.sim.run import simulate_and_judge
@@ -456,7 +457,7 @@ def run(args: argparse.Namespace, serial_part: SerialPart) -> int:
         raise FleetError("--repeats must be at least 1, --fuzz-s and --fuzz-hz positive")
     if args.serial_fuzz_frames < 1 or not args.serial_gone_s >= 0:
         raise FleetError("--serial-fuzz-frames must be at least 1, --serial-gone-s ≥ 0")
-    with contextlib.ExitStack() as stack, _sigterm_stops_children():
+    with contextlib.ExitStack() as stack, termination_unwinds():
         if args.keep is not None:
             out = args.keep
             out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from fleet.errors import FleetError
+from fleet.signals import termination_unwinds
 
 STOP_TIMEOUT_S = 10.0  # from SIGTERM to SIGKILL
 # A lockstep recorder draws the view's frames from its file as it closes (seconds for a
@@ -127,12 +128,14 @@ class Child:
 
 
 class ChildGroup:
-    """Children started in order and stopped in reverse order, whatever happens."""
+    """Children started in order and stopped in reverse order, whatever happens: also
+    when the owner is told to stop by SIGTERM or SIGHUP (`termination_unwinds`)."""
 
     def __init__(self, log_dir: Path) -> None:
         self.log_dir = log_dir
         log_dir.mkdir(parents=True, exist_ok=True)
         self.children: list[Child] = []
+        self._unwinding = contextlib.ExitStack()
 
     def start(self, name: str, argv: list[str]) -> Child:
         child = Child(name, argv, self.log_dir / f"{name}.log")
@@ -165,7 +168,11 @@ class ChildGroup:
         return codes
 
     def __enter__(self) -> ChildGroup:
+        self._unwinding.enter_context(termination_unwinds())
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.stop_all()
+        try:
+            self.stop_all()
+        finally:
+            self._unwinding.close()

@@ -2,7 +2,11 @@
 restart needs no agent or ground-station restart."""
 
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
+import pytest
 from waiting import eventually
 
 from fleet.bus import FleetBus
@@ -69,3 +73,75 @@ def test_an_agent_waiting_for_a_router_that_never_comes_stops_on_sigterm(tmp_pat
         assert agent.stop(timeout_s=20) == 0
     lines = record.read_text().splitlines()
     assert '"Hello"' in lines[0] and all('"SetWheelSpeeds"' not in line for line in lines)
+
+
+@pytest.mark.parametrize(
+    ("name", "argv"),
+    [
+        ("monitor", ["ground_station.cli", "monitor"]),
+        ("record", ["ground_station.cli", "record", "{tmp}/run.mcap"]),
+        ("ground", ["ground_station.cli", "run", "--no-router"]),
+        ("target", ["ground_station.cli", "target", "--mission", "paper-case-1"]),
+        ("clock", ["fleet.cli", "sim-clock"]),
+    ],
+)
+def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_path, name, argv):
+    """zenoh.open blocks in native code, where no signal handler runs: each command waits
+    for it from a thread of its own, says so, and leaves at once (0) when told to stop."""
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    argv = [a.format(tmp=tmp_path) for a in argv]
+    with ChildGroup(tmp_path / "logs") as children:
+        child = children.start(name, command(*argv, "--connect", router, "--fleet-id", "nr"))
+        said = child.wait_for_line("", 60)  # the first line: it is waiting, and for what
+        assert "waiting for the router at " + router in said
+        child.signal(signal.SIGTERM)
+        child.process.wait(10)  # not the group's SIGKILL: it would be a timeout here
+        assert child.process.returncode == 0
+    assert "stopped while waiting for the router" in child.lines[-1]
+
+
+def test_a_one_shot_command_gives_up_on_an_absent_router_saying_nothing_was_sent(tmp_path):
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    done = subprocess.run(
+        [sys.executable, "-m", "ground_station.cli", "estop", "--connect", router],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert f"estop NOT sent: no router answered at {router}" in done.stderr
+
+
+def test_a_distributed_run_told_to_stop_stops_every_process_it_started(tmp_path):
+    """SIGTERM to `fleet sim --distributed` (a CI job cancelled, `timeout`): its children,
+    each in a session of its own, would otherwise outlive it."""
+    out = tmp_path / "out"
+    absent = f"tcp/127.0.0.1:{free_tcp_port()}"  # every child waits for this router
+    with ChildGroup(tmp_path / "logs") as children:
+        run = children.start("sim", command("fleet.cli", "sim", "paper-case-1", "--distributed",
+                                            "--router", absent, "--out", str(out)))  # fmt: skip
+        run.wait_for_line("router: ", 60)
+        logs = out / "logs"
+        started = ["recorder", "ground", "r1", "r2", "r3", "r4", "r5"]
+
+        def all_waiting() -> bool:
+            paths = [logs / f"{name}.log" for name in started]
+            return all(p.exists() and "waiting for the router" in p.read_text() for p in paths)
+
+        assert eventually(all_waiting, 60)
+        pids = _child_pids(run.process.pid)
+        assert len(pids) == len(started)
+        run.signal(signal.SIGTERM)
+        run.process.wait(30)
+    assert eventually(lambda: not any(_alive(pid) for pid in pids), 10)
+
+
+def _child_pids(parent: int) -> list[int]:
+    children = Path(f"/proc/{parent}/task/{parent}/children").read_text().split()
+    return [int(pid) for pid in children]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
