@@ -10,7 +10,6 @@ follows the lockstep clock and publishes one target state per tick.
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 
@@ -21,6 +20,8 @@ from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
+    MAX_COORDINATE_M,
+    MAX_SPEED_M_S,
     Command,
     FleetState,
     FleetStatus,
@@ -163,7 +164,12 @@ class GroundStation:
             x, y = float(position[0].real), float(position[0].imag)
             vx, vy = float(velocity[0].real), float(velocity[0].imag)
             source = "model"
-        if not all(math.isfinite(v) for v in (x, y, vx, vy)):
+        # a target a TargetState cannot carry is none (the robots wait), never a crash: a
+        # model driven past ±1e6 m, a tracker's filter gone astray
+        if not (
+            all(abs(v) <= MAX_COORDINATE_M for v in (x, y))
+            and all(abs(v) <= MAX_SPEED_M_S for v in (vx, vy))
+        ):
             return None
         tick = self.clock_tick
         return TargetState(

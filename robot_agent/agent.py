@@ -43,7 +43,7 @@ from fleet.messages import (
 from fleet.pacing import Pacer
 from fleet.sim.tick_follower import TickFollower
 from robot_agent.config import RobotAgentConfig
-from robot_agent.core import AgentCore, TickResult
+from robot_agent.core import AgentCore, TickResult, within_fleet
 from robot_agent.ekf import PlanarEkf
 from robot_agent.estimator import TelemetryEstimator
 from robot_agent.stats import AgentStats
@@ -442,15 +442,18 @@ class RobotAgent:
         self, result: TickResult, pose: tuple[float, float, float], now_s: float,
         link_state: str, sim_tick: int | None,
     ) -> None:  # fmt: skip
-        known = all(math.isfinite(v) for v in (*pose, *result.bias_m))
+        # null where a state could not carry it: not finite, or a diverged estimate
+        known = math.isfinite(pose[2]) and within_fleet(pose[0], pose[1], *result.bias_m)
         x_m, y_m, theta_rad = pose if known else (None, None, None)
         bias_x, bias_y = result.bias_m if known else (None, None)
+        radius_m = result.radius_m if known and within_fleet(result.radius_m or 0.0) else None
+        phase_rad = result.phase_rad if radius_m is not None else None
         ctx = self.core.context
         state = RobotState(
             robot_id=self.robot_id, seq=self.seq, stamp_s=now_s, x_m=x_m, y_m=y_m,
             theta_rad=None if theta_rad is None else math.remainder(theta_rad, math.tau),
-            bias_x_m=bias_x, bias_y_m=bias_y, phase_rad=result.phase_rad,
-            radius_m=result.radius_m, v_m_s=result.v_m_s, w_rad_s=result.w_rad_s,
+            bias_x_m=bias_x, bias_y_m=bias_y, phase_rad=phase_rad,
+            radius_m=radius_m, v_m_s=result.v_m_s, w_rad_s=result.w_rad_s,
             mode=result.mode, reason=result.reason, front_id=result.front_id,
             target_age_s=None if result.target_age_s is None else abs(result.target_age_s),
             link=link_state, rejected=self.bus.rejected_total,

@@ -39,6 +39,7 @@ from fleet import defaults
 from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
 from fleet.keys import check_id
+from fleet.messages import MAX_COORDINATE_M
 from fleet.scenario import parse_toml_model
 from fleet.zenoh_config import check_endpoint
 
@@ -128,6 +129,15 @@ class RobotAgentConfig(_Strict):
             return check_id(value, "fleet id")
         except FleetError as err:
             raise ValueError(str(err)) from None
+
+    @field_validator("initial_pose")
+    @classmethod
+    def _pose_within_the_fleet(
+        cls, value: tuple[float, float, float] | str
+    ) -> tuple[float, float, float] | str:
+        if isinstance(value, tuple) and not all(abs(v) <= MAX_COORDINATE_M for v in value[:2]):
+            raise ValueError(f"x and y must be within ±{MAX_COORDINATE_M:g} m")
+        return value
 
 
 def parse_robot_config(text: str, source: str) -> RobotAgentConfig:

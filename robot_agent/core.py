@@ -16,7 +16,16 @@ from dataclasses import dataclass
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
 from fleet.formation import FormationSpec, robot_command
 from fleet.law import Gains
-from fleet.messages import Command, FleetState, FleetStatus, Mission, Mode, RobotState, TargetState
+from fleet.messages import (
+    MAX_COORDINATE_M,
+    Command,
+    FleetState,
+    FleetStatus,
+    Mission,
+    Mode,
+    RobotState,
+    TargetState,
+)
 from fleet.mission import obstacle_arrays
 
 
@@ -68,6 +77,12 @@ class TickResult:
 
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+def within_fleet(*coordinates_m: float) -> bool:
+    """Finite and inside the ±MAX_COORDINATE_M every fleet message allows: an estimate
+    beyond it is a diverged one, which no state could carry."""
+    return all(abs(c) <= MAX_COORDINATE_M for c in coordinates_m)  # False for NaN
 
 
 class AgentCore:
@@ -144,7 +159,7 @@ class AgentCore:
         x_m, y_m, theta_rad = pose
         bias_d = ctx.gains.bias_m if ctx else 0.0
         bias = (math.nan, math.nan)
-        if _finite(x_m, y_m, theta_rad):
+        if within_fleet(x_m, y_m) and math.isfinite(theta_rad):
             bias = (x_m + bias_d * math.cos(theta_rad), y_m + bias_d * math.sin(theta_rad))
         target_age_s = None if target is None else now_s - target.stamp_s
         target_xy = target_velocity = None
@@ -177,6 +192,8 @@ class AgentCore:
             return stopped("waiting", estimate_note)
         if not _finite(x_m, y_m, theta_rad):
             return stopped("waiting", "the pose estimate is not finite")
+        if not within_fleet(x_m, y_m, *bias):
+            return stopped("waiting", f"the pose estimate is beyond ±{MAX_COORDINATE_M:g} m")
         if target is None or target_xy is None or target_velocity is None:
             return stopped("waiting", "no target")
         if not abs(target_age_s or 0.0) <= mission.target_timeout_s:

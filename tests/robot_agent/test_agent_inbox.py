@@ -70,3 +70,19 @@ def test_a_connected_agent_drops_a_replayed_command_but_never_an_estop(agent):
         bus.publish(keys.cmd, Command(session_id=sender, seq=1, stamp_s=0.0, action="estop"))
     assert eventually(lambda: agent.tick(3).mode == "estop")
     assert bus.rejected["replay"] == 1
+
+
+def test_a_diverged_estimate_is_published_as_unknown_and_never_stops_the_loop(agent):
+    """An estimate beyond the ±1e6 m a RobotState carries (a diverged filter, a robot
+    configured far off): the tick waits, and its state says the pose is not known."""
+    import threading
+
+    published = []
+    agent.bus.publish = lambda key, message: published.append(message)
+    agent._on_status(agent.bus.keys.status, status(1, "running"))
+    agent.connect(threading.Event())
+    agent.estimator.ekf.set_pose(2e6, -3e6, 0.5)
+    result = agent.tick(1)
+    assert result.mode == "waiting" and result.wheels_rad_s is None
+    state = published[0]
+    assert (state.x_m, state.y_m, state.bias_x_m, state.radius_m) == (None, None, None, None)

@@ -53,6 +53,7 @@ def test_first_pose_fix_is_an_initial_pose():
         (("[zenoh]", "[loop]\nrealtime_priority = 50.0\n[zenoh]"), "loop.realtime_priority"),
         (("[zenoh]", "[loop]\nrealtime_priority = 100\n[zenoh]"), "loop.realtime_priority"),
         (("tcp/192.0.2.10:7447", "tcp/192.0.2.10:74470"), "zenoh.connect"),
+        (("[0.5, -1.0, 0.25]", "[2e6, -1.0, 0.25]"), "initial_pose"),
         (("tcp/192.0.2.10:7447", "192.0.2.10:7447"), "zenoh.connect"),
     ],
 )

@@ -109,6 +109,7 @@ def test_a_running_robot_gets_the_simulators_law_as_wheel_speeds():
         (dict(tgt=None), "no target"),
         (dict(tgt=target(1009.0)), "target stale"),
         (dict(pose=(math.nan, 0.0, 0.0)), "the pose estimate is not finite"),
+        (dict(pose=(2e6, 0.0, 0.0)), "the pose estimate is beyond ±1e+06 m"),
     ],
 )
 def test_a_missing_or_stale_input_means_waiting_with_zero_wheels(change, reason):
