@@ -48,6 +48,8 @@ def handler(args: argparse.Namespace) -> int:
             port = int(port_text)
         except ValueError:
             raise FleetError(f"--tcp wants [HOST:]PORT, got {args.tcp!r}") from None
+        if not 0 <= port <= 65535:
+            raise FleetError(f"--tcp: port {port} is not from 0 to 65535")
         try:
             server = TcpFirmwareServer(config, seed=seed, host=host or "127.0.0.1", port=port)
         except OSError as err:

@@ -38,6 +38,10 @@ class PtyFirmwareServer(FirmwareServer):
         self.device_path = os.ttyname(self._slave_fd)
         if link_path is not None:
             tmp = f"{link_path}.{os.getpid()}.tmp"
+            if os.path.lexists(link_path) and not os.path.islink(link_path):
+                # a stale link of an earlier run is replaced; anything else is someone's
+                self.close()
+                raise FileExistsError(f"{link_path} exists and is not a symlink: not replaced")
             try:
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(tmp)

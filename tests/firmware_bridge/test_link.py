@@ -580,3 +580,19 @@ def test_a_first_frame_the_line_loses_leaves_the_delimiter_for_the_next_one():
     srv._send([Stop()])
     assert written[1][:1] != b"\x00"
     srv.close()
+
+
+def test_the_link_replaces_a_stale_symlink_but_never_a_file(tmp_path):
+    precious = tmp_path / "mcu0"
+    precious.write_text("someone's notes\n")
+    with pytest.raises(FileExistsError, match="not a symlink"):
+        PtyFirmwareServer(link_path=str(precious))
+    assert precious.read_text() == "someone's notes\n"
+    stale = tmp_path / "mcu1"
+    stale.symlink_to("/dev/pts/nonexistent")  # what a killed run leaves behind
+    server = PtyFirmwareServer(link_path=str(stale))
+    try:
+        assert os.readlink(stale) == server.device_path
+    finally:
+        server.close()
+    assert not stale.exists() and not stale.is_symlink()
