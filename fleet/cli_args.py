@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from collections.abc import Callable
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -20,6 +21,71 @@ def positive(text: str, what: str) -> float:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
+    return value
+
+
+def positive_of(what: str) -> Callable[[str], float]:
+    """`positive` as an argparse type: `type=positive_of("period in s")`."""
+
+    def parse(text: str) -> float:
+        return positive(text, what)
+
+    return parse
+
+
+def non_negative_of(what: str) -> Callable[[str], float]:
+    """A finite number of at least 0, as an argparse type."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (value >= 0 and math.isfinite(value)):
+            raise argparse.ArgumentTypeError(f"must be a {what} of at least 0, got {text}")
+        return value
+
+    return parse
+
+
+def seed(text: str) -> int:
+    """A random seed: a whole number of at least 0 (numpy's generators take no other)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
+    return value
+
+
+def unix_time_s(text: str) -> float:
+    """A time as messages stamp it: UNIX seconds (or simulated ones), finite, from 0."""
+    from fleet.messages import MAX_TIME_S
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 <= value <= MAX_TIME_S:
+        raise argparse.ArgumentTypeError(f"must be a time from 0 to {MAX_TIME_S:g} s, got {text}")
+    return value
+
+
+SPEEDUP_RANGE = (1e-3, 1e6)
+
+
+def speedup(text: str) -> float | None:
+    """`max` (None: as fast as the fleet goes) or a factor of real time."""
+    if text == "max":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"takes a number or max, got {text!r}") from None
+    low, high = SPEEDUP_RANGE
+    if not low <= value <= high:
+        raise argparse.ArgumentTypeError(f"must be from {low:g} to {high:g}, or max, got {text}")
     return value
 
 

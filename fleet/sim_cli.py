@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
-from fleet.cli_args import add_view_backlog
+from fleet.cli_args import add_view_backlog, non_negative_of, positive_of, seed, speedup
 from fleet.errors import FleetError
 
 if TYPE_CHECKING:
@@ -39,7 +39,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--monte-carlo", type=int, metavar="N", help="N runs from random initial poses"
     )
     sim.add_argument(
-        "--seed", type=int, default=0, help="random seed for --monte-carlo (default 0)"
+        "--seed", type=seed, default=0, help="random seed for --monte-carlo (default 0)"
     )
     sim.add_argument(
         "--spacing-law", choices=("paper", "neighbour"), help="override formation.spacing_law"
@@ -61,7 +61,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="each agent's simulated motor controller (default loopback)",
     )  # fmt: skip
     fleet.add_argument(
-        "--speedup", default="1", metavar="K|max",
+        "--speedup", type=speedup, default="1", metavar="K|max",
         help="1 (default): wall-clock real time; K or max: lockstep simulated time, at most "
         "K× real time",
     )  # fmt: skip
@@ -89,7 +89,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_view_backlog(fleet, when="with --view: ")
     fleet.add_argument(
-        "--absolute-pose-hz", type=float, metavar="F",
+        "--absolute-pose-hz", type=positive_of("rate in Hz"), metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
     )  # fmt: skip
     fleet.add_argument(
@@ -97,9 +97,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="a simulated firmware parameter for every robot, as in a sim URL "
         "(frame_fault_rate=0.01; docs/firmware-bridge.md); repeat for more",
     )  # fmt: skip
-    fleet.add_argument("--pose-fix-std-m", type=float, default=0.01)
-    fleet.add_argument("--pose-fix-std-rad", type=float, default=0.01)
-    fleet.add_argument("--pose-fix-latency-s", type=float, default=0.02)
+    fleet.add_argument("--pose-fix-std-m", type=positive_of("deviation in m"), default=0.01)
+    fleet.add_argument("--pose-fix-std-rad", type=positive_of("deviation in rad"), default=0.01)
+    fleet.add_argument("--pose-fix-latency-s", type=non_negative_of("latency in s"), default=0.02)
     sim.set_defaults(func=run_sim)
 
 
@@ -181,18 +181,8 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
 
     if args.monte_carlo is not None:
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
-    speedup: float | None
-    if args.speedup == "max":
-        speedup = None
-    else:
-        try:
-            speedup = float(args.speedup)
-        except ValueError:
-            raise FleetError(f"--speedup takes a number or max, got {args.speedup!r}") from None
-        if not speedup > 0:
-            raise FleetError(f"--speedup must be positive, got {args.speedup}")
     options = DistributedOptions(
-        backend=args.backend, speedup=speedup,
+        backend=args.backend, speedup=args.speedup,
         router=args.router, fleet_id=check_id(args.fleet_id, "fleet id"), seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,

@@ -18,6 +18,7 @@ if TYPE_CHECKING:
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
+    from fleet.cli_args import non_negative_of, positive_of, seed, speedup
     from fleet.zenoh_config import add_zenoh_arguments
 
     clock = commands.add_parser(
@@ -27,18 +28,26 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "whose liveliness token is present has reported tick k, at most --speedup times "
         "real time.",
     )
-    clock.add_argument("--period-s", type=float, default=0.02, help="tick period (s)")
-    clock.add_argument("--until-s", type=float, default=60.0, help="last tick's time (s)")
-    clock.add_argument("--speedup", default="max", help="at most this many times real time, or max")
+    clock.add_argument(
+        "--period-s", type=positive_of("period in s"), default=0.02, help="tick period (s)"
+    )
+    clock.add_argument(
+        "--until-s", type=positive_of("time in s"), default=60.0, help="last tick's time (s)"
+    )
+    clock.add_argument(
+        "--speedup", type=speedup, default="max", help="at most this many times real time, or max"
+    )
     clock.add_argument(
         "--expect", default="", help="comma-separated participants to wait for before tick 0"
     )
-    clock.add_argument("--start-timeout-s", type=float, default=120.0)
-    clock.add_argument("--absolute-pose-hz", type=float, help="simulated motion-capture rate")
-    clock.add_argument("--pose-fix-std-m", type=float, default=0.01)
-    clock.add_argument("--pose-fix-std-rad", type=float, default=0.01)
-    clock.add_argument("--pose-fix-latency-s", type=float, default=0.02)
-    clock.add_argument("--seed", type=int, default=0)
+    clock.add_argument("--start-timeout-s", type=positive_of("timeout in s"), default=120.0)
+    clock.add_argument(
+        "--absolute-pose-hz", type=positive_of("rate in Hz"), help="simulated motion-capture rate"
+    )
+    clock.add_argument("--pose-fix-std-m", type=positive_of("deviation in m"), default=0.01)
+    clock.add_argument("--pose-fix-std-rad", type=positive_of("deviation in rad"), default=0.01)
+    clock.add_argument("--pose-fix-latency-s", type=non_negative_of("latency in s"), default=0.02)
+    clock.add_argument("--seed", type=seed, default=0)
     clock.add_argument(
         "--mocap-only", action="store_true",
         help="no clock: send motion-capture fixes in real time from sim/truth",
@@ -51,14 +60,13 @@ def run(args: argparse.Namespace) -> int:
     from fleet import defaults
     from fleet.bus import FleetBus
     from fleet.errors import FleetError
+    from fleet.keys import check_id
     from fleet.signals import stop_on_signals
     from fleet.sim.lockstep import LockstepClock
     from fleet.sim.mocap import MocapFeed
     from fleet.zenoh_config import client_config_from_args
 
-    speedup = None if args.speedup == "max" else float(args.speedup)
-    if speedup is not None and not speedup > 0:
-        raise FleetError(f"--speedup must be positive or max, got {args.speedup}")
+    speedup = args.speedup
     stop = stop_on_signals()
     mocap = None
     if args.absolute_pose_hz:
@@ -67,13 +75,16 @@ def run(args: argparse.Namespace) -> int:
             args.pose_fix_latency_s, args.seed,
         )  # fmt: skip
     fleet_id = args.fleet_id or defaults.FLEET_ID
+    expect = [who for who in args.expect.split(",") if who]
+    for who in expect:  # the robots, and the ground station by its reserved name
+        if who != "ground":
+            check_id(who, "--expect robot id")
     with FleetBus(client_config_from_args(args), fleet_id).open(stop, who="sim-clock") as bus:
         if args.mocap_only:
             if mocap is None:
                 raise FleetError("--mocap-only needs --absolute-pose-hz")
             _run_mocap(bus, mocap, stop)
             return 0
-        expect = [who for who in args.expect.split(",") if who]
         clock = LockstepClock(bus, args.period_s, args.until_s, speedup, expect, mocap)
         clock.connect()
         if not clock.wait_for_participants(stop, args.start_timeout_s):

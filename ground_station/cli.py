@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet import defaults
-from fleet.cli_args import add_view_backlog, feed_key, positive
+from fleet.cli_args import add_view_backlog, feed_key, positive, positive_of, unix_time_s
 from fleet.errors import FleetError, run_command
 from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
@@ -465,7 +465,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--sim-time", action="store_true", help="follow the simulation's lockstep clock"
     )
-    run.add_argument("--t0-s", type=float, help="when formation time starts (default: now + 1 s)")
+    run.add_argument(
+        "--t0-s", type=unix_time_s, help="when formation time starts (default: now + 1 s)"
+    )
     run.add_argument(
         "--relay-fixes", action="store_true",
         help="publish the target from PositionFix messages on ground/target_fix",
@@ -497,7 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     mission_sub = mission.add_subparsers(dest="mission_command", required=True, metavar="ACTION")
     push = mission_sub.add_parser("push", help="push a mission TOML or a scenario file")
     push.add_argument("file", help="the mission or scenario file (or a built-in name)")
-    push.add_argument("--t0-s", type=float, help="when formation time starts (default: now + 1 s)")
+    push.add_argument(
+        "--t0-s", type=unix_time_s, help="when formation time starts (default: now + 1 s)"
+    )
     push.set_defaults(func=cmd_mission_push)
 
     target = sub.add_parser("target", help="publish the target state")
@@ -506,13 +510,16 @@ def build_parser() -> argparse.ArgumentParser:
         "--from", dest="relay", metavar="KEY", type=feed_key,
         help="relay PositionFix messages from KEY, with a velocity filter",
     )  # fmt: skip
-    target.add_argument("--t0-s", type=float, help="time 0 of the motion model (default now)")
+    target.add_argument("--t0-s", type=unix_time_s, help="time 0 of the motion model (default now)")
     _add_stamp_window(target)
     target.set_defaults(func=cmd_target)
 
     monitor = sub.add_parser("monitor", help="live fleet table")
     monitor.add_argument(
-        "--once", type=float, metavar="S", help="print the table once after S seconds and exit"
+        "--once",
+        type=positive_of("time in s"),
+        metavar="S",
+        help="print the table once after S seconds and exit",
     )
     monitor.set_defaults(func=cmd_monitor)
 
@@ -528,7 +535,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     record = sub.add_parser("record", help="record every fleet key to MCAP")
     record.add_argument("out", type=Path, metavar="OUT.mcap")
-    record.add_argument("--duration-s", type=float, help="stop after this long (default: never)")
+    record.add_argument(
+        "--duration-s", type=positive_of("duration in s"),
+        help="stop after this long (default: never)",
+    )  # fmt: skip
     record.add_argument(
         "--view", action="store_true",
         help="serve the live Foxglove view too (the recording holds its frames either way)",

@@ -1,0 +1,39 @@
+"""Option values are refused while the arguments are parsed, naming what was expected:
+before any session, process or file is opened, never as a traceback later on."""
+
+import pytest
+
+from fleet.cli import main as fleet_main
+from ground_station.cli import main as ground_main
+
+
+@pytest.mark.parametrize(
+    ("main", "argv", "complaint"),
+    [
+        (fleet_main, ["sim-clock", "--speedup", "abc"], "--speedup: takes a number or max"),
+        (fleet_main, ["sim-clock", "--period-s", "0"], "--period-s: must be a positive"),
+        (fleet_main, ["sim-clock", "--until-s", "nan"], "--until-s: must be a positive"),
+        (fleet_main, ["sim-clock", "--start-timeout-s", "inf"], "--start-timeout-s"),
+        (fleet_main, ["sim-clock", "--absolute-pose-hz", "-1"], "--absolute-pose-hz"),
+        (fleet_main, ["sim-clock", "--pose-fix-latency-s", "-1"], "at least 0"),
+        (fleet_main, ["sim", "paper-exp-1", "--monte-carlo", "2", "--seed", "-1"], "--seed"),
+        (fleet_main, ["sim", "paper-case-1", "--speedup", "1e-300"], "from 0.001 to 1e+06"),
+        (fleet_main, ["sim", "paper-case-1", "--pose-fix-std-m", "-1"], "--pose-fix-std-m"),
+        (ground_main, ["monitor", "--once", "inf"], "--once: must be a positive"),
+        (ground_main, ["record", "x.mcap", "--duration-s", "0"], "--duration-s"),
+        (ground_main, ["run", "paper-exp-1", "--t0-s", "nan"], "--t0-s: must be a time"),
+        (ground_main, ["mission", "push", "paper-case-1", "--t0-s", "1e12"], "--t0-s"),
+        (ground_main, ["target", "--t0-s", "inf"], "--t0-s"),
+    ],
+)
+def test_a_bad_value_is_refused_at_the_argument(capsys, main, argv, complaint):
+    with pytest.raises(SystemExit) as stopped:
+        main(argv)
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err
+    assert complaint in err and "Traceback" not in err
+
+
+def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
+    assert fleet_main(["sim-clock", "--expect", "r1,R2", "--connect", "tcp/127.0.0.1:9"]) == 2
+    assert "--expect robot id 'R2'" in capsys.readouterr().err
