@@ -20,23 +20,25 @@ A scenario file (or a built-in scenario's name) is also a mission: its robots be
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from fleet import defaults
 from fleet.errors import FleetError
 from fleet.keys import check_id
-from fleet.messages import Mission, RobotId, RuntimeSettings, ring_problem
+from fleet.messages import Mission, RobotId, RuntimeSettings, encode, ring_problem
 from fleet.scenario import (
     ControlConfig,
     FormationConfig,
     ObstacleConfig,
     Scenario,
     TargetConfig,
+    describe_validation_error,
     parse_toml_model,
+    read_toml,
     ring_ids,
 )
 from fleet.scenario_files import load_scenario
@@ -79,6 +81,13 @@ def mission_from_scenario(scenario: Scenario, t0_s: float, **runtime: float) -> 
 
 def parse_mission_file(text: str, source: str, t0_s: float) -> Mission:
     parsed = parse_toml_model(MissionFile, text, source, "mission")
+    try:
+        return _mission_of(parsed, t0_s)
+    except ValidationError as err:
+        raise FleetError(f"{source}: invalid mission\n{describe_validation_error(err)}") from None
+
+
+def _mission_of(parsed: MissionFile, t0_s: float) -> Mission:
     return Mission(
         mission_id=parsed.mission_id,
         ring=parsed.ring,
@@ -93,7 +102,19 @@ def parse_mission_file(text: str, source: str, t0_s: float) -> Mission:
 
 def load_mission(name_or_path: str | Path, t0_s: float) -> Mission:
     """A mission file (TOML, or a Mission message as JSON), a scenario file, or a built-in
-    scenario by name; its formation time starts at `t0_s`."""
+    scenario by name; its formation time starts at `t0_s`. FleetError if it could not be
+    sent: every agent drops a message above the size cap unread."""
+    mission = _read_mission(name_or_path, t0_s)
+    size = len(encode(mission))
+    if size > defaults.MESSAGE_MAX_BYTES:
+        raise FleetError(
+            f"{name_or_path}: the mission is {size:,} bytes as a message, above the "
+            f"{defaults.MESSAGE_MAX_BYTES:,} every agent accepts (fewer obstacles?)"
+        )
+    return mission
+
+
+def _read_mission(name_or_path: str | Path, t0_s: float) -> Mission:
     path = Path(name_or_path)
     if path.suffix == ".json" and path.exists():
         from fleet.messages import MessageRejectedError, decode
@@ -108,13 +129,16 @@ def load_mission(name_or_path: str | Path, t0_s: float) -> Mission:
             text = path.read_text(encoding="utf-8")
         except (OSError, UnicodeDecodeError) as err:
             raise FleetError(f"{path}: cannot read: {err}") from None
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as err:
-            raise FleetError(f"{path}: not valid TOML: {err}") from None
+        data = read_toml(text, str(path))
         if "ring" in data or "mission_id" in data:
             return parse_mission_file(text, str(path), t0_s)
-    return mission_from_scenario(load_scenario(name_or_path), t0_s)
+    scenario = load_scenario(name_or_path)
+    try:
+        return mission_from_scenario(scenario, t0_s)
+    except ValidationError as err:
+        raise FleetError(
+            f"{name_or_path}: cannot fly as a mission\n{describe_validation_error(err)}"
+        ) from None
 
 
 # --- what a mission means for one robot's control law -------------------------------------

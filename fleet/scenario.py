@@ -250,13 +250,21 @@ class Scenario(_Strict):
 ModelT = TypeVar("ModelT", bound=BaseModel)
 
 
+def read_toml(text: str, source: str) -> dict[str, Any]:
+    """TOML text as a dict; one FleetError naming `source` if it is not TOML, or nested
+    deeper than the parser can follow."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise FleetError(f"{source}: not valid TOML: {err}") from None
+    except RecursionError:
+        raise FleetError(f"{source}: not valid TOML: nested too deeply") from None
+
+
 def parse_toml_model(model: type[ModelT], text: str, source: str, what: str) -> ModelT:
     """Validate TOML text as `model`: one FleetError naming `source` and every bad field
     (scenarios, missions and robot configurations all read this way)."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise FleetError(f"{source}: not valid TOML: {err}") from None
+    data = read_toml(text, source)
     try:
         return model.model_validate(data)
     except ValidationError as err:

@@ -190,9 +190,11 @@ def _require_tls(endpoints: list[str], what: str) -> None:
 def load_config_file(path: Path, connect: list[str] | None = None) -> dict[str, Any] | str:
     """A user's json5 file as text (zenoh parses json5), with `connect` overriding its own."""
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise FleetError(f"cannot read Zenoh config {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise FleetError(f"Zenoh config {path} is not UTF-8 text: {err}") from None
     if connect:
         return {"__json5__": text, "connect/endpoints": [check_endpoint(e) for e in connect]}
     return text

@@ -146,7 +146,9 @@ def parse_robot_config(text: str, source: str) -> RobotAgentConfig:
 
 def load_robot_config(path: Path) -> RobotAgentConfig:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise FleetError(f"cannot read robot configuration {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError as err:
+        raise FleetError(f"robot configuration {path} is not UTF-8 text: {err}") from None
     return parse_robot_config(text, str(path))

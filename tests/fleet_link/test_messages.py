@@ -192,6 +192,29 @@ def test_a_mission_file_is_validated_with_one_clear_error(tmp_path):
     assert mission.ring == ["r1", "r2"] and mission.loop_hz == 20.0 and mission.target is None
 
 
+def test_a_scenario_that_cannot_fly_as_a_mission_says_why(tmp_path):
+    from importlib import resources
+
+    text = resources.files("fleet.scenarios").joinpath("paper-case-1.toml").read_text()
+    unnamed = tmp_path / "my exp!.toml"  # no name line: the mission id comes from the file
+    unnamed.write_text("\n".join(line for line in text.splitlines() if "name =" not in line))
+    with pytest.raises(FleetError, match=r"cannot fly as a mission\n  mission_id"):
+        load_mission(unnamed, 0.0)
+    obstacles = "".join(
+        f"[[obstacles]]\nposition_m = [{50 + k * 0.0123456789:.10f}, 40.123456789]\n"
+        "radius_m = 0.00123456789\n"
+        for k in range(990)
+    )
+    crowded = tmp_path / "crowded.toml"  # fine to simulate, too big to send to the agents
+    crowded.write_text(text + obstacles)
+    with pytest.raises(FleetError, match="bytes as a message, above the 65,536"):
+        load_mission(crowded, 0.0)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("x = " + "[" * 600 + "]" * 600)
+    with pytest.raises(FleetError, match="nested too deeply"):
+        load_mission(deep, 0.0)
+
+
 def test_commands_and_targets_validate():
     command = Command(seq=1, stamp_s=1.0, action="estop")
     assert command.robot_id is None

@@ -69,3 +69,10 @@ def test_a_missing_file_and_bad_toml_are_clear_errors(tmp_path):
     (tmp_path / "bad.toml").write_text("robot_id = ")
     with pytest.raises(FleetError, match="not valid TOML"):
         load_robot_config(tmp_path / "bad.toml")
+
+
+def test_a_config_that_is_not_utf8_text_is_a_clear_error(tmp_path):
+    path = tmp_path / "r.toml"
+    path.write_bytes(b'robot_id = "\xff"\n')
+    with pytest.raises(FleetError, match="is not UTF-8 text"):
+        load_robot_config(path)
