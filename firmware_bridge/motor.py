@@ -347,6 +347,12 @@ def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:
         ) from None
     record_text = options.pop("record", None)
     record = Path(record_text) if record_text else None
+    # written when the controller closes: a path it could never write is refused now,
+    # not found out at the end of the run with the record lost
+    if record is not None and (record.is_dir() or not record.parent.is_dir()):
+        raise FleetError(
+            f"motor controller {url!r}: record={record} is a folder or in no folder that exists"
+        )
     try:
         config = firmware_config_from_options(options)
     except FleetError as err:

@@ -17,6 +17,7 @@ from typing import Any
 
 from fleet.errors import FleetError
 from fleet.keys import check_id
+from fleet.output import output_folder
 from fleet.zenoh_config import CertPaths
 
 CLIENTS = ("ground", "monitor")  # besides the robots
@@ -59,7 +60,7 @@ def init_certs(
     certs = CertPaths(directory)
     if certs.ca.exists() and not force:
         raise FleetError(f"{certs.ca} exists: a new CA would lock out every robot (--force)")
-    directory.mkdir(parents=True, exist_ok=True)
+    output_folder(directory, "certificate folder")
     now = datetime.datetime.now(datetime.UTC)
 
     def name(common: str) -> Any:

@@ -70,6 +70,9 @@ def run(args: argparse.Namespace) -> int:
     from robot_agent.config import load_robot_config
 
     config = load_robot_config(args.config)
+    stats_out = args.stats_out
+    if stats_out is not None and (stats_out.is_dir() or not stats_out.parent.is_dir()):
+        raise FleetError(f"--stats-out {stats_out} is a folder or in no folder that exists")
     zc = config.zenoh
     connect = args.connect or zc.connect
     config_file = args.zenoh_config or zc.config_file
@@ -109,7 +112,10 @@ def run(args: argparse.Namespace) -> int:
         if agent is not None:
             agent.shutdown()
             if args.stats_out is not None:
-                agent.stats.write(args.stats_out, agent.ticks, agent.deadline_misses)
+                try:
+                    agent.stats.write(args.stats_out, agent.ticks, agent.deadline_misses)
+                except OSError as err:  # a full disk: said, and the session still closed
+                    print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
         elif motor is not None:
             motor.close()
         bus.close()

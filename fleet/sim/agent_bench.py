@@ -61,6 +61,7 @@ import numpy as np
 from fleet import defaults
 from fleet.cli_args import realtime_priority
 from fleet.errors import FleetError
+from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.signals import termination_unwinds
 from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
@@ -570,7 +571,7 @@ def run(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack, termination_unwinds():
         if args.keep is not None:
             root = args.keep
-            root.mkdir(parents=True, exist_ok=True)
+            output_folder(root, "--keep folder")
         else:
             root = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bench-agent-")))
         priority = args.realtime_priority

@@ -23,6 +23,7 @@ from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import Mission
 from fleet.mission import mission_from_scenario
+from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.processes import (
@@ -99,8 +100,7 @@ def run_distributed(
         raise FleetError(f"unknown backend {options.backend!r}: loopback or sim-pty")
     if options.backend == "sim-pty" and options.lockstep:
         raise FleetError("sim-pty runs in real time only (its firmware follows the wall clock)")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "firmware").mkdir(exist_ok=True)
+    output_folder(out_dir / "firmware")
     secure = options.profile == "secure"
     if options.profile not in ("local", "secure"):
         raise FleetError(f"unknown profile {options.profile!r}: local or secure")

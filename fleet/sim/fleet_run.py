@@ -24,6 +24,7 @@ import numpy as np
 from fleet.errors import FleetError
 from fleet.formation import repulsion_and_proximity
 from fleet.messages import Mission, RobotState, SimTruth
+from fleet.output import output_folder
 from fleet.recording import Recorded, read_recording
 from fleet.scenario import RobotConfig, Scenario, StaticTarget, obstacle_set
 from fleet.sim.metrics import FormationErrors, MetricsAccumulator, RunMetrics
@@ -276,6 +277,6 @@ def plot_fleet_run(run: FleetRun, out_dir: Path) -> list[Path]:
     """The simulator's six panels (and the overview) of a loaded run."""
     from fleet.sim import plots
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    output_folder(out_dir)
     errors, trace, target = errors_and_trace(run)
     return plots.plot_run(out_dir, run.scenario(), run.t_s, target, trace, errors)

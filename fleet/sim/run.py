@@ -17,6 +17,7 @@ import numpy as np
 
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.sim.metrics import FormationErrors, MetricsAccumulator, RunMetrics
 from fleet.sim.simulator import simulate, step_times
@@ -52,7 +53,7 @@ def run_scenario(
             f"{trace_bytes / 1024**3:.1f} GiB for its trace (at most "
             f"{defaults.TRACE_MAX_BYTES / 1024**3:.0f} GiB); shorten duration_s or lengthen dt_s"
         )
-    out_dir = _prepare(out_dir)
+    out_dir = output_folder(out_dir)
     judged = simulate_and_judge(scenario, progress)
     trace, t_s, target_m, errors = judged.trace, judged.t_s, judged.target_m, judged.errors
     summary = _summary(scenario, judged.metrics, judged.wall_s)
@@ -170,7 +171,7 @@ def run_monte_carlo(
     """`runs` runs from random initial poses, stepped together: monte-carlo.json/.npz."""
     if runs < 1:
         raise FleetError(f"--monte-carlo needs at least 1 run, got {runs}")
-    out_dir = _prepare(out_dir)
+    out_dir = output_folder(out_dir)
     steps, t_s = scenario.steps, step_times(scenario)
     target_m, _ = target_trajectory(scenario.target, t_s)
     metrics = MetricsAccumulator(
@@ -221,11 +222,3 @@ def run_monte_carlo(
 
         plots.plot_monte_carlo(out_dir, scenario, settle_s)
     return report
-
-
-def _prepare(out_dir: Path) -> Path:
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise FleetError(f"cannot create output folder {out_dir}: {err.strerror or err}") from None
-    return out_dir

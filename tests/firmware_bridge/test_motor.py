@@ -60,6 +60,8 @@ def test_sim_url_options_reach_the_firmware_model(tmp_path):
         ("loopback://telemetry_hz=50.5", "telemetry_hz"),
         ("loopback://seed", "name=value"),
         ("loopback://seed=1&seed=2", "twice"),
+        ("loopback://record=/nonexistent/dir/r.jsonl", "record="),
+        ("loopback://record=/tmp", "record="),
     ],
 )
 def test_a_bad_sim_url_is_refused_naming_the_option(url, complaint):

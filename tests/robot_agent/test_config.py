@@ -76,3 +76,12 @@ def test_a_config_that_is_not_utf8_text_is_a_clear_error(tmp_path):
     path.write_bytes(b'robot_id = "\xff"\n')
     with pytest.raises(FleetError, match="is not UTF-8 text"):
         load_robot_config(path)
+
+
+def test_a_stats_file_it_could_never_write_is_refused_at_start(tmp_path, capsys):
+    from robot_agent.cli import main
+
+    config = tmp_path / "r.toml"
+    config.write_text('robot_id = "r1"\nmotor_controller = "loopback://"\n')
+    assert main(["--config", str(config), "--stats-out", str(tmp_path)]) == 2
+    assert "--stats-out" in capsys.readouterr().err
