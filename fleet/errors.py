@@ -45,5 +45,9 @@ def run_command(program: str, func: Callable[[], int | None]) -> int:
     except StoppedEarly as stopped:
         print(f"{program}: {stopped}", file=sys.stderr)
         return 0
+    except MemoryError:  # numpy's error for an array the machine cannot hold is one too
+        print(f"{program}: error: not enough memory for this run (fewer robots, runs or "
+              "steps?)", file=sys.stderr)  # fmt: skip
+        return 2
     except KeyboardInterrupt:
         return 130

@@ -157,8 +157,8 @@ class FleetView:
         self.services_offered = serve and services_allowed(host, tls is not None)
         if serve:
             services = [self._service(action) for action in ACTIONS]
-            self.server = foxglove.start_server(
-                name=f"zenoh-fleet {keys.fleet_id}", host=host, port=port,
+            self.server = start_server(
+                host, port, name=f"zenoh-fleet {keys.fleet_id}",
                 context=self.context,
                 capabilities=[Capability.Services] if self.services_offered else [],
                 supported_encodings=["json"],
@@ -258,6 +258,15 @@ class FleetView:
         server, self.server = self.server, None
         if server is not None:
             stop_server(server)
+
+
+def start_server(host: str, port: int, **options: Any) -> Any:
+    """`foxglove.start_server` on `host:port`; FleetError if it cannot serve there (the
+    port taken, an address this machine does not have, a certificate that is not PEM)."""
+    try:
+        return foxglove.start_server(host=host, port=port, **options)
+    except RuntimeError as err:  # the SDK's FoxgloveError
+        raise FleetError(f"cannot serve the view on {host}:{port}: {err}") from None
 
 
 def stop_server(server: Any) -> None:

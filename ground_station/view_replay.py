@@ -26,7 +26,7 @@ from mcap.summary import Summary
 
 from fleet import defaults
 from fleet.errors import FleetError
-from ground_station.view import stop_server
+from ground_station.view import start_server, stop_server
 from ground_station.view_frames import ERRORS_TOPIC, LOG_TOPIC, SCENE_TOPIC, TF_TOPIC
 
 _ERRORS_PREFIX, _, _ERRORS_SUFFIX = ERRORS_TOPIC.partition("{robot_id}")
@@ -198,8 +198,8 @@ class Replay:
                 "installed?): open it in Foxglove's file loader instead"
             )
         self.listener = _Subscriptions()
-        self.server = foxglove.start_server(
-            name=f"zenoh-fleet replay {path.name}", host=host, port=port, context=self.context,
+        self.server = start_server(
+            host, port, name=f"zenoh-fleet replay {path.name}", context=self.context,
             server_listener=self.listener, message_backlog_size=backlog_messages,
         )  # fmt: skip
         self.played = 0

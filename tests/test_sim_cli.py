@@ -225,3 +225,9 @@ def test_the_speed_keeps_a_tenth_where_it_matters():
     # a lockstep fleet at 2.84× must not read as 3×, the aim it would then seem to meet
     assert speed_text(2.84) == "2.8× real time"
     assert speed_text(512.4) == "512× real time"
+
+
+def test_a_run_too_big_for_memory_is_one_clear_error(tmp_path, capsys):
+    argv = ["sim", "paper-exp-1", "--monte-carlo", "100000000000", "--no-plot"]
+    assert main([*argv, "--out", str(tmp_path)]) == 2
+    assert "not enough memory for this run" in capsys.readouterr().err

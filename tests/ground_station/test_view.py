@@ -197,6 +197,19 @@ def test_services_are_offered_on_loopback_or_over_tls_only():
             parse_listen(bad)
 
 
+def test_a_port_it_cannot_serve_on_is_one_clear_error():
+    import socket
+
+    from fleet.errors import FleetError
+
+    with socket.socket() as taken, FleetBus(ISOLATED, "v") as bus:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(FleetError, match=f"cannot serve the view on 127.0.0.1:{port}"):
+            FleetView(bus, host="127.0.0.1", port=port, view_hz=50.0)
+
+
 # --- the live view, read by a protocol client ------------------------------------------------
 @pytest.fixture
 def live_view(tmp_path):
