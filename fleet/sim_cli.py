@@ -199,7 +199,8 @@ _SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from t
 
 
 def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
-    """--firmware NAME=VALUE pairs; the agents' firmware checks names and values."""
+    """--firmware NAME=VALUE pairs, checked as every agent's firmware will check them."""
+    from firmware_bridge.sim_firmware.parameters import firmware_config_from_options
 
     options = []
     for text in texts:
@@ -209,6 +210,10 @@ def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
         if name in _SET_BY_THE_RUN:
             raise FleetError(f"--firmware {name}: each robot's {name} is set by the run")
         options.append((name, value))
+    try:
+        firmware_config_from_options(dict(options))
+    except FleetError as err:
+        raise FleetError(f"--firmware: {err}") from None
     return tuple(options)
 
 

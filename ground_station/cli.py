@@ -104,6 +104,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     mission = load_mission(args.mission, t0_s) if args.mission else None
     profile = args.profile or "local"
     host_router = args.router if args.router is not None else profile == "local"
+    if args.listen and not host_router:
+        raise FleetError(
+            "--listen is where a hosted router listens: without one (--no-router, or the "
+            "wlan profile) give the router's endpoint with --connect"
+        )
     if host_router:
         listen = args.listen or args.connect or [defaults.ZENOH_LOCAL_ROUTER]
         config: Any = router_config_dict(listen, **_secure_router(args, profile, mission))

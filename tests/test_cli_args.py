@@ -1,6 +1,8 @@
 """Option values are refused while the arguments are parsed, naming what was expected:
 before any session, process or file is opened, never as a traceback later on."""
 
+import contextlib
+
 import pytest
 
 from fleet.cli import main as fleet_main
@@ -37,3 +39,19 @@ def test_a_bad_value_is_refused_at_the_argument(capsys, main, argv, complaint):
 def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
     assert fleet_main(["sim-clock", "--expect", "r1,R2", "--connect", "tcp/127.0.0.1:9"]) == 2
     assert "--expect robot id 'R2'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("main", "argv", "complaint"),
+    [
+        (ground_main, ["record", "x.mcap", "--fleet-id", ""], "--fleet-id: fleet id ''"),
+        (ground_main, ["run", "--no-router", "--listen", "tcp/127.0.0.1:9"], "--listen is where"),
+        (fleet_main, ["sim", "paper-case-1", "--distributed", "--firmware",
+                      "frame_fault_rate=2"], "--firmware: simulated firmware: frame_fault_rate"),
+    ],
+)  # fmt: skip
+def test_options_that_cannot_work_together_or_at_all_are_refused_first(capsys, main, argv,
+                                                                       complaint):  # fmt: skip
+    with contextlib.suppress(SystemExit):
+        assert main(argv) == 2
+    assert complaint in capsys.readouterr().err
