@@ -130,6 +130,21 @@ class _Runtime(BaseModel):
     target_timeout_s: Timeout_s = defaults.TARGET_TIMEOUT_S
     state_timeout_s: Timeout_s = defaults.STATE_TIMEOUT_S
 
+    @model_validator(mode="after")
+    def _timeouts_outlast_a_period(self) -> _Runtime:
+        # shorter, every robot would find each target or neighbour stale before the next
+        if not self.target_timeout_s > 1.0 / self.target_hz:
+            raise ValueError(
+                f"target_timeout_s ({self.target_timeout_s:g}) must be longer than one "
+                f"target period (1/target_hz = {1.0 / self.target_hz:g} s)"
+            )
+        if not self.state_timeout_s > 1.0 / self.loop_hz:
+            raise ValueError(
+                f"state_timeout_s ({self.state_timeout_s:g}) must be longer than one loop "
+                f"period (1/loop_hz = {1.0 / self.loop_hz:g} s)"
+            )
+        return self
+
 
 class RuntimeSettings(_Runtime):
     """A mission file's [runtime] table; the `Mission` message carries the same fields flat."""

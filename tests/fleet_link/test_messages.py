@@ -215,6 +215,24 @@ def test_a_scenario_that_cannot_fly_as_a_mission_says_why(tmp_path):
         load_mission(deep, 0.0)
 
 
+@pytest.mark.parametrize(
+    ("runtime", "complaint"),
+    [
+        ("target_hz = 1.0\ntarget_timeout_s = 0.5\n", "longer than one target period"),
+        ("loop_hz = 1.0\nstate_timeout_s = 0.5\n", "longer than one loop period"),
+    ],
+)
+def test_timeouts_shorter_than_a_period_are_refused(tmp_path, runtime, complaint):
+    path = tmp_path / "m.toml"
+    path.write_text(
+        'mission_id = "demo"\nring = ["r1", "r2"]\n[formation]\nradii_m = [1.0, 1.0]\n'
+        "spacings_rad = [3.141592653589793, 3.141592653589793]\nphase1_rad = 0.0\n"
+        "[runtime]\n" + runtime
+    )
+    with pytest.raises(FleetError, match=complaint):
+        load_mission(path, 0.0)
+
+
 def test_commands_and_targets_validate():
     command = Command(seq=1, stamp_s=1.0, action="estop")
     assert command.robot_id is None
