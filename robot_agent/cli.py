@@ -76,13 +76,18 @@ def run(args: argparse.Namespace) -> int:
     zc = config.zenoh
     connect = args.connect or zc.connect
     config_file = args.zenoh_config or zc.config_file
-    zenoh_config = (
-        load_config_file(config_file, connect)
-        if config_file
-        else profile_config(
-            args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id
+    try:
+        zenoh_config = (
+            load_config_file(config_file, connect)
+            if config_file
+            else profile_config(
+                args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id
+            )
         )
-    )
+    except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
+        raise FleetError(
+            f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"
+        ) from None
     fleet_id = args.fleet_id or config.fleet_id
     stop = stop_on_signals()
     bus = FleetBus(zenoh_config, fleet_id)

@@ -85,3 +85,13 @@ def test_a_stats_file_it_could_never_write_is_refused_at_start(tmp_path, capsys)
     config.write_text('robot_id = "r1"\nmotor_controller = "loopback://"\n')
     assert main(["--config", str(config), "--stats-out", str(tmp_path)]) == 2
     assert "--stats-out" in capsys.readouterr().err
+
+
+def test_a_profile_missing_its_router_names_the_file_and_its_key(tmp_path, capsys):
+    from robot_agent.cli import main
+
+    config = tmp_path / "r.toml"
+    config.write_text('robot_id = "r1"\nmotor_controller = "loopback://"\n[zenoh]\nprofile = "wlan"\n')
+    assert main(["--config", str(config)]) == 2
+    err = capsys.readouterr().err
+    assert str(config) in err and "[zenoh] connect" in err
