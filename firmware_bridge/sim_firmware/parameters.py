@@ -434,7 +434,8 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "-",
         defaults.SERIAL_PROTOCOL_VERSION,
         Integer(0, _U8_MAX),
-        "protocol version to speak: 2, or 1 to act as a version-1 firmware",
+        "protocol version to speak: 2, 1 to act as a version-1 firmware, or any other to "
+        "see a host refuse it",
     ),
     FirmwareParameter(
         "baudrate",
