@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -110,6 +111,13 @@ def realtime_priority(text: str) -> int:
     if not low <= value <= high:
         raise argparse.ArgumentTypeError(f"must be from {low} to {high}, got {text}")
     return value
+
+
+def path_arg(text: str) -> Path:
+    """A file or folder path; an empty one, which would mean the current folder, is not."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path: name a file or folder")
+    return Path(text)
 
 
 def feed_key(text: str) -> str:

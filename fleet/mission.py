@@ -130,7 +130,7 @@ def _read_mission(name_or_path: str | Path, t0_s: float) -> Mission:
         except (OSError, UnicodeDecodeError) as err:
             raise FleetError(f"{path}: cannot read: {err}") from None
         data = read_toml(text, str(path))
-        if "ring" in data or "mission_id" in data:
+        if {"ring", "mission_id", "runtime"} & data.keys():  # what only a mission has
             return parse_mission_file(text, str(path), t0_s)
     scenario = load_scenario(name_or_path)
     try:

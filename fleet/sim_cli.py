@@ -9,7 +9,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
-from fleet.cli_args import add_view_backlog, non_negative_of, positive_of, seed, speedup
+from fleet.cli_args import (
+    add_view_backlog,
+    non_negative_of,
+    path_arg,
+    positive_of,
+    seed,
+    speedup,
+)
 from fleet.errors import FleetError
 
 if TYPE_CHECKING:
@@ -32,7 +39,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )
     sim.add_argument("scenario", help="a built-in scenario name or a path to a .toml file")
     sim.add_argument(
-        "--out", type=Path, metavar="DIR", help="output folder (default runs/<scenario>-<UTC time>)"
+        "--out",
+        type=path_arg,
+        metavar="DIR",
+        help="output folder (default runs/<scenario>-<UTC time>)",
     )
     sim.add_argument("--no-plot", action="store_true", help="skip the PNG plots")
     sim.add_argument(
@@ -74,7 +84,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="secure: mutual TLS and the fleet's access control (certificates made in "
         "OUT/certs unless --certs DIR)",
     )  # fmt: skip
-    fleet.add_argument("--certs", type=Path, metavar="DIR", help="the fleet's certificates")
+    fleet.add_argument("--certs", type=path_arg, metavar="DIR", help="the fleet's certificates")
     sim.add_argument(
         "--mcap", action="store_true",
         help="also write OUT/run.mcap as a fleet records it: the fleet's keys and the view's "
@@ -100,7 +110,18 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     fleet.add_argument("--pose-fix-std-m", type=positive_of("deviation in m"), default=0.01)
     fleet.add_argument("--pose-fix-std-rad", type=positive_of("deviation in rad"), default=0.01)
     fleet.add_argument("--pose-fix-latency-s", type=non_negative_of("latency in s"), default=0.02)
-    sim.set_defaults(func=run_sim)
+    # what each distributed-only option is when not given, as argparse converts it
+    distributed_only = {
+        action.option_strings[0]: (
+            action.dest,
+            action.type(action.default)
+            if isinstance(action.default, str) and callable(action.type)
+            else action.default,
+        )
+        for action in fleet._group_actions
+        if action.dest != "distributed"
+    }
+    sim.set_defaults(func=run_sim, distributed_only=distributed_only)
 
 
 def list_scenarios(args: argparse.Namespace) -> int:
@@ -129,8 +150,13 @@ def run_sim(args: argparse.Namespace) -> int:
     scenario = _with_overrides(scenario, args)
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = args.out or Path("runs") / f"{scenario.name}-{stamp}"
-    if args.view is not None and not args.distributed:
-        raise FleetError("--view serves a distributed fleet's view: add --distributed")
+    if not args.distributed:
+        given = [
+            flag for flag, (dest, default) in args.distributed_only.items()
+            if getattr(args, dest) != default
+        ]  # fmt: skip
+        if given:
+            raise FleetError(f"{', '.join(given)}: for --distributed runs only")
     if args.distributed:
         if args.view is not None:
             from fleet.extras import require

@@ -59,7 +59,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from fleet import defaults
     from fleet.bus import FleetBus
-    from fleet.errors import FleetError
+    from fleet.errors import FleetError, StoppedEarly
     from fleet.keys import check_id
     from fleet.signals import stop_on_signals
     from fleet.sim.lockstep import LockstepClock
@@ -87,9 +87,15 @@ def run(args: argparse.Namespace) -> int:
             return 0
         clock = LockstepClock(bus, args.period_s, args.until_s, speedup, expect, mocap)
         clock.connect()
+        if expect:
+            print(f"sim-clock: waiting for {', '.join(expect)}", flush=True)
         if not clock.wait_for_participants(stop, args.start_timeout_s):
-            missing = sorted(set(expect) - clock.alive)
-            raise FleetError(f"participants never appeared: {', '.join(missing)}")
+            missing = ", ".join(sorted(set(expect) - clock.alive))
+            if stop.is_set():
+                raise StoppedEarly(f"stopped while waiting for {missing}")
+            raise FleetError(
+                f"participants never appeared in {args.start_timeout_s:g} s: {missing}"
+            )
         print("sim-clock: ready", flush=True)
         start_s = time.monotonic()
         clock.run(stop)

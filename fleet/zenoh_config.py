@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from fleet import defaults
+from fleet.cli_args import path_arg
 from fleet.errors import FleetError
 
 Profile = Literal["local", "wlan", "secure"]
@@ -229,10 +230,10 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         help=f"router endpoint to connect to (repeatable; default {defaults.ZENOH_LOCAL_ROUTER})",
     )  # fmt: skip
     group.add_argument(
-        "--zenoh-config", type=Path, metavar="FILE", help="your own Zenoh json5 configuration"
+        "--zenoh-config", type=path_arg, metavar="FILE", help="your own Zenoh json5 configuration"
     )
     group.add_argument(
-        "--certs", type=Path, metavar="DIR",
+        "--certs", type=path_arg, metavar="DIR",
         help="the fleet's certificates (ground-station certs init), for --profile secure",
     )  # fmt: skip
     group.add_argument(

@@ -21,11 +21,17 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 from fleet import defaults
-from fleet.cli_args import add_view_backlog, feed_key, positive, positive_of, unix_time_s
+from fleet.cli_args import (
+    add_view_backlog,
+    feed_key,
+    path_arg,
+    positive,
+    positive_of,
+    unix_time_s,
+)
 from fleet.errors import FleetError, run_command
 from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
@@ -295,6 +301,11 @@ def cmd_target(args: argparse.Namespace) -> int:
             stamp_window_s=args.stamp_window_s,
         )  # fmt: skip
         station.connect_target_only()
+        source = (
+            f"relaying the PositionFix messages on {args.relay}" if args.relay
+            else f"from mission {mission.mission_id if mission else ''}'s motion model"
+        )  # fmt: skip
+        print(f"ground-station target: publishing on {bus.keys.target}, {source}", flush=True)
         freeze_startup_objects()
         station.run(stop)
     return 0
@@ -424,10 +435,10 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     add_view_backlog(parser)
     parser.add_argument(
-        "--view-tls-cert", type=Path, metavar="PEM",
+        "--view-tls-cert", type=path_arg, metavar="PEM",
         help="serve wss:// with this certificate (needed for the operator services off loopback)",
     )  # fmt: skip
-    parser.add_argument("--view-tls-key", type=Path, metavar="PEM", help="its PKCS#8 key")
+    parser.add_argument("--view-tls-key", type=path_arg, metavar="PEM", help="its PKCS#8 key")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -444,7 +455,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"endpoint to listen on (repeatable; default {defaults.ZENOH_LOCAL_ROUTER})",
     )  # fmt: skip
     router.add_argument(
-        "--certs", type=Path, metavar="DIR",
+        "--certs", type=path_arg, metavar="DIR",
         help="listen on TLS with the fleet's certificates (certs init), every client's "
         "certificate required",
     )  # fmt: skip
@@ -465,7 +476,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--listen", action="append", metavar="ENDPOINT", help="the hosted router's endpoint"
     )
-    run.add_argument("--record", type=Path, metavar="OUT.mcap", help="also record the fleet")
+    run.add_argument("--record", type=path_arg, metavar="OUT.mcap", help="also record the fleet")
     run.add_argument("--start", action="store_true", help="tell the fleet to run at once")
     run.add_argument(
         "--sim-time", action="store_true", help="follow the simulation's lockstep clock"
@@ -487,7 +498,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     view = sub.add_parser("view", help="the live Foxglove view of the fleet, or of a recording")
     view.add_argument(
-        "recording", nargs="?", type=Path, metavar="RUN.mcap",
+        "recording", nargs="?", type=path_arg, metavar="RUN.mcap",
         help="replay this recording's view channels instead of watching the fleet",
     )  # fmt: skip
     view.add_argument(
@@ -539,7 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.set_defaults(func=cmd_action, action=action)
 
     record = sub.add_parser("record", help="record every fleet key to MCAP")
-    record.add_argument("out", type=Path, metavar="OUT.mcap")
+    record.add_argument("out", type=path_arg, metavar="OUT.mcap")
     record.add_argument(
         "--duration-s", type=positive_of("duration in s"),
         help="stop after this long (default: never)",
@@ -557,8 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=cmd_record)
 
     plot = sub.add_parser("plot", help="the paper's six panels from a recording")
-    plot.add_argument("recording", type=Path, metavar="RUN.mcap")
-    plot.add_argument("--out", type=Path, metavar="DIR", help="where the PNGs go")
+    plot.add_argument("recording", type=path_arg, metavar="RUN.mcap")
+    plot.add_argument("--out", type=path_arg, metavar="DIR", help="where the PNGs go")
     plot.set_defaults(func=cmd_plot)
 
     certs = sub.add_parser("certs", help="the fleet's CA and certificates (secure profile)")
@@ -566,7 +577,7 @@ def build_parser() -> argparse.ArgumentParser:
     init = certs_sub.add_parser(
         "init", help="make a fleet CA and the router's, ground's, monitor's and robots' certs"
     )
-    init.add_argument("dir", type=Path, metavar="DIR", help="where the files go")
+    init.add_argument("dir", type=path_arg, metavar="DIR", help="where the files go")
     init.add_argument("--fleet-id", required=True, help="the fleet's id")
     init.add_argument(
         "--robots", type=_robot_ids, required=True, metavar="r1,r2,…", help="the robots' ids"

@@ -12,9 +12,9 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fleet.cli_args import path_arg
 from fleet.errors import FleetError, StoppedEarly, dump_stacks_on_sigusr1
 from fleet.signals import stop_on_signals
 
@@ -33,13 +33,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one robot of the fleet: EKF, control law, wheels, over Zenoh. "
         "See docs/deploy.md for the configuration file.",
     )
-    parser.add_argument("--config", type=Path, required=True, help="the robot's TOML file")
+    parser.add_argument("--config", type=path_arg, required=True, help="the robot's TOML file")
     parser.add_argument(
         "--sim-time", action="store_true",
         help="follow the simulation's lockstep clock (sim/clock) instead of the wall clock",
     )  # fmt: skip
     parser.add_argument(
-        "--stats-out", type=Path, metavar="FILE",
+        "--stats-out", type=path_arg, metavar="FILE",
         help="on exit, write tick times, jitter, target ages and memory as JSON (benchmarks)",
     )  # fmt: skip
     add_zenoh_arguments(parser)

@@ -48,6 +48,10 @@ def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
         (ground_main, ["run", "--no-router", "--listen", "tcp/127.0.0.1:9"], "--listen is where"),
         (fleet_main, ["sim", "paper-case-1", "--distributed", "--firmware",
                       "frame_fault_rate=2"], "--firmware: simulated firmware: frame_fault_rate"),
+        (fleet_main, ["sim", "paper-case-1", "--absolute-pose-hz", "30"],
+         "--absolute-pose-hz: for --distributed runs only"),
+        (fleet_main, ["sim", "paper-case-1", "--out", ""], "--out: an empty path"),
+        (ground_main, ["certs", "init", "", "--fleet-id", "f", "--robots", "r1"], "empty path"),
     ],
 )  # fmt: skip
 def test_options_that_cannot_work_together_or_at_all_are_refused_first(capsys, main, argv,

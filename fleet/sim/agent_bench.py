@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from fleet import defaults
-from fleet.cli_args import realtime_priority
+from fleet.cli_args import path_arg, realtime_priority
 from fleet.errors import FleetError
 from fleet.output import output_folder
 from fleet.scenario import Scenario
@@ -119,7 +119,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "configured with [loop] realtime_priority does (default: the normal scheduler)",
     )  # fmt: skip
     parser.add_argument(
-        "--keep", type=Path, metavar="DIR",
+        "--keep", type=path_arg, metavar="DIR",
         help="keep every run's files (logs, missions, stats) and figures.json, every size's "
         "figures, in DIR (default: a temporary folder)",
     )  # fmt: skip

@@ -49,6 +49,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from fleet import defaults
+from fleet.cli_args import path_arg
 from fleet.errors import FleetError
 from fleet.messages import Command
 from fleet.mission import mission_from_scenario
@@ -102,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how long the serial device stays away each time (default 1)",
     )  # fmt: skip
     parser.add_argument(
-        "--keep", type=Path, default=None, metavar="DIR",
+        "--keep", type=path_arg, default=None, metavar="DIR",
         help="keep the fleet's logs and firmware records in DIR (default: a temporary folder)",
     )  # fmt: skip
 

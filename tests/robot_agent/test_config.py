@@ -91,7 +91,9 @@ def test_a_profile_missing_its_router_names_the_file_and_its_key(tmp_path, capsy
     from robot_agent.cli import main
 
     config = tmp_path / "r.toml"
-    config.write_text('robot_id = "r1"\nmotor_controller = "loopback://"\n[zenoh]\nprofile = "wlan"\n')
+    config.write_text(
+        'robot_id = "r1"\nmotor_controller = "loopback://"\n[zenoh]\nprofile = "wlan"\n'
+    )
     assert main(["--config", str(config)]) == 2
     err = capsys.readouterr().err
     assert str(config) in err and "[zenoh] connect" in err
