@@ -29,30 +29,29 @@ def start_problems(
     array = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
     if starts_usable(array, bias_m, obstacles):
         return []  # the common case, without a Python loop over every pair
-    xy = array[:, :2]
-    labels = list(names) if names is not None else [f"robot {k + 1}" for k in range(len(xy))]
-    problems = []
+    z = array[:, 0] + 1j * array[:, 1]
+    labels = list(names) if names is not None else [f"robot {k + 1}" for k in range(len(z))]
     min_gap_m = 2.0 * bias_m
-    for i in range(len(xy)):
-        for j in range(i + 1, len(xy)):
-            gap_m = float(np.hypot(*(xy[i] - xy[j])))
-            if gap_m < min_gap_m:
-                problems.append(
-                    f"{labels[i]} and {labels[j]} start {gap_m:.3g} m apart, closer than "
-                    f"twice the bias distance ({min_gap_m:.3g} m)"
-                )
-    centres = np.column_stack((obstacles.position_m.real, obstacles.position_m.imag))
-    for i in range(len(xy)):
-        for k in range(obstacles.count):
-            depth_m = float(obstacles.radius_m[k] - np.hypot(*(xy[i] - centres[k])))
-            if depth_m > 0.0:
-                problems.append(
-                    f"{labels[i]} starts inside obstacle {k + 1} ({depth_m:.3g} m within "
-                    f"its radius of {float(obstacles.radius_m[k]):.3g} m)"
-                )
-    if len(problems) > _PROBLEMS_SHOWN:
-        more = len(problems) - _PROBLEMS_SHOWN
-        problems = [*problems[:_PROBLEMS_SHOWN], f"and {more} more such problems"]
+    # every problem found at once, in the order pair by pair, then robot by obstacle; only
+    # the first few are written out (thousands of robots piled up: not millions of lines)
+    gaps_m = np.abs(z[:, None] - z[None, :])
+    close_i, close_j = np.nonzero(np.triu(gaps_m < min_gap_m, k=1))
+    depth_m = obstacles.radius_m[None, :] - np.abs(z[:, None] - obstacles.position_m[None, :])
+    inside_i, inside_k = np.nonzero(depth_m > 0.0)
+    problems = [
+        f"{labels[i]} and {labels[j]} start {gaps_m[i, j]:.3g} m apart, closer than "
+        f"twice the bias distance ({min_gap_m:.3g} m)"
+        for i, j in zip(close_i[:_PROBLEMS_SHOWN], close_j[:_PROBLEMS_SHOWN], strict=True)
+    ]
+    left = _PROBLEMS_SHOWN - len(problems)
+    problems += [
+        f"{labels[i]} starts inside obstacle {k + 1} ({depth_m[i, k]:.3g} m within its "
+        f"radius of {float(obstacles.radius_m[k]):.3g} m)"
+        for i, k in zip(inside_i[:left], inside_k[:left], strict=True)
+    ]
+    found = len(close_i) + len(inside_i)
+    if found > len(problems):
+        problems.append(f"and {found - len(problems)} more such problems")
     return problems
 
 

@@ -89,3 +89,15 @@ def test_a_crowded_start_names_the_first_few_problems_and_counts_the_rest():
         == "robot 1 and robot 2 start 0 m apart, closer than twice the bias distance (0.2 m)"
     )
     assert problems[-1] == "and 185 more such problems"
+
+
+def test_a_pile_of_robots_is_counted_whole_but_written_out_in_a_few_lines():
+    n = 400
+    obstacles = Obstacles(np.array([0.0 + 0.0j]), np.array([1.0]))
+    problems = start_problems(np.zeros((n, 3)), 0.1, obstacles)
+    assert len(problems) == 6 and problems[0].startswith("robot 1 and robot 2 start 0 m apart")
+    pairs, inside = n * (n - 1) // 2, n
+    assert problems[-1] == f"and {pairs + inside - 5} more such problems"
+    # obstacles are reported after the pairs, as many as the five lines leave room for
+    few = start_problems(np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]), 0.1, obstacles)
+    assert few == ["robot 1 starts inside obstacle 1 (1 m within its radius of 1 m)"]
