@@ -367,6 +367,20 @@ def _with_full_log(config: FirmwareConfig) -> FirmwareConfig:
     return dataclasses.replace(config, received_log_max=10_000_000)
 
 
+def check_motor_url(url: str) -> str:
+    """`url` if it can name a motor controller, else FleetError saying why: a simulated
+    one's options are parsed, a `socket://` one needs HOST:PORT. A device path is not
+    looked for: a USB adapter may be plugged in after the agent starts."""
+    scheme = url.partition("://")[0] if "://" in url else ""
+    if scheme in SIM_SCHEMES:
+        parse_sim_url(url)
+    elif scheme == "socket":
+        host, _, port = url.removeprefix("socket://").partition("/")[0].rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            raise FleetError(f"motor controller {url!r}: socket:// needs HOST:PORT, port 1-65535")
+    return url
+
+
 def open_motor_controller(url: str, clock: Clock = time.monotonic) -> MotorController:
     """The motor controller a URL names (not yet opened: call `open()`)."""
     scheme = url.partition("://")[0] if "://" in url else ""

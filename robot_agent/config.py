@@ -35,6 +35,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator
 
+from firmware_bridge.motor import check_motor_url
 from fleet import defaults
 from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
@@ -127,6 +128,14 @@ class RobotAgentConfig(_Strict):
     def _fleet_id(cls, value: str) -> str:
         try:
             return check_id(value, "fleet id")
+        except FleetError as err:
+            raise ValueError(str(err)) from None
+
+    @field_validator("motor_controller")
+    @classmethod
+    def _motor_url(cls, value: str) -> str:
+        try:
+            return check_motor_url(value)
         except FleetError as err:
             raise ValueError(str(err)) from None
 

@@ -54,6 +54,8 @@ def test_first_pose_fix_is_an_initial_pose():
         (("[zenoh]", "[loop]\nrealtime_priority = 100\n[zenoh]"), "loop.realtime_priority"),
         (("tcp/192.0.2.10:7447", "tcp/192.0.2.10:74470"), "zenoh.connect"),
         (("[0.5, -1.0, 0.25]", "[2e6, -1.0, 0.25]"), "initial_pose"),
+        (("/dev/serial/by-id/usb-FTDI-if00", "socket://host:notaport"), "motor_controller"),
+        (("/dev/serial/by-id/usb-FTDI-if00", "loopback://seed=abc"), "motor_controller"),
         (("tcp/192.0.2.10:7447", "192.0.2.10:7447"), "zenoh.connect"),
     ],
 )
