@@ -25,7 +25,9 @@
     connect = ["tcp/192.168.1.10:7447"]    # the router on the ground station
     # config_file = "zenoh-robot.json5"    # or your own Zenoh configuration
 
-An error names the file and every bad field, like scenario files.
+An error names the file and every bad field, like scenario files. A relative
+`config_file` or `certs` path is taken from the folder the file is in (a unit started
+from anywhere finds them), not from the current one.
 """
 
 from __future__ import annotations
@@ -160,4 +162,13 @@ def load_robot_config(path: Path) -> RobotAgentConfig:
         raise FleetError(f"cannot read robot configuration {path}: {err.strerror or err}") from None
     except UnicodeDecodeError as err:
         raise FleetError(f"robot configuration {path} is not UTF-8 text: {err}") from None
-    return parse_robot_config(text, str(path))
+    config = parse_robot_config(text, str(path))
+    zenoh = config.zenoh
+    beside = {
+        name: path.parent / value
+        for name, value in (("config_file", zenoh.config_file), ("certs", zenoh.certs))
+        if value is not None and not value.is_absolute()
+    }
+    if not beside:
+        return config
+    return config.model_copy(update={"zenoh": zenoh.model_copy(update=beside)})

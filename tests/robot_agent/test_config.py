@@ -99,3 +99,15 @@ def test_a_profile_missing_its_router_names_the_file_and_its_key(tmp_path, capsy
     assert main(["--config", str(config)]) == 2
     err = capsys.readouterr().err
     assert str(config) in err and "[zenoh] connect" in err
+
+
+def test_relative_zenoh_paths_are_taken_from_the_files_folder(tmp_path):
+    folder = tmp_path / "etc"
+    folder.mkdir()
+    (folder / "r.toml").write_text(
+        'robot_id = "r1"\nmotor_controller = "loopback://"\n[zenoh]\n'
+        'config_file = "zenoh.json5"\ncerts = "/etc/zenoh-fleet/certs"\n'
+    )
+    zenoh = load_robot_config(folder / "r.toml").zenoh
+    assert zenoh.config_file == folder / "zenoh.json5"
+    assert str(zenoh.certs) == "/etc/zenoh-fleet/certs"  # absolute: as it is
