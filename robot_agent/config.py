@@ -33,7 +33,7 @@ from anywhere finds them), not from the current one.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator
 
@@ -47,33 +47,43 @@ from fleet.scenario import parse_toml_model
 from fleet.zenoh_config import check_endpoint
 
 Real = Annotated[float, Strict()]
-Positive = Annotated[float, Strict(), Field(gt=0.0)]
 
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
+def _within(low: float, high: float) -> Any:
+    """A float from `low` (excluded when 0) to `high`: values past these bounds are a
+    unit or a typing error (a radius in millimetres, a timeout that never trips)."""
+    lower = {"gt": 0.0} if low == 0.0 else {"ge": low}
+    return Annotated[float, Strict(), Field(le=high, **lower)]
+
+
 class WheelsConfig(_Strict):
-    wheel_radius_m: Positive = defaults.WHEEL_RADIUS_M
-    wheel_separation_m: Positive = defaults.WHEEL_SEPARATION_M
-    left_wheel_radius_multiplier: Positive = 1.0
-    right_wheel_radius_multiplier: Positive = 1.0
+    wheel_radius_m: _within(0.0, 1.0) = defaults.WHEEL_RADIUS_M
+    wheel_separation_m: _within(0.0, 10.0) = defaults.WHEEL_SEPARATION_M
+    # ros2_control's multipliers correct a few per cent of calibration error
+    left_wheel_radius_multiplier: _within(0.5, 2.0) = 1.0
+    right_wheel_radius_multiplier: _within(0.5, 2.0) = 1.0
 
     def geometry(self) -> DiffDriveGeometry:
         return DiffDriveGeometry(**self.model_dump())
 
 
 class TimeoutsConfig(_Strict):
-    telemetry_timeout_s: Positive = defaults.AGENT_TELEMETRY_TIMEOUT_S
+    # no telemetry for this long and the wheels stop: it must be able to trip
+    telemetry_timeout_s: _within(0.001, 10.0) = defaults.AGENT_TELEMETRY_TIMEOUT_S
     # a message stamped further than this from the agent's clock is dropped (real time)
-    stamp_window_s: Positive = defaults.STAMP_WINDOW_S
+    stamp_window_s: _within(0.001, 3600.0) = defaults.STAMP_WINDOW_S
 
 
 class EstimatorConfig(_Strict):
     # Stand still this long after the motor controller opens, so the EKF learns the gyro's
     # zero-rate offset (several °/s on an uncalibrated MEMS part) before the robot drives.
-    still_at_start_s: Annotated[float, Strict(), Field(ge=0.0)] = defaults.AGENT_STILL_AT_START_S
+    still_at_start_s: Annotated[float, Strict(), Field(ge=0.0, le=60.0)] = (
+        defaults.AGENT_STILL_AT_START_S
+    )
 
 
 class LoopConfig(_Strict):
