@@ -163,3 +163,10 @@ AGENT_STILL_AT_START_S = 1.0
 # SCHED_FIFO priorities Linux takes (`[loop] realtime_priority`; ros2_control asks for 50)
 REALTIME_PRIORITY_MIN = 1
 REALTIME_PRIORITY_MAX = 99
+
+# Bounds that no real fleet reaches, for every message and the files behind them: a value
+# beyond them is a typo, corrupted or hostile.
+MAX_COORDINATE_M = 1e6
+MAX_SPEED_M_S = 1e3
+MAX_RATE_RAD_S = 1e3
+MAX_TIME_S = 1e11  # UNIX seconds until the year 5138; simulated time starts at 0

@@ -34,10 +34,10 @@ SCHEMA_VERSION = 1
 ENCODING_PREFIX = "application/json"
 
 # Bounds that no real fleet reaches: a value beyond them is corrupted or hostile.
-MAX_COORDINATE_M = 1e6
-MAX_SPEED_M_S = 1e3
-MAX_RATE_RAD_S = 1e3
-MAX_TIME_S = 1e11  # UNIX seconds until the year 5138; simulated time starts at 0
+MAX_COORDINATE_M = defaults.MAX_COORDINATE_M
+MAX_SPEED_M_S = defaults.MAX_SPEED_M_S
+MAX_RATE_RAD_S = defaults.MAX_RATE_RAD_S
+MAX_TIME_S = defaults.MAX_TIME_S
 
 RobotId = Annotated[str, Field(pattern=f"^{ID_PATTERN}$")]
 SessionId = Annotated[str, Field(pattern="^[0-9a-f]{16}$")]

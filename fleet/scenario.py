@@ -34,7 +34,14 @@ from fleet.starts import start_problems
 Real = Annotated[float, Strict()]
 PositiveFloat = Annotated[float, Strict(), Field(gt=0.0)]
 NonNegativeFloat = Annotated[float, Strict(), Field(ge=0.0)]
-Point = tuple[Real, Real]
+# what a fleet message can carry (fleet.messages): a scenario must fly as a mission
+Coordinate = Annotated[
+    float, Strict(), Field(ge=-defaults.MAX_COORDINATE_M, le=defaults.MAX_COORDINATE_M)
+]
+Speed = Annotated[float, Strict(), Field(ge=-defaults.MAX_SPEED_M_S, le=defaults.MAX_SPEED_M_S)]
+Rate = Annotated[float, Strict(), Field(ge=-defaults.MAX_RATE_RAD_S, le=defaults.MAX_RATE_RAD_S)]
+Point = tuple[Coordinate, Coordinate]
+Velocity = tuple[Speed, Speed]
 
 
 class _Strict(BaseModel):
@@ -101,9 +108,9 @@ class SegmentsTarget(_Strict):
 
     motion: Literal["segments"]
     position_m: Point
-    speed_m_s: NonNegativeFloat
+    speed_m_s: Annotated[float, Strict(), Field(ge=0.0, le=defaults.MAX_SPEED_M_S)]
     heading_rad: Real
-    segments: Annotated[list[tuple[NonNegativeFloat, Real]], Field(min_length=1)]
+    segments: Annotated[list[tuple[NonNegativeFloat, Rate]], Field(min_length=1)]
 
 
 class SinusoidTarget(_Strict):
@@ -111,9 +118,9 @@ class SinusoidTarget(_Strict):
 
     motion: Literal["sinusoid"]
     position_m: Point
-    velocity_m_s: Point
-    amplitude_m_s: Point
-    omega_rad_s: Real
+    velocity_m_s: Velocity
+    amplitude_m_s: Velocity
+    omega_rad_s: Rate
 
 
 def _motion_of(value: Any) -> str:
@@ -131,12 +138,12 @@ TargetConfig = Annotated[
 
 
 class RobotConfig(_Strict):
-    pose: tuple[Real, Real, Real]  # x m, y m, heading rad
+    pose: tuple[Coordinate, Coordinate, Real]  # x m, y m, heading rad
 
 
 class ObstacleConfig(_Strict):
     position_m: Point
-    radius_m: NonNegativeFloat = 0.0
+    radius_m: Annotated[float, Strict(), Field(ge=0.0, le=defaults.MAX_COORDINATE_M)] = 0.0
 
 
 def obstacle_set(obstacles: list[ObstacleConfig]) -> Obstacles:
