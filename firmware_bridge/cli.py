@@ -44,6 +44,7 @@ def handler(args: argparse.Namespace) -> int:
         if args.link is not None:
             raise FleetError("--link names a pty; it cannot be combined with --tcp")
         host, _, port_text = args.tcp.rpartition(":")
+        host = host.removeprefix("[").removesuffix("]")  # [::1]:PORT, as IPv6 is written
         try:
             port = int(port_text)
         except ValueError:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime
 import ipaddress
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,8 @@ def init_certs(
         check_id(robot_id, "robot id")
     if len(set(robots)) != len(robots):
         raise FleetError(f"robot ids repeat: {robots}")
+    for address in addresses:
+        check_address(address)
     certs = CertPaths(directory)
     if certs.ca.exists() and not force:
         raise FleetError(f"{certs.ca} exists: a new CA would lock out every robot (--force)")
@@ -117,6 +120,23 @@ def init_certs(
     for client in (*CLIENTS, *robots):
         leaf(client, eku.CLIENT_AUTH, None)
     return certs
+
+
+_HOST_NAME = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?\.?)+$")
+
+
+def check_address(address: str) -> str:
+    """`address` if a client can dial the router by it: an IP address or a host name
+    (`ground-station.local`), not an endpoint (`tcp/…:7447`) or a typo with spaces."""
+    try:
+        ipaddress.ip_address(address)
+    except ValueError:
+        if not _HOST_NAME.match(address):
+            raise FleetError(
+                f"--address {address!r} is neither an IP address nor a host name "
+                "(give 192.168.1.10 or laptop.local, without tcp/ or a port)"
+            ) from None
+    return address
 
 
 def _san(x509: Any, address: str) -> Any:

@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 
 from fleet import defaults
-from fleet.cli_args import path_arg, realtime_priority
+from fleet.cli_args import path_arg, positive_count, realtime_priority
 from fleet.errors import FleetError
 from fleet.output import output_folder
 from fleet.scenario import Scenario
@@ -95,7 +95,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="how long each real-time fleet runs once every agent is running (default 30)",
     )  # fmt: skip
     parser.add_argument(
-        "--reference-robots", type=int, default=AIM_MISS_ROBOTS, metavar="N",
+        "--reference-robots", type=positive_count, default=AIM_MISS_ROBOTS, metavar="N",
         help="the fleet size whose figures are the top-level ones (the closest run; default 10)",
     )  # fmt: skip
     parser.add_argument(
