@@ -103,6 +103,9 @@ def view_messages(path: Path) -> Iterator[_Frame]:
             raise FleetError(f"{path}: not a readable recording: {err}") from None
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # how every MCAP file begins (the MCAP specification)
+
+
 @dataclass(frozen=True, slots=True)
 class ViewChannels:
     """A recording's view channels (topic → schema, message encoding) and their messages."""
@@ -118,6 +121,10 @@ def view_channels(path: Path) -> ViewChannels:
     killed mid-run leaves chunks but no summary)."""
     if path.is_file() and path.stat().st_size == 0:
         raise FleetError(f"{path} is empty: not a recording")
+    if path.is_file():
+        with path.open("rb") as head:
+            if head.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise FleetError(f"{path} is not an MCAP file: not a recording")
     with _open(path) as stream:
         found = _summary_reader(stream)
     summary = found[1] if found is not None else None

@@ -477,8 +477,11 @@ def test_a_recording_without_view_channels_is_refused_clearly(tmp_path):
     with pytest.raises(FleetError, match="holds no view channels"):
         Replay(tmp_path / "raw.mcap", port=0)
     (tmp_path / "junk.mcap").write_bytes(b"not an mcap file")
-    with pytest.raises(FleetError, match="not a readable recording"):
+    with pytest.raises(FleetError, match="is not an MCAP file"):
         Replay(tmp_path / "junk.mcap", port=0)
+    (tmp_path / "mission.toml").write_text('mission_id = "m"\n')  # the wrong file given
+    with pytest.raises(FleetError, match="is not an MCAP file"):
+        Replay(tmp_path / "mission.toml", port=0)
     with pytest.raises(FleetError, match="cannot read recording"):
         Replay(tmp_path / "missing.mcap", port=0)
     (tmp_path / "empty.mcap").write_bytes(b"")
