@@ -172,7 +172,7 @@ class EventConfig(_Strict):
 
 class Scenario(_Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")] | None = None
-    description: str = ""
+    description: Annotated[str, Field(max_length=10_000)] = ""  # a paragraph, not a file
     duration_s: PositiveFloat
     dt_s: PositiveFloat
     formation: FormationConfig

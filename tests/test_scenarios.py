@@ -106,6 +106,7 @@ BAD_FILES = [
     ("duration not whole steps", VALID.replace("dt_s = 0.01", "dt_s = 0.3"), "not a whole number of dt_s (0.3) steps"),
     ("too many steps", VALID.replace("dt_s = 0.01", "dt_s = 1e-9"), "at most 10,000,000 are allowed"),
     ("name with a path", 'name = "../../etc"\n' + VALID, "name: String should match pattern"),
+    ("a description the size of a book", 'description = "' + "x" * 10_001 + '"\n' + VALID, "description: String should have at most 10000 characters"),
     ("a pose out of any fleet", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [1e300, 0.0, 0.0]"), "robots.0.pose.0: Input should be less than or equal to 1000000"),
     ("robots too close", VALID.replace("pose = [-2.0, 0.0, 0.0]", "pose = [2.0, 0.15, 0.0]"), "robot 1 and robot 2 start 0.15 m apart, closer than twice the bias distance (0.2 m)"),
     ("start inside an obstacle", VALID + "[[obstacles]]\nposition_m = [-2.3, 0.0]\nradius_m = 0.7\n", "robot 2 starts inside obstacle 1 (0.4 m within its radius of 0.7 m)"),
