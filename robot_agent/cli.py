@@ -114,16 +114,20 @@ def run(args: argparse.Namespace) -> int:
         freeze_startup_objects()
         agent.run(stop)
     finally:
-        if agent is not None:
-            agent.shutdown()
-            if args.stats_out is not None:
-                try:
-                    agent.stats.write(args.stats_out, agent.ticks, agent.deadline_misses)
-                except OSError as err:  # a full disk: said, and the session still closed
-                    print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
-        elif motor is not None:
-            motor.close()
-        bus.close()
+        # the session is closed whatever failed before: an open one keeps Zenoh's threads,
+        # and with them the process, alive after the error
+        try:
+            if agent is not None:
+                agent.shutdown()
+                if args.stats_out is not None:
+                    try:
+                        agent.stats.write(args.stats_out, agent.ticks, agent.deadline_misses)
+                    except OSError as err:  # a full disk: said, and the session still closed
+                        print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
+            elif motor is not None:
+                motor.close()
+        finally:
+            bus.close()
     return 0
 
 
