@@ -14,12 +14,27 @@ from fleet.errors import FleetError
 from fleet.keys import check_feed_key
 
 
-def positive(text: str, what: str) -> float:
-    """A finite number above 0; `what` names it in the error ("rate in Hz")."""
+def _number(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def _whole_number(text: str, low: int, high: int | None = None) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value < low or (high is not None and value > high):
+        bounds = f"at least {low}" if high is None else f"from {low} to {high}"
+        raise argparse.ArgumentTypeError(f"must be {bounds}, got {text}")
+    return value
+
+
+def positive(text: str, what: str) -> float:
+    """A finite number above 0; `what` names it in the error ("rate in Hz")."""
+    value = _number(text)
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
     return value
@@ -38,10 +53,7 @@ def non_negative_of(what: str) -> Callable[[str], float]:
     """A finite number of at least 0, as an argparse type."""
 
     def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        value = _number(text)
         if not (value >= 0 and math.isfinite(value)):
             raise argparse.ArgumentTypeError(f"must be a {what} of at least 0, got {text}")
         return value
@@ -51,25 +63,26 @@ def non_negative_of(what: str) -> Callable[[str], float]:
 
 def seed(text: str) -> int:
     """A random seed: a whole number of at least 0 (numpy's generators take no other)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be at least 0, got {text}")
-    return value
+    return _whole_number(text, 0)
+
+
+def positive_count(text: str) -> int:
+    """A whole number of at least 1."""
+    return _whole_number(text, 1)
+
+
+def realtime_priority(text: str) -> int:
+    """A SCHED_FIFO priority, as `[loop] realtime_priority` takes it."""
+    return _whole_number(text, defaults.REALTIME_PRIORITY_MIN, defaults.REALTIME_PRIORITY_MAX)
 
 
 def unix_time_s(text: str) -> float:
     """A time as messages stamp it: UNIX seconds (or simulated ones), finite, from 0."""
-    from fleet.messages import MAX_TIME_S
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0 <= value <= MAX_TIME_S:
-        raise argparse.ArgumentTypeError(f"must be a time from 0 to {MAX_TIME_S:g} s, got {text}")
+    value = _number(text)
+    if not 0 <= value <= defaults.MAX_TIME_S:
+        raise argparse.ArgumentTypeError(
+            f"must be a time from 0 to {defaults.MAX_TIME_S:g} s, got {text}"
+        )
     return value
 
 
@@ -87,29 +100,6 @@ def speedup(text: str) -> float | None:
     low, high = SPEEDUP_RANGE
     if not low <= value <= high:
         raise argparse.ArgumentTypeError(f"must be from {low:g} to {high:g}, or max, got {text}")
-    return value
-
-
-def positive_count(text: str) -> int:
-    """A whole number of at least 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
-    return value
-
-
-def realtime_priority(text: str) -> int:
-    """A SCHED_FIFO priority, as `[loop] realtime_priority` takes it."""
-    low, high = defaults.REALTIME_PRIORITY_MIN, defaults.REALTIME_PRIORITY_MAX
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if not low <= value <= high:
-        raise argparse.ArgumentTypeError(f"must be from {low} to {high}, got {text}")
     return value
 
 
