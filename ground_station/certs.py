@@ -122,7 +122,7 @@ def init_certs(
     return certs
 
 
-_HOST_NAME = re.compile(r"^(?=.{1,253}$)([A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?\.?)+$")
+_LABEL = re.compile(r"^[A-Za-z0-9]([A-Za-z0-9-]{0,61}[A-Za-z0-9])?$")  # one part of a name
 
 
 def check_address(address: str) -> str:
@@ -131,7 +131,8 @@ def check_address(address: str) -> str:
     try:
         ipaddress.ip_address(address)
     except ValueError:
-        if not _HOST_NAME.match(address):
+        labels = address.removesuffix(".").split(".")
+        if not (0 < len(address) <= 253 and all(_LABEL.match(label) for label in labels)):
             raise FleetError(
                 f"--address {address!r} is neither an IP address nor a host name "
                 "(give 192.168.1.10 or laptop.local, without tcp/ or a port)"

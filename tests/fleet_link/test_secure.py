@@ -73,10 +73,13 @@ def test_init_refuses_to_replace_a_ca_and_bad_ids(certs, tmp_path):
         init_certs(tmp_path / "x", FLEET, ["r1", "monitor"])
     with pytest.raises(FleetError, match="repeat"):
         init_certs(tmp_path / "y", FLEET, ["r1", "r1"])
-    for address in ("", "not a host!", "tcp/192.0.2.1:7447"):
+    # the last: a name one character from valid, checked at once (no regex backtracking)
+    for address in ("", "not a host!", "tcp/192.0.2.1:7447", "a" * 60 + "!"):
         with pytest.raises(FleetError, match="neither an IP address nor a host name"):
             init_certs(tmp_path / "z", FLEET, ["r1"], addresses=(address,))
     assert not (tmp_path / "z").exists()  # refused before anything was written
+    made = init_certs(tmp_path / "w", FLEET, ["r1"], addresses=("laptop.local.", "a" * 63))
+    assert made.ca.is_file()
 
 
 def bounded(config):
