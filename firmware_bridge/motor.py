@@ -52,6 +52,7 @@ from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, Re
 from firmware_bridge.sim_firmware.parameters import firmware_config_from_options
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.output import output_file
 
 TelemetryCallback = Callable[[Telemetry, float], None]
 StateCallback = Callable[[LinkState], None]
@@ -349,10 +350,8 @@ def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:
     record = Path(record_text) if record_text else None
     # written when the controller closes: a path it could never write is refused now,
     # not found out at the end of the run with the record lost
-    if record is not None and (record.is_dir() or not record.parent.is_dir()):
-        raise FleetError(
-            f"motor controller {url!r}: record={record} is a folder or in no folder that exists"
-        )
+    if record is not None:
+        output_file(record, f"motor controller {url!r}: record=")
     try:
         config = firmware_config_from_options(options)
     except FleetError as err:

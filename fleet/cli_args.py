@@ -110,6 +110,16 @@ def path_arg(text: str) -> Path:
     return Path(text)
 
 
+def fleet_id(text: str) -> str:
+    """A fleet id, as every key of the fleet spells it."""
+    from fleet.keys import check_id
+
+    try:
+        return check_id(text, "fleet id")
+    except FleetError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def feed_key(text: str) -> str:
     """One Zenoh key of an outside feed (no wildcards)."""
     try:

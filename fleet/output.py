@@ -15,3 +15,11 @@ def output_folder(path: Path, what: str = "output folder") -> Path:
     except OSError as err:
         raise FleetError(f"cannot create {what} {path}: {err.strerror or err}") from None
     return path
+
+
+def output_file(path: Path, what: str) -> Path:
+    """`path` if a file can be written there later (its folder exists, it is not a
+    folder); FleetError naming `what` if not: found out before the run, not at its end."""
+    if path.is_dir() or not path.parent.is_dir():
+        raise FleetError(f"{what} {path} is a folder or in no folder that exists")
+    return path

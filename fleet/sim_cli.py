@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 from fleet import defaults
 from fleet.cli_args import (
     add_view_backlog,
+    fleet_id,
     non_negative_of,
     path_arg,
     positive_of,
@@ -78,7 +79,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     fleet.add_argument(
         "--router", metavar="ENDPOINT", help="use this running router (default: start one)"
     )
-    fleet.add_argument("--fleet-id", default="sim", help="the fleet's id (default sim)")
+    fleet.add_argument(
+        "--fleet-id", type=fleet_id, default="sim", help="the fleet's id (default sim)"
+    )
     fleet.add_argument(
         "--profile", choices=("local", "secure"), default="local",
         help="secure: mutual TLS and the fleet's access control (certificates made in "
@@ -202,14 +205,13 @@ def run_sim(args: argparse.Namespace) -> int:
 
 
 def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace) -> int:
-    from fleet.keys import check_id
     from fleet.sim.distributed import DistributedOptions, run_distributed
 
     if args.monte_carlo is not None:
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
     options = DistributedOptions(
         backend=args.backend, speedup=args.speedup,
-        router=args.router, fleet_id=check_id(args.fleet_id, "fleet id"), seed=args.seed,
+        router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),

@@ -66,7 +66,6 @@ def run(args: argparse.Namespace) -> int:
     from fleet.sim.mocap import MocapFeed
     from fleet.zenoh_config import client_config_from_args
 
-    speedup = args.speedup
     stop = stop_on_signals()
     mocap = None
     if args.absolute_pose_hz:
@@ -85,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
                 raise FleetError("--mocap-only needs --absolute-pose-hz")
             _run_mocap(bus, mocap, stop)
             return 0
-        clock = LockstepClock(bus, args.period_s, args.until_s, speedup, expect, mocap)
+        clock = LockstepClock(bus, args.period_s, args.until_s, args.speedup, expect, mocap)
         clock.connect()
         if expect:
             print(f"sim-clock: waiting for {', '.join(expect)}", flush=True)

@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from fleet import defaults
-from fleet.cli_args import path_arg
+from fleet.cli_args import fleet_id, path_arg
 from fleet.errors import FleetError
 
 Profile = Literal["local", "wlan", "secure"]
@@ -237,18 +237,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         help="the fleet's certificates (ground-station certs init), for --profile secure",
     )  # fmt: skip
     group.add_argument(
-        "--fleet-id", type=_fleet_id, default=None,
+        "--fleet-id", type=fleet_id, default=None,
         help=f"the fleet's id (default {defaults.FLEET_ID})",
     )  # fmt: skip
-
-
-def _fleet_id(text: str) -> str:
-    from fleet.keys import check_id
-
-    try:
-        return check_id(text, "fleet id")
-    except FleetError as err:
-        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def client_config_from_args(

@@ -27,6 +27,7 @@ from fleet import defaults
 from fleet.cli_args import (
     add_view_backlog,
     feed_key,
+    fleet_id,
     path_arg,
     positive,
     positive_of,
@@ -47,6 +48,15 @@ def _client(args: argparse.Namespace, identity: str = "ground") -> Any:
     from fleet.zenoh_config import client_config_from_args
 
     return FleetBus(client_config_from_args(args, identity), _fleet_id(args))
+
+
+def _one_shot_client(args: argparse.Namespace, not_done: str) -> Any:
+    """The session of a command that sends once: if no router answers in
+    ONE_SHOT_ROUTER_WAIT_S, FleetError saying `not_done` (what did not happen)."""
+    try:
+        return _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
+    except FleetError as err:
+        raise FleetError(f"{not_done}: {err}") from None
 
 
 # --- router ------------------------------------------------------------------------------
@@ -265,11 +275,7 @@ def cmd_mission_push(args: argparse.Namespace) -> int:
 
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.file, t0_s)
-    try:
-        bus = _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
-    except FleetError as err:
-        raise FleetError(f"mission {mission.mission_id} NOT pushed: {err}") from None
-    with bus:
+    with _one_shot_client(args, f"mission {mission.mission_id} NOT pushed") as bus:
         answers, errors = bus.query(bus.keys.mission_push, Mission, payload=encode(mission))
     if errors:
         raise FleetError(f"the ground station refused the mission: {'; '.join(errors)}")
@@ -329,11 +335,7 @@ def cmd_action(args: argparse.Namespace) -> int:
         from fleet.keys import check_id
 
         check_id(args.robot)
-    try:
-        bus = _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
-    except FleetError as err:
-        raise FleetError(f"{args.action} NOT sent: {err}") from None
-    with bus:
+    with _one_shot_client(args, f"{args.action} NOT sent") as bus:
         command = send_command(bus, args.action, args.robot, seq=0)
     print(f"{command.action} sent to {args.robot or 'every robot'}")
     return 0
@@ -578,7 +580,7 @@ def build_parser() -> argparse.ArgumentParser:
         "init", help="make a fleet CA and the router's, ground's, monitor's and robots' certs"
     )
     init.add_argument("dir", type=path_arg, metavar="DIR", help="where the files go")
-    init.add_argument("--fleet-id", required=True, help="the fleet's id")
+    init.add_argument("--fleet-id", type=fleet_id, required=True, help="the fleet's id")
     init.add_argument(
         "--robots", type=_robot_ids, required=True, metavar="r1,r2,…", help="the robots' ids"
     )

@@ -14,14 +14,13 @@ import threading
 import time
 
 import numpy as np
+from pydantic import ValidationError
 
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
-    MAX_COORDINATE_M,
-    MAX_SPEED_M_S,
     Command,
     FleetState,
     FleetStatus,
@@ -164,18 +163,16 @@ class GroundStation:
             x, y = float(position[0].real), float(position[0].imag)
             vx, vy = float(velocity[0].real), float(velocity[0].imag)
             source = "model"
-        # a target a TargetState cannot carry is none (the robots wait), never a crash: a
-        # model driven past ±1e6 m, a tracker's filter gone astray
-        if not (
-            all(abs(v) <= MAX_COORDINATE_M for v in (x, y))
-            and all(abs(v) <= MAX_SPEED_M_S for v in (vx, vy))
-        ):
-            return None
         tick = self.clock_tick
-        return TargetState(
-            seq=self.target_seq, stamp_s=now_s, x_m=x, y_m=y, vx_m_s=vx, vy_m_s=vy,
-            source=source, sim_tick=tick.tick if self.sim_time and tick else None,
-        )  # fmt: skip
+        try:
+            return TargetState(
+                seq=self.target_seq, stamp_s=now_s, x_m=x, y_m=y, vx_m_s=vx, vy_m_s=vy,
+                source=source, sim_tick=tick.tick if self.sim_time and tick else None,
+            )  # fmt: skip
+        except ValidationError:
+            # one a TargetState cannot carry is none (the robots wait), never a crash: not
+            # finite, a model driven past ±1e6 m, a tracker's filter gone astray
+            return None
 
     def publish_target(self) -> None:
         if not self.publish_targets:

@@ -23,6 +23,7 @@ from foxglove import Context, Schema
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import McapReader, NonSeekingReader, make_reader
 from mcap.summary import Summary
+from mcap.writer import MCAP0_MAGIC
 
 from fleet import defaults
 from fleet.errors import FleetError
@@ -103,9 +104,6 @@ def view_messages(path: Path) -> Iterator[_Frame]:
             raise FleetError(f"{path}: not a readable recording: {err}") from None
 
 
-MCAP_MAGIC = b"\x89MCAP0\r\n"  # how every MCAP file begins (the MCAP specification)
-
-
 @dataclass(frozen=True, slots=True)
 class ViewChannels:
     """A recording's view channels (topic → schema, message encoding) and their messages."""
@@ -119,12 +117,13 @@ def view_channels(path: Path) -> ViewChannels:
     """The view channels of a recording: from its MCAP summary (a recording closed
     cleanly has one, so nothing else is read), else by reading it through (a recorder
     killed mid-run leaves chunks but no summary)."""
-    if path.is_file() and path.stat().st_size == 0:
-        raise FleetError(f"{path} is empty: not a recording")
     if path.is_file():
-        with path.open("rb") as head:
-            if head.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-                raise FleetError(f"{path} is not an MCAP file: not a recording")
+        with path.open("rb") as stream:
+            head = stream.read(len(MCAP0_MAGIC))
+        if not head:
+            raise FleetError(f"{path} is empty: not a recording")
+        if head != MCAP0_MAGIC:
+            raise FleetError(f"{path} is not an MCAP file: not a recording")
     with _open(path) as stream:
         found = _summary_reader(stream)
     summary = found[1] if found is not None else None

@@ -64,15 +64,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
     from fleet.bus import FleetBus
+    from fleet.output import output_file
     from fleet.pacing import freeze_startup_objects
     from fleet.zenoh_config import load_config_file, profile_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
     config = load_robot_config(args.config)
-    stats_out = args.stats_out
-    if stats_out is not None and (stats_out.is_dir() or not stats_out.parent.is_dir()):
-        raise FleetError(f"--stats-out {stats_out} is a folder or in no folder that exists")
+    if args.stats_out is not None:
+        output_file(args.stats_out, "--stats-out")
     zc = config.zenoh
     connect = args.connect or zc.connect
     config_file = args.zenoh_config or zc.config_file

@@ -42,8 +42,7 @@ from fleet import defaults
 from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
 from fleet.keys import check_id
-from fleet.messages import MAX_COORDINATE_M
-from fleet.scenario import parse_toml_model
+from fleet.scenario import Coordinate, parse_toml_model
 from fleet.zenoh_config import check_endpoint
 
 Real = Annotated[float, Strict()]
@@ -120,7 +119,7 @@ class RobotAgentConfig(_Strict):
     robot_id: str
     fleet_id: str = defaults.FLEET_ID
     motor_controller: Annotated[str, Field(min_length=1)]
-    initial_pose: tuple[Real, Real, Real] | Literal["first_pose_fix"] = (0.0, 0.0, 0.0)
+    initial_pose: tuple[Coordinate, Coordinate, Real] | Literal["first_pose_fix"] = (0.0, 0.0, 0.0)
     wheels: WheelsConfig = WheelsConfig()
     timeouts: TimeoutsConfig = TimeoutsConfig()
     estimator: EstimatorConfig = EstimatorConfig()
@@ -150,15 +149,6 @@ class RobotAgentConfig(_Strict):
             return check_motor_url(value)
         except FleetError as err:
             raise ValueError(str(err)) from None
-
-    @field_validator("initial_pose")
-    @classmethod
-    def _pose_within_the_fleet(
-        cls, value: tuple[float, float, float] | str
-    ) -> tuple[float, float, float] | str:
-        if isinstance(value, tuple) and not all(abs(v) <= MAX_COORDINATE_M for v in value[:2]):
-            raise ValueError(f"x and y must be within ±{MAX_COORDINATE_M:g} m")
-        return value
 
 
 def parse_robot_config(text: str, source: str) -> RobotAgentConfig:

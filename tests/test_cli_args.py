@@ -51,6 +51,10 @@ def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
         (fleet_main, ["sim", "paper-case-1", "--absolute-pose-hz", "30"],
          "--absolute-pose-hz: for --distributed runs only"),
         (fleet_main, ["sim", "paper-case-1", "--out", ""], "--out: an empty path"),
+        (fleet_main, ["sim", "paper-case-1", "--distributed", "--fleet-id", "Lab"],
+         "--fleet-id: fleet id 'Lab'"),
+        (ground_main, ["certs", "init", "d", "--fleet-id", "A B", "--robots", "r1"],
+         "--fleet-id: fleet id 'A B'"),
         (ground_main, ["certs", "init", "", "--fleet-id", "f", "--robots", "r1"], "empty path"),
     ],
 )  # fmt: skip

@@ -4,7 +4,7 @@ import pytest
 
 from fleet.cli import main as fleet_main
 from fleet.errors import FleetError
-from fleet.output import output_folder
+from fleet.output import output_file, output_folder
 from ground_station.cli import main as ground_main
 
 
@@ -26,3 +26,10 @@ def test_every_command_that_writes_a_folder_refuses_one_it_cannot_make(tmp_path,
     err = capsys.readouterr().err
     assert err.count("cannot create") == 3 and "Traceback" not in err
     assert blocker.read_text() == "x"
+
+
+def test_a_file_to_write_later_is_checked_now(tmp_path):
+    assert output_file(tmp_path / "stats.json", "--stats-out") == tmp_path / "stats.json"
+    for bad in (tmp_path, tmp_path / "no" / "stats.json"):
+        with pytest.raises(FleetError, match=r"--stats-out .* is a folder or in no folder"):
+            output_file(bad, "--stats-out")

@@ -53,6 +53,7 @@ from fleet.cli_args import path_arg
 from fleet.errors import FleetError
 from fleet.messages import Command
 from fleet.mission import mission_from_scenario
+from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.scenario_files import load_scenario
 from fleet.signals import termination_unwinds
@@ -461,7 +462,7 @@ def run(args: argparse.Namespace, serial_part: SerialPart) -> int:
     with contextlib.ExitStack() as stack, termination_unwinds():
         if args.keep is not None:
             out = args.keep
-            out.mkdir(parents=True, exist_ok=True)
+            output_folder(out, "--keep folder")
         else:
             out = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fault-bench-")))
         record = measure(args, serial_part, out)
