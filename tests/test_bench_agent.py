@@ -4,6 +4,7 @@ with values of the right type and range (speeds are measured, never asserted her
 import json
 import math
 import os
+import sys
 
 import pytest
 
@@ -12,6 +13,8 @@ from fleet.cli import main
 KEYS = {
     "tick_p50_ms",
     "tick_p99_ms",
+    "agent_tick_p50_ms",
+    "agent_tick_p99_ms",
     "jitter_p99_ms",
     "target_age_p50_ms",
     "target_age_p99_ms",
@@ -21,6 +24,7 @@ KEYS = {
     "agent_start_s",
     "fleets",
     "lockstep_realtime_factor",
+    "python",
 }
 
 
@@ -38,10 +42,15 @@ def test_bench_agent_tiny_run_reports_every_key(capsys):
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) == KEYS
-    for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms"}:
+    for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms", "python"}:
         assert _positive(report[key]), (key, report[key])
     assert isinstance(report["jitter_p99_ms"], float) and report["jitter_p99_ms"] >= 0
     assert report["tick_p50_ms"] <= report["tick_p99_ms"]
+    # the agent's own part is the whole less the simulated MCU's, tick by tick
+    assert report["agent_tick_p50_ms"] <= report["agent_tick_p99_ms"]
+    assert report["agent_tick_p50_ms"] <= report["tick_p50_ms"]
+    assert report["agent_tick_p99_ms"] <= report["tick_p99_ms"]
+    assert report["python"] == sys.version
     assert report["target_age_p50_ms"] <= report["target_age_p99_ms"]
     assert report["agent_rss_mb"] < 10_000
 

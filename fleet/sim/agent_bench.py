@@ -20,7 +20,8 @@ Tick cost (`tick_p50_ms`, `tick_p99_ms`: the tick's compute, the CPU time of the
 thread from taking its inputs to publishing its state; its wall time, which adds the
 time the process waited for a core, is in the table, and so is the compute less what the
 loop's thread spent standing in for the MCU, the loopback firmware's physics and its side
-of the wire: what the agent itself computes, as it would on a robot), loop jitter (how
+of the wire: what the agent itself computes, as it would on a robot:
+`agent_tick_p50_ms`, `agent_tick_p99_ms`), loop jitter (how
 late each tick started), target age at command time, memory (`ru_maxrss`) and deadline
 misses come from the agents' `--stats-out` files, over their whole run. Start-up
 (`agent_start_s`) is from spawning the process to its first wheel command (the Stop at
@@ -37,6 +38,7 @@ the window / the window's wall time × 100; 100 % is one core).
 Lockstep speed: `fleet sim SCENARIO --distributed --speedup max --duration-s D --no-plot`
 (called in this process, as that command does), with `paper-case-1` for 5 robots and the
 ring scenario otherwise; `realtime_factor` of its summary.json, best of `--repeats`.
+`python` is the interpreter's `sys.version`: every process of the bench runs on it.
 """
 
 from __future__ import annotations
@@ -591,6 +593,8 @@ def run(args: argparse.Namespace) -> int:
     report: dict[str, Any] = {
         "tick_p50_ms": reference.tick_p50_ms,
         "tick_p99_ms": reference.tick_p99_ms,
+        "agent_tick_p50_ms": reference.agent_tick_p50_ms,
+        "agent_tick_p99_ms": reference.agent_tick_p99_ms,
         "jitter_p99_ms": reference.jitter_p99_ms,
         "target_age_p50_ms": reference.target_age_p50_ms,
         "target_age_p99_ms": reference.target_age_p99_ms,
@@ -609,6 +613,8 @@ def run(args: argparse.Namespace) -> int:
         "lockstep_realtime_factor": [
             {"robots": n, "factor": max(factors)} for n, factors in lockstep.items()
         ],
+        # the figures depend on the interpreter's build as much as on the code
+        "python": sys.version,
     }
     if args.keep is not None:
         details = {
