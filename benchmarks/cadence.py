@@ -1,7 +1,7 @@
 """The same small computation run back to back and run once per period: how much slower
 this machine makes code that wakes up at 50 Hz.
 
-`uv run python -m benchmarks.cadence [--period-ms 20] [--rounds 300]`. Two workloads of
+`uv run python -m benchmarks.cadence [--period-ms 20] [--rounds 300] [--spin-ms 0]`. Two workloads of
 the robot agent's size: two EKF steps (what an agent does per tick, in plain floats), the
 same filter's matrix algebra done with numpy on 6×6 arrays (as the EKF was first
 written), and a pure-Python loop. Each is timed with the thread's CPU clock (so time spent
@@ -9,7 +9,9 @@ waiting for a core is not counted): `hot`, run again and again; `cadenced`, run 
 sleeping one period, as an agent's tick is. The rounds alternate between the two, so the
 machine's load falls on both alike. A ratio near 1 means the machine keeps a sleeping
 thread's code and data warm; a large one means every tick starts cold, and a tick's cost
-in a fleet is that many times its cost in a tight loop.
+in a fleet is that many times its cost in a tight loop. `--spin-ms S` sleeps the period
+less S, then spins S on the clock before the cadenced run: if the wake's cost were the
+core's clock winding up, that would take it away; if it is the caches, it would not.
 """
 
 from __future__ import annotations
@@ -65,12 +67,21 @@ def _cpu_us(work: Callable[[], None]) -> float:
     return (time.thread_time_ns() - start) / 1e3
 
 
-def measure(work: Callable[[], None], period_s: float, rounds: int) -> dict[str, float]:
+def _sleep_then_spin(period_s: float, spin_s: float) -> None:
+    time.sleep(period_s - spin_s)
+    until_s = time.perf_counter() + spin_s
+    while time.perf_counter() < until_s:
+        pass
+
+
+def measure(
+    work: Callable[[], None], period_s: float, rounds: int, spin_s: float = 0.0
+) -> dict[str, float]:
     hot, cadenced = [], []
     for _ in range(rounds):
         work()  # warm
         hot.append(_cpu_us(work))
-        time.sleep(period_s)
+        _sleep_then_spin(period_s, spin_s)
         cadenced.append(_cpu_us(work))
     hot.sort()
     cadenced.sort()
@@ -90,14 +101,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     parser.add_argument("--period-ms", type=float, default=20.0)
     parser.add_argument("--rounds", type=int, default=300)
+    parser.add_argument("--spin-ms", type=float, default=0.0)
     args = parser.parse_args()
+    if not 0.0 <= args.spin_ms <= args.period_ms:
+        parser.error("--spin-ms must be between 0 and --period-ms")
     workloads = (
         ("two EKF steps", _ekf_steps()),
         ("numpy 6×6 algebra", _numpy_steps()),
         ("pure-Python loop", _python_loop),
     )
     for name, work in workloads:
-        r = measure(work, args.period_ms / 1e3, args.rounds)
+        r = measure(work, args.period_ms / 1e3, args.rounds, args.spin_ms / 1e3)
         print(
             f"{name:17s} hot p50 {r['hot_p50_us']:7.1f} µs; once per {args.period_ms:g} ms: "
             f"p50 {r['cadenced_p50_us']:7.1f} µs, p99 {r['cadenced_p99_us']:7.1f} µs "
