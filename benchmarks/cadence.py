@@ -2,17 +2,17 @@
 this machine makes code that wakes up at 50 Hz.
 
 `uv run python -m benchmarks.cadence [--period-ms 20] [--rounds 300] [--spin-ms 0]`.
-Two workloads of
-the robot agent's size: two EKF steps (what an agent does per tick, in plain floats), the
-same filter's matrix algebra done with numpy on 6×6 arrays (as the EKF was first
-written), and a pure-Python loop. Each is timed with the thread's CPU clock (so time spent
-waiting for a core is not counted): `hot`, run again and again; `cadenced`, run once after
-sleeping one period, as an agent's tick is. The rounds alternate between the two, so the
-machine's load falls on both alike. A ratio near 1 means the machine keeps a sleeping
-thread's code and data warm; a large one means every tick starts cold, and a tick's cost
-in a fleet is that many times its cost in a tight loop. `--spin-ms S` sleeps the period
-less S, then spins S on the clock before the cadenced run: if the wake's cost were the
-core's clock winding up, that would take it away; if it is the caches, it would not.
+Two workloads of the robot agent's size: two EKF steps (what an agent does per tick, in
+plain floats), the same filter's matrix algebra done with numpy on 6×6 arrays (as the EKF
+was first written), and a pure-Python loop. Each is timed with the thread's CPU clock (so
+time spent waiting for a core is not counted): `hot`, run again and again; `cadenced`, run
+once after sleeping one period, as an agent's tick is. The rounds alternate between the
+two, so the machine's load falls on both alike. A ratio near 1 means the machine keeps a
+sleeping thread's code and data warm; a large one means every tick starts cold, and a
+tick's cost in a fleet is that many times its cost in a tight loop. `--spin-ms S` sleeps
+the period less S, then spins S on the clock before the cadenced run: if the wake's cost
+were the core's clock winding up, that would take it away; if it is the caches, it would
+not.
 """
 
 from __future__ import annotations
