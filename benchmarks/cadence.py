@@ -2,7 +2,7 @@
 this machine makes code that wakes up at 50 Hz.
 
 `uv run python -m benchmarks.cadence [--period-ms 20] [--rounds 300] [--spin-ms 0]`.
-Two workloads of the robot agent's size: two EKF steps (what an agent does per tick, in
+Three workloads of the robot agent's size: two EKF steps (what an agent does per tick, in
 plain floats), the same filter's matrix algebra done with numpy on 6×6 arrays (as the EKF
 was first written), and a pure-Python loop. Each is timed with the thread's CPU clock (so
 time spent waiting for a core is not counted): `hot`, run again and again; `cadenced`, run
