@@ -51,12 +51,20 @@ def _client(args: argparse.Namespace, identity: str = "ground") -> Any:
 
 
 def _one_shot_client(args: argparse.Namespace, not_done: str) -> Any:
-    """The session of a command that sends once: if no router answers in
-    ONE_SHOT_ROUTER_WAIT_S, FleetError saying `not_done` (what did not happen)."""
+    """The session of a command that sends once: if no router answers in `--wait-s`,
+    FleetError saying `not_done` (what did not happen)."""
     try:
-        return _client(args).open(timeout_s=defaults.ONE_SHOT_ROUTER_WAIT_S)
+        return _client(args).open(timeout_s=args.wait_s)
     except FleetError as err:
         raise FleetError(f"{not_done}: {err}") from None
+
+
+def _add_router_wait(parser: argparse.ArgumentParser) -> None:
+    wait_s = defaults.ONE_SHOT_ROUTER_WAIT_S
+    parser.add_argument(
+        "--wait-s", type=positive_of("time in s"), default=wait_s, metavar="S",
+        help=f"give up, sending nothing, if no router answers within S (default {wait_s:g})",
+    )  # fmt: skip
 
 
 # --- router ------------------------------------------------------------------------------
@@ -520,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
     push.add_argument(
         "--t0-s", type=unix_time_s, help="when formation time starts (default: now + 1 s)"
     )
+    _add_router_wait(push)
     push.set_defaults(func=cmd_mission_push)
 
     target = sub.add_parser("target", help="publish the target state")
@@ -549,6 +558,7 @@ def build_parser() -> argparse.ArgumentParser:
     ):
         command = sub.add_parser(action, help=text)
         command.add_argument("--robot", metavar="ID", help="only this robot")
+        _add_router_wait(command)
         command.set_defaults(func=cmd_action, action=action)
 
     record = sub.add_parser("record", help="record every fleet key to MCAP")

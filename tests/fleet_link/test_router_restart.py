@@ -103,11 +103,12 @@ def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_
 def test_a_one_shot_command_gives_up_on_an_absent_router_saying_nothing_was_sent(tmp_path):
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     done = subprocess.run(
-        [sys.executable, "-m", "ground_station.cli", "estop", "--connect", router],
+        [sys.executable, "-m", "ground_station.cli", "estop", "--connect", router,
+         "--wait-s", "0.5"],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert done.returncode == 2 and "Traceback" not in done.stderr
-    assert f"estop NOT sent: no router answered at {router}" in done.stderr
+    assert f"estop NOT sent: no router answered at {router} in 0.5 s" in done.stderr
 
 
 def test_a_distributed_run_told_to_stop_stops_every_process_it_started(tmp_path):
