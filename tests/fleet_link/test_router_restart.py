@@ -6,7 +6,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
 from waiting import eventually
 
 from fleet.bus import FleetBus
@@ -75,29 +74,37 @@ def test_an_agent_waiting_for_a_router_that_never_comes_stops_on_sigterm(tmp_pat
     assert '"Hello"' in lines[0] and all('"SetWheelSpeeds"' not in line for line in lines)
 
 
-@pytest.mark.parametrize(
-    ("name", "argv"),
-    [
-        ("monitor", ["ground_station.cli", "monitor"]),
-        ("record", ["ground_station.cli", "record", "{tmp}/run.mcap"]),
-        ("ground", ["ground_station.cli", "run", "--no-router"]),
-        ("target", ["ground_station.cli", "target", "--mission", "paper-case-1"]),
-        ("clock", ["fleet.cli", "sim-clock"]),
-    ],
-)
-def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_path, name, argv):
+LONG_RUNNING = {
+    "monitor": ["ground_station.cli", "monitor"],
+    "record": ["ground_station.cli", "record", "{tmp}/run.mcap"],
+    "ground": ["ground_station.cli", "run", "--no-router"],
+    "target": ["ground_station.cli", "target", "--mission", "paper-case-1"],
+    "clock": ["fleet.cli", "sim-clock"],
+}
+
+
+def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_path):
     """zenoh.open blocks in native code, where no signal handler runs: each command waits
-    for it from a thread of its own, says so, and leaves at once (0) when told to stop."""
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
-    argv = [a.format(tmp=tmp_path) for a in argv]
+    for it from a thread of its own, says so, and leaves at once (0) when told to stop.
+    The commands run side by side, each waiting for a router of its own."""
     with ChildGroup(tmp_path / "logs") as children:
-        child = children.start(name, command(*argv, "--connect", router, "--fleet-id", "nr"))
-        said = child.wait_for_line("", 60)  # the first line: it is waiting, and for what
-        assert "waiting for the router at " + router in said
-        child.signal(signal.SIGTERM)
-        child.process.wait(10)  # not the group's SIGKILL: it would be a timeout here
-        assert child.process.returncode == 0
-    assert "stopped while waiting for the router" in child.lines[-1]
+        started = {}
+        for name, argv in LONG_RUNNING.items():
+            router = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+            argv = [a.format(tmp=tmp_path) for a in argv]
+            child = children.start(name, command(*argv, "--connect", router, "--fleet-id", "nr"))
+            started[name] = (child, router)
+        outcome = {}
+        for name, (child, router) in started.items():
+            said = child.wait_for_line("", 60)  # the first line: it is waiting, and for what
+            child.signal(signal.SIGTERM)
+            outcome[name] = ("waiting for the router at " + router in said,)
+        for child, _ in started.values():
+            child.process.wait(10)  # not the group's SIGKILL: it would be a timeout here
+    for name, (child, _) in started.items():  # the group has read every line by now
+        last = child.lines[-1] if child.lines else ""
+        outcome[name] += (child.process.returncode, "stopped while waiting for the router" in last)
+    assert outcome == {name: (True, 0, True) for name in LONG_RUNNING}
 
 
 def test_a_one_shot_command_gives_up_on_an_absent_router_saying_nothing_was_sent(tmp_path):
