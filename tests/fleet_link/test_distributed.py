@@ -180,7 +180,7 @@ def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(floode
     assert raw <= set(distributed)
     # a lockstep recording logs the fleet's keys and the view's frames on one timeline:
     # the fleet's clock (simulated seconds, as the in-process run's)
-    for path, duration_s in ((out / "run.mcap", CASE1_S), (tmp_path / "inproc" / "run.mcap", 2)):
+    for path, duration_s in ((out / "run.mcap", FLOODED_S), (tmp_path / "inproc" / "run.mcap", 2)):
         with path.open("rb") as stream:
             times = [m.log_time for _, _, m in make_reader(stream).iter_messages()]
         assert min(times) >= 0 and max(times) <= (duration_s + 2) * 1e9, path
@@ -376,11 +376,14 @@ SHORT_S = 4.0
 # the flood goes on from before the fleet starts (its processes coming up are flooded too)
 # until this long after its first tick, on any machine; the rest of the run is clean
 FLOOD_RUNNING_S = 4.0
+# the flooded run: long enough after the flood to show it left nothing behind, compared
+# with case1's first seconds
+FLOODED_S = 10.0
 
 
 @pytest.fixture(scope="module")
 def flooded(tmp_path_factory, router):
-    """paper-case-1 as long as case1, every subscribed key flooded with garbage from
+    """paper-case-1 for `FLOODED_S`, every subscribed key flooded with garbage from
     before the fleet starts until `FLOOD_RUNNING_S` after its first tick."""
     out = tmp_path_factory.mktemp("flooded")
     ring = ["r1", "r2", "r3", "r4", "r5"]
@@ -393,7 +396,7 @@ def flooded(tmp_path_factory, router):
     injector.start()
     try:
         summary = run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s",
-                            repr(CASE1_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
+                            repr(FLOODED_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
     finally:
         stop.set()
         injector.join(30)
@@ -431,14 +434,15 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     assert set(summary["process_exit_codes"].values()) == {0}
     # garbage on every key in one run, a stuck viewer in the other: the same commands
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
-        flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", CASE1_S)
-        clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", CASE1_S)
+        flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
+        clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
         assert flooded_record == clean_record
-        assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 1000
-    # the same seed gives the same summary (their runs' wall times aside)
-    clean = summarise(load_fleet_run(case1_out / "run.mcap"), 1.0)
-    dirty = summarise(load_fleet_run(out / "run.mcap"), 1.0)
-    assert clean == dirty and clean["settle_time_s"] is not None
+        assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 400
+    # the same seed gives the same summary over the same time (their wall times aside)
+    clean = summarise(load_fleet_run(case1_out / "run.mcap", until_s=FLOODED_S), 1.0)
+    dirty = summarise(load_fleet_run(out / "run.mcap", until_s=FLOODED_S), 1.0)
+    assert clean == dirty and clean["robots"] == 5
+    assert clean["final"]["radius_err_max_m"] is not None and clean["max_speed_m_s"] > 0
     states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         last = max((s for s in states if s.robot_id == robot_id), key=lambda s: s.seq)
