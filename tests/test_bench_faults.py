@@ -11,7 +11,6 @@ import pytest
 
 from firmware_bridge import fault_bench as serial_faults
 from fleet.errors import FleetError
-from fleet.scenario_files import load_scenario
 from fleet.sim import fault_bench
 
 KEYS = {
@@ -28,16 +27,6 @@ def test_serial_fuzz_reaches_the_command_path_and_never_sets_a_bad_wheel_speed()
     # the frames were not all thrown away at the door: many pass every check, and the
     # non-finite wheel commands among them were refused with a FAULT
     assert result["rejected"] > 100 and result["accepted"] > 100 and result["faults_sent"] > 0
-
-
-def test_the_formation_part_times_reforming_and_rejoining():
-    result = fault_bench.formation_part(load_scenario("paper-case-1"))
-    policies = {r["policy"]: r["s"] for r in result["reform_settle_s"]}
-    # hold keeps every survivor's slot: nothing to re-form. Redistribute moves r2 onto the
-    # slot next to where r3 stopped, and r3's body (a repeller) holds it off for good.
-    assert policies == {"hold": 0.0, "redistribute": None}
-    assert result["settle_s"] < fault_bench.LEAVE_AT_S
-    assert 0.0 < result["rejoin_settle_s"] < fault_bench.AFTER_S
 
 
 def test_bad_wheel_commands_in_a_record_are_counted(tmp_path):
@@ -73,7 +62,13 @@ def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):
     assert record["fuzz_cases"] > 200 and record["details"]["zenoh_fuzz_cases"] > 0
     assert (record["fuzz_crashes"], record["bad_wheel_commands"]) == (0, 0)
     assert record["details"]["wheel_setpoints_checked"] > 1000
-    assert {r["policy"] for r in record["reform_settle_s"]} == {"hold", "redistribute"}
+    # the formation part, in process: hold keeps every survivor's slot, nothing to re-form;
+    # redistribute moves r2 onto the slot next to where r3 stopped, and r3's body (a
+    # repeller) holds it off for good
+    policies = {r["policy"]: r["s"] for r in record["reform_settle_s"]}
+    assert policies == {"hold": 0.0, "redistribute": None}
+    assert record["details"]["settle_s"] < fault_bench.LEAVE_AT_S
+    assert 0.0 < record["rejoin_settle_s"] < fault_bench.AFTER_S
     # the firmware records the bench judged are kept; the r3 killed with SIGKILL wrote
     # none (its commands are lost with it), the r3 started again did
     records = {p.stem for p in (tmp_path / "fleet" / "firmware").glob("*.jsonl")}
