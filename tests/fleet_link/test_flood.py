@@ -25,7 +25,7 @@ from fleet.zenoh_config import client_config_dict
 
 FLEET = "flood"
 RATE_HZ = 10_000.0
-FLOOD_S = 5.0
+FLOOD_S = 3.0
 
 
 def rss_mb(pid: int) -> float:
