@@ -31,6 +31,9 @@ TRACE_MAX_BYTES = 2 * 1024**3
 # Desired spacings must sum to 2π (mod 2π) within this, so printed values such as
 # 1.5708 for π/2 are accepted.
 SPACING_SUM_TOLERANCE_RAD = 1e-3
+# Two robots whose slots (radius and phase) lie closer than this share one: no formation
+# can have both there, so a formation that gives two robots one slot is refused.
+SHARED_SLOT_TOLERANCE_M = 1e-6
 
 # --- Monte-Carlo initial poses: uniform in an annulus around the target -----------------
 MONTE_CARLO_ANNULUS_M = (2.0, 5.0)

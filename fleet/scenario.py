@@ -80,7 +80,31 @@ class FormationConfig(_Strict):
                 f"spacings_rad sum to {total:.6f} rad; they must sum to 2π (mod 2π) so the "
                 "ring closes"
             )
+        shared = _first_shared_slot(self.spec())
+        if shared is not None:
+            i, j = shared
+            raise ValueError(
+                f"robots {i + 1} and {j + 1} (ring order) are given one slot: radius "
+                f"{self.radii_m[i]:g} m, the same phase; each robot needs a place of its own "
+                "(the spacings between them sum to a whole turn)"
+            )
         return self
+
+
+def _first_shared_slot(spec: FormationSpec) -> tuple[int, int] | None:
+    """The first two robots (ring indices) whose desired slots coincide, or None.
+
+    Slots on a grid of SHARED_SLOT_TOLERANCE_M, sorted: linear in the robots, as large
+    fleets need (a pair closer than the grid that falls on two cells is let through)."""
+    slots = spec.rho_desired_m * np.exp(1j * spec.desired_phase_rad)
+    cells = np.round(np.column_stack([slots.real, slots.imag]) / defaults.SHARED_SLOT_TOLERANCE_M)
+    _, cell, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    cell = cell.ravel()  # each robot's cell
+    crowded = np.flatnonzero(counts[cell] > 1)  # robots sharing a cell, in ring order
+    if len(crowded) == 0:
+        return None
+    i = int(crowded[0])
+    return i, int(np.flatnonzero(cell == cell[i])[1])
 
 
 class ControlConfig(_Strict):

@@ -110,6 +110,7 @@ BAD_FILES = [
     ("a pose out of any fleet", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [1e300, 0.0, 0.0]"), "robots.0.pose.0: Input should be less than or equal to 1000000"),
     ("robots too close", VALID.replace("pose = [-2.0, 0.0, 0.0]", "pose = [2.0, 0.15, 0.0]"), "robot 1 and robot 2 start 0.15 m apart, closer than twice the bias distance (0.2 m)"),
     ("start inside an obstacle", VALID + "[[obstacles]]\nposition_m = [-2.3, 0.0]\nradius_m = 0.7\n", "robot 2 starts inside obstacle 1 (0.4 m within its radius of 0.7 m)"),
+    ("two robots on one slot", VALID.replace("3.141592653589793, 3.141592653589793", "0.0, 6.283185307179586"), "robots 1 and 2 (ring order) are given one slot: radius 1 m"),
     ("two cross-field problems", VALID.replace("dt_s = 0.01", "dt_s = 0.3") + "[[robots]]\npose = [0.0, 3.0, 0.0]\n", "3 [[robots]] but formation.radii_m has 2 entries: one radius per robot; duration_s (10.0) is not a whole number"),
 ]  # fmt: skip
 
