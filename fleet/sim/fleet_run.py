@@ -61,21 +61,39 @@ class FleetRun:
         return 1.0 / self.mission.loop_hz
 
     def scenario(self) -> Scenario:
-        """The run as a scenario (for the plots and the shared summary keys)."""
+        """The run as a scenario (for the plots and the shared summary keys).
+
+        Each robot starts where the mission put it in a simulation, and otherwise (a real
+        fleet's mission has no initial poses) at its first estimated pose. The run is a
+        record of what happened, not a scenario to run: it is not held to the rules a
+        scenario's start must meet (robots apart, clear of obstacles), which real robots
+        set down by hand need not have kept."""
         mission = self.mission
         poses = mission.initial_poses or {}
-        robots = [RobotConfig(pose=poses.get(r, (0.0, 0.0, 0.0))) for r in mission.ring]
+        robots = [
+            RobotConfig(pose=poses.get(robot_id) or self._first_pose(i))
+            for i, robot_id in enumerate(mission.ring)
+        ]
         target = mission.target
         if target is None:
             first = self.used_target_m[0, 0] if self.used_target_m.size else 0.0
             first = first if np.isfinite(first) else 0.0
             target = StaticTarget(position_m=(float(first.real), float(first.imag)))
         steps = max(len(self.t_s) - 1, 1)
-        return Scenario(
+        return Scenario.model_construct(
             name=mission.mission_id, duration_s=steps * self.dt_s, dt_s=self.dt_s,
             formation=mission.formation, control=mission.control, target=target,
-            robots=robots, obstacles=mission.obstacles,
+            robots=robots, obstacles=list(mission.obstacles),
         )  # fmt: skip
+
+    def _first_pose(self, index: int) -> tuple[float, float, float]:
+        """Robot `index`'s first estimated pose in the run, or the origin if it had none."""
+        known = np.flatnonzero(np.isfinite(self.position_m[:, index]))
+        if len(known) == 0:
+            return (0.0, 0.0, 0.0)
+        k = known[0]
+        at = self.position_m[k, index]
+        return (float(at.real), float(at.imag), float(self.heading_rad[k, index]))
 
 
 def _hold(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
