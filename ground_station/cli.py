@@ -388,7 +388,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_certs_init(args: argparse.Namespace) -> int:
     from ground_station.certs import DEFAULT_ADDRESSES, init_certs
 
-    addresses = tuple(args.address) if args.address else DEFAULT_ADDRESSES
+    # the laptop's own commands dial the router on loopback: those names are always in
+    addresses = tuple(dict.fromkeys([*DEFAULT_ADDRESSES, *(args.address or [])]))
     certs = init_certs(args.dir, args.fleet_id, args.robots, addresses, force=args.force)
     print(f"certs: {certs.directory} (CA, router for {', '.join(addresses)}, ground, monitor, "
           f"{', '.join(args.robots)}); keep ca.key off the robots")  # fmt: skip
@@ -596,8 +597,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     init.add_argument(
         "--address", action="append", metavar="ADDR",
-        help="an address clients reach the router at (repeatable; default 127.0.0.1 and "
-        "localhost): the ground station's WLAN address, its host name",
+        help="an address clients reach the router at, besides 127.0.0.1 and localhost "
+        "(repeatable): the ground station's WLAN address, its host name",
     )  # fmt: skip
     init.add_argument("--force", action="store_true", help="replace an existing CA")
     init.set_defaults(func=cmd_certs_init)

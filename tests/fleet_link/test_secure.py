@@ -292,6 +292,24 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
         assert agent.alive()
 
 
+def test_the_routers_certificate_names_loopback_and_every_address_given(tmp_path, capsys):
+    """The laptop's own commands dial tls/127.0.0.1: a CA made for the WLAN address must
+    still let them in."""
+    from cryptography import x509
+
+    from ground_station.cli import main
+
+    argv = ["certs", "init", str(tmp_path / "c"), "--fleet-id", FLEET, "--robots", "r1",
+            "--address", "192.168.1.10", "--address", "laptop.local", "--address", "localhost"]  # fmt: skip
+    assert main(argv) == 0
+    assert "router for 127.0.0.1, localhost, 192.168.1.10, laptop.local," in capsys.readouterr().out
+    router = x509.load_pem_x509_certificate((tmp_path / "c" / "router.pem").read_bytes())
+    names = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    ips = [str(ip) for ip in names.get_values_for_type(x509.IPAddress)]
+    assert ips == ["127.0.0.1", "192.168.1.10"]
+    assert names.get_values_for_type(x509.DNSName) == ["localhost", "laptop.local"]
+
+
 def test_the_certs_and_router_commands_refuse_bad_robot_lists_with_one_line(tmp_path, capsys):
     from ground_station.cli import main
 
