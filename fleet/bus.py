@@ -186,9 +186,18 @@ class FleetBus:
             priority=zenoh.Priority.INTERACTIVE_HIGH if command else zenoh.Priority.DATA,
         )  # fmt: skip
 
-    def put_raw(self, key: str, payload: bytes, encoding: str = "application/json") -> None:
-        """Put bytes as they are (tests and fuzzers: a malformed payload on a fleet key)."""
-        self.session.put(key, payload, encoding=zenoh.Encoding(encoding))
+    def put_raw(
+        self, key: str, payload: bytes, encoding: str = "application/json", block: bool = False
+    ) -> None:
+        """Put bytes as they are (tests and fuzzers: a malformed payload on a fleet key).
+
+        Zenoh's default for a put: under congestion it is dropped (a flood is not held up
+        by what it floods); `block` holds it until it is queued, as `publish` does, for a
+        test that counts what arrives."""
+        congestion = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+        self.session.put(
+            key, payload, encoding=zenoh.Encoding(encoding), congestion_control=congestion
+        )
 
     def subscribe(
         self,

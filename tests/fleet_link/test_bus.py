@@ -20,10 +20,12 @@ def test_valid_messages_arrive_typed_and_malformed_ones_are_counted(bus_factory)
     )
     key, message = got[-1]
     assert key == keys.robot_state("r1") and message.robot_id == "r1"
-    sender.put_raw(keys.robot_state("r1"), b"{not json")
-    sender.put_raw(keys.robot_state("r1"), encode(robot_state("r1")).replace(b"1.0", b"NaN", 1))
-    sender.put_raw(keys.robot_state("r2"), encode(robot_state("r1")))  # id disagrees with key
-    sender.put_raw(keys.robot_state("r1"), b"x" * (70 * 1024))
+    # held until queued: a put dropped by a loaded machine's full queue would not be counted
+    bad = encode(robot_state("r1"))
+    sender.put_raw(keys.robot_state("r1"), b"{not json", block=True)
+    sender.put_raw(keys.robot_state("r1"), bad.replace(b"1.0", b"NaN", 1), block=True)
+    sender.put_raw(keys.robot_state("r2"), bad, block=True)  # id disagrees with key
+    sender.put_raw(keys.robot_state("r1"), b"x" * (70 * 1024), block=True)
     assert eventually(lambda: len(rejected) >= 4)
     assert sorted(rejected) == ["invalid", "json", "key_mismatch", "oversize"]
     assert receiver.rejected_total == 4
