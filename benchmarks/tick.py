@@ -2,15 +2,16 @@
 
 `uv run python -m benchmarks.tick [--rounds 400] [--profile]`. A `RobotAgent` on a real
 Zenoh session with no links (nothing leaves the process) and a loopback motor controller
-on simulated time runs `paper-case-1`'s robot 1 in mode `running`: every tick it gets a
-fresh target and the four other robots' states (already parsed, as the loop drains them),
-runs the EKF on the telemetry, the control law, commands the wheels and publishes its
-RobotState and SimTruth through declared publishers, as the agent does. Each tick's CPU
-time is taken with the thread's clock (as `fleet bench agent` does), whole and less what
-the thread spent standing in for the MCU (the loopback firmware's physics and its side of
-the wire: what a robot's agent would not compute):
-`hot`, ticks back to back; `once per 20 ms`, one tick after sleeping a period, as the
-agent's loop does. Rounds alternate, so the machine's load falls on both alike.
+on simulated time runs `paper-case-1`'s robot 1 in mode `running`: before every tick a
+fresh target and the four other robots' states are put on the session, and the tick drains
+and validates them from its rings as the agent's loop does, runs the EKF on the telemetry,
+the control law, commands the wheels and publishes its RobotState and SimTruth through
+declared publishers, as the agent does. Each tick's CPU time is taken with the thread's
+clock (as `fleet bench agent` does), whole and less what the thread spent standing in for
+the MCU (the loopback firmware's physics and its side of the wire: what a robot's agent
+would not compute): `hot`, ticks back to back; `once per 20 ms`, one tick after sleeping
+a period, as the agent's loop does. Rounds alternate, so the machine's load falls on both
+alike.
 `--profile` prints a cProfile of the hot ticks by cumulative time.
 """
 
@@ -66,6 +67,7 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
     """Robot 1 of `paper-case-1`, running, and the other robots' states to feed it."""
     with FleetBus(ISOLATED, "t") as bus:
         agent = paper_case_agent(folder, bus)
+        agent.subscribe_streams()
         # its own streams through declared publishers, as `RobotAgent.connect` declares them
         bus.declare_stream(bus.keys.robot_state("r1"), RobotState, realtime=True)
         bus.declare_stream(bus.keys.truth("r1"), SimTruth, realtime=True)
@@ -87,12 +89,16 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
 
 
 def _feed(agent: RobotAgent, others: list[RobotState], tick: int) -> None:
+    """This tick's target and neighbours' states, put on the session for the tick to drain."""
     now_s = tick * PERIOD_S
     agent.time.sim_now_s = now_s
-    agent._on_target("t", TargetState(session_id="0" * 16, seq=tick, stamp_s=now_s, x_m=0.0,
-                                      y_m=0.0, vx_m_s=0.0, vy_m_s=0.0, source="model"))  # fmt: skip
+    bus, keys = agent.bus, agent.keys
+    target = TargetState(seq=tick, stamp_s=now_s, x_m=0.0, y_m=0.0, vx_m_s=0.0, vy_m_s=0.0,
+                         source="model")  # fmt: skip
+    bus.publish(keys.target, target)
     for state in others:
-        agent._on_state("s", state.model_copy(update={"stamp_s": now_s, "seq": tick}))
+        update = {"stamp_s": now_s, "seq": tick}
+        bus.publish(keys.robot_state(state.robot_id), state.model_copy(update=update))
 
 
 def _tick_cpu_us(agent: RobotAgent, others: list[RobotState], tick: int) -> tuple[float, float]:

@@ -157,12 +157,7 @@ class RobotAgent:
         bus.subscribe(keys.mission, Mission, self._on_mission)
         bus.subscribe(keys.status, FleetStatus, self._on_status)
         bus.subscribe(keys.cmd, Command, self._on_command)
-        # streams arrive every tick: kept in rings and drained by the loop, so no thread is
-        # woken per sample; the rarer messages (mission, status, commands) use callbacks
-        self.target_queue = bus.subscribe_queue(keys.target, TargetState, 256)
-        own = keys.robot_state(self.robot_id)
-        self.state_queue = bus.subscribe_queue(keys.robot_states, RobotState, 1024, own)
-        self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
+        self.subscribe_streams()
         if self.sim_time:
             bus.subscribe(keys.clock, SimClock, self.clock.on_clock)
         else:
@@ -188,6 +183,16 @@ class RobotAgent:
                         return
                     self.lock.wait(0.1)
         bus.declare_token(keys.alive_robot(self.robot_id))
+
+    def subscribe_streams(self) -> None:
+        """The target, the neighbours' states and the pose fixes: they arrive every tick, so
+        they are kept in rings and drained by the loop (no thread is woken per sample); the
+        rarer messages (mission, status, commands) use callbacks."""
+        keys, bus = self.keys, self.bus
+        self.target_queue = bus.subscribe_queue(keys.target, TargetState, 256)
+        own = keys.robot_state(self.robot_id)
+        self.state_queue = bus.subscribe_queue(keys.robot_states, RobotState, 1024, own)
+        self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
 
     def _on_mission(self, key: str, mission: Mission) -> None:
         with self.lock:
