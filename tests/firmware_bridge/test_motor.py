@@ -5,7 +5,6 @@ import pytest
 from waiting import eventually
 
 from firmware_bridge.link import LinkState
-from firmware_bridge.messages import SetWheelSpeeds, Stop
 from firmware_bridge.motor import (
     LoopbackMotorController,
     MotorController,
@@ -29,15 +28,17 @@ class FakeClock:
 def test_the_url_picks_the_backend_and_every_backend_is_a_motor_controller(tmp_path):
     loopback = open_motor_controller("loopback://seed=3")
     assert isinstance(loopback, LoopbackMotorController)
-    assert isinstance(open_motor_controller("/dev/ttyUSB0"), SerialMotorController)
+    device = open_motor_controller("/dev/ttyUSB0")
+    assert isinstance(device, SerialMotorController)
     assert isinstance(open_motor_controller("socket://127.0.0.1:9"), SerialMotorController)
     pty = open_motor_controller("sim-pty://seed=1")
     try:
         assert isinstance(pty, SimPtyMotorController)
-        for backend in (loopback, pty):
-            for name in ("open", "set_wheel_speeds", "stop", "poll", "truth", "close"):
-                assert callable(getattr(backend, name))
-            assert isinstance(backend.link_state, str)
+        for backend in (loopback, device, pty):
+            # the Protocol checked at run time: every member the agent uses is there
+            assert isinstance(backend, MotorController), type(backend).__name__
+            assert backend.link_state == LinkState.CLOSED.value
+            assert backend.truth() is None if backend is device else backend.truth() is not None
     finally:
         pty.close()
 
@@ -133,9 +134,13 @@ def test_sim_pty_runs_the_real_serial_path(tmp_path):
         motor.stop()
     finally:
         motor.close()
-    messages = [line["type"] for line in read_record(record)]
-    assert messages[0] == "Hello" and "SetWheelSpeeds" in messages and messages[-1] == "Stop"
-    assert isinstance(SetWheelSpeeds(1.0, 1.0), SetWheelSpeeds) and isinstance(Stop(), Stop)
+    lines = read_record(record)
+    messages = [line["type"] for line in lines]
+    assert messages[0] == "Hello" and messages[-1] == "Stop"
+    # the command crossed the pty intact: the firmware got exactly what was sent
+    sent = [(line["left_rad_s"], line["right_rad_s"]) for line in lines
+            if line["type"] == "SetWheelSpeeds"]  # fmt: skip
+    assert sent == [(2.0, -2.0)]
 
 
 def test_the_simulated_mcus_cpu_is_counted_apart_from_the_hosts():
