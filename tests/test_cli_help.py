@@ -1,17 +1,40 @@
+import argparse
 import subprocess
 import sys
 
 import pytest
 
-COMMANDS = [
-    ("fleet",), ("fleet", "sim"), ("fleet", "schema"), ("fleet", "sim-clock"),
-    ("fleet", "bench"), ("robot-agent",), ("ground-station",),
-    *[("ground-station", sub) for sub in (
-        "router", "run", "mission", "target", "monitor", "estop", "clear", "start", "stop",
-        "record", "plot",
-    )],
-    ("ground-station", "mission", "push"),
-]  # fmt: skip
+
+def _command_words(program, parser):
+    """Every command and subcommand a parser has, as the words that name it."""
+    words = [(program,)]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                words += [(program, *rest) for rest in _command_words(name, sub)]
+    return words
+
+
+def _every_command():
+    from fleet.cli import build_parser as fleet_parser
+    from ground_station.cli import build_parser as ground_parser
+    from robot_agent.cli import build_parser as agent_parser
+
+    out = []
+    for program, build in (("fleet", fleet_parser), ("robot-agent", agent_parser),
+                           ("ground-station", ground_parser)):  # fmt: skip
+        out += [(program, *words[1:]) for words in _command_words(program, build())]
+    return out
+
+
+COMMANDS = _every_command()
+
+
+def test_the_command_list_is_walked_from_the_parsers():
+    # the list above is read from the parsers, so a new subcommand is in it by itself
+    assert ("ground-station", "certs", "init") in COMMANDS
+    assert ("fleet", "bench", "agent") in COMMANDS and ("ground-station", "view") in COMMANDS
+    assert len(COMMANDS) == len(set(COMMANDS)) > 25
 
 
 def _main(program):
