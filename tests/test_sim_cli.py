@@ -231,3 +231,16 @@ def test_a_run_too_big_for_memory_is_one_clear_error(tmp_path, capsys):
     argv = ["sim", "paper-exp-1", "--monte-carlo", "100000000000", "--no-plot"]
     assert main([*argv, "--out", str(tmp_path)]) == 2
     assert "not enough memory for this run" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("extra", "said"), [
+    (["--backend", "sim-pty", "--speedup", "max"], "sim-pty runs in real time only"),
+    (["--backend", "sim-pty", "--speedup", "3"], "sim-pty runs in real time only"),
+])  # fmt: skip
+def test_a_distributed_run_it_cannot_make_is_refused_before_any_process_starts(
+    tmp_path, capsys, extra, said
+):
+    out = tmp_path / "out"
+    assert main(["sim", "paper-case-1", "--distributed", "--out", str(out), *extra]) == 2
+    assert said in capsys.readouterr().err
+    assert not (out / "firmware").exists() and not (out / "summary.json").exists()

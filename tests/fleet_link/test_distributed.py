@@ -136,6 +136,18 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     # its viewer was stuck (the view served on regardless: the firmware records of this
     # run equal those of the runs without a view, below)
     assert 1 <= summary["viewer"]["received"] < 100  # subscribed, then read no more
+    for robot_id in ("r1", "r2", "r3", "r4", "r5"):
+        assert_stopped_while_driving(case1[0] / "firmware" / f"{robot_id}.jsonl")
+
+
+def assert_stopped_while_driving(record):
+    """The run ended with SIGTERM to agents that were driving: each stopped its wheels on
+    the way out, so the last thing its firmware got was a Stop, after a moving command."""
+    lines = [json.loads(line) for line in record.read_text().splitlines()]
+    commands = [x for x in lines if x["type"] in ("SetWheelSpeeds", "Stop")]
+    assert commands[-1]["type"] == "Stop", record.name
+    assert commands[-2]["type"] == "SetWheelSpeeds", record.name
+    assert commands[-2]["left_rad_s"] != 0 or commands[-2]["right_rad_s"] != 0, record.name
 
 
 def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
@@ -145,6 +157,11 @@ def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
     for topic in (keys.robot_state("r1"), keys.target, keys.mission, keys.status, keys.clock,
                   keys.truth("r5")):  # fmt: skip
         assert schemas[topic][0] == "jsonschema"
+    with (out / "run.mcap").open("rb") as stream:
+        channels = make_reader(stream).get_summary().channels.values()
+    fleet_channels = [c for c in channels if c.topic.startswith("fleet/")]
+    assert len(fleet_channels) >= 5 * 2 + 4  # states, truths, target, mission, status, clock
+    assert {c.message_encoding for c in fleet_channels} == {"json"}
     # and the view's frames, as a live viewer would have had them
     assert schemas["/fleet/scene"][0] == "protobuf" and schemas["/tf"][0] == "protobuf"
     assert schemas["/fleet/robot/r1/errors"][0] == "jsonschema"
@@ -164,13 +181,20 @@ def test_the_recording_reads_back_with_schemas_and_every_message_valid(flooded):
 def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(flooded, tmp_path):
     """`fleet sim --mcap`: the same view channels with the same schemas, and the fleet keys
     a plot needs, so both open alike (in Foxglove, in `ground-station plot`)."""
-    out, _ = flooded
+    out, summary = flooded
     from fleet.cli import main
 
     assert main(["sim", "paper-case-1", "--mcap", "--duration-s", "2", "--no-plot",
                  "--out", str(tmp_path / "inproc")]) == 0  # fmt: skip
     inproc = schemas_of(tmp_path / "inproc" / "run.mcap")
     distributed = schemas_of(out / "run.mcap")
+    # the distributed summary has every key of the in-process one, and its own beside them
+    inproc_summary = json.loads((tmp_path / "inproc" / "summary.json").read_text())
+    missing = set(inproc_summary) - set(summary)
+    assert not missing, missing
+    assert summary["fleet_id"] == "g" and summary["router"].startswith("tcp/127.0.0.1:")
+    assert summary["realtime_factor"] > 0 and summary["inprocess_settle_time_s"] > 0
+    assert summary["localization_err_max_m"] >= summary["localization_err_final_m"] >= 0
 
     def view(schemas):
         return {t: s for t, s in schemas.items() if t.startswith("/")}
@@ -199,6 +223,22 @@ def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
     assert result.returncode == 0, result.stderr
     for name in ("trajectories", "distance_errors", "spacing_errors", "overview"):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
+
+
+def test_case3_moving_target_under_the_paper_law_without_absolute_poses(tmp_path):
+    """paper-case-3's moving target under the paper's own law, on dead reckoning alone:
+    the estimate settles like the simulator, and the truth is off by no more than the
+    localization error the run reports."""
+    summary = run_fleet(tmp_path, "paper-case-3", "--speedup", "max", "--duration-s", "26",
+                        "--no-plot")  # fmt: skip
+    assert summary["spacing_law"] == "paper" and summary["lockstep"]
+    assert set(summary["process_exit_codes"].values()) == {0}
+    assert_settles_like_the_simulator(summary)
+    assert_truth_within_localization(summary)
+    # the target the agents were sent moved metres during the run
+    targets = [r.message for r in read_recording(tmp_path / "run.mcap")["TargetState"]]
+    first, last = min(targets, key=lambda t: t.stamp_s), max(targets, key=lambda t: t.stamp_s)
+    assert math.hypot(last.x_m - first.x_m, last.y_m - first.y_m) > 3.0
 
 
 DROPOUT = """
@@ -294,6 +334,7 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
         lines = (tmp_path / "firmware" / f"{robot_id}.jsonl").read_text().splitlines()
         commands = [x for x in map(json.loads, lines) if x["type"] in ("SetWheelSpeeds", "Stop")]
         assert 0.95 * ticks < len(commands) < ticks, robot_id
+        assert_stopped_while_driving(tmp_path / "firmware" / f"{robot_id}.jsonl")
     viewer = summary["viewer"]
     assert viewer["resumed_s"] - viewer["stuck_s"] >= 9.9
     missed = ticks_in = 0
