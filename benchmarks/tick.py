@@ -45,14 +45,21 @@ ISOLATED = {
 PERIOD_S = 0.02
 
 
-def paper_case_agent(folder: Path, bus: FleetBus) -> RobotAgent:
+def paper_case_agent(folder: Path, bus: FleetBus, first_pose_fix: bool = False) -> RobotAgent:
     """Robot 1 of `paper-case-1` on `bus`: a loopback motor controller (opened) on
-    simulated time, and the mission (not started). The tests use it too."""
+    simulated time, and the mission (not started). The tests use it too; with
+    `first_pose_fix` its configuration has it wait for a pose fix to know where it is."""
     scenario = load_scenario("paper-case-1")
     pose = scenario.robots[0].pose
     url = motor_url("loopback", 1, pose, folder / "r1.jsonl")
     path = folder / "r1.toml"
-    path.write_text(robot_config_toml("r1", bus.keys.fleet_id, url, pose, "tcp/127.0.0.1:9"))
+    text = robot_config_toml("r1", bus.keys.fleet_id, url, pose, "tcp/127.0.0.1:9")
+    if first_pose_fix:
+        text = "\n".join(
+            'initial_pose = "first_pose_fix"' if line.startswith("initial_pose") else line
+            for line in text.splitlines()
+        )
+    path.write_text(text)
     config = load_robot_config(path)
     clock = AgentClock(sim_time=True)
     motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)

@@ -435,7 +435,9 @@ class RobotAgent:
             return
         if self._awaiting_fix:
             self._awaiting_fix = False
-            self.estimator.ekf.set_pose(fix.x_m, fix.y_m, fix.theta_rad)
+            self.estimator.ekf.set_pose(
+                fix.x_m, fix.y_m, fix.theta_rad, fix.std_xy_m, fix.std_theta_rad
+            )
             return
         covariance = np.diag([fix.std_xy_m**2, fix.std_xy_m**2, fix.std_theta_rad**2])
         try:

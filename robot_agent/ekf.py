@@ -252,9 +252,22 @@ class PlanarEkf:
         """What the gyro should read: ω + bias."""
         return self._x[4] + self._x[5]
 
-    def set_pose(self, x_m: float, y_m: float, theta_rad: float) -> None:
-        """Put the pose where an outside source says it is (the first pose fix)."""
-        self._x[0:3] = [float(x_m), float(y_m), math.remainder(float(theta_rad), math.tau)]
+    def set_pose(
+        self, x_m: float, y_m: float, theta_rad: float,
+        std_xy_m: float = 1e-3, std_theta_rad: float = 1e-3,
+    ) -> None:  # fmt: skip
+        """Put the pose where an outside source says it is (the first pose fix), with that
+        source's uncertainty: the pose's covariance starts again from it, uncorrelated with
+        the velocities. Whatever the filter held of the pose goes, NaN included: a pose not
+        known until now was moved by the steps before, and its rows of P with it."""
+        pose = (float(x_m), float(y_m), math.remainder(float(theta_rad), math.tau))
+        if not all(math.isfinite(p) for p in (*pose, std_xy_m, std_theta_rad)):
+            raise ValueError(f"pose {pose} ± ({std_xy_m}, {std_theta_rad}) is not finite")
+        self._x[0:3] = list(pose)
+        variances = (std_xy_m**2, std_xy_m**2, std_theta_rad**2)
+        for i in range(6):
+            for j in range(3):
+                self._P[i][j] = self._P[j][i] = variances[j] if i == j else 0.0
 
     def step(
         self,

@@ -457,3 +457,22 @@ def test_nees_against_the_simulators_true_pose_is_not_overconfident(motion):
 def test_sim_nees_check_catches_a_filter_blind_to_systematic_errors(motion):
     blind = ProcessNoise(gyro_scale_std=0.0, odom_scale_std=0.0)
     assert _sim_mean_pose_nees(SIM_MOTIONS[motion], blind) > SIM_NEES_UPPER
+
+
+def test_a_pose_set_after_steps_with_an_unknown_pose_starts_clean():
+    """A robot that waits for its first pose fix steps the filter with a NaN pose, which
+    spreads NaN through the pose's rows of P; setting the pose starts them again from the
+    fix's uncertainty, and the next steps stay finite."""
+    ekf = PlanarEkf(x0=(math.nan, math.nan, math.nan, 0.0, 0.0, 0.0))
+    for _ in range(20):
+        ekf.step(0.01, (0.2, 0.1, 0.1), (1e-4, 1e-3, 1e-4))
+    assert np.isnan(ekf.P[:3]).any()
+    ekf.set_pose(1.0, 2.0, 7.0, std_xy_m=0.02, std_theta_rad=0.05)
+    assert ekf.pose == (1.0, 2.0, math.remainder(7.0, math.tau))
+    assert np.allclose(np.diag(ekf.P)[:3], [0.02**2, 0.02**2, 0.05**2])
+    assert np.all(ekf.P[:3, 3:] == 0.0) and np.all(ekf.P[3:, :3] == 0.0)
+    ekf.step(0.01, (0.2, 0.1, 0.1), (1e-4, 1e-3, 1e-4))
+    assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))
+    assert ekf.P[0, 0] >= 0.02**2
+    with pytest.raises(ValueError, match="not finite"):
+        ekf.set_pose(math.nan, 0.0, 0.0)

@@ -1,6 +1,8 @@
 """The agent's shell between its callbacks and its tick, on a real Zenoh session with no
 links (nothing leaves the process) and a loopback motor controller on simulated time."""
 
+import math
+
 import pytest
 from waiting import eventually
 
@@ -86,3 +88,42 @@ def test_a_diverged_estimate_is_published_as_unknown_and_never_stops_the_loop(ag
     assert result.mode == "waiting" and result.wheels_rad_s is None
     state = published[0]
     assert (state.x_m, state.y_m, state.bias_x_m, state.radius_m) == (None, None, None, None)
+
+
+def test_an_agent_configured_from_the_first_pose_fix_waits_for_it_then_starts_there(tmp_path):
+    """`initial_pose = "first_pose_fix"`: until a pose fix comes the agent does not know
+    where it is and keeps its wheels stopped; the first fix it gets is where it starts
+    (not fused with the unknown pose), and from there it drives."""
+    from benchmarks.tick import PERIOD_S, _feed
+    from fleet.messages import PoseFix
+
+    with FleetBus(ISOLATED, "t") as bus:
+        agent = paper_case_agent(tmp_path, bus, first_pose_fix=True)
+        try:
+            agent.subscribe_streams()
+            agent._on_command(bus.keys.cmd, command(1, "start"))
+            still_s = agent.config.estimator.still_at_start_s
+            tick = 0
+            while tick * PERIOD_S <= still_s + 0.1:  # well past the gyro-bias stand-still
+                tick += 1
+                _feed(agent, [], tick)
+                result = agent.tick(None)
+                assert result.wheels_rad_s is None
+            assert (result.mode, result.reason) == ("waiting", "waiting for the first pose fix")
+            assert all(math.isnan(v) for v in agent.estimator.pose)
+            fix = PoseFix(stamp_s=tick * PERIOD_S, x_m=1.25, y_m=-0.5, theta_rad=0.75,
+                          std_xy_m=0.01, std_theta_rad=0.01)  # fmt: skip
+            bus.publish(bus.keys.pose_fix("r1"), fix)
+            tick += 1
+            _feed(agent, [], tick)
+            result = agent.tick(None)
+            assert agent.estimator.pose == (1.25, -0.5, 0.75)
+            for _ in range(3):
+                tick += 1
+                _feed(agent, [], tick)
+                result = agent.tick(None)
+            assert result.mode == "running", result.reason
+            assert result.wheels_rad_s is not None
+        finally:
+            agent.shutdown()
+
