@@ -485,5 +485,6 @@ class RobotAgent:
 
     def shutdown(self) -> None:
         """Wheels stopped, motor controller closed (the session is the caller's)."""
-        self._stop_wheels()
+        for _ in range(defaults.EXIT_STOP_FRAMES):
+            self._stop_wheels()
         self.motor.close()
