@@ -24,7 +24,7 @@ from typing import TypeVar
 import numpy as np
 
 from firmware_bridge.link import LinkState
-from firmware_bridge.messages import Telemetry
+from firmware_bridge.messages import StatusFlag, Telemetry
 from firmware_bridge.motor import MotorController
 from fleet import defaults
 from fleet.bus import FleetBus, MessageQueue
@@ -131,6 +131,7 @@ class RobotAgent:
         self.last_result: TickResult | None = None
         self.stats = AgentStats()
         self._last_telemetry_s = -math.inf
+        self._motor_fault = False  # the latest telemetry's MOTOR_FAULT flag
         self._rebaseline = False
         self._awaiting_fix = config.initial_pose == "first_pose_fix"
         self._last_fix_stamp_s = -math.inf
@@ -374,6 +375,7 @@ class RobotAgent:
                 telemetry, arrived_s = self.telemetry.popleft()
                 estimator.update(telemetry)
                 self._last_telemetry_s = arrived_s
+                self._motor_fault = bool(telemetry.status & StatusFlag.MOTOR_FAULT)
         with self.lock:
             mission, status = self.inbox.mission, self.inbox.status_unapplied
             self.inbox.status_unapplied = None
@@ -409,6 +411,7 @@ class RobotAgent:
         result = core.tick(
             now_s, pose, link_ok, link_state, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
+            motor_fault=link_ok and self._motor_fault,
         )  # fmt: skip
         if result.wheels_rad_s is None:
             self._stop_wheels()

@@ -136,9 +136,13 @@ class AgentCore:
         max_wheel_speed_rad_s: float,
         estimate_note: str | None = None,
         present: frozenset[str] | None = None,
+        motor_fault: bool = False,
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
         still to learn the gyro bias, waiting for the first pose fix), or None.
+        `motor_fault`: the motor controller's latest telemetry reports a driver fault (it
+        holds the wheels at zero until the fault clears): mode `fault`, whatever the
+        robot was told, until then; only a latched e-stop shows first.
 
         A ring member is alive when its state is fresher than `state_timeout_s` and, if
         `present` is given (the robots whose liveliness token is there), its token is
@@ -178,6 +182,8 @@ class AgentCore:
 
         if self.estop_latched:
             return stopped("estop", "e-stop (clear to release)")
+        if motor_fault:
+            return stopped("fault", "the motor controller reports a motor fault")
         if self.told == "idle":
             return stopped("idle", "not started")
         if self.told == "stopped":

@@ -127,3 +127,43 @@ def test_an_agent_configured_from_the_first_pose_fix_waits_for_it_then_starts_th
         finally:
             agent.shutdown()
 
+
+def test_a_motor_fault_the_mcu_reports_is_mode_fault_until_it_clears(tmp_path):
+    """The MCU's telemetry says its motor driver faulted (it holds the wheels at zero):
+    the agent reports mode `fault` and commands no wheel speeds, whatever it was told;
+    once the fault clears it drives again. A latched e-stop still shows first."""
+    from benchmarks.tick import PERIOD_S, _feed
+
+    with FleetBus(ISOLATED, "t") as bus:
+        agent = paper_case_agent(tmp_path, bus)
+        try:
+            agent.subscribe_streams()
+            agent._on_command(bus.keys.cmd, command(1, "start"))
+            tick = 0
+
+            def step():
+                nonlocal tick
+                tick += 1
+                _feed(agent, [], tick)
+                return agent.tick(None)
+
+            while tick * PERIOD_S <= agent.config.estimator.still_at_start_s + 0.1:
+                result = step()
+            assert result.mode == "running", result.reason
+            agent.motor.model.set_motor_fault(True)
+            results = [step() for _ in range(3)]
+            assert [r.mode for r in results[1:]] == ["fault", "fault"]
+            assert results[-1].reason == "the motor controller reports a motor fault"
+            assert results[-1].wheels_rad_s is None
+            agent._on_command(bus.keys.cmd, command(2, "stop"))
+            assert step().mode == "fault"  # told to stop, it is still faulted
+            agent._on_command(bus.keys.cmd, command(3, "estop"))
+            assert step().mode == "estop"
+            agent._on_command(bus.keys.cmd, command(4, "clear"))
+            agent._on_command(bus.keys.cmd, command(5, "start"))
+            assert step().mode == "fault"
+            agent.motor.model.set_motor_fault(False)
+            results = [step() for _ in range(3)]
+            assert results[-1].mode == "running" and results[-1].wheels_rad_s is not None
+        finally:
+            agent.shutdown()
