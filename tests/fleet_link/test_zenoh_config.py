@@ -51,3 +51,42 @@ def test_every_way_in_checks_its_endpoints(tmp_path):
     own.write_text("{mode: 'client'}")
     with pytest.raises(FleetError, match="HOST:PORT"):
         load_config_file(own, ["tcp/192.0.2.1"])
+
+
+@pytest.mark.parametrize("profile", ["local", "wlan"])
+def test_a_client_is_a_client_that_listens_nowhere_and_scouts_only_when_asked(profile):
+    import json
+
+    import zenoh
+
+    connect = ["tcp/192.168.1.10:7447"]
+    config = client_config_dict(profile, connect)
+    assert config["mode"] == "client"  # never a peer: the router sees every link
+    assert config["listen"]["endpoints"] == []
+    assert config["connect"]["endpoints"] == connect
+    assert config["scouting"]["multicast"]["enabled"] is False
+    assert config["scouting"]["gossip"]["enabled"] is False
+    assert client_config_dict(profile, connect, scouting=True)["scouting"]["multicast"][
+        "enabled"
+    ] is True  # fmt: skip
+    # the timing the profile promises: a lost robot noticed within 2 s (the lease), a
+    # restarted router tried again at least every second while it is away
+    link = config["transport"]["link"]["tx"]
+    assert link["lease"] <= 2000 and link["keep_alive"] >= 2
+    retry = config["connect"]["retry"]
+    assert retry["period_init_ms"] <= retry["period_max_ms"] <= 1000
+    assert config["connect"]["timeout_ms"] == -1  # an agent waits for its router
+    zenoh.Config.from_json5(json.dumps(config))  # and Zenoh takes it as it is
+
+
+def test_a_router_listens_exactly_where_it_is_told():
+    import json
+
+    import zenoh
+
+    config = router_config_dict(["tcp/127.0.0.1:7447", "tcp/[::1]:7447"])
+    assert config["mode"] == "router"
+    assert config["listen"]["endpoints"] == ["tcp/127.0.0.1:7447", "tcp/[::1]:7447"]
+    assert config["connect"]["endpoints"] == []
+    assert config["scouting"]["multicast"]["enabled"] is False
+    zenoh.Config.from_json5(json.dumps(config))
