@@ -138,6 +138,11 @@ class FleetBus:
         with self._lock:
             return sum(self.rejected.values())
 
+    def rejected_by_kind(self) -> dict[str, int]:
+        """A copy of `rejected`, taken while no callback is counting."""
+        with self._lock:
+            return dict(self.rejected)
+
     def count_rejection(self, kind: str) -> None:
         """Count a malformed or refused message of this kind in `rejected`."""
         with self._lock:

@@ -126,6 +126,8 @@ STATE_TIMEOUT_S = 0.5  # a neighbour's state older than this is ignored
 # a message stamped further than this from the receiver's clock is dropped as stale
 # (real time only; an e-stop never is): clocks synchronised by chrony agree to milliseconds
 STAMP_WINDOW_S = 5.0
+# a long-running ground station says how many messages it dropped at most this often
+REJECTION_REPORT_S = 5.0
 FLEET_ID = "sim"
 # The live Foxglove view (`ground-station view`): loopback unless told otherwise, on
 # Foxglove's usual port, redrawn this often.

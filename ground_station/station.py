@@ -71,6 +71,8 @@ class GroundStation:
         self.target_seq = 0
         self.clock = TickFollower(self.lock)
         self.filter = TargetVelocityFilter()
+        self._reported_rejections = 0
+        self._next_report_s = time.monotonic() + defaults.REJECTION_REPORT_S
 
     @property
     def clock_tick(self) -> SimClock | None:
@@ -110,6 +112,7 @@ class GroundStation:
         try:
             mission = decode(Mission, payload)
         except MessageRejectedError as err:
+            self.bus.count_rejection(err.kind)
             return f"refused: {err}"
         with self.lock:
             self.mission = mission
@@ -187,14 +190,33 @@ class GroundStation:
             _log.warning("could not publish the target: %s", err)
 
     def run(self, stop: threading.Event) -> None:
-        if self.sim_time:
-            while not stop.is_set():
-                if self.clock.next_tick(stop) is not None:
-                    self.publish_target()
+        try:
+            if self.sim_time:
+                while not stop.is_set():
+                    if self.clock.next_tick(stop) is not None:
+                        self.publish_target()
+                    self.report_rejections()
+                return
+            pacer = Pacer()
+            while pacer.wait(1.0 / self._target_hz(), stop):
+                self.publish_target()
+                self.report_rejections()
+        finally:
+            self.report_rejections(final=True)
+
+    def report_rejections(self, final: bool = False) -> None:
+        """Say (stdout) how many malformed, replayed or stale messages were dropped, when
+        there are new ones: at most every REJECTION_REPORT_S, and once more at the end."""
+        if not final and time.monotonic() < self._next_report_s:
             return
-        pacer = Pacer()
-        while pacer.wait(1.0 / self._target_hz(), stop):
-            self.publish_target()
+        self._next_report_s = time.monotonic() + defaults.REJECTION_REPORT_S
+        counts = self.bus.rejected_by_kind()
+        total = sum(counts.values())
+        if total == self._reported_rejections:
+            return
+        self._reported_rejections = total
+        kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))
+        print(f"ground-station: dropped {total} messages in all ({kinds})", flush=True)
 
     def _target_hz(self) -> float:
         return self.mission.target_hz if self.mission else defaults.TARGET_HZ
