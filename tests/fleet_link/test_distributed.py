@@ -233,13 +233,16 @@ def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
 def test_case3_moving_target_under_the_paper_law_without_absolute_poses(tmp_path):
     """paper-case-3's moving target under the paper's own law, on dead reckoning alone:
     the estimate settles like the simulator, and the truth is off by no more than the
-    localization error the run reports."""
-    summary = run_fleet(tmp_path, "paper-case-3", "--speedup", "max", "--duration-s", "26",
-                        "--no-plot")  # fmt: skip
+    localization error the run reports. The one distributed run here that draws its plots."""
+    summary = run_fleet(tmp_path, "paper-case-3", "--speedup", "max", "--duration-s", "26")
     assert summary["spacing_law"] == "paper" and summary["lockstep"]
     assert set(summary["process_exit_codes"].values()) == {0}
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
+    # the run's plots, as the in-process simulator draws them, from the run's recording
+    for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
+                 "linear_speeds", "angular_speeds"):  # fmt: skip
+        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
     # the target the agents were sent moved metres during the run
     targets = [r.message for r in read_recording(tmp_path / "run.mcap")["TargetState"]]
     first, last = min(targets, key=lambda t: t.stamp_s), max(targets, key=lambda t: t.stamp_s)
