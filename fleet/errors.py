@@ -21,6 +21,12 @@ class StoppedEarly(Exception):  # noqa: N818 (not an error: the command was aske
     router): it leaves with status 0, as it would have from its loop."""
 
 
+def warn(program: str, warnings: list[str]) -> None:
+    """What a command goes on with but the user should know: one line each on stderr."""
+    for text in warnings:
+        print(f"{program}: warning: {text}", file=sys.stderr)
+
+
 def dump_stacks_on_sigusr1() -> None:
     """SIGUSR1 writes every thread's stack to stderr: a process that will not stop can be
     asked where it is stuck before it is killed (`Child.stop` does)."""

@@ -21,7 +21,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
 from fleet.cli_args import (
@@ -33,9 +33,12 @@ from fleet.cli_args import (
     positive_of,
     unix_time_s,
 )
-from fleet.errors import FleetError, run_command
+from fleet.errors import FleetError, run_command, warn
 from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
+
+if TYPE_CHECKING:
+    from fleet.messages import Mission
 
 
 def _fleet_id(args: argparse.Namespace) -> str:
@@ -126,6 +129,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     view_settings = _view_settings(args, args.record is not None)
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.mission, t0_s) if args.mission else None
+    _warn_of(mission)
     profile = args.profile or "local"
     host_router = args.router if args.router is not None else profile == "local"
     if args.listen and not host_router:
@@ -277,12 +281,21 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 # --- mission push ------------------------------------------------------------------------
+def _warn_of(mission: Mission | None) -> None:
+    """What in a valid mission keeps its formation from settling, said before it runs."""
+    from fleet.scenario import formation_warnings
+
+    if mission is not None:
+        warn("ground-station", formation_warnings(mission.formation, mission.control))
+
+
 def cmd_mission_push(args: argparse.Namespace) -> int:
     from fleet.messages import Mission, encode
     from fleet.mission import load_mission
 
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.file, t0_s)
+    _warn_of(mission)
     with _one_shot_client(args, f"mission {mission.mission_id} NOT pushed") as bus:
         answers, errors = bus.query(bus.keys.mission_push, Mission, payload=encode(mission))
     if errors:

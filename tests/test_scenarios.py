@@ -1,6 +1,7 @@
 """Scenario files: every built-in reproduces the paper's convergence, and every kind of
 malformed file is refused with one message naming the file and the field."""
 
+import json
 import math
 from pathlib import Path
 
@@ -174,3 +175,34 @@ def test_the_documented_reference_file_is_valid(tmp_path):
     path.write_text(block)
     scenario = load_scenario(path)
     assert len(scenario.robots) == 5 and scenario.obstacles
+
+
+def test_a_formation_whose_places_repel_each_other_is_run_but_said_not_to_settle(tmp_path, capsys):
+    """Places closer than ρ₀: valid (the repulsion may be what is studied), said at once,
+    and the run shows why: it never settles."""
+    from fleet.cli import main
+    from fleet.scenario import formation_warnings
+
+    for name in builtin_names():  # every built-in can settle
+        scenario = load_scenario(name)
+        assert formation_warnings(scenario.formation, scenario.control) == [], name
+    case1 = load_scenario("paper-case-1")
+    crowded = case1.control.model_copy(update={"rho0_m": 0.9})
+    warnings = formation_warnings(case1.formation, crowded)
+    assert warnings == [
+        "robots 2 and 5 (ring order) have places 0.794 m apart, inside the repulsion "
+        "distance rho0_m = 0.9 m: they repel each other there, so the formation may not "
+        "settle"
+    ]
+    assert formation_warnings(case1.formation, crowded.model_copy(update={"krep": 0.0})) == []
+    everyone = case1.control.model_copy(update={"rho0_m": 100.0})
+    many = formation_warnings(case1.formation, everyone)
+    assert len(many) == 4 and many[-1] == "and 7 more pairs of places closer than rho0_m"
+    text = Path(__file__).parents[1].joinpath("fleet/scenarios/paper-case-1.toml").read_text()
+    path = tmp_path / "crowded.toml"
+    path.write_text(text.replace("rho0_m = 0.5", "rho0_m = 0.9"))
+    assert main(["sim", str(path), "--no-plot", "--duration-s", "40", "--out",
+                 str(tmp_path / "out")]) == 0  # fmt: skip
+    assert "fleet sim: warning: robots 2 and 5 (ring order)" in capsys.readouterr().err
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["settle_time_s"] is None
