@@ -128,7 +128,8 @@ def formation_warnings(formation: FormationConfig, control: ControlConfig) -> li
         rows = slots[start : start + _CROWDED_ROWS]
         gaps_m = np.abs(rows[:, None] - slots[None, :])
         index = np.arange(start, start + len(rows))
-        close_i, close_j = np.nonzero((gaps_m < control.rho0_m) & (index[:, None] < index))
+        later = index[:, None] < np.arange(len(slots))[None, :]  # each pair once
+        close_i, close_j = np.nonzero((gaps_m < control.rho0_m) & later)
         count += len(close_i)
         for i, j in zip(close_i, close_j, strict=True):
             if len(pairs) < _CROWDED_SHOWN:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from fleet.errors import FleetError
+from fleet.scenario import formation_warnings
 from fleet.scenario_files import builtin_names, load_scenario
 from fleet.sim.run import run_scenario
 from fleet.sim.simulator import step_times
@@ -181,7 +182,6 @@ def test_a_formation_whose_places_repel_each_other_is_run_but_said_not_to_settle
     """Places closer than ρ₀: valid (the repulsion may be what is studied), said at once,
     and the run shows why: it never settles."""
     from fleet.cli import main
-    from fleet.scenario import formation_warnings
 
     for name in builtin_names():  # every built-in can settle
         scenario = load_scenario(name)
@@ -206,3 +206,18 @@ def test_a_formation_whose_places_repel_each_other_is_run_but_said_not_to_settle
     assert "fleet sim: warning: robots 2 and 5 (ring order)" in capsys.readouterr().err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["settle_time_s"] is None
+
+
+def test_the_crowding_check_takes_formations_larger_than_its_row_chunk():
+    from fleet.scenario import ControlConfig, FormationConfig
+
+    n = 600  # more robots than the check takes in one chunk of rows
+    formation = FormationConfig(radii_m=[10.0] * n, spacings_rad=[2 * math.pi / n] * n,
+                                phase1_rad=0.0)  # fmt: skip
+    gap_m = 2 * 10.0 * math.sin(math.pi / n)  # neighbours on the circle, about 0.105 m
+    warnings = formation_warnings(formation, ControlConfig(rho0_m=1.5 * gap_m))
+    assert (
+        len(warnings) == 4
+        and warnings[-1] == f"and {n - 3} more pairs of places closer than rho0_m"
+    )
+    assert formation_warnings(formation, ControlConfig(rho0_m=0.5 * gap_m)) == []
