@@ -62,10 +62,11 @@ SERIAL_HOST_MAX_WHEEL_SPEED_RAD_S = 100.0
 # The link keeps PONGs that no ping() claimed for this long, then drops them.
 SERIAL_PONG_KEEP_S = 10.0
 WATCHDOG_S = 0.2  # linorobot2 brakes after 200 ms without a command
-# An agent on its way out sends STOP this many times: a frame damaged on a noisy line must
-# not leave the wheels turning until the watchdog (each frame is lost alone, so n STOPs
-# are all lost with the line's frame-loss rate to the n-th power).
+# An agent on its way out sends STOP this many times, this far apart: a frame damaged on a
+# noisy line must not leave the wheels turning until the watchdog (spaced out, one burst
+# of noise does not take them all: 5 ms is about 57 bytes at 115200 baud).
 EXIT_STOP_FRAMES = 3
+EXIT_STOP_GAP_S = 0.005
 TELEMETRY_HZ = 100.0
 # The robot as the host believes it to be (nominal geometry).
 WHEEL_RADIUS_M = 0.033

@@ -205,14 +205,15 @@ class GroundStation:
             self.report_rejections(final=True)
 
     def report_rejections(self, final: bool = False) -> None:
-        """Say (stdout) how many malformed, replayed or stale messages were dropped, when
-        there are new ones: at most every REJECTION_REPORT_S, and once more at the end."""
+        """Say (stdout) how many malformed, replayed or stale messages this process's
+        session dropped (the view's too, where it shares the session): when there are new
+        ones, at most every REJECTION_REPORT_S, and at the end if there were any."""
         if not final and time.monotonic() < self._next_report_s:
             return
         self._next_report_s = time.monotonic() + defaults.REJECTION_REPORT_S
         counts = self.bus.rejected_by_kind()
         total = sum(counts.values())
-        if total == self._reported_rejections:
+        if total == 0 or (total == self._reported_rejections and not final):
             return
         self._reported_rejections = total
         kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(counts.items()))

@@ -265,6 +265,7 @@ class RobotAgent:
     def _on_link_state(self, state: LinkState) -> None:
         if state is LinkState.CONNECTED:
             self._rebaseline = True  # the MCU may have restarted: no delta spans the gap
+            self._motor_fault = False  # known again from its next telemetry
 
     def open_motor(self) -> None:
         self.motor.on_telemetry = self._on_telemetry
@@ -488,6 +489,10 @@ class RobotAgent:
 
     def shutdown(self) -> None:
         """Wheels stopped, motor controller closed (the session is the caller's)."""
-        for _ in range(defaults.EXIT_STOP_FRAMES):
-            self._stop_wheels()
-        self.motor.close()
+        try:
+            for k in range(defaults.EXIT_STOP_FRAMES):
+                if k:
+                    time.sleep(defaults.EXIT_STOP_GAP_S)
+                self._stop_wheels()
+        finally:
+            self.motor.close()

@@ -260,10 +260,12 @@ class PlanarEkf:
         source's uncertainty: the pose's covariance starts again from it, uncorrelated with
         the velocities. Whatever the filter held of the pose goes, NaN included: a pose not
         known until now was moved by the steps before, and its rows of P with it."""
-        pose = (float(x_m), float(y_m), math.remainder(float(theta_rad), math.tau))
-        if not all(math.isfinite(p) for p in (*pose, std_xy_m, std_theta_rad)):
-            raise ValueError(f"pose {pose} ± ({std_xy_m}, {std_theta_rad}) is not finite")
-        self._x[0:3] = list(pose)
+        pose = (float(x_m), float(y_m), float(theta_rad))
+        if not all(math.isfinite(p) for p in pose):
+            raise ValueError(f"pose {pose} is not finite; not set")
+        if not (0.0 < std_xy_m < math.inf and 0.0 < std_theta_rad < math.inf):
+            raise ValueError(f"pose std ({std_xy_m}, {std_theta_rad}) must be positive and finite")
+        self._x[0:3] = [pose[0], pose[1], math.remainder(pose[2], math.tau)]
         variances = (std_xy_m**2, std_xy_m**2, std_theta_rad**2)
         for i in range(6):
             for j in range(3):

@@ -474,5 +474,10 @@ def test_a_pose_set_after_steps_with_an_unknown_pose_starts_clean():
     ekf.step(0.01, (0.2, 0.1, 0.1), (1e-4, 1e-3, 1e-4))
     assert np.all(np.isfinite(ekf.x)) and np.all(np.isfinite(ekf.P))
     assert ekf.P[0, 0] >= 0.02**2
-    with pytest.raises(ValueError, match="not finite"):
-        ekf.set_pose(math.nan, 0.0, 0.0)
+    before = ekf.pose
+    for bad in ((math.nan, 0.0, 0.0), (0.0, 0.0, math.inf)):
+        with pytest.raises(ValueError, match="not finite"):
+            ekf.set_pose(*bad)
+    with pytest.raises(ValueError, match="positive"):
+        ekf.set_pose(0.0, 0.0, 0.0, std_xy_m=0.0)
+    assert ekf.pose == before  # what was refused changed nothing

@@ -198,7 +198,9 @@ def test_an_in_process_run_records_the_same_channels_as_a_distributed_one(floode
     missing = set(inproc_summary) - set(summary)
     assert not missing, missing
     assert summary["fleet_id"] == "g" and summary["router"].startswith("tcp/127.0.0.1:")
-    assert summary["realtime_factor"] > 0 and "inprocess_settle_time_s" in summary
+    assert summary["realtime_factor"] > 0
+    # 10 s is too short for the in-process simulator to settle paper-case-1 (23.6 s)
+    assert "inprocess_settle_time_s" in summary and summary["inprocess_settle_time_s"] is None
     assert summary["localization_err_max_m"] >= summary["localization_err_final_m"] >= 0
 
     def view(schemas):

@@ -83,9 +83,10 @@ def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, t
             assert monitor.process.wait(60.0) == 0
             assert agent.alive() and ground.alive()
             rejected = latest[-1].rejected
-            # the ground station says what it dropped of what was aimed at it
-            report = ground.wait_for_line("ground-station: dropped", 30.0)
-            assert int(report.split()[2]) > 100, report
+        # the ground station says what it dropped of what was aimed at it, last as it stops
+        assert children.stop("ground") == 0
+        report = [line for line in ground.lines if line.startswith("ground-station: dropped")]
+        assert report and int(report[-1].split()[2]) > 100, report
     sent, rate_hz = counts
     assert sent > rejected  # each bad message counted once; full rings drop the oldest unseen
     # it reaches RATE_HZ on the development machine (10,007/s measured); a quarter of it is
