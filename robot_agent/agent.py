@@ -127,6 +127,10 @@ class RobotAgent:
         self.seq = 0
         self.deadline_misses = 0
         self.ticks = 0
+        # which tick last took its inputs, and after which one an e-stop was heard: the
+        # loop says which tick took the e-stop in (the next one, or the loop held it up)
+        self._inputs_tick = -1
+        self._estop_heard_after: int | None = None
         self.command_errors = 0
         self.last_result: TickResult | None = None
         self.stats = AgentStats()
@@ -209,6 +213,8 @@ class RobotAgent:
                 or (status.seq > current.seq)
             ):
                 self.inbox.status = self.inbox.status_unapplied = status
+                if status.state_of(self.robot_id) == "estop":
+                    self._heard_estop()
                 self.lock.notify_all()
 
     def _on_alive(self, key: str, alive: bool) -> None:
@@ -224,6 +230,13 @@ class RobotAgent:
     def _on_command(self, key: str, command: Command) -> None:
         with self.lock:
             self.commands.append(command)
+            if command.action == "estop" and command.robot_id in (None, self.robot_id):
+                self._heard_estop()
+
+    def _heard_estop(self) -> None:
+        """Under the lock: an e-stop arrived after the last tick took its inputs."""
+        if self._estop_heard_after is None:
+            self._estop_heard_after = self._inputs_tick
 
     def _drain_streams(self) -> None:
         """Take what arrived on the streamed keys (in the loop's thread)."""
@@ -377,7 +390,10 @@ class RobotAgent:
                 estimator.update(telemetry)
                 self._last_telemetry_s = arrived_s
                 self._motor_fault = bool(telemetry.status & StatusFlag.MOTOR_FAULT)
+        tick_id = sim_tick if sim_tick is not None else self.ticks
         with self.lock:
+            self._inputs_tick = tick_id
+            estop_heard_after, self._estop_heard_after = self._estop_heard_after, None
             mission, status = self.inbox.mission, self.inbox.status_unapplied
             self.inbox.status_unapplied = None
             target = _as_of(self.targets, sim_tick)
@@ -426,6 +442,16 @@ class RobotAgent:
                 self.command_errors += 1
                 self._stop_wheels()
         self._publish(result, pose, now_s, link_state, sim_tick)
+        if estop_heard_after is not None:  # what an operator checks after an e-stop
+            heard = (
+                "before its first tick" if estop_heard_after < 0
+                else f"after tick {estop_heard_after} took its inputs"
+            )  # fmt: skip
+            print(
+                f"robot-agent {self.robot_id}: e-stop heard {heard}; tick {tick_id} took it "
+                f"in: {result.mode}",
+                flush=True,
+            )
         self.stats.tick_done(
             time.perf_counter() - started, time.thread_time() - started_cpu,
             self.motor.simulated_cpu_s - simulated_cpu_before_s,

@@ -2,6 +2,7 @@
 judged on the fleet clock from the recording and the simulated firmwares' records."""
 
 import json
+import re
 import signal
 from pathlib import Path
 
@@ -76,6 +77,7 @@ def scripted_fleet(tmp_path_factory):
         if client is not None:
             client.close()
         events["codes"] = fleet.stop()
+        events["lines"] = {child.name: child.lines for child in fleet.children.children}
     events["recording"] = read_recording(fleet.out / "run.mcap")
     return fleet, events
 
@@ -120,6 +122,15 @@ def test_estop_zeroes_every_firmware_from_the_first_tick_after_delivery(scripted
         first_estop = next(s for s in states if s.mode == "estop")
         resumed = next(s for s in states if s.stamp_s > first_estop.stamp_s and s.mode != "estop")
         assert sent_tick - 1 <= tick_of(first_estop.stamp_s) <= sent_tick + 2
+        # the agent heard it after tick N had taken its inputs: tick N + 1 took it in and
+        # was the first in mode estop (the loop held nothing up)
+        said = next(line for line in events["lines"][robot_id] if "e-stop heard" in line)
+        heard_after, took_in, mode = re.search(
+            r"e-stop heard after tick (\d+) took its inputs; tick (\d+) took it in: (\w+)",
+            said,
+        ).groups()  # fmt: skip
+        assert int(took_in) == int(heard_after) + 1 == first_estop.sim_tick, said
+        assert mode == "estop"
         held = [
             line for t, line in sim_time_of_record(events, robot_id, fleet)
             if first_estop.stamp_s - 1e-6 <= t < resumed.stamp_s - 1e-6
@@ -145,6 +156,8 @@ def test_a_late_joiner_into_an_estopped_fleet_does_not_move_then_takes_its_place
     fleet, events = scripted_fleet
     states = states_of(events, "r5")
     assert states[0].mode == "estop"
+    said = next(line for line in events["lines"]["r5"] if "e-stop heard" in line)
+    assert f"e-stop heard before its first tick; tick {states[0].sim_tick} took it in" in said
     released = next(s.stamp_s for s in states if s.mode != "estop")
     held = [line for t, line in sim_time_of_record(events, "r5", fleet) if t < released]
     assert held and all(line["type"] in ("Hello", "Stop") for line in held)
