@@ -107,44 +107,6 @@ def _first_shared_slot(spec: FormationSpec) -> tuple[int, int] | None:
     return i, int(np.flatnonzero(cell == cell[i])[1])
 
 
-_CROWDED_SHOWN = 3  # a crowded formation of hundreds of robots: the first few say enough
-_CROWDED_ROWS = 256  # pairwise gaps are computed this many robots at a time (memory)
-
-
-def formation_warnings(formation: FormationConfig, control: ControlConfig) -> list[str]:
-    """What in a valid formation keeps it from settling, as sentences (empty if nothing).
-
-    Two robots whose places are closer than ρ₀ repel each other there (Eq. 24 acts on
-    every robot within ρ₀), so the law's equilibrium is off their places and the errors
-    may never fall under the settling thresholds: allowed (the repulsion may be what is
-    studied), but said. The places keep their distances as the formation rotates."""
-    if control.krep == 0.0:
-        return []
-    spec = formation.spec()
-    slots = spec.rho_desired_m * np.exp(1j * spec.desired_phase_rad)
-    pairs: list[tuple[int, int, float]] = []
-    count = 0
-    for start in range(0, len(slots), _CROWDED_ROWS):
-        rows = slots[start : start + _CROWDED_ROWS]
-        gaps_m = np.abs(rows[:, None] - slots[None, :])
-        index = np.arange(start, start + len(rows))
-        later = index[:, None] < np.arange(len(slots))[None, :]  # each pair once
-        close_i, close_j = np.nonzero((gaps_m < control.rho0_m) & later)
-        count += len(close_i)
-        for i, j in zip(close_i, close_j, strict=True):
-            if len(pairs) < _CROWDED_SHOWN:
-                pairs.append((int(index[i]), int(j), float(gaps_m[i, j])))
-    warnings = [
-        f"robots {i + 1} and {j + 1} (ring order) have places {gap:.3g} m apart, inside "
-        f"the repulsion distance rho0_m = {control.rho0_m:g} m: they repel each other "
-        "there, so the formation may not settle"
-        for i, j, gap in pairs
-    ]
-    if count > len(pairs):
-        warnings.append(f"and {count - len(pairs)} more pairs of places closer than rho0_m")
-    return warnings
-
-
 class ControlConfig(_Strict):
     kp: PositiveFloat = defaults.KP
     kphi: PositiveFloat = defaults.KPHI

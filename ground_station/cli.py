@@ -283,10 +283,12 @@ def _replay(args: argparse.Namespace) -> int:
 # --- mission push ------------------------------------------------------------------------
 def _warn_of(mission: Mission | None) -> None:
     """What in a valid mission keeps its formation from settling, said before it runs."""
-    from fleet.scenario import formation_warnings
+    from fleet.settling import formation_warnings
 
     if mission is not None:
-        warn("ground-station", formation_warnings(mission.formation, mission.control))
+        warn("ground-station", formation_warnings(
+            mission.formation, mission.control, mission.target, mission.obstacles
+        ))  # fmt: skip
 
 
 def cmd_mission_push(args: argparse.Namespace) -> int:

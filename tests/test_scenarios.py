@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from fleet.errors import FleetError
-from fleet.scenario import formation_warnings
 from fleet.scenario_files import builtin_names, load_scenario
+from fleet.settling import formation_warnings, scenario_warnings
 from fleet.sim.run import run_scenario
 from fleet.sim.simulator import step_times
 from fleet.target import target_trajectory
@@ -184,8 +184,7 @@ def test_a_formation_whose_places_repel_each_other_is_run_but_said_not_to_settle
     from fleet.cli import main
 
     for name in builtin_names():  # every built-in can settle
-        scenario = load_scenario(name)
-        assert formation_warnings(scenario.formation, scenario.control) == [], name
+        assert scenario_warnings(load_scenario(name)) == [], name
     case1 = load_scenario("paper-case-1")
     crowded = case1.control.model_copy(update={"rho0_m": 0.9})
     warnings = formation_warnings(case1.formation, crowded)
@@ -221,3 +220,27 @@ def test_the_crowding_check_takes_formations_larger_than_its_row_chunk():
         and warnings[-1] == f"and {n - 3} more pairs of places closer than rho0_m"
     )
     assert formation_warnings(formation, ControlConfig(rho0_m=0.5 * gap_m)) == []
+
+
+def test_an_obstacle_at_a_place_and_steps_too_long_are_said_too():
+    case1 = load_scenario("paper-case-1")
+    places = case1.formation_spec()
+    x, y = case1.target.position_m
+    # robot 2's place, where the formation stands still about the static target
+    rho, phase = places.rho_desired_m[1], places.desired_phase_rad[1]
+    at = (x + rho * math.cos(phase) + 0.2, y + rho * math.sin(phase))
+    moved = [case1.obstacles[0].model_copy(update={"position_m": at}), *case1.obstacles[1:]]
+    warnings = formation_warnings(case1.formation, case1.control, case1.target, moved)
+    assert warnings == [
+        "obstacle 1 is 0.2 m from robot 2's place, inside rho0_m = 0.5 m: it repels the "
+        "robot there, so the formation may not settle"
+    ]
+    # a formation that rotates, or no repulsion: the places are not judged against it
+    turning = case1.formation.model_copy(update={"rotation_rad_s": 0.1})
+    assert formation_warnings(turning, case1.control, case1.target, moved) == []
+    # steps: 0.3 s keeps paper-case-1 settling, 0.5 s does not (both limits passed)
+    assert scenario_warnings(case1.model_copy(update={"dt_s": 0.3})) == []
+    long_steps = scenario_warnings(case1.model_copy(update={"dt_s": 0.5}))
+    assert len(long_steps) == 2
+    assert "a step moves a robot up to 0.75 m, more than rho0_m = 0.5 m" in long_steps[0]
+    assert "a step turns a robot up to 0.75 rad, more than 0.5" in long_steps[1]
