@@ -101,6 +101,10 @@ class FormationSpec:
         """e^{iϕᵢᵈ(t)} for every robot, the desired phases advancing at the rotation rate."""
         return self._desired_unit * self.rotation_unit(t_s)
 
+    def places_m(self, t_s: float = 0.0) -> ComplexArray:
+        """Each robot's desired place about the target at time t (ρᵢᵈ·e^{iϕᵢᵈ(t)}, m)."""
+        return self.rho_desired_m * self.desired_unit(t_s)
+
     def robot_terms(self, index: int) -> RobotTerms:
         """Robot `index`'s entries as Python scalars (what `robot_command` reads)."""
         terms = self._robot_terms.get(index)

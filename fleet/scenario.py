@@ -96,7 +96,7 @@ def _first_shared_slot(spec: FormationSpec) -> tuple[int, int] | None:
 
     Slots on a grid of SHARED_SLOT_TOLERANCE_M, sorted: linear in the robots, as large
     fleets need (a pair closer than the grid that falls on two cells is let through)."""
-    slots = spec.rho_desired_m * np.exp(1j * spec.desired_phase_rad)
+    slots = spec.places_m()
     cells = np.round(np.column_stack([slots.real, slots.imag]) / defaults.SHARED_SLOT_TOLERANCE_M)
     _, cell, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
     cell = cell.ravel()  # each robot's cell

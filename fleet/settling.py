@@ -32,11 +32,6 @@ _ROWS = 256  # pairwise gaps are computed this many robots at a time (memory)
 STEP_TURN_MAX_RAD = 0.5  # paper-case-1 settles with steps of 0.3 s (0.45 rad), not of 0.5 s
 
 
-def _places(formation: FormationConfig) -> np.ndarray:
-    spec = formation.spec()
-    return spec.rho_desired_m * np.exp(1j * spec.desired_phase_rad)
-
-
 def _crowded_places(places: np.ndarray, control: ControlConfig) -> list[str]:
     pairs: list[tuple[int, int, float]] = []
     count = 0
@@ -89,7 +84,7 @@ def formation_warnings(
     formation that does not rotate only); empty if none."""
     if control.krep == 0.0:
         return []
-    places = _places(formation)
+    places = formation.spec().places_m()
     warnings = _crowded_places(places, control)
     if isinstance(target, StaticTarget) and formation.rotation_rad_s == 0.0 and obstacles:
         warnings += _obstacles_at_places(places, control, target, obstacles)

@@ -149,16 +149,13 @@ def list_scenarios(args: argparse.Namespace) -> int:
 def run_sim(args: argparse.Namespace) -> int:
     from fleet.errors import warn
     from fleet.scenario_files import load_scenario
-    from fleet.settling import formation_warnings, scenario_warnings
+    from fleet.settling import scenario_warnings
 
     scenario = load_scenario(args.scenario)
     scenario = _with_overrides(scenario, args)
-    if not args.distributed:  # a distributed fleet steps at the mission's loop_hz instead
-        warn("fleet sim", scenario_warnings(scenario))
-    else:
-        warn("fleet sim", formation_warnings(
-            scenario.formation, scenario.control, scenario.target, scenario.obstacles
-        ))  # fmt: skip
+    # (a distributed run steps at the mission's loop_hz, but is compared with an in-process
+    # run at dt_s, so the step warnings are for it too)
+    warn("fleet sim", scenario_warnings(scenario))
     stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     out_dir = args.out or Path("runs") / f"{scenario.name}-{stamp}"
     if not args.distributed:

@@ -253,9 +253,8 @@ class PlanarEkf:
         return self._x[4] + self._x[5]
 
     def set_pose(
-        self, x_m: float, y_m: float, theta_rad: float,
-        std_xy_m: float = 1e-3, std_theta_rad: float = 1e-3,
-    ) -> None:  # fmt: skip
+        self, x_m: float, y_m: float, theta_rad: float, std_xy_m: float, std_theta_rad: float
+    ) -> None:
         """Put the pose where an outside source says it is (the first pose fix), with that
         source's uncertainty: the pose's covariance starts again from it, uncorrelated with
         the velocities. Whatever the filter held of the pose goes, NaN included: a pose not

@@ -224,11 +224,10 @@ def test_the_crowding_check_takes_formations_larger_than_its_row_chunk():
 
 def test_an_obstacle_at_a_place_and_steps_too_long_are_said_too():
     case1 = load_scenario("paper-case-1")
-    places = case1.formation_spec()
     x, y = case1.target.position_m
     # robot 2's place, where the formation stands still about the static target
-    rho, phase = places.rho_desired_m[1], places.desired_phase_rad[1]
-    at = (x + rho * math.cos(phase) + 0.2, y + rho * math.sin(phase))
+    place = case1.formation_spec().places_m()[1]
+    at = (x + place.real + 0.2, y + place.imag)
     moved = [case1.obstacles[0].model_copy(update={"position_m": at}), *case1.obstacles[1:]]
     warnings = formation_warnings(case1.formation, case1.control, case1.target, moved)
     assert warnings == [
@@ -244,3 +243,19 @@ def test_an_obstacle_at_a_place_and_steps_too_long_are_said_too():
     assert len(long_steps) == 2
     assert "a step moves a robot up to 0.75 m, more than rho0_m = 0.5 m" in long_steps[0]
     assert "a step turns a robot up to 0.75 rad, more than 0.5" in long_steps[1]
+
+
+def test_the_ground_station_warns_of_a_mission_that_cannot_settle_before_it_sends_it(
+    tmp_path, capsys
+):
+    from fleet.sim.processes import free_tcp_port
+    from ground_station.cli import main
+
+    text = Path(__file__).parents[1].joinpath("fleet/scenarios/paper-case-1.toml").read_text()
+    path = tmp_path / "crowded.toml"
+    path.write_text(text.replace("rho0_m = 0.5", "rho0_m = 0.9"))
+    nowhere = f"tcp/127.0.0.1:{free_tcp_port()}"  # no router: the push itself fails
+    assert main(["mission", "push", str(path), "--connect", nowhere, "--wait-s", "0.3"]) == 2
+    err = capsys.readouterr().err
+    assert "ground-station: warning: robots 2 and 5 (ring order)" in err
+    assert "NOT pushed" in err

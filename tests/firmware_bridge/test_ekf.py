@@ -477,7 +477,7 @@ def test_a_pose_set_after_steps_with_an_unknown_pose_starts_clean():
     before = ekf.pose
     for bad in ((math.nan, 0.0, 0.0), (0.0, 0.0, math.inf)):
         with pytest.raises(ValueError, match="not finite"):
-            ekf.set_pose(*bad)
+            ekf.set_pose(*bad, 0.01, 0.01)
     with pytest.raises(ValueError, match="positive"):
-        ekf.set_pose(0.0, 0.0, 0.0, std_xy_m=0.0)
+        ekf.set_pose(0.0, 0.0, 0.0, std_xy_m=0.0, std_theta_rad=0.01)
     assert ekf.pose == before  # what was refused changed nothing

@@ -83,7 +83,7 @@ def test_a_diverged_estimate_is_published_as_unknown_and_never_stops_the_loop(ag
     agent.bus.publish = lambda key, message: published.append(message)
     agent._on_status(agent.bus.keys.status, status(1, "running"))
     agent.connect(threading.Event())
-    agent.estimator.ekf.set_pose(2e6, -3e6, 0.5)
+    agent.estimator.ekf.set_pose(2e6, -3e6, 0.5, 0.01, 0.01)
     result = agent.tick(1)
     assert result.mode == "waiting" and result.wheels_rad_s is None
     state = published[0]
