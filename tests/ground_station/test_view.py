@@ -228,16 +228,17 @@ def live_view(tmp_path):
             recorder.close()
 
 
-def feed(bus, mission, t_s, seq):
-    """One tick of a fleet: every ring robot's state and truth, and the target."""
+def feed(bus, mission, t_s, seq, first_mode="running"):
+    """One tick of a fleet: every ring robot's state and truth, and the target; the first
+    robot in `first_mode`."""
     bus.publish(bus.keys.target, target(t_s, seq=seq))
     for k, robot_id in enumerate(mission.ring):
         angle = 2 * math.pi * k / len(mission.ring)
         x, y = 0.1 * t_s + math.cos(angle), math.sin(angle)
-        extra = {}
         if k == 1:  # one robot does not know where it is: nulls, no NaN anywhere
             x = y = None
-        bus.publish(bus.keys.robot_state(robot_id), state(robot_id, t_s, x, y, seq=seq, **extra))
+        mode = first_mode if k == 0 else "running"
+        bus.publish(bus.keys.robot_state(robot_id), state(robot_id, t_s, x, y, mode, seq))
         bus.publish(
             bus.keys.truth(robot_id),
             SimTruth(robot_id=robot_id, stamp_s=t_s, x_m=math.cos(angle), y_m=math.sin(angle),
@@ -245,15 +246,21 @@ def feed(bus, mission, t_s, seq):
         )  # fmt: skip
 
 
-def run_frames(view, bus, mission, client, condition, start_seq=0):
+def run_frames(view, bus, mission, client, condition, start_seq=0, events=False):
+    """Frames until the client has what `condition` wants; with `events`, the first robot
+    changes its mode every frame, so every frame logs an event on /fleet/log."""
     seq = start_seq
     while not condition(client):
         seq += 1
-        feed(bus, mission, 100.0 + 0.02 * seq, seq)
+        mode = ("waiting" if seq % 2 else "running") if events else "running"
+        feed(bus, mission, 100.0 + 0.02 * seq, seq, mode)
         view.frame()
         with contextlib.suppress(TimeoutError):
             client.wait_for(condition, 0.02)
-        assert seq < start_seq + 2000, "the client never got what it waited for"
+        if seq >= start_seq + 2000:
+            got = {topic: len(client.messages(topic)) for topic in sorted(client.topics())}
+            raise AssertionError(f"the client never got what it waited for: {got}, "
+                                 f"resubscribed {client.resubscribed}")  # fmt: skip
     return seq
 
 
@@ -343,8 +350,11 @@ def test_the_recording_holds_every_message_the_viewer_got_byte_for_byte(live_vie
     view, bus, mission, _ = live_view
     with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
         client.wait_for(lambda c: {"/fleet/scene", "/tf", "/fleet/log"} <= c.topics())
+        # the robots first heard are logged once, perhaps before the client's subscriptions
+        # are in (on a slow machine they were): events every frame from its first scene on
+        seq = run_frames(view, bus, mission, client, lambda c: c.messages("/fleet/scene"))
         run_frames(view, bus, mission, client, lambda c: len(c.messages("/fleet/log")) >= 3
-                   and len(c.messages("/fleet/scene")) >= 20)  # fmt: skip
+                   and len(c.messages("/fleet/scene")) >= 20, seq, events=True)  # fmt: skip
         got = [(m.topic, m.log_time_ns, m.payload) for m in client.received]
     view.recorder.close()
     with view.recorder.path.open("rb") as stream:
