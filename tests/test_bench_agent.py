@@ -25,6 +25,7 @@ KEYS = {
     "fleets",
     "lockstep_realtime_factor",
     "python",
+    "backend",
 }
 
 
@@ -32,17 +33,25 @@ def _positive(value):
     return isinstance(value, float) and math.isfinite(value) and value > 0
 
 
-def test_bench_agent_tiny_run_reports_every_key(capsys):
+@pytest.mark.parametrize("backend", ["loopback", "sim-pty"])
+def test_bench_agent_tiny_run_reports_every_key(backend, capsys):
     code = main(
         [
             "bench", "agent", "--json", "--sizes", "2", "--seconds", "1",
             "--lockstep-sizes", "2", "--lockstep-duration-s", "1", "--repeats", "1",
+            "--backend", backend,
         ]
     )  # fmt: skip
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) == KEYS
-    for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms", "python"}:
+    assert report["backend"] == backend
+    if backend == "sim-pty":  # the firmware in a process of its own: nothing simulated in
+        assert report["agent_tick_p99_ms"] == report["tick_p99_ms"]  # the agent's tick
+    else:
+        assert report["agent_tick_p99_ms"] < report["tick_p99_ms"]
+    for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms", "python",
+                       "backend"}:  # fmt: skip
         assert _positive(report[key]), (key, report[key])
     assert isinstance(report["jitter_p99_ms"], float) and report["jitter_p99_ms"] >= 0
     assert report["tick_p50_ms"] <= report["tick_p99_ms"]

@@ -3,8 +3,9 @@
 `fleet bench agent [--json]`. For each fleet size (`--sizes`, default 5, 10, 20) a real
 fleet runs on this machine in real time: a router (`ground-station router`), the ground
 station (`ground-station run MISSION --no-router --start`) and one `robot-agent --stats-out`
-per robot with a loopback motor controller, on a ring scenario of that many robots
-(`ring_scenario`). Once every agent reports `running`, the fleet runs `--seconds`; during
+per robot with a loopback motor controller (`--backend sim-pty`: the simulated firmware
+in a process of its own behind a real pty, as an MCU would be), on a ring scenario of that
+many robots (`ring_scenario`). Once every agent reports `running`, the fleet runs `--seconds`; during
 that window a probe puts timestamped messages at a steady rate on a key under the fleet's
 root from one Zenoh session of this process and receives them in another, both through the
 router (the raw one-way latency, receive time − send time), and the agents' CPU time is
@@ -33,7 +34,8 @@ The top-level figures (tick cost, jitter, target age, Zenoh latency, e-stop, mem
 start-up) are those of the reference fleet: the size closest to `--reference-robots`
 (default 10); the table shows them for every size. `fleets` has each size's deadline-miss
 rate (misses / ticks over all its agents) and CPU percent (the agents' utime + stime over
-the window / the window's wall time × 100; 100 % is one core).
+the window / the window's wall time × 100; 100 % is one core; with sim-pty the firmware
+processes are not counted).
 
 Lockstep speed: `fleet sim SCENARIO --distributed --speedup max --duration-s D --no-plot`
 (called in this process, as that command does), with `paper-case-1` for 5 robots and the
@@ -119,6 +121,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--realtime-priority", type=realtime_priority, metavar="1-99",
         help="run each real-time agent's loop under SCHED_FIFO at this priority, as a robot "
         "configured with [loop] realtime_priority does (default: the normal scheduler)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--backend", choices=("loopback", "sim-pty"), default="loopback",
+        help="the agents' motor controllers: the simulated firmware inside each agent's "
+        "process (loopback, the default) or in a process of its own behind a real pty "
+        "(sim-pty: the agent computes what it would on a robot, the firmware's work and "
+        "memory are elsewhere, as on an MCU)",
     )  # fmt: skip
     parser.add_argument(
         "--keep", type=path_arg, metavar="DIR",
@@ -416,6 +425,7 @@ def run_fleet(
     out_dir: Path,
     log: Callable[[str], None],
     realtime_priority: int | None = None,
+    backend: str = "loopback",
 ) -> FleetFigures:
     """One real-time fleet of `robots` agents; every process stopped before it returns."""
     from fleet.messages import Command
@@ -448,7 +458,7 @@ def run_fleet(
         with StateWatch(router, FLEET_ID) as watch:
             for k, robot_id in enumerate(mission.ring):
                 pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
-                url = motor_url("loopback", k + 1, pose, out_dir / "firmware" / f"{robot_id}.jsonl")
+                url = motor_url(backend, k + 1, pose, out_dir / "firmware" / f"{robot_id}.jsonl")
                 config_path = out_dir / f"{robot_id}.toml"
                 config_text = _agent_config(robot_id, url, pose, router, realtime_priority)
                 config_path.write_text(config_text)
@@ -576,9 +586,11 @@ def run(args: argparse.Namespace) -> int:
             output_folder(root, "--keep folder")
         else:
             root = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="bench-agent-")))
-        priority = args.realtime_priority
+        priority, backend = args.realtime_priority, args.backend
         fleets = [
-            run_fleet(n, args.seconds, args.probe_hz, root / f"realtime-{n}", log, priority)
+            run_fleet(
+                n, args.seconds, args.probe_hz, root / f"realtime-{n}", log, priority, backend
+            )
             for n in args.sizes
         ]
         lockstep: dict[int, list[float]] = {}
@@ -615,6 +627,7 @@ def run(args: argparse.Namespace) -> int:
         ],
         # the figures depend on the interpreter's build as much as on the code
         "python": sys.version,
+        "backend": args.backend,
     }
     if args.keep is not None:
         details = {
@@ -637,7 +650,7 @@ def _print_tables(
     from rich.table import Table
 
     console = Console()
-    title = f"fleet bench agent: real-time fleets, {args.seconds:g} s each (loopback motors)"
+    title = f"fleet bench agent: real-time fleets, {args.seconds:g} s each ({args.backend} motors)"
     table = Table(title=title)
     table.add_column("robots")
     for f in fleets:
