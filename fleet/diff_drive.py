@@ -61,8 +61,9 @@ def wheel_speeds(
     """Inverse kinematics: (v, ω) → (left, right) wheel speeds in rad/s, within the limit.
 
     If either wheel would exceed `max_wheel_speed_rad_s`, both are scaled down by the same
-    factor, so the robot drives the same arc more slowly. A non-finite input gives (0, 0):
-    a robot is never commanded a non-finite speed.
+    factor, so the robot drives the same arc more slowly; the faster wheel is then at the
+    limit exactly (the scaling's rounding could leave it an ulp above). A non-finite input
+    gives (0, 0): a robot is never commanded a non-finite speed.
     """
     if not (math.isfinite(v_m_s) and math.isfinite(w_rad_s)):
         return 0.0, 0.0
@@ -70,7 +71,14 @@ def wheel_speeds(
     left = (v_m_s - w_rad_s * half_track_m) / geometry.left_radius_m
     right = (v_m_s + w_rad_s * half_track_m) / geometry.right_radius_m
     largest = max(abs(left), abs(right))
+    if not math.isfinite(largest):  # finite v, ω whose wheel speeds overflow a float
+        if not math.isfinite(max_wheel_speed_rad_s):
+            return 0.0, 0.0  # no limit to scale them to: not a speed a wheel can take
+        k = max(abs(v_m_s), abs(w_rad_s))  # the same arc, scaled to a size floats carry
+        return wheel_speeds(v_m_s / k, w_rad_s / k, geometry, max_wheel_speed_rad_s)
     if largest > max_wheel_speed_rad_s:
-        scale = max_wheel_speed_rad_s / largest
-        left, right = left * scale, right * scale
+        limit = max_wheel_speed_rad_s
+        scale = limit / largest
+        left = min(limit, max(-limit, left * scale))
+        right = min(limit, max(-limit, right * scale))
     return left, right

@@ -23,7 +23,7 @@ def test_the_limit_scales_both_wheels_and_keeps_the_curvature(v, w):
     limit = 5.0
     free = wheel_speeds(v, w, GEOMETRY)
     left, right = wheel_speeds(v, w, GEOMETRY, limit)
-    assert max(abs(left), abs(right)) <= limit * (1 + 1e-12)
+    assert max(abs(left), abs(right)) <= limit
     if max(abs(free[0]), abs(free[1])) > limit:
         scale = left / free[0] if free[0] else right / free[1]
         assert 0 < scale < 1
@@ -32,6 +32,30 @@ def test_the_limit_scales_both_wheels_and_keeps_the_curvature(v, w):
         assert w2 * v == pytest.approx(w * v2, rel=1e-9, abs=1e-12)  # same ω/v
     else:
         assert (left, right) == free
+
+
+any_finite = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@given(any_finite, any_finite, st.floats(1e-3, 1e3))
+def test_the_limit_holds_exactly_for_any_finite_command(v, w, limit):
+    """Not an ulp above it (scaled 16.0 and 20.000000000000004 once, for a limit of 20),
+    and finite even where the unlimited wheel speeds would overflow a float."""
+    left, right = wheel_speeds(v, w, GEOMETRY, limit)
+    assert math.isfinite(left) and math.isfinite(right)
+    assert abs(left) <= limit and abs(right) <= limit
+    free = wheel_speeds(v, w, GEOMETRY)
+    if max(abs(free[0]), abs(free[1])) > limit and (v or w):
+        assert max(abs(left), abs(right)) == pytest.approx(limit)  # as fast as it may
+
+
+def test_a_command_whose_wheel_speeds_overflow_keeps_its_arc_at_the_limit():
+    huge = 1e308
+    left, right = wheel_speeds(huge, huge, GEOMETRY, 10.0)
+    v, w = body_velocity(left, right, GEOMETRY)
+    assert max(abs(left), abs(right)) == pytest.approx(10.0)
+    assert w == pytest.approx(v, rel=1e-9)  # the arc of v = ω, slower
+    assert wheel_speeds(huge, huge, GEOMETRY) == (0.0, 0.0)  # no limit: no such speed
 
 
 def test_turning_in_place_drives_the_wheels_opposite():

@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fleet.diff_drive import DiffDriveGeometry, body_velocity
@@ -193,6 +193,9 @@ anything = st.floats(allow_nan=True, allow_infinity=True)
 
 
 @settings(deadline=None, max_examples=200)
+# found by this test: the scaling to the wheel limit left a wheel an ulp above it
+@example(pose=(-0.00390625, -0.99609375, 0.0), target_xy=(0.0, 46594.0),
+         target_v=(0.0, -790.6875), other=(0.0, 0.0))  # fmt: skip
 @given(
     pose=st.tuples(anything, anything, anything),
     target_xy=st.tuples(finite, finite),
