@@ -2,20 +2,21 @@
 
 `fleet bench agent [--json]`. For each fleet size (`--sizes`, default 5, 10, 20) a real
 fleet runs on this machine in real time: a router (`ground-station router`), the ground
-station (`ground-station run MISSION --no-router --start`) and one `robot-agent --stats-out`
-per robot with a loopback motor controller (`--backend sim-pty`: the simulated firmware
-in a process of its own behind a real pty, as an MCU would be), on a ring scenario of that
-many robots (`ring_scenario`). Once every agent reports `running`, the fleet runs `--seconds`; during
-that window a probe puts timestamped messages at a steady rate on a key under the fleet's
-root from one Zenoh session of this process and receives them in another, both through the
-router (the raw one-way latency, receive time − send time), and the agents' CPU time is
-read from /proc. Then an e-stop Command is published from this process (its wall time
-stamped) and the bench waits until every agent reports mode `estop`: the e-stop latency is
-the largest, over robots, of (stamp of the robot's first `estop` state − send time). That
-state's stamp is the wall time of the tick that sent the firmware its Stop, read once the
-tick has taken its inputs and before it computes and sends the Stop: the figure is command
-→ last robot's zero command, short of it by at most one tick's compute. Then everything
-is stopped (SIGTERM; the agents write their stats) and the stats are read.
+station (`ground-station run MISSION --no-router --start`) and one `robot-agent
+--stats-out` per robot with a loopback motor controller (`--backend sim-pty`: the simulated
+firmware in a process of its own behind a real pty, as an MCU would be), on a ring scenario
+of that many robots (`ring_scenario`). Once every agent reports `running`, the fleet runs
+`--seconds`; during that window a probe puts timestamped messages at a steady rate on a key
+under the fleet's root from one Zenoh session of this process and receives them in another,
+both through the router (the raw one-way latency, receive time − send time), and the
+agents' CPU time is read from /proc. Then an e-stop Command is published from this process
+(its wall time stamped) and the bench waits until every agent reports mode `estop`: the
+e-stop latency is the largest, over robots, of (stamp of the robot's first `estop` state −
+send time). That state's stamp is the wall time of the tick that sent the firmware its
+Stop, read once the tick has taken its inputs and before it computes and sends the Stop:
+the figure is command → last robot's zero command, short of it by at most one tick's
+compute. Then everything is stopped (SIGTERM; the agents write their stats) and the stats
+are read.
 
 Tick cost (`tick_p50_ms`, `tick_p99_ms`: the tick's compute, the CPU time of the loop's
 thread from taking its inputs to publishing its state; its wall time, which adds the
