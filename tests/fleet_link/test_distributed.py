@@ -340,13 +340,15 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     # each tick sends one command (and one more at open, three at exit): the firmware got
-    # fewer, all of them well formed (the record holds only what decoded)
+    # at most that many (all of them where the noise spared every command frame), fewer
+    # where it damaged some, all of them well formed (the record holds only what decoded)
     states = [r.message for r in read_recording(tmp_path / "run.mcap")["RobotState"]]
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         ticks = max(s.seq for s in states if s.robot_id == robot_id) + 1
         lines = (tmp_path / "firmware" / f"{robot_id}.jsonl").read_text().splitlines()
         commands = [x for x in map(json.loads, lines) if x["type"] in ("SetWheelSpeeds", "Stop")]
-        assert 0.95 * ticks < len(commands) < ticks + 1 + EXIT_STOP_FRAMES, robot_id
+        most = ticks + 1 + EXIT_STOP_FRAMES
+        assert 0.95 * ticks < len(commands) <= most, (robot_id, len(commands), ticks)
         assert_stopped_while_driving(tmp_path / "firmware" / f"{robot_id}.jsonl")
     viewer = summary["viewer"]
     assert viewer["resumed_s"] - viewer["stuck_s"] >= 9.9
