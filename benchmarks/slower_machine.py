@@ -14,6 +14,7 @@ single-threaded. Needs root and a cgroup filesystem (v2 `cpu.max`, or v1 `cpu`).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import subprocess
 import sys
@@ -58,8 +59,15 @@ def main() -> int:
     print(f"slower_machine: {cores} cores, {quota_us / PERIOD_US:.2f} of one core in all "
           f"({args.factor:g}× slower)", flush=True)  # fmt: skip
     started = time.monotonic()
-    # the child joins the group before it runs the command, so all it starts is in it
-    returncode = subprocess.call(command, preexec_fn=lambda: procs.write_text(f"{os.getpid()}\n"))
+    try:
+        # the child joins the group before it runs the command, so all it starts is in it
+        join = lambda: procs.write_text(f"{os.getpid()}\n")  # noqa: E731
+        returncode = subprocess.call(command, preexec_fn=join)
+    except (OSError, subprocess.SubprocessError) as err:
+        raise SystemExit(f"slower_machine: could not run {command[0]!r}: {err}") from None
+    finally:
+        with contextlib.suppress(OSError):  # empty once the command and its children end
+            procs.parent.rmdir()
     print(f"slower_machine: exit {returncode} after {time.monotonic() - started:.0f} s")
     return returncode
 

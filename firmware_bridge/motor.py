@@ -323,7 +323,7 @@ class LoopbackMotorController:
 
 
 # --- the factory -------------------------------------------------------------------------------
-SIM_SCHEMES = ("loopback", "sim-pty")
+SIM_SCHEMES = defaults.SIM_MOTOR_SCHEMES
 
 
 def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:

@@ -48,6 +48,9 @@ SERIAL_PROTOCOL_VERSION = 2
 SERIAL_SUPPORTED_PROTOCOL_VERSIONS = (1, 2)
 SERIAL_STATS_INTERVAL_S = 1.0  # a version-2 host asks for the MCU's STATS this often
 SIM_BOOT_COUNT = 1  # the simulated MCU's boot counter at start
+# The simulated motor controllers' URL schemes (docs/firmware-bridge.md), the default first:
+# the firmware inside the agent's process, or in a process of its own behind a pty.
+SIM_MOTOR_SCHEMES = ("loopback", "sim-pty")
 SERIAL_BAUDRATE = 115200
 SERIAL_HANDSHAKE_TIMEOUT_S = 1.0
 SERIAL_REOPEN_BACKOFF_MIN_S = 0.05

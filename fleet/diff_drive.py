@@ -71,12 +71,14 @@ def wheel_speeds(
     left = (v_m_s - w_rad_s * half_track_m) / geometry.left_radius_m
     right = (v_m_s + w_rad_s * half_track_m) / geometry.right_radius_m
     largest = max(abs(left), abs(right))
-    if not math.isfinite(largest):  # finite v, ω whose wheel speeds overflow a float
+    overflowed = not math.isfinite(largest)  # finite v, ω whose wheel speeds overflow a float
+    if overflowed:
         if not math.isfinite(max_wheel_speed_rad_s):
             return 0.0, 0.0  # no limit to scale them to: not a speed a wheel can take
-        k = max(abs(v_m_s), abs(w_rad_s))  # the same arc, scaled to a size floats carry
-        return wheel_speeds(v_m_s / k, w_rad_s / k, geometry, max_wheel_speed_rad_s)
-    if largest > max_wheel_speed_rad_s:
+        k = max(abs(v_m_s), abs(w_rad_s))  # the same arc at a size floats carry, then
+        left, right = wheel_speeds(v_m_s / k, w_rad_s / k, geometry)  # scaled to the limit
+        largest = max(abs(left), abs(right))
+    if overflowed or largest > max_wheel_speed_rad_s:
         limit = max_wheel_speed_rad_s
         scale = limit / largest
         left = min(limit, max(-limit, left * scale))

@@ -68,7 +68,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--distributed", action="store_true", help="one process per component, over Zenoh"
     )
     fleet.add_argument(
-        "--backend", choices=("loopback", "sim-pty"), default="loopback",
+        "--backend", choices=defaults.SIM_MOTOR_SCHEMES, default=defaults.SIM_MOTOR_SCHEMES[0],
         help="each agent's simulated motor controller (default loopback)",
     )  # fmt: skip
     fleet.add_argument(

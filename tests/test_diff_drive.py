@@ -1,7 +1,7 @@
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
@@ -38,6 +38,7 @@ any_finite = st.floats(allow_nan=False, allow_infinity=False)
 
 
 @given(any_finite, any_finite, st.floats(1e-3, 1e3))
+@example(1e308, 0.0, 1000.0)  # overflowing, with a limit above the speeds of v = 1 m/s
 def test_the_limit_holds_exactly_for_any_finite_command(v, w, limit):
     """Not an ulp above it (scaled 16.0 and 20.000000000000004 once, for a limit of 20),
     and finite even where the unlimited wheel speeds would overflow a float."""
@@ -51,10 +52,11 @@ def test_the_limit_holds_exactly_for_any_finite_command(v, w, limit):
 
 def test_a_command_whose_wheel_speeds_overflow_keeps_its_arc_at_the_limit():
     huge = 1e308
-    left, right = wheel_speeds(huge, huge, GEOMETRY, 10.0)
-    v, w = body_velocity(left, right, GEOMETRY)
-    assert max(abs(left), abs(right)) == pytest.approx(10.0)
-    assert w == pytest.approx(v, rel=1e-9)  # the arc of v = ω, slower
+    for limit in (10.0, 1000.0):  # below and above the speeds of v, ω scaled to 1
+        left, right = wheel_speeds(huge, huge, GEOMETRY, limit)
+        v, w = body_velocity(left, right, GEOMETRY)
+        assert max(abs(left), abs(right)) == pytest.approx(limit)
+        assert w == pytest.approx(v, rel=1e-9)  # the arc of v = ω, slower
     assert wheel_speeds(huge, huge, GEOMETRY) == (0.0, 0.0)  # no limit: no such speed
 
 

@@ -124,7 +124,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "configured with [loop] realtime_priority does (default: the normal scheduler)",
     )  # fmt: skip
     parser.add_argument(
-        "--backend", choices=("loopback", "sim-pty"), default="loopback",
+        "--backend", choices=defaults.SIM_MOTOR_SCHEMES, default=defaults.SIM_MOTOR_SCHEMES[0],
         help="the agents' motor controllers: the simulated firmware inside each agent's "
         "process (loopback, the default) or in a process of its own behind a real pty "
         "(sim-pty: the agent computes what it would on a robot, the firmware's work and "

@@ -96,8 +96,10 @@ def run_distributed(
     scenario: Scenario, out_dir: Path, options: DistributedOptions
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
-    if options.backend not in ("loopback", "sim-pty"):
-        raise FleetError(f"unknown backend {options.backend!r}: loopback or sim-pty")
+    if options.backend not in defaults.SIM_MOTOR_SCHEMES:
+        raise FleetError(
+            f"unknown backend {options.backend!r}: {' or '.join(defaults.SIM_MOTOR_SCHEMES)}"
+        )
     if options.backend == "sim-pty" and options.lockstep:
         raise FleetError("sim-pty runs in real time only (its firmware follows the wall clock)")
     output_folder(out_dir / "firmware")

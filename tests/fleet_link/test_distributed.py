@@ -138,22 +138,30 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     # its viewer was stuck (the view served on regardless: the firmware records of this
     # run equal those of the runs without a view, below)
     assert 1 <= summary["viewer"]["received"] < 100  # subscribed, then read no more
+    states = [r.message for r in read_recording(case1[0] / "run.mcap")["RobotState"]]
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
-        assert_stopped_while_driving(case1[0] / "firmware" / f"{robot_id}.jsonl")
+        assert_stopped_while_driving(case1[0] / "firmware" / f"{robot_id}.jsonl", states)
 
 
-def assert_stopped_while_driving(record):
+def assert_stopped_while_driving(record, states):
     """The run ended with SIGTERM to agents that were driving: each stopped its wheels on
     the way out (STOP sent EXIT_STOP_FRAMES times, so a frame lost on a noisy line leaves
-    the others), so the last thing its firmware got was a Stop, after a moving command."""
+    the others), so the last thing its firmware got was a Stop, after a moving command.
+    Before the exit's Stops there may be those of its last ticks, if they did not drive
+    (on a loaded machine an input can go stale at the very end): the recorded `states`
+    say which did not."""
     lines = [json.loads(line) for line in record.read_text().splitlines()]
     commands = [x for x in lines if x["type"] in ("SetWheelSpeeds", "Stop")]
     trailing = 0
     while commands[-1 - trailing]["type"] == "Stop":
         trailing += 1
-    # the exit's Stops, and on a loaded machine perhaps a last tick's or two (an input
-    # came late: four times slower, one robot's last tick stopped before the exit's three)
-    assert 1 <= trailing <= EXIT_STOP_FRAMES + 2, (record.name, trailing)
+    robot_id = record.stem
+    mine = sorted((s for s in states if s.robot_id == robot_id), key=lambda s: s.seq)
+    stopped_ticks = 0
+    while stopped_ticks < len(mine) and mine[-1 - stopped_ticks].mode != "running":
+        stopped_ticks += 1
+    assert 1 <= trailing <= EXIT_STOP_FRAMES + stopped_ticks, (record.name, trailing,
+                                                              stopped_ticks)  # fmt: skip
     last_move = commands[-1 - trailing]
     assert last_move["left_rad_s"] != 0 or last_move["right_rad_s"] != 0, record.name
 
@@ -349,7 +357,7 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
         commands = [x for x in map(json.loads, lines) if x["type"] in ("SetWheelSpeeds", "Stop")]
         most = ticks + 1 + EXIT_STOP_FRAMES
         assert 0.95 * ticks < len(commands) <= most, (robot_id, len(commands), ticks)
-        assert_stopped_while_driving(tmp_path / "firmware" / f"{robot_id}.jsonl")
+        assert_stopped_while_driving(tmp_path / "firmware" / f"{robot_id}.jsonl", states)
     viewer = summary["viewer"]
     assert viewer["resumed_s"] - viewer["stuck_s"] >= 9.9
     missed = ticks_in = 0
