@@ -1,20 +1,37 @@
 """The secure profile's access-control policy for the router, generated from the fleet.
 
 Denied by default; subjects are certificate common names (`ground-station certs init`).
-Zenoh has no templating, so every robot gets its own rules:
+Each party is granted actions on keys, in the words of docs/security.md's table:
 
-- robot r may publish only its own state, pose fix, simulation truth and liveliness
-  token, and subscribe (or query) only what its loop needs: the ground keys, the other
-  robots' states and tokens (its neighbours, its ring), its pose fixes, the sim clock;
-- the ground station (and the simulation's clock and motion capture, which run under its
-  name) may do anything within the fleet;
-- a monitor may watch everything and publish nothing.
+- `put`: publish on the key;
+- `sub`: subscribe to it and receive what is published there;
+- `query`: ask its queryables (and hear their replies);
+- `serve`: be one of its queryables (receive the queries, reply);
+- `token`: hold a liveliness token there;
+- `watch`: see the tokens there (liveliness subscriber and query).
 
-Flows are the router's: `ingress` is what a client sends into the router, `egress` what
-the router passes on to it. A declared publisher only sends once the router has told it
-of a subscriber, and that notice is an egress `declare_subscriber` on its own keys.
-Subscriptions must match a rule's key expressions exactly (a wider one gets nothing),
-so the patterns here are those of `fleet.keys`.
+Nobody may `delete`. What each party is granted is what its own code does, no more:
+
+- robot r: put its own state and simulation truth, hold its own token; hear the ground
+  keys its loop reads (mission, status, commands, target), every robot's state (its
+  neighbours, and its own id from another agent: a duplicate), its own pose fixes and the
+  lockstep clock; ask for the mission and the status; watch the robots' tokens;
+- ground (the ground station, recorder, view, operator commands, and the simulation's
+  clock and motion capture, which run under its name): publish the ground keys, the
+  clock and every robot's pose fix; hear every key a recording holds; serve and ask the
+  mission, the status and mission pushes; hold its own token, watch every token;
+- monitor: hear the robots' states, the mission and the status, ask for the last two,
+  watch every token. It sends nothing anyone acts on: no put, and no query of a
+  `mission_push` (whose answer replaces the mission).
+
+Zenoh has no templating, so every robot gets its own rules. Flows are the router's:
+`ingress` is what a client sends into the router, `egress` what the router passes on to
+it. A declared publisher only sends once the router has told it of a subscriber; that
+notice is an egress `declare_subscriber` carrying the listener's pattern as subscribed,
+checked against the publisher's rules, so every party that puts may hear of the patterns
+others subscribe to its keys by. A rule's key expression must include what is declared
+or sent (a subscription wider than the rule gets nothing), so the patterns here are those
+of `fleet.keys`.
 """
 
 from __future__ import annotations
@@ -25,63 +42,91 @@ from fleet.keys import FleetKeys
 
 GROUND = "ground"
 MONITOR = "monitor"
-_ALL_MESSAGES = [
-    "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
-    "liveliness_token", "declare_liveliness_subscriber", "liveliness_query",
-]  # fmt: skip
-_WATCH = ["declare_subscriber", "query", "declare_liveliness_subscriber", "liveliness_query"]
-_HEAR = ["put", "reply", "liveliness_token", "declare_queryable"]
+ACTIONS = ("put", "sub", "query", "serve", "token", "watch")
+
+# Each action as the Zenoh messages that carry it, by the router's flow.
+_MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {
+    "put": (("ingress", "put"),),
+    "sub": (("ingress", "declare_subscriber"), ("egress", "put")),
+    "query": (("ingress", "query"), ("egress", "reply")),
+    "serve": (("ingress", "declare_queryable"), ("egress", "query"), ("ingress", "reply")),
+    "token": (("ingress", "liveliness_token"),),
+    "watch": (
+        ("ingress", "declare_liveliness_subscriber"), ("ingress", "liveliness_query"),
+        ("egress", "liveliness_token"),
+    ),
+}  # fmt: skip
+
+Grants = dict[str, list[str]]  # action → key expressions
 
 
-def _rule(rule_id: str, flow: str, messages: list[str], key_exprs: list[str]) -> dict[str, Any]:
+def robot_grants(keys: FleetKeys, robot_id: str) -> Grants:
+    own = [keys.robot_state(robot_id), keys.truth(robot_id)]
     return {
-        "id": rule_id, "permission": "allow", "flows": [flow], "messages": messages,
-        "key_exprs": key_exprs,
+        "put": own,
+        "sub": [keys.mission, keys.status, keys.cmd, keys.target, keys.robot_states,
+                keys.pose_fix(robot_id), keys.clock],
+        "query": [keys.mission, keys.status],
+        "token": [keys.alive_robot(robot_id)],
+        "watch": [keys.alive_robots],
+        # the patterns others subscribe to its state and truth by
+        "listeners": [*own, keys.robot_states, keys.truths],
     }  # fmt: skip
+
+
+def ground_grants(keys: FleetKeys) -> Grants:
+    published = [keys.target, keys.target_fix, keys.mission, keys.status, keys.cmd,
+                 keys.clock, keys.pose_fixes]  # fmt: skip
+    asked = [keys.mission, keys.mission_push, keys.status]
+    return {
+        "put": published,
+        "sub": keys.recorded_patterns(),
+        "query": asked,
+        "serve": asked,
+        "token": [keys.alive_ground],
+        "watch": [keys.alive_all],
+        "listeners": published,
+    }
+
+
+def monitor_grants(keys: FleetKeys) -> Grants:
+    return {
+        "sub": [keys.robot_states, keys.mission, keys.status],
+        "query": [keys.mission, keys.status],
+        "watch": [keys.alive_all],
+    }
+
+
+def _rules(party: str, grants: Grants) -> list[dict[str, Any]]:
+    """The Zenoh rules granting `grants`: one per (flow, message), its keys in order."""
+    by_message: dict[tuple[str, str], list[str]] = {}
+    for action, key_exprs in grants.items():
+        pairs = (("egress", "declare_subscriber"),) if action == "listeners" else _MESSAGES[action]
+        for pair in pairs:
+            listed = by_message.setdefault(pair, [])
+            listed.extend(k for k in key_exprs if k not in listed)
+    rules = []
+    for (flow, message), key_exprs in by_message.items():
+        rules.append({
+            "id": f"{party}-{flow}-{message}", "permission": "allow", "flows": [flow],
+            "messages": [message], "key_exprs": key_exprs,
+        })  # fmt: skip
+    return rules
 
 
 def access_policy(fleet_id: str, robots: list[str]) -> dict[str, Any]:
     """The router's `access_control` section for this fleet and these robots."""
     keys = FleetKeys(fleet_id)
-    everything = [f"{keys.root}/**"]
-    ground_keys = [keys.mission, keys.status, keys.cmd, keys.target]
+    parties = [(GROUND, ground_grants(keys)), (MONITOR, monitor_grants(keys))]
+    parties += [(robot_id, robot_grants(keys, robot_id)) for robot_id in robots]
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-
-    def party(name: str, its_rules: list[dict[str, Any]]) -> None:
+    for name, grants in parties:
+        its_rules = _rules(name, grants)
         rules.extend(its_rules)
         subjects.append({"id": name, "cert_common_names": [name]})
         policies.append({"id": name, "rules": [r["id"] for r in its_rules], "subjects": [name]})
-
-    party(GROUND, [
-        _rule("ground-in", "ingress", _ALL_MESSAGES, everything),
-        _rule("ground-out", "egress", _ALL_MESSAGES, everything),
-    ])  # fmt: skip
-    party(MONITOR, [
-        _rule("monitor-in", "ingress", _WATCH, everything),
-        _rule("monitor-out", "egress", _HEAR, everything),
-    ])  # fmt: skip
-    for robot_id in robots:
-        own = [keys.robot_state(robot_id), keys.pose_fix(robot_id), keys.truth(robot_id)]
-        heard = [*ground_keys, keys.robot_states, keys.pose_fix(robot_id), keys.clock]
-        queried = [keys.mission, keys.status]
-        party(robot_id, [
-            _rule(f"{robot_id}-pub", "ingress", ["put"], own),
-            _rule(f"{robot_id}-token", "ingress", ["liveliness_token"],
-                  [keys.alive_robot(robot_id)]),
-            _rule(f"{robot_id}-sub", "ingress", ["declare_subscriber"], heard),
-            _rule(f"{robot_id}-ask", "ingress", ["query"], queried),
-            _rule(f"{robot_id}-hear", "egress", ["put"], heard),
-            _rule(f"{robot_id}-answers", "egress", ["reply", "declare_queryable"], queried),
-            _rule(f"{robot_id}-watch", "ingress",
-                  ["declare_liveliness_subscriber", "liveliness_query"], [keys.alive_robots]),
-            _rule(f"{robot_id}-tokens", "egress", ["liveliness_token"], [keys.alive_robots]),
-            # so that its declared publishers learn who listens to its own keys: the notice
-            # carries the listener's pattern, which must be named as it is subscribed
-            _rule(f"{robot_id}-listeners", "egress", ["declare_subscriber"],
-                  [*own, keys.robot_states, keys.pose_fixes, keys.truths]),
-        ])  # fmt: skip
     return {
         "enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
         "policies": policies,

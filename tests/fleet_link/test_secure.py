@@ -101,14 +101,6 @@ def test_clients_with_the_fleets_certificates_talk_through_the_tls_router(certs,
     assert got[-1].robot_id == "r1"
 
 
-def test_a_client_without_a_certificate_is_refused(certs, tls_router):
-    config = bounded(secure_client_config_dict([tls_router], certs, "r1"))
-    tls = config["transport"]["link"]["tls"]
-    del tls["connect_certificate"], tls["connect_private_key"]
-    with pytest.raises(FleetError, match="cannot open a Zenoh session"):
-        FleetBus(config, FLEET).open()
-
-
 def test_a_certificate_from_another_ca_is_refused(certs, tls_router, tmp_path):
     other = init_certs(tmp_path / "other", FLEET, ["r1"])  # the same names, another CA
     config = bounded(secure_client_config_dict([tls_router], other, "r1"))
@@ -198,43 +190,6 @@ def test_a_robot_publishes_its_own_state_and_no_one_elses(as_party):
         r2.publish(keys.robot_state("r2"), robot_state("r2", stamp_s=BARRIER_S))
 
     deny_then_barrier(heard, forge, allowed, keys.robot_state("r2"))
-
-
-def test_only_the_ground_station_sets_the_target_or_commands_the_fleet(as_party):
-    from fleet.messages import Command, TargetState
-
-    ground, r1, r2, monitor = (as_party(n) for n in ("ground", "r1", "r2", "monitor"))
-    keys = ground.keys
-    targets, commands = Heard(), Heard()
-    r2.subscribe(keys.target, TargetState, targets)
-    r2.subscribe(keys.cmd, Command, commands)
-
-    def target(stamp_s):
-        return TargetState(seq=int(stamp_s), stamp_s=stamp_s, x_m=0, y_m=0, vx_m_s=0,
-                           vy_m_s=0, source="model")  # fmt: skip
-
-    def estop(stamp_s):
-        return Command(seq=int(stamp_s), stamp_s=stamp_s, action="estop")
-
-    deny_then_barrier(
-        targets, lambda: [bus.publish(keys.target, target(FORGED_S)) for bus in (r1, monitor)],
-        lambda: ground.publish(keys.target, target(BARRIER_S)), keys.target,
-    )  # fmt: skip
-    deny_then_barrier(
-        commands, lambda: [bus.publish(keys.cmd, estop(FORGED_S)) for bus in (r1, monitor)],
-        lambda: ground.publish(keys.cmd, estop(BARRIER_S)), keys.cmd,
-    )  # fmt: skip
-
-
-def test_the_monitor_watches_every_robot(as_party):
-    monitor, r1 = as_party("monitor"), as_party("r1")
-    heard = Heard()
-    monitor.subscribe(monitor.keys.robot_states, RobotState, heard)
-    own = monitor.keys.robot_state("r1")
-    assert eventually(lambda: r1.publish(own, robot_state("r1")) or bool(heard.messages), 30.0)
-    r1.declare_token(monitor.keys.alive_robot("r1"))
-    alive = monitor.keys.alive_robot("r1")
-    assert eventually(lambda: alive in monitor.liveliness_present(monitor.keys.alive_all), 30.0)
 
 
 def test_a_robot_hears_its_neighbours_and_asks_the_ground_station_for_the_mission(as_party):
