@@ -86,7 +86,19 @@ def cmd_router(args: argparse.Namespace) -> int:
 
         if certs is None or not args.fleet_id:
             raise FleetError("--robots needs --certs DIR and --fleet-id ID")
+        if args.no_access_control:
+            raise FleetError("--robots is the access policy: it cannot go with --no-access-control")
         policy = access_policy(args.fleet_id, args.robots)
+    elif certs is not None and not args.no_access_control:
+        # mutual TLS proves who a client is, not what it may do: without a policy every
+        # certified client (the monitor, any robot) may do anything in every fleet
+        raise FleetError(
+            "a TLS router without an access policy lets every certified client do anything "
+            "(a robot could set the target, the monitor push a mission): give --fleet-id ID "
+            "--robots r1,r2,… for the fleet's policy, or say --no-access-control"
+        )
+    elif certs is None and args.no_access_control:
+        raise FleetError("--no-access-control is for a TLS router (--certs DIR)")
     stop = stop_on_signals()
     try:
         config = router_config_dict(listen, certs=certs, access_control=policy)
@@ -491,6 +503,11 @@ def build_parser() -> argparse.ArgumentParser:
         "(needs --fleet-id)",
     )  # fmt: skip
     router.add_argument("--fleet-id", help="the fleet the policy is for")
+    router.add_argument(
+        "--no-access-control", action="store_true",
+        help="with --certs and no --robots: run the TLS router open to every certified "
+        "client (refused unless said)",
+    )  # fmt: skip
     router.set_defaults(func=cmd_router)
 
     run = sub.add_parser("run", help="the long-running ground station")

@@ -39,7 +39,8 @@ def tls_router_process(certs, log_dir, *policy):
 
 @pytest.fixture(scope="module")
 def tls_router(certs, tmp_path_factory):
-    with tls_router_process(certs, tmp_path_factory.mktemp("tls-router")) as endpoint:
+    logs = tmp_path_factory.mktemp("tls-router")
+    with tls_router_process(certs, logs, "--no-access-control") as endpoint:
         yield endpoint
 
 
@@ -276,3 +277,18 @@ def test_the_certs_and_router_commands_refuse_bad_robot_lists_with_one_line(tmp_
     assert main(["router", "--robots", "r1"]) == 2  # no --certs: no policy to enforce
     assert "--robots needs --certs DIR and --fleet-id ID" in capsys.readouterr().err
     assert not (tmp_path / "c").exists()
+
+
+def test_a_tls_router_without_a_policy_is_refused_unless_said(certs, capsys):
+    from ground_station.cli import main
+
+    listen = ["router", "--listen", f"tls/127.0.0.1:{free_tcp_port()}"]
+    assert main([*listen, "--certs", str(certs.directory)]) == 2
+    said = capsys.readouterr().err
+    assert "without an access policy" in said and "--no-access-control" in said
+    assert "--robots r1,r2" in said
+    both = [*listen, "--certs", str(certs.directory), "--fleet-id", FLEET, "--robots", "r1"]
+    assert main([*both, "--no-access-control"]) == 2
+    assert "cannot go with --no-access-control" in capsys.readouterr().err
+    assert main([*listen, "--no-access-control"]) == 2
+    assert "is for a TLS router" in capsys.readouterr().err
