@@ -3,16 +3,19 @@
 A fleet CA and X.509 v3 certificates signed by it, ECDSA P-256: the router's (serverAuth,
 with a SAN for every address clients dial), and one per client (clientAuth, CN = its
 id): the ground station, a read-only monitor and every robot. `ca.key` stays with the
-operator; a robot gets `ca.pem` and its own pair only. Keys are readable by their owner
-alone (0600). Uses the `cryptography` package (the `ground` extra).
+operator (encrypted with a passphrase if given one); a robot gets `ca.pem` and its own
+pair only. Keys are readable by their owner alone (0600) from the moment they exist.
+Uses the `cryptography` package (the `ground` extra).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import ipaddress
 import os
 import re
+import secrets
 from pathlib import Path
 from typing import Any
 
@@ -41,17 +44,45 @@ def _crypto() -> Any:
 
 
 def _write_key(path: Path, data: bytes) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "wb") as out:
-        out.write(data)
-    os.chmod(path, 0o600)  # also when the file was there with wider permissions
+    """Write a private key that no one else can read at any moment: into a new file of
+    mode 0600 in the same folder (O_EXCL and O_NOFOLLOW: never a file or a link that was
+    there), renamed over `path` once whole. An existing key file, whatever its mode, is
+    replaced, never rewritten: its old inode never holds the new key."""
+    temporary = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
+    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
+    try:
+        with os.fdopen(fd, "wb") as out:
+            os.fchmod(out.fileno(), 0o600)  # whatever the umask took away
+            out.write(data)
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            temporary.unlink()
+        raise
+
+
+def read_passphrase(path: Path) -> bytes:
+    """The CA key's passphrase from `path`: its first line, without the line's end."""
+    try:
+        text = path.read_bytes()
+    except OSError as err:
+        why = err.strerror or err
+        raise FleetError(f"cannot read the CA passphrase file {path}: {why}") from None
+    passphrase = text.splitlines()[0] if text.strip() else b""
+    if not passphrase:
+        raise FleetError(f"the CA passphrase file {path} is empty")
+    return passphrase
 
 
 def init_certs(
     directory: Path, fleet_id: str, robots: list[str],
     addresses: tuple[str, ...] = DEFAULT_ADDRESSES, force: bool = False,
+    ca_passphrase: bytes | None = None,
 ) -> CertPaths:  # fmt: skip
-    """Make the CA and every certificate; refuses to overwrite a CA unless `force`."""
+    """Make the CA and every certificate; refuses to overwrite a CA unless `force`.
+    With `ca_passphrase`, `ca.key` is written encrypted with it."""
     x509, hashes, serialization, ec, eku, name_oid = _crypto()
     check_id(fleet_id, "fleet id")
     for robot_id in robots:
@@ -72,11 +103,14 @@ def init_certs(
             x509.NameAttribute(name_oid.COMMON_NAME, common),
         ])  # fmt: skip
 
-    def pem_key(key: Any) -> bytes:
-        return key.private_bytes(
-            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-            serialization.NoEncryption(),
+    def pem_key(key: Any, passphrase: bytes | None = None) -> bytes:
+        encryption = (
+            serialization.NoEncryption() if passphrase is None
+            else serialization.BestAvailableEncryption(passphrase)
         )  # fmt: skip
+        return key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, encryption
+        )
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = name(f"zenoh-fleet {fleet_id} CA")
@@ -97,7 +131,7 @@ def init_certs(
         .sign(ca_key, hashes.SHA256())
     )  # fmt: skip
     certs.ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    _write_key(directory / "ca.key", pem_key(ca_key))
+    _write_key(directory / "ca.key", pem_key(ca_key, ca_passphrase))
 
     def leaf(common: str, usage: Any, sans: list[Any] | None) -> None:
         key = ec.generate_private_key(ec.SECP256R1())

@@ -417,7 +417,15 @@ def cmd_certs_init(args: argparse.Namespace) -> int:
 
     # the laptop's own commands dial the router on loopback: those names are always in
     addresses = tuple(dict.fromkeys([*DEFAULT_ADDRESSES, *(args.address or [])]))
-    certs = init_certs(args.dir, args.fleet_id, args.robots, addresses, force=args.force)
+    passphrase = None
+    if args.ca_passphrase_file is not None:
+        from ground_station.certs import read_passphrase
+
+        passphrase = read_passphrase(args.ca_passphrase_file)
+    certs = init_certs(
+        args.dir, args.fleet_id, args.robots, addresses, force=args.force,
+        ca_passphrase=passphrase,
+    )  # fmt: skip
     print(f"certs: {certs.directory} (CA, router for {', '.join(addresses)}, ground, monitor, "
           f"{', '.join(args.robots)}); keep ca.key off the robots")  # fmt: skip
     return 0
@@ -633,6 +641,10 @@ def build_parser() -> argparse.ArgumentParser:
         "(repeatable): the ground station's WLAN address, its host name",
     )  # fmt: skip
     init.add_argument("--force", action="store_true", help="replace an existing CA")
+    init.add_argument(
+        "--ca-passphrase-file", type=path_arg, metavar="FILE",
+        help="encrypt ca.key with the passphrase on this file's first line",
+    )  # fmt: skip
     init.set_defaults(func=cmd_certs_init)
 
     for command in (run, push, target, monitor, view, record, *_action_parsers(sub)):

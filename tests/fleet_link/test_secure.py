@@ -83,6 +83,52 @@ def test_init_refuses_to_replace_a_ca_and_bad_ids(certs, tmp_path):
     assert made.ca.is_file()
 
 
+def test_a_key_file_is_replaced_never_rewritten(tmp_path):
+    """A key file that was there readable by others (0644), or a link to another file:
+    the new key goes into a new 0600 file renamed over it, so the old file never holds it
+    and the link's target is never written."""
+    made = init_certs(tmp_path / "c", FLEET, ["r1"])
+    old_key = made.key("ground")
+    old_key.chmod(0o644)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.write_bytes(b"not a key")
+    made.key("r1").unlink()
+    made.key("r1").symlink_to(elsewhere)
+    with old_key.open("rb") as before:  # the file as it was, whatever replaces its name
+        old_bytes = old_key.read_bytes()
+        init_certs(tmp_path / "c", FLEET, ["r1"], force=True)
+        assert before.read() == old_bytes  # its inode never held the new key
+    assert old_key.read_bytes() != old_bytes
+    assert elsewhere.read_bytes() == b"not a key"
+    assert not made.key("r1").is_symlink()
+    for key in made.directory.glob("*.key"):
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
+    assert sorted(p.name for p in made.directory.iterdir() if p.name.startswith(".")) == []
+
+
+def test_the_ca_key_can_be_encrypted_with_a_passphrase(tmp_path, capsys):
+    from cryptography.hazmat.primitives.serialization import load_pem_private_key
+
+    from ground_station.cli import main
+
+    secret = tmp_path / "ca-passphrase"
+    secret.write_text("correct horse battery staple\n")
+    argv = ["certs", "init", str(tmp_path / "c"), "--fleet-id", FLEET, "--robots", "r1",
+            "--ca-passphrase-file", str(secret)]  # fmt: skip
+    assert main(argv) == 0
+    ca_key = (tmp_path / "c" / "ca.key").read_bytes()
+    with pytest.raises(TypeError, match="encrypted"):
+        load_pem_private_key(ca_key, None)
+    assert load_pem_private_key(ca_key, b"correct horse battery staple") is not None
+    # the leaves are not encrypted: the router and the clients load them as they are
+    assert load_pem_private_key((tmp_path / "c" / "r1.key").read_bytes(), None) is not None
+    secret.write_text("\n")
+    assert main([*argv[:2], str(tmp_path / "d"), *argv[3:]]) == 2
+    assert "is empty" in capsys.readouterr().err
+    assert main([*argv[:-1], str(tmp_path / "missing")]) == 2
+    assert "cannot read the CA passphrase file" in capsys.readouterr().err
+
+
 def bounded(config):
     """The same client, but giving up after 1.5 s instead of waiting for ever (a refusal
     takes milliseconds; the client would retry it for ever)."""
