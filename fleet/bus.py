@@ -103,8 +103,8 @@ class FleetBus:
         config = self._config
         if isinstance(config, dict) and "connect" in config:
             return ", ".join(config["connect"].get("endpoints") or []) or "(no endpoint)"
-        if isinstance(config, dict) and "connect/endpoints" in config:
-            return ", ".join(config["connect/endpoints"])
+        if isinstance(config, dict) and "connect/endpoints" in config.get("__overrides__", {}):
+            return ", ".join(config["__overrides__"]["connect/endpoints"])
         return "the endpoints of its configuration file"
 
     def __enter__(self) -> FleetBus:

@@ -172,14 +172,32 @@ def secure_client_config_dict(
     _require_tls(connect, "connect")
     certs.check(identity)
     config = client_config_dict("wlan", connect)
+    config["transport"]["link"]["tls"] = _client_tls(certs, identity)
+    return config
+
+
+def _client_tls(certs: CertPaths, identity: str) -> dict[str, Any]:
     # enable_mtls on the client too: without it the certificate is silently not sent
-    config["transport"]["link"]["tls"] = {
+    return {
         "root_ca_certificate": str(certs.ca),
         "enable_mtls": True,
         "connect_certificate": str(certs.cert(identity)),
         "connect_private_key": str(certs.key(identity)),
     }
-    return config
+
+
+def _secure_overrides(certs: CertPaths, identity: str) -> dict[str, Any]:
+    """What the secure profile sets in a user's own file, whatever the file says: a client
+    of the router (no peer links around its policy), listening nowhere, no scouting, and
+    mutual TLS with this identity's certificate (the whole `tls` section replaced)."""
+    certs.check(identity)
+    return {
+        "mode": "client",
+        "listen/endpoints": [],
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "transport/link/tls": _client_tls(certs, identity),
+    }
 
 
 def _require_tls(endpoints: list[str], what: str) -> None:
@@ -188,17 +206,30 @@ def _require_tls(endpoints: list[str], what: str) -> None:
         raise FleetError(f"the secure profile {what}s on tls/ endpoints only, not {plain}")
 
 
-def load_config_file(path: Path, connect: list[str] | None = None) -> dict[str, Any] | str:
-    """A user's json5 file as text (zenoh parses json5), with `connect` overriding its own."""
+def load_config_file(
+    path: Path, connect: list[str] | None = None,
+    secure: tuple[CertPaths, str] | None = None,
+) -> dict[str, Any] | str:  # fmt: skip
+    """A user's json5 file (zenoh parses json5), with `connect` overriding its own
+    endpoints; with `secure` (the fleet's certificates and the identity to show), the
+    secure profile's settings win over the file's and its endpoints must be tls/ ones."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise FleetError(f"cannot read Zenoh config {path}: {err.strerror or err}") from None
     except UnicodeDecodeError as err:
         raise FleetError(f"Zenoh config {path} is not UTF-8 text: {err}") from None
+    overrides: dict[str, Any] = {}
     if connect:
-        return {"__json5__": text, "connect/endpoints": [check_endpoint(e) for e in connect]}
-    return text
+        overrides["connect/endpoints"] = [check_endpoint(e) for e in connect]
+    if secure is not None:
+        if connect:
+            _require_tls(connect, "connect")
+        overrides |= _secure_overrides(*secure)
+    elif not overrides:
+        return text
+    return {"__json5__": text, "__overrides__": overrides, "__source__": str(path),
+            "__tls_only__": secure is not None}  # fmt: skip
 
 
 def to_zenoh(config: dict[str, Any] | str) -> Any:
@@ -210,11 +241,21 @@ def to_zenoh(config: dict[str, Any] | str) -> Any:
             return zenoh.Config.from_json5(config)
         if "__json5__" in config:
             built = zenoh.Config.from_json5(config["__json5__"])
-            built.insert_json5("connect/endpoints", json.dumps(config["connect/endpoints"]))
-            return built
-        return zenoh.Config.from_json5(json.dumps(config))
+            for key, value in config["__overrides__"].items():
+                built.insert_json5(key, json.dumps(value))
+        else:
+            return zenoh.Config.from_json5(json.dumps(config))
     except Exception as err:  # zenoh raises ZError / ValueError with its own text
         raise FleetError(f"invalid Zenoh configuration: {err}") from None
+    if config["__tls_only__"]:
+        endpoints = json.loads(built.get_json("connect/endpoints")) or []
+        if not endpoints or any(not str(e).startswith("tls/") for e in endpoints):
+            raise FleetError(
+                f"the secure profile connects on tls/ endpoints only: {config['__source__']} "
+                f"connects to {endpoints or 'nothing'} (give tls/HOST:PORT there or with "
+                "--connect)"
+            )
+    return built
 
 
 # --- the one argument group every command shares ------------------------------------------
@@ -245,11 +286,29 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
 def client_config_from_args(
     args: argparse.Namespace, identity: str = "ground"
 ) -> dict[str, Any] | str:
-    """The session a command opens: its own json5, or a profile; under `secure` it shows
-    the certificate named `identity` (ground, monitor, or a robot's id)."""
-    if getattr(args, "zenoh_config", None):
-        return load_config_file(args.zenoh_config, args.connect)
-    return profile_config(args.profile or "local", args.connect, args.certs, identity)
+    """The session a command opens (`client_config` from its flags)."""
+    return client_config(
+        args.profile or "local", args.connect, args.certs, identity,
+        getattr(args, "zenoh_config", None),
+    )  # fmt: skip
+
+
+def client_config(
+    profile: Profile, connect: list[str] | None, certs: Path | None, identity: str,
+    config_file: Path | None = None,
+) -> dict[str, Any] | str:  # fmt: skip
+    """The session a command or an agent opens: a profile's, or the user's own json5
+    file. Under `secure` it shows the certificate named `identity` (ground, monitor, or a
+    robot's id), and a file of one's own keeps its settings but never drops the secure
+    ones: they are laid over it."""
+    if config_file is None:
+        return profile_config(profile, connect, certs, identity)
+    secure = None
+    if profile == "secure":
+        if certs is None:
+            raise FleetError("the secure profile needs the fleet's certificates: --certs DIR")
+        secure = (CertPaths(certs), identity)
+    return load_config_file(config_file, connect, secure)
 
 
 def profile_config(

@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from fleet.bus import FleetBus
     from fleet.output import output_file
     from fleet.pacing import freeze_startup_objects
-    from fleet.zenoh_config import load_config_file, profile_config
+    from fleet.zenoh_config import client_config, to_zenoh
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
@@ -77,13 +77,11 @@ def run(args: argparse.Namespace) -> int:
     connect = args.connect or zc.connect
     config_file = args.zenoh_config or zc.config_file
     try:
-        zenoh_config = (
-            load_config_file(config_file, connect)
-            if config_file
-            else profile_config(
-                args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id
-            )
-        )
+        zenoh_config = client_config(
+            args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id,
+            config_file,
+        )  # fmt: skip
+        to_zenoh(zenoh_config)  # a file's own settings checked here, named as the file's
     except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
         raise FleetError(
             f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"

@@ -265,7 +265,8 @@ def test_a_robot_hears_its_neighbours_and_asks_the_ground_station_for_the_missio
 def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_config(certs, tmp_path):
     """`ground-station run --router --profile secure`: the router it hosts enforces the
     policy for the mission's ring; an agent whose robot config says `profile = "secure"`
-    joins with its own certificate and gets the mission."""
+    joins with its own certificate and gets the mission, also when its own Zenoh file
+    would make it a peer without a certificate (the secure settings win)."""
     from fleet.messages import Mission
     from fleet.sim.distributed import motor_url
 
@@ -277,6 +278,12 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
         f'robot_id = "r1"\nfleet_id = "{FLEET}"\nmotor_controller = "{url}"\n'
         "initial_pose = [0.0, 0.0, 0.0]\n"
         f'[zenoh]\nprofile = "secure"\nconnect = ["{endpoint}"]\ncerts = "{certs.directory}"\n'
+        'config_file = "zenoh-robot.json5"\n'
+    )
+    (tmp_path / "zenoh-robot.json5").write_text(
+        '{mode: "peer", listen: {endpoints: ["tcp/127.0.0.1:0"]}, '
+        "scouting: {multicast: {enabled: false}}, "
+        "transport: {link: {tls: {enable_mtls: false}, tx: {lease: 2000}}}}"
     )
     with ChildGroup(tmp_path / "logs") as children:
         children.start(

@@ -90,3 +90,72 @@ def test_a_router_listens_exactly_where_it_is_told():
     assert config["connect"]["endpoints"] == []
     assert config["scouting"]["multicast"]["enabled"] is False
     zenoh.Config.from_json5(json.dumps(config))
+
+
+HOSTILE_FILE = """{
+  mode: "peer",
+  connect: { endpoints: ["tcp/192.0.2.1:7447"] },
+  listen: { endpoints: ["tcp/0.0.0.0:7447"] },
+  scouting: { multicast: { enabled: true }, gossip: { enabled: true } },
+  transport: { link: { tls: { verify_name_on_connect: false }, tx: { lease: 3000 } } },
+}"""
+
+
+def test_a_file_of_ones_own_under_the_secure_profile_keeps_its_settings_but_not_over_tls(
+    tmp_path,
+):
+    """A robot's own json5 that would make it a peer listening everywhere, with plain
+    endpoints and no TLS: the secure profile's settings win, its other settings stay."""
+    import json
+
+    from fleet.zenoh_config import client_config, to_zenoh
+    from ground_station.certs import init_certs
+
+    certs = init_certs(tmp_path / "certs", "f", ["r1"])
+    own = tmp_path / "zenoh-robot.json5"
+    own.write_text(HOSTILE_FILE)
+    built = to_zenoh(client_config("secure", ["tls/192.0.2.1:7447"], certs.directory, "r1", own))
+
+    def get(key):
+        return json.loads(built.get_json(key))
+
+    assert get("mode") == "client" and get("listen/endpoints") == []
+    assert get("connect/endpoints") == ["tls/192.0.2.1:7447"]
+    assert get("scouting/multicast/enabled") is False and get("scouting/gossip/enabled") is False
+    tls = get("transport/link/tls")
+    assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is None  # default: on
+    assert tls["connect_certificate"] == str(certs.cert("r1"))
+    assert tls["root_ca_certificate"] == str(certs.ca)
+    assert get("transport/link/tx/lease") == 3000  # the file's own
+    # without endpoints given, the file's must be tls/ ones
+    with pytest.raises(FleetError, match=r"tls/ endpoints only: .*zenoh-robot.json5 connects"):
+        to_zenoh(client_config("secure", None, certs.directory, "r1", own))
+    with pytest.raises(FleetError, match="tls/ endpoints only"):
+        client_config("secure", ["tcp/192.0.2.1:7447"], certs.directory, "r1", own)
+    with pytest.raises(FleetError, match="--certs DIR"):
+        client_config("secure", None, None, "r1", own)
+    own.write_text('{connect: {endpoints: ["tls/192.0.2.1:7447"]}}')
+    built = to_zenoh(client_config("secure", None, certs.directory, "r1", own))
+    assert json.loads(built.get_json("connect/endpoints")) == ["tls/192.0.2.1:7447"]
+    # other profiles take the file as it is
+    own.write_text(HOSTILE_FILE)
+    assert client_config("wlan", None, None, "r1", own) == HOSTILE_FILE
+
+
+def test_a_command_under_the_secure_profile_with_its_own_file_keeps_tls(tmp_path):
+    import argparse
+    import json
+
+    from fleet.zenoh_config import add_zenoh_arguments, client_config_from_args, to_zenoh
+    from ground_station.certs import init_certs
+
+    certs = init_certs(tmp_path / "certs", "f", ["r1"])
+    own = tmp_path / "zenoh.json5"
+    own.write_text(HOSTILE_FILE)
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    args = parser.parse_args(["--profile", "secure", "--zenoh-config", str(own), "--certs",
+                              str(certs.directory), "--connect", "tls/127.0.0.1:7447"])  # fmt: skip
+    built = to_zenoh(client_config_from_args(args, "monitor"))
+    tls = json.loads(built.get_json("transport/link/tls"))
+    assert tls["connect_certificate"] == str(certs.cert("monitor"))
