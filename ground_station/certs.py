@@ -4,25 +4,24 @@ A fleet CA and X.509 v3 certificates signed by it, ECDSA P-256: the router's (se
 with a SAN for every address clients dial), and one per client (clientAuth, CN = its
 id): the ground station, a read-only monitor and every robot. `ca.key` stays with the
 operator (encrypted with a passphrase if given one); a robot gets `ca.pem` and its own
-pair only. Keys are readable by their owner alone (0600) from the moment they exist.
+pair only. Keys are readable by their owner alone (0600) from the moment they exist,
+as is `operator.secret`, which the live view's `clear`, `start` and `stop` ask for.
 Uses the `cryptography` package (the `ground` extra).
 """
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import ipaddress
-import os
 import re
-import secrets
 from pathlib import Path
 from typing import Any
 
 from fleet.errors import FleetError
 from fleet.keys import check_id
-from fleet.output import output_folder
+from fleet.output import output_folder, write_private_file
 from fleet.zenoh_config import CertPaths
+from ground_station.operator_secret import SECRET_FILE, make_secret
 
 CLIENTS = ("ground", "monitor")  # besides the robots
 VALID_DAYS = 825  # the longest TLS clients accept for a leaf; rotate before then
@@ -41,26 +40,6 @@ def _crypto() -> Any:
             "(in a checkout, uv sync installs it)"
         ) from None
     return x509, hashes, serialization, ec, ExtendedKeyUsageOID, NameOID
-
-
-def _write_key(path: Path, data: bytes) -> None:
-    """Write a private key that no one else can read at any moment: into a new file of
-    mode 0600 in the same folder (O_EXCL and O_NOFOLLOW: never a file or a link that was
-    there), renamed over `path` once whole. An existing key file, whatever its mode, is
-    replaced, never rewritten: its old inode never holds the new key."""
-    temporary = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
-    fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
-    try:
-        with os.fdopen(fd, "wb") as out:
-            os.fchmod(out.fileno(), 0o600)  # whatever the umask took away
-            out.write(data)
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            temporary.unlink()
-        raise
 
 
 def read_passphrase(path: Path) -> bytes:
@@ -131,7 +110,7 @@ def init_certs(
         .sign(ca_key, hashes.SHA256())
     )  # fmt: skip
     certs.ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    _write_key(directory / "ca.key", pem_key(ca_key, ca_passphrase))
+    write_private_file(directory / "ca.key", pem_key(ca_key, ca_passphrase))
 
     def leaf(common: str, usage: Any, sans: list[Any] | None) -> None:
         key = ec.generate_private_key(ec.SECP256R1())
@@ -148,11 +127,12 @@ def init_certs(
             builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
         cert = builder.sign(ca_key, hashes.SHA256())
         certs.cert(common).write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-        _write_key(certs.key(common), pem_key(key))
+        write_private_file(certs.key(common), pem_key(key))
 
     leaf("router", eku.SERVER_AUTH, [_san(x509, address) for address in addresses])
     for client in (*CLIENTS, *robots):
         leaf(client, eku.CLIENT_AUTH, None)
+    make_secret(directory / SECRET_FILE)  # the live view's, for clear, start and stop
     return certs
 
 

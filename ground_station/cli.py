@@ -200,6 +200,8 @@ class _ViewSettings:
     backlog_messages: int
     tls: Any  # ViewTls | None
     serve: bool  # live; else only into the recording
+    operator_secret: Any = None  # OperatorSecret | None: served with its services
+    secret_is_new: bool = False  # made now: shown once
 
 
 def _view_settings(args: argparse.Namespace, recording: bool) -> _ViewSettings | None:
@@ -212,7 +214,7 @@ def _view_settings(args: argparse.Namespace, recording: bool) -> _ViewSettings |
         _require_view()
     elif not (recording and installed("foxglove")):
         return None
-    from ground_station.view import ViewTls, parse_listen
+    from ground_station.view import ViewTls, parse_listen, services_allowed
 
     host, port = parse_listen(args.view_listen)
     if (args.view_tls_cert is None) != (args.view_tls_key is None):
@@ -220,7 +222,16 @@ def _view_settings(args: argparse.Namespace, recording: bool) -> _ViewSettings |
     tls = None
     if args.view_tls_cert is not None:
         tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
-    return _ViewSettings(host, port, args.view_hz, args.view_backlog, tls, serve=bool(args.view))
+    secret, secret_is_new = None, False
+    if args.view and services_allowed(host, tls is not None):
+        from ground_station.operator_secret import default_path, load_or_make
+
+        path = args.operator_secret or default_path(getattr(args, "certs", None))
+        secret, secret_is_new = load_or_make(path)
+    return _ViewSettings(
+        host, port, args.view_hz, args.view_backlog, tls, serve=bool(args.view),
+        operator_secret=secret, secret_is_new=secret_is_new,
+    )  # fmt: skip
 
 
 def _start_view(
@@ -234,12 +245,20 @@ def _start_view(
         bus, host=settings.host, port=settings.port, view_hz=settings.view_hz,
         tls=settings.tls, serve=settings.serve, backlog_messages=settings.backlog_messages,
         recorder=recording.recorder if recording is not None else None,
+        operator_secret=settings.operator_secret,
     )  # fmt: skip
     if view.server is not None:
         print(f"view: {view.url}", flush=True)
         print(f"view app: {app_url(view.url)}", flush=True)
+        secret = settings.operator_secret
         if not view.services_offered:
             print("view: operator services off (not on loopback, and no --view-tls-cert)",
+                  flush=True)  # fmt: skip
+        elif settings.secret_is_new:
+            print(f"view: operator secret for clear, start and stop (new, shown once): "
+                  f"{secret.value} (kept in {secret.path})", flush=True)  # fmt: skip
+        else:
+            print(f"view: operator secret for clear, start and stop: in {secret.path}",
                   flush=True)  # fmt: skip
     start_view_thread(view, stop)
     return view
@@ -427,7 +446,8 @@ def cmd_certs_init(args: argparse.Namespace) -> int:
         ca_passphrase=passphrase,
     )  # fmt: skip
     print(f"certs: {certs.directory} (CA, router for {', '.join(addresses)}, ground, monitor, "
-          f"{', '.join(args.robots)}); keep ca.key off the robots")  # fmt: skip
+          f"{', '.join(args.robots)}, the view's operator secret); keep ca.key and "
+          "operator.secret off the robots")  # fmt: skip
     return 0
 
 
@@ -485,6 +505,11 @@ def _add_view_arguments(parser: argparse.ArgumentParser) -> None:
         help="serve wss:// with this certificate (needed for the operator services off loopback)",
     )  # fmt: skip
     parser.add_argument("--view-tls-key", type=path_arg, metavar="PEM", help="its PKCS#8 key")
+    parser.add_argument(
+        "--operator-secret", type=path_arg, metavar="FILE",
+        help="the secret the view's clear, start and stop ask for (made there if missing; "
+        "default: operator.secret in --certs DIR, else ~/.local/state/zenoh-fleet/)",
+    )  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,7 +10,9 @@ for a viewer: a slow viewer loses its own frames (the SDK's per-client backlog).
 Services (`estop`, `clear`, `start`, `stop`; request `{"robot_id": ID}` or `{}` for every
 robot) publish the same `Command` as `ground-station estop` and friends, from the server's
 thread, whatever the view's loop is doing. They are offered only on a loopback address or
-over TLS (`tls_cert`/`tls_key`): never open on a network without it.
+over TLS (`tls_cert`/`tls_key`): never open on a network without it. `clear`, `start` and
+`stop` also need the operator secret in the request (`"secret"`): TLS proves the view to
+the viewer, not the viewer to the view. `estop` is open to every viewer.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from fleet.pacing import Pacer
 from fleet.recording import McapRecorder
+from ground_station.operator_secret import PLACEHOLDER, OperatorSecret
 from ground_station.station import send_command
 from ground_station.view_frames import ViewFrames
 from ground_station.view_model import FleetPicture, Picture
@@ -48,7 +51,11 @@ STOP_WAIT_S = 2.0  # for the server to close its connections at exit
 _REQUEST_SCHEMA = {
     "title": "FleetAction",
     "type": "object",
-    "properties": {"robot_id": {"type": ["string", "null"], "pattern": f"^{ID_PATTERN}$"}},
+    "properties": {
+        "robot_id": {"type": ["string", "null"], "pattern": f"^{ID_PATTERN}$"},
+        # the operator secret: clear, start and stop need it, estop does not
+        "secret": {"type": "string"},
+    },
     "additionalProperties": False,
 }
 _RESPONSE_SCHEMA = {
@@ -133,11 +140,13 @@ class FleetView:
         serve: bool = True,
         recorder: McapRecorder | None = None,
         backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES,
+        operator_secret: OperatorSecret | None = None,
     ) -> None:
         if not view_hz > 0:
             raise FleetError(f"view rate must be positive, got {view_hz}")
         self.bus = bus
         self.view_hz = view_hz
+        self.operator_secret = operator_secret  # None: clear, start and stop refused
         self.picture = FleetPicture()
         self.context = Context()
         self.recorder = recorder
@@ -202,15 +211,19 @@ class FleetView:
     # --- services -------------------------------------------------------------------------
     def _service(self, action: str) -> Service:
         def handle(request: foxglove.ServiceRequest) -> bytes:
-            robot_id = None
+            body: dict[str, Any] = {}
             if request.payload.strip():
                 try:
                     body = json.loads(request.payload)
                 except ValueError:
                     raise FleetError("the request is not JSON") from None
-                if not isinstance(body, dict) or set(body) - {"robot_id"}:
-                    raise FleetError('expected {"robot_id": ID} or {} for every robot')
-                robot_id = body.get("robot_id")
+                if not isinstance(body, dict) or set(body) - {"robot_id", "secret"}:
+                    raise FleetError(
+                        'expected {"robot_id": ID} or {} for every robot, and "secret"'
+                    )
+            if action != "estop":
+                self._check_secret(action, body.get("secret"))
+            robot_id = body.get("robot_id")
             if robot_id is not None:
                 if not isinstance(robot_id, str):
                     raise FleetError("robot_id must be a string or null")
@@ -225,6 +238,23 @@ class FleetView:
             response=_json_schema(_RESPONSE_SCHEMA),
         )
         return Service(action, schema=schema, handler=handle)
+
+    def _check_secret(self, action: str, given: object) -> None:
+        """FleetError (the viewer's refusal) unless `given` is the operator secret."""
+        secret = self.operator_secret
+        if secret is None:
+            raise FleetError(f"{action} refused: this view has no operator secret")
+        if secret.admits(given):
+            return
+        where = f"the ground station's {secret.path.name}"
+        if given is None:
+            why = f'needs the operator secret: send "secret" with the request (it is in {where})'
+        elif given == PLACEHOLDER:
+            why = f"needs the operator secret pasted over {PLACEHOLDER} (it is in {where})"
+        else:
+            why = f"refused: not the operator secret (it is in {where})"
+        _log.warning("view: %s refused, no operator secret (%s)", action, type(given).__name__)
+        raise FleetError(f"{action} {why}")
 
     # --- the loop -------------------------------------------------------------------------
     def _drain(self) -> None:

@@ -177,6 +177,7 @@ def run_distributed(
         if options.view is not None:
             print(recorder.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
             print(recorder.wait_for_line("view app: ", START_TIMEOUT_S).strip(), flush=True)
+            print(recorder.wait_for_line("view: operator ", START_TIMEOUT_S).strip(), flush=True)
         for agent in agents:
             agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
         by_id = {agent.name: agent for agent in agents}

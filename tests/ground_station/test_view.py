@@ -21,6 +21,7 @@ from fleet.messages import Command, FleetStatus, RobotState, SimTruth, TargetSta
 from fleet.mission import mission_from_scenario
 from fleet.recording import McapRecorder
 from fleet.scenario_files import load_scenario
+from ground_station.operator_secret import PLACEHOLDER, make_secret
 from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
 from ground_station.view_frames import STATIC_PERIOD_S
 from ground_station.view_model import (
@@ -216,10 +217,11 @@ def live_view(tmp_path):
     """A view served and recorded (`view.recorder.path`), its bus, mission, commands seen."""
     mission = mission_with_obstacles()
     recorder = McapRecorder(tmp_path / "view.mcap")
+    secret = make_secret(tmp_path / "operator.secret")
     with FleetBus(ISOLATED, "v") as bus:
         commands = []
         bus.subscribe(bus.keys.cmd, Command, lambda key, c: commands.append(c))
-        view = FleetView(bus, port=0, view_hz=50.0, recorder=recorder)
+        view = FleetView(bus, port=0, view_hz=50.0, recorder=recorder, operator_secret=secret)
         view.picture.on_mission("m", mission)
         try:
             yield view, bus, mission, commands
@@ -510,16 +512,88 @@ def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
             "estop", "clear", "start", "stop",
         }  # fmt: skip
         assert client.call("estop", {}) == ("ok", b'{"action": "estop", "robot_id": null}')
-        status, _ = client.call("stop", {"robot_id": mission.ring[2]})
+        secret = view.operator_secret.value
+        status, _ = client.call("stop", {"robot_id": mission.ring[2], "secret": secret})
         assert status == "ok"
         for bad in ({"robot_id": "R1!"}, {"robot": "r1"}, {"robot_id": 3}):
-            status, why = client.call("start", bad)
+            status, why = client.call("start", {**bad, "secret": secret})
             assert status == "failure" and b"robot" in why, (bad, why)
         client.wait_for(lambda c: len(commands) >= 2)
     assert [(c.action, c.robot_id) for c in commands] == [
         ("estop", None), ("stop", mission.ring[2]),
     ]  # fmt: skip
     assert commands[0].seq < commands[1].seq  # one session, counting: never taken for a replay
+
+
+def test_clear_start_and_stop_need_the_operator_secret_and_estop_does_not(live_view):
+    """Anyone who reaches the view's port may stop the fleet; only a viewer holding the
+    operator secret may release an e-stop, start it or stop it."""
+    view, _, _, commands = live_view
+    secret = view.operator_secret.value
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        for action in ("clear", "start", "stop"):
+            for request, complaint in (
+                ({}, b"needs the operator secret: send"),
+                ({"secret": PLACEHOLDER}, b"pasted over PASTE-THE-OPERATOR-SECRET"),
+                ({"secret": secret[:-1] + ("x" if secret[-1] != "x" else "y")}, b"refused"),
+                ({"secret": 42}, b"refused"),
+            ):
+                status, why = client.call(action, request)
+                assert status == "failure" and complaint in why, (action, request, why)
+                assert b"operator.secret" in why and secret.encode() not in why
+        assert client.call("estop", {})[0] == "ok"  # nothing asked of an e-stop
+        for action in ("clear", "start", "stop"):
+            assert client.call(action, {"secret": secret})[0] == "ok"
+        client.wait_for(lambda c: len(commands) >= 4)
+    assert [c.action for c in commands] == ["estop", "clear", "start", "stop"]
+
+
+def test_a_view_with_no_operator_secret_obeys_only_the_estop():
+    with FleetBus(ISOLATED, "v") as bus:
+        view = FleetView(bus, port=0)
+        try:
+            with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+                status, why = client.call("clear", {"secret": "x" * 32})
+                assert status == "failure" and b"has no operator secret" in why
+                assert client.call("estop", {})[0] == "ok"
+        finally:
+            view.close()
+
+
+def test_the_shipped_layout_sends_the_secrets_placeholder_where_it_is_needed():
+    layout = json.loads((ROOT / "docs" / "foxglove" / "zenoh-fleet-layout.json").read_text())
+    calls = {c["serviceName"]: json.loads(c["requestPayload"])
+             for k, c in layout["configById"].items() if k.startswith("CallService")}  # fmt: skip
+    assert calls["estop"] == {}
+    assert {name: body for name, body in calls.items() if name != "estop"} == {
+        name: {"secret": PLACEHOLDER} for name in calls if name != "estop"
+    }
+    assert {"clear", "start"} <= set(calls)
+    docs = (ROOT / "docs" / "foxglove.md").read_text()
+    assert PLACEHOLDER in docs and "operator.secret" in docs
+
+
+def test_the_view_command_makes_its_secret_once_and_keeps_it(tmp_path, capsys):
+    import stat
+
+    from fleet.errors import FleetError
+    from ground_station.cli import _view_settings, build_parser
+
+    path = tmp_path / "state" / "operator.secret"
+    argv = ["view", "--view-listen", "127.0.0.1:0", "--operator-secret", str(path)]
+    first = _view_settings(build_parser().parse_args(argv), recording=False)
+    assert first.secret_is_new and path.read_text().strip() == first.operator_secret.value
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    again = _view_settings(build_parser().parse_args(argv), recording=False)
+    assert not again.secret_is_new and again.operator_secret == first.operator_secret
+    path.chmod(0o644)
+    with pytest.raises(FleetError, match="readable by others"):
+        _view_settings(build_parser().parse_args(argv), recording=False)
+    # off loopback without TLS the services are off, and no secret is made
+    elsewhere = tmp_path / "other.secret"
+    argv = ["view", "--view-listen", "0.0.0.0:0", "--operator-secret", str(elsewhere)]
+    assert _view_settings(build_parser().parse_args(argv), recording=False).operator_secret is None
+    assert not elsewhere.exists()
 
 
 def test_a_view_over_tls_serves_wss_with_the_fleet_certificates(tmp_path):
