@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import json
 import sys
 import threading
 import time
@@ -106,6 +107,32 @@ class FleetBus:
         if isinstance(config, dict) and "connect/endpoints" in config.get("__overrides__", {}):
             return ", ".join(config["__overrides__"]["connect/endpoints"])
         return "the endpoints of its configuration file"
+
+    def sibling(self) -> FleetBus:
+        """A second session like this one (the same router, the same identity), listening
+        nowhere: to see what this one sends as others do, through the router. Not open."""
+        config = self._config
+        if isinstance(config, str):
+            config = {"__json5__": config, "__overrides__": {}, "__tls_only__": False,
+                      "__source__": "the Zenoh configuration"}  # fmt: skip
+        if "__json5__" in config:
+            overrides = {**config["__overrides__"], "listen/endpoints": []}
+            return FleetBus({**config, "__overrides__": overrides}, self.keys.fleet_id)
+        return FleetBus({**config, "listen": {"endpoints": []}}, self.keys.fleet_id)
+
+    def is_client(self) -> bool:
+        """A client of a router (every profile's session is)."""
+        return bool(json.loads(self._zconfig.get_json("mode")) == "client")
+
+    def certificate(self) -> str | None:
+        """The certificate this session presents (secure profile), as configured."""
+        config = self._config
+        if isinstance(config, str):
+            return None
+        tls = config.get("__overrides__", {}).get("transport/link/tls")
+        if tls is None:
+            tls = config.get("transport", {}).get("link", {}).get("tls", {})
+        return tls.get("connect_certificate")
 
     def __enter__(self) -> FleetBus:
         return self.open() if self._session is None else self
@@ -247,11 +274,17 @@ class FleetBus:
         return message
 
     def subscribe_queue(
-        self, pattern: str, model: type[M], capacity: int = 1024, skip_key: str | None = None
-    ) -> MessageQueue[M]:
+        self, pattern: str, model: type[M], capacity: int = 1024, skip_key: str | None = None,
+        remote_only: bool = False,
+    ) -> MessageQueue[M]:  # fmt: skip
         """Samples on `pattern` kept in a ring of the newest `capacity` (no Python thread is
-        woken per sample); `MessageQueue.drain()` validates them in the caller's thread."""
-        subscriber = self.session.declare_subscriber(pattern, zenoh.handlers.RingChannel(capacity))
+        woken per sample); `MessageQueue.drain()` validates them in the caller's thread.
+        `remote_only`: none of this session's own puts (an agent hears every robot's state
+        but its own, so one on its own key is another agent's)."""
+        origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
+        subscriber = self.session.declare_subscriber(
+            pattern, zenoh.handlers.RingChannel(capacity), allowed_origin=origin
+        )
         self._handles.append(subscriber)
         return MessageQueue(self, subscriber, model, skip_key)
 

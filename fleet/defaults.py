@@ -168,6 +168,12 @@ MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it
 # Lockstep: how long (wall s) an agent waits for the previous tick's states it was told of
 # before it goes on without them (a participant that died between two ticks).
 LOCKSTEP_INPUT_WAIT_S = 2.0
+# An agent whose own state has not come back through the router this long after it
+# connected fails (a certificate of another robot's, a policy that does not list it).
+AGENT_STATE_ECHO_S = 2.0
+# An agent that finds its robot id's token held waits this long for that agent's state,
+# to say when it was last heard.
+AGENT_OTHER_HEARD_WAIT_S = 0.5
 # No telemetry for this long and the agent counts its motor-controller link as down.
 AGENT_TELEMETRY_TIMEOUT_S = 0.1
 # After its motor controller opens, an agent stands still this long: zero-velocity updates

@@ -31,6 +31,7 @@ from fleet.bus import FleetBus, MessageQueue
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
+    PROCESS_SESSION_ID,
     Command,
     FleetStatus,
     Mission,
@@ -46,6 +47,7 @@ from robot_agent.config import RobotAgentConfig
 from robot_agent.core import AgentCore, TickResult, within_fleet
 from robot_agent.ekf import PlanarEkf
 from robot_agent.estimator import TelemetryEstimator
+from robot_agent.identity import check_id_free, confirm_state_passes
 from robot_agent.stats import AgentStats
 
 _log = logging.getLogger(__name__)
@@ -67,6 +69,11 @@ class _Inbox:
 # are not all in yet (rare: the clock counted them, so they are on their way).
 _LOCKSTEP_POLL_S = 0.0002
 _NEIGHBOURS_MAX = 1000  # robots remembered; a flood of made-up ids cannot grow memory
+# agents remembered per robot id (two or more: a duplicate id), each for this long after
+# its newest state; a restarted agent's old session is forgotten then
+_SESSIONS_PER_ID_MAX = 8
+_SESSION_MEMORY_S = 5.0
+CONNECTING = "connecting: checking that the router passes this robot's state"
 
 
 def _as_of(history: collections.deque[M], sim_tick: int | None) -> M | None:
@@ -123,6 +130,13 @@ class RobotAgent:
         self.target_queue: MessageQueue[TargetState] | None = None
         self.state_queue: MessageQueue[RobotState] | None = None
         self.fix_queue: MessageQueue[PoseFix] | None = None
+        # states on this robot's own key from another agent: a duplicate robot id
+        self.self_queue: MessageQueue[RobotState] | None = None
+        self.as_self: RobotState | None = None  # the newest such state
+        self._duplicate_said: str | None = None  # the other agent's session, once said
+        # each robot id's newest state per agent (session); ids heard from two or more
+        self.sessions: dict[str, dict[str, RobotState]] = {}
+        self.shared_ids: set[str] = set()
         self.estimator: TelemetryEstimator | None = None
         self.seq = 0
         self.deadline_misses = 0
@@ -187,6 +201,16 @@ class RobotAgent:
                     if stop is not None and stop.is_set():
                         return
                     self.lock.wait(0.1)
+        # its id is its own: no other agent holds it, and the router passes its state
+        check_id_free(
+            bus, self.robot_id, self._heard_as_self, defaults.AGENT_OTHER_HEARD_WAIT_S,
+            wall_clock=not self.sim_time,
+        )  # fmt: skip
+        if bus.is_client():  # (a session of peers without a router has none to check)
+            confirm_state_passes(
+                bus, self.robot_id, self._publish_connecting, stop or threading.Event(),
+                defaults.AGENT_STATE_ECHO_S,
+            )  # fmt: skip
         bus.declare_token(keys.alive_robot(self.robot_id))
 
     def subscribe_streams(self) -> None:
@@ -198,6 +222,8 @@ class RobotAgent:
         own = keys.robot_state(self.robot_id)
         self.state_queue = bus.subscribe_queue(keys.robot_states, RobotState, 1024, own)
         self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
+        # its own key, from other sessions only: empty unless another agent has its id
+        self.self_queue = bus.subscribe_queue(own, RobotState, 16, remote_only=True)
 
     def _on_mission(self, key: str, mission: Mission) -> None:
         with self.lock:
@@ -248,6 +274,15 @@ class RobotAgent:
             self._on_state(key, state)
         for key, fix in self.fix_queue.drain():
             self._on_pose_fix(key, fix)
+        if self.self_queue is not None:
+            for _key, state in self.self_queue.drain():
+                if state.session_id != PROCESS_SESSION_ID:
+                    self.as_self = state
+
+    def _heard_as_self(self) -> RobotState | None:
+        """The newest state another agent published as this robot (before the loop runs)."""
+        self._drain_streams()
+        return self.as_self
 
     def _on_target(self, key: str, target: TargetState) -> None:
         with self.lock:
@@ -257,6 +292,8 @@ class RobotAgent:
     def _on_state(self, key: str, state: RobotState) -> None:
         if state.robot_id == self.robot_id:
             return
+        if self.sim_time and state.sim_tick is None:
+            return  # an agent's connecting state: no tick's input
         with self.lock:
             history = self.neighbours.get(state.robot_id)
             if history is None:
@@ -264,7 +301,24 @@ class RobotAgent:
                     return
                 history = self.neighbours[state.robot_id] = collections.deque(maxlen=4)
             history.append(state)
+            self._count_session(state)
             self.lock.notify_all()
+
+    def _count_session(self, state: RobotState) -> None:
+        """Under the lock: remember the newest state of each agent publishing as a robot
+        id; two at once are two robots, both of them repellers."""
+        by_session = self.sessions.setdefault(state.robot_id, {})
+        if state.session_id not in by_session and len(by_session) >= _SESSIONS_PER_ID_MAX:
+            return
+        by_session[state.session_id] = state
+        if len(by_session) > 1:
+            for session_id, old in list(by_session.items()):
+                if state.stamp_s - old.stamp_s > _SESSION_MEMORY_S:
+                    del by_session[session_id]
+        if len(by_session) > 1:
+            self.shared_ids.add(state.robot_id)
+        else:
+            self.shared_ids.discard(state.robot_id)
 
     def _on_pose_fix(self, key: str, fix: PoseFix) -> None:
         with self.lock:
@@ -407,6 +461,12 @@ class RobotAgent:
                 state = _as_of(history, sim_tick)
                 if state is not None:
                     neighbours[robot_id] = state
+            also_there = [
+                other for robot_id in self.shared_ids
+                for other in self.sessions[robot_id].values()
+                if robot_id not in neighbours
+                or other.session_id != neighbours[robot_id].session_id
+            ]  # fmt: skip
         # now, after the inputs were taken: none of them is newer than the tick's time
         now_s = self.now_s()
         core = self.core
@@ -419,6 +479,10 @@ class RobotAgent:
         state_timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
         for fix in fixes:
             self._fuse_fix(fix, now_s, state_timeout_s)
+        as_self = self.as_self
+        duplicate = None
+        if as_self is not None and abs(now_s - as_self.stamp_s) <= state_timeout_s:
+            duplicate = as_self.session_id
         pose = estimator.pose if estimator is not None else (math.nan,) * 3
         link_state = self.motor.link_state
         link_ok = (
@@ -428,8 +492,11 @@ class RobotAgent:
         result = core.tick(
             now_s, pose, link_ok, link_state, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
-            motor_fault=link_ok and self._motor_fault,
+            motor_fault=link_ok and self._motor_fault, duplicate_session=duplicate,
+            also_there=also_there,
         )  # fmt: skip
+        if duplicate != self._duplicate_said:
+            self._say_duplicate(duplicate)
         if result.wheels_rad_s is None:
             self._stop_wheels()
         else:
@@ -460,6 +527,26 @@ class RobotAgent:
         self.ticks += 1
         return result
 
+    def _say_duplicate(self, session_id: str | None) -> None:
+        """Say (once each way) that another agent publishes as this robot, or no longer."""
+        if session_id is not None:
+            print(f"robot-agent {self.robot_id}: duplicate robot id: another agent (session "
+                  f"{session_id}) publishes as {self.robot_id}; waiting until it stops",
+                  flush=True)  # fmt: skip
+        else:
+            print(f"robot-agent {self.robot_id}: the other agent with this robot id is "
+                  "no longer heard", flush=True)  # fmt: skip
+        self._duplicate_said = session_id
+
+    def _publish_connecting(self) -> None:
+        """A state saying the agent is connecting (no pose, no command), before its loop."""
+        estimator = self.estimator
+        pose = estimator.pose if estimator is not None else (math.nan,) * 3
+        result = TickResult(
+            "waiting", CONNECTING, None, 0.0, 0.0, (math.nan, math.nan), None, None, None, None
+        )
+        self._publish(result, pose, self.now_s(), self.motor.link_state, None, with_truth=False)
+
     def _fuse_fix(self, fix: PoseFix, now_s: float, timeout_s: float) -> None:
         if self.estimator is None or not abs(now_s - fix.stamp_s) <= timeout_s:
             return
@@ -477,7 +564,7 @@ class RobotAgent:
 
     def _publish(
         self, result: TickResult, pose: tuple[float, float, float], now_s: float,
-        link_state: str, sim_tick: int | None,
+        link_state: str, sim_tick: int | None, with_truth: bool = True,
     ) -> None:  # fmt: skip
         # null where a state could not carry it: not finite, or a diverged estimate
         known = math.isfinite(pose[2]) and within_fleet(pose[0], pose[1], *result.bias_m)
@@ -500,7 +587,7 @@ class RobotAgent:
         self.seq += 1
         try:
             self.bus.publish(self.keys.robot_state(self.robot_id), state)
-            truth = self.motor.truth()
+            truth = self.motor.truth() if with_truth else None
             if truth is not None:
                 self.bus.publish(
                     self.keys.truth(self.robot_id),

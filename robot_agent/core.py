@@ -10,7 +10,7 @@ with `reason` saying which; an e-stop is latched until `clear`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
@@ -137,12 +137,18 @@ class AgentCore:
         estimate_note: str | None = None,
         present: frozenset[str] | None = None,
         motor_fault: bool = False,
+        duplicate_session: str | None = None,
+        also_there: Sequence[RobotState] = (),
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
         still to learn the gyro bias, waiting for the first pose fix), or None.
         `motor_fault`: the motor controller's latest telemetry reports a driver fault (it
         holds the wheels at zero until the fault clears): mode `fault`, whatever the
         robot was told, until then; only a latched e-stop shows first.
+        `duplicate_session`: another agent (this session id) publishes as this robot now:
+        mode `waiting`, wheels stopped, whatever the robot was told, until it is no longer
+        heard. `also_there`: further agents' states on robot ids already in `neighbours`
+        (a duplicate id: each is a robot), which repel while they are fresh.
 
         A ring member is alive when its state is fresher than `state_timeout_s` and, if
         `present` is given (the robots whose liveliness token is there), its token is
@@ -184,6 +190,12 @@ class AgentCore:
             return stopped("estop", "e-stop (clear to release)")
         if motor_fault:
             return stopped("fault", "the motor controller reports a motor fault")
+        if duplicate_session is not None:
+            return stopped(
+                "waiting",
+                f"duplicate robot id: another agent (session {duplicate_session}) publishes "
+                f"as {self.robot_id}",
+            )
         if self.told == "idle":
             return stopped("idle", "not started")
         if self.told == "stopped":
@@ -220,6 +232,13 @@ class AgentCore:
             repellers.append(other)
             if robot_id == front_id and robot_id in fresh:
                 front_bias = other
+        for state in also_there:  # the second robot of a duplicate id, while heard
+            if (
+                state.bias_x_m is not None
+                and state.bias_y_m is not None
+                and (abs(now_s - state.stamp_s) <= mission.state_timeout_s)
+            ):
+                repellers.append((state.bias_x_m, state.bias_y_m))
         repeller_xy = ctx.obstacle_xy_m + repellers
         repeller_r = ctx.obstacle_radius_m + [0.0] * len(repellers)
         assert ring_spec is not None  # set with ctx

@@ -63,7 +63,7 @@ def test_the_fleet_ca_signs_a_server_and_a_client_certificate_per_party(certs):
         assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == name
         usage = cert.extensions.get_extension_for_class(x509.ExtendedKeyUsage).value
         assert list(usage) == [ExtendedKeyUsageOID.CLIENT_AUTH]
-    for key in certs.directory.glob("*.key"):
+    for key in [*certs.directory.glob("*.key"), certs.directory / "operator.secret"]:
         assert stat.S_IMODE(key.stat().st_mode) == 0o600, key
 
 
@@ -298,6 +298,26 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
             heard = Heard()
             robot.subscribe(robot.keys.robot_states, RobotState, heard)
             assert eventually(lambda: len(heard.messages) >= 10, 30.0)  # r1's, via the policy
+        assert agent.alive()
+        # r2 configured with r1's certificate (copied as r2's): it connects and hears the
+        # fleet, but the router drops everything it publishes as r2; it says so and stops
+        borrowed = tmp_path / "r2-certs"
+        borrowed.mkdir()
+        for name, source in (("ca.pem", certs.ca), ("r2.pem", certs.cert("r1")),
+                             ("r2.key", certs.key("r1"))):  # fmt: skip
+            (borrowed / name).write_bytes(source.read_bytes())
+        (borrowed / "r2.key").chmod(0o600)
+        wrong = tmp_path / "r2.toml"
+        wrong.write_text(
+            config.read_text().replace('"r1"', '"r2"').replace(str(certs.directory), str(borrowed))
+            .replace("r1.jsonl", "r2.jsonl").replace("config_file", "# config_file")
+        )  # fmt: skip
+        impostor = children.start("r2", command("robot_agent.cli", "--config", str(wrong)))
+        assert impostor.process.wait(60.0) == 2
+        said = " ".join(impostor.lines)
+        assert "robot r2's own state did not come back through the router within 2 s" in said
+        assert str(borrowed / "r2.pem") in said and "made for another robot" in said
+        assert "robot-agent r2: connected" not in said
         assert agent.alive()
 
 

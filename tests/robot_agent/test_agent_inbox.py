@@ -167,3 +167,62 @@ def test_a_motor_fault_the_mcu_reports_is_mode_fault_until_it_clears(tmp_path):
             assert results[-1].mode == "running" and results[-1].wheels_rad_s is not None
         finally:
             agent.shutdown()
+
+
+def two_agents_state(robot_id, session_id, seq, stamp_s, bias, sim_tick=None):
+    from fleet.messages import RobotState
+
+    return RobotState(
+        session_id=session_id, robot_id=robot_id, seq=seq, stamp_s=stamp_s, x_m=bias[0],
+        y_m=bias[1], theta_rad=0.0, bias_x_m=bias[0], bias_y_m=bias[1], phase_rad=None,
+        radius_m=None, v_m_s=0.0, w_rad_s=0.0, mode="waiting", reason="", front_id=None,
+        target_age_s=None, link="connected", rejected=0, deadline_misses=0, sim_tick=sim_tick,
+    )  # fmt: skip
+
+
+def test_two_agents_on_one_robot_id_are_both_kept_until_one_is_no_longer_heard(agent):
+    """Another robot's id published by two agents (a copied config): each one's newest
+    state is kept, and the one the ring does not use goes to the tick as a repeller; an
+    agent silent for long (a restarted one's old session) is forgotten."""
+    a, b = "00000000000000a2", "00000000000000b2"
+    agent._on_state("k", two_agents_state("r2", a, 1, 10.0, (1.0, 0.0), sim_tick=1))
+    assert agent.shared_ids == set()
+    agent._on_state("k", two_agents_state("r2", b, 1, 10.01, (3.0, 0.0), sim_tick=1))
+    agent._on_state("k", two_agents_state("r2", a, 2, 10.02, (1.0, 0.1), sim_tick=2))
+    assert agent.shared_ids == {"r2"}
+    assert {s.session_id: s.bias_y_m for s in agent.sessions["r2"].values()} == {a: 0.1, b: 0.0}
+    captured = {}
+    tick = agent.core.tick
+
+    def spy(*args, **kwargs):
+        captured.update(kwargs, neighbours=args[5])
+        return tick(*args, **kwargs)
+
+    agent.core.tick = spy
+    agent.tick(3)
+    assert captured["neighbours"]["r2"].session_id == a  # the newest, for the ring
+    assert [s.session_id for s in captured["also_there"]] == [b]  # the other, a repeller
+    agent._on_state("k", two_agents_state("r2", a, 3, 16.0, (1.0, 0.2), sim_tick=3))  # b: 6 s
+    assert agent.shared_ids == set() and set(agent.sessions["r2"]) == {a}
+
+
+def test_a_state_on_its_own_key_from_another_agent_is_a_duplicate_id(agent):
+    import time
+
+    from fleet.errors import FleetError
+    from robot_agent.identity import check_id_free
+
+    agent.subscribe_streams()
+    other = "00000000000000e1"
+    agent.as_self = two_agents_state("r1", other, 1, agent.now_s(), (0.0, 0.0))
+    result = agent.tick(None)
+    assert result.mode == "waiting" and result.reason.startswith("duplicate robot id")
+    agent.time.sim_now_s += 1.0  # that agent no longer heard: this one goes on
+    assert not agent.tick(None).reason.startswith("duplicate robot id")
+    # a token held by another session: refused, saying when that agent was last heard
+    agent.bus.declare_token(agent.keys.alive_robot("r1"))
+    wall = two_agents_state("r1", other, 2, time.time() - 0.25, (0.0, 0.0))
+    with pytest.raises(FleetError, match=r"robot id r1 is taken: .* was heard 0\.[23] s ago"):
+        check_id_free(agent.bus, "r1", lambda: wall, 0.0, wall_clock=True)
+    with pytest.raises(FleetError, match=r"is taken: .* no state of it was heard within 0 s"):
+        check_id_free(agent.bus, "r1", lambda: None, 0.0, wall_clock=True)

@@ -140,6 +140,39 @@ def test_a_stale_stranger_is_ignored_but_a_ring_member_that_left_still_repels():
     assert left.wheels_rad_s != alone.wheels_rad_s  # it stopped there: do not drive through
 
 
+def test_another_agent_publishing_as_this_robot_means_waiting_whatever_it_was_told():
+    core = running_core("r2")
+    dup = "00000000000000d2"
+    result = core.tick(1010.0, (4.0, -2.0, math.pi), True, "connected", target(1009.99), {},
+                       MAX_WHEEL, duplicate_session=dup)  # fmt: skip
+    assert (result.mode, result.wheels_rad_s) == ("waiting", None)
+    assert result.reason == f"duplicate robot id: another agent (session {dup}) publishes as r2"
+    idle = AgentCore("r2", GEOMETRY)
+    idle.set_mission(MISSION)
+    assert idle.tick(1010.0, (4.0, -2.0, math.pi), True, "connected", None, {}, MAX_WHEEL,
+                     duplicate_session=dup).reason.startswith("duplicate robot id")  # fmt: skip
+    core.apply_command(Command(seq=1, stamp_s=0.0, action="estop"))
+    assert core.tick(1010.0, (4.0, -2.0, math.pi), True, "connected", target(1009.99), {},
+                     MAX_WHEEL, duplicate_session=dup).mode == "estop"  # fmt: skip
+
+
+def test_both_robots_of_a_duplicate_id_repel_while_heard():
+    near = (3.9 - 0.2, -2.0)  # 0.2 m ahead of the bias point: well within rho0
+    far = neighbour("r3", 1009.99, (9.0, 9.0))
+
+    def run(also_there):
+        return running_core().tick(
+            1010.0, (4.0, -2.0, math.pi), True, "connected", target(1009.99), {"r3": far},
+            MAX_WHEEL, also_there=also_there,
+        )  # fmt: skip
+
+    alone = run([])
+    second = run([neighbour("r3", 1009.99, near)])
+    gone = run([neighbour("r3", 1000.0, near)])  # that agent no longer heard: no robot there
+    assert second.wheels_rad_s != alone.wheels_rad_s
+    assert gone.wheels_rad_s == alone.wheels_rad_s
+
+
 def test_the_ring_is_relinked_over_a_robot_that_left():
     core = running_core("r4")
     everyone = {r: neighbour(r, 1009.99, (9.0, 9.0)) for r in ("r1", "r2", "r3", "r5")}
