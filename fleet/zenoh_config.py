@@ -113,17 +113,25 @@ def client_config_dict(
 
 def router_config_dict(
     listen: list[str], scouting: bool = False, certs: CertPaths | None = None,
-    access_control: dict[str, Any] | None = None,
+    access_control: dict[str, Any] | None = None, connect: list[str] | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """A router listening exactly on `listen`; with `certs`, on TLS with every client's
-    certificate required (mutual TLS), and with `access_control`, that policy."""
+    certificate required (mutual TLS), and with `access_control`, that policy. With
+    `connect`, it links to those routers (tried again and again while they are not up):
+    routers so linked route between their clients as one."""
     if not listen:
         raise FleetError("a router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447")
     listen = [check_endpoint(e, listening=True) for e in listen]
+    links = [check_endpoint(e) for e in connect or []]
     config: dict[str, Any] = {
         "mode": "router",
         "listen": {"endpoints": listen},
-        "connect": {"endpoints": []},
+        "connect": {
+            "endpoints": links,
+            "timeout_ms": -1,
+            "exit_on_failure": False,
+            "retry": _retry(),
+        },
         "scouting": {"multicast": {"enabled": scouting}},
         "transport": _transport(),
     }

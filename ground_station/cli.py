@@ -101,7 +101,9 @@ def cmd_router(args: argparse.Namespace) -> int:
         raise FleetError("--no-access-control is for a TLS router (--certs DIR)")
     stop = stop_on_signals()
     try:
-        config = router_config_dict(listen, certs=certs, access_control=policy)
+        config = router_config_dict(
+            listen, certs=certs, access_control=policy, connect=args.connect
+        )
         session = zenoh.open(to_zenoh(config))
     except FleetError:
         raise
@@ -524,6 +526,11 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument(
         "--listen", action="append", metavar="ENDPOINT",
         help=f"endpoint to listen on (repeatable; default {defaults.ZENOH_LOCAL_ROUTER})",
+    )  # fmt: skip
+    router.add_argument(
+        "--connect", action="append", metavar="ENDPOINT",
+        help="another router to link with (repeatable; tried until it answers): linked "
+        "routers route between their clients as one",
     )  # fmt: skip
     router.add_argument(
         "--certs", type=path_arg, metavar="DIR",

@@ -14,9 +14,12 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from fleet import defaults
+from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
+
+_ROBOTS_MAX = 1000  # robots shown: a flood of made-up ids cannot grow memory
 
 
 @dataclass(frozen=True, slots=True)
@@ -33,6 +36,7 @@ class Row:
     link: str
     rejected: int
     deadline_misses: int
+    agents: int = 1  # agents publishing as this robot id now: two or more, a duplicate id
 
 
 def _wrap(angle_rad: float) -> float:
@@ -41,9 +45,11 @@ def _wrap(angle_rad: float) -> float:
 
 def fleet_rows(
     states: Mapping[str, RobotState], mission: Mission | None, now_s: float,
-    spec: FormationSpec | None = None,
+    spec: FormationSpec | None = None, duplicates: Mapping[str, list[str]] | None = None,
 ) -> tuple[list[Row], bool]:  # fmt: skip
     """One row per robot (ring order first), and whether the formation is settled.
+    `duplicates`: the robot ids two or more agents publish as now, and their sessions
+    (`AgentsSeen.duplicates`): their rows say so, and such a formation is not settled.
 
     A ring member is out when its newest state is older than the mission's
     `state_timeout_s`, as the agents judge it; errors are those of the ring the others
@@ -111,11 +117,15 @@ def fleet_rows(
             )
         ):
             settled = False
+        agents = len((duplicates or {}).get(robot_id, ())) or 1
+        reason = f"no state for {age_s:.1f} s (was {state.mode})" if out else state.reason
+        if agents > 1:
+            reason = f"duplicate robot id: {agents} agents publish as {robot_id}"
+            settled = False
         row = Row(
-            robot_id, "out" if out else state.mode,
-            f"no state for {age_s:.1f} s (was {state.mode})" if out else state.reason,
-            radius_err, spacing_err, state.phase_rad, phase_err, age_s, state.front_id, state.link,
-            state.rejected, state.deadline_misses,
+            robot_id, "out" if out else state.mode, reason, radius_err, spacing_err,
+            state.phase_rad, phase_err, age_s, state.front_id, state.link, state.rejected,
+            state.deadline_misses, agents,
         )  # fmt: skip
         rows.append(row)
     if mission is not None and any(r not in states for r in ring):
@@ -138,7 +148,11 @@ def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected:
 
     fleet_state = status.state if status else "unknown"
     title = f"fleet: {fleet_state} · {'settled' if settled else 'not settled'}"
-    table = Table(title=title, caption=f"rejected by the monitor: {rejected}")
+    caption = f"rejected by the monitor: {rejected}"
+    shared = [f"{row.robot_id} ({row.agents} agents)" for row in rows if row.agents > 1]
+    if shared:
+        caption = f"[bold red]duplicate robot id: {', '.join(shared)}[/] · {caption}"
+    table = Table(title=title, caption=caption)
     for column in (
         "robot", "mode", "reason", "follows", "radius err m", "spacing err rad", "phase rad",
         "age s", "link", "rejected", "deadline misses",
@@ -149,6 +163,7 @@ def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected:
             row.robot_id, row.mode, row.reason, row.front_id or "-", _num(row.radius_err_m),
             _num(row.spacing_err_rad), _num(row.phase_rad), f"{row.age_s:.2f}", row.link,
             str(row.rejected), str(row.deadline_misses),
+            style="bold red" if row.agents > 1 else None,
         )  # fmt: skip
     return table
 
@@ -160,12 +175,15 @@ def run_monitor(
     from rich.live import Live
 
     states: dict[str, RobotState] = {}
+    agents = AgentsSeen()
     latest: dict[str, object] = {}
     lock = threading.Lock()
 
     def on_state(key: str, state: RobotState) -> None:
         with lock:
-            states[state.robot_id] = state
+            if state.robot_id in states or len(states) < _ROBOTS_MAX:
+                states[state.robot_id] = state
+                agents.add(state)
 
     def on_other(key: str, message: object) -> None:
         with lock:
@@ -185,9 +203,14 @@ def run_monitor(
             mission = latest.get("Mission")
             status = latest.get("FleetStatus")
             snapshot = dict(states)
-        wall_s = time.time()
-        now_s = fleet_now_s(max((s.stamp_s for s in snapshot.values()), default=wall_s), wall_s)
-        rows, settled = fleet_rows(snapshot, mission, now_s)  # type: ignore[arg-type]
+            wall_s = time.time()
+            newest_s = max((s.stamp_s for s in snapshot.values()), default=wall_s)
+            now_s = fleet_now_s(newest_s, wall_s)
+            timeout_s = defaults.STATE_TIMEOUT_S
+            if isinstance(mission, Mission):
+                timeout_s = mission.state_timeout_s
+            duplicates = agents.duplicates(now_s, timeout_s)
+        rows, settled = fleet_rows(snapshot, mission, now_s, duplicates=duplicates)  # type: ignore[arg-type]
         return render(rows, settled, status, bus.rejected_total)  # type: ignore[arg-type]
 
     # printed to a pipe or a file (--once in a script), the table keeps every column whole

@@ -67,8 +67,7 @@ def load_secret(path: Path) -> OperatorSecret:
         raise FleetError(f"cannot read the operator secret {path}: {why}") from None
     if mode & 0o077:
         raise FleetError(
-            f"the operator secret {path} is readable by others (mode {mode:04o}): "
-            f"chmod 600 {path}"
+            f"the operator secret {path} is readable by others (mode {mode:04o}): chmod 600 {path}"
         )
     if not _SECRET.match(text):
         raise FleetError(

@@ -4,7 +4,9 @@ It answers the mission and fleet-status queryables (a robot that joins late asks
 publishes both on change, turns operator commands into the fleet status, and publishes
 the target state at the mission's `target_hz`: from the mission's motion model, or,
 relaying a tracker's `PositionFix`es through a velocity filter. With `sim_time` it
-follows the lockstep clock and publishes one target state per tick.
+follows the lockstep clock and publishes one target state per tick. It listens to the
+robots' states too, and says when two agents publish as one robot id (and when that
+ends).
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import numpy as np
 from pydantic import ValidationError
 
 from fleet import defaults
-from fleet.bus import FleetBus
+from fleet.agents_seen import AgentsSeen
+from fleet.bus import FleetBus, MessageQueue
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
@@ -27,6 +30,7 @@ from fleet.messages import (
     MessageRejectedError,
     Mission,
     PositionFix,
+    RobotState,
     SimClock,
     TargetState,
     decode,
@@ -73,6 +77,9 @@ class GroundStation:
         self.filter = TargetVelocityFilter()
         self._reported_rejections = 0
         self._next_report_s = time.monotonic() + defaults.REJECTION_REPORT_S
+        self.agents = AgentsSeen()
+        self.duplicates: dict[str, list[str]] = {}  # as last said
+        self._states: MessageQueue[RobotState] | None = None
 
     @property
     def clock_tick(self) -> SimClock | None:
@@ -91,6 +98,7 @@ class GroundStation:
         bus.serve(keys.status, lambda _payload: self.status)
         bus.serve(keys.mission_push, self._on_push)
         bus.subscribe(keys.cmd, Command, self._on_command)
+        self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
         self.connect_target_only()
         self._set_status(self.status.state, self.status.robots)
         if self.mission is not None:
@@ -195,14 +203,36 @@ class GroundStation:
                 while not stop.is_set():
                     if self.clock.next_tick(stop) is not None:
                         self.publish_target()
+                        self.watch_agents()
                     self.report_rejections()
                 return
             pacer = Pacer()
             while pacer.wait(1.0 / self._target_hz(), stop):
                 self.publish_target()
+                self.watch_agents()
                 self.report_rejections()
         finally:
             self.report_rejections(final=True)
+
+    def watch_agents(self) -> dict[str, list[str]]:
+        """Take the robots' states that came; say (stdout) when two or more agents start
+        publishing as one robot id, and when it is one agent again."""
+        if self._states is None:
+            return {}
+        for _key, state in self._states.drain():
+            self.agents.add(state)
+        mission = self.mission
+        timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
+        now = self.agents.duplicates(self.now_s(), timeout_s)
+        for robot_id, sessions in sorted(now.items()):
+            if len(sessions) > len(self.duplicates.get(robot_id, ())):
+                print(f"ground-station: duplicate robot id {robot_id}: {len(sessions)} agents "
+                      f"publish as it (sessions {', '.join(sessions)}); each waits until it "
+                      "is alone: stop the one that should not be there", flush=True)  # fmt: skip
+        for robot_id in sorted(set(self.duplicates) - set(now)):
+            print(f"ground-station: robot id {robot_id} is one agent again", flush=True)
+        self.duplicates = now
+        return now
 
     def report_rejections(self, final: bool = False) -> None:
         """Say (stdout) how many malformed, replayed or stale messages this process's

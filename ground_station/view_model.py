@@ -15,6 +15,8 @@ import threading
 from dataclasses import dataclass
 from typing import Literal
 
+from fleet import defaults
+from fleet.agents_seen import AgentsSeen
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from ground_station.monitor import Row, fleet_now_s, fleet_rows
@@ -72,6 +74,7 @@ class FleetPicture:
         self.spec: FormationSpec | None = None  # the mission's formation, built once
         self.status: FleetStatus | None = None
         self.states: dict[str, RobotState] = {}
+        self.agents = AgentsSeen(_ROBOTS_MAX)  # two agents on one id: a duplicate
         self.truths: dict[str, SimTruth] = {}
         # paths kept as tuples, rebuilt only when they gain a point (every 5 cm): a picture
         # 20 times a second takes them as they are instead of copying every point
@@ -95,6 +98,7 @@ class FleetPicture:
             if state.robot_id not in self.states and len(self.states) >= _ROBOTS_MAX:
                 return
             self.states[state.robot_id] = state
+            self.agents.add(state)
             if finite(state.bias_x_m, state.bias_y_m):
                 point = (float(state.bias_x_m), float(state.bias_y_m))  # type: ignore[arg-type]
                 trail = self.trails.get(state.robot_id, ())
@@ -124,13 +128,15 @@ class FleetPicture:
             truths = dict(self.truths)
             trails = dict(self.trails)
             target_path = self.target_path
-        stamps = [s.stamp_s for s in states.values()]
-        if target is not None:
-            stamps.append(target.stamp_s)
-        if not stamps:
-            return None
-        now_s = fleet_now_s(max(stamps), wall_s)
-        rows, settled = fleet_rows(states, mission, now_s, spec)
+            stamps = [s.stamp_s for s in states.values()]
+            if target is not None:
+                stamps.append(target.stamp_s)
+            if not stamps:
+                return None
+            now_s = fleet_now_s(max(stamps), wall_s)
+            timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
+            duplicates = self.agents.duplicates(now_s, timeout_s)
+        rows, settled = fleet_rows(states, mission, now_s, spec, duplicates)
         slot = mission.ring_slot if mission else {}
         robots = []
         for row in rows:
@@ -163,6 +169,11 @@ def events(before: Picture | None, after: Picture) -> list[tuple[Level, str]]:
     for robot in after.robots:
         row, old = robot.row, old_rows.get(robot.row.robot_id)
         name = row.robot_id
+        if row.agents > 1 and (old is None or old.agents <= 1):
+            said.append(("error", f"{name}: duplicate robot id: {row.agents} agents publish "
+                                  f"as {name}"))  # fmt: skip
+        elif old is not None and old.agents > 1 and row.agents <= 1:
+            said.append(("info", f"{name}: one agent again"))
         if old is None:
             said.append(("info", f"{name}: heard ({row.mode})"))
             continue

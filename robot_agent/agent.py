@@ -27,6 +27,7 @@ from firmware_bridge.link import LinkState
 from firmware_bridge.messages import StatusFlag, Telemetry
 from firmware_bridge.motor import MotorController
 from fleet import defaults
+from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus, MessageQueue
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
@@ -69,10 +70,6 @@ class _Inbox:
 # are not all in yet (rare: the clock counted them, so they are on their way).
 _LOCKSTEP_POLL_S = 0.0002
 _NEIGHBOURS_MAX = 1000  # robots remembered; a flood of made-up ids cannot grow memory
-# agents remembered per robot id (two or more: a duplicate id), each for this long after
-# its newest state; a restarted agent's old session is forgotten then
-_SESSIONS_PER_ID_MAX = 8
-_SESSION_MEMORY_S = 5.0
 CONNECTING = "connecting: checking that the router passes this robot's state"
 
 
@@ -134,9 +131,8 @@ class RobotAgent:
         self.self_queue: MessageQueue[RobotState] | None = None
         self.as_self: RobotState | None = None  # the newest such state
         self._duplicate_said: str | None = None  # the other agent's session, once said
-        # each robot id's newest state per agent (session); ids heard from two or more
-        self.sessions: dict[str, dict[str, RobotState]] = {}
-        self.shared_ids: set[str] = set()
+        # each robot id's newest state per agent: two agents on one id are two robots
+        self.agents = AgentsSeen(_NEIGHBOURS_MAX)
         self.estimator: TelemetryEstimator | None = None
         self.seq = 0
         self.deadline_misses = 0
@@ -301,24 +297,8 @@ class RobotAgent:
                     return
                 history = self.neighbours[state.robot_id] = collections.deque(maxlen=4)
             history.append(state)
-            self._count_session(state)
+            self.agents.add(state)
             self.lock.notify_all()
-
-    def _count_session(self, state: RobotState) -> None:
-        """Under the lock: remember the newest state of each agent publishing as a robot
-        id; two at once are two robots, both of them repellers."""
-        by_session = self.sessions.setdefault(state.robot_id, {})
-        if state.session_id not in by_session and len(by_session) >= _SESSIONS_PER_ID_MAX:
-            return
-        by_session[state.session_id] = state
-        if len(by_session) > 1:
-            for session_id, old in list(by_session.items()):
-                if state.stamp_s - old.stamp_s > _SESSION_MEMORY_S:
-                    del by_session[session_id]
-        if len(by_session) > 1:
-            self.shared_ids.add(state.robot_id)
-        else:
-            self.shared_ids.discard(state.robot_id)
 
     def _on_pose_fix(self, key: str, fix: PoseFix) -> None:
         with self.lock:
@@ -461,9 +441,10 @@ class RobotAgent:
                 state = _as_of(history, sim_tick)
                 if state is not None:
                     neighbours[robot_id] = state
+            # the other robots of a duplicate id: repellers too
             also_there = [
-                other for robot_id in self.shared_ids
-                for other in self.sessions[robot_id].values()
+                other for robot_id in self.agents.shared
+                for other in self.agents.by_id[robot_id].values()
                 if robot_id not in neighbours
                 or other.session_id != neighbours[robot_id].session_id
             ]  # fmt: skip

@@ -84,3 +84,25 @@ def test_a_rotating_formations_phase_error_is_judged_at_each_states_own_stamp():
     states = {r: on_slot(r, stamp_s, phase_offset_rad=rate_rad_s * stamp_s) for r in MISSION.ring}
     rows, _ = fleet_rows(states, turning, NOW_S)
     assert all(abs(row.phase_err_rad) < 1e-9 for row in rows)  # on its slot when it reported
+
+
+def test_a_robot_id_two_agents_publish_as_is_a_red_row_and_no_settled_formation():
+    from fleet.agents_seen import AgentsSeen
+
+    agents = AgentsSeen()
+    for robot_id in MISSION.ring:
+        agents.add(on_slot(robot_id))
+    agents.add(on_slot("r3").model_copy(update={"session_id": "00000000000000d3"}))
+    duplicates = agents.duplicates(NOW_S, MISSION.state_timeout_s)
+    assert list(duplicates) == ["r3"] and len(duplicates["r3"]) == 2
+    states = {r: on_slot(r) for r in MISSION.ring}
+    rows, settled = fleet_rows(states, MISSION, NOW_S, duplicates=duplicates)
+    assert not settled
+    row = next(r for r in rows if r.robot_id == "r3")
+    assert row.agents == 2 and row.reason == "duplicate robot id: 2 agents publish as r3"
+    table = render(rows, settled, None, 0)
+    styles = {r.robot_id: table.rows[k].style for k, r in enumerate(rows)}
+    assert styles["r3"] == "bold red" and styles["r1"] is None
+    assert "duplicate robot id: r3 (2 agents)" in str(table.caption)
+    # that agent no longer heard: one agent again
+    assert agents.duplicates(NOW_S + 1.0, MISSION.state_timeout_s) == {}

@@ -790,3 +790,21 @@ def test_bodies_go_out_with_the_lines_and_at_once_when_a_robot_would_look_differ
     assert [k for k, ids in enumerate(sent) if "target" in ids] == bodies_at
     assert all("bias" in ids for ids in sent)  # the bias points move in the world: every frame
     assert [k for k, ids in enumerate(sent) if "trail" in ids] == [5, 10]  # two points on
+
+
+def test_a_duplicate_robot_id_is_an_error_in_the_log_and_its_end_is_said():
+    mission = mission_with_obstacles()
+    r1 = mission.ring[0]
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    fleet.on_state("k", state(r1, 1.0))
+    before = fleet.picture(1.0)
+    fleet.on_state("k", state(r1, 1.05, seq=1).model_copy(update={"session_id": "0" * 15 + "d"}))
+    during = fleet.picture(1.05)
+    assert next(r.row for r in during.robots if r.row.robot_id == r1).agents == 2
+    assert ("error", f"{r1}: duplicate robot id: 2 agents publish as {r1}") in events(
+        before, during
+    )
+    fleet.on_state("k", state(r1, 2.0, seq=2))  # the other no longer heard
+    after = fleet.picture(2.0)
+    assert ("info", f"{r1}: one agent again") in events(during, after)

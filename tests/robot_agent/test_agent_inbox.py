@@ -186,11 +186,12 @@ def test_two_agents_on_one_robot_id_are_both_kept_until_one_is_no_longer_heard(a
     agent silent for long (a restarted one's old session) is forgotten."""
     a, b = "00000000000000a2", "00000000000000b2"
     agent._on_state("k", two_agents_state("r2", a, 1, 10.0, (1.0, 0.0), sim_tick=1))
-    assert agent.shared_ids == set()
+    assert agent.agents.shared == set()
     agent._on_state("k", two_agents_state("r2", b, 1, 10.01, (3.0, 0.0), sim_tick=1))
     agent._on_state("k", two_agents_state("r2", a, 2, 10.02, (1.0, 0.1), sim_tick=2))
-    assert agent.shared_ids == {"r2"}
-    assert {s.session_id: s.bias_y_m for s in agent.sessions["r2"].values()} == {a: 0.1, b: 0.0}
+    assert agent.agents.shared == {"r2"}
+    by_session = agent.agents.by_id["r2"]
+    assert {s.session_id: s.bias_y_m for s in by_session.values()} == {a: 0.1, b: 0.0}
     captured = {}
     tick = agent.core.tick
 
@@ -203,7 +204,7 @@ def test_two_agents_on_one_robot_id_are_both_kept_until_one_is_no_longer_heard(a
     assert captured["neighbours"]["r2"].session_id == a  # the newest, for the ring
     assert [s.session_id for s in captured["also_there"]] == [b]  # the other, a repeller
     agent._on_state("k", two_agents_state("r2", a, 3, 16.0, (1.0, 0.2), sim_tick=3))  # b: 6 s
-    assert agent.shared_ids == set() and set(agent.sessions["r2"]) == {a}
+    assert agent.agents.shared == set() and set(agent.agents.by_id["r2"]) == {a}
 
 
 def test_a_state_on_its_own_key_from_another_agent_is_a_duplicate_id(agent):
