@@ -520,13 +520,17 @@ class RobotAgent:
         self._duplicate_said = session_id
 
     def _publish_connecting(self) -> None:
-        """A state saying the agent is connecting (no pose, no command), before its loop."""
+        """A state saying the agent is connecting (no pose, no command), before its loop;
+        in lockstep stamped with the newest tick heard, and no tick's own (sim_tick None:
+        no participant takes it as a tick's input)."""
         estimator = self.estimator
         pose = estimator.pose if estimator is not None else (math.nan,) * 3
         result = TickResult(
             "waiting", CONNECTING, None, 0.0, 0.0, (math.nan, math.nan), None, None, None, None
         )
-        self._publish(result, pose, self.now_s(), self.motor.link_state, None, with_truth=False)
+        tick = self.clock.latest
+        now_s = tick.t_s if self.sim_time and tick is not None else self.now_s()
+        self._publish(result, pose, now_s, self.motor.link_state, None, with_truth=False)
 
     def _fuse_fix(self, fix: PoseFix, now_s: float, timeout_s: float) -> None:
         if self.estimator is None or not abs(now_s - fix.stamp_s) <= timeout_s:

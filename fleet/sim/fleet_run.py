@@ -161,12 +161,17 @@ def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
 
 
 def _by_robot(records: list[Recorded], mission: Mission) -> dict[str, list[Any]]:
+    """Each ring robot's messages in stamp order. A lockstep run's are its ticks': where
+    any message carries a tick, those that carry none (an agent's connecting state, sent
+    before its first tick) are left out."""
     out: dict[str, list[Any]] = {robot_id: [] for robot_id in mission.ring}
     for record in records:
         message = record.message
         assert isinstance(message, RobotState | SimTruth)
         if message.robot_id in out:
             out[message.robot_id].append(message)
+    if any(s.sim_tick is not None for samples in out.values() for s in samples):
+        out = {r: [s for s in samples if s.sim_tick is not None] for r, samples in out.items()}
     for samples in out.values():
         samples.sort(key=lambda s: s.stamp_s)
     return out

@@ -100,7 +100,10 @@ def view_seen(client):
 
 
 def states_of(events, robot_id):
-    states = [r.message for r in events["recording"]["RobotState"]]
+    """One robot's tick states (not its connecting state, sent before its first tick)."""
+    states = [
+        r.message for r in events["recording"]["RobotState"] if r.message.sim_tick is not None
+    ]
     return sorted((s for s in states if s.robot_id == robot_id), key=lambda s: s.stamp_s)
 
 
