@@ -20,9 +20,9 @@ Nobody may `delete`. What each party is granted is what its own code does, no mo
   clock and motion capture, which run under its name): publish the ground keys, the
   clock and every robot's pose fix; hear every key a recording holds; serve and ask the
   mission, the status and mission pushes; hold its own token, watch every token;
-- monitor: hear the robots' states, the mission and the status, ask for the last two,
-  watch every token. It sends nothing anyone acts on: no put, and no query of a
-  `mission_push` (whose answer replaces the mission).
+- monitor: hear the robots' states, the mission and the status, and ask for the last
+  two. It sends nothing anyone acts on: no put, and no query of a `mission_push` (whose
+  answer replaces the mission).
 
 Zenoh has no templating, so every robot gets its own rules. Flows are the router's:
 `ingress` is what a client sends into the router, `egress` what the router passes on to
@@ -93,7 +93,6 @@ def monitor_grants(keys: FleetKeys) -> Grants:
     return {
         "sub": [keys.robot_states, keys.mission, keys.status],
         "query": [keys.mission, keys.status],
-        "watch": [keys.alive_all],
     }
 
 

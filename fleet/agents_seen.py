@@ -30,13 +30,13 @@ class AgentsSeen:
             if len(self.by_id) >= self._ids_max:
                 return
             by_session = self.by_id[state.robot_id] = {}
+        if len(by_session) > 1 or state.session_id not in by_session:
+            for session_id, old in list(by_session.items()):
+                if state.stamp_s - old.stamp_s > MEMORY_S:
+                    del by_session[session_id]  # forgotten first: room for a new one
         if state.session_id not in by_session and len(by_session) >= PER_ID_MAX:
             return
         by_session[state.session_id] = state
-        if len(by_session) > 1:
-            for session_id, old in list(by_session.items()):
-                if state.stamp_s - old.stamp_s > MEMORY_S:
-                    del by_session[session_id]
         if len(by_session) > 1:
             self.shared.add(state.robot_id)
         else:

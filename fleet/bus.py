@@ -12,6 +12,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
+import secrets
 import sys
 import threading
 import time
@@ -115,10 +116,16 @@ class FleetBus:
         if isinstance(config, str):
             config = {"__json5__": config, "__overrides__": {}, "__tls_only__": False,
                       "__source__": "the Zenoh configuration"}  # fmt: skip
+        # an id of its own: a router refuses a second session with a file's fixed `id`
+        zid = f"{secrets.randbelow(15) + 1:x}{secrets.token_hex(16)[1:]}"  # no leading zero
         if "__json5__" in config:
-            overrides = {**config["__overrides__"], "listen/endpoints": []}
+            overrides = {**config["__overrides__"], "listen/endpoints": [], "id": zid}
             return FleetBus({**config, "__overrides__": overrides}, self.keys.fleet_id)
-        return FleetBus({**config, "listen": {"endpoints": []}}, self.keys.fleet_id)
+        return FleetBus({**config, "listen": {"endpoints": []}, "id": zid}, self.keys.fleet_id)
+
+    def has_router(self) -> bool:
+        """The session is linked to a router now."""
+        return bool(self.session.info.routers_zid())
 
     def is_client(self) -> bool:
         """A client of a router (every profile's session is)."""
@@ -262,11 +269,14 @@ class FleetBus:
 
         self._handles.append(self.session.declare_subscriber(pattern, handle))
 
-    def validate(self, model: type[M], key: str, sample: Any) -> M:
-        """A sample as `model`, or MessageRejectedError (counted by the caller)."""
+    def validate(self, model: type[M], key: str, sample: Any, fresh: bool = True) -> M:
+        """A sample as `model`, or MessageRejectedError (counted by the caller). With
+        `fresh` (and a guard), replayed and stale ones are rejected too, and the guard
+        remembers it: a second subscription of this process's to the same key must not
+        ask again (it would be told the sample is a replay)."""
         message = decode(model, sample.payload.to_bytes(), str(sample.encoding))
         check_robot_key(message, key, self.keys)
-        if self._freshness is not None:
+        if fresh and self._freshness is not None:
             with self._lock:  # callbacks and the loop's drains validate from several threads
                 why = self._freshness.check(key, message)
             if why is not None:
@@ -275,18 +285,20 @@ class FleetBus:
 
     def subscribe_queue(
         self, pattern: str, model: type[M], capacity: int = 1024, skip_key: str | None = None,
-        remote_only: bool = False,
+        remote_only: bool = False, fresh: bool = True,
     ) -> MessageQueue[M]:  # fmt: skip
         """Samples on `pattern` kept in a ring of the newest `capacity` (no Python thread is
         woken per sample); `MessageQueue.drain()` validates them in the caller's thread.
         `remote_only`: none of this session's own puts (an agent hears every robot's state
-        but its own, so one on its own key is another agent's)."""
+        but its own, so one on its own key is another agent's). `fresh=False`: an
+        onlooker's queue, not checked for replays (another subscription of this session's
+        to the same keys is, and one check a sample is all the guard can take)."""
         origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         subscriber = self.session.declare_subscriber(
             pattern, zenoh.handlers.RingChannel(capacity), allowed_origin=origin
         )
         self._handles.append(subscriber)
-        return MessageQueue(self, subscriber, model, skip_key)
+        return MessageQueue(self, subscriber, model, skip_key, fresh)
 
     def subscribe_raw_queue(self, pattern: str, capacity: int = 65536) -> RawQueue:
         """Every sample on `pattern`, unvalidated, kept in a ring until drained."""
@@ -368,12 +380,14 @@ class MessageQueue(Generic[M]):
     """The newest samples of one subscription, validated when drained."""
 
     def __init__(
-        self, bus: FleetBus, subscriber: Any, model: type[M], skip_key: str | None
-    ) -> None:
+        self, bus: FleetBus, subscriber: Any, model: type[M], skip_key: str | None,
+        fresh: bool = True,
+    ) -> None:  # fmt: skip
         self._bus = bus
         self._subscriber = subscriber
         self._model = model
         self._skip_key = skip_key
+        self._fresh = fresh
         self.rejected = 0  # this queue's own, also counted in the bus's `rejected`
 
     def _reject(self, err: MessageRejectedError) -> None:
@@ -391,7 +405,7 @@ class MessageQueue(Generic[M]):
             if key == self._skip_key:
                 continue
             try:
-                message = self._bus.validate(self._model, key, sample)
+                message = self._bus.validate(self._model, key, sample, self._fresh)
             except MessageRejectedError as err:
                 self._reject(err)
                 continue
@@ -410,7 +424,7 @@ class MessageQueue(Generic[M]):
             if key in newest or key == self._skip_key:
                 continue
             try:
-                newest[key] = self._bus.validate(self._model, key, sample)
+                newest[key] = self._bus.validate(self._model, key, sample, self._fresh)
             except MessageRejectedError as err:
                 self._reject(err)
         return list(newest.items())[::-1]

@@ -29,17 +29,18 @@ def output_file(path: Path, what: str) -> Path:
     return path
 
 
-def write_private_file(path: Path, data: bytes) -> None:
-    """Write a private file (a key, a secret) that no one else can read at any moment:
-    into a new file of mode 0600 in the same folder (O_EXCL and O_NOFOLLOW: never a file
-    or a link that was there), renamed over `path` once whole. An existing file,
-    whatever its mode, is replaced, never rewritten: its old inode never holds the new
-    contents."""
+def replace_file(path: Path, data: bytes, mode: int = 0o600) -> None:
+    """Write a file that no one but its owner can read at any moment (a key, a secret;
+    `mode` 0644 for what is public, a certificate): into a new file of mode `mode` in the
+    same folder (O_EXCL and O_NOFOLLOW: never a file or a link that was there), renamed
+    over `path` once whole and synced. An existing file, whatever its mode, is replaced,
+    never rewritten: its old inode never holds the new contents, and a link at `path` is
+    replaced, not followed."""
     temporary = path.with_name(f".{path.name}.{secrets.token_hex(8)}.tmp")
     fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600)
     try:
         with os.fdopen(fd, "wb") as out:
-            os.fchmod(out.fileno(), 0o600)  # whatever the umask took away
+            os.fchmod(out.fileno(), mode)  # whatever the umask took away
             out.write(data)
             out.flush()
             os.fsync(out.fileno())
@@ -48,3 +49,8 @@ def write_private_file(path: Path, data: bytes) -> None:
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
         raise
+    folder = os.open(path.parent, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(folder)  # the rename itself, through a power cut
+    finally:
+        os.close(folder)

@@ -209,9 +209,16 @@ def _secure_overrides(certs: CertPaths, identity: str) -> dict[str, Any]:
 
 
 def _require_tls(endpoints: list[str], what: str) -> None:
-    plain = [e for e in endpoints if not e.startswith("tls/")]
+    plain = [e for e in endpoints if not str(e).startswith("tls/")]
     if plain:
         raise FleetError(f"the secure profile {what}s on tls/ endpoints only, not {plain}")
+    # an endpoint's own link settings (tls/host:port#verify_name_on_connect=false) would
+    # sit under the profile's TLS settings, and could weaken them
+    configured = [e for e in endpoints if "#" in str(e)]
+    if configured:
+        raise FleetError(
+            f"the secure profile takes no settings of an endpoint's own (#…): {configured}"
+        )
 
 
 def load_config_file(
@@ -263,6 +270,7 @@ def to_zenoh(config: dict[str, Any] | str) -> Any:
                 f"connects to {endpoints or 'nothing'} (give tls/HOST:PORT there or with "
                 "--connect)"
             )
+        _require_tls(endpoints, "connect")
     return built
 
 

@@ -19,7 +19,7 @@ from typing import Any
 
 from fleet.errors import FleetError
 from fleet.keys import check_id
-from fleet.output import output_folder, write_private_file
+from fleet.output import output_folder, replace_file
 from fleet.zenoh_config import CertPaths
 from ground_station.operator_secret import SECRET_FILE, make_secret
 
@@ -43,15 +43,17 @@ def _crypto() -> Any:
 
 
 def read_passphrase(path: Path) -> bytes:
-    """The CA key's passphrase from `path`: its first line, without the line's end."""
+    """The CA key's passphrase from `path`: its first line as it is (spaces included),
+    without the line's end."""
     try:
         text = path.read_bytes()
     except OSError as err:
         why = err.strerror or err
         raise FleetError(f"cannot read the CA passphrase file {path}: {why}") from None
-    passphrase = text.splitlines()[0] if text.strip() else b""
-    if not passphrase:
-        raise FleetError(f"the CA passphrase file {path} is empty")
+    lines = text.splitlines()
+    passphrase = lines[0] if lines else b""
+    if not passphrase.strip():
+        raise FleetError(f"the first line of the CA passphrase file {path} is empty")
     return passphrase
 
 
@@ -109,8 +111,8 @@ def init_certs(
         )
         .sign(ca_key, hashes.SHA256())
     )  # fmt: skip
-    certs.ca.write_bytes(ca.public_bytes(serialization.Encoding.PEM))
-    write_private_file(directory / "ca.key", pem_key(ca_key, ca_passphrase))
+    replace_file(certs.ca, ca.public_bytes(serialization.Encoding.PEM), mode=0o644)
+    replace_file(directory / "ca.key", pem_key(ca_key, ca_passphrase))
 
     def leaf(common: str, usage: Any, sans: list[Any] | None) -> None:
         key = ec.generate_private_key(ec.SECP256R1())
@@ -126,8 +128,8 @@ def init_certs(
         if sans:
             builder = builder.add_extension(x509.SubjectAlternativeName(sans), critical=False)
         cert = builder.sign(ca_key, hashes.SHA256())
-        certs.cert(common).write_bytes(cert.public_bytes(serialization.Encoding.PEM))
-        write_private_file(certs.key(common), pem_key(key))
+        replace_file(certs.cert(common), cert.public_bytes(serialization.Encoding.PEM), 0o644)
+        replace_file(certs.key(common), pem_key(key))
 
     leaf("router", eku.SERVER_AUTH, [_san(x509, address) for address in addresses])
     for client in (*CLIENTS, *robots):

@@ -81,6 +81,14 @@ def cmd_router(args: argparse.Namespace) -> int:
     if args.certs is not None:
         certs = CertPaths(args.certs)
         certs.check("router")
+        if args.connect:
+            # the link would show no certificate and the policy names no router: it would
+            # either pass nothing or let the other router's clients in unchecked
+            raise FleetError(
+                "--connect cannot link a TLS router (--certs) yet: the link presents no "
+                "certificate and the fleet's policy has no subject for a router; run one "
+                "TLS router for the fleet"
+            )
     if args.robots is not None:
         from fleet.access_control import access_policy
 
@@ -256,9 +264,12 @@ def _start_view(
         if not view.services_offered:
             print("view: operator services off (not on loopback, and no --view-tls-cert)",
                   flush=True)  # fmt: skip
-        elif settings.secret_is_new:
+        elif settings.secret_is_new and sys.stdout.isatty():
             print(f"view: operator secret for clear, start and stop (new, shown once): "
                   f"{secret.value} (kept in {secret.path})", flush=True)  # fmt: skip
+        elif settings.secret_is_new:  # into a log or a pipe: never the secret itself
+            print(f"view: operator secret for clear, start and stop: new, in {secret.path} "
+                  "(readable by you alone: cat it)", flush=True)  # fmt: skip
         else:
             print(f"view: operator secret for clear, start and stop: in {secret.path}",
                   flush=True)  # fmt: skip
@@ -530,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument(
         "--connect", action="append", metavar="ENDPOINT",
         help="another router to link with (repeatable; tried until it answers): linked "
-        "routers route between their clients as one",
+        "routers route between their clients as one (plain routers only, not with --certs)",
     )  # fmt: skip
     router.add_argument(
         "--certs", type=path_arg, metavar="DIR",

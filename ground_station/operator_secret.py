@@ -20,7 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.errors import FleetError
-from fleet.output import output_folder, write_private_file
+from fleet.output import output_folder, replace_file
 
 SECRET_FILE = "operator.secret"
 # what the layout in docs/foxglove/ sends until the operator pastes the secret in
@@ -52,7 +52,7 @@ def make_secret(path: Path) -> OperatorSecret:
     """A new secret, written to `path` (0600, replacing what was there)."""
     output_folder(path.parent, "folder of the operator secret")
     value = secrets.token_urlsafe(24)
-    write_private_file(path, f"{value}\n".encode())
+    replace_file(path, f"{value}\n".encode())
     return OperatorSecret(value, path)
 
 

@@ -98,7 +98,9 @@ class GroundStation:
         bus.serve(keys.status, lambda _payload: self.status)
         bus.serve(keys.mission_push, self._on_push)
         bus.subscribe(keys.cmd, Command, self._on_command)
-        self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
+        # an onlooker's: the view may share this session and check the same states. The
+        # ring bounds the work a flood of states costs a target period (the oldest go)
+        self._states = bus.subscribe_queue(keys.robot_states, RobotState, 512, fresh=False)
         self.connect_target_only()
         self._set_status(self.status.state, self.status.robots)
         if self.mission is not None:
@@ -219,6 +221,8 @@ class GroundStation:
         publishing as one robot id, and when it is one agent again."""
         if self._states is None:
             return {}
+        # every state, not the newest of each key: of two agents on one key, one may be the
+        # later every period
         for _key, state in self._states.drain():
             self.agents.add(state)
         mission = self.mission

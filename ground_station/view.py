@@ -253,7 +253,9 @@ class FleetView:
             why = f"needs the operator secret pasted over {PLACEHOLDER} (it is in {where})"
         else:
             why = f"refused: not the operator secret (it is in {where})"
-        _log.warning("view: %s refused, no operator secret (%s)", action, type(given).__name__)
+        _log.warning("view: %s refused: %s operator secret", action,
+                     "no" if given is None else "the placeholder for the" if given == PLACEHOLDER
+                     else "a wrong")  # fmt: skip
         raise FleetError(f"{action} {why}")
 
     # --- the loop -------------------------------------------------------------------------

@@ -10,11 +10,13 @@ publishes as it.
   session and hears the fleet, but the router's policy drops everything it publishes as
   r2, so no one ever sees it. A second session of the agent's, like its own, listens to
   the agent's state key; the agent publishes a `connecting` state until that session
-  hears it, and fails with the likely causes if it has not within `timeout_s`.
+  hears it, and fails with the likely causes if it has not within `timeout_s` (counted
+  while both sessions have their router: one that goes meanwhile is waited for).
 
-Two agents started within the same instant both find the id free; they are told apart
-later, by the session ids on the robot's state key (the agent, the ground station, the
-monitor and the view each notice).
+Two agents started close together (within the time these checks take, from about a
+tenth of a second) both find the id free; they are told apart later, by the session ids
+on the robot's state key (the agent, the ground station, the monitor and the view each
+notice).
 """
 
 from __future__ import annotations
@@ -73,16 +75,20 @@ def confirm_state_passes(
         if state.session_id == PROCESS_SESSION_ID:
             came_back.set()
 
-    deadline_s = time.monotonic() + timeout_s
-    with bus.sibling().open(stop, timeout_s=timeout_s) as probe:
+    # the second session waits for the router as the first did (a router that went in the
+    # meantime is waited for, not blamed)
+    with bus.sibling().open(stop, who=f"robot-agent {robot_id}: checking its state") as probe:
         probe.subscribe(key, RobotState, on_state)
+        deadline_s = time.monotonic() + timeout_s
         while True:
             send()
             if came_back.wait(_RESEND_S):
                 return
             if stop.is_set():
                 raise StoppedEarly(f"stopped while checking that the router passes {key}")
-            if time.monotonic() >= deadline_s:
+            if not (bus.has_router() and probe.has_router()):
+                deadline_s = time.monotonic() + timeout_s  # counted while both are linked
+            elif time.monotonic() >= deadline_s:
                 raise FleetError(_not_passed(robot_id, bus.certificate(), timeout_s))
 
 

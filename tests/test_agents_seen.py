@@ -38,3 +38,11 @@ def test_memory_is_bounded_by_agents_per_id_and_by_ids():
     for k in range(10):
         seen.add(state(f"x{k}", A, 1.0))
     assert len(seen.by_id) == 3
+
+
+def test_a_new_agent_is_seen_once_the_old_ones_are_forgotten_even_at_the_cap():
+    seen = AgentsSeen()
+    for k in range(PER_ID_MAX):  # forged or restarted sessions, all silent since
+        seen.add(state("r1", f"{k:016x}", 1.0))
+    seen.add(state("r1", A, 1.0 + MEMORY_S + 0.5))
+    assert set(seen.by_id["r1"]) == {A}

@@ -57,9 +57,9 @@ EXPECTED = {
     "sim/truth/K": {"ground": "sub", "monitor": "", "robot": "put"},
     "sim/truth/J": {"ground": "sub", "monitor": "", "robot": ""},
     "sim/clock": {"ground": "put sub", "monitor": "", "robot": "sub"},
-    "alive/robot/K": {"ground": "watch", "monitor": "watch", "robot": "token watch"},
-    "alive/robot/J": {"ground": "watch", "monitor": "watch", "robot": "watch"},
-    "alive/ground": {"ground": "token watch", "monitor": "watch", "robot": ""},
+    "alive/robot/K": {"ground": "watch", "monitor": "", "robot": "token watch"},
+    "alive/robot/J": {"ground": "watch", "monitor": "", "robot": "watch"},
+    "alive/ground": {"ground": "token watch", "monitor": "", "robot": ""},
 }  # fmt: skip
 ACTIONS = ("put", "delete", "sub", "query", "serve", "token", "watch")
 
@@ -343,3 +343,74 @@ def test_a_client_without_a_certificate_opens_no_session(router, certs):
     del tls["connect_certificate"], tls["connect_private_key"]
     with pytest.raises(FleetError, match="cannot open a Zenoh session"):
         FleetBus(config, FLEET).open()
+
+
+# The patterns the fleet's code declares (wider than one key), by hand: whether each
+# identity hears the auditor through them. A subscription wider than every rule that
+# could allow it gets nothing, so a robot's `robot/*/pose_fix` (it may hear only its own)
+# hears not even its own.
+WIDE = {
+    "ground": {"robot/*/state": True, "robot/*/pose_fix": True, "sim/truth/*": True,
+               "**": False, "alive/**": True},
+    "monitor": {"robot/*/state": True, "robot/*/pose_fix": False, "sim/truth/*": False,
+                "**": False, "alive/**": False},
+    "r1": {"robot/*/state": True, "robot/*/pose_fix": False, "sim/truth/*": False,
+           "**": False, "alive/robot/*": True, "alive/**": False},
+}  # fmt: skip
+
+
+def test_the_patterns_the_code_subscribes_by_get_what_the_policy_allows(router, certs):
+    root = f"fleet/{FLEET}/"
+    sent = [root + k for k in ("robot/r1/state", "robot/r1/pose_fix", "sim/truth/r2")]
+    with session(router, certs, AUDITOR) as audit, session(router, certs, AUDITOR) as watcher:
+        auditor = Auditor(audit, [root + "ground/status"])
+        assert eventually(lambda: any(r.ok for r in watcher.get(root + "ground/status")), 30.0)
+        held = [audit.liveliness().declare_token(root + "alive/robot/r2")]
+        assert eventually(lambda: tokens_at_router(watcher) == {root + "alive/robot/r2"}, 30.0)
+        wrong = []
+        for cert, patterns in WIDE.items():
+            for pattern, expected in patterns.items():
+                heard = []
+                # a session each: a session hands a sample to all its matching subscriptions
+                with session(router, certs, cert) as s:
+                    if pattern.startswith("alive/"):
+                        handle = s.liveliness().declare_subscriber(
+                            root + pattern, direct(heard.append), history=True
+                        )
+                    else:
+                        handle = s.declare_subscriber(root + pattern, direct(heard.append))
+                    barrier(s, auditor, f"{cert} on {pattern}")
+                    for key in sent:
+                        audit.put(key, b"published", congestion_control=BLOCK)
+                    barrier(s, auditor, f"{cert} on {pattern}, after the puts")
+                    del handle
+                if bool(heard) != expected:
+                    wrong.append(f"{cert} {pattern}: {'heard' if heard else 'nothing'}")
+        del held
+    assert not wrong, wrong
+
+
+# Declared publishers send only once the router has told them of a listener, a notice
+# the policy must let through to them: each stream the fleet's code declares, to each
+# party that listens to it by the pattern its code uses.
+STREAMS = [
+    ("r1", "robot/r1/state", "r2", "robot/*/state"),
+    ("r1", "robot/r1/state", "ground", "robot/*/state"),
+    ("r1", "robot/r1/state", "monitor", "robot/*/state"),
+    ("r1", "sim/truth/r1", "ground", "sim/truth/*"),
+    ("ground", "ground/target", "r1", "ground/target"),
+    ("ground", "sim/clock", "r2", "sim/clock"),
+]
+
+
+@pytest.mark.parametrize(("sender", "key", "listener", "pattern"), STREAMS)
+def test_a_declared_stream_reaches_each_party_that_listens_to_it(
+    router, certs, sender, key, listener, pattern
+):
+    root = f"fleet/{FLEET}/"
+    heard = []
+    with session(router, certs, listener) as s, session(router, certs, sender) as p:
+        handle = s.declare_subscriber(root + pattern, direct(heard.append))
+        publisher = p.declare_publisher(root + key)
+        assert eventually(lambda: publisher.put(b"tick") or heard, 30.0)
+        del handle

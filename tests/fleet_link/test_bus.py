@@ -147,3 +147,24 @@ def test_drain_newest_parses_only_each_keys_newest_and_falls_back_past_a_malform
     ]  # fmt: skip
     assert queue.rejected == 1 and receiver.rejected_total == 1
     assert queue.drain_newest() == []  # the older ones went with the drain, unparsed
+
+
+def test_a_sibling_session_hears_what_its_first_sends_through_the_router(router, tmp_path):
+    """The agent's check that the router passes its state opens a second session like its
+    first: also from a Zenoh file of one's own that fixes the session's `id` (a router
+    refuses two sessions with one id)."""
+    from fleet.bus import FleetBus
+    from fleet.zenoh_config import load_config_file
+
+    own = tmp_path / "zenoh.json5"
+    own.write_text(
+        '{mode: "client", id: "1f2e3d4c5b6a7988", scouting: {multicast: {enabled: false}}}'
+    )
+    config = load_config_file(own, [router])
+    with FleetBus(config, "t") as first, first.sibling().open(timeout_s=30.0) as second:
+        assert first.is_client() and first.has_router() and second.has_router()
+        assert first.session.info.zid() != second.session.info.zid()
+        heard = []
+        second.subscribe(second.keys.robot_state("r1"), RobotState, lambda k, m: heard.append(m))
+        assert eventually(lambda: first.publish(first.keys.robot_state("r1"), robot_state("r1"))
+                          or heard, 30.0)  # fmt: skip

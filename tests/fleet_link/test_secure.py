@@ -124,7 +124,7 @@ def test_the_ca_key_can_be_encrypted_with_a_passphrase(tmp_path, capsys):
     assert load_pem_private_key((tmp_path / "c" / "r1.key").read_bytes(), None) is not None
     secret.write_text("\n")
     assert main([*argv[:2], str(tmp_path / "d"), *argv[3:]]) == 2
-    assert "is empty" in capsys.readouterr().err
+    assert "first line of the CA passphrase file" in capsys.readouterr().err
     assert main([*argv[:-1], str(tmp_path / "missing")]) == 2
     assert "cannot read the CA passphrase file" in capsys.readouterr().err
 
@@ -161,7 +161,7 @@ def test_plain_tcp_to_the_tls_port_does_not_connect(certs, tls_router):
     with pytest.raises(FleetError, match="cannot open a Zenoh session"):
         FleetBus(plain, FLEET).open()
     # and after every refusal, the router still serves the fleet
-    with FleetBus(secure_client_config_dict([tls_router], certs, "monitor"), FLEET) as bus:
+    with FleetBus(secure_client_config_dict([tls_router], certs, "ground"), FLEET) as bus:
         assert bus.liveliness_present(bus.keys.alive_all) == []
 
 
@@ -365,3 +365,6 @@ def test_a_tls_router_without_a_policy_is_refused_unless_said(certs, capsys):
     assert "cannot go with --no-access-control" in capsys.readouterr().err
     assert main([*listen, "--no-access-control"]) == 2
     assert "is for a TLS router" in capsys.readouterr().err
+    linked = [*both, "--connect", "tcp/127.0.0.1:7447"]  # a plain link around mutual TLS
+    assert main(linked) == 2
+    assert "--connect cannot link a TLS router" in capsys.readouterr().err

@@ -134,6 +134,12 @@ def test_a_file_of_ones_own_under_the_secure_profile_keeps_its_settings_but_not_
         client_config("secure", ["tcp/192.0.2.1:7447"], certs.directory, "r1", own)
     with pytest.raises(FleetError, match="--certs DIR"):
         client_config("secure", None, None, "r1", own)
+    weakened = "tls/192.0.2.1:7447#verify_name_on_connect=false"  # under the profile's TLS
+    with pytest.raises(FleetError, match="no settings of an endpoint's own"):
+        client_config("secure", [weakened], certs.directory, "r1", own)
+    own.write_text(f'{{connect: {{endpoints: ["{weakened}"]}}}}')
+    with pytest.raises(FleetError, match="no settings of an endpoint's own"):
+        to_zenoh(client_config("secure", None, certs.directory, "r1", own))
     own.write_text('{connect: {endpoints: ["tls/192.0.2.1:7447"]}}')
     built = to_zenoh(client_config("secure", None, certs.directory, "r1", own))
     assert json.loads(built.get_json("connect/endpoints")) == ["tls/192.0.2.1:7447"]

@@ -808,3 +808,29 @@ def test_a_duplicate_robot_id_is_an_error_in_the_log_and_its_end_is_said():
     fleet.on_state("k", state(r1, 2.0, seq=2))  # the other no longer heard
     after = fleet.picture(2.0)
     assert ("info", f"{r1}: one agent again") in events(during, after)
+
+
+def test_a_ground_station_and_its_view_on_one_session_both_take_every_state(tmp_path):
+    """`ground-station run --view`: the station (watching for duplicate robot ids) and the
+    view share a session whose guard drops replays; each state is checked once, so
+    neither takes the other's for a replay."""
+    from ground_station.station import GroundStation
+
+    mission = mission_with_obstacles()
+    with FleetBus(ISOLATED, "v") as bus:
+        station = GroundStation(bus, mission, stamp_window_s=1e9)
+        station.connect()
+        view = FleetView(bus, port=0, view_hz=50.0, serve=False)
+        r1, r2 = mission.ring[:2]
+        t0 = time.time()  # the station judges the agents it hears on the wall clock
+        for seq in range(10):
+            bus.publish(bus.keys.robot_state(r1), state(r1, t0 + seq * 0.02, seq=seq))
+        other = "0" * 15 + "d"  # a second agent as r1
+        bus.publish(bus.keys.robot_state(r1), state(r1, t0 + 0.2, seq=0, session_id=other))
+        bus.publish(bus.keys.robot_state(r2), state(r2, t0 + 0.2))
+        assert eventually(lambda: r1 in station.watch_agents() or None)
+        view._drain()
+        assert bus.rejected_by_kind().get("replay", 0) == 0
+        assert set(view.picture.states) == {r1, r2}
+        assert station.duplicates[r1] == sorted([other, state(r1, 0.0).session_id])
+        view.close()
