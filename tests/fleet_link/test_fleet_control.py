@@ -262,7 +262,12 @@ def test_the_view_shows_every_robot_and_the_target_in_documented_channels(script
     for payload in seen["errors_rows"]:
         json.loads(payload, parse_constant=refuse_non_finite)
     assert "fleet: running → estop" in seen["log"]
-    assert any(line.startswith("r5: heard (estop)") for line in seen["log"])
+    # the late joiner is heard e-stopped: at once, or first as it connects (its connecting
+    # state, mode waiting, may be the newest of a frame), and e-stopped from its first tick
+    r5 = [line for line in seen["log"] if line.startswith("r5: ")]
+    assert r5[0] in ("r5: heard (estop)", "r5: heard (waiting)"), r5
+    if r5[0] == "r5: heard (waiting)":
+        assert r5[1].startswith("r5: waiting → estop"), r5
     assert seen["services"] == {"estop", "clear", "start", "stop"}
 
 
