@@ -165,6 +165,9 @@ QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
 # saying that nothing was sent; the long-running ones wait for it as long as it takes.
 ONE_SHOT_ROUTER_WAIT_S = 5.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
+# `ground-station start` hears the robots this long first (to refuse a start that an
+# e-stop would hold): several of every robot's states at any loop rate from 10 Hz
+START_CHECK_LISTEN_S = 0.3
 # Lockstep: how long (wall s) an agent waits for the previous tick's states it was told of
 # before it goes on without them (a participant that died between two ticks).
 LOCKSTEP_INPUT_WAIT_S = 2.0

@@ -403,9 +403,27 @@ def cmd_action(args: argparse.Namespace) -> int:
 
         check_id(args.robot)
     with _one_shot_client(args, f"{args.action} NOT sent") as bus:
+        if args.action == "start":
+            _refuse_start_if_latched(bus, args.robot)
         command = send_command(bus, args.action, args.robot, seq=0)
     print(f"{command.action} sent to {args.robot or 'every robot'}")
     return 0
+
+
+def _refuse_start_if_latched(bus: Any, robot_id: str | None) -> None:
+    """Hear the robots for a moment, ask the fleet status; FleetError (`start` NOT sent)
+    if an e-stop holds a robot it is for."""
+    from fleet.messages import FleetStatus, RobotState
+    from ground_station.latch import refuse_start_if_latched
+
+    states = bus.subscribe_queue(bus.keys.robot_states, RobotState, 4096)
+    statuses, _ = bus.query(bus.keys.status, FleetStatus)
+    time.sleep(defaults.START_CHECK_LISTEN_S)  # a few of every robot's states
+    heard = [state for _key, state in states.drain()]
+    try:
+        refuse_start_if_latched(heard, statuses[0] if statuses else None, robot_id)
+    except FleetError as err:
+        raise FleetError(f"start NOT sent: {err}") from None
 
 
 # --- record and plot ---------------------------------------------------------------------

@@ -147,6 +147,10 @@ def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected:
     from rich.table import Table
 
     fleet_state = status.state if status else "unknown"
+    latched = [row.robot_id for row in rows if row.mode == "estop"]
+    if latched:  # never "running" while a robot stands e-stopped
+        told = f" (told {fleet_state})" if fleet_state != "estop" else ""
+        fleet_state = f"e-stop latched on {', '.join(latched)}{told}"
     title = f"fleet: {fleet_state} · {'settled' if settled else 'not settled'}"
     caption = f"rejected by the monitor: {rejected}"
     shared = [f"{row.robot_id} ({row.agents} agents)" for row in rows if row.agents > 1]

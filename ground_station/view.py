@@ -38,6 +38,7 @@ from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from fleet.pacing import Pacer
 from fleet.recording import McapRecorder
+from ground_station.latch import refuse_start_if_latched
 from ground_station.operator_secret import PLACEHOLDER, OperatorSecret
 from ground_station.station import send_command
 from ground_station.view_frames import ViewFrames
@@ -228,6 +229,8 @@ class FleetView:
                 if not isinstance(robot_id, str):
                     raise FleetError("robot_id must be a string or null")
                 check_id(robot_id)
+            if action == "start":
+                refuse_start_if_latched(*self.picture.states_and_status(), robot_id)
             command = send_command(self.bus, action, robot_id, next(self._seq))
             _log.info("view: %s sent to %s", action, robot_id or "every robot")
             return json.dumps({"action": command.action, "robot_id": command.robot_id}).encode()

@@ -118,6 +118,11 @@ class FleetPicture:
             if not path or math.dist(path[-1], point) >= TRAIL_MIN_STEP_M:
                 self.target_path = (*path[1 - TARGET_PATH_POINTS :], point)
 
+    def states_and_status(self) -> tuple[list[RobotState], FleetStatus | None]:
+        """Every robot's newest state and the fleet status, as heard now."""
+        with self._lock:
+            return list(self.states.values()), self.status
+
     # --- read by the view's loop ------------------------------------------------------------
     def picture(self, wall_s: float, rejected: int = 0) -> Picture | None:
         """The picture now: at the newest stamp heard in a simulated fleet, else `wall_s`;

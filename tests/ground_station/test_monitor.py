@@ -106,3 +106,20 @@ def test_a_robot_id_two_agents_publish_as_is_a_red_row_and_no_settled_formation(
     assert "duplicate robot id: r3 (2 agents)" in str(table.caption)
     # that agent no longer heard: one agent again
     assert agents.duplicates(NOW_S + 1.0, MISSION.state_timeout_s) == {}
+
+
+def test_the_title_never_says_running_while_a_robot_stands_estopped():
+    from fleet.messages import FleetStatus
+
+    states = {r: on_slot(r) for r in MISSION.ring}
+    states["r2"] = states["r2"].model_copy(update={"mode": "estop"})
+    states["r4"] = states["r4"].model_copy(update={"mode": "estop"})
+    rows, settled = fleet_rows(states, MISSION, NOW_S)
+    running = FleetStatus(seq=3, stamp_s=NOW_S, state="running")
+    title = str(render(rows, settled, running, 0).title)
+    assert title.startswith("fleet: e-stop latched on r2, r4 (told running)")
+    assert "fleet: running" not in title
+    calm = {r: on_slot(r) for r in MISSION.ring}
+    assert str(render(*fleet_rows(calm, MISSION, NOW_S), running, 0).title).startswith(
+        "fleet: running"
+    )

@@ -834,3 +834,18 @@ def test_a_ground_station_and_its_view_on_one_session_both_take_every_state(tmp_
         assert set(view.picture.states) == {r1, r2}
         assert station.duplicates[r1] == sorted([other, state(r1, 0.0).session_id])
         view.close()
+
+
+def test_the_views_start_is_refused_while_an_estop_holds_a_robot(live_view):
+    view, _, mission, commands = live_view
+    r1, r2 = mission.ring[:2]
+    view.picture.on_state("k", state(r1, 10.0, mode="estop"))
+    view.picture.on_state("k", state(r2, 10.0))
+    secret = view.operator_secret.value
+    with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+        status, why = client.call("start", {"secret": secret})
+        assert status == "failure"
+        assert f"e-stop latched on {r1}: clear it first (`ground-station clear`)".encode() in why
+        assert client.call("start", {"secret": secret, "robot_id": r2})[0] == "ok"
+        client.wait_for(lambda c: len(commands) >= 1)
+    assert [(c.action, c.robot_id) for c in commands] == [("start", r2)]
