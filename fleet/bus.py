@@ -123,6 +123,20 @@ class FleetBus:
             return FleetBus({**config, "__overrides__": overrides}, self.keys.fleet_id)
         return FleetBus({**config, "listen": {"endpoints": []}, "id": zid}, self.keys.fleet_id)
 
+    def watch_router(self, callback: Callable[[bool], None]) -> None:
+        """`callback(True)` when the session links to a router again, `callback(False)` when
+        it loses it (from Zenoh's thread: it must only store and return)."""
+
+        def handle(event: Any) -> None:
+            if event.transport.whatami == zenoh.WhatAmI.ROUTER:
+                callback(event.kind == zenoh.SampleKind.PUT)
+
+        self._handles.append(self.session.info.declare_transport_events_listener(handle))
+
+    def router_endpoints(self) -> str:
+        """Where the session looks for its router, as its configuration says."""
+        return self._router()
+
     def has_router(self) -> bool:
         """The session is linked to a router now."""
         return bool(self.session.info.routers_zid())

@@ -1,7 +1,9 @@
 """The live fleet table (`ground-station monitor`): rows built from the latest states.
 
 `fleet_rows` is pure (states, mission, now → rows); `run_monitor` subscribes, and
-refreshes a rich table a few times a second, or prints it once with `--once`.
+refreshes a rich table a few times a second on a terminal, prints a plain one once a
+second into a pipe or a file, or prints it once with `--once`. While its own router is
+gone it says so, and shows the fleet as it was last heard rather than every robot out.
 """
 
 from __future__ import annotations
@@ -18,8 +20,10 @@ from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
+from fleet.router_link import RouterLink
 
 _ROBOTS_MAX = 1000  # robots shown: a flood of made-up ids cannot grow memory
+_PLAIN_PERIOD_S = 1.0  # into a pipe or a file, a table this often
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,7 +147,11 @@ def _num(value: float | None, digits: int = 3) -> str:
     return "-" if value is None else f"{value:+.{digits}f}"
 
 
-def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected: int) -> object:
+def render(
+    rows: list[Row], settled: bool, status: FleetStatus | None, rejected: int,
+    router_note: str | None = None,
+) -> object:  # fmt: skip
+    """The table; `router_note` (the monitor's own router is gone) heads it instead."""
     from rich.table import Table
 
     fleet_state = status.state if status else "unknown"
@@ -152,6 +160,8 @@ def render(rows: list[Row], settled: bool, status: FleetStatus | None, rejected:
         told = f" (told {fleet_state})" if fleet_state != "estop" else ""
         fleet_state = f"e-stop latched on {', '.join(latched)}{told}"
     title = f"fleet: {fleet_state} · {'settled' if settled else 'not settled'}"
+    if router_note is not None:
+        title = f"[bold red]{router_note}[/] · as last heard: {title}"
     caption = f"rejected by the monitor: {rejected}"
     shared = [f"{row.robot_id} ({row.agents} agents)" for row in rows if row.agents > 1]
     if shared:
@@ -194,6 +204,8 @@ def run_monitor(
             latest[type(message).__name__] = message
 
     keys = bus.keys
+    router = RouterLink(bus.router_endpoints())
+    bus.watch_router(router.changed)
     bus.subscribe(keys.robot_states, RobotState, on_state)
     bus.subscribe(keys.mission, Mission, on_other)
     bus.subscribe(keys.status, FleetStatus, on_other)
@@ -203,11 +215,13 @@ def run_monitor(
             on_other(key, answers[0])
 
     def table() -> object:
+        lost_at_s = router.lost_at_s
         with lock:
             mission = latest.get("Mission")
             status = latest.get("FleetStatus")
             snapshot = dict(states)
-            wall_s = time.time()
+            # with the router gone, the fleet as it was then: no robot is out for it
+            wall_s = time.time() if lost_at_s is None else lost_at_s
             newest_s = max((s.stamp_s for s in snapshot.values()), default=wall_s)
             now_s = fleet_now_s(newest_s, wall_s)
             timeout_s = defaults.STATE_TIMEOUT_S
@@ -215,13 +229,20 @@ def run_monitor(
                 timeout_s = mission.state_timeout_s
             duplicates = agents.duplicates(now_s, timeout_s)
         rows, settled = fleet_rows(snapshot, mission, now_s, duplicates=duplicates)  # type: ignore[arg-type]
-        return render(rows, settled, status, bus.rejected_total)  # type: ignore[arg-type]
+        return render(rows, settled, status, bus.rejected_total, router.note())  # type: ignore[arg-type]
 
-    # printed to a pipe or a file (--once in a script), the table keeps every column whole
-    console = Console() if sys.stdout.isatty() else Console(width=200)
+    terminal = sys.stdout.isatty()
+    # printed to a pipe or a file (--once in a script, `| tee`), the table keeps every
+    # column whole and plain
+    console = Console() if terminal else Console(width=200, color_system=None)
     if once_after_s is not None:
         stop.wait(once_after_s)
         console.print(table())
+        return
+    if not terminal:  # a plain table once a second: a live display would print nothing
+        while not stop.wait(_PLAIN_PERIOD_S):
+            console.print(table())
+            sys.stdout.flush()
         return
     with Live(table(), console=console, refresh_per_second=refresh_hz) as live:  # type: ignore[arg-type]
         while not stop.wait(1.0 / refresh_hz):

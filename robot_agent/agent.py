@@ -49,6 +49,7 @@ from robot_agent.core import AgentCore, TickResult, within_fleet
 from robot_agent.ekf import PlanarEkf
 from robot_agent.estimator import TelemetryEstimator
 from robot_agent.identity import check_id_free, confirm_state_passes
+from robot_agent.say import Say
 from robot_agent.stats import AgentStats
 
 _log = logging.getLogger(__name__)
@@ -107,6 +108,8 @@ class RobotAgent:
     ) -> None:  # fmt: skip
         self.config = config
         self.robot_id = config.robot_id
+        # what it tells its operator, written by a thread of its own (never the loop's)
+        self.say = Say(f"robot-agent {config.robot_id}: ")
         self.bus = bus
         self.motor = motor
         self.time = clock or AgentClock(sim_time=False)
@@ -495,11 +498,7 @@ class RobotAgent:
                 "before its first tick" if estop_heard_after < 0
                 else f"after tick {estop_heard_after} took its inputs"
             )  # fmt: skip
-            print(
-                f"robot-agent {self.robot_id}: e-stop heard {heard}; tick {tick_id} took it "
-                f"in: {result.mode}",
-                flush=True,
-            )
+            self.say(f"e-stop heard {heard}; tick {tick_id} took it in: {result.mode}")
         self.stats.tick_done(
             time.perf_counter() - started, time.thread_time() - started_cpu,
             self.motor.simulated_cpu_s - simulated_cpu_before_s,
@@ -511,12 +510,10 @@ class RobotAgent:
     def _say_duplicate(self, session_id: str | None) -> None:
         """Say (once each way) that another agent publishes as this robot, or no longer."""
         if session_id is not None:
-            print(f"robot-agent {self.robot_id}: duplicate robot id: another agent (session "
-                  f"{session_id}) publishes as {self.robot_id}; waiting until it stops",
-                  flush=True)  # fmt: skip
+            self.say(f"duplicate robot id: another agent (session {session_id}) publishes as "
+                     f"{self.robot_id}; waiting until it stops")  # fmt: skip
         else:
-            print(f"robot-agent {self.robot_id}: the other agent with this robot id is "
-                  "no longer heard", flush=True)  # fmt: skip
+            self.say("the other agent with this robot id is no longer heard")
         self._duplicate_said = session_id
 
     def _publish_connecting(self) -> None:
@@ -594,3 +591,4 @@ class RobotAgent:
                 self._stop_wheels()
         finally:
             self.motor.close()
+            self.say.close()

@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from fleet.bus import FleetBus
     from fleet.output import output_file
     from fleet.pacing import freeze_startup_objects
+    from fleet.router_link import RouterLink
     from fleet.zenoh_config import client_config, to_zenoh
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
@@ -105,6 +106,8 @@ def run(args: argparse.Namespace) -> int:
             _set_loop_scheduler(config, sim_time=True)  # says it is not applied, at once
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
+        # the router lost and regained, with times (said from Zenoh's thread, via `say`)
+        bus.watch_router(RouterLink(bus.router_endpoints(), agent.say).changed)
         if not args.sim_time:
             # after connect: the session's and the subscriptions' threads exist by now,
             # and a thread made later by this one would inherit its policy

@@ -43,15 +43,33 @@ def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
             command("ground_station.cli", "run", str(tmp_path / "mission.json"), "--no-router",
                     "--start", *zenoh),
         ).wait_for_line("ground-station: ready", 60)  # fmt: skip
+        # the monitor into a pipe (as `| tee` would): a plain table once a second
+        monitor = children.start("monitor", command("ground_station.cli", "monitor", *zenoh))
         with FleetBus(client_config_dict("local", [router]), "rr") as bus:
             bus.subscribe(bus.keys.robot_states, RobotState, lambda key, s: states.append(s))
             assert eventually(lambda: states and states[-1].mode == "running", 60)
+            assert eventually(lambda: sum("fleet: running" in x for x in monitor.lines) >= 2, 60)
             children.children[1].signal(signal.SIGKILL)  # the router, alone
             children.children[1].process.wait(10)
+            # each says so, with the time; the monitor shows the fleet as last heard
+            agent.wait_for_line("robot-agent r1: router lost at ", 60)
+            assert f"({router})" in next(x for x in agent.lines if "router lost at" in x)
+            said = f"no router at {router}: last heard "
+
+            def said_since():  # the lines from the first that says so (centred titles)
+                lines = monitor.lines
+                first = next((k for k, x in enumerate(lines) if said in x), None)
+                return [] if first is None else lines[first:]
+
+            assert eventually(lambda: any("│ r1 " in x for x in said_since()), 60)
+            assert "as last heard: fleet: running" in said_since()[0]
+            assert all("running" in x for x in said_since() if "│ r1 " in x)  # not out
             before = states[-1].seq
             children.start("router-again", command(*start_router)).wait_for_line("router: ", 60)
             assert eventually(lambda: states[-1].seq > before + 25, 60)
             assert eventually(lambda: states[-1].mode == "running", 60)
+            back = agent.wait_for_line("robot-agent r1: router back at ", 60)
+            assert back.endswith("s after it was lost") and " UTC, " in back
         assert agent.alive()
     codes = {child.name: child.process.returncode for child in children.children}
     assert codes["r1"] == 0 and codes["ground"] == 0

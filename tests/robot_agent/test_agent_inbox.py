@@ -227,3 +227,41 @@ def test_a_state_on_its_own_key_from_another_agent_is_a_duplicate_id(agent):
         check_id_free(agent.bus, "r1", lambda: wall, 0.0, wall_clock=True)
     with pytest.raises(FleetError, match=r"is taken: .* no state of it was heard within 0 s"):
         check_id_free(agent.bus, "r1", lambda: None, 0.0, wall_clock=True)
+
+
+def test_the_loop_never_writes_to_stdout_itself_and_a_blocked_output_never_holds_a_tick(
+    agent, monkeypatch
+):
+    """What a tick has to say (an e-stop heard, here) goes through a queue to a thread of
+    its own: with the output blocked, ticks go on; once it unblocks, the line is there."""
+    import sys
+    import threading
+
+    blocked, writers, written = threading.Event(), set(), []
+
+    class Output:
+        def write(self, text):
+            writers.add(threading.current_thread().name)
+            blocked.wait()
+            written.append(text)
+            return len(text)
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", Output())
+    done = []
+
+    def loop():
+        agent._on_command(agent.keys.cmd, command(1, "estop"))
+        for tick in range(1, 6):
+            done.append(agent.tick(tick).mode)
+
+    thread = threading.Thread(target=loop, name="loop")
+    thread.start()
+    thread.join(30.0)
+    assert not thread.is_alive() and done == ["estop"] * 5  # never held by the output
+    blocked.set()
+    agent.say.close()
+    assert writers == {"say"}
+    assert any("robot-agent r1: e-stop heard before its first tick" in t for t in written)
