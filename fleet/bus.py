@@ -35,6 +35,7 @@ from fleet.messages import (
     encode,
 )
 from fleet.zenoh_config import to_zenoh
+from fleet.zenoh_errors import connect_error, listen_error
 
 M = TypeVar("M", bound=FleetMessage)
 _OPEN_POLL_S = 0.1  # how often a session waiting for its router looks for a stop
@@ -96,9 +97,16 @@ class FleetBus:
                       flush=True)  # fmt: skip
                 said = True
         if isinstance(outcome[0], Exception):
-            raise FleetError(f"cannot open a Zenoh session: {outcome[0]}") from None
+            raise FleetError(self._open_error(outcome[0])) from None
         self._session = outcome[0]
         return self
+
+    def _open_error(self, err: Exception) -> str:
+        """Zenoh's refusal to open, naming the endpoint (a hosted router's listen one)."""
+        config = self._config
+        if isinstance(config, dict) and config.get("mode") == "router":
+            return listen_error(err, config["listen"]["endpoints"], hosted=True)
+        return connect_error(err, self._router().split(", "))
 
     def _router(self) -> str:
         """Where the session looks for its router, as its configuration says."""

@@ -30,6 +30,7 @@ from typing import Any, Literal
 from fleet import defaults
 from fleet.cli_args import fleet_id, path_arg
 from fleet.errors import FleetError
+from fleet.zenoh_errors import plain
 
 Profile = Literal["local", "wlan", "secure"]
 PROFILES: tuple[Profile, ...] = ("local", "wlan", "secure")
@@ -261,7 +262,7 @@ def to_zenoh(config: dict[str, Any] | str) -> Any:
         else:
             return zenoh.Config.from_json5(json.dumps(config))
     except Exception as err:  # zenoh raises ZError / ValueError with its own text
-        raise FleetError(f"invalid Zenoh configuration: {err}") from None
+        raise FleetError(f"invalid Zenoh configuration: {plain(err)}") from None
     if config["__tls_only__"]:
         endpoints = json.loads(built.get_json("connect/endpoints")) or []
         if not endpoints or any(not str(e).startswith("tls/") for e in endpoints):

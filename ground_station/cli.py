@@ -116,7 +116,9 @@ def cmd_router(args: argparse.Namespace) -> int:
     except FleetError:
         raise
     except Exception as err:
-        raise FleetError(f"cannot start the router on {', '.join(listen)}: {err}") from None
+        from fleet.zenoh_errors import listen_error
+
+        raise FleetError(listen_error(err, listen)) from None
     with session:
         for endpoint in listen:
             print(f"router: {endpoint}", flush=True)

@@ -341,7 +341,9 @@ def test_a_client_without_a_certificate_opens_no_session(router, certs):
     config["connect"]["timeout_ms"] = 1500  # a refusal takes milliseconds; it would retry
     tls = config["transport"]["link"]["tls"]
     del tls["connect_certificate"], tls["connect_private_key"]
-    with pytest.raises(FleetError, match="cannot open a Zenoh session"):
+    with pytest.raises(
+        FleetError, match=r"no router took the session at tls/.* refused this client's certificate"
+    ):
         FleetBus(config, FLEET).open()
 
 

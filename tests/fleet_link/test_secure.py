@@ -152,13 +152,15 @@ def test_a_certificate_from_another_ca_is_refused(certs, tls_router, tmp_path):
     other = init_certs(tmp_path / "other", FLEET, ["r1"])  # the same names, another CA
     config = bounded(secure_client_config_dict([tls_router], other, "r1"))
     config["transport"]["link"]["tls"]["root_ca_certificate"] = str(certs.ca)  # trusts ours
-    with pytest.raises(FleetError, match="cannot open a Zenoh session"):
+    with pytest.raises(
+        FleetError, match=r"no router took the session at tls/.* refused this client's certificate"
+    ):
         FleetBus(config, FLEET).open()
 
 
 def test_plain_tcp_to_the_tls_port_does_not_connect(certs, tls_router):
     plain = bounded(client_config_dict("local", ["tcp/" + tls_router.removeprefix("tls/")]))
-    with pytest.raises(FleetError, match="cannot open a Zenoh session"):
+    with pytest.raises(FleetError, match=r"no router took the session at tcp/.*refused the s"):
         FleetBus(plain, FLEET).open()
     # and after every refusal, the router still serves the fleet
     with FleetBus(secure_client_config_dict([tls_router], certs, "ground"), FLEET) as bus:

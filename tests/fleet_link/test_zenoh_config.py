@@ -165,3 +165,33 @@ def test_a_command_under_the_secure_profile_with_its_own_file_keeps_tls(tmp_path
     built = to_zenoh(client_config_from_args(args, "monitor"))
     tls = json.loads(built.get_json("transport/link/tls"))
     assert tls["connect_certificate"] == str(certs.cert("monitor"))
+
+
+def test_a_port_in_use_is_one_line_naming_it_and_no_message_shows_rust_sources(capsys):
+    import socket
+
+    from fleet.zenoh_errors import plain
+    from ground_station.cli import main
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        endpoint = f"tcp/127.0.0.1:{taken.getsockname()[1]}"
+        assert main(["run", "paper-case-1", "--listen", endpoint, "--connect", endpoint]) == 2
+        err = capsys.readouterr().err
+        assert err == (
+            f"ground-station: error: {endpoint} is in use (another router?): use --no-router "
+            "to join it\n"
+        )
+        assert main(["router", "--listen", endpoint]) == 2
+        assert capsys.readouterr().err == (
+            f"ground-station: error: {endpoint} is in use (another router?)\n"
+        )
+    raw = ("Invalid id: 0abc - Leading 0s are not valid at /root/.cargo/git/checkouts/zenoh-9c5"
+           "/cc83980/commons/zenoh-protocol/src/core/mod.rs:210.")  # fmt: skip
+    assert plain(raw) == "Invalid id: 0abc - Leading 0s are not valid"
+    from fleet.zenoh_config import to_zenoh
+
+    with pytest.raises(FleetError) as refused:
+        to_zenoh({"id": "0abc"})
+    assert ".rs:" not in str(refused.value) and "Leading 0s" in str(refused.value)
