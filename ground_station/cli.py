@@ -488,8 +488,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
     from fleet.sim.fleet_run import plot_recording
 
     out_dir = args.out or args.recording.with_suffix("")
-    written = plot_recording(args.recording, out_dir)
-    print(f"wrote {len(written)} plots to {out_dir}")
+    drawn = plot_recording(args.recording, out_dir, args.mission)
+    for mission_id, (folder, written) in drawn.items():
+        print(f"mission {mission_id}: wrote {len(written)} plots to {folder}")
     return 0
 
 
@@ -685,7 +686,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="the paper's six panels from a recording")
     plot.add_argument("recording", type=path_arg, metavar="RUN.mcap")
-    plot.add_argument("--out", type=path_arg, metavar="DIR", help="where the PNGs go")
+    plot.add_argument(
+        "--out", type=path_arg, metavar="DIR",
+        help="where the PNGs go (default: beside the recording, named after it); a "
+        "recording of several missions gets a folder each there",
+    )  # fmt: skip
+    plot.add_argument(
+        "--mission", metavar="ID", help="only this mission of the recording (default: each)"
+    )
     plot.set_defaults(func=cmd_plot)
 
     certs = sub.add_parser("certs", help="the fleet's CA and certificates (secure profile)")

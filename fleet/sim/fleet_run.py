@@ -102,16 +102,37 @@ def _hold(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray
     return values[index]
 
 
-def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
+def recorded_missions(path: Path) -> list[str]:
+    """The ids of the missions a recording holds, in the order they first came."""
+    missions = [r.message for r in read_recording(path).get("Mission", [])]
+    return list(dict.fromkeys(m.mission_id for m in missions if isinstance(m, Mission)))
+
+
+def load_fleet_run(
+    path: Path, until_s: float | None = None, mission_id: str | None = None
+) -> FleetRun:
+    """The run of one mission in a recording: `mission_id`'s, or the last one's. Where the
+    recording holds several, its robots' states are those that name the mission, and the
+    truths those within their time."""
     recorded = read_recording(path)
-    missions = [r.message for r in recorded.get("Mission", [])]
+    missions = [r.message for r in recorded.get("Mission", []) if isinstance(r.message, Mission)]
     if not missions:
         raise FleetError(f"{path}: no mission was recorded")
-    mission = missions[-1]
-    assert isinstance(mission, Mission)
-    states = _by_robot(recorded.get("RobotState", []), mission)
+    ids = list(dict.fromkeys(m.mission_id for m in missions))
+    if mission_id is not None and mission_id not in ids:
+        raise FleetError(f"{path}: no mission {mission_id!r} (it holds {', '.join(ids)})")
+    chosen = mission_id or missions[-1].mission_id
+    mission = [m for m in missions if m.mission_id == chosen][-1]
+    several = len(ids) > 1
+    state_records = recorded.get("RobotState", [])
+    if several:  # the states that name this mission, not another's nor none
+        state_records = [
+            r for r in state_records
+            if getattr(r.message, "mission_id", None) == mission.mission_id
+        ]  # fmt: skip
+    states = _by_robot(state_records, mission)
     if not any(states.values()):
-        raise FleetError(f"{path}: no robot states were recorded")
+        raise FleetError(f"{path}: no robot states were recorded for mission {chosen}")
     dt_s = 1.0 / mission.loop_hz
     last_s = max(s[-1].stamp_s for s in states.values() if s) - mission.t0_s
     if until_s is not None:
@@ -138,7 +159,15 @@ def load_fleet_run(path: Path, until_s: float | None = None) -> FleetRun:
         used_target[:, i] = held[:, 3]
         v[:, i], w[:, i] = held[:, 4].real, held[:, 5].real
     true_position = true_heading = None
-    truths = _by_robot(recorded.get("SimTruth", []), mission)
+    truth_records = recorded.get("SimTruth", [])
+    if several:  # truths carry no mission: those within the mission's states' time
+        first_s = min(s[0].stamp_s for s in states.values() if s)
+        last_s_all = max(s[-1].stamp_s for s in states.values() if s)
+        truth_records = [
+            r for r in truth_records
+            if first_s <= getattr(r.message, "stamp_s", -1.0) <= last_s_all
+        ]  # fmt: skip
+    truths = _by_robot(truth_records, mission)
     if any(truths.values()):
         true_position = np.full(shape, np.nan + 0j)
         true_heading = np.full(shape, np.nan)
@@ -291,9 +320,20 @@ def errors_and_trace(run: FleetRun) -> tuple[FormationErrors, Trace, np.ndarray]
     return errors, trace, target
 
 
-def plot_recording(path: Path, out_dir: Path) -> list[Path]:
-    """The simulator's six panels (and the overview) from a recording."""
-    return plot_fleet_run(load_fleet_run(path), out_dir)
+def plot_recording(
+    path: Path, out_dir: Path, mission_id: str | None = None
+) -> dict[str, tuple[Path, list[Path]]]:
+    """The simulator's six panels (and the overview) from a recording: of `mission_id`
+    into `out_dir`, or of each mission it holds (into a folder per mission id where it
+    holds several). Mission id → (its folder, the files written)."""
+    ids = [mission_id] if mission_id else recorded_missions(path)
+    if not ids:
+        raise FleetError(f"{path}: no mission was recorded")
+    drawn = {}
+    for mid in ids:
+        folder = out_dir if len(ids) == 1 else out_dir / mid
+        drawn[mid] = (folder, plot_fleet_run(load_fleet_run(path, mission_id=mid), folder))
+    return drawn
 
 
 def plot_fleet_run(run: FleetRun, out_dir: Path) -> list[Path]:
