@@ -12,8 +12,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "firmware-sim",
         help="run a simulated motor controller on a pty (or a TCP port)",
         description="Open a pty, print its device path, and speak the serial protocol on it "
-        "until Ctrl-C. Point a host (e.g. pyserial) at the printed path. With --tcp, listen "
-        "on a TCP port instead and print the socket:// URL.",
+        "until Ctrl-C. Point a host (e.g. pyserial) at the printed path. With --link, print "
+        "LINK -> DEVICE. With --tcp, listen on a TCP port instead and print the socket:// URL.",
     )
     p.add_argument("--link", metavar="PATH", help="also create a stable symlink PATH to the device")
     p.add_argument(
@@ -61,7 +61,11 @@ def handler(args: argparse.Namespace) -> int:
         except OSError as err:
             raise FleetError(f"cannot set up the simulated device: {err}") from err
     stop = stop_on_signals()  # Ctrl-C and SIGTERM alike, within one pass of its loop
-    print(server.address, flush=True)
+    device = getattr(server, "device_path", None)
+    if args.link is not None and device is not None:  # the link, and the device behind it
+        print(f"{server.address} -> {device}", flush=True)
+    else:
+        print(server.address, flush=True)
     try:
         server.serve(stop)
     finally:

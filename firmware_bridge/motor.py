@@ -49,7 +49,7 @@ from firmware_bridge.messages import (
 )
 from firmware_bridge.sim_firmware.line_noise import LineNoise
 from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
-from firmware_bridge.sim_firmware.parameters import firmware_config_from_options
+from firmware_bridge.sim_firmware.parameters import CONFIG_PARAMETERS, firmware_config_from_options
 from fleet import defaults
 from fleet.errors import FleetError
 from fleet.output import output_file
@@ -339,6 +339,13 @@ def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:
         if name in options:
             raise FleetError(f"motor controller {url!r}: option {name!r} given twice")
         options[name] = urllib.parse.unquote(value)
+    known = ["seed", "record", *(p.name for p in CONFIG_PARAMETERS)]  # every one a URL takes
+    unknown = [name for name in options if name not in known]
+    if unknown:
+        raise FleetError(
+            f"motor controller {url!r}: unknown option{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(map(repr, unknown))} (known: {', '.join(known)})"
+        )
     seed_text = options.pop("seed", str(defaults.SIM_SEED))
     try:
         seed = int(seed_text)

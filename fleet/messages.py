@@ -29,6 +29,7 @@ from fleet.scenario import (
     obstacle_set,
 )
 from fleet.starts import start_problems
+from fleet.validation_words import describe_validation_error
 
 SCHEMA_VERSION = 1
 ENCODING_PREFIX = "application/json"
@@ -338,9 +339,9 @@ def decode(
         return model.model_validate_json(payload)
     except ValidationError as err:
         first = err.errors(include_url=False)[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(payload)"
         kind = "json" if first["type"] == "json_invalid" else "invalid"
-        raise MessageRejectedError(kind, f"{where}: {first['msg']}") from None
+        said = describe_validation_error(err).splitlines()[0].strip()  # the first bad field
+        raise MessageRejectedError(kind, said) from None
     except (ValueError, TypeError, RecursionError) as err:
         raise MessageRejectedError("json", str(err)[:200]) from None
 

@@ -29,6 +29,7 @@ from fleet.errors import FleetError
 from fleet.formation import Dropout, FormationSpec, Obstacles
 from fleet.law import Gains
 from fleet.starts import start_problems
+from fleet.validation_words import describe_validation_error
 
 # Strict: a number must be written as a number (true or "0.1" are refused); ints are fine.
 Real = Annotated[float, Strict()]
@@ -310,29 +311,3 @@ def parse_scenario(text: str, source: str, default_name: str) -> Scenario:
     if scenario.name is None:
         scenario = scenario.model_copy(update={"name": default_name})
     return scenario
-
-
-def describe_validation_error(err: ValidationError) -> str:
-    """One line per bad field: its dotted path and what is wrong."""
-    lines = []
-    for problem in err.errors(include_url=False):
-        location = _location(problem["loc"])
-        message = problem["msg"].removeprefix("Value error, ")
-        if problem["type"] == "missing":
-            message = "missing (required field)"
-        elif problem["type"] == "extra_forbidden":
-            message = "unknown field"
-        elif problem["type"] == "union_tag_invalid":
-            message = "motion must be one of 'static', 'segments', 'sinusoid'"
-        lines.append(f"  {location}: {message}")
-    return "\n".join(lines)
-
-
-def _location(loc: tuple[int | str, ...]) -> str:
-    """Dotted field path, without the union tag pydantic inserts after `target`."""
-    parts = [
-        str(part)
-        for index, part in enumerate(loc)
-        if not (index == 1 and loc[0] == "target" and part in ("static", "segments", "sinusoid"))
-    ]
-    return ".".join(parts) or "(top level)"

@@ -264,7 +264,9 @@ def test_firmware_sim_command_runs_in_its_own_process(link_path, stop_signal, si
     with firmware_sim_process(
         "--link", link_path, "--seed", "3", sigint_ignored=sigint_ignored
     ) as (proc, address):
-        assert address == link_path
+        link, arrow, device = address.partition(" -> ")  # the link, and the device behind it
+        assert link == link_path and arrow and device == os.readlink(link_path)
+        assert device.startswith("/dev/pts/")
         with SerialLink(link_path, handshake_timeout_s=5.0) as lnk:
             assert lnk.firmware is not None and lnk.firmware.firmware_name == "fleetsim"
             assert lnk.wait_telemetry(2.0) is not None

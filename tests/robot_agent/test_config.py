@@ -124,3 +124,33 @@ def test_relative_zenoh_paths_are_taken_from_the_files_folder(tmp_path):
     zenoh = load_robot_config(folder / "r.toml").zenoh
     assert zenoh.config_file == folder / "zenoh.json5"
     assert str(zenoh.certs) == "/etc/zenoh-fleet/certs"  # absolute: as it is
+
+
+@pytest.mark.parametrize(
+    ("line", "said"),
+    [
+        ('initial_pose = [0.0, "a", 0.0]', "initial_pose: got [0.0, 'a', 0.0]: expected a list of 3"
+         " numbers (item 2: expected a number, got 'a') or \"first_pose_fix\""),
+        ('initial_pose = "somewhere"', "initial_pose: got 'somewhere': expected a list of 3 "
+         'numbers or "first_pose_fix"'),
+        ("initial_pose = [0.0, 0.0]", "item 3: missing (required field)"),
+        ("[loop]\nrealtime_priority = 200", "loop.realtime_priority: must be less than or equal "
+         "to 99, got 200"),
+    ],
+)  # fmt: skip
+def test_a_bad_value_is_said_in_words_never_in_pydantics_type_names(line, said):
+    text = 'robot_id = "r1"\nmotor_controller = "loopback://"\n' + line + "\n"
+    with pytest.raises(FleetError) as caught:
+        parse_robot_config(text, "r.toml")
+    message = str(caught.value)
+    assert said in message, message
+    for internal in ("tuple[", "literal[", "constrained-", "function-", "union["):
+        assert internal not in message, message
+
+
+def test_an_unknown_motor_controller_option_lists_every_option_a_url_takes():
+    text = 'robot_id = "r1"\nmotor_controller = "loopback://colour=red"\n'
+    with pytest.raises(FleetError) as caught:
+        parse_robot_config(text, "r.toml")
+    known = str(caught.value).split("(known: ", 1)[1]
+    assert known.startswith("seed, record, wheel_radius_m,") and "frame_fault_rate" in known
