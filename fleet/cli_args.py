@@ -139,3 +139,23 @@ def add_view_backlog(
         help=f"{when}messages a viewer may fall behind before it loses its oldest "
         "(default %(default)s)",
     )  # fmt: skip
+
+
+def add_pose_fix_arguments(parser: argparse.ArgumentParser) -> None:
+    """The simulated motion-capture feed's noise and latency (`--absolute-pose-hz`)."""
+    parser.add_argument(
+        "--pose-fix-std-m", type=positive_of("deviation in m"), default=defaults.POSE_FIX_STD_M,
+        metavar="M", help="with --absolute-pose-hz: each fix's position noise, standard "
+        "deviation (default %(default)s m)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--pose-fix-std-rad", type=positive_of("deviation in rad"),
+        default=defaults.POSE_FIX_STD_RAD, metavar="RAD",
+        help="with --absolute-pose-hz: each fix's heading noise (default %(default)s rad)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--pose-fix-latency-s", type=non_negative_of("latency in s"),
+        default=defaults.POSE_FIX_LATENCY_S, metavar="S",
+        help="with --absolute-pose-hz: how old each fix is when it arrives (default "
+        "%(default)s s)",
+    )  # fmt: skip

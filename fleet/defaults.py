@@ -165,6 +165,11 @@ QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
 # saying that nothing was sent; the long-running ones wait for it as long as it takes.
 ONE_SHOT_ROUTER_WAIT_S = 5.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
+# The simulated motion-capture feed (`--absolute-pose-hz`): each fix's noise and how old
+# it is when it arrives, as a camera system's.
+POSE_FIX_STD_M = 0.01
+POSE_FIX_STD_RAD = 0.01
+POSE_FIX_LATENCY_S = 0.02
 # `ground-station start` hears the robots this long first (to refuse a start that an
 # e-stop would hold): several of every robot's states at any loop rate from 10 Hz
 START_CHECK_LISTEN_S = 0.3

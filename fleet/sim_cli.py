@@ -10,9 +10,9 @@ from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
 from fleet.cli_args import (
+    add_pose_fix_arguments,
     add_view_backlog,
     fleet_id,
-    non_negative_of,
     path_arg,
     positive_of,
     seed,
@@ -110,9 +110,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         help="a simulated firmware parameter for every robot, as in a sim URL "
         "(frame_fault_rate=0.01; docs/firmware-bridge.md); repeat for more",
     )  # fmt: skip
-    fleet.add_argument("--pose-fix-std-m", type=positive_of("deviation in m"), default=0.01)
-    fleet.add_argument("--pose-fix-std-rad", type=positive_of("deviation in rad"), default=0.01)
-    fleet.add_argument("--pose-fix-latency-s", type=non_negative_of("latency in s"), default=0.02)
+    add_pose_fix_arguments(fleet)
     # what each distributed-only option is when not given, as argparse converts it
     distributed_only = {
         action.option_strings[0]: (

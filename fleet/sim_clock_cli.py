@@ -18,7 +18,7 @@ if TYPE_CHECKING:
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    from fleet.cli_args import non_negative_of, positive_of, seed, speedup
+    from fleet.cli_args import add_pose_fix_arguments, positive_of, seed, speedup
     from fleet.zenoh_config import add_zenoh_arguments
 
     clock = commands.add_parser(
@@ -40,14 +40,18 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     clock.add_argument(
         "--expect", default="", help="comma-separated participants to wait for before tick 0"
     )
-    clock.add_argument("--start-timeout-s", type=positive_of("timeout in s"), default=120.0)
+    clock.add_argument(
+        "--start-timeout-s", type=positive_of("timeout in s"), default=120.0, metavar="S",
+        help="give up if the expected participants are not all there within S (default "
+        "%(default)s)",
+    )  # fmt: skip
     clock.add_argument(
         "--absolute-pose-hz", type=positive_of("rate in Hz"), help="simulated motion-capture rate"
     )
-    clock.add_argument("--pose-fix-std-m", type=positive_of("deviation in m"), default=0.01)
-    clock.add_argument("--pose-fix-std-rad", type=positive_of("deviation in rad"), default=0.01)
-    clock.add_argument("--pose-fix-latency-s", type=non_negative_of("latency in s"), default=0.02)
-    clock.add_argument("--seed", type=seed, default=0)
+    add_pose_fix_arguments(clock)
+    clock.add_argument(
+        "--seed", type=seed, default=0, help="the motion-capture noise's seed (default 0)"
+    )
     clock.add_argument(
         "--mocap-only", action="store_true",
         help="no clock: send motion-capture fixes in real time from sim/truth",

@@ -667,7 +667,7 @@ def build_parser() -> argparse.ArgumentParser:
         command.set_defaults(func=cmd_action, action=action)
 
     record = sub.add_parser("record", help="record every fleet key to MCAP")
-    record.add_argument("out", type=path_arg, metavar="OUT.mcap")
+    record.add_argument("out", type=path_arg, metavar="OUT.mcap", help="the MCAP file to write")
     record.add_argument(
         "--duration-s", type=positive_of("duration in s"),
         help="stop after this long (default: never)",
@@ -685,7 +685,12 @@ def build_parser() -> argparse.ArgumentParser:
     record.set_defaults(func=cmd_record)
 
     plot = sub.add_parser("plot", help="the paper's six panels from a recording")
-    plot.add_argument("recording", type=path_arg, metavar="RUN.mcap")
+    plot.add_argument(
+        "recording",
+        type=path_arg,
+        metavar="RUN.mcap",
+        help="a fleet's recording (record, run --record)",
+    )
     plot.add_argument(
         "--out", type=path_arg, metavar="DIR",
         help="where the PNGs go (default: beside the recording, named after it); a "

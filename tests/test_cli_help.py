@@ -84,3 +84,40 @@ def test_a_wildcard_or_malformed_feed_key_is_refused_before_anything_starts():
     )  # fmt: skip
     assert done.returncode == 2 and "Traceback" not in done.stderr
     assert "--from: key 'a//b' must be one key" in done.stderr
+
+
+def _parsers():
+    """(words, parser) for every command and subcommand."""
+    from fleet.cli import build_parser as fleet_parser
+    from ground_station.cli import build_parser as ground_parser
+    from robot_agent.cli import build_parser as agent_parser
+
+    def walk(words, parser):
+        yield words, parser
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                helps = {a.dest: a.help for a in action._choices_actions}
+                for name, sub in action.choices.items():
+                    yield from walk((*words, name), sub)
+                    if not helps.get(name):
+                        yield (*words, name), None  # no one-line description in the list
+
+    for program, build in (("fleet", fleet_parser), ("robot-agent", agent_parser),
+                           ("ground-station", ground_parser)):  # fmt: skip
+        yield from walk((program,), build())
+
+
+def test_every_subcommand_has_a_description_and_every_option_a_help_text():
+    missing = []
+    for words, parser in _parsers():
+        name = " ".join(words)
+        if parser is None:
+            missing.append(f"{name}: no one-line description")
+            continue
+        for action in parser._actions:
+            if isinstance(action, (argparse._HelpAction, argparse._SubParsersAction)):
+                continue
+            if not action.help or action.help == argparse.SUPPRESS:
+                flag = "/".join(action.option_strings) or action.dest
+                missing.append(f"{name} {flag}: no help text")
+    assert not missing, "\n".join(missing)

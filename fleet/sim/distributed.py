@@ -48,9 +48,9 @@ class DistributedOptions:
     fleet_id: str = defaults.FLEET_ID
     seed: int = 0
     absolute_pose_hz: float | None = None
-    pose_fix_std_m: float = 0.01
-    pose_fix_std_rad: float = 0.01
-    pose_fix_latency_s: float = 0.02
+    pose_fix_std_m: float = defaults.POSE_FIX_STD_M
+    pose_fix_std_rad: float = defaults.POSE_FIX_STD_RAD
+    pose_fix_latency_s: float = defaults.POSE_FIX_LATENCY_S
     plot: bool = True
     firmware_options: tuple[tuple[str, str], ...] = ()  # for every robot's simulated firmware
     profile: Literal["local", "secure"] = "local"  # secure: mutual TLS and access control
