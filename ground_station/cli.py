@@ -391,8 +391,9 @@ def cmd_monitor(args: argparse.Namespace) -> int:
     from ground_station.monitor import run_monitor
 
     stop = stop_on_signals()
-    with _client(args, "monitor").open(stop, who="ground-station monitor") as bus:
-        run_monitor(bus, stop, once_after_s=args.once)
+    identity = "ground" if args.operator else "monitor"  # the operator's keys command
+    with _client(args, identity).open(stop, who="ground-station monitor") as bus:
+        run_monitor(bus, stop, once_after_s=args.once, operator=args.operator)
     return 0
 
 
@@ -653,6 +654,11 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="print the table once after S seconds and exit",
     )
+    monitor.add_argument(
+        "--operator", action="store_true",
+        help="the operator's keys send (e e-stop, c clear, s start, x stop; clear and start "
+        "ask first); presents the ground identity under the secure profile",
+    )  # fmt: skip
     monitor.set_defaults(func=cmd_monitor)
 
     for action, text in (

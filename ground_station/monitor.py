@@ -8,6 +8,7 @@ gone it says so, and shows the fleet as it was last heard rather than every robo
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 import threading
@@ -18,9 +19,13 @@ from dataclasses import dataclass
 from fleet import defaults
 from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus
+from fleet.errors import FleetError
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
 from fleet.router_link import RouterLink
+from ground_station.latch import refuse_start_if_latched
+from ground_station.monitor_keys import KEYS_HELP, OperatorKeys, terminal_keys
+from ground_station.station import send_command
 
 _ROBOTS_MAX = 1000  # robots shown: a flood of made-up ids cannot grow memory
 _PLAIN_PERIOD_S = 1.0  # into a pipe or a file, a table this often
@@ -149,9 +154,10 @@ def _num(value: float | None, digits: int = 3) -> str:
 
 def render(
     rows: list[Row], settled: bool, status: FleetStatus | None, rejected: int,
-    router_note: str | None = None,
+    router_note: str | None = None, keys_note: str | None = None,
 ) -> object:  # fmt: skip
-    """The table; `router_note` (the monitor's own router is gone) heads it instead."""
+    """The table; `router_note` (the monitor's own router is gone) heads it instead;
+    `keys_note` (the operator's keys, what the last one did) goes under it."""
     from rich.table import Table
 
     fleet_state = status.state if status else "unknown"
@@ -166,6 +172,8 @@ def render(
     shared = [f"{row.robot_id} ({row.agents} agents)" for row in rows if row.agents > 1]
     if shared:
         caption = f"[bold red]duplicate robot id: {', '.join(shared)}[/] · {caption}"
+    if keys_note is not None:
+        caption = f"{caption}\n{keys_note}"
     table = Table(title=title, caption=caption)
     for column in (
         "robot", "mode", "reason", "follows", "radius err m", "spacing err rad", "phase rad",
@@ -183,8 +191,11 @@ def render(
 
 
 def run_monitor(
-    bus: FleetBus, stop: threading.Event, refresh_hz: float = 4.0, once_after_s: float | None = None
-) -> None:
+    bus: FleetBus, stop: threading.Event, refresh_hz: float = 4.0,
+    once_after_s: float | None = None, operator: bool = False,
+) -> None:  # fmt: skip
+    """The table until `stop`; on a terminal, the operator's keys too (`operator`: they
+    send, else they say they may not)."""
     from rich.console import Console
     from rich.live import Live
 
@@ -214,7 +225,7 @@ def run_monitor(
         if answers:
             on_other(key, answers[0])
 
-    def table() -> object:
+    def table(keys_note: str | None = None) -> object:
         lost_at_s = router.lost_at_s
         with lock:
             mission = latest.get("Mission")
@@ -229,7 +240,29 @@ def run_monitor(
                 timeout_s = mission.state_timeout_s
             duplicates = agents.duplicates(now_s, timeout_s)
         rows, settled = fleet_rows(snapshot, mission, now_s, duplicates=duplicates)  # type: ignore[arg-type]
-        return render(rows, settled, status, bus.rejected_total, router.note())  # type: ignore[arg-type]
+        return render(rows, settled, status, bus.rejected_total, router.note(), keys_note)  # type: ignore[arg-type]
+
+    keys = OperatorKeys(permitted=operator)
+    said = [KEYS_HELP]
+    seq = itertools.count(1)
+
+    def on_key(key: str) -> None:  # the key reader's thread
+        action, words = keys.press(key)
+        if action is not None:
+            words = _send(action)
+        if words is not None:
+            said[0] = f"{KEYS_HELP} · {words}"
+
+    def _send(action: str) -> str:
+        try:
+            if action == "start":
+                with lock:
+                    snapshot, status = list(states.values()), latest.get("FleetStatus")
+                refuse_start_if_latched(snapshot, status)  # type: ignore[arg-type]
+            command = send_command(bus, action, None, next(seq))
+        except FleetError as err:
+            return f"{action} NOT sent: {err}"
+        return f"{command.action} sent to every robot at {time.strftime('%H:%M:%S')}"
 
     terminal = sys.stdout.isatty()
     # printed to a pipe or a file (--once in a script, `| tee`), the table keeps every
@@ -244,6 +277,9 @@ def run_monitor(
             console.print(table())
             sys.stdout.flush()
         return
-    with Live(table(), console=console, refresh_per_second=refresh_hz) as live:  # type: ignore[arg-type]
+    with (
+        terminal_keys(on_key, stop) as reading,
+        Live(table(), console=console, refresh_per_second=refresh_hz) as live,  # type: ignore[arg-type]
+    ):
         while not stop.wait(1.0 / refresh_hz):
-            live.update(table())  # type: ignore[arg-type]
+            live.update(table(said[0] if reading else None))  # type: ignore[arg-type]

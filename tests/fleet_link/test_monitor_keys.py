@@ -1,0 +1,121 @@
+"""The operator's keys in the monitor: pure, then through a real pty to a real router."""
+
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+
+from waiting import eventually
+
+from fleet.messages import Command
+from ground_station.monitor_keys import NOT_PERMITTED, OperatorKeys
+
+
+def test_estop_and_stop_go_at_once_clear_and_start_ask_first():
+    keys = OperatorKeys(permitted=True)
+    assert keys.press("e") == ("estop", "estop: sending")
+    assert keys.press("x") == ("stop", "stop: sending")
+    assert keys.press("c") == (
+        None,
+        "clear every robot's e-stop? y to confirm, any other key cancels",
+    )
+    assert keys.press("y") == ("clear", "clear: sending")
+    assert keys.press("s")[0] is None
+    assert keys.press("n") == (None, "start cancelled")
+    assert keys.press("y") == (None, None)  # nothing pending: not one of ours
+    assert keys.press("q") == (None, None)
+
+
+def test_a_watching_monitor_sends_nothing_whatever_the_key():
+    keys = OperatorKeys(permitted=False)
+    for key in "ecsxy":
+        action, said = keys.press(key)
+        assert action is None and said in (NOT_PERMITTED, None)
+    assert keys.press("e") == (None, NOT_PERMITTED)
+
+
+class PtyMonitor:
+    """`ground-station monitor` on a pseudo-terminal, as an operator runs it."""
+
+    def __init__(self, router, fleet_id, *extra):
+        self.master, slave = os.openpty()
+        env = dict(os.environ, COLUMNS="200", LINES="50", TERM="xterm")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "ground_station.cli", "monitor", "--connect", router,
+             "--fleet-id", fleet_id, *extra],
+            stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True,
+        )  # fmt: skip
+        os.close(slave)
+        self.output = b""
+        self._lock = threading.Lock()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        while True:
+            ready, _, _ = select.select([self.master], [], [], 0.5)
+            if not ready:
+                if self.process.poll() is not None:
+                    return
+                continue
+            try:
+                data = os.read(self.master, 65536)
+            except OSError:
+                return
+            if not data:
+                return
+            with self._lock:
+                self.output += data
+
+    def shows(self, text):
+        with self._lock:
+            return text.encode() in self.output
+
+    def press(self, key):
+        os.write(self.master, key.encode())
+
+    def close(self):
+        self.process.send_signal(signal.SIGTERM)
+        try:
+            code = self.process.wait(10)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            code = self.process.wait(10)
+        os.close(self.master)
+        return code
+
+
+def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing(
+    router, bus_factory
+):
+    listener = bus_factory("keys")
+    heard = []
+    listener.subscribe(listener.keys.cmd, Command, lambda key, c: heard.append(c.action))
+    operator = PtyMonitor(router, "keys", "--operator")
+    try:
+        assert eventually(lambda: operator.shows("keys: e e-stop"), 60.0)
+        operator.press("e")
+        assert eventually(lambda: heard == ["estop"], 30.0)  # at once
+        operator.press("c")
+        assert eventually(lambda: operator.shows("y to confirm"), 30.0)
+        assert heard == ["estop"]  # not before the confirmation
+        operator.press("y")
+        assert eventually(lambda: heard == ["estop", "clear"], 30.0)
+        operator.press("s")
+        operator.press("n")  # cancelled
+        assert eventually(lambda: operator.shows("start cancelled"), 30.0)
+        operator.press("x")
+        assert eventually(lambda: heard == ["estop", "clear", "stop"], 30.0)
+    finally:
+        assert operator.close() == 0
+    watcher = PtyMonitor(router, "keys")
+    try:
+        assert eventually(lambda: watcher.shows("keys: e e-stop"), 60.0)
+        for key in "ecysx":
+            watcher.press(key)
+        assert eventually(lambda: watcher.shows("not permitted: this monitor watches only"), 30)
+    finally:
+        assert watcher.close() == 0
+    # it has exited: what it would have sent went out with its session, before its close
+    assert heard == ["estop", "clear", "stop"]
