@@ -399,7 +399,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 # --- commands ----------------------------------------------------------------------------
 def cmd_action(args: argparse.Namespace) -> int:
-    from ground_station.station import send_command
+    from ground_station.commands import send_command
 
     if args.robot is not None:
         from fleet.keys import check_id

@@ -23,9 +23,9 @@ from fleet.errors import FleetError
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
 from fleet.router_link import RouterLink
+from ground_station.commands import send_command
 from ground_station.latch import refuse_start_if_latched
 from ground_station.monitor_keys import KEYS_HELP, OperatorKeys, terminal_keys
-from ground_station.station import send_command
 
 _ROBOTS_MAX = 1000  # robots shown: a flood of made-up ids cannot grow memory
 _PLAIN_PERIOD_S = 1.0  # into a pipe or a file, a table this often

@@ -21,7 +21,6 @@ from pydantic import ValidationError
 from fleet import defaults
 from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus, MessageQueue
-from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
     Command,
@@ -38,16 +37,10 @@ from fleet.messages import (
 from fleet.pacing import Pacer
 from fleet.sim.tick_follower import TickFollower
 from fleet.target import target_trajectory
+from ground_station.commands import ACTION_STATE
 from ground_station.target_filter import TargetVelocityFilter
 
 _log = logging.getLogger(__name__)
-
-_ACTION_STATE: dict[str, FleetState] = {
-    "start": "running",
-    "stop": "stopped",
-    "estop": "estop",
-    "clear": "idle",
-}
 
 
 class GroundStation:
@@ -131,7 +124,7 @@ class GroundStation:
         return mission
 
     def _on_command(self, key: str, command: Command) -> None:
-        state = _ACTION_STATE[command.action]
+        state = ACTION_STATE[command.action]
         with self.lock:
             status = self.status
             robots = dict(status.robots)
@@ -255,12 +248,3 @@ class GroundStation:
 
     def _target_hz(self) -> float:
         return self.mission.target_hz if self.mission else defaults.TARGET_HZ
-
-
-def send_command(bus: FleetBus, action: str, robot_id: str | None, seq: int) -> Command:
-    """Publish one operator command (the CLI's estop/clear/start/stop)."""
-    if action not in _ACTION_STATE:
-        raise FleetError(f"unknown action {action!r}")
-    command = Command(seq=seq, stamp_s=time.time(), action=action, robot_id=robot_id)  # type: ignore[arg-type]
-    bus.publish(bus.keys.cmd, command)
-    return command

@@ -38,9 +38,9 @@ from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from fleet.pacing import Pacer
 from fleet.recording import McapRecorder
+from ground_station.commands import send_command
 from ground_station.latch import refuse_start_if_latched
 from ground_station.operator_secret import PLACEHOLDER, OperatorSecret
-from ground_station.station import send_command
 from ground_station.view_frames import ViewFrames
 from ground_station.view_model import FleetPicture, Picture
 

@@ -1,14 +1,10 @@
 """The operator's keys in the monitor: pure, then through a real pty to a real router."""
 
-import os
-import select
-import signal
-import subprocess
 import sys
-import threading
 
 from waiting import eventually
 
+from benchmarks.pty_child import PtyChild
 from fleet.messages import Command
 from ground_station.monitor_keys import NOT_PERMITTED, OperatorKeys
 
@@ -36,54 +32,10 @@ def test_a_watching_monitor_sends_nothing_whatever_the_key():
     assert keys.press("e") == (None, NOT_PERMITTED)
 
 
-class PtyMonitor:
+def monitor_on_a_pty(router, fleet_id, *extra):
     """`ground-station monitor` on a pseudo-terminal, as an operator runs it."""
-
-    def __init__(self, router, fleet_id, *extra):
-        self.master, slave = os.openpty()
-        env = dict(os.environ, COLUMNS="200", LINES="50", TERM="xterm")
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "ground_station.cli", "monitor", "--connect", router,
-             "--fleet-id", fleet_id, *extra],
-            stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True,
-        )  # fmt: skip
-        os.close(slave)
-        self.output = b""
-        self._lock = threading.Lock()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self):
-        while True:
-            ready, _, _ = select.select([self.master], [], [], 0.5)
-            if not ready:
-                if self.process.poll() is not None:
-                    return
-                continue
-            try:
-                data = os.read(self.master, 65536)
-            except OSError:
-                return
-            if not data:
-                return
-            with self._lock:
-                self.output += data
-
-    def shows(self, text):
-        with self._lock:
-            return text.encode() in self.output
-
-    def press(self, key):
-        os.write(self.master, key.encode())
-
-    def close(self):
-        self.process.send_signal(signal.SIGTERM)
-        try:
-            code = self.process.wait(10)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            code = self.process.wait(10)
-        os.close(self.master)
-        return code
+    return PtyChild([sys.executable, "-m", "ground_station.cli", "monitor", "--connect", router,
+                     "--fleet-id", fleet_id, *extra])  # fmt: skip
 
 
 def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing(
@@ -92,7 +44,7 @@ def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing
     listener = bus_factory("keys")
     heard = []
     listener.subscribe(listener.keys.cmd, Command, lambda key, c: heard.append(c.action))
-    operator = PtyMonitor(router, "keys", "--operator")
+    operator = monitor_on_a_pty(router, "keys", "--operator")
     try:
         assert eventually(lambda: operator.shows("keys: e e-stop"), 60.0)
         operator.press("e")
@@ -109,7 +61,7 @@ def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing
         assert eventually(lambda: heard == ["estop", "clear", "stop"], 30.0)
     finally:
         assert operator.close() == 0
-    watcher = PtyMonitor(router, "keys")
+    watcher = monitor_on_a_pty(router, "keys")
     try:
         assert eventually(lambda: watcher.shows("keys: e e-stop"), 60.0)
         for key in "ecysx":
