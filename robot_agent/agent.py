@@ -321,15 +321,15 @@ class RobotAgent:
         self.motor.on_telemetry = self._on_telemetry
         self.motor.on_state_change = self._on_link_state
         firmware = self.motor.open()
-        wheels = self.config.wheels
         pose = self.config.initial_pose
         x0 = np.zeros(6)
         if isinstance(pose, tuple):
             x0[:3] = pose
         else:
             x0[:3] = math.nan
+        # the geometry the commands are made for: a calibration corrects the odometry too
         self.estimator = TelemetryEstimator.for_firmware(
-            firmware, wheels.wheel_radius_m, wheels.wheel_separation_m, ekf=PlanarEkf(x0)
+            firmware, self.core.geometry, ekf=PlanarEkf(x0)
         )
         self._still_until_s = self.now_s() + self.config.estimator.still_at_start_s
         self._stop_wheels()

@@ -19,6 +19,7 @@ import numpy as np
 
 from firmware_bridge.messages import HelloReply, StatusFlag, Telemetry
 from fleet import defaults
+from fleet.diff_drive import DiffDriveGeometry
 from robot_agent.ekf import PlanarEkf
 from robot_agent.odometry import OdometrySample, TickOdometry, WheelGeometry
 
@@ -82,12 +83,12 @@ class TelemetryEstimator:
     def for_firmware(
         cls,
         firmware: HelloReply,
-        wheel_radius_m: float = defaults.WHEEL_RADIUS_M,
-        wheel_separation_m: float = defaults.WHEEL_SEPARATION_M,
+        drive: DiffDriveGeometry | None = None,
         **kwargs: Any,
     ) -> TelemetryEstimator:
-        """An estimator for the firmware a link handshook with (counts/rev, rate, limit)."""
-        geometry = WheelGeometry(wheel_radius_m, wheel_separation_m, firmware.counts_per_rev)
+        """An estimator for the firmware a link handshook with (counts/rev, rate, limit)
+        and the wheels the controller drives (`drive`: its radius multipliers too)."""
+        geometry = WheelGeometry.of(drive or DiffDriveGeometry(), firmware.counts_per_rev)
         return cls(
             geometry,
             firmware.telemetry_hz,

@@ -26,17 +26,32 @@ def wrap_delta_i32(new: int, old: int) -> int:
 
 @dataclass(frozen=True, slots=True)
 class WheelGeometry:
-    """The robot as the host believes it to be: its wheels and their encoders."""
+    """The robot as the host believes it to be: its wheels (each wheel's radius
+    multiplier included, as calibrated) and their encoders."""
 
     wheel_radius_m: float = defaults.WHEEL_RADIUS_M
     wheel_separation_m: float = defaults.WHEEL_SEPARATION_M
     counts_per_rev: int = defaults.ENCODER_COUNTS_PER_REV
+    left_wheel_radius_multiplier: float = 1.0
+    right_wheel_radius_multiplier: float = 1.0
     # The same wheels for `fleet.diff_drive`, built once rather than for every frame.
     drive: DiffDriveGeometry = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        drive = DiffDriveGeometry(self.wheel_radius_m, self.wheel_separation_m)
+        drive = DiffDriveGeometry(
+            self.wheel_radius_m, self.wheel_separation_m, self.left_wheel_radius_multiplier,
+            self.right_wheel_radius_multiplier,
+        )  # fmt: skip
         object.__setattr__(self, "drive", drive)
+
+    @classmethod
+    def of(cls, drive: DiffDriveGeometry, counts_per_rev: int) -> WheelGeometry:
+        """The wheels the controller drives (one geometry for the commands, the odometry
+        and the EKF: a calibration corrects all three), with their encoders."""
+        return cls(
+            drive.wheel_radius_m, drive.wheel_separation_m, counts_per_rev,
+            drive.left_wheel_radius_multiplier, drive.right_wheel_radius_multiplier,
+        )  # fmt: skip
 
     @property
     def rad_per_count(self) -> float:

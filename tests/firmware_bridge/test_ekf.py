@@ -481,3 +481,58 @@ def test_a_pose_set_after_steps_with_an_unknown_pose_starts_clean():
     with pytest.raises(ValueError, match="positive"):
         ekf.set_pose(0.0, 0.0, 0.0, std_xy_m=0.0, std_theta_rad=0.01)
     assert ekf.pose == before  # what was refused changed nothing
+
+
+def test_a_calibrated_robot_with_unequal_wheels_keeps_its_odometry_on_the_truth():
+    """Wheels 4 % apart (left larger): given as the config's radius multipliers, the one
+    geometry the agent builds serves the odometry as well as the commands, and its dead
+    reckoning follows the truth far better than the nominal wheels' does."""
+    import dataclasses
+
+    from firmware_bridge.codec import Decoded
+    from firmware_bridge.messages import Hello, HelloReply, SetWheelSpeeds
+    from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+    from fleet.diff_drive import DiffDriveGeometry
+    from robot_agent.estimator import TelemetryEstimator
+    from robot_agent.odometry import DeadReckoning
+
+    mismatch = 0.04
+    cfg = dataclasses.replace(
+        FirmwareConfig(), wheel_radius_mismatch=mismatch, wheel_slip_std=0.0,
+        wheel_radius_error=0.0, wheel_separation_error=0.0,
+    )  # fmt: skip
+    calibrated = DiffDriveGeometry(
+        cfg.wheel_radius_m, cfg.wheel_separation_m, 1.0 + mismatch / 2, 1.0 - mismatch / 2
+    )
+    nominal = DiffDriveGeometry(cfg.wheel_radius_m, cfg.wheel_separation_m)
+    model = FirmwareModel(cfg, 7)
+    model.handle(Decoded(0, Hello(cfg.protocol_version)))
+    hello = HelloReply(
+        protocol_version=cfg.protocol_version, firmware_name="sim", firmware_major=1,
+        firmware_minor=0, counts_per_rev=cfg.counts_per_rev, telemetry_hz=cfg.telemetry_hz,
+        max_wheel_speed_rad_s=cfg.max_wheel_speed_rad_s,
+        max_wheel_accel_rad_s2=cfg.max_wheel_accel_rad_s2,
+        watchdog_ms=round(cfg.watchdog_s * 1e3),
+    )  # fmt: skip
+    estimators = {
+        "cal": TelemetryEstimator.for_firmware(hello, calibrated),
+        "nominal": TelemetryEstimator.for_firmware(hello, nominal),
+    }
+    reckoning = {name: DeadReckoning() for name in estimators}
+    seq = 1
+    for _ in range(round(8.0 * cfg.telemetry_hz)):  # 8 s, both wheels at 5 rad/s
+        model.handle(Decoded(seq, SetWheelSpeeds(5.0, 5.0)))
+        seq = (seq + 1) & 0xFF
+        for telemetry in model.advance_to(model.next_telemetry_us):
+            for name, estimator in estimators.items():
+                sample = estimator.odometry.update(
+                    telemetry.mcu_time_us, telemetry.ticks_left, telemetry.ticks_right
+                )
+                if sample is not None:
+                    reckoning[name].update(sample)
+    truth = model.pose
+    errors = {
+        name: math.hypot(r.x_m - truth.x_m, r.y_m - truth.y_m) for name, r in reckoning.items()
+    }
+    assert abs(truth.theta_rad) > 0.2  # the unequal wheels really curved its path
+    assert errors["cal"] < 0.1 * errors["nominal"], errors
