@@ -7,8 +7,13 @@ import importlib
 
 from fleet.errors import FleetError
 
-# what each extra provides, by the module a command imports
-EXTRAS = {"foxglove": ("view", "foxglove-sdk")}
+# which extras provide the module a command imports (the first is named in errors)
+EXTRAS = {
+    "foxglove": (("view",), "foxglove-sdk"),
+    # the simulator's and the ground station's: a robot neither plots nor records
+    "matplotlib": (("sim", "ground"), "matplotlib"),
+    "mcap": (("sim", "ground"), "mcap"),
+}
 
 
 def installed(module: str) -> bool:
@@ -25,8 +30,9 @@ def require(module: str, needed_for: str) -> None:
     """FleetError naming the extra, unless `module` can be imported."""
     if installed(module):
         return
-    extra, package = EXTRAS[module]
+    extras, package = EXTRAS[module]
+    named = " or ".join(f"`{extra}`" for extra in extras)
     raise FleetError(
-        f"{needed_for} needs the `{extra}` extra ({package} is not installed): "
-        f"uv sync --extra {extra}, or pip install 'zenoh-fleet[{extra}]'"
+        f"{needed_for} needs the {named} extra ({package} is not installed): "
+        f"uv sync --extra {extras[0]}, or pip install 'zenoh-fleet[{extras[0]}]'"
     )

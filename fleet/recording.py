@@ -20,10 +20,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.exceptions import EndOfFile
-from mcap.reader import NonSeekingReader, make_reader
-from mcap.records import Channel, Message, Schema
-from mcap.writer import CompressionType, Writer
+from fleet.extras import require
+
+try:
+    from mcap.exceptions import EndOfFile
+    from mcap.reader import NonSeekingReader, make_reader
+    from mcap.records import Channel, Message, Schema
+    from mcap.writer import CompressionType, Writer
+except ImportError:  # an extra: a robot does not record
+    require("mcap", "recording")
+    raise
 
 from fleet.errors import FleetError
 from fleet.keys import FleetKeys

@@ -122,3 +122,25 @@ def test_a_robot_needs_neither_the_view_nor_the_certificate_tools():
     assert "the view needs the `view` extra" in done.stderr
     negative = run_without(refused, "import ground_station.view\n")
     assert "foxglove is not installed here" in negative.stderr
+
+
+def test_a_robot_installs_neither_plots_nor_recordings():
+    """matplotlib and mcap are the simulator's and the ground station's extras: with them
+    refused (and the view's and the certificates' tools), every module of the agent and
+    the motor-controller bridge imports, `robot-agent --help` answers, and what needs
+    them says which extra to install."""
+    modules = [m for package in ("robot_agent", "firmware_bridge") for m in modules_of(package)]
+    refused = ("matplotlib", "mcap", "foxglove", "cryptography", *DEV_ONLY)
+    failed = json.loads(
+        run_without(refused, _IMPORT_EACH.format(modules=modules)).stdout.splitlines()[-1]
+    )
+    assert "robot_agent.agent" in modules and failed == {}, failed
+    helped = run_without(refused, "from robot_agent.cli import main\nsys.exit(main(['--help']))\n")
+    assert helped.returncode == 0 and "usage: robot-agent" in helped.stdout, helped.stderr
+    for module, words in (("fleet.sim.plots", "plotting needs the `sim` or `ground` extra"),
+                          ("fleet.recording", "recording needs the `sim` or `ground` extra")):  # fmt: skip
+        done = run_without(refused, f"import {module}\n")
+        assert words in done.stderr, done.stderr
+    pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    required = " ".join(pyproject["project"]["dependencies"])
+    assert "matplotlib" not in required and "mcap" not in required

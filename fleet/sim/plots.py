@@ -9,7 +9,13 @@ from collections.abc import Callable
 from functools import partial
 from pathlib import Path
 
-import matplotlib
+from fleet.extras import require
+
+try:
+    import matplotlib
+except ImportError:  # an extra: a robot does not plot
+    require("matplotlib", "plotting")
+    raise
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
