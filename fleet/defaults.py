@@ -165,6 +165,8 @@ QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
 # saying that nothing was sent; the long-running ones wait for it as long as it takes.
 ONE_SHOT_ROUTER_WAIT_S = 5.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
+# ... and in a simulated fleet in real time, whose processes are up when it is pushed
+SIM_MISSION_LEAD_S = 0.2
 # The simulated motion-capture feed (`--absolute-pose-hz`): each fix's noise and how old
 # it is when it arrives, as a camera system's.
 POSE_FIX_STD_M = 0.01

@@ -23,6 +23,7 @@ from fleet.errors import FleetError
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
 from fleet.router_link import RouterLink
+from fleet.sim.metrics import SettleThresholds
 from ground_station.commands import send_command
 from ground_station.latch import refuse_start_if_latched
 from ground_station.monitor_keys import KEYS_HELP, OperatorKeys, terminal_keys
@@ -63,8 +64,9 @@ def fleet_rows(
     A ring member is out when its newest state is older than the mission's
     `state_timeout_s`, as the agents judge it; errors are those of the ring the others
     fly then (`FormationSpec.for_alive`, the mission's `dropout`), and the formation is
-    settled when every robot still in it is. `spec` is the mission's formation, if the
-    caller keeps it (built from the mission otherwise)."""
+    settled when every robot still in it is, as the run metrics judge it
+    (`SettleThresholds`: the first robot's phase error against its slot too). `spec` is
+    the mission's formation, if the caller keeps it (built from the mission otherwise)."""
     ring = mission.ring if mission else []
     slot = mission.ring_slot if mission else {}
     timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
@@ -86,6 +88,8 @@ def fleet_rows(
             if alive[k]:
                 successor_of.setdefault(front, k)
     alone = sum(alive) == 1  # no one to keep a spacing to
+    anchor_slot = alive.index(True) if any(alive) else None
+    limits = SettleThresholds()
     for robot_id in ids:
         state = states[robot_id]
         radius_err = spacing_err = phase_err = None
@@ -110,18 +114,23 @@ def fleet_rows(
                 desired = desired_rad[j] - desired_rad[i]
                 spacing_err = _wrap(spacing - desired)
         age_s = now_s - state.stamp_s
-        limit = defaults.SETTLE_SPACING_ERR_RAD
+        # the run metrics' definition (SettleThresholds): radius and spacing errors, and
+        # the phase error of the ring's first robot still in it, which anchors the phase
+        anchor = i is not None and i == anchor_slot
         if (
             i is not None
             and not out
             and not (
                 state.mode == "running"
                 and radius_err is not None
-                and abs(radius_err) < defaults.SETTLE_RADIUS_ERR_M
+                and abs(radius_err) < limits.radius_err_m
                 and (
                     spacing_err is None
                     if alone
-                    else spacing_err is not None and abs(spacing_err) < limit
+                    else spacing_err is not None and abs(spacing_err) < limits.spacing_err_rad
+                )
+                and (
+                    not anchor or (phase_err is not None and abs(phase_err) < limits.phase1_err_rad)
                 )
             )
         ):

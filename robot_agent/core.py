@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
 from fleet.formation import FormationSpec, robot_command
-from fleet.law import Gains
+from fleet.law import Gains, bias_point, unit
 from fleet.messages import (
     MAX_COORDINATE_M,
     Command,
@@ -170,7 +170,8 @@ class AgentCore:
         bias_d = ctx.gains.bias_m if ctx else 0.0
         bias = (math.nan, math.nan)
         if within_fleet(x_m, y_m) and math.isfinite(theta_rad):
-            bias = (x_m + bias_d * math.cos(theta_rad), y_m + bias_d * math.sin(theta_rad))
+            ahead = bias_point(complex(x_m, y_m), unit(theta_rad), bias_d)  # Eq. 3
+            bias = (ahead.real, ahead.imag)
         target_age_s = None if target is None else now_s - target.stamp_s
         target_xy = target_velocity = None
         if target is not None and target_age_s is not None:

@@ -262,7 +262,7 @@ def _run_realtime(
                              *_pose_fix_args(options)),
         ).wait_for_line("sim-clock: ready", START_TIMEOUT_S)  # fmt: skip
     with FleetBus(own_session, options.fleet_id) as bus:
-        t0_s = time.time() + 0.2
+        t0_s = time.time() + defaults.SIM_MISSION_LEAD_S
         timed = mission.model_copy(update={"t0_s": t0_s})
         answers, errors = bus.query(bus.keys.mission_push, Mission, payload=encode(timed))
         if not answers:

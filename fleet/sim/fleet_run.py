@@ -23,6 +23,7 @@ import numpy as np
 
 from fleet.errors import FleetError
 from fleet.formation import repulsion_and_proximity
+from fleet.law import bias_point, unit
 from fleet.messages import Mission, RobotState, SimTruth
 from fleet.output import output_folder
 from fleet.recording import Recorded, read_recording
@@ -245,8 +246,7 @@ def _metrics(
 def summarise(run: FleetRun, wall_s: float) -> dict[str, Any]:
     """The in-process summary's keys for the controller's view, plus the truth's."""
     mission, g = run.mission, run.mission.control.gains()
-    heading = np.exp(1j * np.nan_to_num(run.heading_rad))
-    est_bias = run.position_m + g.bias_m * heading
+    est_bias = bias_point(run.position_m, unit(np.nan_to_num(run.heading_rad)), g.bias_m)
     used_target = run.used_target_m
     est_prox = repulsion_and_proximity(est_bias, obstacle_set(mission.obstacles), g)[1]
     result, _ = _metrics(
@@ -274,7 +274,7 @@ def summarise(run: FleetRun, wall_s: float) -> dict[str, Any]:
         "realtime_factor": duration_s / wall_s if wall_s > 0 else None,
     }
     if run.true_position_m is not None and run.true_heading_rad is not None:
-        true_bias = run.true_position_m + g.bias_m * np.exp(1j * run.true_heading_rad)
+        true_bias = bias_point(run.true_position_m, unit(run.true_heading_rad), g.bias_m)
         true_target = run.true_target_m[:, None] if run.true_target_m is not None else used_target
         prox = repulsion_and_proximity(true_bias, obstacle_set(mission.obstacles), g)[1]
         truth, _ = _metrics(
@@ -300,7 +300,7 @@ def summarise(run: FleetRun, wall_s: float) -> dict[str, Any]:
 def errors_and_trace(run: FleetRun) -> tuple[FormationErrors, Trace, np.ndarray]:
     """What the six panels draw: errors, a trace of the estimated run, the target path."""
     g = run.mission.control.gains()
-    bias = run.position_m + g.bias_m * np.exp(1j * np.nan_to_num(run.heading_rad))
+    bias = bias_point(run.position_m, unit(np.nan_to_num(run.heading_rad)), g.bias_m)
     prox = repulsion_and_proximity(bias, obstacle_set(run.mission.obstacles), g)[1]
     _, errors = _metrics(
         run, bias, run.used_target_m, prox.obstacle_clearance_m, prox.robot_separation_m

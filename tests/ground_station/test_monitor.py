@@ -123,3 +123,14 @@ def test_the_title_never_says_running_while_a_robot_stands_estopped():
     assert str(render(*fleet_rows(calm, MISSION, NOW_S), running, 0).title).startswith(
         "fleet: running"
     )
+
+
+def test_settled_is_the_run_metrics_settled_the_first_robots_phase_error_included():
+    """Every robot on its circle, the spacings right, but the whole ring turned 5° off
+    its slots: the run metrics say not settled (robot 1's phase error), so does the table."""
+    turned = {r: on_slot(r, phase_offset_rad=math.radians(5.0)) for r in MISSION.ring}
+    rows, settled = fleet_rows(turned, MISSION, NOW_S)
+    assert all(abs(row.spacing_err_rad) < 1e-9 for row in rows)
+    assert not settled
+    slightly = {r: on_slot(r, phase_offset_rad=math.radians(1.0)) for r in MISSION.ring}
+    assert fleet_rows(slightly, MISSION, NOW_S)[1]  # within the 2° threshold
