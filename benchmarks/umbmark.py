@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 
 from firmware_bridge.codec import Decoded
 from firmware_bridge.messages import Hello, SetWheelSpeeds, Stop, Telemetry
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from fleet import defaults
 from fleet.diff_drive import wheel_speeds
 from robot_agent.estimator import TelemetryEstimator

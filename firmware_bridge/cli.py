@@ -28,6 +28,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def handler(args: argparse.Namespace) -> int:
+    from firmware_bridge.sim_firmware.config import firmware_config_from_options
     from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
     from firmware_bridge.sim_firmware.server import FirmwareServer
     from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
@@ -38,7 +39,7 @@ def handler(args: argparse.Namespace) -> int:
     options = parameters.options_from_arguments(args)
     seed_text = options.pop(parameters.SEED.name, None)
     seed = parameters.SEED.default if seed_text is None else parameters.parse_seed(seed_text)
-    config = parameters.firmware_config_from_options(options)
+    config = firmware_config_from_options(options)
     server: FirmwareServer
     if args.tcp is not None:
         if args.link is not None:

@@ -26,7 +26,8 @@ from firmware_bridge.crc import crc16_ccitt_false
 from firmware_bridge.link import LinkState, SerialLink
 from firmware_bridge.messages import Hello, MessageId
 from firmware_bridge.protocol_doc import VECTORS
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from fleet import defaults
 from fleet.errors import FleetError

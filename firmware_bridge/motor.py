@@ -47,9 +47,10 @@ from firmware_bridge.messages import (
     Stop,
     Telemetry,
 )
+from firmware_bridge.sim_firmware.config import FirmwareConfig, firmware_config_from_options
 from firmware_bridge.sim_firmware.line_noise import LineNoise
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
-from firmware_bridge.sim_firmware.parameters import CONFIG_PARAMETERS, firmware_config_from_options
+from firmware_bridge.sim_firmware.model import FirmwareModel, ReceivedMessage
+from firmware_bridge.sim_firmware.parameters import CONFIG_PARAMETERS
 from fleet import defaults
 from fleet.errors import FleetError
 from fleet.output import output_file

@@ -7,7 +7,8 @@ seed, which is not part of the config. From this table come:
 - `FirmwareConfig`'s validation (`config_problems`, called from its `__post_init__`);
 - the `fleet firmware-sim` flags, `--wheel-radius-m` for `wheel_radius_m` (`add_arguments`);
 - string options as a URL query gives them, `wheel_radius_error=0.01&initial_pose=1,2,0.5`
-  (`firmware_config_from_options`; a `seed` option is the model's: `parse_seed`);
+  (`parse_option`, which `config.firmware_config_from_options` uses; a `seed` option is
+  the model's: `parse_seed`);
 - the options table of docs/firmware-bridge.md (`render_options_table`; a test compares).
   Rewrite it after a change with
   `uv run python -m firmware_bridge.sim_firmware.parameters docs/firmware-bridge.md`.
@@ -24,18 +25,15 @@ import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from firmware_bridge.messages import TELEMETRY_HZ_RANGE, WATCHDOG_MS_RANGE
 from fleet import defaults, doc_sections
 from fleet.errors import FleetError
 
-if TYPE_CHECKING:
-    from firmware_bridge.sim_firmware.model import FirmwareConfig
-
 ParameterValue = int | float | str | tuple[float, ...] | tuple[int, ...]
 
-_PREFIX = "simulated firmware: "
+ERROR_PREFIX = "simulated firmware: "
 _U8_MAX = 0xFF
 _U32_MAX = 0xFFFF_FFFF
 _I32_MIN, _I32_MAX = -(1 << 31), (1 << 31) - 1
@@ -306,10 +304,10 @@ class FirmwareParameter:
         try:
             value = self.kind.parse(text)
         except ValueError as err:
-            raise FleetError(f"{_PREFIX}{self.name}={text!r}: {err}") from None
+            raise FleetError(f"{ERROR_PREFIX}{self.name}={text!r}: {err}") from None
         problem = self.problem(value)
         if problem is not None:
-            raise FleetError(_PREFIX + problem)
+            raise FleetError(ERROR_PREFIX + problem)
         return value
 
 
@@ -511,7 +509,7 @@ SEED = FirmwareParameter(
 )
 PARAMETERS: tuple[FirmwareParameter, ...] = (SEED, *CONFIG_PARAMETERS)
 BY_NAME: Mapping[str, FirmwareParameter] = {p.name: p for p in PARAMETERS}
-_CONFIG_NAMES = frozenset(p.name for p in CONFIG_PARAMETERS)
+CONFIG_NAMES = frozenset(p.name for p in CONFIG_PARAMETERS)
 
 
 def config_problems(values: Mapping[str, Any]) -> list[str]:
@@ -525,7 +523,7 @@ def parse_option(name: str, text: str) -> ParameterValue:
     """The value of one option (any parameter, seed included); FleetError if unknown or bad."""
     parameter = BY_NAME.get(name)
     if parameter is None:
-        raise FleetError(f"simulated firmware: unknown option {name!r} ({_known()})")
+        raise FleetError(f"simulated firmware: unknown option {name!r} ({known_options()})")
     return parameter.parse(text)
 
 
@@ -536,36 +534,7 @@ def parse_seed(text: str) -> int:
     return seed
 
 
-def firmware_config_from_options(options: Mapping[str, str]) -> FirmwareConfig:
-    """A `FirmwareConfig` from string options, as a URL query gives them (name → text).
-
-    Options not given keep their defaults. `seed` is not accepted: it belongs to
-    `FirmwareModel`, not to the config; take it out first and parse it with
-    `parse_seed(text)`. Raises FleetError naming every unknown option, or else
-    every value that does not parse or is out of range.
-    """
-    from firmware_bridge.sim_firmware.model import FirmwareConfig
-
-    unknown = sorted(set(options) - _CONFIG_NAMES)
-    if unknown:
-        why = "; seed is FirmwareModel's: parse it with parse_seed" if "seed" in unknown else ""
-        raise FleetError(
-            f"simulated firmware: unknown option{'s' if len(unknown) > 1 else ''} "
-            f"{', '.join(map(repr, unknown))} ({_known()}){why}"
-        )
-    values: dict[str, Any] = {}
-    problems: list[str] = []
-    for name, text in options.items():
-        try:
-            values[name] = parse_option(name, text)
-        except FleetError as err:
-            problems.append(str(err).removeprefix(_PREFIX))
-    if problems:
-        raise FleetError(_PREFIX + "; ".join(problems))
-    return FirmwareConfig(**values)
-
-
-def _known() -> str:
+def known_options() -> str:
     return "known: " + ", ".join(p.name for p in CONFIG_PARAMETERS)
 
 

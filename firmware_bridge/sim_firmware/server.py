@@ -18,8 +18,9 @@ from types import TracebackType
 
 from firmware_bridge.codec import encode
 from firmware_bridge.messages import Message
+from firmware_bridge.sim_firmware.config import FirmwareConfig
 from firmware_bridge.sim_firmware.line_noise import LineNoise
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel, ReceivedMessage
+from firmware_bridge.sim_firmware.model import FirmwareModel, ReceivedMessage
 from fleet import defaults
 
 

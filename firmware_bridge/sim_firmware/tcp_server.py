@@ -11,7 +11,7 @@ import socket
 import time
 from collections.abc import Callable
 
-from firmware_bridge.sim_firmware.model import FirmwareConfig
+from firmware_bridge.sim_firmware.config import FirmwareConfig
 from firmware_bridge.sim_firmware.server import FirmwareServer
 from fleet import defaults
 

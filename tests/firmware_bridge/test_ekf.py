@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from benchmarks.ekf_filterpy import FilterpyPlanarEkf
 from benchmarks.umbmark import drive_square
 from firmware_bridge.messages import Hello, StatusFlag, Telemetry
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from fleet import defaults
 from fleet.kinematics import arc_step
 from robot_agent.ekf import H_VELOCITY, PlanarEkf, ProcessNoise
@@ -491,7 +492,8 @@ def test_a_calibrated_robot_with_unequal_wheels_keeps_its_odometry_on_the_truth(
 
     from firmware_bridge.codec import Decoded
     from firmware_bridge.messages import Hello, HelloReply, SetWheelSpeeds
-    from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+    from firmware_bridge.sim_firmware.config import FirmwareConfig
+    from firmware_bridge.sim_firmware.model import FirmwareModel
     from fleet.diff_drive import DiffDriveGeometry
     from robot_agent.estimator import TelemetryEstimator
     from robot_agent.odometry import DeadReckoning

@@ -6,8 +6,8 @@ import pytest
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.messages import SetWheelSpeeds
 from firmware_bridge.motor import LoopbackMotorController
+from firmware_bridge.sim_firmware.config import FirmwareConfig
 from firmware_bridge.sim_firmware.line_noise import KINDS, LineNoise
-from firmware_bridge.sim_firmware.model import FirmwareConfig
 from fleet.errors import FleetError
 
 

@@ -20,7 +20,7 @@ from waiting import eventually
 from firmware_bridge.codec import StreamDecoder, encode
 from firmware_bridge.link import LinkDownError, LinkState, SerialLink
 from firmware_bridge.messages import Configure, SetWheelSpeeds, StatusFlag, Stop, Telemetry
-from firmware_bridge.sim_firmware.model import FirmwareConfig
+from firmware_bridge.sim_firmware.config import FirmwareConfig
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from firmware_bridge.sim_firmware.tcp_server import TcpFirmwareServer
 from fleet.errors import FleetError

@@ -28,7 +28,8 @@ from firmware_bridge.messages import (
     Stop,
     max_telemetry_hz,
 )
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 from fleet import defaults
 from fleet.errors import FleetError

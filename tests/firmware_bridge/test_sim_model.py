@@ -22,7 +22,8 @@ from firmware_bridge.messages import (
     Stop,
     Telemetry,
 )
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from fleet import defaults
 from fleet.errors import FleetError
 

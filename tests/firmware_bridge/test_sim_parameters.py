@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 from firmware_bridge.sim_firmware import parameters
-from firmware_bridge.sim_firmware.model import FirmwareConfig, FirmwareModel
+from firmware_bridge.sim_firmware.config import FirmwareConfig, firmware_config_from_options
+from firmware_bridge.sim_firmware.model import FirmwareModel
 from firmware_bridge.sim_firmware.parameters import (
     CONFIG_PARAMETERS,
     PARAMETERS,
     SEED,
-    firmware_config_from_options,
     format_value,
     parse_option,
     parse_seed,
