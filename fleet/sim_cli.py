@@ -231,7 +231,7 @@ _SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from t
 
 def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
     """--firmware NAME=VALUE pairs, checked as every agent's firmware will check them."""
-    from firmware_bridge.sim_firmware.parameters import firmware_config_from_options
+    from firmware_bridge.sim_firmware.config import firmware_config_from_options
 
     options = []
     for text in texts:
