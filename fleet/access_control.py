@@ -42,7 +42,6 @@ from fleet.keys import FleetKeys
 
 GROUND = "ground"
 MONITOR = "monitor"
-ACTIONS = ("put", "sub", "query", "serve", "token", "watch")
 
 # Each action as the Zenoh messages that carry it, by the router's flow.
 _MESSAGES: dict[str, tuple[tuple[str, str], ...]] = {

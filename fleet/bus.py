@@ -12,7 +12,6 @@ from __future__ import annotations
 import collections
 import contextlib
 import json
-import secrets
 import sys
 import threading
 import time
@@ -34,7 +33,7 @@ from fleet.messages import (
     decode,
     encode,
 )
-from fleet.zenoh_config import to_zenoh
+from fleet.zenoh_config import certificate_of, router_endpoints, sibling_config, to_zenoh
 from fleet.zenoh_errors import connect_error, listen_error
 
 M = TypeVar("M", bound=FleetMessage)
@@ -86,15 +85,15 @@ class FleetBus:
         threading.Thread(target=open_session, name="zenoh-open", daemon=True).start()
         started_s = time.monotonic()
         said = who is None
+        where = self.router_endpoints()
         while not done.wait(_OPEN_POLL_S):
             waited_s = time.monotonic() - started_s
             if stop is not None and stop.is_set():
-                raise StoppedEarly(f"stopped while waiting for the router at {self._router()}")
+                raise StoppedEarly(f"stopped while waiting for the router at {where}")
             if timeout_s is not None and waited_s >= timeout_s:
-                raise FleetError(f"no router answered at {self._router()} in {timeout_s:g} s")
+                raise FleetError(f"no router answered at {where} in {timeout_s:g} s")
             if not said and waited_s >= _SAY_WAITING_AFTER_S:
-                print(f"{who}: waiting for the router at {self._router()}", file=sys.stderr,
-                      flush=True)  # fmt: skip
+                print(f"{who}: waiting for the router at {where}", file=sys.stderr, flush=True)
                 said = True
         if isinstance(outcome[0], Exception):
             raise FleetError(self._open_error(outcome[0])) from None
@@ -106,30 +105,12 @@ class FleetBus:
         config = self._config
         if isinstance(config, dict) and config.get("mode") == "router":
             return listen_error(err, config["listen"]["endpoints"], hosted=True)
-        return connect_error(err, self._router().split(", "))
-
-    def _router(self) -> str:
-        """Where the session looks for its router, as its configuration says."""
-        config = self._config
-        if isinstance(config, dict) and "connect" in config:
-            return ", ".join(config["connect"].get("endpoints") or []) or "(no endpoint)"
-        if isinstance(config, dict) and "connect/endpoints" in config.get("__overrides__", {}):
-            return ", ".join(config["__overrides__"]["connect/endpoints"])
-        return "the endpoints of its configuration file"
+        return connect_error(err, self.router_endpoints().split(", "))
 
     def sibling(self) -> FleetBus:
         """A second session like this one (the same router, the same identity), listening
         nowhere: to see what this one sends as others do, through the router. Not open."""
-        config = self._config
-        if isinstance(config, str):
-            config = {"__json5__": config, "__overrides__": {}, "__tls_only__": False,
-                      "__source__": "the Zenoh configuration"}  # fmt: skip
-        # an id of its own: a router refuses a second session with a file's fixed `id`
-        zid = f"{secrets.randbelow(15) + 1:x}{secrets.token_hex(16)[1:]}"  # no leading zero
-        if "__json5__" in config:
-            overrides = {**config["__overrides__"], "listen/endpoints": [], "id": zid}
-            return FleetBus({**config, "__overrides__": overrides}, self.keys.fleet_id)
-        return FleetBus({**config, "listen": {"endpoints": []}, "id": zid}, self.keys.fleet_id)
+        return FleetBus(sibling_config(self._config), self.keys.fleet_id)
 
     def watch_router(self, callback: Callable[[bool], None]) -> None:
         """`callback(True)` when the session links to a router again, `callback(False)` when
@@ -143,7 +124,7 @@ class FleetBus:
 
     def router_endpoints(self) -> str:
         """Where the session looks for its router, as its configuration says."""
-        return self._router()
+        return router_endpoints(self._config)
 
     def has_router(self) -> bool:
         """The session is linked to a router now."""
@@ -155,13 +136,7 @@ class FleetBus:
 
     def certificate(self) -> str | None:
         """The certificate this session presents (secure profile), as configured."""
-        config = self._config
-        if isinstance(config, str):
-            return None
-        tls = config.get("__overrides__", {}).get("transport/link/tls")
-        if tls is None:
-            tls = config.get("transport", {}).get("link", {}).get("tls", {})
-        return tls.get("connect_certificate")
+        return certificate_of(self._config)
 
     def __enter__(self) -> FleetBus:
         return self.open() if self._session is None else self

@@ -73,6 +73,7 @@ def describe_validation_error(err: ValidationError) -> str:
     """One line per bad field: its dotted path, what was given, what it takes."""
     lines: list[str] = []
     unions: dict[str, list[tuple[str, str, dict[str, Any]]]] = {}
+    place: dict[str, int] = {}  # a union field's line
     for problem in err.errors(include_url=False):
         field, tag, inner = _split(problem["loc"])
         if field == "target" and problem["type"] == "union_tag_invalid":
@@ -84,7 +85,8 @@ def describe_validation_error(err: ValidationError) -> str:
             lines.append(f"  {where}: {_message(problem)}")
         else:
             if field not in unions:
-                lines.append(field)  # its place, filled in below
+                place[field] = len(lines)
+                lines.append("")  # filled in below, once every member's error is in
             unions.setdefault(field, []).append((tag, inner, problem))
     for field, members in unions.items():
         whole = [p["input"] for _tag, inner, p in members if not inner]
@@ -98,5 +100,5 @@ def describe_validation_error(err: ValidationError) -> str:
                 for t, inner, p in members if t == tag and inner
             ]  # fmt: skip
             expected.append(f"{words} ({'; '.join(details)})" if details else words)
-        lines[lines.index(field)] = f"  {field}: {given}expected {' or '.join(expected)}"
+        lines[place[field]] = f"  {field}: {given}expected {' or '.join(expected)}"
     return "\n".join(lines)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import secrets
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -246,6 +247,39 @@ def load_config_file(
         return text
     return {"__json5__": text, "__overrides__": overrides, "__source__": str(path),
             "__tls_only__": secure is not None}  # fmt: skip
+
+
+def sibling_config(config: dict[str, Any] | str) -> dict[str, Any]:
+    """A second session's configuration like `config` (the same router and identity),
+    listening nowhere and with an id of its own (a router refuses a second session with
+    a file's fixed `id`)."""
+    zid = f"{secrets.randbelow(15) + 1:x}{secrets.token_hex(16)[1:]}"  # no leading zero
+    if isinstance(config, str):
+        config = {"__json5__": config, "__overrides__": {}, "__tls_only__": False,
+                  "__source__": "the Zenoh configuration"}  # fmt: skip
+    if "__json5__" in config:
+        return {**config, "__overrides__": {**config["__overrides__"],
+                                            "listen/endpoints": [], "id": zid}}  # fmt: skip
+    return {**config, "listen": {"endpoints": []}, "id": zid}
+
+
+def certificate_of(config: dict[str, Any] | str) -> str | None:
+    """The certificate a session so configured presents (secure profile), if it says."""
+    if isinstance(config, str):
+        return None
+    tls = config.get("__overrides__", {}).get("transport/link/tls")
+    if tls is None:
+        tls = config.get("transport", {}).get("link", {}).get("tls", {})
+    return tls.get("connect_certificate")
+
+
+def router_endpoints(config: dict[str, Any] | str) -> str:
+    """Where a session so configured looks for its router, as the configuration says."""
+    if isinstance(config, dict) and "connect" in config:
+        return ", ".join(config["connect"].get("endpoints") or []) or "(no endpoint)"
+    if isinstance(config, dict) and "connect/endpoints" in config.get("__overrides__", {}):
+        return ", ".join(config["__overrides__"]["connect/endpoints"])
+    return "the endpoints of its configuration file"
 
 
 def to_zenoh(config: dict[str, Any] | str) -> Any:

@@ -249,17 +249,15 @@ class FleetView:
             raise FleetError(f"{action} refused: this view has no operator secret")
         if secret.admits(given):
             return
-        where = f"the ground station's {secret.path.name}"
+        where = f"it is in the ground station's {secret.path.name}"
         if given is None:
-            why = f'needs the operator secret: send "secret" with the request (it is in {where})'
+            sent, why = "no secret", 'needs the operator secret: send "secret" with the request'
         elif given == PLACEHOLDER:
-            why = f"needs the operator secret pasted over {PLACEHOLDER} (it is in {where})"
+            sent, why = "the placeholder", f"needs the operator secret pasted over {PLACEHOLDER}"
         else:
-            why = f"refused: not the operator secret (it is in {where})"
-        _log.warning("view: %s refused: %s operator secret", action,
-                     "no" if given is None else "the placeholder for the" if given == PLACEHOLDER
-                     else "a wrong")  # fmt: skip
-        raise FleetError(f"{action} {why}")
+            sent, why = "a wrong secret", "refused: not the operator secret"
+        _log.warning("view: %s refused: %s", action, sent)
+        raise FleetError(f"{action} {why} ({where})")
 
     # --- the loop -------------------------------------------------------------------------
     def _drain(self) -> None:

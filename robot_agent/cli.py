@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     from fleet.output import output_file
     from fleet.pacing import freeze_startup_objects
     from fleet.router_link import RouterLink
-    from fleet.zenoh_config import client_config, to_zenoh
+    from fleet.zenoh_config import client_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
@@ -77,19 +77,18 @@ def run(args: argparse.Namespace) -> int:
     zc = config.zenoh
     connect = args.connect or zc.connect
     config_file = args.zenoh_config or zc.config_file
+    fleet_id = args.fleet_id or config.fleet_id
     try:
         zenoh_config = client_config(
             args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id,
             config_file,
         )  # fmt: skip
-        to_zenoh(zenoh_config)  # a file's own settings checked here, named as the file's
+        bus = FleetBus(zenoh_config, fleet_id)  # builds it: a file's own settings checked
     except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
         raise FleetError(
             f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"
         ) from None
-    fleet_id = args.fleet_id or config.fleet_id
     stop = stop_on_signals()
-    bus = FleetBus(zenoh_config, fleet_id)
     agent: RobotAgent | None = None
     motor = None
     try:

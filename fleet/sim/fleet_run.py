@@ -103,20 +103,20 @@ def _hold(times: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray
     return values[index]
 
 
-def recorded_missions(path: Path) -> list[str]:
-    """The ids of the missions a recording holds, in the order they first came."""
-    missions = [r.message for r in read_recording(path).get("Mission", [])]
-    return list(dict.fromkeys(m.mission_id for m in missions if isinstance(m, Mission)))
+def _missions(recorded: dict[str, list[Recorded]]) -> list[Mission]:
+    return [r.message for r in recorded.get("Mission", []) if isinstance(r.message, Mission)]
 
 
 def load_fleet_run(
-    path: Path, until_s: float | None = None, mission_id: str | None = None
-) -> FleetRun:
+    path: Path, until_s: float | None = None, mission_id: str | None = None,
+    recorded: dict[str, list[Recorded]] | None = None,
+) -> FleetRun:  # fmt: skip
     """The run of one mission in a recording: `mission_id`'s, or the last one's. Where the
     recording holds several, its robots' states are those that name the mission, and the
-    truths those within their time."""
-    recorded = read_recording(path)
-    missions = [r.message for r in recorded.get("Mission", []) if isinstance(r.message, Mission)]
+    truths those within their time. `recorded`: the recording already read (else it is)."""
+    if recorded is None:
+        recorded = read_recording(path)
+    missions = _missions(recorded)
     if not missions:
         raise FleetError(f"{path}: no mission was recorded")
     ids = list(dict.fromkeys(m.mission_id for m in missions))
@@ -326,13 +326,19 @@ def plot_recording(
     """The simulator's six panels (and the overview) from a recording: of `mission_id`
     into `out_dir`, or of each mission it holds (into a folder per mission id where it
     holds several). Mission id → (its folder, the files written)."""
-    ids = [mission_id] if mission_id else recorded_missions(path)
+    recorded = read_recording(path)  # once, for every mission in it
+    ids = (
+        [mission_id]
+        if mission_id
+        else list(dict.fromkeys(m.mission_id for m in _missions(recorded)))
+    )
     if not ids:
         raise FleetError(f"{path}: no mission was recorded")
     drawn = {}
     for mid in ids:
         folder = out_dir if len(ids) == 1 else out_dir / mid
-        drawn[mid] = (folder, plot_fleet_run(load_fleet_run(path, mission_id=mid), folder))
+        run = load_fleet_run(path, mission_id=mid, recorded=recorded)
+        drawn[mid] = (folder, plot_fleet_run(run, folder))
     return drawn
 
 
