@@ -32,7 +32,7 @@ from fleet.messages import Command, RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 FLEET_ID = "estop"
@@ -73,11 +73,11 @@ def run(robots: int, rounds: int, drop_caches: bool) -> None:
     scenario = load_scenario("paper-case-1")
     mission = mission_from_scenario(scenario, time.time())
     ring = mission.ring[:robots] if robots <= len(mission.ring) else mission.ring
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
     with tempfile.TemporaryDirectory() as folder, ChildGroup(Path(folder) / "logs") as children:
         out = Path(folder)
-        children.start("router", command("ground_station.cli", "router", "--listen", router))
-        children.children[-1].wait_for_line("router: ", START_S)
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(START_S)
         ground = children.start("ground", _cli(router, "run", "paper-case-1", "--no-router"))
         ground.wait_for_line("ground-station: ready", START_S)
         for k, robot_id in enumerate(ring):

@@ -46,7 +46,7 @@ from fleet.messages import RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
 from fleet.pacing import Pacer
 from fleet.sim.agent_bench import cpu_time_s, ring_scenario, stat_cpu_s
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 AIMS_PERCENT = {5: 6.0, 50: 25.0}
@@ -135,12 +135,12 @@ def measure(robots: int, seconds: float, root: Path) -> dict[str, Any]:
     """One fleet size: the view's CPU, the viewer's bytes, the recording's growth."""
     out = root / f"view-{robots}"
     out.mkdir(parents=True, exist_ok=True)
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
-    zenoh = ["--connect", router, "--fleet-id", FLEET_ID]
     recording = out / "run.mcap"
     with ChildGroup(out / "logs") as children, contextlib.ExitStack() as stack:
-        children.start("router", command("ground_station.cli", "router", "--listen", router))
-        children.children[-1].wait_for_line("router: ", START_S)
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(START_S)
+        zenoh = ["--connect", router, "--fleet-id", FLEET_ID]
         view_args = ["view", *zenoh, "--view-listen", "127.0.0.1:0", "--view-hz", repr(VIEW_HZ)]
         view = children.start("view", command("ground_station.cli", *view_args))
         url = view.wait_for_line("view: ws://", START_S).split()[1]

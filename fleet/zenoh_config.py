@@ -31,6 +31,7 @@ from typing import Any, Literal
 from fleet import defaults
 from fleet.cli_args import fleet_id, path_arg
 from fleet.errors import FleetError
+from fleet.listeners import asks_any_port
 from fleet.zenoh_errors import plain
 
 Profile = Literal["local", "wlan", "secure"]
@@ -147,6 +148,9 @@ def router_config_dict(
         }
     if access_control is not None:
         config["access_control"] = access_control
+    if any(asks_any_port(e) for e in listen):
+        # the router reads back the port it got (fleet.listeners); nobody may write here
+        config["adminspace"] = {"enabled": True, "permissions": {"read": True, "write": False}}
     return config
 
 

@@ -120,8 +120,9 @@ def cmd_router(args: argparse.Namespace) -> int:
 
         raise FleetError(listen_error(err, listen)) from None
     with session:
-        for endpoint in listen:
-            print(f"router: {endpoint}", flush=True)
+        from fleet.listeners import bound_endpoints
+
+        print(f"router: {' '.join(bound_endpoints(session, listen))}", flush=True)
         stop.wait()
     return 0
 
@@ -171,8 +172,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     recorder = view = None
     with bus.open(stop, who="ground-station run"):
         if host_router:
-            for endpoint in config["listen"]["endpoints"]:
-                print(f"router: {endpoint}", flush=True)
+            from fleet.listeners import bound_endpoints
+
+            listening = bound_endpoints(bus.session, config["listen"]["endpoints"])
+            print(f"router: {' '.join(listening)}", flush=True)
         try:
             if args.record:
                 recorder = start_recording(bus, args.record, sim_time=args.sim_time)

@@ -57,7 +57,12 @@ def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):
     assert fault_bench.DROPOUTS == ("freeze", "kill", "partition")  # not the ground station
     assert record["dropout_detect_s"] == max(faults[k]["detect_s"] for k in fault_bench.DROPOUTS)
     assert 0.0 < record["dropout_detect_s"] <= fault_bench.AIM_DROPOUT_DETECT_S
-    assert record["estop_latency_ms"] > 0 and record["router_restart_recover_s"] >= 0
+    # the e-stop's wall-clock latency is a figure, judged against its aim by the bench (its
+    # bound in fleet-clock ticks is asserted with the lockstep fleet): here, one e-stop
+    # reached every robot per repeat, and the record reports the worst of them
+    estops = record["details"]["estop_ms"]
+    assert len(estops) == 1 and record["estop_latency_ms"] == max(estops)
+    assert record["router_restart_recover_s"] >= 0
     assert 0.0 <= record["serial_reconnect_s"] < 10.0
     assert record["fuzz_cases"] > 200 and record["details"]["zenoh_fuzz_cases"] > 0
     assert (record["fuzz_crashes"], record["bad_wheel_commands"]) == (0, 0)

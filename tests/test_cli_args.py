@@ -1,8 +1,6 @@
 """Option values are refused while the arguments are parsed, naming what was expected:
 before any session, process or file is opened, never as a traceback later on."""
 
-import contextlib
-
 import pytest
 
 from fleet.cli import main as fleet_main
@@ -60,6 +58,9 @@ def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
 )  # fmt: skip
 def test_options_that_cannot_work_together_or_at_all_are_refused_first(capsys, main, argv,
                                                                        complaint):  # fmt: skip
-    with contextlib.suppress(SystemExit):
-        assert main(argv) == 2
+    try:  # refused by argparse (SystemExit) or by the command (its return): 2 either way
+        code = main(argv)
+    except SystemExit as stopped:
+        code = stopped.code
+    assert code == 2
     assert complaint in capsys.readouterr().err

@@ -248,13 +248,13 @@ def test_an_obstacle_at_a_place_and_steps_too_long_are_said_too():
 def test_the_ground_station_warns_of_a_mission_that_cannot_settle_before_it_sends_it(
     tmp_path, capsys
 ):
-    from fleet.sim.processes import free_tcp_port
+    from fleet.sim.processes import nowhere_endpoint
     from ground_station.cli import main
 
     text = Path(__file__).parents[1].joinpath("fleet/scenarios/paper-case-1.toml").read_text()
     path = tmp_path / "crowded.toml"
     path.write_text(text.replace("rho0_m = 0.5", "rho0_m = 0.9"))
-    nowhere = f"tcp/127.0.0.1:{free_tcp_port()}"  # no router: the push itself fails
+    nowhere = nowhere_endpoint()  # no router: the push itself fails
     assert main(["mission", "push", str(path), "--connect", nowhere, "--wait-s", "0.3"]) == 2
     err = capsys.readouterr().err
     assert "ground-station: warning: robots 2 and 5 (ring order)" in err

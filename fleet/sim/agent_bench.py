@@ -69,7 +69,7 @@ from fleet.errors import FleetError
 from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.signals import termination_unwinds
-from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, Child, ChildGroup, command
 
 FLEET_ID = "bench"
 START_TIMEOUT_S = 180.0  # twenty Python processes starting at once on two busy cores
@@ -436,17 +436,16 @@ def run_fleet(
     scenario = ring_scenario(robots)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "firmware").mkdir(exist_ok=True)
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
-    zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
     t0_s = time.time()
     mission = mission_from_scenario(scenario, t0_s)
     mission_path = out_dir / "mission.json"
     mission_path.write_text(mission.model_dump_json(indent=2))
     stats_paths: dict[str, Path] = {}
     with ChildGroup(out_dir / "logs") as children:
-        children.start(
-            "router", command("ground_station.cli", "router", "--listen", router)
-        ).wait_for_line("router: ", START_TIMEOUT_S)
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(START_TIMEOUT_S)
+        zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
         ground_args = [
             "run", str(mission_path), "--no-router", "--start", "--t0-s", repr(t0_s), *zenoh_args,
         ]  # fmt: skip

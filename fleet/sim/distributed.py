@@ -27,11 +27,12 @@ from fleet.output import output_folder
 from fleet.scenario import Scenario
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.processes import (
+    ANY_PORT_TCP,
+    ANY_PORT_TLS,
     RECORDER_FINISH_TIMEOUT_S,
     STOP_TIMEOUT_S,
     ChildGroup,
     command,
-    free_tcp_port,
 )
 from fleet.zenoh_config import profile_config
 
@@ -106,32 +107,32 @@ def run_distributed(
     secure = options.profile == "secure"
     if options.profile not in ("local", "secure"):
         raise FleetError(f"unknown profile {options.profile!r}: local or secure")
-    scheme = "tls" if secure else "tcp"
-    router = options.router or f"{scheme}/127.0.0.1:{free_tcp_port()}"
-    zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id]
     lockstep = options.lockstep
     t0_s = 0.0 if lockstep else time.time()
     mission = mission_from_scenario(scenario, t0_s)
     mission_path = out_dir / "mission.json"
     mission_path.write_text(mission.model_dump_json(indent=2))
     ring = mission.ring
-    router_args = ["router", "--listen", router]
+    router_args = ["router", "--listen", ANY_PORT_TLS if secure else ANY_PORT_TCP]
     certs = options.certs
+    secure_args: list[str] = []
     if secure:
         if certs is None:
             certs = out_dir / "certs"
             _make_certs(certs, options.fleet_id, ring)
-        zenoh_args += ["--profile", "secure", "--certs", str(certs)]
+        secure_args = ["--profile", "secure", "--certs", str(certs)]
         router_args += ["--certs", str(certs), "--fleet-id", options.fleet_id,
                         "--robots", ",".join(ring)]  # fmt: skip
-    own_session = profile_config(options.profile, [router], certs, "ground")
-    print(f"router: {router}", flush=True)
     wall_start_s = time.monotonic()
     with ChildGroup(out_dir / "logs") as children:
-        if options.router is None:
-            children.start("router", command("ground_station.cli", *router_args)).wait_for_line(
-                "router: ", START_TIMEOUT_S
-            )
+        router = options.router
+        if router is None:  # on a port of its own choosing: nothing can take it first
+            router = children.start(
+                "router", command("ground_station.cli", *router_args)
+            ).wait_for_router(START_TIMEOUT_S)
+        print(f"router: {router}", flush=True)
+        zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
+        own_session = profile_config(options.profile, [router], certs, "ground")
         # Recorder, ground station and agents start together (each waits for the router,
         # and asks for the mission as well as listening for it); the clock waits for them.
         record_args = ["record", str(out_dir / "run.mcap"), *zenoh_args]

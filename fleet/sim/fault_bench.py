@@ -24,12 +24,13 @@
   line until every agent runs again). Then `--repeats` e-stops
   (`estop_latency_ms`: Command published → the last robot's first `estop` state, whose
   stamp is the tick that sent the Stop, as `fleet bench agent` measures it); the router
-  killed and a new one started on the same port (`router_restart_recover_s`: from the new
-  router's ready line until every robot publishes and runs again); then hostile input
-  (`fleet.sim.hostile`) on every key the agents and the ground station read, at
-  `--fuzz-hz` for `--fuzz-s`. Last, every process is stopped: one that died or exited
-  with an error, other than those killed on purpose, is a crash; every wheel command in
-  the firmware records that is non-finite or beyond the firmware's limit is counted.
+  killed and a new one started on the port the first was given
+  (`router_restart_recover_s`: from the new router's ready line until every robot
+  publishes and runs again); then hostile input (`fleet.sim.hostile`) on every key the
+  agents and the ground station read, at `--fuzz-hz` for `--fuzz-s`. Last, every process
+  is stopped: one that died or exited with an error, other than those killed on purpose,
+  is a crash; every wheel command in the firmware records that is non-finite or beyond
+  the firmware's limit is counted.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ from fleet.signals import termination_unwinds
 from fleet.sim import hostile
 from fleet.sim.agent_bench import START_TIMEOUT_S, StateWatch
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import Child, ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, Child, ChildGroup, command
 from fleet.sim.run import simulate_and_judge
 from fleet.sim.tcp_relay import TcpRelay
 from fleet.zenoh_config import client_config_dict
@@ -219,9 +220,6 @@ def fleet_part(
 ) -> dict[str, Any]:
     scenario = load_scenario(SCENARIO)
     (out / "firmware").mkdir(parents=True, exist_ok=True)
-    port = free_tcp_port()
-    router = f"tcp/127.0.0.1:{port}"
-    zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
     t0_s = time.time()
     mission = mission_from_scenario(scenario, t0_s)
     (out / "mission.json").write_text(mission.model_dump_json(indent=2))
@@ -229,9 +227,12 @@ def fleet_part(
     poses = {r: scenario.robots[k].pose for k, r in enumerate(ring)}
     result: dict[str, Any] = {}
     on_purpose = {DROPPED, "router", "ground"}  # killed by the bench: not crashes
-    with ChildGroup(out / "logs") as children, TcpRelay(port) as relay:
-        children.start("router", command("ground_station.cli", "router", "--listen", router))
-        children.children[-1].wait_for_line("router: ", START_TIMEOUT_S)
+    with ChildGroup(out / "logs") as children, TcpRelay(None) as relay:
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(START_TIMEOUT_S)
+        relay.retarget(int(router.rpartition(":")[2]))  # the partitioned robot's way in
+        zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
         ground = ["run", str(out / "mission.json"), "--no-router", "--start",
                   "--t0-s", repr(t0_s), *zenoh_args]  # fmt: skip
         children.start("ground", command("ground_station.cli", *ground))

@@ -26,11 +26,17 @@ STOP_TIMEOUT_S = 10.0  # from SIGTERM to SIGKILL
 RECORDER_FINISH_TIMEOUT_S = 120.0
 
 
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+ANY_PORT_TCP = "tcp/127.0.0.1:0"  # a router told this listens on a port the system picks
+ANY_PORT_TLS = "tls/127.0.0.1:0"
+
+
+def nowhere_endpoint() -> str:
+    """`tcp/127.0.0.1:PORT` where nothing listens right now: for a client that must find no
+    router. Never listen on it (another process may take it first): listen on
+    `ANY_PORT_TCP` and read the port back with `Child.wait_for_router`."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
         probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
+        return f"tcp/127.0.0.1:{probe.getsockname()[1]}"
 
 
 def command(module: str, *args: str) -> list[str]:
@@ -88,6 +94,15 @@ class Child:
                 if left <= 0:
                     raise FleetError(f"{self.name} did not print {prefix!r} in {timeout_s:g} s")
                 self._cv.wait(min(left, 0.2))
+
+    def wait_for_endpoints(self, timeout_s: float) -> list[str]:
+        """The endpoints a router child listens on, as it printed them on one line
+        (`router: ENDPOINT …`), each with its real port where it was asked for port 0."""
+        return self.wait_for_line("router: ", timeout_s).removeprefix("router: ").split()
+
+    def wait_for_router(self, timeout_s: float) -> str:
+        """The (first) endpoint a router child listens on."""
+        return self.wait_for_endpoints(timeout_s)[0]
 
     @property
     def lines(self) -> list[str]:

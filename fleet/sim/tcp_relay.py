@@ -5,6 +5,10 @@ reading both ways and throws the bytes away, so neither side gets a reset, only 
 until its lease runs out; connections made while cut go nowhere either. `heal()` lets
 bytes through again (the clients reconnect by themselves). Threads only; `close()` (or
 leaving the `with` block) stops them and closes every socket.
+
+Its own port is the system's choice, held from the start. With no target yet (or after
+`retarget`), a client is let in and closed at once, as by a router that is not up: the
+relay can stand where a router will be, before it is started on a port of its own.
 """
 
 from __future__ import annotations
@@ -15,8 +19,8 @@ import threading
 
 
 class TcpRelay:
-    def __init__(self, target_port: int) -> None:
-        self.target = ("127.0.0.1", target_port)
+    def __init__(self, target_port: int | None) -> None:
+        self.target_port = target_port
         self._server = socket.create_server(("127.0.0.1", 0))
         self.port = self._server.getsockname()[1]
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
@@ -26,6 +30,10 @@ class TcpRelay:
         self._lock = threading.Lock()
         self._threads = [threading.Thread(target=self._accept, daemon=True)]
         self._threads[0].start()
+
+    def retarget(self, target_port: int | None) -> None:
+        """Relay new connections to `target_port` (None: to nowhere)."""
+        self.target_port = target_port
 
     def cut(self) -> None:
         self._cut.set()
@@ -40,7 +48,9 @@ class TcpRelay:
             except OSError:
                 return
             try:
-                upstream = socket.create_connection(self.target, timeout=5.0)
+                if self.target_port is None:
+                    raise ConnectionRefusedError
+                upstream = socket.create_connection(("127.0.0.1", self.target_port), timeout=5.0)
             except OSError:
                 client.close()
                 continue

@@ -1,22 +1,20 @@
-"""A real Zenoh router for the tests here: its own process on a free loopback port."""
+"""A real Zenoh router for the tests here: its own process on a loopback port it picks."""
 
 from __future__ import annotations
 
 import pytest
 
 from fleet.bus import FleetBus
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 
 @pytest.fixture(scope="module")
 def router(tmp_path_factory):
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     with ChildGroup(tmp_path_factory.mktemp("router-logs")) as children:
-        children.start(
-            "router", command("ground_station.cli", "router", "--listen", endpoint)
-        ).wait_for_line("router: ", 60.0)
-        yield endpoint
+        yield children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(60.0)
 
 
 @pytest.fixture

@@ -17,7 +17,13 @@ from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import RECORDER_FINISH_TIMEOUT_S, Child, ChildGroup, command, free_tcp_port
+from fleet.sim.processes import (
+    ANY_PORT_TCP,
+    RECORDER_FINISH_TIMEOUT_S,
+    Child,
+    ChildGroup,
+    command,
+)
 from fleet.zenoh_config import client_config_dict
 
 START_S = 60.0
@@ -27,8 +33,8 @@ class LockstepFleet:
     def __init__(self, out: Path, scenario: str, fleet_id: str, until_s: float) -> None:
         self.out = out
         self.fleet_id = fleet_id
-        self.router = f"tcp/127.0.0.1:{free_tcp_port()}"
-        self.zenoh = ["--connect", self.router, "--fleet-id", fleet_id]
+        self.router = ""  # the router's endpoint, once `start` has it
+        self.zenoh: list[str] = []
         self.scenario = load_scenario(scenario)
         self.mission = mission_from_scenario(self.scenario, 0.0)
         self.until_s = until_s
@@ -42,8 +48,10 @@ class LockstepFleet:
 
     def start(self, robots: list[str], ground_args: tuple[str, ...] = ()) -> None:
         c = self.children
-        c.start("router", command("ground_station.cli", "router", "--listen", self.router))
-        c.children[-1].wait_for_line("router: ", START_S)
+        self.router = c.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
+        ).wait_for_router(START_S)
+        self.zenoh = ["--connect", self.router, "--fleet-id", self.fleet_id]
         c.start(
             "recorder",
             command("ground_station.cli", "record", str(self.out / "run.mcap"), *self.zenoh),

@@ -27,7 +27,7 @@ from waiting import eventually
 from fleet.access_control import access_policy
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
-from fleet.sim.processes import ChildGroup, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TLS, ChildGroup
 from fleet.zenoh_config import router_config_dict, secure_client_config_dict
 from ground_station.certs import init_certs
 
@@ -139,8 +139,9 @@ def test_the_security_docs_table_states_the_same_cells():
 _ROUTER = """
 import signal, sys, zenoh
 signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGTERM, signal.SIGINT])
-with zenoh.open(zenoh.Config.from_file(sys.argv[1])):
-    print("router: ready", flush=True)
+from fleet.listeners import bound_endpoints
+with zenoh.open(zenoh.Config.from_file(sys.argv[1])) as session:
+    print("router:", *bound_endpoints(session, [sys.argv[2]]), flush=True)
     signal.sigwait([signal.SIGTERM, signal.SIGINT])
 """
 
@@ -154,7 +155,6 @@ def certs(tmp_path_factory):
 def router(certs, tmp_path_factory):
     """The generated policy for r1 and r2, and an auditor beside it."""
     folder = tmp_path_factory.mktemp("acl-router")
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     policy = access_policy(FLEET, list(ROBOTS))
     everything = [f"fleet/{FLEET}/**"]
     messages = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
@@ -167,12 +167,12 @@ def router(certs, tmp_path_factory):
         {"id": AUDITOR, "rules": ["auditor-ingress", "auditor-egress"], "subjects": [AUDITOR]}
     )
     config = folder / "router.json5"
-    config.write_text(json.dumps(router_config_dict([endpoint], certs=certs,
+    config.write_text(json.dumps(router_config_dict([ANY_PORT_TLS], certs=certs,
                                                     access_control=policy)))  # fmt: skip
     with ChildGroup(folder) as children:
-        children.start("router", [sys.executable, "-c", _ROUTER, str(config)]).wait_for_line(
-            "router: ready", 60.0
-        )
+        endpoint = children.start(
+            "router", [sys.executable, "-c", _ROUTER, str(config), ANY_PORT_TLS]
+        ).wait_for_router(60.0)
         yield endpoint
 
 

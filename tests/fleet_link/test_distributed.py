@@ -533,19 +533,18 @@ def viewer_of_every_robot(url, done):
 def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, tmp_path):
     """Mutual TLS and the fleet's access control, with the router outside the run and a
     monitor holding its own certificate: the firmwares get what the plain run gave them."""
-    from fleet.sim.processes import ChildGroup, free_tcp_port
+    from fleet.sim.processes import ANY_PORT_TLS, ChildGroup
     from fleet.zenoh_config import secure_client_config_dict
     from ground_station.certs import init_certs
 
     ring = ["r1", "r2", "r3", "r4", "r5"]
     certs = init_certs(tmp_path / "certs", "tls5", ring)
-    router = f"tls/127.0.0.1:{free_tcp_port()}"
     seen = set()
     with ChildGroup(tmp_path / "router-logs") as children:
-        children.start(
-            "router", command("ground_station.cli", "router", "--listen", router, "--certs",
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TLS, "--certs",
                               str(certs.directory), "--fleet-id", "tls5", "--robots", ",".join(ring)),
-        ).wait_for_line("router: ", 60.0)  # fmt: skip
+        ).wait_for_router(60.0)  # fmt: skip
         with FleetBus(secure_client_config_dict([router], certs, "monitor"), "tls5") as monitor:
             from fleet.messages import RobotState
 

@@ -19,7 +19,7 @@ from waiting import eventually
 from fleet.bus import FleetBus
 from fleet.messages import RobotState
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 FLEET = "dup"
@@ -28,20 +28,18 @@ START_S = 60.0
 
 class Relay:
     """A TCP relay from a port to another, opened when asked: the link between two
-    routers, which one of them dials until it answers."""
+    routers, which one of them dials until it answers. Its port is bound from the start
+    (nothing else can take it) but refuses connections until `open()` listens on it."""
 
     def __init__(self, to_port: int) -> None:
-        self.port = free_tcp_port()
         self.to_port = to_port
-        self._server: socket.socket | None = None
+        self._server = socket.socket()
+        self._server.bind(("127.0.0.1", 0))
+        self.port = self._server.getsockname()[1]
         self._sockets: list[socket.socket] = []
 
     def open(self) -> None:
-        server = socket.socket()
-        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        server.bind(("127.0.0.1", self.port))
-        server.listen()
-        self._server = server
+        self._server.listen()
         threading.Thread(target=self._accept, daemon=True).start()
 
     def _accept(self) -> None:
@@ -66,9 +64,8 @@ class Relay:
 
     def close(self) -> None:
         for s in [self._server, *self._sockets]:
-            if s is not None:
-                with contextlib.suppress(OSError):
-                    s.close()
+            with contextlib.suppress(OSError):
+                s.close()
 
 
 @pytest.fixture(scope="module")
@@ -76,18 +73,17 @@ def fleet(tmp_path_factory):
     """A ground station hosting router 1, and router 2 that dials router 1 through a relay
     not open yet; a way to start agents as r1 on either, and what every robot publishes."""
     out = tmp_path_factory.mktemp("duplicate-ids")
-    port1 = free_tcp_port()
-    first, second = f"tcp/127.0.0.1:{port1}", f"tcp/127.0.0.1:{free_tcp_port()}"
-    relay = Relay(port1)
     with ChildGroup(out / "logs") as children:
         ground = children.start("ground", command(
-            "ground_station.cli", "run", "paper-case-1", "--router", "--listen", first,
-            "--connect", first, "--fleet-id", FLEET,
+            "ground_station.cli", "run", "paper-case-1", "--router", "--listen", ANY_PORT_TCP,
+            "--fleet-id", FLEET,
         ))  # fmt: skip
-        children.start("router2", command(
-            "ground_station.cli", "router", "--listen", second, "--connect",
+        first = ground.wait_for_router(START_S)
+        relay = Relay(int(first.rpartition(":")[2]))
+        second = children.start("router2", command(
+            "ground_station.cli", "router", "--listen", ANY_PORT_TCP, "--connect",
             f"tcp/127.0.0.1:{relay.port}",
-        )).wait_for_line("router: ", START_S)  # fmt: skip
+        )).wait_for_router(START_S)  # fmt: skip
         ground.wait_for_line("ground-station: ready", START_S)
         states: list[RobotState] = []
         with FleetBus(client_config_dict("local", [first]), FLEET) as bus:

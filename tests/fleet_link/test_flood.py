@@ -3,6 +3,7 @@ agent and ground station subscribe to, in real time: nothing crashes, memory sta
 bounded, every rejection is counted and shows in the monitor, and the wheels only ever
 get finite, in-limit commands."""
 
+import itertools
 import json
 import math
 import random
@@ -67,6 +68,7 @@ def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, t
             bus.subscribe(bus.keys.robot_state("r1"), RobotState, lambda k, m: latest.append(m))
             assert eventually(lambda: latest and latest[-1].mode == "running", 60.0)
             rss_before_mb = rss_mb(agent.process.pid)
+            flood_from = len(latest)
             stop, counts = threading.Event(), []
             flooder = threading.Thread(target=flood, args=(router, stop, counts), daemon=True)
             flooder.start()
@@ -77,6 +79,7 @@ def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, t
                 stop.wait(0.25)
             stop.set()
             flooder.join(30.0)
+            during = latest[flood_from:]
             monitor = children.start(
                 "monitor", command("ground_station.cli", "monitor", "--once", "1.0", *zenoh)
             )
@@ -87,6 +90,11 @@ def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, t
         assert children.stop("ground") == 0
         report = [line for line in ground.lines if line.startswith("ground-station: dropped")]
         assert report and int(report[-1].split()[2]) > 100, report
+    # it kept running through the flood: not starved of its target or its mission into
+    # waiting, nor stopped; its states kept coming, a new tick each
+    assert during and {state.mode for state in during} == {"running"}, during[-1]
+    seqs = [state.seq for state in during]
+    assert all(later > earlier for earlier, later in itertools.pairwise(seqs)), seqs
     sent, rate_hz = counts
     assert sent > rejected  # each bad message counted once; full rings drop the oldest unseen
     # it reaches RATE_HZ on the development machine (10,007/s measured); a quarter of it is

@@ -9,21 +9,22 @@ from waiting import eventually
 from fleet.bus import FleetBus
 from fleet.messages import FleetStatus, Mission
 from fleet.recording import read_recording
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 
 def test_run_hosts_the_router_records_and_takes_the_operators_estop(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    zenoh = ["--connect", endpoint, "--fleet-id", "lab"]
     record = tmp_path / "run.mcap"
     with ChildGroup(tmp_path / "logs") as children:
         ground = children.start(
-            "ground", command("ground_station.cli", "run", "paper-case-1", "--listen", endpoint,
+            "ground", command("ground_station.cli", "run", "paper-case-1", "--listen", ANY_PORT_TCP,
                               "--fleet-id", "lab", "--record", str(record), "--start"),
         )  # fmt: skip
-        # no --router: the local profile hosts one, where --listen says
-        assert ground.wait_for_line("router: ", 60) == f"router: {endpoint}"
+        # no --router: the local profile hosts one, where --listen says, on the port it got
+        endpoint = ground.wait_for_router(60)
+        host, _, port = endpoint.rpartition(":")
+        assert host == "tcp/127.0.0.1" and int(port) > 0
+        zenoh = ["--connect", endpoint, "--fleet-id", "lab"]
         ground.wait_for_line("ground-station: ready", 60)
         with FleetBus(client_config_dict("local", [endpoint]), "lab") as bus:
             missions, _ = bus.query(bus.keys.mission, Mission)

@@ -3,18 +3,18 @@ then heals. The robot stops within its timeouts, the others re-link the ring ove
 on heal it rejoins.
 
 The partitioned agent runs in a network namespace of its own, joined to the router by a
-veth pair whose link is taken down and up (as root, which CI is); where namespaces are
-not available, it reaches the router through a loopback TCP relay that drops everything.
+veth pair whose link is taken down and up. That needs root, which CI is: as root a
+namespace that cannot be made fails the test; elsewhere it is skipped, saying why.
 """
 
 import contextlib
 import json
+import os
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
-import netns
 import pytest
 from waiting import eventually
 
@@ -22,9 +22,9 @@ from fleet.bus import FleetBus
 from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
+from fleet.sim import netns
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
-from fleet.sim.tcp_relay import TcpRelay
+from fleet.sim.processes import ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 
 FLEET = "part"
@@ -74,26 +74,25 @@ class Partition:
 
 @pytest.fixture
 def partition(tmp_path) -> Iterator[Partition]:
-    if not netns.available():
-        port = free_tcp_port()
-        router = f"tcp/127.0.0.1:{port}"
-        with TcpRelay(port) as relay, _router(tmp_path, [router]):
-            yield Partition(router, relay.endpoint, lambda argv: argv, relay.cut, relay.heal)
-        return
-    with netns.VethNamespace() as ns:
-        router = f"tcp/127.0.0.1:{free_tcp_port()}"
-        veth = f"tcp/{ns.host_ip}:{free_tcp_port()}"
-        with _router(tmp_path, [router, veth]):
-            yield Partition(router, veth, ns.wrap, ns.cut, ns.heal)
+    why_not = netns.missing()
+    if why_not is not None:
+        if os.geteuid() == 0:
+            pytest.fail(f"{why_not}: as root (as in CI) the partition must be tested")
+        pytest.skip(f"{why_not}: the partition cuts a veth link (CI runs it as root)")
+    with netns.VethNamespace() as ns, _router(tmp_path, ["127.0.0.1", ns.host_ip]) as bound:
+        yield Partition(bound["127.0.0.1"], bound[ns.host_ip], ns.wrap, ns.cut, ns.heal)
 
 
 @contextlib.contextmanager
-def _router(tmp_path, listen: list[str]) -> Iterator[None]:
+def _router(tmp_path, hosts: list[str]) -> Iterator[dict[str, str]]:
+    """A router listening on a port of the system's choice on each of `hosts`; yields the
+    endpoint it got on each."""
     with ChildGroup(tmp_path / "router-logs") as children:
-        argv = ["router", *(arg for endpoint in listen for arg in ("--listen", endpoint))]
-        children.start("router", command("ground_station.cli", *argv))
-        children.children[-1].wait_for_line("router: ", 60.0)
-        yield
+        argv = ["router", *(arg for host in hosts for arg in ("--listen", f"tcp/{host}:0"))]
+        bound = children.start("router", command("ground_station.cli", *argv)).wait_for_endpoints(
+            60.0
+        )
+        yield {host: next(e for e in bound if e.startswith(f"tcp/{host}:")) for host in hosts}
 
 
 def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(partition, tmp_path):

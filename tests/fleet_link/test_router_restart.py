@@ -13,12 +13,24 @@ from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim.distributed import motor_url, robot_config_toml
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command, nowhere_endpoint
+from fleet.sim.tcp_relay import TcpRelay
 from fleet.zenoh_config import client_config_dict
 
 
+def _port(endpoint: str) -> int:
+    return int(endpoint.rpartition(":")[2])
+
+
 def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    """Everyone reaches the router through a relay standing where it will be: the router
+    itself listens on a port of its own choosing, before and after its restart."""
+    with TcpRelay(None) as relay:
+        _waits_and_rides_out(tmp_path, relay)
+
+
+def _waits_and_rides_out(tmp_path, relay) -> None:
+    router = relay.endpoint
     zenoh = ["--connect", router, "--fleet-id", "rr"]
     scenario = load_scenario("paper-case-1")
     mission = mission_from_scenario(scenario, 0.0)
@@ -35,8 +47,8 @@ def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
         )
         agent.wait_for_line("robot-agent r1: waiting for the router", 60)
         assert not any("connected" in line for line in agent.lines)
-        start_router = ["ground_station.cli", "router", "--listen", router]
-        children.start("router", command(*start_router)).wait_for_line("router: ", 60)
+        start_router = ["ground_station.cli", "router", "--listen", ANY_PORT_TCP]
+        relay.retarget(_port(children.start("router", command(*start_router)).wait_for_router(60)))
         agent.wait_for_line("robot-agent r1: connected", 60)
         children.start(
             "ground",
@@ -51,6 +63,7 @@ def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
             assert eventually(lambda: sum("fleet: running" in x for x in monitor.lines) >= 2, 60)
             children.children[1].signal(signal.SIGKILL)  # the router, alone
             children.children[1].process.wait(10)
+            relay.retarget(None)
             # each says so, with the time; the monitor shows the fleet as last heard
             agent.wait_for_line("robot-agent r1: router lost at ", 60)
             assert f"({router})" in next(x for x in agent.lines if "router lost at" in x)
@@ -65,7 +78,8 @@ def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
             assert "as last heard: fleet: running" in said_since()[0]
             assert all("running" in x for x in said_since() if "│ r1 " in x)  # not out
             before = states[-1].seq
-            children.start("router-again", command(*start_router)).wait_for_line("router: ", 60)
+            again = children.start("router-again", command(*start_router))
+            relay.retarget(_port(again.wait_for_router(60)))
             assert eventually(lambda: states[-1].seq > before + 25, 60)
             assert eventually(lambda: states[-1].mode == "running", 60)
             back = agent.wait_for_line("robot-agent r1: router back at ", 60)
@@ -76,7 +90,7 @@ def test_agent_waits_for_the_router_and_rides_out_its_restart(tmp_path):
 
 
 def test_an_agent_waiting_for_a_router_that_never_comes_stops_on_sigterm(tmp_path):
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+    router = nowhere_endpoint()  # nothing listens there
     pose = (0.0, 0.0, 0.0)
     record = tmp_path / "r1.jsonl"
     (tmp_path / "r1.toml").write_text(
@@ -108,7 +122,7 @@ def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_
     with ChildGroup(tmp_path / "logs") as children:
         started = {}
         for name, argv in LONG_RUNNING.items():
-            router = f"tcp/127.0.0.1:{free_tcp_port()}"  # nothing listens there
+            router = nowhere_endpoint()  # nothing listens there
             argv = [a.format(tmp=tmp_path) for a in argv]
             child = children.start(name, command(*argv, "--connect", router, "--fleet-id", "nr"))
             started[name] = (child, router)
@@ -126,7 +140,7 @@ def test_every_long_running_command_waiting_for_its_router_stops_on_sigterm(tmp_
 
 
 def test_a_one_shot_command_gives_up_on_an_absent_router_saying_nothing_was_sent(tmp_path):
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = nowhere_endpoint()
     done = subprocess.run(
         [sys.executable, "-m", "ground_station.cli", "estop", "--connect", router,
          "--wait-s", "0.5"],
@@ -140,7 +154,7 @@ def test_a_distributed_run_told_to_stop_stops_every_process_it_started(tmp_path)
     """SIGTERM to `fleet sim --distributed` (a CI job cancelled, `timeout`): its children,
     each in a session of its own, would otherwise outlive it."""
     out = tmp_path / "out"
-    absent = f"tcp/127.0.0.1:{free_tcp_port()}"  # every child waits for this router
+    absent = nowhere_endpoint()  # every child waits for this router
     with ChildGroup(tmp_path / "logs") as children:
         run = children.start("sim", command("fleet.cli", "sim", "paper-case-1", "--distributed",
                                             "--router", absent, "--out", str(out)))  # fmt: skip

@@ -13,7 +13,7 @@ from waiting import eventually
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import RobotState
-from fleet.sim.processes import ChildGroup, command, free_tcp_port
+from fleet.sim.processes import ANY_PORT_TLS, ChildGroup, command
 from fleet.zenoh_config import CertPaths, client_config_dict, secure_client_config_dict
 from ground_station.certs import init_certs
 
@@ -28,13 +28,11 @@ def certs(tmp_path_factory):
 @contextlib.contextmanager
 def tls_router_process(certs, log_dir, *policy):
     """`ground-station router` on TLS with the fleet's certificates (and `policy` flags)."""
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     with ChildGroup(log_dir) as children:
-        children.start(
-            "router", command("ground_station.cli", "router", "--listen", endpoint,
+        yield children.start(
+            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TLS,
                               "--certs", str(certs.directory), *policy),
-        ).wait_for_line("router: ", 60.0)  # fmt: skip
-        yield endpoint
+        ).wait_for_router(60.0)  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -269,13 +267,24 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
     policy for the mission's ring; an agent whose robot config says `profile = "secure"`
     joins with its own certificate and gets the mission, also when its own Zenoh file
     would make it a peer without a certificate (the secure settings win)."""
-    from fleet.messages import Mission
     from fleet.sim.distributed import motor_url
 
-    endpoint = f"tls/127.0.0.1:{free_tcp_port()}"
     secure = ["--profile", "secure", "--certs", str(certs.directory), "--fleet-id", FLEET]
     config = tmp_path / "r1.toml"
     url = motor_url("loopback", 1, (0.0, 0.0, 0.0), tmp_path / "r1.jsonl")
+    with ChildGroup(tmp_path / "logs") as children:
+        ground = children.start(
+            "ground", command("ground_station.cli", "run", "paper-case-1", "--router",
+                              "--listen", ANY_PORT_TLS, *secure),
+        )  # fmt: skip
+        endpoint = ground.wait_for_router(60.0)
+        ground.wait_for_line("ground-station: ready", 60.0)
+        _secure_agent_joins(certs, tmp_path, children, config, url, endpoint)
+
+
+def _secure_agent_joins(certs, tmp_path, children, config, url, endpoint) -> None:
+    from fleet.messages import Mission
+
     config.write_text(
         f'robot_id = "r1"\nfleet_id = "{FLEET}"\nmotor_controller = "{url}"\n'
         "initial_pose = [0.0, 0.0, 0.0]\n"
@@ -287,40 +296,35 @@ def test_a_secure_ground_station_hosts_the_router_and_an_agent_joins_by_its_conf
         "scouting: {multicast: {enabled: false}}, "
         "transport: {link: {tls: {enable_mtls: false}, tx: {lease: 2000}}}}"
     )
-    with ChildGroup(tmp_path / "logs") as children:
-        children.start(
-            "ground", command("ground_station.cli", "run", "paper-case-1", "--router",
-                              "--listen", endpoint, "--connect", endpoint, *secure),
-        ).wait_for_line("ground-station: ready", 60.0)  # fmt: skip
-        agent = children.start("r1", command("robot_agent.cli", "--config", str(config)))
-        agent.wait_for_line("robot-agent r1: connected", 60.0)
-        with FleetBus(secure_client_config_dict([endpoint], certs, "r2"), FLEET) as robot:
-            answers, _ = robot.query(robot.keys.mission, Mission)
-            assert [m.mission_id for m in answers] == ["paper-case-1"]
-            heard = Heard()
-            robot.subscribe(robot.keys.robot_states, RobotState, heard)
-            assert eventually(lambda: len(heard.messages) >= 10, 30.0)  # r1's, via the policy
-        assert agent.alive()
-        # r2 configured with r1's certificate (copied as r2's): it connects and hears the
-        # fleet, but the router drops everything it publishes as r2; it says so and stops
-        borrowed = tmp_path / "r2-certs"
-        borrowed.mkdir()
-        for name, source in (("ca.pem", certs.ca), ("r2.pem", certs.cert("r1")),
-                             ("r2.key", certs.key("r1"))):  # fmt: skip
-            (borrowed / name).write_bytes(source.read_bytes())
-        (borrowed / "r2.key").chmod(0o600)
-        wrong = tmp_path / "r2.toml"
-        wrong.write_text(
-            config.read_text().replace('"r1"', '"r2"').replace(str(certs.directory), str(borrowed))
-            .replace("r1.jsonl", "r2.jsonl").replace("config_file", "# config_file")
-        )  # fmt: skip
-        impostor = children.start("r2", command("robot_agent.cli", "--config", str(wrong)))
-        assert impostor.process.wait(60.0) == 2
-        said = " ".join(impostor.lines)
-        assert "robot r2's own state did not come back through the router within 2 s" in said
-        assert str(borrowed / "r2.pem") in said and "made for another robot" in said
-        assert "robot-agent r2: connected" not in said
-        assert agent.alive()
+    agent = children.start("r1", command("robot_agent.cli", "--config", str(config)))
+    agent.wait_for_line("robot-agent r1: connected", 60.0)
+    with FleetBus(secure_client_config_dict([endpoint], certs, "r2"), FLEET) as robot:
+        answers, _ = robot.query(robot.keys.mission, Mission)
+        assert [m.mission_id for m in answers] == ["paper-case-1"]
+        heard = Heard()
+        robot.subscribe(robot.keys.robot_states, RobotState, heard)
+        assert eventually(lambda: len(heard.messages) >= 10, 30.0)  # r1's, via the policy
+    assert agent.alive()
+    # r2 configured with r1's certificate (copied as r2's): it connects and hears the
+    # fleet, but the router drops everything it publishes as r2; it says so and stops
+    borrowed = tmp_path / "r2-certs"
+    borrowed.mkdir()
+    for name, source in (("ca.pem", certs.ca), ("r2.pem", certs.cert("r1")),
+                         ("r2.key", certs.key("r1"))):  # fmt: skip
+        (borrowed / name).write_bytes(source.read_bytes())
+    (borrowed / "r2.key").chmod(0o600)
+    wrong = tmp_path / "r2.toml"
+    wrong.write_text(
+        config.read_text().replace('"r1"', '"r2"').replace(str(certs.directory), str(borrowed))
+        .replace("r1.jsonl", "r2.jsonl").replace("config_file", "# config_file")
+    )  # fmt: skip
+    impostor = children.start("r2", command("robot_agent.cli", "--config", str(wrong)))
+    assert impostor.process.wait(60.0) == 2
+    said = " ".join(impostor.lines)
+    assert "robot r2's own state did not come back through the router within 2 s" in said
+    assert str(borrowed / "r2.pem") in said and "made for another robot" in said
+    assert "robot-agent r2: connected" not in said
+    assert agent.alive()
 
 
 def test_the_routers_certificate_names_loopback_and_every_address_given(tmp_path, capsys):
@@ -357,7 +361,7 @@ def test_the_certs_and_router_commands_refuse_bad_robot_lists_with_one_line(tmp_
 def test_a_tls_router_without_a_policy_is_refused_unless_said(certs, capsys):
     from ground_station.cli import main
 
-    listen = ["router", "--listen", f"tls/127.0.0.1:{free_tcp_port()}"]
+    listen = ["router", "--listen", ANY_PORT_TLS]
     assert main([*listen, "--certs", str(certs.directory)]) == 2
     said = capsys.readouterr().err
     assert "without an access policy" in said and "--no-access-control" in said
