@@ -577,7 +577,8 @@ def test_the_view_command_makes_its_secret_once_and_keeps_it(tmp_path, capsys):
     import stat
 
     from fleet.errors import FleetError
-    from ground_station.cli import _view_settings, build_parser
+    from ground_station.cli import build_parser
+    from ground_station.cli.view_setup import view_settings as _view_settings
 
     path = tmp_path / "state" / "operator.secret"
     argv = ["view", "--view-listen", "127.0.0.1:0", "--operator-secret", str(path)]
