@@ -1,11 +1,12 @@
-"""Renders docs/messages.md, the fleet's Zenoh messages, from the models in `fleet.messages`.
+"""The generated sections of docs/messages.md: the message limits, and a section per
+message rendered from the models in `fleet.messages`. The prose around them lives in the
+document itself.
 
 Field names, types, ranges, defaults and required fields come from each model's JSON
 Schema (what `fleet schema` prints); a field's meaning from the schema's description
 where it has one, else from the comment next to the field in the model's source. The test
-suite compares the document with `render_messages_doc()`, so it cannot drift from the
-code. Rewrite it after a change with
-`uv run python -m fleet.messages_doc > docs/messages.md`.
+suite compares the sections with their rendering, so they cannot drift from the code.
+Rewrite them after a change with `uv run python -m fleet.messages_doc`.
 """
 
 from __future__ import annotations
@@ -14,14 +15,17 @@ import ast
 import inspect
 import io
 import json
+import sys
 import textwrap
 import tokenize
 import typing
+from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel
 
 from fleet import defaults
+from fleet.doc_sections import generated_section, replace_section
 from fleet.keys import ID_PATTERN, RESERVED_IDS
 from fleet.messages import (
     ENCODING_PREFIX,
@@ -31,87 +35,12 @@ from fleet.messages import (
     FleetMessage,
 )
 
-REGENERATE = "uv run python -m fleet.messages_doc > docs/messages.md"
-
-# Who puts and who takes each key: (key, what travels on it, published by, received by).
-KEY_TABLE: tuple[tuple[str, str, str, str], ...] = (
-    (
-        "fleet/{fleet_id}/robot/{robot_id}/state",
-        "RobotState",
-        "`robot-agent`, every tick",
-        "the other agents (neighbours), `ground-station monitor`, the recorder, "
-        "`fleet sim-clock` (tick reports)",
-    ),
-    (
-        "fleet/{fleet_id}/robot/{robot_id}/pose_fix",
-        "PoseFix",
-        "a motion-capture or UWB system; in simulation `fleet sim-clock --absolute-pose-hz`",
-        "that robot's agent, the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/ground/target",
-        "TargetState",
-        "`ground-station run` (unless `--no-target`) or `ground-station target`, at the "
-        "mission's `target_hz`",
-        "the agents, the recorder, `fleet sim-clock` (tick reports)",
-    ),
-    (
-        "fleet/{fleet_id}/ground/target_fix",
-        "PositionFix",
-        "a target tracker (nothing in this repository publishes it)",
-        "`ground-station run --relay-fixes`, the recorder (`ground-station target --from KEY` "
-        "relays fixes from any key)",
-    ),
-    (
-        "fleet/{fleet_id}/ground/mission",
-        "Mission",
-        "`ground-station run`, when it starts with a mission and on every push; also its queryable",
-        "the agents (query at start, then subscribe), `ground-station monitor`, "
-        "`ground-station target` without `--mission` (query), the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/ground/mission_push",
-        "queryable (a Mission as the query's payload)",
-        "`ground-station mission push` asks",
-        "`ground-station run` answers with the Mission it took, or an error text",
-    ),
-    (
-        "fleet/{fleet_id}/ground/status",
-        "FleetStatus",
-        "`ground-station run`, on every change; also its queryable",
-        "the agents (query at start, then subscribe), `ground-station monitor`, the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/ground/cmd",
-        "Command",
-        "`ground-station start`, `stop`, `estop`, `clear`",
-        "`ground-station run` (into the fleet status), the agents, the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/sim/truth/{robot_id}",
-        "SimTruth",
-        "`robot-agent` with a simulated motor controller (`loopback://`, `sim-pty://`), every tick",
-        "`fleet sim-clock` (simulated motion capture), the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/sim/clock",
-        "SimClock",
-        "`fleet sim-clock`",
-        "agents with `--sim-time`, `ground-station run --sim-time`, the recorder",
-    ),
-    (
-        "fleet/{fleet_id}/alive/robot/{robot_id}",
-        "liveliness token",
-        "`robot-agent`, once connected",
-        "`fleet sim-clock` (whom to wait for)",
-    ),
-    (
-        "fleet/{fleet_id}/alive/ground",
-        "liveliness token",
-        "`ground-station run`",
-        "`fleet sim-clock` (whom to wait for)",
-    ),
-)
+REGENERATE = "uv run python -m fleet.messages_doc"
+DOC_PATH = Path(__file__).resolve().parents[1] / "docs" / "messages.md"
+LIMITS = ("<!-- BEGIN GENERATED: limits (fleet/messages_doc.py) -->",
+          "<!-- END GENERATED: limits -->")  # fmt: skip
+MESSAGES = ("<!-- BEGIN GENERATED: messages (fleet/messages_doc.py) -->",
+            "<!-- END GENERATED: messages -->")  # fmt: skip
 
 # The fields every message has, which carry no comment in the source.
 _COMMON = {
@@ -327,132 +256,22 @@ def _field_table(model: type[BaseModel], schema: dict[str, Any]) -> list[str]:
     return lines
 
 
-# --- the document ----------------------------------------------------------------------------
-def _intro() -> list[str]:
+# --- the sections ---------------------------------------------------------------------------
+def render_limits() -> str:
+    """What every message shares, with the values the code holds."""
     reserved = ", ".join(f"`{word}`" for word in sorted(RESERVED_IDS))
-    kib = defaults.MESSAGE_MAX_BYTES // 1024
-    return [
-        "# Fleet messages over Zenoh",
-        "",
-        "<!-- Generated by fleet/messages_doc.py from the models in fleet/messages.py: do not",
-        f"edit by hand. Rewrite it with `{REGENERATE}`. -->",
-        "",
-        "Robot agents, the ground station and the simulation tools talk through one Zenoh",
-        "router. Every message is one pydantic model in `fleet/messages.py`; this page is",
-        "generated from those models, and a test checks that it is current.",
-        "",
-        "## Encoding and validation",
-        "",
-        "- **JSON.** A message is its model's JSON (`fleet.messages.encode`), put with the Zenoh",
-        f"  encoding `{ENCODING_PREFIX};<Name>`, for example `{ENCODING_PREFIX};RobotState`. A",
-        "  receiver whose payload names another message in its encoding rejects it (`schema`).",
-        f"- **`schema_version`** is in every message and is `{SCHEMA_VERSION}`; a message with any",
-        "  other value is rejected (`invalid`).",
-        "- **`session_id`** is in every message: 16 lower-case hex digits drawn once when the",
-        "  sending process starts, so a receiver can tell a restarted sender from a replay (an",
-        "  agent ignores a command whose `seq` is not newer than the last one it applied from",
-        "  the same session, except an e-stop).",
-        '- **Strict validation.** Numbers must be JSON numbers (`"1.0"` is refused; an integer',
-        "  field refuses `1.0`), NaN and ±infinity are refused, every magnitude is bounded (the",
-        "  ranges in the tables below).",
-        "- **Unknown fields are ignored** at the top level of a message, so a newer sender can",
-        "  add fields. The parts of a Mission that come from a scenario file (`formation`,",
-        "  `control`, `target`, `obstacles`) refuse unknown fields, as scenario files do.",
-        f"- **Size cap.** A payload above {defaults.MESSAGE_MAX_BYTES} bytes ({kib} KiB,",
-        "  `fleet.defaults.MESSAGE_MAX_BYTES`) is dropped before it is parsed (`oversize`).",
-        "- **Ids.** Fleet and robot ids match `" + ID_PATTERN + "`; " + reserved + " are",
-        "  reserved and refused as robot ids.",
-        "",
-        "A malformed message never reaches the receiving code and never raises into Zenoh: it",
-        "is dropped and counted by kind in the receiver's `FleetBus.rejected`. The kinds:",
-        "",
-        "| kind | why |",
-        "| --- | --- |",
-        f"| `oversize` | more than {defaults.MESSAGE_MAX_BYTES} bytes |",
-        "| `schema` | the encoding names another message |",
-        "| `json` | not JSON |",
-        "| `invalid` | JSON, but a field is missing, of the wrong type or out of range |",
-        "| `key_mismatch` | a message with a `robot_id` whose id differs from the robot id in "
-        "its key |",
-        "| `replay` | a `seq` not newer than one already accepted from the same `session_id` on "
-        "the same key |",
-        f"| `stale` | a `stamp_s` more than the stamp window (default {defaults.STAMP_WINDOW_S:g} "
-        "s) from the receiver's clock |",
-        "",
-        "**Replays and stale stamps** (`fleet/freshness.py`). Each sender draws its",
-        "`session_id` at start and counts `seq` up per key; a receiver remembers the newest",
-        "seq per key and session, so a restarted sender (a new session id) is accepted from",
-        "any seq, and a recorded message played back is not. In real time a receiver also",
-        "drops a message stamped more than `stamp_window_s` from its own clock (robots:",
-        "`[timeouts] stamp_window_s`; the ground station: `--stamp-window-s`), which is why",
-        "the fleet's clocks are synchronised (docs/deploy.md); in lockstep every stamp is",
-        "simulated time and only the order is checked. An e-stop is never dropped for its",
-        "seq or its stamp. Query replies (the mission and status an agent asks for) are",
-        "answers to this receiver's own question and are not checked.",
-        "",
-        "An agent also counts a pose fix its EKF refuses (`pose_fix`). Each agent publishes",
-        "its total in `RobotState.rejected`; `ground-station monitor` shows it per robot, and",
-        "its own count under the table.",
-        "",
+    size = defaults.MESSAGE_MAX_BYTES
+    rows = [
+        ("encoding", f"`{ENCODING_PREFIX};<Name>`"),
+        ("schema version", f"`{SCHEMA_VERSION}`"),
+        ("size cap", f"{size} bytes ({size // 1024} KiB)"),
+        ("id pattern (fleet and robot ids)", f"`{ID_PATTERN}`"),
+        ("reserved (refused as robot ids)", reserved),
+        ("stamp window, default", f"{defaults.STAMP_WINDOW_S:g} s"),
     ]
-
-
-def _keys_section() -> list[str]:
-    lines = [
-        "## Keys",
-        "",
-        "Every key is spelled in `fleet/keys.py` (`FleetKeys`); `{fleet_id}` and `{robot_id}`",
-        "are ids as above.",
-        "",
-        "| key | message | published by | received by |",
-        "| --- | --- | --- | --- |",
-    ]
-    names = {model.__name__ for model in MESSAGE_TYPES}
-    for key, what, publishers, receivers in KEY_TABLE:
-        shown = f"[{what}](#{what.lower()})" if what in names else what
-        lines.append(f"| `{key}` | {shown} | {_cell(publishers)} | {_cell(receivers)} |")
-    listed = {key for key, *_ in KEY_TABLE}
-    missing = [m.__name__ for m in MESSAGE_TYPES if m.key_template not in listed]
-    if missing:
-        raise ValueError(f"KEY_TABLE in fleet/messages_doc.py lacks the key of {missing}")
-    lines += [
-        "",
-        "Subscribers use the wildcard `*` for one robot id, e.g. `fleet/{fleet_id}/robot/*/state`.",
-        "",
-        "**Liveliness tokens.** An agent declares `alive/robot/{robot_id}` once it is",
-        "connected, the ground station `alive/ground`; a token goes when its process ends or",
-        "its Zenoh session is lost. The lockstep clock (`fleet sim-clock`) waits for",
-        "the tick reports of every participant whose token is present.",
-        "",
-        "**Queryables** (answered by `ground-station run`):",
-        "",
-        "- `ground/mission` answers the current Mission (no reply without one);",
-        "- `ground/status` answers the current FleetStatus;",
-        "- `ground/mission_push` takes a Mission as the query's payload, publishes it on",
-        "  `ground/mission` and answers it back, or answers an error text for a payload that",
-        "  is missing or not a valid Mission.",
-        "",
-        "An agent that starts (or restarts) after the ground station asks `ground/mission`",
-        "and `ground/status`, so it starts in the fleet's state, an e-stop included.",
-        "",
-        "**The recorder** (`ground-station record`, `ground-station run --record`) subscribes",
-        "to every data key above, none of the liveliness tokens, and writes each valid message",
-        "to MCAP with its JSON Schema.",
-        "",
-        "## `fleet schema`",
-        "",
-        "`uv run fleet schema` prints one JSON object with every message's key template and",
-        "JSON Schema (`fleet.messages.schema_catalogue()`):",
-        "",
-        "```json",
-        '{"RobotState": {"key": "fleet/{fleet_id}/robot/{robot_id}/state", "schema": {...}}, ...}',
-        "```",
-        "",
-        "The schema's `session_id` default is the printing process's own session id, so it",
-        "differs from run to run.",
-        "",
-    ]
-    return lines
+    lines = ["| limit | value |", "| --- | --- |"]
+    lines += [f"| {name} | {_cell(value)} |" for name, value in rows]
+    return "\n".join(lines) + "\n"
 
 
 def _message_section(model: type[FleetMessage]) -> list[str]:
@@ -486,22 +305,29 @@ def _message_section(model: type[FleetMessage]) -> list[str]:
     return lines
 
 
-def render_messages_doc() -> str:
-    """The whole of docs/messages.md."""
-    lines = _intro() + _keys_section()
-    lines += ["## Messages", ""]
-    lines += [
-        "One section per message, in the order of `fleet.messages.MESSAGE_TYPES`. The unit is",
-        "what the field's name says by its suffix (`_m`, `_s`, `_rad`, `_m_s`, `_rad_s`,",
-        "`_hz`); the meaning is the comment next to the field in the code, where there is one.",
-        "A field marked optional may be left out and then takes its default; `null` is a value",
-        "only where the type says so.",
-    ]
+def render_messages() -> str:
+    """A section per message, in the order of `fleet.messages.MESSAGE_TYPES`."""
+    lines: list[str] = []
     for model in MESSAGE_TYPES:
-        lines.append("")
+        if lines:
+            lines.append("")
         lines += _message_section(model)
     return "\n".join(lines) + "\n"
 
 
+SECTIONS = ((LIMITS, render_limits), (MESSAGES, render_messages))
+
+
+def stale_sections(document: str) -> list[str]:
+    """The generated sections of `document` that differ from their rendering (by marker)."""
+    return [begin for (begin, end), render in SECTIONS
+            if generated_section(document, begin, end) != render()]  # fmt: skip
+
+
+def rewrite(path: Path = DOC_PATH) -> None:
+    for (begin, end), render in SECTIONS:
+        replace_section(path, begin, end, render())
+
+
 if __name__ == "__main__":
-    print(render_messages_doc(), end="")
+    rewrite(Path(sys.argv[1]) if len(sys.argv) > 1 else DOC_PATH)

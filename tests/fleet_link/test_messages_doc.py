@@ -1,4 +1,5 @@
-"""docs/messages.md is generated from the message models and matches them exactly."""
+"""docs/messages.md: its generated sections match the message models exactly, and its
+hand-written key table names every key the layout spells."""
 
 from __future__ import annotations
 
@@ -10,33 +11,42 @@ from pathlib import Path
 
 from fleet.keys import FleetKeys
 from fleet.messages import MESSAGE_TYPES, RobotState, SimClock
-from fleet.messages_doc import REGENERATE, field_comments, render_messages_doc, type_of, unit_of
+from fleet.messages_doc import (
+    MESSAGES,
+    REGENERATE,
+    field_comments,
+    render_limits,
+    render_messages,
+    rewrite,
+    stale_sections,
+    type_of,
+    unit_of,
+)
 
 DOC_PATH = Path(__file__).resolve().parents[2] / "docs" / "messages.md"
 
 
-def test_document_is_the_rendered_models():
+def test_the_generated_sections_are_the_rendered_models():
     document = DOC_PATH.read_text(encoding="utf-8")
-    assert document == render_messages_doc(), f"docs/messages.md is stale; run: {REGENERATE}"
+    assert stale_sections(document) == [], f"docs/messages.md is stale; run: {REGENERATE}"
 
 
-def test_the_module_prints_the_same_document_in_another_process():
+def test_the_module_rewrites_the_same_sections_in_another_process(tmp_path):
     # nothing drawn at start-up (the process's session id) may reach the document
     from fleet.messages import PROCESS_SESSION_ID
 
-    assert PROCESS_SESSION_ID not in render_messages_doc()
-    printed = subprocess.run(
-        [sys.executable, "-m", "fleet.messages_doc"],
-        capture_output=True,
-        check=True,
-        text=True,
-        encoding="utf-8",
-    ).stdout
-    assert printed == render_messages_doc()
+    assert PROCESS_SESSION_ID not in render_limits() + render_messages()
+    copy = tmp_path / "messages.md"
+    copy.write_text(DOC_PATH.read_text(encoding="utf-8").replace("| `seq` |", "| `sequence` |"))
+    assert stale_sections(copy.read_text(encoding="utf-8")) == [MESSAGES[0]]  # spoilt
+    subprocess.run([sys.executable, "-m", "fleet.messages_doc", str(copy)], check=True)
+    assert copy.read_text(encoding="utf-8") == DOC_PATH.read_text(encoding="utf-8")
+    rewrite(copy)  # in this process: the same again
+    assert copy.read_text(encoding="utf-8") == DOC_PATH.read_text(encoding="utf-8")
 
 
 def test_every_message_has_a_section_with_its_key_and_every_field():
-    document = render_messages_doc()
+    document = "\n" + render_messages()
     for model in MESSAGE_TYPES:
         section = document.split(f"\n### {model.__name__}\n", 1)[1].split("\n### ", 1)[0]
         assert f"Key `{model.key_template}`" in section
@@ -60,10 +70,12 @@ def test_every_key_the_layout_spells_is_in_the_key_table():
         for key in spelled
         if "*" not in key
     ]
-    table = render_messages_doc().split("## Keys", 1)[1].split("\n## ", 1)[0]
+    table = DOC_PATH.read_text(encoding="utf-8").split("## Keys", 1)[1].split("\n## ", 1)[0]
     assert len(templates) >= 12
     for template in templates:
         assert f"| `{template}` |" in table, template
+    for model in MESSAGE_TYPES:  # and each message's key with it, linked to its section
+        assert f"| `{model.key_template}` | [{model.__name__}](#" in table, model.__name__
 
 
 def test_comments_are_taken_from_the_field_and_the_lines_above_it():
@@ -98,5 +110,5 @@ def test_the_fleet_schema_example_matches_the_catalogue():
     catalogue = json.loads(json.dumps(schema_catalogue()))
     assert catalogue["RobotState"]["key"] == "fleet/{fleet_id}/robot/{robot_id}/state"
     assert '{"RobotState": {"key": "fleet/{fleet_id}/robot/{robot_id}/state"' in (
-        render_messages_doc()
+        DOC_PATH.read_text(encoding="utf-8")
     )
