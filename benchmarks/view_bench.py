@@ -45,7 +45,8 @@ from fleet.errors import FleetError
 from fleet.messages import RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
 from fleet.pacing import Pacer
-from fleet.sim.agent_bench import cpu_time_s, ring_scenario, stat_cpu_s
+from fleet.sim.agent_bench.probes import cpu_time_s, stat_cpu_s
+from fleet.sim.agent_bench.scenario import ring_scenario
 from fleet.sim.processes import ANY_PORT_TCP, ChildGroup, command
 from fleet.zenoh_config import client_config_dict
 

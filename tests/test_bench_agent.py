@@ -20,6 +20,9 @@ KEYS = {
     "target_age_p99_ms",
     "zenoh_oneway_p99_ms",
     "estop_latency_ms",
+    "monitor_estop_ms",
+    "estop_command_cold_ms",
+    "estop_command_warm_ms",
     "agent_rss_mb",
     "agent_start_s",
     "fleets",
@@ -39,7 +42,7 @@ def test_bench_agent_tiny_run_reports_every_key(backend, capsys):
         [
             "bench", "agent", "--json", "--sizes", "2", "--seconds", "1",
             "--lockstep-sizes", "2", "--lockstep-duration-s", "1", "--repeats", "1",
-            "--backend", backend,
+            "--backend", backend, "--estop-rounds", "1" if backend == "loopback" else "0",
         ]
     )  # fmt: skip
     assert code == 0
@@ -50,9 +53,17 @@ def test_bench_agent_tiny_run_reports_every_key(backend, capsys):
         assert report["agent_tick_p99_ms"] == report["tick_p99_ms"]  # the agent's tick
     else:
         assert report["agent_tick_p99_ms"] < report["tick_p99_ms"]
+    operator = {"monitor_estop_ms", "estop_command_cold_ms", "estop_command_warm_ms"}
     for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms", "python",
-                       "backend"}:  # fmt: skip
+                       "backend"} - operator:  # fmt: skip
         assert _positive(report[key]), (key, report[key])
+    # the operator's e-stops: measured with --estop-rounds 1 (the monitor's key once, the
+    # command twice), not run with 0
+    for key in operator:
+        if backend == "loopback":
+            assert _positive(report[key]), (key, report[key])
+        else:
+            assert report[key] is None, (key, report[key])
     assert isinstance(report["jitter_p99_ms"], float) and report["jitter_p99_ms"] >= 0
     assert report["tick_p50_ms"] <= report["tick_p99_ms"]
     # the agent's own part is the whole less the simulated MCU's, tick by tick

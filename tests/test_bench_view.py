@@ -28,7 +28,7 @@ def test_bench_view_tiny_run_reports_every_key(capsys):
 
 
 def test_a_thread_and_a_process_stat_give_a_name_and_seconds(tmp_path):
-    from fleet.sim.agent_bench import stat_cpu_s
+    from fleet.sim.agent_bench.probes import stat_cpu_s
 
     ticks = os.sysconf("SC_CLK_TCK")
     # a thread name with a space and a parenthesis, as the kernel writes it

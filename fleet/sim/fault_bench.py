@@ -59,7 +59,8 @@ from fleet.scenario import Scenario
 from fleet.scenario_files import load_scenario
 from fleet.signals import termination_unwinds
 from fleet.sim import hostile
-from fleet.sim.agent_bench import START_TIMEOUT_S, StateWatch
+from fleet.sim.agent_bench.probes import StateWatch
+from fleet.sim.agent_bench.runner import START_TIMEOUT_S
 from fleet.sim.distributed import motor_url, robot_config_toml
 from fleet.sim.processes import ANY_PORT_TCP, Child, ChildGroup, command
 from fleet.sim.run import simulate_and_judge

@@ -4,8 +4,8 @@ import sys
 
 from waiting import eventually
 
-from benchmarks.pty_child import PtyChild
 from fleet.messages import Command
+from fleet.sim.pty_child import PtyChild
 from ground_station.monitor_keys import NOT_PERMITTED, OperatorKeys
 
 

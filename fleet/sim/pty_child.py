@@ -1,6 +1,6 @@
 """A command run on a pseudo-terminal, as an operator runs it in a terminal: what it
-draws is collected, keys are typed into it. The monitor's keys need a terminal; its
-test and the e-stop benchmark use this."""
+draws is collected, keys are typed into it. The monitor's keys need a terminal: their
+test and `fleet bench agent`'s operator e-stop use this."""
 
 from __future__ import annotations
 
