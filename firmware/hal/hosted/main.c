@@ -1,0 +1,84 @@
+/* The hosted firmware: the portable core on Linux, its UART a pty (printed as
+ * `pty: /dev/pts/N`), its robot simulated. Options:
+ *   --seed N  --pose X,Y,THETA  --on-blocks  --truth-out PATH  --boot-count-file PATH
+ *   --motor-reversed L|R  --encoder-reversed L|R  --swapped  --initial-time-us N
+ *   --duration-s S
+ * It stops with exit 0 on SIGTERM or SIGINT (or after --duration-s). */
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fw.h"
+#include "hal.h"
+#include "hosted.h"
+
+static void usage(const char *why) {
+    fprintf(stderr, "zf-firmware: %s\n", why);
+    exit(2);
+}
+
+static int wheel_of(const char *text) {
+    if (strcmp(text, "L") == 0)
+        return 0;
+    if (strcmp(text, "R") == 0)
+        return 1;
+    usage("a wheel is L or R");
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    hosted.robot = robot_params_default();
+    hosted.seed = 1;
+    double duration_s = -1.0;
+    for (int i = 1; i < argc; i++) {
+        const char *arg = argv[i];
+        const char *value = i + 1 < argc ? argv[i + 1] : NULL;
+        if (strcmp(arg, "--on-blocks") == 0) {
+            hosted.robot.on_blocks = true;
+            continue;
+        }
+        if (strcmp(arg, "--swapped") == 0) {
+            hosted.robot.swapped = true;
+            continue;
+        }
+        if (!value)
+            usage("an option lacks its value (see the comment at the top of main.c)");
+        i++;
+        if (strcmp(arg, "--seed") == 0)
+            hosted.seed = strtoull(value, NULL, 10);
+        else if (strcmp(arg, "--pose") == 0) {
+            if (sscanf(value, "%lf,%lf,%lf", &hosted.pose[0], &hosted.pose[1], &hosted.pose[2]) != 3)
+                usage("--pose is X,Y,THETA");
+        } else if (strcmp(arg, "--truth-out") == 0) {
+            hosted.truth_out = fopen(value, "a");
+            if (!hosted.truth_out)
+                usage("--truth-out: cannot open the file");
+        } else if (strcmp(arg, "--boot-count-file") == 0)
+            hosted.boot_count_path = value;
+        else if (strcmp(arg, "--motor-reversed") == 0)
+            hosted.robot.motor_reversed[wheel_of(value)] = true;
+        else if (strcmp(arg, "--encoder-reversed") == 0)
+            hosted.robot.encoder_reversed[wheel_of(value)] = true;
+        else if (strcmp(arg, "--initial-time-us") == 0)
+            hosted.initial_time_us = (uint32_t)strtoul(value, NULL, 10);
+        else if (strcmp(arg, "--duration-s") == 0)
+            duration_s = strtod(value, NULL);
+        else
+            usage("unknown option (see the comment at the top of main.c)");
+    }
+    hal_init();
+    fw_init();
+    printf("pty: %s\n", hosted_pty_path());
+    fflush(stdout);
+    uint32_t start_us = hal_time_us();
+    while (hosted_running()) {
+        fw_poll();
+        hal_watchdog_kick();
+        hal_idle();
+        if (duration_s >= 0 && (hal_time_us() - start_us) * 1e-6 >= duration_s)
+            break;
+    }
+    if (hosted.truth_out)
+        fclose(hosted.truth_out);
+    return 0;
+}
