@@ -15,6 +15,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "until Ctrl-C. Point a host (e.g. pyserial) at the printed path. With --link, print "
         "LINK -> DEVICE. With --tcp, listen on a TCP port instead and print the socket:// URL.",
     )
+    p.add_argument(
+        "--impl", choices=("python", "hosted", "avr"), default="python",
+        help="which motor controller: the Python model (default), or the reference C "
+        "firmware, as the hosted build or the real AVR binary in simavr (make -C firmware "
+        "hosted avr sim); the C ones take only --seed and --initial-pose",
+    )  # fmt: skip
     p.add_argument("--link", metavar="PATH", help="also create a stable symlink PATH to the device")
     p.add_argument(
         "--tcp",
@@ -39,6 +45,8 @@ def handler(args: argparse.Namespace) -> int:
     options = parameters.options_from_arguments(args)
     seed_text = options.pop(parameters.SEED.name, None)
     seed = parameters.SEED.default if seed_text is None else parameters.parse_seed(seed_text)
+    if args.impl != "python":
+        return _serve_c_firmware(args, seed, options)
     config = firmware_config_from_options(options)
     server: FirmwareServer
     if args.tcp is not None:
@@ -72,3 +80,46 @@ def handler(args: argparse.Namespace) -> int:
     finally:
         server.close()
     return 0
+
+
+def _serve_c_firmware(args: argparse.Namespace, seed: int, options: dict[str, str]) -> int:
+    """The reference C firmware in a process of its own, its pty printed, until stopped."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from firmware_bridge.firmware_process import FirmwareProcess
+    from firmware_bridge.process_motor import parse_process_url
+    from fleet.errors import FleetError
+    from fleet.signals import stop_on_signals
+
+    if args.tcp is not None:
+        raise FleetError(f"--impl {args.impl} serves a pty: --tcp is for the Python model")
+    pose = options.pop("initial_pose", "0,0,0")
+    if options:
+        raise FleetError(
+            f"--impl {args.impl} takes only --seed and --initial-pose of the simulated "
+            f"firmware's options, not {', '.join('--' + n.replace('_', '-') for n in options)}"
+        )
+    scheme = {"hosted": "sim-hosted", "avr": "sim-avr"}[args.impl]
+    _, robot, _, _ = parse_process_url(f"{scheme}://seed={seed}&initial_pose={pose}")
+    stop = stop_on_signals()
+    with tempfile.TemporaryDirectory(prefix="zf-firmware-") as folder:
+        process = FirmwareProcess(args.impl, robot, Path(folder) / "truth.jsonl")
+        try:
+            device = process.device_path
+            if args.link is not None:
+                tmp = f"{args.link}.{os.getpid()}.tmp"
+                os.symlink(device, tmp)
+                os.replace(tmp, args.link)
+                print(f"{args.link} -> {device}", flush=True)
+            else:
+                print(device, flush=True)
+            while not stop.wait(0.2):
+                if not process.alive():
+                    raise FleetError(f"the {args.impl} firmware stopped: {process.stop()}")
+        finally:
+            said = process.stop()
+            if args.link is not None and os.path.islink(args.link):
+                os.unlink(args.link)
+    return 0 if not said or "error" not in said.lower() else 2

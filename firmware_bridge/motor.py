@@ -9,7 +9,10 @@ which one it has. The URL grammar (documented in docs/firmware-bridge.md):
   process, opened through the same `SerialLink`: the real serial path, real time only;
 - `loopback://OPTIONS` — the firmware model in this process, fed the same encoded bytes
   through an in-memory pipe (codec exercised, no OS device), clocked by the caller's
-  clock: what replaces serial in most tests and in large simulated fleets.
+  clock: what replaces serial in most tests and in large simulated fleets;
+- `sim-avr://OPTIONS`, `sim-hosted://OPTIONS` — the reference C firmware in a process of
+  its own (the real AVR binary in simavr, or the hosted build), behind a pty, through the
+  same `SerialLink` (`firmware_bridge.process_motor`).
 
 OPTIONS are `name=value` pairs joined by `&`: `seed` (the model's random seed),
 `record=PATH` (write the firmware's record of every received command to PATH as JSON
@@ -381,6 +384,10 @@ def check_motor_url(url: str) -> str:
     scheme = url.partition("://")[0] if "://" in url else ""
     if scheme in SIM_SCHEMES:
         parse_sim_url(url)
+    elif scheme in defaults.FIRMWARE_PROCESS_SCHEMES:
+        from firmware_bridge.process_motor import parse_process_url
+
+        parse_process_url(url)
     elif scheme == "socket":
         host, _, port = url.removeprefix("socket://").partition("/")[0].rpartition(":")
         if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
@@ -396,4 +403,8 @@ def open_motor_controller(url: str, clock: Clock = time.monotonic) -> MotorContr
         if scheme == "loopback":
             return LoopbackMotorController(config, seed, clock, record)
         return SimPtyMotorController(config, seed, record)
+    if scheme in defaults.FIRMWARE_PROCESS_SCHEMES:
+        from firmware_bridge.process_motor import ProcessMotorController
+
+        return ProcessMotorController(url)
     return SerialMotorController(url)

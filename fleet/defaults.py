@@ -51,6 +51,10 @@ SIM_BOOT_COUNT = 1  # the simulated MCU's boot counter at start
 # The simulated motor controllers' URL schemes (docs/firmware-bridge.md), the default first:
 # the firmware inside the agent's process, or in a process of its own behind a pty.
 SIM_MOTOR_SCHEMES = ("loopback", "sim-pty")
+# The reference C firmware in a process of its own, behind a pty: the AVR binary in simavr,
+# or the hosted build (firmware_bridge.process_motor); `fleet sim --backend avr|hosted`.
+FIRMWARE_PROCESS_SCHEMES = ("sim-avr", "sim-hosted")
+SIM_BACKENDS = (*SIM_MOTOR_SCHEMES, "avr", "hosted")  # fleet sim --distributed --backend
 SERIAL_BAUDRATE = 115200
 SERIAL_HANDSHAKE_TIMEOUT_S = 1.0
 SERIAL_REOPEN_BACKOFF_MIN_S = 0.05

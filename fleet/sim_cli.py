@@ -68,8 +68,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--distributed", action="store_true", help="one process per component, over Zenoh"
     )
     fleet.add_argument(
-        "--backend", choices=defaults.SIM_MOTOR_SCHEMES, default=defaults.SIM_MOTOR_SCHEMES[0],
-        help="each agent's simulated motor controller (default loopback)",
+        "--backend", choices=defaults.SIM_BACKENDS, default=defaults.SIM_BACKENDS[0],
+        help="each agent's simulated motor controller: the Python model in the agent "
+        "(loopback, the default) or behind a pty (sim-pty), or the reference C firmware "
+        "behind a pty, the real AVR binary in simavr (avr) or the hosted build (hosted); "
+        "all but loopback in real time only",
     )  # fmt: skip
     fleet.add_argument(
         "--speedup", type=speedup, default="1", metavar="K|max",

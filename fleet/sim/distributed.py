@@ -84,25 +84,42 @@ def robot_config_toml(
     )
 
 
+# The reference C firmware's backends, each in a process of its own behind a pty.
+_C_FIRMWARE_SCHEMES = {"avr": "sim-avr", "hosted": "sim-hosted"}
+
+
 def motor_url(
     backend: str, seed: int, pose: tuple[float, float, float], record: Path,
     options: tuple[tuple[str, str], ...] = (),
 ) -> str:  # fmt: skip
     x, y, theta = pose
     extra = "".join(f"&{name}={value}" for name, value in options)
-    return f"{backend}://seed={seed}&initial_pose={x!r},{y!r},{theta!r}&record={record}{extra}"
+    scheme = _C_FIRMWARE_SCHEMES.get(backend, backend)
+    return f"{scheme}://seed={seed}&initial_pose={x!r},{y!r},{theta!r}&record={record}{extra}"
 
 
 def run_distributed(
     scenario: Scenario, out_dir: Path, options: DistributedOptions
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
-    if options.backend not in defaults.SIM_MOTOR_SCHEMES:
+    if options.backend not in defaults.SIM_BACKENDS:
+        raise FleetError(f"unknown backend {options.backend!r}: {', '.join(defaults.SIM_BACKENDS)}")
+    if options.backend != "loopback" and options.lockstep:
         raise FleetError(
-            f"unknown backend {options.backend!r}: {' or '.join(defaults.SIM_MOTOR_SCHEMES)}"
+            f"{options.backend} runs in real time only (its firmware follows the wall clock): "
+            "give --speedup 1"
         )
-    if options.backend == "sim-pty" and options.lockstep:
-        raise FleetError("sim-pty runs in real time only (its firmware follows the wall clock)")
+    if options.backend in _C_FIRMWARE_SCHEMES and options.firmware_options:
+        raise FleetError(
+            f"the simulated firmware's options are the Python model's: the {options.backend} "
+            "firmware takes none"
+        )
+    if options.backend in _C_FIRMWARE_SCHEMES:
+        from firmware_bridge.firmware_process import missing
+
+        why = missing(options.backend)
+        if why is not None:
+            raise FleetError(f"--backend {options.backend}: {why}")
     output_folder(out_dir / "firmware")
     secure = options.profile == "secure"
     if options.profile not in ("local", "secure"):
