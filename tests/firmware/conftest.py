@@ -1,0 +1,102 @@
+"""The robot's side of the serial protocol, each implementation on a real pty: the Python
+model (`PtyFirmwareServer`), the hosted C build and the AVR binary in simavr. The C ones
+are built once per run (`make -C firmware`, incremental); without the toolchain they are
+skipped with the reason, unless CI=true, where a missing toolchain fails."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from firmware_bridge import firmware_process as fp
+
+IMPLS = ("python", "hosted", "avr")
+_built: dict[str, str | None] = {}
+
+
+def require_toolchain() -> None:
+    why = fp.toolchain_missing()
+    if why is None:
+        return
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"CI needs the firmware toolchain: {why}")
+    pytest.skip(f"the C firmware needs its toolchain: {why}")
+
+
+def built(impl: str) -> None:
+    """Build what `impl` runs on (once per test run)."""
+    require_toolchain()
+    targets = {"hosted": ("hosted",), "avr": ("avr", "sim")}[impl]
+    if impl not in _built:
+        try:
+            fp.build(*targets)
+            _built[impl] = None
+        except Exception as err:  # the build's own output says why
+            _built[impl] = str(err)
+    if _built[impl] is not None:
+        pytest.fail(_built[impl])
+
+
+class Device:
+    """One implementation's robot side: its pty, and how to boot it again."""
+
+    def __init__(self, impl: str, folder: Path) -> None:
+        self.impl = impl
+        self.folder = folder
+        self._process: fp.FirmwareProcess | None = None
+        self._server = None
+        self.boots = 0
+        self.boot()
+
+    def boot(self) -> None:
+        """(Re)start it: a new boot, with its boot counter one higher."""
+        self.close()
+        self.boots += 1
+        if self.impl == "python":
+            from firmware_bridge.sim_firmware.config import FirmwareConfig
+            from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
+
+            self._server = PtyFirmwareServer(FirmwareConfig(boot_count=self.boots))
+            self._server.start()
+            self.path = self._server.device_path
+            return
+        # the non-volatile memory that keeps the boot counter, kept across boots
+        if self.impl == "hosted":
+            extra = ("--boot-count-file", str(self.folder / "boot_count"))
+        else:
+            extra = ("--eeprom", str(self.folder / "eeprom.bin"))
+        self._process = fp.FirmwareProcess(
+            self.impl, fp.RobotOptions(), self.folder / f"truth-{self.boots}.jsonl", extra=extra
+        )
+        self.path = self._process.device_path
+
+    def truth(self) -> dict[str, float] | None:
+        if self._server is not None:
+            pose = self._server.model.pose
+            return {"x_m": pose.x_m, "y_m": pose.y_m, "theta_rad": pose.theta_rad}
+        assert self._process is not None
+        return self._process.truth()
+
+    def close(self) -> None:
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+        if self._process is not None:
+            said = self._process.stop()
+            self._process = None
+            assert "runtime error" not in said and "AddressSanitizer" not in said, said
+
+
+@pytest.fixture(params=IMPLS)
+def device(request, tmp_path) -> Iterator[Device]:
+    impl = request.param
+    if impl != "python":
+        built(impl)
+    dev = Device(impl, tmp_path)
+    try:
+        yield dev
+    finally:
+        dev.close()
