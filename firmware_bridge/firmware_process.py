@@ -118,6 +118,7 @@ class FirmwareProcess:
         self.device_path = self._wait_for_pty()
         self._truth_offset = 0
         self._truth: dict[str, float] | None = None
+        self.last_words = ""
 
     def _wait_for_pty(self) -> str:
         assert self.process.stdout is not None
@@ -161,5 +162,7 @@ class FirmwareProcess:
                     os.killpg(self.process.pid, signal.SIGKILL)
                 self.process.wait(STOP_TIMEOUT_S)
         if self.process.stdout is not None:
+            # what it printed after its pty line (the harness's --report-stack figures)
+            self.last_words = self.process.stdout.read().decode(errors="replace")
             self.process.stdout.close()
         return self.log_path.read_text(errors="replace")[-2000:].strip()

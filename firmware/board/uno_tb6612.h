@@ -37,6 +37,25 @@
 #define BOARD_WATCHDOG_MS 200u
 #define BOARD_TELEMETRY_HZ 50u
 
+/* The TB6612FNG's direction and standby pins, as AVR port, data-direction register and
+ * bit (hal/avr reads them; PWM is Timer1's OC1A/OC1B and the encoders' A channels INT0
+ * and INT1 on every ATmega328P board, their B channels PCINT8 and PCINT9). */
+#define BOARD_AIN1_PORT PORTD
+#define BOARD_AIN1_DDR DDRD
+#define BOARD_AIN1_BIT PD4
+#define BOARD_AIN2_PORT PORTD
+#define BOARD_AIN2_DDR DDRD
+#define BOARD_AIN2_BIT PD7
+#define BOARD_BIN1_PORT PORTB
+#define BOARD_BIN1_DDR DDRB
+#define BOARD_BIN1_BIT PB0
+#define BOARD_BIN2_PORT PORTB
+#define BOARD_BIN2_DDR DDRB
+#define BOARD_BIN2_BIT PB4
+#define BOARD_STBY_PORT PORTD
+#define BOARD_STBY_DDR DDRD
+#define BOARD_STBY_BIT PD6
+
 /* The MPU-6050: gyro full scale ±2000 °/s, accelerometer ±16 g, I2C address 0x68. */
 #define BOARD_IMU_I2C_ADDRESS 0x68u
 

@@ -2,8 +2,8 @@
  * which sees hal.h only): the board's pins as AVR registers and bits, and each
  * peripheral's init, which hal_init() calls in order.
  *
- * The pins follow the map in the board header's comment (board/uno_tb6612.h); that
- * header defines no pin macros, so the AVR realisation of the map lives here. */
+ * The pins follow the map in the board header (board/uno_tb6612.h): the direction and
+ * standby pins come from its macros, the rest are fixed by the ATmega328P's peripherals. */
 #ifndef FW_HAL_AVR_H
 #define FW_HAL_AVR_H
 
@@ -14,22 +14,23 @@
 #include "hal.h"
 #include BOARD_HEADER
 
-/* TB6612FNG: PWMA/PWMB are OC1A (PB1) and OC1B (PB2), driven by Timer1. */
-#define AVR_AIN1_PORT PORTD
-#define AVR_AIN1_DDR DDRD
-#define AVR_AIN1_BIT PD4
-#define AVR_AIN2_PORT PORTD
-#define AVR_AIN2_DDR DDRD
-#define AVR_AIN2_BIT PD7
-#define AVR_BIN1_PORT PORTB
-#define AVR_BIN1_DDR DDRB
-#define AVR_BIN1_BIT PB0
-#define AVR_BIN2_PORT PORTB
-#define AVR_BIN2_DDR DDRB
-#define AVR_BIN2_BIT PB4
-#define AVR_STBY_PORT PORTD
-#define AVR_STBY_DDR DDRD
-#define AVR_STBY_BIT PD6
+/* TB6612FNG: PWMA/PWMB are OC1A (PB1) and OC1B (PB2), driven by Timer1; the direction
+ * and standby pins are the board's (its header). */
+#define AVR_AIN1_PORT BOARD_AIN1_PORT
+#define AVR_AIN1_DDR BOARD_AIN1_DDR
+#define AVR_AIN1_BIT BOARD_AIN1_BIT
+#define AVR_AIN2_PORT BOARD_AIN2_PORT
+#define AVR_AIN2_DDR BOARD_AIN2_DDR
+#define AVR_AIN2_BIT BOARD_AIN2_BIT
+#define AVR_BIN1_PORT BOARD_BIN1_PORT
+#define AVR_BIN1_DDR BOARD_BIN1_DDR
+#define AVR_BIN1_BIT BOARD_BIN1_BIT
+#define AVR_BIN2_PORT BOARD_BIN2_PORT
+#define AVR_BIN2_DDR BOARD_BIN2_DDR
+#define AVR_BIN2_BIT BOARD_BIN2_BIT
+#define AVR_STBY_PORT BOARD_STBY_PORT
+#define AVR_STBY_DDR BOARD_STBY_DDR
+#define AVR_STBY_BIT BOARD_STBY_BIT
 
 /* Encoders: A channels on the external interrupts, B channels on pin-change group 1.
  * The decoder in hal_avr_encoder.c reads these pins directly. */

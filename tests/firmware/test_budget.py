@@ -1,0 +1,63 @@
+"""The AVR build's budget on the ATmega328P: at most 75 % of its 32 KiB of flash and 60 %
+of its 2 KiB of RAM, the stack's high-water mark included (measured by the harness from
+the 0xC5 the firmware paints over its free RAM at start-up), while the firmware is kept
+busy on every path that goes deep: replies, refusals, telemetry at the link's maximum."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+from conftest import built
+from raw_host import RawHost, raw_frame
+
+from firmware_bridge import firmware_process as fp
+from firmware_bridge.messages import Configure, GetStats, Ping, SetWheelSpeeds, Stats
+
+FLASH_BYTES, RAM_BYTES = 32768, 2048
+
+
+def _sections(elf) -> dict[str, int]:
+    out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0].startswith(".") and parts[1].isdigit():
+            sizes[parts[0]] = int(parts[1])
+    return sizes
+
+
+def test_flash_and_ram_with_the_stack_stay_within_the_budget(tmp_path):
+    built("avr")
+    sections = _sections(fp.AVR_ELF)
+    flash = sections[".text"] + sections.get(".data", 0)
+    static_ram = sections.get(".data", 0) + sections.get(".bss", 0) + sections.get(".noinit", 0)
+    process = fp.FirmwareProcess("avr", fp.RobotOptions(), tmp_path / "truth.jsonl",
+                                 extra=("--report-stack",))  # fmt: skip
+    try:
+        host = RawHost(process.device_path)
+        host.handshake()
+        host.send(Configure(200, 196))
+        end = time.monotonic() + 2.0
+        k = 0
+        while time.monotonic() < end:
+            host.send(SetWheelSpeeds(3.0 if k % 2 else -3.0, 2.0))
+            host.send(Ping(k))
+            if k % 10 == 0:
+                host.send(GetStats())
+                host.send_bytes(raw_frame(0x02, host.seq, b"\xff\xff\xff\x7f" * 2))  # NaN
+                host.send_bytes(raw_frame(0x82, host.seq, bytes(38)))  # the wrong way
+            k += 1
+            host.pump(0.02)
+        assert host.of(Stats)  # it was answering all along
+        host.close()
+    finally:
+        said = process.stop()
+    figures = dict(line.split() for line in process.last_words.splitlines() if line.strip())
+    stack = int(figures["stack_high_water_bytes"])
+    assert int(figures["ram_static_bytes"]) == static_ram, (figures, sections)
+    assert 50 < stack < RAM_BYTES - static_ram, figures  # measured, and the paint was found
+    assert flash <= 0.75 * FLASH_BYTES, flash
+    assert static_ram + stack <= 0.60 * RAM_BYTES, (static_ram, stack)
+    assert "crashed" not in said and "reset" not in said, said
