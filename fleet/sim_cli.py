@@ -75,6 +75,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "all but loopback in real time only",
     )  # fmt: skip
     fleet.add_argument(
+        "--robot-backend", action="append", default=[], metavar="ID=BACKEND",
+        help="this robot on another backend than --backend (repeatable), e.g. r1=avr: a "
+        "fleet of which some robots run the real firmware binary",
+    )  # fmt: skip
+    fleet.add_argument(
         "--speedup", type=speedup, default="1", metavar="K|max",
         help="1 (default): wall-clock real time; K or max: lockstep simulated time, at most "
         "K× real time",
@@ -216,7 +221,8 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
     if args.monte_carlo is not None:
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
     options = DistributedOptions(
-        backend=args.backend, speedup=args.speedup,
+        backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
+        speedup=args.speedup,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
@@ -227,6 +233,20 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
     summary = run_distributed(scenario, out_dir, options)
     _print_summary(summary, out_dir)
     return 0
+
+
+def _robot_backends(texts: list[str]) -> tuple[tuple[str, str], ...]:
+    """--robot-backend ID=BACKEND pairs; the ids and backends are checked by the run."""
+    pairs = []
+    for text in texts:
+        robot_id, sep, backend = text.partition("=")
+        if not sep or not robot_id or backend not in defaults.SIM_BACKENDS:
+            raise FleetError(
+                f"--robot-backend takes ID=BACKEND with a backend of "
+                f"{', '.join(defaults.SIM_BACKENDS)}, got {text!r}"
+            )
+        pairs.append((robot_id, backend))
+    return tuple(pairs)
 
 
 _SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from the scenario

@@ -24,7 +24,7 @@ from fleet.errors import FleetError
 from fleet.messages import Mission
 from fleet.mission import mission_from_scenario
 from fleet.output import output_folder
-from fleet.scenario import Scenario
+from fleet.scenario import Scenario, ring_ids
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.processes import (
     ANY_PORT_TCP,
@@ -41,7 +41,9 @@ START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds
 
 @dataclass(frozen=True)
 class DistributedOptions:
-    backend: str = "loopback"  # loopback | sim-pty
+    backend: str = "loopback"  # one of defaults.SIM_BACKENDS
+    # robots on another backend than `backend`: (robot id, backend) pairs
+    robot_backends: tuple[tuple[str, str], ...] = ()
     # 1.0: wall-clock real time, no clock; K: lockstep at most K× real time; None: as fast
     # as the agents go (lockstep)
     speedup: float | None = 1.0
@@ -98,28 +100,43 @@ def motor_url(
     return f"{scheme}://seed={seed}&initial_pose={x!r},{y!r},{theta!r}&record={record}{extra}"
 
 
-def run_distributed(
-    scenario: Scenario, out_dir: Path, options: DistributedOptions
-) -> dict[str, Any]:
-    """Run the scenario as a fleet of processes; return the summary (also written)."""
-    if options.backend not in defaults.SIM_BACKENDS:
-        raise FleetError(f"unknown backend {options.backend!r}: {', '.join(defaults.SIM_BACKENDS)}")
-    if options.backend != "loopback" and options.lockstep:
-        raise FleetError(
-            f"{options.backend} runs in real time only (its firmware follows the wall clock): "
-            "give --speedup 1"
-        )
+def _backends_of(scenario: Scenario, options: DistributedOptions) -> dict[str, str]:
+    """Each robot's backend, checked: known, real time where it must be, built."""
+    ring = ring_ids(len(scenario.robots))
+    chosen = {robot_id: options.backend for robot_id in ring}
+    for robot_id, backend in options.robot_backends:
+        if robot_id not in chosen:
+            raise FleetError(
+                f"--robot-backend {robot_id}: the scenario's robots are {', '.join(ring)}"
+            )
+        chosen[robot_id] = backend
+    for backend in dict.fromkeys(chosen.values()):
+        if backend not in defaults.SIM_BACKENDS:
+            raise FleetError(f"unknown backend {backend!r}: {', '.join(defaults.SIM_BACKENDS)}")
+        if backend != "loopback" and options.lockstep:
+            raise FleetError(
+                f"{backend} runs in real time only (its firmware follows the wall clock): "
+                "give --speedup 1"
+            )
+        if backend in _C_FIRMWARE_SCHEMES:
+            from firmware_bridge.firmware_process import missing
+
+            why = missing(backend)
+            if why is not None:
+                raise FleetError(f"backend {backend}: {why}")
     if options.backend in _C_FIRMWARE_SCHEMES and options.firmware_options:
         raise FleetError(
             f"the simulated firmware's options are the Python model's: the {options.backend} "
             "firmware takes none"
         )
-    if options.backend in _C_FIRMWARE_SCHEMES:
-        from firmware_bridge.firmware_process import missing
+    return chosen
 
-        why = missing(options.backend)
-        if why is not None:
-            raise FleetError(f"--backend {options.backend}: {why}")
+
+def run_distributed(
+    scenario: Scenario, out_dir: Path, options: DistributedOptions
+) -> dict[str, Any]:
+    """Run the scenario as a fleet of processes; return the summary (also written)."""
+    backends = _backends_of(scenario, options)
     output_folder(out_dir / "firmware")
     secure = options.profile == "secure"
     if options.profile not in ("local", "secure"):
@@ -168,9 +185,10 @@ def run_distributed(
         for k, robot_id in enumerate(ring):
             pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
             record = out_dir / "firmware" / f"{robot_id}.jsonl"
+            backend = backends[robot_id]
             url = motor_url(
-                options.backend, options.seed * 1000 + k + 1, pose, record,
-                options.firmware_options,
+                backend, options.seed * 1000 + k + 1, pose, record,
+                () if backend in _C_FIRMWARE_SCHEMES else options.firmware_options,
             )  # fmt: skip
             config_path = out_dir / f"{robot_id}.toml"
             config_path.write_text(robot_config_toml(robot_id, options.fleet_id, url, pose, router))
@@ -230,6 +248,7 @@ def run_distributed(
     summary["router"] = router
     summary["fleet_id"] = options.fleet_id
     summary["backend"] = options.backend
+    summary["robot_backends"] = backends
     summary["lockstep"] = lockstep
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s

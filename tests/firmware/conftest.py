@@ -1,43 +1,20 @@
 """The robot's side of the serial protocol, each implementation on a real pty: the Python
 model (`PtyFirmwareServer`), the hosted C build and the AVR binary in simavr. The C ones
-are built once per run (`make -C firmware`, incremental); without the toolchain they are
-skipped with the reason, unless CI=true, where a missing toolchain fails."""
+are built once per run (firmware_toolchain: without the toolchain they are skipped with
+the reason, unless CI=true, where a missing toolchain fails)."""
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from firmware_toolchain import built, require_toolchain
 
 from firmware_bridge import firmware_process as fp
 
 IMPLS = ("python", "hosted", "avr")
-_built: dict[str, str | None] = {}
-
-
-def require_toolchain() -> None:
-    why = fp.toolchain_missing()
-    if why is None:
-        return
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"CI needs the firmware toolchain: {why}")
-    pytest.skip(f"the C firmware needs its toolchain: {why}")
-
-
-def built(impl: str) -> None:
-    """Build what `impl` runs on (once per test run)."""
-    require_toolchain()
-    targets = {"hosted": ("hosted",), "avr": ("avr", "sim")}[impl]
-    if impl not in _built:
-        try:
-            fp.build(*targets)
-            _built[impl] = None
-        except Exception as err:  # the build's own output says why
-            _built[impl] = str(err)
-    if _built[impl] is not None:
-        pytest.fail(_built[impl])
+__all__ = ["built", "require_toolchain"]
 
 
 class Device:

@@ -8,7 +8,7 @@ from __future__ import annotations
 import subprocess
 import time
 
-from conftest import built
+from firmware_toolchain import built
 from raw_host import RawHost, raw_frame
 
 from firmware_bridge import firmware_process as fp

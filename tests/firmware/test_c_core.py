@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import subprocess
 
-from conftest import require_toolchain
+from firmware_toolchain import require_toolchain
 
 from firmware_bridge import firmware_process as fp
 

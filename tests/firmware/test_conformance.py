@@ -204,6 +204,7 @@ def test_the_watchdog_trips_within_its_bound_on_the_mcu_clock(host):
 
 def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     host.handshake()
+    before = host.mark()
     good = encode(Ping(1), 1)
     bad_crc = bytearray(good)
     bad_crc[3] ^= 0x55
@@ -215,16 +216,17 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     mark = host.mark()
     host.send(Ping(5), seq=9)  # seq 1..8 never came: 8 lost
     host.wait(Pong, since=mark)
-    t = host.telemetry(since=mark)
-    assert t.status & StatusFlag.RX_ERROR or host.telemetry(since=mark).status & StatusFlag.RX_ERROR
+    flagged = host.telemetry(since=before, where=lambda t: t.status & StatusFlag.RX_ERROR)
+    assert flagged.status & StatusFlag.RX_ERROR
     host.seq = 10
     stats = _stats(host)
     assert (stats.rx_bad_crc, stats.rx_stuffing, stats.rx_bad_length, stats.rx_oversize,
             stats.rx_version) == (1, 1, 1, 1, 1)  # fmt: skip
     assert stats.rx_seq_gaps == 8
     assert stats.boot_count >= 1 and stats.max_telemetry_hz == max_telemetry_hz(115200)
-    cleared = host.telemetry(where=lambda t: not t.status & StatusFlag.RX_ERROR)
-    assert cleared is not None
+    # reported once: the telemetry after the flagged one is clear (nothing bad came since)
+    after = host.telemetry(where=lambda t: t.mcu_time_us > flagged.mcu_time_us)
+    assert not after.status & StatusFlag.RX_ERROR
 
 
 def test_a_new_session_resets_the_command_seq_and_counts_no_lost_frames(host):

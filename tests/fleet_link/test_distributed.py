@@ -338,13 +338,21 @@ def viewer_stuck_for_10_s(url, done):
 
 
 def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
-    """The real serial path (a pty per robot), with 1 % of the frames damaged each way:
-    the agents drive on the good frames and the formation settles like the simulator.
-    A viewer of the run's view stops reading for 10 s: no agent's loop is held up."""
+    """The real serial path (a pty per robot): r1 and r2 drive the reference firmware's
+    real AVR binary in simavr, the others the Python model with 1 % of the frames damaged
+    each way; the agents drive on the good frames and the formation settles like the
+    simulator. A viewer of the run's view stops reading for 10 s: no agent's loop is held
+    up. (The AVR robots' records are of the commands their hosts sent.)"""
+    from firmware_toolchain import built
+
+    built("avr")
     summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "30",
+                        "--robot-backend", "r1=avr", "--robot-backend", "r2=avr",
                         "--firmware", "frame_fault_rate=0.01", "--no-plot",
                         viewer=viewer_stuck_for_10_s)  # fmt: skip
     assert not summary["lockstep"] and summary["backend"] == "sim-pty"
+    assert summary["robot_backends"] == {"r1": "avr", "r2": "avr", "r3": "sim-pty",
+                                         "r4": "sim-pty", "r5": "sim-pty"}  # fmt: skip
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     # each tick sends one command (and one more at open, three at exit): the firmware got
