@@ -39,10 +39,12 @@ _F32_MAX = 3.4028234663852886e38
 
 
 class Decoded(NamedTuple):
-    """One checked frame: its sequence byte and its message."""
+    """One checked frame: its sequence byte, its message, and how many frames the decoder
+    rejected (checks 1-7, protocol §2) since the last frame that passed before it."""
 
     seq: int
     message: Message
+    rejected_before: int = 0
 
 
 def encode(message: Message, seq: int) -> bytes:
@@ -84,8 +86,9 @@ class DecoderStats:
 class StreamDecoder:
     """Feed byte chunks, get checked messages; resynchronises at every 0x00 delimiter.
 
-    It knows the message types of `protocol_version` (a newer type is an unknown type) and
-    takes a HELLO or HELLO_REPLY only of a version in `accept_versions` (default: that
+    It knows the message types of `protocol_version` in that version's layouts (a newer
+    type is an unknown type; `use_version` switches, as a session's version is settled)
+    and takes a HELLO or HELLO_REPLY only of a version in `accept_versions` (default: that
     version alone). Checks run in the order protocol §2 gives: size, stuffing, length,
     CRC, type, payload length, version.
     """
@@ -103,8 +106,19 @@ class StreamDecoder:
         # the caller can say which version the peer speaks.
         self.last_version_mismatch: Hello | HelloReply | None = None
         self.hellos_of_other_versions = 0  # HELLOs refused for their version (an MCU answers each)
+        self._rejected_since_frame = 0  # frames rejected since the last that passed
         self._pending = bytearray()
         self._discarding = False
+
+    def _reject(self, kind: str) -> None:
+        self.stats.rejected[kind] += 1
+        self._rejected_since_frame += 1
+
+    def use_version(self, protocol_version: int) -> None:
+        """Check types and layouts of `protocol_version` from the next frame on (a session
+        of that version has begun); the versions a handshake may name stay as they are."""
+        self.protocol_version = protocol_version
+        self._types = types_of_version(protocol_version)
 
     def feed(self, chunk: bytes | bytearray | memoryview) -> list[Decoded]:
         """Decode whatever complete frames `chunk` finishes; keep the rest for later."""
@@ -117,7 +131,7 @@ class StreamDecoder:
                 pending = self._pending
                 pending += data
                 if len(pending) > MAX_STUFFED_FRAME_BYTES:
-                    self.stats.rejected["oversize"] += 1
+                    self._reject("oversize")
                     pending.clear()
                     self._discarding = True
             return []
@@ -151,15 +165,14 @@ class StreamDecoder:
             return
         self._pending += data
         if len(self._pending) > MAX_STUFFED_FRAME_BYTES:
-            self.stats.rejected["oversize"] += 1
+            self._reject("oversize")
             self._pending.clear()
             self._discarding = True
 
     def _frame(self, stuffed: bytes, out: list[Decoded]) -> None:
-        rejected = self.stats.rejected
         n = len(stuffed)
         if n > MAX_STUFFED_FRAME_BYTES:
-            rejected["oversize"] += 1
+            self._reject("oversize")
             return
         # COBS decode in place: each code byte becomes the zero it stands for, then the
         # leading one is dropped. Valid for frames under 255 bytes (no 0xFF run codes), which
@@ -171,22 +184,22 @@ class StreamDecoder:
             buf[i] = 0
             i += code
         if i != n:
-            rejected["stuffing"] += 1
+            self._reject("stuffing")
             return
         size = n - 1
         if size < HEADER_BYTES + CRC_BYTES:
-            rejected["bad_length"] += 1
+            self._reject("bad_length")
             return
         if binascii.crc_hqx(memoryview(buf)[1:-2], CRC16_INIT) != buf[-2] | (buf[-1] << 8):
-            rejected["bad_crc"] += 1
+            self._reject("bad_crc")
             return
         cls = self._types.get(buf[1])
         if cls is None:
-            rejected["unknown_type"] += 1
+            self._reject("unknown_type")
             return
         layout = cls.STRUCT
         if size - (HEADER_BYTES + CRC_BYTES) != layout.size:
-            rejected["bad_length"] += 1
+            self._reject("bad_length")
             return
         fields = layout.unpack_from(buf, 1 + HEADER_BYTES)
         if cls is HelloReply:
@@ -196,9 +209,10 @@ class StreamDecoder:
         if cls is HelloReply or cls is Hello:
             assert isinstance(message, Hello | HelloReply)
             if message.protocol_version not in self.accept_versions:
-                rejected["version"] += 1
+                self._reject("version")
                 self.last_version_mismatch = message
                 self.hellos_of_other_versions += cls is Hello
                 return
         self.stats.frames += 1
-        out.append(Decoded(buf[2], message))
+        out.append(Decoded(buf[2], message, self._rejected_since_frame))
+        self._rejected_since_frame = 0

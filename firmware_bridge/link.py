@@ -1,10 +1,11 @@
 """The host side of the serial link: pyserial device, reader thread, handshake, reconnects.
 
 `SerialLink(url).open()` opens any pyserial URL (/dev/ttyUSB0, /dev/pts/N, socket://…),
-handshakes (protocol version, firmware identity, limits) and starts a reader thread that
-keeps the latest telemetry and link statistics. When the device disappears the link
-reports it at once (state DISCONNECTED, `on_state_change`), then keeps reopening the same
-URL with exponential backoff and re-handshakes when it is back.
+handshakes (protocol version 3, or 2 or 1 with older firmware; firmware identity, limits;
+the robot's wiring corrections) and starts a reader thread that keeps the latest
+telemetry and link statistics. When the device disappears the link reports it at once
+(state DISCONNECTED, `on_state_change`), then keeps reopening the same URL with
+exponential backoff and re-handshakes when it is back.
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ from firmware_bridge.codec import REJECTION_KINDS, Decoded, StreamDecoder, encod
 from firmware_bridge.messages import (
     TELEMETRY_HZ_RANGE,
     WATCHDOG_MS_RANGE,
+    WIRING_FLAGS_ALL,
     Configure,
+    ConfigureReply,
     Fault,
     FaultCode,
     GetStats,
@@ -39,12 +42,14 @@ from firmware_bridge.messages import (
     Ping,
     Pong,
     SetWheelSpeeds,
+    SetWiring,
     Stats,
     Stop,
     Telemetry,
     configure_in_range,
     host_to_mcu,
     max_telemetry_hz,
+    wiring_names,
 )
 from fleet import defaults
 from fleet.errors import FleetError
@@ -68,6 +73,7 @@ class LinkWriteTimeoutError(LinkDownError):
 
 
 _RATE_WINDOW_S = 1.0  # frames per second are counted over this window
+_REPLIES_MAX = 64  # the newest FAULTs and CONFIGURE_REPLYs kept
 _RATE_TIMES_MAX = 100_000  # hard bound on the window's timestamps (100 kHz of frames)
 _PONGS_MAX = 64
 
@@ -130,7 +136,10 @@ class LinkStats:
     rx_frames_per_s: float  # over the last second
     tx_frames_per_s: float
     rejected: dict[str, int]
-    rx_seq_gaps: int  # frames lost MCU→host, from (seq − expected) mod 256
+    # frames lost MCU→host, from (seq − expected) mod 256, less those rejected since the
+    # last good frame (a corrupted frame counts once, as its rejection)
+    rx_seq_gaps: int
+    rx_duplicates: int  # MCU frames of a seq already seen (a repeat, an old frame)
     disconnects: int
     reconnects: int
     commands_clamped: int
@@ -140,8 +149,12 @@ class LinkStats:
     reopen_backoff_s: float  # the delay before the next reopen attempt
     faults: int
     wrong_direction: int  # well-formed frames of a host→MCU type from the MCU: dropped
-    mcu_restarts: int  # the MCU's STATS boot counter moved on (version 2)
-    mcu_stats: Stats | None  # the MCU's newest STATS reply (version 2), or None
+    mcu_restarts: int  # the MCU's STATS boot counter moved on (version 2 and 3)
+    # the MCU's newest STATS reply (version 2 and 3; a StatsV2 from a version-2 session)
+    mcu_stats: Stats | None
+    protocol_version: int | None  # of the current (or last) session, None before one
+    configure_refused: int  # CONFIGURE_REPLYs (version 3) that refused a frame
+    telemetry_capped: int  # handshakes whose telemetry rate was above the link's cap
     callback_errors: int  # on_telemetry / on_state_change raised (logged)
     command_rtt_last_s: float | None  # command sent → first telemetry that shows it applied
     command_rtt_mean_s: float | None
@@ -155,6 +168,7 @@ class _Counters:
     bytes_rx: int = 0
     bytes_tx: int = 0
     rx_seq_gaps: int = 0
+    rx_duplicates: int = 0
     disconnects: int = 0
     reconnects: int = 0
     commands_clamped: int = 0
@@ -164,6 +178,8 @@ class _Counters:
     faults: int = 0
     wrong_direction: int = 0
     mcu_restarts: int = 0
+    configure_refused: int = 0
+    telemetry_capped: int = 0
     callback_errors: int = 0
     rtt_last_s: float | None = None
     rtt_sum_s: float = 0.0
@@ -174,8 +190,23 @@ class _Counters:
 SerialFactory = Callable[..., Any]
 
 
+def checked_wiring(flags: int) -> int:
+    """`flags` if they are SET_WIRING corrections (WiringFlag bits), else FleetError."""
+    if not isinstance(flags, int) or not 0 <= flags <= WIRING_FLAGS_ALL:
+        raise FleetError(
+            f"wiring={flags!r}: must be WiringFlag bits (0..0x{WIRING_FLAGS_ALL:02X}); "
+            f"bits 5-7 are reserved"
+        )
+    return int(flags)
+
+
 class SerialLink:
-    """One motor controller behind one serial URL."""
+    """One motor controller behind one serial URL.
+
+    `wiring` (WiringFlag bits) are the corrections this robot's wiring needs: sent as
+    SET_WIRING after every handshake (protocol version 3), before anything else; a
+    firmware that speaks an older version cannot take them, and is refused.
+    """
 
     def __init__(
         self,
@@ -192,6 +223,7 @@ class SerialLink:
         on_telemetry: Callable[[Telemetry, float], None] | None = None,
         serial_factory: SerialFactory = serial.serial_for_url,
         clock: Callable[[], float] = time.monotonic,
+        wiring: int = 0,
     ) -> None:
         times_s = {
             "handshake_timeout_s": handshake_timeout_s,
@@ -207,6 +239,7 @@ class SerialLink:
                 f"backoff_max_s; got {', '.join(bad) or times_s}"
             )
         self.url = url
+        self.wiring = checked_wiring(wiring)
         self.baudrate = baudrate
         self.handshake_timeout_s = handshake_timeout_s
         self.protocol_version = protocol_version
@@ -221,6 +254,8 @@ class SerialLink:
         self._serial_factory = serial_factory
         self._clock = clock
         self.firmware: HelloReply | None = None
+        self.session_version: int | None = None  # the protocol version of the session
+        self.wiring_in_force: int | None = None  # as the MCU's last CONFIGURE_REPLY said
         self.state = LinkState.CLOSED
         self._port: Any = None
         self._decoder = StreamDecoder(protocol_version, self.accept_versions)
@@ -232,7 +267,12 @@ class SerialLink:
         self._telemetry_cv = threading.Condition(self._lock)
         self._latest: tuple[Telemetry, float] | None = None
         self._telemetry_count = 0
-        self._faults: collections.deque[Fault] = collections.deque(maxlen=64)
+        self._faults: collections.deque[Fault] = collections.deque(maxlen=_REPLIES_MAX)
+        # CONFIGURE_REPLYs, each with its number (counting from 0 since the link was made)
+        self._configure_replies: collections.deque[tuple[int, ConfigureReply]] = collections.deque(
+            maxlen=_REPLIES_MAX
+        )
+        self._configure_reply_count = 0
         # PONGs not (yet) claimed by ping(): token → arrival; bounded and aged out.
         self._pongs: collections.OrderedDict[int, float] = collections.OrderedDict()
         self._pending_commands: dict[int, float] = {}  # seq → sent; at most 256 keys
@@ -242,6 +282,7 @@ class SerialLink:
         self._tx_seq = 0
         self._needs_delimiter = True  # send 0x00 before the first frame on a fresh port
         self._rx_expected_seq: int | None = None
+        self._rx_rejected_carry = 0  # rejections before frames that took no part in the seq
         self._configured: Configure | None = None
         self._before_configure: HelloReply | None = None
         self.mcu_stats: Stats | None = None  # this session's newest STATS
@@ -321,8 +362,16 @@ class SerialLink:
         """Brake both wheels now."""
         return self._send(Stop(), command=True)
 
-    def configure(self, watchdog_s: float, telemetry_hz: float) -> None:
-        """Set watchdog timeout and telemetry rate; re-applied after every reconnect."""
+    def configure(
+        self, watchdog_s: float, telemetry_hz: float, timeout_s: float | None = None
+    ) -> ConfigureReply | None:
+        """Set watchdog timeout and telemetry rate; re-applied after every reconnect.
+
+        `link.firmware` follows the values at once, then what the MCU says is in force: its
+        CONFIGURE_REPLY (version 3), or its FAULT if it refuses (version 2). With
+        `timeout_s`, a version-3 session waits for the reply and returns it, and raises
+        FleetError if the MCU refused the values or did not answer in time.
+        """
         if not (math.isfinite(watchdog_s) and math.isfinite(telemetry_hz)):
             raise FleetError(
                 f"configure: non-finite watchdog_s={watchdog_s!r} or "
@@ -345,9 +394,84 @@ class SerialLink:
                 f"or the firmware accepts); got {watchdog_s!r}, {telemetry_hz!r}; "
                 "nothing was sent"
             )
-        self._send(message)
+        answered_before = self._configure_reply_count
+        seq = self._send(message)
         self._configured = message
         self._apply_configure(message)
+        if timeout_s is None or (self.session_version or 0) < 3:
+            return None
+        reply = self._await_configure_reply(seq, answered_before, timeout_s, "CONFIGURE")
+        if reply.related_seq == seq and not reply.applied:
+            raise FleetError(
+                f"{self.url}: the firmware refused CONFIGURE({watchdog_ms} ms, "
+                f"{telemetry_hz_int} Hz) ({_fault_name(reply.result)}); in force: "
+                f"{reply.watchdog_ms} ms, {reply.telemetry_hz} Hz"
+            )
+        return reply
+
+    def set_wiring(self, wiring: int, timeout_s: float = 1.0) -> ConfigureReply | None:
+        """Set this robot's wiring corrections (WiringFlag bits), sent after every handshake.
+
+        Connected to a version-3 firmware, they are sent now and the reply awaited (FleetError
+        if refused or unanswered within `timeout_s`); to an older firmware, FleetError (it
+        cannot correct any wiring) unless `wiring` is 0. Not connected: kept for the next
+        handshake.
+        """
+        self.wiring = checked_wiring(wiring)
+        if self.state is not LinkState.CONNECTED or self.firmware is None:
+            return None
+        if (self.session_version or 0) < 3:
+            self._refuse_wiring_for(self.firmware)
+            return None
+        answered_before = self._configure_reply_count
+        seq = self._send(SetWiring(self.wiring))
+        reply = self._await_configure_reply(seq, answered_before, timeout_s, "SET_WIRING")
+        if reply.related_seq == seq:
+            self._check_wiring_reply(reply)
+        return reply
+
+    def configure_replies(self) -> list[ConfigureReply]:
+        """The CONFIGURE_REPLY messages received (version 3), oldest first (the newest 64)."""
+        with self._lock:
+            return [reply for _, reply in self._configure_replies]
+
+    def _await_configure_reply(
+        self, seq: int, answered_before: int, timeout_s: float, what: str
+    ) -> ConfigureReply:
+        """The first CONFIGURE_REPLY to the frame `seq` or a later one (the MCU coalesces
+        replies it cannot send yet, so a later one may stand for it)."""
+        deadline = self._clock() + timeout_s
+        with self._lock:
+            while True:
+                for number, reply in self._configure_replies:
+                    if number >= answered_before and (reply.related_seq - seq) & 0xFF < 128:
+                        return reply
+                left = deadline - self._clock()
+                if left <= 0:
+                    raise FleetError(
+                        f"{self.url}: no CONFIGURE_REPLY to {what} within {timeout_s} s"
+                    )
+                self._telemetry_cv.wait(min(left, 0.05))
+
+    def _refuse_wiring_for(self, firmware: HelloReply) -> None:
+        """FleetError if wiring corrections are asked of a firmware that cannot make them."""
+        if self.wiring:
+            raise FleetError(
+                f"{self.url}: this robot needs wiring corrections "
+                f"({wiring_names(self.wiring)}, SET_WIRING of protocol version 3), but "
+                f"firmware {firmware.firmware_name!r} speaks serial protocol version "
+                f"{firmware.protocol_version}; update the firmware, or rewire the robot"
+            )
+
+    def _check_wiring_reply(self, reply: ConfigureReply) -> None:
+        if reply.applied and reply.wiring == self.wiring:
+            return
+        raise FleetError(
+            f"{self.url}: the firmware refused the wiring corrections "
+            f"{wiring_names(self.wiring)} (SET_WIRING 0x{self.wiring:02X}): "
+            f"{_fault_name(reply.result)}, in force: {wiring_names(reply.wiring)}; "
+            "refusing to command it"
+        )
 
     @property
     def telemetry_hz_max(self) -> int:
@@ -428,6 +552,7 @@ class SerialLink:
                 tx_frames_per_s=float(len(self._tx_times)),
                 rejected=dict(c.rejected),
                 rx_seq_gaps=c.rx_seq_gaps,
+                rx_duplicates=c.rx_duplicates,
                 disconnects=c.disconnects,
                 reconnects=c.reconnects,
                 commands_clamped=c.commands_clamped,
@@ -439,6 +564,9 @@ class SerialLink:
                 wrong_direction=c.wrong_direction,
                 mcu_restarts=c.mcu_restarts,
                 mcu_stats=self.mcu_stats,
+                protocol_version=self.session_version,
+                configure_refused=c.configure_refused,
+                telemetry_capped=c.telemetry_capped,
                 callback_errors=c.callback_errors,
                 command_rtt_last_s=c.rtt_last_s,
                 command_rtt_mean_s=c.rtt_sum_s / c.rtt_count if c.rtt_count else None,
@@ -469,6 +597,7 @@ class SerialLink:
             self._port = port
             self._decoder = StreamDecoder(self.protocol_version, self.accept_versions)
             self._rx_expected_seq = None
+            self._rx_rejected_carry = 0
             self._needs_delimiter = True
             self.mcu_stats = None  # until this device answers (a version-1 one never does)
         with self._write_lock:
@@ -493,32 +622,45 @@ class SerialLink:
             raise
 
     def _handshake_on(self, port: Any) -> HelloReply:
+        frame, rest = self._await_hello_reply(port, self.protocol_version)
+        reply = frame.message
+        assert isinstance(reply, HelloReply)
+        if reply.protocol_version < SetWiring.SINCE_VERSION:
+            self._refuse_wiring_for(reply)  # before a session of that version is opened
+        if reply.protocol_version != self.protocol_version and reply.protocol_version >= 2:
+            # An older MCU answered with its version and opened no session: a HELLO of its
+            # version opens one (version 1 needs none: compatibility mode, §11).
+            frame, rest = self._await_hello_reply(port, reply.protocol_version)
+            reply = frame.message
+            assert isinstance(reply, HelloReply)
+        try:
+            validate_hello_reply(reply)
+        except FleetError as err:
+            raise FleetError(f"{self.url}: {err}") from None
+        self.firmware = reply
+        self.session_version = reply.protocol_version
+        self.wiring_in_force = None
+        self._decoder.use_version(reply.protocol_version)  # its types and layouts from now
+        if reply.protocol_version >= 3:
+            frame, rest = self._await_wiring_reply(port)
+        return self._handshake_done(port, frame, rest)
+
+    def _await_hello_reply(self, port: Any, version: int) -> tuple[Decoded, list[Decoded]]:
+        """Send HELLO `version` (seq 0, repeated every 0.2 s) until a HELLO_REPLY comes;
+        return it and the frames after it in its chunk. FleetError on timeout/mismatch."""
         deadline = self._clock() + self.handshake_timeout_s
         next_hello = 0.0
         while True:
-            if self._stop.is_set():
-                raise FleetError(f"link to {self.url} was closed during the handshake")
-            now = self._clock()
-            if now >= deadline:
-                raise FleetError(
-                    f"{self.url}: no handshake reply within {self.handshake_timeout_s} s "
-                    f"(is a motor controller speaking this protocol at {self.baudrate} baud?)"
-                )
-            try:
-                if now >= next_hello:
-                    self._write_frame(port, Hello(self.protocol_version))
-                    next_hello = now + defaults.SERIAL_HELLO_REPEAT_S
-                chunk = port.read(port.in_waiting or 1)
-            except (serial.SerialException, OSError, TypeError, AttributeError) as err:
-                raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
-            except LinkDownError as err:
-                raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
-            decoded = self._decoder.feed(chunk)
-            self._count_rx(chunk)
+            now = self._handshake_clock(deadline, "no handshake reply")
+            if now >= next_hello:
+                # every HELLO of a handshake carries seq 0, its repetitions too (§4)
+                self._handshake_write(port, Hello(version), seq=0)
+                next_hello = now + defaults.SERIAL_HELLO_REPEAT_S
+            decoded = self._handshake_read(port)
             for k, frame in enumerate(decoded):
                 # Nothing before the reply is delivered: it is not yet known what speaks.
                 if isinstance(frame.message, HelloReply):
-                    return self._handshake_done(port, frame, decoded[k + 1 :])
+                    return frame, decoded[k + 1 :]
             mismatch = self._decoder.last_version_mismatch
             if isinstance(mismatch, HelloReply):
                 spoken = ", ".join(str(v) for v in self.accept_versions)
@@ -528,38 +670,96 @@ class SerialLink:
                     f"{spoken}; update the firmware or the host"
                 )
 
-    def _handshake_done(self, port: Any, reply_frame: Decoded, rest: list[Decoded]) -> HelloReply:
-        reply = reply_frame.message
-        assert isinstance(reply, HelloReply)
+    def _await_wiring_reply(self, port: Any) -> tuple[Decoded, list[Decoded]]:
+        """(v3) Send SET_WIRING (repeated every 0.2 s) until its CONFIGURE_REPLY comes;
+        return it and the frames after it. Frames before it are not delivered: they may
+        show the counts of the wiring as built. FleetError if refused or unanswered."""
+        deadline = self._clock() + self.handshake_timeout_s
+        next_send = 0.0
+        sent: set[int] = set()
+        while True:
+            now = self._handshake_clock(deadline, "no answer to SET_WIRING")
+            if now >= next_send:
+                sent.add(self._handshake_write(port, SetWiring(self.wiring)))
+                next_send = now + defaults.SERIAL_HELLO_REPEAT_S
+            decoded = self._handshake_read(port)
+            for k, frame in enumerate(decoded):
+                message = frame.message
+                if (
+                    isinstance(message, ConfigureReply)
+                    and message.related_type == MessageId.SET_WIRING
+                    and message.related_seq in sent
+                ):
+                    with self._lock:
+                        self._on_configure_reply(message)
+                    self._check_wiring_reply(message)
+                    return frame, decoded[k + 1 :]
+
+    def _handshake_clock(self, deadline: float, what: str) -> float:
+        if self._stop.is_set():
+            raise FleetError(f"link to {self.url} was closed during the handshake")
+        now = self._clock()
+        if now >= deadline:
+            raise FleetError(
+                f"{self.url}: {what} within {self.handshake_timeout_s} s "
+                f"(is a motor controller speaking this protocol at {self.baudrate} baud?)"
+            )
+        return now
+
+    def _handshake_write(self, port: Any, message: Message, seq: int | None = None) -> int:
         try:
-            validate_hello_reply(reply)
-        except FleetError as err:
-            raise FleetError(f"{self.url}: {err}") from None
-        self.firmware = reply
+            return self._write_frame(port, message, seq=seq)
+        except LinkDownError as err:
+            raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
+
+    def _handshake_read(self, port: Any) -> list[Decoded]:
+        try:
+            chunk = port.read(port.in_waiting or 1)
+        except (serial.SerialException, OSError, TypeError, AttributeError) as err:
+            raise FleetError(f"{self.url}: device failed during the handshake: {err}") from err
+        decoded = self._decoder.feed(chunk)
+        self._count_rx(chunk)
+        return decoded
+
+    def _handshake_done(self, port: Any, last_frame: Decoded, rest: list[Decoded]) -> HelloReply:
+        """After HELLO_REPLY (and, in version 3, the wiring's reply): STATS, CONFIGURE."""
+        reply = self.firmware
+        assert reply is not None
         if reply.protocol_version >= 2:
             # STATS first thing: the boot counter tells a restarted MCU from a reconnection.
-            try:
-                self._write_frame(port, GetStats())
-            except LinkDownError as err:
-                raise FleetError(f"{self.url}: asking for STATS failed: {err}") from err
+            self._handshake_write(port, GetStats())
             self._next_stats_s = self._clock() + self.stats_interval_s
         else:
             self._next_stats_s = math.inf
-        if self._configured is not None:
-            try:
-                self._write_frame(port, self._configured)
-            except LinkDownError as err:
-                raise FleetError(f"{self.url}: re-sending CONFIGURE failed: {err}") from err
-            self._apply_configure(self._configured)
+        configure = self._configured or self._capped_rate(reply)
+        if configure is not None:
+            self._handshake_write(port, configure)
+            self._apply_configure(configure)
         now = self._clock()
         with self._lock:
-            self._counters.frames_rx += 1
-            self._rx_expected_seq = (reply_frame.seq + 1) & 0xFF
+            self._counters.frames_rx += 1 if last_frame.message is reply else 2
+            self._rx_expected_seq = (last_frame.seq + 1) & 0xFF
+            self._rx_rejected_carry = 0
             _append(self._rx_times, now)
         self._set_state(LinkState.CONNECTED)
         # Frames that came in the same chunk after the reply belong to this session.
         self._ingest(rest, now)
         return reply
+
+    def _capped_rate(self, reply: HelloReply) -> Configure | None:
+        """A CONFIGURE to this link's cap when the firmware's rate in force is above what
+        the baud rate carries (§7), else None."""
+        cap_hz = max_telemetry_hz(self.baudrate)
+        if reply.telemetry_hz <= cap_hz:
+            return None
+        _log.warning(
+            "%s: firmware %r sends telemetry at %d Hz, more than %d baud carries: "
+            "configuring %d Hz",
+            self.url, reply.firmware_name, reply.telemetry_hz, self.baudrate, cap_hz,
+        )  # fmt: skip
+        with self._lock:
+            self._counters.telemetry_capped += 1
+        return Configure(reply.watchdog_ms, cap_hz)
 
     def _apply_configure(self, message: Configure) -> None:
         # Keep the link's view of the firmware current (what HELLO_REPLY would say now);
@@ -650,19 +850,32 @@ class SerialLink:
             for decoded in out:
                 c.frames_rx += 1
                 _append(self._rx_times, now)
+                rejected = self._rx_rejected_carry + decoded.rejected_before
                 if host_to_mcu(int(decoded.message.TYPE_ID)):
                     # an echo or a confused peer: never acted on, and its seq (the host's
                     # own, for an echo) says nothing about the MCU's frames
                     c.wrong_direction += 1
+                    self._rx_rejected_carry = rejected
                     continue
-                if self._rx_expected_seq is not None:
-                    c.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
-                self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+                self._rx_rejected_carry = 0
+                self._track_rx_seq(decoded.seq, rejected)
                 self._dispatch_locked(decoded.message, now)
         if self.on_telemetry is not None:
             for decoded in out:
                 if isinstance(decoded.message, Telemetry):
                     self._call_back(self.on_telemetry, decoded.message, now)
+
+    def _track_rx_seq(self, seq: int, rejected: int) -> None:
+        """The MCU's frames lost and repeated, by protocol §4's rules (called locked): a
+        frame the decoder rejected is counted once, as its rejection."""
+        c = self._counters
+        if self._rx_expected_seq is not None:
+            ahead = (seq - self._rx_expected_seq) & 0xFF
+            if ahead >= 128:  # a repeat or an old frame: acted on, the order unchanged
+                c.rx_duplicates += 1
+                return
+            c.rx_seq_gaps += max(0, ahead - rejected)
+        self._rx_expected_seq = (seq + 1) & 0xFF
 
     def _dispatch_locked(self, message: Message, now: float) -> None:
         if isinstance(message, Telemetry):
@@ -686,24 +899,47 @@ class SerialLink:
                 pongs.popitem(last=False)
             self._telemetry_cv.notify_all()
         elif isinstance(message, Fault):
-            self._faults.append(message)
-            self._counters.faults += 1
-            if message.code == FaultCode.HANDSHAKE_REQUIRED:
-                self._restart_seen.set()
-            refused = message.code == FaultCode.CONFIG_OUT_OF_RANGE
-            if refused and message.related_type == MessageId.CONFIGURE and self._before_configure:
-                # a CONFIGURE re-sent to a device that cannot take it (a slower link, say)
-                self.firmware = self._before_configure
+            self._on_fault(message)
+        elif isinstance(message, ConfigureReply):
+            self._on_configure_reply(message)
         elif isinstance(message, Stats):
-            if self._boot_count is not None and self._boot_count != message.boot_count:
-                self._counters.mcu_restarts += 1
-                if self.mcu_stats is not None:
-                    # It restarted within this session, behind a live link, maybe parked
-                    # (STOP is obeyed unhandshaken, so no FAULT may ever tell): handshake
-                    # and configure it again, as after a reconnection.
-                    self._restart_seen.set()
-            self._boot_count = message.boot_count
-            self.mcu_stats = message
+            self._on_stats(message)
+
+    def _on_fault(self, message: Fault) -> None:
+        self._faults.append(message)
+        self._counters.faults += 1
+        if message.code == FaultCode.HANDSHAKE_REQUIRED:
+            self._restart_seen.set()
+        refused = message.code == FaultCode.CONFIG_OUT_OF_RANGE
+        if refused and message.related_type == MessageId.CONFIGURE and self._before_configure:
+            # (v2) a CONFIGURE re-sent to a device that cannot take it (a slower link, say)
+            self.firmware = self._before_configure
+
+    def _on_configure_reply(self, message: ConfigureReply) -> None:
+        # (v3) the values in force after the MCU judged a CONFIGURE or SET_WIRING
+        self._configure_replies.append((self._configure_reply_count, message))
+        self._configure_reply_count += 1
+        if not message.applied:
+            self._counters.configure_refused += 1
+        if message.result == FaultCode.HANDSHAKE_REQUIRED:
+            self._restart_seen.set()  # no session: it restarted
+        if self.firmware is not None:
+            self.firmware = dataclasses.replace(
+                self.firmware, watchdog_ms=message.watchdog_ms, telemetry_hz=message.telemetry_hz
+            )
+        self.wiring_in_force = message.wiring
+        self._telemetry_cv.notify_all()
+
+    def _on_stats(self, message: Stats) -> None:
+        if self._boot_count is not None and self._boot_count != message.boot_count:
+            self._counters.mcu_restarts += 1
+            if self.mcu_stats is not None:
+                # It restarted within this session, behind a live link, maybe parked
+                # (STOP is obeyed unhandshaken, so no FAULT may ever tell): handshake
+                # and configure it again, as after a reconnection.
+                self._restart_seen.set()
+        self._boot_count = message.boot_count
+        self.mcu_stats = message
 
     def _send(self, message: Message, command: bool = False) -> int:
         port = self._port
@@ -711,9 +947,12 @@ class SerialLink:
             raise LinkDownError(f"link to {self.url} is {self.state.value}; {message!r} not sent")
         return self._write_frame(port, message, command)
 
-    def _write_frame(self, port: Any, message: Message, command: bool = False) -> int:
+    def _write_frame(
+        self, port: Any, message: Message, command: bool = False, seq: int | None = None
+    ) -> int:
+        """Write one frame with the next seq (or `seq`, from which the counter goes on)."""
         with self._write_lock:
-            seq = self._tx_seq
+            seq = self._tx_seq if seq is None else seq
             frame = encode(message, seq)
             if self._needs_delimiter:
                 # A delimiter first: the receiver drops whatever partial frame it holds (a
@@ -743,6 +982,13 @@ class SerialLink:
             if command:
                 self._pending_commands[seq] = now
         return seq
+
+
+def _fault_name(code: int) -> str:
+    try:
+        return FaultCode(code).name
+    except ValueError:
+        return f"result {code}"
 
 
 def _trim(times: collections.deque[float], now: float) -> None:

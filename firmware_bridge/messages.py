@@ -21,11 +21,13 @@ class MessageId(IntEnum):
     CONFIGURE = 0x04
     PING = 0x05
     GET_STATS = 0x06
+    SET_WIRING = 0x07
     HELLO_REPLY = 0x81
     TELEMETRY = 0x82
     PONG = 0x83
     FAULT = 0x84
     STATS = 0x85
+    CONFIGURE_REPLY = 0x86
 
 
 class StatusFlag(IntFlag):
@@ -34,7 +36,9 @@ class StatusFlag(IntFlag):
     WATCHDOG_TRIPPED = 0x01  # no valid command for watchdog_ms: wheels braked to zero
     MOTOR_FAULT = 0x02  # driver reports a fault; wheels held at zero until cleared
     SPEED_LIMITED = 0x04  # the setpoint in force was clamped to max_wheel_speed_rad_s
-    STOPPED = 0x08  # wheels held at zero by STOP or since boot, until a SET_WHEEL_SPEEDS
+    # wheels held at zero by a brake the host has not lifted (boot, STOP, and in version 3
+    # also the watchdog, SET_WIRING and a motor fault), until a SET_WHEEL_SPEEDS
+    STOPPED = 0x08
     RX_ERROR = 0x10  # the MCU rejected at least one frame since the previous telemetry
 
 
@@ -48,6 +52,30 @@ class FaultCode(IntEnum):
     HANDSHAKE_REQUIRED = 5  # (v2) a SET_WHEEL_SPEEDS or CONFIGURE before the handshake: ignored
 
 
+class WiringFlag(IntFlag):
+    """Bits of `SetWiring.flags` and `ConfigureReply.wiring` (version 3): what the MCU
+    corrects of the robot's wiring. The swap applies first, then the signs of each wheel
+    as seen after the swap."""
+
+    LEFT_MOTOR_REVERSED = 0x01  # negate the left wheel's duty
+    RIGHT_MOTOR_REVERSED = 0x02  # negate the right wheel's duty
+    LEFT_ENCODER_REVERSED = 0x04  # negate the left wheel's count
+    RIGHT_ENCODER_REVERSED = 0x08  # negate the right wheel's count
+    SWAPPED = 0x10  # the channels the MCU calls left drive and count the right wheel
+
+
+WIRING_FLAGS_ALL = 0x1F  # bits 5-7 are reserved: a SET_WIRING with any of them is refused
+
+
+def wiring_names(flags: int) -> str:
+    """`flags` as the docs and errors write them: `LEFT_MOTOR_REVERSED|SWAPPED`, `none`,
+    reserved bits as hex."""
+    names = [flag.name for flag in WiringFlag if flags & flag and flag.name]
+    if flags & ~WIRING_FLAGS_ALL & 0xFF:
+        names.append(f"reserved bits 0x{flags & ~WIRING_FLAGS_ALL & 0xFF:02X}")
+    return "|".join(names) or "none"
+
+
 # The ranges a CONFIGURE (and a HELLO_REPLY's values in force) must lie in: one place for
 # the host link, the simulated firmware and the document.
 WATCHDOG_MS_RANGE = (10, 10_000)
@@ -58,6 +86,8 @@ TELEMETRY_LINK_SHARE_MAX = 0.75
 UART_BITS_PER_BYTE = 10  # 8N1: start bit, 8 data bits, stop bit
 # At most this many FAULT replies to refused frames are sent in a burst, and on average at
 # most FAULT_REPLIES_PER_S a second; the rest are counted (STATS.faults_suppressed).
+# Version 3: CONFIGURE_REPLY and FAULT HANDSHAKE_REQUIRED each have a bucket of their own
+# with the same figures, and one pending reply each (coalesced, never lost).
 FAULT_REPLY_BURST = 5
 FAULT_REPLIES_PER_S = 20
 
@@ -101,7 +131,12 @@ class Hello:
 
     TYPE_ID: ClassVar[MessageId] = MessageId.HELLO
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("protocol_version", "B", "-", "protocol version the host speaks (this document: 2)"),
+        Field(
+            "protocol_version",
+            "B",
+            "-",
+            "protocol version the host asks for (this document: 3; 2 for a version-2 session)",
+        ),
     )
     STRUCT: ClassVar[struct.Struct]
     SINCE_VERSION: ClassVar[int] = 1  # the protocol version that added the message
@@ -266,7 +301,7 @@ class Telemetry:
             "last_command_seq",
             "B",
             "-",
-            "seq of the last SET_WHEEL_SPEEDS/STOP applied since the last HELLO, or 0",
+            "seq of the last SET_WHEEL_SPEEDS/STOP applied in this session, or 0",
         ),
     )
     STRUCT: ClassVar[struct.Struct]
@@ -319,12 +354,48 @@ class GetStats:
     SINCE_VERSION: ClassVar[int] = 2
 
 
+@dataclass(frozen=True, slots=True)
+class SetWiring:
+    """Host→MCU: (v3) the wiring corrections to apply; answered with CONFIGURE_REPLY."""
+
+    flags: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.SET_WIRING
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("flags", "B", "flags", "WiringFlag bits; bits 5-7 reserved, must be 0"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 3
+
+
 _SATURATING = "saturates at 65535"
+_STATS_V2_FIELDS = (
+    Field("boot_count", "I", "-", "power-ups of this MCU, kept in non-volatile memory"),
+    Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
+    Field("max_telemetry_hz", "H", "Hz", "the fastest telemetry rate CONFIGURE accepts"),
+    Field("frames_rx", "I", "frames", "frames received that passed every check; wraps"),
+    Field("rx_bad_crc", "H", "frames", f"rejected: CRC mismatch; {_SATURATING}"),
+    Field("rx_bad_length", "H", "frames", f"rejected: length; {_SATURATING}"),
+    Field("rx_unknown_type", "H", "frames", f"rejected: unknown type; {_SATURATING}"),
+    Field("rx_stuffing", "H", "frames", f"rejected: COBS error; {_SATURATING}"),
+    Field("rx_oversize", "H", "frames", f"rejected: too long; {_SATURATING}"),
+    Field("rx_version", "H", "frames", f"handshakes of another version; {_SATURATING}"),
+    Field("rx_seq_gaps", "H", "frames", f"host frames lost, from seq gaps; {_SATURATING}"),
+    Field("faults_sent", "H", "frames", f"FAULT frames sent; {_SATURATING}"),
+    Field(
+        "faults_suppressed",
+        "H",
+        "frames",
+        f"FAULTs not sent (rate limit), replies coalesced; {_SATURATING}",
+    ),
+    Field("watchdog_trips", "H", "-", f"watchdog expiries; {_SATURATING}"),
+)
 
 
 @dataclass(frozen=True, slots=True)
 class Stats:
-    """MCU→host: (v2) boot counter, link capacity and error counters since boot."""
+    """MCU→host: (v2) boot counter, link capacity and error counters since boot; version 3
+    adds rx_duplicates."""
 
     boot_count: int
     mcu_time_us: int
@@ -340,26 +411,65 @@ class Stats:
     faults_sent: int
     faults_suppressed: int
     watchdog_trips: int
+    rx_duplicates: int = 0  # (v3) a version-2 session's STATS (StatsV2) does not carry it
 
     TYPE_ID: ClassVar[MessageId] = MessageId.STATS
     FIELDS: ClassVar[tuple[Field, ...]] = (
-        Field("boot_count", "I", "-", "power-ups of this MCU, kept in non-volatile memory"),
-        Field("mcu_time_us", "I", "µs", "MCU clock when answering"),
-        Field("max_telemetry_hz", "H", "Hz", "the fastest telemetry rate CONFIGURE accepts"),
-        Field("frames_rx", "I", "frames", "frames received that passed every check"),
-        Field("rx_bad_crc", "H", "frames", f"rejected: CRC mismatch; {_SATURATING}"),
-        Field("rx_bad_length", "H", "frames", f"rejected: length; {_SATURATING}"),
-        Field("rx_unknown_type", "H", "frames", f"rejected: unknown type; {_SATURATING}"),
-        Field("rx_stuffing", "H", "frames", f"rejected: COBS error; {_SATURATING}"),
-        Field("rx_oversize", "H", "frames", f"rejected: too long; {_SATURATING}"),
-        Field("rx_version", "H", "frames", f"handshakes of another version; {_SATURATING}"),
-        Field("rx_seq_gaps", "H", "frames", f"host frames lost, from seq gaps; {_SATURATING}"),
-        Field("faults_sent", "H", "frames", f"FAULT frames sent; {_SATURATING}"),
-        Field("faults_suppressed", "H", "frames", f"FAULTs not sent (rate limit); {_SATURATING}"),
-        Field("watchdog_trips", "H", "-", f"watchdog expiries; {_SATURATING}"),
+        *_STATS_V2_FIELDS,
+        Field("rx_duplicates", "H", "frames", f"(v3) repeated or old host frames; {_SATURATING}"),
     )
     STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 3
+
+    def in_layout_of(self, version: int) -> Stats:
+        """This STATS as a session of protocol `version` carries it."""
+        if version >= Stats.SINCE_VERSION:
+            return self
+        return StatsV2(*(getattr(self, f.name) for f in StatsV2.FIELDS))
+
+
+@dataclass(frozen=True, slots=True)
+class StatsV2(Stats):
+    """MCU→host: (v2) STATS as a version-2 session carries it: the fields above but
+    rx_duplicates."""
+
+    # A `Stats` (its rx_duplicates reads 0), so that a host takes either layout alike.
+    FIELDS: ClassVar[tuple[Field, ...]] = _STATS_V2_FIELDS
     SINCE_VERSION: ClassVar[int] = 2
+    UNTIL_VERSION: ClassVar[int] = 2  # the last version whose sessions use this layout
+
+    def __repr__(self) -> str:  # the fields it carries
+        fields = ", ".join(f"{f.name}={getattr(self, f.name)!r}" for f in self.FIELDS)
+        return f"StatsV2({fields})"
+
+
+@dataclass(frozen=True, slots=True)
+class ConfigureReply:
+    """MCU→host: (v3) the answer to every CONFIGURE and SET_WIRING, with the values in force
+    after judging it."""
+
+    result: int
+    related_type: int
+    related_seq: int
+    watchdog_ms: int
+    telemetry_hz: int
+    wiring: int
+
+    TYPE_ID: ClassVar[MessageId] = MessageId.CONFIGURE_REPLY
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("result", "B", "-", "0: applied; else the FaultCode why not (2, 5)"),
+        Field("related_type", "B", "-", "type byte of the frame answered (0x04, 0x07)"),
+        Field("related_seq", "B", "-", "seq of the frame answered"),
+        Field("watchdog_ms", "H", "ms", "watchdog timeout in force after it"),
+        Field("telemetry_hz", "H", "Hz", "telemetry rate in force after it"),
+        Field("wiring", "B", "flags", "WiringFlag bits in force after it"),
+    )
+    STRUCT: ClassVar[struct.Struct]
+    SINCE_VERSION: ClassVar[int] = 3
+
+    @property
+    def applied(self) -> bool:
+        return self.result == 0
 
 
 Message = (
@@ -369,11 +479,14 @@ Message = (
     | Configure
     | Ping
     | GetStats
+    | SetWiring
     | HelloReply
     | Telemetry
     | Pong
     | Fault
     | Stats
+    | StatsV2
+    | ConfigureReply
 )
 ALL_MESSAGES: tuple[type[Any], ...] = (
     Hello,
@@ -382,21 +495,30 @@ ALL_MESSAGES: tuple[type[Any], ...] = (
     Configure,
     Ping,
     GetStats,
+    SetWiring,
     HelloReply,
     Telemetry,
     Pong,
     Fault,
     Stats,
+    ConfigureReply,
 )
-for _cls in ALL_MESSAGES:
+# Layouts a type had in older versions, which sessions of those versions still use.
+OLDER_LAYOUTS: tuple[type[Any], ...] = (StatsV2,)
+for _cls in (*ALL_MESSAGES, *OLDER_LAYOUTS):
     _cls.STRUCT = _layout(_cls.FIELDS)
 BY_TYPE_ID: dict[int, type[Any]] = {int(cls.TYPE_ID): cls for cls in ALL_MESSAGES}
 U16_MAX = 0xFFFF
 
 
 def types_of_version(version: int) -> dict[int, type[Any]]:
-    """The message types a peer of protocol `version` knows, by type byte."""
-    return {tid: cls for tid, cls in BY_TYPE_ID.items() if version >= cls.SINCE_VERSION}
+    """The message types a session of protocol `version` knows, by type byte, each in that
+    version's layout (0x85 STATS: 34 bytes in version 2, 36 from version 3)."""
+    types = {tid: cls for tid, cls in BY_TYPE_ID.items() if version >= cls.SINCE_VERSION}
+    for cls in OLDER_LAYOUTS:
+        if cls.SINCE_VERSION <= version <= cls.UNTIL_VERSION:
+            types[int(cls.TYPE_ID)] = cls
+    return types
 
 
 def host_to_mcu(type_id: int) -> bool:

@@ -79,7 +79,7 @@ class MotorController(Protocol):
     """What an agent needs from its motor controller."""
 
     firmware: HelloReply | None  # the handshake's facts, once open
-    mcu_stats: Stats | None  # the newest STATS of a version-2 firmware (counters, boots)
+    mcu_stats: Stats | None  # the newest STATS of a version-2/3 firmware (counters, boots)
     on_telemetry: TelemetryCallback | None
     on_state_change: StateCallback | None
 
@@ -215,21 +215,28 @@ class LoopbackMotorController:
             self.on_state_change(state)
 
     def open(self) -> HelloReply:
+        """Handshake as SerialLink does: HELLO of this host's version, and of the
+        firmware's own if it answers with an older one (version 2: no session yet)."""
         self._t0_s = self._clock()
-        hello: list[HelloReply] = []
-        for _ in range(_HELLO_TRIES):  # a noisy line may lose one, as SerialLink repeats it
-            replies = self._exchange(Hello(defaults.SERIAL_PROTOCOL_VERSION))
-            hello = [m for m in replies if isinstance(m, HelloReply)]
-            if hello:
-                break
-        if not hello:
-            raise FleetError("loopback firmware did not answer HELLO")
-        validate_hello_reply(hello[0])
-        self.firmware = hello[0]
-        if self.firmware.protocol_version >= 2:
+        reply = self._hello(defaults.SERIAL_PROTOCOL_VERSION)
+        if 2 <= reply.protocol_version < defaults.SERIAL_PROTOCOL_VERSION:
+            reply = self._hello(reply.protocol_version)
+        validate_hello_reply(reply)
+        self.firmware = reply
+        self._to_host.use_version(reply.protocol_version)
+        if reply.protocol_version >= 2:
             self._ask_stats()
         self._set_state(LinkState.CONNECTED)
-        return hello[0]
+        return reply
+
+    def _hello(self, version: int) -> HelloReply:
+        for _ in range(_HELLO_TRIES):  # a noisy line may lose one, as SerialLink repeats it
+            self._tx_seq = 0  # every HELLO of a handshake carries seq 0
+            replies = self._exchange(Hello(version))
+            hello = [m for m in replies if isinstance(m, HelloReply)]
+            if hello:
+                return hello[0]
+        raise FleetError("loopback firmware did not answer HELLO")
 
     def _ask_stats(self) -> None:
         # As SerialLink does: after the handshake and then every SERIAL_STATS_INTERVAL_S.

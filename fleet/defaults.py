@@ -42,11 +42,12 @@ MONTE_CARLO_REDRAWS_MAX = 1000
 
 # --- Firmware bridge: serial protocol, simulated motor controller, EKF -------------------
 # (firmware_bridge/ and robot_agent/ read their defaults from this section)
-SERIAL_PROTOCOL_VERSION = 2
-# Firmware versions this host commands: version 1 firmware in compatibility mode (no STATS,
-# no handshake requirement, telemetry rate checked against the host's own baud rate).
-SERIAL_SUPPORTED_PROTOCOL_VERSIONS = (1, 2)
-SERIAL_STATS_INTERVAL_S = 1.0  # a version-2 host asks for the MCU's STATS this often
+SERIAL_PROTOCOL_VERSION = 3
+# Firmware versions this host commands: version 2 firmware in a version-2 session (no
+# wiring corrections, no CONFIGURE_REPLY), version 1 firmware in compatibility mode (no
+# STATS, no handshake requirement, telemetry rate checked against the host's own baud rate).
+SERIAL_SUPPORTED_PROTOCOL_VERSIONS = (1, 2, 3)
+SERIAL_STATS_INTERVAL_S = 1.0  # the host asks a version-2 or -3 MCU for its STATS this often
 SIM_BOOT_COUNT = 1  # the simulated MCU's boot counter at start
 # The simulated motor controllers' URL schemes (docs/firmware-bridge.md), the default first:
 # the firmware inside the agent's process, or in a process of its own behind a pty.

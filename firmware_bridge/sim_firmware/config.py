@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from firmware_bridge.messages import TELEMETRY_HZ_RANGE, max_telemetry_hz
+from firmware_bridge.messages import TELEMETRY_HZ_RANGE, WiringFlag, max_telemetry_hz
 from firmware_bridge.sim_firmware.parameters import (
     CONFIG_NAMES,
     ERROR_PREFIX,
@@ -24,6 +24,12 @@ from firmware_bridge.sim_firmware.parameters import (
 from fleet import defaults
 from fleet.diff_drive import DiffDriveGeometry
 from fleet.errors import FleetError
+
+
+def reversed_channels(channels: str) -> tuple[bool, bool]:
+    """Which of channels L and R a wiring-fault option ("none", "L", "R", "LR") names."""
+    named = "" if channels == "none" else channels
+    return "L" in named, "R" in named
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,11 @@ class FirmwareConfig:
     wheel_radius_error: float = defaults.SIM_WHEEL_RADIUS_ERROR
     wheel_separation_error: float = defaults.SIM_WHEEL_SEPARATION_ERROR
     wheel_slip_std: float = defaults.SIM_WHEEL_SLIP_STD
+    # Wiring faults of the robot as built (channel L is the one the firmware calls left):
+    # "none", "L", "R" or "LR"; the host corrects them with SET_WIRING (version 3).
+    motor_reversed: str = "none"
+    encoder_reversed: str = "none"
+    swapped: bool = False
     gyro_noise_density_rad_s_sqrt_hz: float = defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ
     gyro_bias_std_rad_s: float = defaults.SIM_GYRO_BIAS_STD_RAD_S
     gyro_bias_walk_rad_s_sqrt_s: float = defaults.SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S
@@ -74,7 +85,9 @@ class FirmwareConfig:
         # Every field is checked against its declaration in `parameters.CONFIG_PARAMETERS`.
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
         problems = config_problems(values)
-        if not problems and self.telemetry_hz > self.max_telemetry_hz:
+        # version 3 clamps a default the link cannot carry at boot; before it, refused here
+        clamps = self.speaks_v3
+        if not problems and not clamps and self.telemetry_hz > self.max_telemetry_hz:
             problems.append(
                 f"telemetry_hz={self.telemetry_hz:g} is more than {self.baudrate} baud carries "
                 f"(at most {self.max_telemetry_hz} Hz)"
@@ -88,10 +101,47 @@ class FirmwareConfig:
         return self.protocol_version >= 2
 
     @property
+    def speaks_v3(self) -> bool:
+        """Whether it follows version 3's rules (sessions of version 2 or 3, seq rules,
+        SET_WIRING and CONFIGURE_REPLY, limiters that never lose a reply)."""
+        return self.protocol_version >= 3
+
+    @property
+    def session_versions(self) -> tuple[int, ...]:
+        """The versions a HELLO may ask for to open a session: 2 and 3 for a version-3 MCU,
+        its own alone otherwise (a version-1 MCU has no sessions, but takes its HELLO)."""
+        return (2, 3) if self.protocol_version == 3 else (self.protocol_version,)
+
+    @property
     def max_telemetry_hz(self) -> int:
-        """The fastest telemetry rate this MCU accepts: its UART's capacity in version 2,
-        the CONFIGURE range's top in version 1 (which knew no bound by the link)."""
+        """The fastest telemetry rate this MCU accepts: its UART's capacity from version 2
+        on, the CONFIGURE range's top in version 1 (which knew no bound by the link)."""
         return max_telemetry_hz(self.baudrate) if self.speaks_v2 else TELEMETRY_HZ_RANGE[1]
+
+    @property
+    def boot_telemetry_hz(self) -> int:
+        """The telemetry rate in force at boot: `telemetry_hz`, clamped in version 3 to
+        what the link carries (protocol §7)."""
+        rate = int(self.telemetry_hz)
+        return min(rate, self.max_telemetry_hz) if self.speaks_v3 else rate
+
+    @property
+    def wiring_correction(self) -> int:
+        """The SET_WIRING flags that correct this robot's wiring faults (0 for a robot
+        wired as the firmware expects)."""
+        motor_reversed = reversed_channels(self.motor_reversed)
+        encoder_reversed = reversed_channels(self.encoder_reversed)
+        flags = WiringFlag.SWAPPED if self.swapped else WiringFlag(0)
+        for wheel, (motor, encoder) in enumerate(
+            ((WiringFlag.LEFT_MOTOR_REVERSED, WiringFlag.LEFT_ENCODER_REVERSED),
+             (WiringFlag.RIGHT_MOTOR_REVERSED, WiringFlag.RIGHT_ENCODER_REVERSED))
+        ):  # fmt: skip
+            channel = 1 - wheel if self.swapped else wheel  # the channel the wheel is on
+            if motor_reversed[channel]:
+                flags |= motor
+            if encoder_reversed[channel]:
+                flags |= encoder
+        return int(flags)
 
     @property
     def watchdog_ms(self) -> int:

@@ -17,7 +17,9 @@ from firmware_bridge.messages import (
     FAULT_REPLIES_PER_S,
     FAULT_REPLY_BURST,
     U16_MAX,
+    WIRING_FLAGS_ALL,
     Configure,
+    ConfigureReply,
     Fault,
     FaultCode,
     GetStats,
@@ -28,19 +30,24 @@ from firmware_bridge.messages import (
     Ping,
     Pong,
     SetWheelSpeeds,
+    SetWiring,
     Stats,
     StatusFlag,
     Stop,
     Telemetry,
+    WiringFlag,
     configure_in_range,
     host_to_mcu,
 )
-from firmware_bridge.sim_firmware.config import FirmwareConfig
+from firmware_bridge.sim_firmware.config import FirmwareConfig, reversed_channels
 from fleet import defaults
 from fleet.kinematics import ARC_SERIES_HALF_TURN_RAD
 
 GRAVITY_M_S2 = 9.80665
 _U32 = 1 << 32
+_TOKEN_US = 1_000_000 // FAULT_REPLIES_PER_S  # one reply's worth of refill
+_MOTOR_FLAGS = (WiringFlag.LEFT_MOTOR_REVERSED, WiringFlag.RIGHT_MOTOR_REVERSED)
+_ENCODER_FLAGS = (WiringFlag.LEFT_ENCODER_REVERSED, WiringFlag.RIGHT_ENCODER_REVERSED)
 
 
 def _wrap_i32(value: int) -> int:
@@ -69,10 +76,52 @@ class TruePose:
 
 @dataclass
 class _Wheel:
+    """A physical wheel: the speed its loop drives it towards, its speed and its angle."""
+
     setpoint_rad_s: float = 0.0
     speed_rad_s: float = 0.0
     angle_rad: float = 0.0
-    ticks_offset: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class _WheelPath:
+    """How one of the MCU's wheels (after its SET_WIRING corrections) reaches the robot:
+    the physical wheel (0 left, 1 right) its channel drives and counts, and the signs of
+    its drive and of its count."""
+
+    physical: int
+    drive_sign: int
+    count_sign: int
+
+
+class _Bucket:
+    """A reply limiter on the MCU clock: a burst of FAULT_REPLY_BURST, refilled at
+    FAULT_REPLIES_PER_S; it starts full. Levels in µs of refill, so the sums are exact."""
+
+    def __init__(self, now_us: int) -> None:
+        self.level_us = FAULT_REPLY_BURST * _TOKEN_US
+        self.at_us = now_us
+
+    def take(self, now_us: int) -> bool:
+        self.level_us = min(FAULT_REPLY_BURST * _TOKEN_US, self.level_us + now_us - self.at_us)
+        self.at_us = now_us
+        if self.level_us < _TOKEN_US:
+            return False
+        self.level_us -= _TOKEN_US
+        return True
+
+    def ready_at_us(self) -> int:
+        """When a token will be there (now, if there is one)."""
+        return self.at_us + max(0, _TOKEN_US - self.level_us)
+
+
+@dataclass
+class _NeverLost:
+    """(v3) A reply that goes through a bucket of its own and is never lost: a reply that
+    finds the bucket empty waits in one pending slot, where a newer one replaces it."""
+
+    bucket: _Bucket
+    pending: Message | None = None
 
 
 @dataclass
@@ -88,12 +137,14 @@ class FirmwareModel:
         self._true_geometry = cfg.true_geometry
         self.time_us = cfg.initial_time_us
         self.pose = TruePose(*cfg.initial_pose)
-        self.left = _Wheel(ticks_offset=cfg.initial_ticks[0])
-        self.right = _Wheel(ticks_offset=cfg.initial_ticks[1])
+        self.left = _Wheel()
+        self.right = _Wheel()
+        self._ticks_offset = cfg.initial_ticks  # the counts reported at start, left and right
         self.gyro_bias_rad_s = self._rng.gauss(0.0, cfg.gyro_bias_std_rad_s)
-        # What the handshake reports, exactly as configured (whole ms, whole Hz).
+        # What the handshake reports, exactly as configured (whole ms, whole Hz); version 3
+        # clamps a default rate the link cannot carry.
         self.watchdog_ms = cfg.watchdog_ms
-        self.telemetry_hz = int(cfg.telemetry_hz)
+        self.telemetry_hz = cfg.boot_telemetry_hz
         self.watchdog_us = self.watchdog_ms * 1000
         self.telemetry_period_us = round(1e6 / self.telemetry_hz)
         self.next_telemetry_us = self.time_us + self.telemetry_period_us
@@ -102,14 +153,21 @@ class FirmwareModel:
         self.last_command_seq = 0
         self.status = StatusFlag.STOPPED
         self.handshaken = not cfg.speaks_v2  # version 1 obeys without a handshake
-        self.decoder = StreamDecoder(cfg.protocol_version)
+        self.session_version: int | None = None  # the version of the host's session
+        # The wheel setpoints in force as the MCU sees its wheels (after its corrections).
+        self.setpoints_rad_s = (0.0, 0.0)
+        self.wiring = 0  # the SET_WIRING corrections in force (version 3)
+        self._paths = self._wheel_paths()
+        self.decoder = StreamDecoder(cfg.protocol_version, cfg.session_versions)
         self._rx_expected_seq: int | None = None
         self.rx_seq_gaps = 0
+        self.rx_duplicates = 0
         self.faults_sent = 0
         self.faults_suppressed = 0
         self.watchdog_trips = 0
-        self._fault_tokens = float(FAULT_REPLY_BURST)
-        self._fault_tokens_us = self.time_us
+        self._faults = _Bucket(self.time_us)  # every rate-limited FAULT code together
+        self._configure_replies = _NeverLost(_Bucket(self.time_us))  # (v3)
+        self._handshake_refusals = _NeverLost(_Bucket(self.time_us))  # (v3)
         # Every message received, with its MCU time: the newest `received_log_max`.
         self.received: collections.deque[ReceivedMessage] = collections.deque(
             maxlen=cfg.received_log_max
@@ -123,10 +181,11 @@ class FirmwareModel:
         self._since_telemetry_us = 0
 
     # --- commands -------------------------------------------------------------------------
-    def hello_reply(self) -> HelloReply:
+    def hello_reply(self, protocol_version: int | None = None) -> HelloReply:
+        """HELLO_REPLY of `protocol_version` (default: the highest this MCU speaks)."""
         cfg = self.config
         return HelloReply(
-            protocol_version=cfg.protocol_version,
+            protocol_version=protocol_version or cfg.protocol_version,
             firmware_major=cfg.firmware_major,
             firmware_minor=cfg.firmware_minor,
             firmware_name=cfg.firmware_name,
@@ -160,24 +219,21 @@ class FirmwareModel:
         """Apply one received frame at the current MCU time; return the replies to send."""
         msg = decoded.message
         self.received.append(ReceivedMessage(self.time_us, decoded.seq, msg))
-        # A HELLO of version 2 starts a host session whose seq restarts: no frames lost.
-        new_session = isinstance(msg, Hello) and self.config.speaks_v2
-        if self._rx_expected_seq is not None and not new_session:
-            self.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
-        self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+        # A HELLO of a version this MCU speaks starts a host session whose seq restarts
+        # (the decoder lets no other through; `handle` called directly answers any).
+        opens_session = isinstance(msg, Hello) and self._opens_session(msg)
+        self._track_seq(decoded, opens_session)
         if not host_to_mcu(int(msg.TYPE_ID)):
             return self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)
         if isinstance(msg, Hello):
-            # A HELLO of this version starts a host session (version 2): the host's seq
-            # restarts, so the last session's command seq means nothing to it any more.
-            if new_session:
-                self.handshaken = True
-                self.last_command_seq = 0
-            return [self.hello_reply()]
+            if not opens_session:
+                return [self.hello_reply()]  # the highest version it speaks
+            self._open_session(msg.protocol_version)
+            return [self.hello_reply(msg.protocol_version)]
         if isinstance(msg, Ping):
             return [Pong(msg.token, self.time_us % _U32)]
         if isinstance(msg, GetStats):
-            return [self.stats()]
+            return [self.stats().in_layout_of(self._stats_version)]
         if isinstance(msg, Stop):
             # Stopping is always safe, so STOP is obeyed before a handshake too.
             self._brake()
@@ -185,37 +241,161 @@ class FirmwareModel:
             self._command_applied(decoded.seq)
             return []
         if not self.handshaken:
-            return self._fault(FaultCode.HANDSHAKE_REQUIRED, decoded)
+            return self._refuse_before_handshake(decoded)
         if isinstance(msg, SetWheelSpeeds):
-            speeds = (msg.left_rad_s, msg.right_rad_s)
-            if not all(math.isfinite(s) for s in speeds):
-                # refused whole: a command with one good wheel is not half-applied
-                return self._fault(FaultCode.NON_FINITE_COMMAND, decoded)
-            limit = self.config.max_wheel_speed_rad_s
-            clamped = [max(-limit, min(limit, s)) for s in speeds]
-            self.status &= ~(StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED)
-            self.status = (
-                self.status | StatusFlag.SPEED_LIMITED
-                if clamped != list(speeds)
-                else self.status & ~StatusFlag.SPEED_LIMITED
-            )
-            if not self.status & StatusFlag.MOTOR_FAULT:
-                self.left.setpoint_rad_s, self.right.setpoint_rad_s = clamped
-            self._command_applied(decoded.seq)
-            return []
+            return self._set_wheel_speeds(msg, decoded)
         if isinstance(msg, Configure):
-            cap = self.config.max_telemetry_hz
-            if not configure_in_range(msg.watchdog_ms, msg.telemetry_hz, cap):
-                return self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)
+            return self._configure(msg, decoded)
+        if isinstance(msg, SetWiring) and self._in_v3_session:
+            return self._set_wiring(msg, decoded)
+        return self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)
+
+    def _opens_session(self, hello: Hello) -> bool:
+        cfg = self.config
+        return cfg.speaks_v2 and hello.protocol_version in cfg.session_versions
+
+    @property
+    def _in_v3_session(self) -> bool:
+        return self.session_version is not None and self.session_version >= 3
+
+    @property
+    def _stats_version(self) -> int:
+        """The layout STATS goes out in: the session's, or (before one) the MCU's own."""
+        return self.session_version or self.config.protocol_version
+
+    def _open_session(self, version: int) -> None:
+        # The host's seq restarts, so the last session's command seq means nothing to it
+        # any more. Version 3: the types and layouts of the session's version, and the
+        # wiring as built (the host sends its corrections after every HELLO).
+        self.handshaken = True
+        self.last_command_seq = 0
+        if not self.config.speaks_v3:
+            return
+        self.session_version = version
+        self.decoder.use_version(version)
+        if self.wiring:
+            self._apply_wiring(0)
+        # A reply still waiting answers a frame of no session, or of the last host's: the
+        # new host is not told (a version-2 one could not even decode a CONFIGURE_REPLY).
+        for limiter in (self._configure_replies, self._handshake_refusals):
+            if limiter.pending is not None:
+                limiter.pending = None
+                self.faults_suppressed += 1
+
+    def _track_seq(self, decoded: Decoded, opens_session: bool) -> None:
+        """Count lost host frames (protocol §4); version 3 also counts repeats, and counts a
+        frame it rejected once, as its rejection, not also as a gap."""
+        if not self.config.speaks_v3:
+            if self._rx_expected_seq is not None and not opens_session:
+                self.rx_seq_gaps += (decoded.seq - self._rx_expected_seq) & 0xFF
+            self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+            return
+        if opens_session:
+            self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+            return
+        if self._rx_expected_seq is None:
+            return  # before any session nothing is counted as lost
+        ahead = (decoded.seq - self._rx_expected_seq) & 0xFF
+        if ahead >= 128:  # a repeat or an old frame: acted on, the order unchanged
+            self.rx_duplicates += 1
+            return
+        self.rx_seq_gaps += max(0, ahead - decoded.rejected_before)
+        self._rx_expected_seq = (decoded.seq + 1) & 0xFF
+
+    def _set_wheel_speeds(self, msg: SetWheelSpeeds, decoded: Decoded) -> list[Message]:
+        speeds = (msg.left_rad_s, msg.right_rad_s)
+        if not all(math.isfinite(s) for s in speeds):
+            # refused whole: a command with one good wheel is not half-applied
+            return self._fault(FaultCode.NON_FINITE_COMMAND, decoded)
+        limit = self.config.max_wheel_speed_rad_s
+        left, right = (max(-limit, min(limit, s)) for s in speeds)
+        self.status &= ~(StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED)
+        self.status = (
+            self.status | StatusFlag.SPEED_LIMITED
+            if (left, right) != speeds
+            else self.status & ~StatusFlag.SPEED_LIMITED
+        )
+        if not self.status & StatusFlag.MOTOR_FAULT:
+            self._set_setpoints(left, right)
+        self._command_applied(decoded.seq)
+        return []
+
+    def _configure(self, msg: Configure, decoded: Decoded) -> list[Message]:
+        cap_hz = self.config.max_telemetry_hz
+        applied = configure_in_range(msg.watchdog_ms, msg.telemetry_hz, cap_hz)
+        if applied:
             self.watchdog_ms, self.telemetry_hz = msg.watchdog_ms, msg.telemetry_hz
             self.watchdog_us = msg.watchdog_ms * 1000
             self.telemetry_period_us = round(1e6 / msg.telemetry_hz)
             self.next_telemetry_us = self.time_us + self.telemetry_period_us
-            return []
-        return self._fault(FaultCode.UNEXPECTED_MESSAGE, decoded)
+        if self._in_v3_session:
+            return self._configure_reply(applied, decoded)
+        return [] if applied else self._fault(FaultCode.CONFIG_OUT_OF_RANGE, decoded)
+
+    def _set_wiring(self, msg: SetWiring, decoded: Decoded) -> list[Message]:
+        applied = not msg.flags & ~WIRING_FLAGS_ALL
+        if applied:
+            self._apply_wiring(msg.flags)
+        return self._configure_reply(applied, decoded)
+
+    def _apply_wiring(self, flags: int) -> None:
+        # What the wheel loops mean changes: brake, and restart them from the new paths.
+        self.wiring = flags
+        self._paths = self._wheel_paths()
+        self._brake()
+
+    def _configure_reply(self, applied: bool, decoded: Decoded) -> list[Message]:
+        """(v3) CONFIGURE_REPLY: the values in force after judging the frame."""
+        reply = ConfigureReply(
+            result=0 if applied else int(FaultCode.CONFIG_OUT_OF_RANGE),
+            related_type=int(decoded.message.TYPE_ID),
+            related_seq=decoded.seq,
+            watchdog_ms=self.watchdog_ms,
+            telemetry_hz=self.telemetry_hz,
+            wiring=self.wiring,
+        )
+        return self._send_or_keep(self._configure_replies, reply)
+
+    def _refuse_before_handshake(self, decoded: Decoded) -> list[Message]:
+        """FAULT HANDSHAKE_REQUIRED: rate-limited with the others in version 2, never lost
+        (a bucket and a pending slot of its own) in version 3."""
+        if not self.config.speaks_v3:
+            return self._fault(FaultCode.HANDSHAKE_REQUIRED, decoded)
+        fault = self._fault_of(FaultCode.HANDSHAKE_REQUIRED, decoded)
+        return self._send_or_keep(self._handshake_refusals, fault)
+
+    def _send_or_keep(self, limiter: _NeverLost, reply: Message) -> list[Message]:
+        if limiter.pending is None and limiter.bucket.take(self.time_us):
+            return [self._counted(reply)]
+        if limiter.pending is not None:
+            self.faults_suppressed += 1  # coalesced: the newer reply replaces it
+        limiter.pending = reply
+        return []
+
+    def _due_replies(self) -> list[Message]:
+        """The pending replies whose bucket has a token again (version 3)."""
+        out: list[Message] = []
+        for limiter in (self._configure_replies, self._handshake_refusals):
+            if limiter.pending is not None and limiter.bucket.take(self.time_us):
+                out.append(self._counted(limiter.pending))
+                limiter.pending = None
+        return out
+
+    def _next_reply_due_us(self) -> int | None:
+        due = [
+            limiter.bucket.ready_at_us()
+            for limiter in (self._configure_replies, self._handshake_refusals)
+            if limiter.pending is not None
+        ]
+        return min(due, default=None)
+
+    def _counted(self, reply: Message) -> Message:
+        self.faults_sent += isinstance(reply, Fault)
+        return reply
 
     def stats(self) -> Stats:
-        """The STATS reply as of now (counters saturate at their field's maximum)."""
+        """The STATS reply as of now, in the version-3 layout (counters saturate at their
+        field's maximum); `Stats.in_layout_of(2)` is what a version-2 session gets."""
         rejected = self.decoder.stats.rejected
 
         def u16(n: int) -> int:
@@ -236,7 +416,12 @@ class FirmwareModel:
             faults_sent=u16(self.faults_sent),
             faults_suppressed=u16(self.faults_suppressed),
             watchdog_trips=u16(self.watchdog_trips),
+            rx_duplicates=u16(self.rx_duplicates),
         )
+
+    def stats_reply(self) -> Stats:
+        """STATS as this MCU would send it now, in the layout of the session."""
+        return self.stats().in_layout_of(self._stats_version)
 
     def set_motor_fault(self, faulted: bool) -> list[Message]:
         """Simulate the motor driver reporting (or clearing) a fault."""
@@ -254,38 +439,81 @@ class FirmwareModel:
 
     def _command_applied(self, seq: int) -> None:
         self.last_command_us = self.time_us
-        self.last_command_seq = seq
+        # version 3: a STOP obeyed before any session leaves it 0
+        if self.session_version is not None or not self.config.speaks_v3:
+            self.last_command_seq = seq
+
+    def _fault_of(self, code: FaultCode, decoded: Decoded) -> Fault:
+        return Fault(code, int(decoded.message.TYPE_ID), decoded.seq, self.time_us % _U32)
 
     def _fault(self, code: FaultCode, decoded: Decoded) -> list[Message]:
         """The FAULT reply to a refused frame, unless the rate limit holds it back (v2):
         a burst of FAULT_REPLY_BURST, then FAULT_REPLIES_PER_S on average."""
-        if self.config.speaks_v2:
-            elapsed_s = (self.time_us - self._fault_tokens_us) * 1e-6
-            self._fault_tokens_us = self.time_us
-            self._fault_tokens = min(
-                float(FAULT_REPLY_BURST), self._fault_tokens + elapsed_s * FAULT_REPLIES_PER_S
-            )
-            if self._fault_tokens < 1.0:
-                self.faults_suppressed += 1
-                return []
-            self._fault_tokens -= 1.0
+        if self.config.speaks_v2 and not self._faults.take(self.time_us):
+            self.faults_suppressed += 1
+            return []
         self.faults_sent += 1
-        return [Fault(code, int(decoded.message.TYPE_ID), decoded.seq, self.time_us % _U32)]
+        return [self._fault_of(code, decoded)]
 
     def _brake(self) -> None:
         # Immediate, as protocol §6 says of STOP and the watchdog: setpoints and the drive
-        # go to zero at once (a real driver brakes the motor), with no ramp.
+        # go to zero at once (a real driver brakes the motor), with no ramp. Version 3:
+        # every brake the host has not lifted is STOPPED.
+        self.setpoints_rad_s = (0.0, 0.0)
         for wheel in (self.left, self.right):
             wheel.setpoint_rad_s = 0.0
             wheel.speed_rad_s = 0.0
         self.status &= ~StatusFlag.SPEED_LIMITED
+        if self.config.speaks_v3:
+            self.status |= StatusFlag.STOPPED
+
+    # --- the wiring -----------------------------------------------------------------------
+    def _wheel_paths(self) -> tuple[_WheelPath, _WheelPath]:
+        """Each MCU wheel's path to the robot: the robot's wiring faults (config) under the
+        corrections in force (`wiring`): the swap first, then each wheel's signs."""
+        cfg = self.config
+        motor_reversed = reversed_channels(cfg.motor_reversed)
+        encoder_reversed = reversed_channels(cfg.encoder_reversed)
+        paths = []
+        for wheel in (0, 1):
+            channel = 1 - wheel if self.wiring & WiringFlag.SWAPPED else wheel
+            drive = -1 if self.wiring & _MOTOR_FLAGS[wheel] else 1
+            count = -1 if self.wiring & _ENCODER_FLAGS[wheel] else 1
+            paths.append(
+                _WheelPath(
+                    physical=1 - channel if cfg.swapped else channel,
+                    drive_sign=-drive if motor_reversed[channel] else drive,
+                    count_sign=-count if encoder_reversed[channel] else count,
+                )
+            )
+        return paths[0], paths[1]
+
+    def _set_setpoints(self, left_rad_s: float, right_rad_s: float) -> None:
+        """The MCU's wheel loops take these setpoints: each drives its physical wheel so
+        that its count follows the setpoint; a loop whose drive and count disagree in sign
+        runs away, its wheel at full speed against the setpoint."""
+        self.setpoints_rad_s = (left_rad_s, right_rad_s)
+        wheels = (self.left, self.right)
+        limit = self.config.max_wheel_speed_rad_s
+        for setpoint, path in zip(self.setpoints_rad_s, self._paths, strict=True):
+            if path.drive_sign == path.count_sign:
+                target = setpoint * path.count_sign
+            else:
+                target = -math.copysign(limit, setpoint) * path.count_sign if setpoint else 0.0
+            wheels[path.physical].setpoint_rad_s = target
 
     # --- time -----------------------------------------------------------------------------
-    def advance_to(self, mcu_time_us: int) -> list[Telemetry]:
-        """Run physics up to `mcu_time_us`; return the telemetry frames due on the way."""
-        out: list[Telemetry] = []
+    def advance_to(self, mcu_time_us: int) -> list[Message]:
+        """Run physics up to `mcu_time_us`; return the frames due on the way: telemetry,
+        and (version 3) replies that waited for their limiter."""
+        out: list[Message] = []
         while self.time_us < mcu_time_us:
-            self._physics_until(min(mcu_time_us, self.next_telemetry_us))
+            end_us = min(mcu_time_us, self.next_telemetry_us)
+            reply_due_us = self._next_reply_due_us()
+            if reply_due_us is not None:
+                end_us = min(end_us, max(reply_due_us, self.time_us + 1))
+            self._physics_until(end_us)
+            out += self._due_replies()
             if self.time_us >= self.next_telemetry_us:
                 out.append(self._sample_telemetry())
                 self.next_telemetry_us += self.telemetry_period_us
@@ -381,12 +609,15 @@ class FirmwareModel:
         self.time_us = t_us
 
     def ticks(self) -> tuple[int, int]:
-        """Encoder counts as the MCU would report them (quantised, wrapped to int32)."""
+        """Encoder counts as the MCU reports them, left and right: quantised, through the
+        wiring and its corrections, wrapped to int32."""
         per_rad = self.config.counts_per_rev / math.tau
-        return (
-            _wrap_i32(math.floor(self.left.angle_rad * per_rad) + self.left.ticks_offset),
-            _wrap_i32(math.floor(self.right.angle_rad * per_rad) + self.right.ticks_offset),
+        counts = tuple(math.floor(w.angle_rad * per_rad) for w in (self.left, self.right))
+        left, right = (
+            _wrap_i32(path.count_sign * counts[path.physical] + offset)
+            for path, offset in zip(self._paths, self._ticks_offset, strict=True)
         )
+        return left, right
 
     def _sample_telemetry(self) -> Telemetry:
         cfg = self.config

@@ -31,7 +31,7 @@ from firmware_bridge.messages import TELEMETRY_HZ_RANGE, WATCHDOG_MS_RANGE
 from fleet import defaults, doc_sections
 from fleet.errors import FleetError
 
-ParameterValue = int | float | str | tuple[float, ...] | tuple[int, ...]
+ParameterValue = bool | int | float | str | tuple[float, ...] | tuple[int, ...]
 
 ERROR_PREFIX = "simulated firmware: "
 _U8_MAX = 0xFF
@@ -65,7 +65,10 @@ def _parse_int(text: str) -> int:
 
 
 def format_value(value: ParameterValue) -> str:
-    """A value as an option takes it: floats exactly (repr), tuples comma-separated."""
+    """A value as an option takes it: floats exactly (repr), tuples comma-separated,
+    booleans as true and false."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
     if isinstance(value, tuple):
         return ",".join(format_value(v) for v in value)
     return repr(value) if isinstance(value, float) else str(value)
@@ -257,14 +260,15 @@ class Integers:
 
 @dataclass(frozen=True, slots=True)
 class Ascii:
-    """Printable ASCII, 1..max_chars characters (a fixed-size field of the handshake)."""
+    """Printable ASCII, 0..max_chars characters (a fixed-size field of the handshake; an
+    empty one is all NUL bytes, which protocol version 3 settles as valid)."""
 
     max_chars: int
     metavar: str = "NAME"
 
     @property
     def allowed(self) -> str:
-        return f"printable ASCII, 1..{self.max_chars} characters"
+        return f"printable ASCII, 0..{self.max_chars} characters"
 
     def parse(self, text: str) -> str:
         return text
@@ -272,10 +276,53 @@ class Ascii:
     def accepts(self, value: object) -> bool:
         return (
             isinstance(value, str)
-            and 1 <= len(value) <= self.max_chars
+            and len(value) <= self.max_chars
             and value.isascii()
             and value.isprintable()
         )
+
+
+@dataclass(frozen=True, slots=True)
+class Choice:
+    """One of a few words."""
+
+    choices: tuple[str, ...]
+    metavar: str = "WORD"
+
+    @property
+    def allowed(self) -> str:
+        return "one of " + ", ".join(self.choices)
+
+    def parse(self, text: str) -> str:
+        return text
+
+    def accepts(self, value: object) -> bool:
+        return isinstance(value, str) and value in self.choices
+
+
+@dataclass(frozen=True, slots=True)
+class Flag:
+    """true or false."""
+
+    metavar: str = "BOOL"
+
+    @property
+    def allowed(self) -> str:
+        return "true or false"
+
+    def parse(self, text: str) -> bool:
+        words = {"true": True, "false": False}
+        if text not in words:
+            raise ValueError("not true or false")
+        return words[text]
+
+    def accepts(self, value: object) -> bool:
+        return isinstance(value, bool)
+
+
+# The motor and encoder channels a wiring fault may concern: L (channel 0, the one the
+# firmware calls left), R (channel 1), both, or none.
+CHANNELS = ("none", "L", "R", "LR")
 
 
 @dataclass(frozen=True, slots=True)
@@ -379,6 +426,29 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "relative ground-speed noise per physics step, invisible to the encoders (0: none)",
     ),
     FirmwareParameter(
+        "motor_reversed",
+        "-",
+        "none",
+        Choice(CHANNELS, "CHANNELS"),
+        "wiring fault: the motor on this channel (L: the firmware's left) turns backwards for "
+        "a positive duty; the host corrects it with SET_WIRING (version 3)",
+    ),
+    FirmwareParameter(
+        "encoder_reversed",
+        "-",
+        "none",
+        Choice(CHANNELS, "CHANNELS"),
+        "wiring fault: the encoder on this channel counts down while its wheel drives forward",
+    ),
+    FirmwareParameter(
+        "swapped",
+        "-",
+        False,
+        Flag(),
+        "wiring fault: the left channel's motor and encoder are the right wheel's, and the "
+        "other way round",
+    ),
+    FirmwareParameter(
         "gyro_noise_density_rad_s_sqrt_hz",
         "rad/s/√Hz",
         defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ,
@@ -425,22 +495,23 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "Hz",
         defaults.TELEMETRY_HZ,
         WholeNumber(*TELEMETRY_HZ_RANGE),
-        "telemetry rate",
+        "telemetry rate; in version 3 one above what the baud rate carries is clamped to it "
+        "at boot (and HELLO_REPLY says so), in versions 1 and 2 refused",
     ),
     FirmwareParameter(
         "protocol_version",
         "-",
         defaults.SERIAL_PROTOCOL_VERSION,
         Integer(0, _U8_MAX),
-        "protocol version to speak: 2, 1 to act as a version-1 firmware, or any other to "
-        "see a host refuse it",
+        "protocol version to speak: 3 (and 2 to a host that asks for it), 2 or 1 to act as a "
+        "version-2 or version-1 firmware, or any other to see a host refuse it",
     ),
     FirmwareParameter(
         "baudrate",
         "baud",
         defaults.SERIAL_BAUDRATE,
         Integer(1200, 12_000_000),
-        "UART rate the MCU runs at; bounds the telemetry rate it accepts (version 2)",
+        "UART rate the MCU runs at; bounds the telemetry rate it accepts (version 2 and 3)",
     ),
     FirmwareParameter(
         "boot_count",

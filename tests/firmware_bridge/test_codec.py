@@ -15,12 +15,18 @@ from firmware_bridge.codec import MAX_STUFFED_FRAME_BYTES, StreamDecoder, encode
 from firmware_bridge.crc import CRC16_CHECK, crc16_ccitt_false, crc16_ccitt_false_bitwise
 from firmware_bridge.messages import (
     ALL_MESSAGES,
+    OLDER_LAYOUTS,
     Hello,
     HelloReply,
     Ping,
     SetWheelSpeeds,
+    SetWiring,
+    Stats,
+    StatsV2,
     Stop,
     Telemetry,
+    types_of_version,
+    wiring_names,
 )
 
 FUZZ = settings(max_examples=150, derandomize=True, deadline=None)
@@ -116,7 +122,7 @@ def _raw_frame(body: bytes) -> bytes:
         ("unknown_type", _raw_frame(b"\x7f\x01")),
         ("stuffing", b"\x09\x01\x02\x00"),
         ("oversize", b"\x55" * (MAX_STUFFED_FRAME_BYTES + 1) + b"\x00"),
-        ("version", encode(HelloReply(3, 1, 0, "x", 1440, 20.0, 60.0, 200, 100), 0)),
+        ("version", encode(HelloReply(4, 1, 0, "x", 1440, 20.0, 60.0, 200, 100), 0)),
         ("version", encode(Hello(9), 0)),
     ],
 )
@@ -126,6 +132,27 @@ def test_each_rejection_is_counted_by_kind_and_the_next_frame_survives(kind, wir
     assert [(d.seq, d.message) for d in out] == [(42, Stop())]
     assert decoder.stats.rejected[kind] == 1
     assert decoder.stats.rejected_total == 1
+    assert out[0].rejected_before == 1  # what the seq rules of §4 need to know
+
+
+def test_each_frame_says_how_many_were_rejected_since_the_last_good_one():
+    bad = cobs_encode(b"\x03\x01\x00\x00") + b"\x00"
+    wire = encode(Stop(), 1) + bad + bad + encode(Stop(), 4) + encode(Hello(9), 5)
+    out, _ = _decode_all(wire + encode(Stop(), 6), chunk=1000)  # one chunk: in order anyway
+    assert [(d.seq, d.rejected_before) for d in out] == [(1, 0), (4, 2), (6, 1)]
+
+
+def test_a_session_switches_the_layouts_a_decoder_checks():
+    stats_v2 = StatsV2(*range(14))
+    decoder = StreamDecoder(3)
+    assert decoder.feed(encode(stats_v2, 1)) == [] and decoder.stats.rejected["bad_length"] == 1
+    decoder.use_version(2)
+    assert [d.message for d in decoder.feed(encode(stats_v2, 2))] == [stats_v2]
+    assert decoder.feed(encode(SetWiring(1), 3)) == []  # a version-3 type: unknown in 2
+    assert decoder.stats.rejected["unknown_type"] == 1
+    assert types_of_version(2)[0x85] is StatsV2 and types_of_version(3)[0x85] is Stats
+    assert 0x07 not in types_of_version(2) and 0x86 in types_of_version(3)
+    assert Stats(*range(15)).in_layout_of(2) == stats_v2
 
 
 def test_version_mismatch_is_remembered_for_the_error_message():
@@ -203,6 +230,12 @@ def test_bit_flips_and_truncations_lose_only_the_damaged_frame(frames, data):
 
 
 def test_every_struct_layout_is_little_endian_and_fixed():
-    for cls in ALL_MESSAGES:
+    for cls in (*ALL_MESSAGES, *OLDER_LAYOUTS):
         assert cls.STRUCT.format.startswith("<")
         assert struct.calcsize(cls.STRUCT.format) == cls.STRUCT.size
+
+
+def test_wiring_flags_are_named():
+    assert wiring_names(0x11) == "LEFT_MOTOR_REVERSED|SWAPPED"
+    assert wiring_names(0) == "none"
+    assert wiring_names(0x21) == "LEFT_MOTOR_REVERSED|reserved bits 0x20"

@@ -74,7 +74,7 @@ def link(server, link_path, collector):
 def test_handshake_reports_firmware_identity_and_limits(server, link):
     fw = link.firmware
     assert fw is not None
-    assert (fw.protocol_version, fw.firmware_name, fw.counts_per_rev) == (2, "fleetsim", 1440)
+    assert (fw.protocol_version, fw.firmware_name, fw.counts_per_rev) == (3, "fleetsim", 1440)
     assert fw.watchdog_ms == 200 and fw.telemetry_hz == 100
     assert fw.max_wheel_speed_rad_s == pytest.approx(20.0)
     assert link.state is LinkState.CONNECTED
@@ -188,9 +188,9 @@ def test_closed_device_is_reported_and_link_recovers_on_a_new_one(server, link, 
 
 
 def test_protocol_version_mismatch_is_refused_with_a_clear_error(link_path):
-    with PtyFirmwareServer(FirmwareConfig(protocol_version=3), link_path=link_path):
+    with PtyFirmwareServer(FirmwareConfig(protocol_version=4), link_path=link_path):
         lnk = SerialLink(link_path, handshake_timeout_s=2.0)
-        with pytest.raises(FleetError, match=r"speaks serial protocol version 3.*version 1, 2"):
+        with pytest.raises(FleetError, match=r"speaks serial protocol version 4.*version 1, 2, 3"):
             lnk.open()
         assert lnk.state is LinkState.CLOSED
 
@@ -296,7 +296,9 @@ def test_link_counts_rejections_by_kind_and_sequence_gaps():
             assert eventually(lambda: lnk.telemetry_count >= 4)
             stats = lnk.stats()
             assert lnk.telemetry_count == 4
-            assert stats.rx_seq_gaps == 3
+            # seq 3 (its bad CRC) and 4, 5 (never sent) are missing before seq 6, but two
+            # frames were rejected in between: counted once, as rejections (protocol §4)
+            assert stats.rx_seq_gaps == 1
             assert stats.rejected["bad_crc"] == 1
             assert stats.rejected["bad_length"] == 1
             assert stats.rejected["oversize"] == 1

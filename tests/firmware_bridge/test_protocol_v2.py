@@ -1,5 +1,7 @@
 """What version 2 of the serial protocol adds and pins down (docs/protocol.md), on the pure
-firmware model and through the real serial link to the simulated firmware on a pty."""
+firmware model and through the real serial link to the simulated firmware on a pty. Where
+version 3 changed a rule, the test runs the model as a version-2 firmware (test_protocol_v3
+has the version-3 rule)."""
 
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from firmware_bridge.messages import (
     Pong,
     SetWheelSpeeds,
     Stats,
+    StatsV2,
     StatusFlag,
     Stop,
     max_telemetry_hz,
@@ -55,15 +58,18 @@ def test_boot_state_is_stopped_unhandshaken_and_counting_from_zero():
     assert frames[-1].status == StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED
 
 
-def test_commands_before_the_handshake_are_refused_but_stop_and_ping_are_obeyed():
-    m = _model()
+@pytest.mark.parametrize("version", [2, 3])
+def test_commands_before_the_handshake_are_refused_but_stop_and_ping_are_obeyed(version):
+    m = _model(protocol_version=version)
     (fault,) = _send(m, SetWheelSpeeds(5.0, 5.0), 1)
     assert isinstance(fault, Fault) and fault.code == FaultCode.HANDSHAKE_REQUIRED
     assert (fault.related_type, fault.related_seq) == (0x02, 1)
     (fault,) = _send(m, Configure(300, 50), 2)
     assert fault.code == FaultCode.HANDSHAKE_REQUIRED and m.watchdog_ms == 200
     assert m.left.setpoint_rad_s == 0.0 and m.last_command_seq == 0
-    assert _send(m, Stop(), 3) == [] and m.last_command_seq == 3  # stopping is always safe
+    assert _send(m, Stop(), 3) == []  # stopping is always safe
+    # version 3: last_command_seq counts commands of a session only
+    assert m.last_command_seq == (3 if version == 2 else 0)
     (pong,) = _send(m, Ping(7), 4)
     assert isinstance(pong, Pong) and pong.token == 7
     _send(m, Hello(2), 0)
@@ -79,7 +85,7 @@ def test_a_version_1_firmware_obeys_without_a_handshake_and_does_not_know_get_st
 
 
 def test_a_hello_of_another_version_is_answered_and_does_not_open_the_session():
-    m = _model()
+    m = _model(protocol_version=2)
     (reply,) = m.receive(encode(Hello(1), 0))
     assert reply.protocol_version == 2 and not m.handshaken
     assert m.decoder.stats.rejected["version"] == 1
@@ -142,14 +148,14 @@ def test_positive_ticks_mean_forward():
 
 def test_telemetry_rates_the_baud_rate_cannot_carry_are_refused():
     assert max_telemetry_hz(115_200) == 196  # 11,520 B/s · 75 % / 44 B
-    m = _handshaken()
+    m = _handshaken(protocol_version=2)
     (fault,) = _send(m, Configure(200, 197), 1)
     assert fault.code == FaultCode.CONFIG_OUT_OF_RANGE and m.telemetry_hz == 100
     assert _send(m, Configure(200, 196), 2) == [] and m.telemetry_hz == 196
-    fast = _handshaken(baudrate=921_600)
+    fast = _handshaken(protocol_version=2, baudrate=921_600)
     assert _send(fast, Configure(200, 1000), 1) == [] and fast.telemetry_hz == 1000
     with pytest.raises(FleetError, match="more than 115200 baud carries"):
-        FirmwareConfig(telemetry_hz=500)
+        FirmwareConfig(telemetry_hz=500, protocol_version=2)  # version 3 clamps it
 
 
 def test_a_flood_of_bad_commands_gets_a_bounded_number_of_fault_replies():
@@ -174,21 +180,22 @@ def test_a_flood_of_bad_commands_gets_a_bounded_number_of_fault_replies():
 
 def test_an_mcu_to_host_type_from_the_host_is_refused():
     m = _handshaken()
-    (fault,) = _send(m, Stats(*([0] * 14)), 1)
+    (fault,) = _send(m, Stats(*([0] * 15)), 1)
     assert fault.code == FaultCode.UNEXPECTED_MESSAGE and fault.related_type == 0x85
 
 
 # --- STATS -------------------------------------------------------------------------------------
 def test_stats_count_every_rejection_kind_seq_gaps_and_the_boot_counter():
-    m = _model(boot_count=41)
+    m = _model(boot_count=41, protocol_version=2)
     m.receive(encode(Hello(2), 0))
     m.receive(encode(Stop(), 1)[:-3] + b"\x55\x55\x00")  # a bit error: bad CRC
     m.receive(b"\x09\x01\x02\x00")  # stuffing error
     m.receive(encode(Stop(), 5))  # seqs 2, 3 and 4 were lost on the way
     (stats,) = m.receive(encode(GetStats(), 6))
-    assert isinstance(stats, Stats)
+    assert isinstance(stats, StatsV2)  # the version-2 layout
     assert (stats.boot_count, stats.rx_bad_crc, stats.rx_stuffing) == (41, 1, 1)
-    assert (stats.rx_seq_gaps, stats.frames_rx) == (4, 3)  # seq 1 was lost too
+    # seq 1 was lost too (version 3 counts it once, as its bad CRC)
+    assert (stats.rx_seq_gaps, stats.frames_rx) == (4, 3)
     assert stats.max_telemetry_hz == 196 and stats.mcu_time_us == m.time_us
 
 
@@ -318,7 +325,8 @@ def test_the_host_drops_frames_of_a_host_type_from_the_mcu(link_path):
 
 
 def test_a_configure_the_next_device_refuses_leaves_its_own_values_in_force(link_path):
-    server = PtyFirmwareServer(FirmwareConfig(), seed=9, link_path=link_path)
+    # version-2 firmware: it refuses with a FAULT (version 3: test_protocol_v3)
+    server = PtyFirmwareServer(FirmwareConfig(protocol_version=2), seed=9, link_path=link_path)
     server.start()
     try:
         with SerialLink(link_path, backoff_max_s=0.1) as lnk:
@@ -327,7 +335,7 @@ def test_a_configure_the_next_device_refuses_leaves_its_own_values_in_force(link
             server.stop()
             assert lnk.wait_state(LinkState.DISCONNECTED, 5.0)
             # the device that comes back runs at 9600 baud: at most 16 Hz of telemetry
-            slow = FirmwareConfig(baudrate=9600, telemetry_hz=10)
+            slow = FirmwareConfig(baudrate=9600, telemetry_hz=10, protocol_version=2)
             server = PtyFirmwareServer(slow, seed=10, link_path=link_path)
             server.start()
             assert lnk.wait_state(LinkState.CONNECTED, 5.0)

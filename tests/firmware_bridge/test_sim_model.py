@@ -29,7 +29,7 @@ from fleet.errors import FleetError
 
 
 def _cmd(model: FirmwareModel, message, seq: int = 1):
-    """Hand the model one frame, as a host would: after its handshake (version 2)."""
+    """Hand the model one frame, as a host would: after its handshake (of its version)."""
     if not model.handshaken:
         model.handle(Decoded(0, Hello(model.config.protocol_version)))
     return model.handle(Decoded(seq, message))
@@ -132,7 +132,8 @@ def test_watchdog_trips_exactly_after_its_timeout_in_mcu_time():
 
 
 def test_stop_configure_ping_hello_and_faults():
-    m = FirmwareModel(FirmwareConfig())
+    # version 2: a refused CONFIGURE is a FAULT (version 3 answers CONFIGURE_REPLY)
+    m = FirmwareModel(FirmwareConfig(protocol_version=2))
     assert _cmd(m, Stop(), seq=4) == []
     telemetry = m.advance_to(10_000)[-1]
     assert telemetry.status & StatusFlag.STOPPED and telemetry.last_command_seq == 4
