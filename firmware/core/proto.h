@@ -6,7 +6,8 @@
 
 #include <stdint.h>
 
-#define PROTO_VERSION 2u
+#define PROTO_VERSION 3u        /* the highest version this firmware speaks */
+#define PROTO_VERSION_OLDEST 2u /* and the oldest: a HELLO of 2 opens a version-2 session */
 
 /* Frames: type, seq, payload, CRC-16 little-endian; COBS-stuffed, 0x00-delimited. */
 #define PROTO_HEADER_BYTES 2u
@@ -23,11 +24,13 @@ enum proto_type {
     MSG_CONFIGURE = 0x04,
     MSG_PING = 0x05,
     MSG_GET_STATS = 0x06,
+    MSG_SET_WIRING = 0x07, /* version 3 */
     MSG_HELLO_REPLY = 0x81,
     MSG_TELEMETRY = 0x82,
     MSG_PONG = 0x83,
     MSG_FAULT = 0x84,
-    MSG_STATS = 0x85
+    MSG_STATS = 0x85,
+    MSG_CONFIGURE_REPLY = 0x86 /* version 3 */
 };
 
 #define LEN_HELLO 1u
@@ -40,7 +43,18 @@ enum proto_type {
 #define LEN_TELEMETRY 38u
 #define LEN_PONG 8u
 #define LEN_FAULT 7u
-#define LEN_STATS 34u
+#define LEN_STATS_V2 34u
+#define LEN_STATS 36u /* version 3: rx_duplicates at the end */
+#define LEN_SET_WIRING 1u
+#define LEN_CONFIGURE_REPLY 8u
+
+/* SET_WIRING.flags (version 3): what the host corrects of the robot's wiring */
+#define WIRING_LEFT_MOTOR_REVERSED 0x01u
+#define WIRING_RIGHT_MOTOR_REVERSED 0x02u
+#define WIRING_LEFT_ENCODER_REVERSED 0x04u
+#define WIRING_RIGHT_ENCODER_REVERSED 0x08u
+#define WIRING_SWAPPED 0x10u
+#define WIRING_ALL 0x1Fu
 
 /* Telemetry.status */
 #define STATUS_WATCHDOG_TRIPPED 0x01u
@@ -81,7 +95,8 @@ enum proto_reject {
     REJECT_VERSION
 };
 
-/* The payload length of `type`, or -1 for a type the protocol does not define. */
-int8_t proto_payload_length(uint8_t type);
+/* The payload length of `type` in protocol `version`, or -1 for a type that version does
+ * not define. */
+int8_t proto_payload_length(uint8_t type, uint8_t version);
 
 #endif

@@ -7,6 +7,7 @@
 void rx_init(rx_state *rx) {
     rx->len = 0;
     rx->discarding = false;
+    rx->version = PROTO_VERSION;
 }
 
 static int8_t check(rx_state *rx, rx_frame *out) {
@@ -19,7 +20,7 @@ static int8_t check(rx_state *rx, rx_frame *out) {
     uint16_t crc = (uint16_t)(rx->buf[body] | (uint16_t)rx->buf[body + 1] << 8);
     if (crc16_ccitt_false(rx->buf, body) != crc)
         return REJECT_BAD_CRC; /* before the type: a corrupted type byte is a CRC error */
-    int8_t expected = proto_payload_length(rx->buf[0]);
+    int8_t expected = proto_payload_length(rx->buf[0], rx->version);
     if (expected < 0)
         return REJECT_UNKNOWN_TYPE;
     if (body - PROTO_HEADER_BYTES != (uint8_t)expected)

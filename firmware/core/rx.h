@@ -13,6 +13,7 @@ typedef struct {
     uint8_t buf[PROTO_MAX_STUFFED_BYTES];
     uint8_t len;
     bool discarding; /* oversize: dropping bytes up to the next delimiter */
+    uint8_t version; /* the protocol version whose types and lengths are checked */
 } rx_state;
 
 typedef struct {

@@ -188,9 +188,9 @@ static void test_handshake_is_required_and_other_versions_answered(void) {
     CHECK(fake_count(MSG_TELEMETRY, &f) >= 1 && f.payload[37] == 1 && f.payload[36] == 0);
     sent_frame s = stats(2);
     CHECK(get_u16(s.payload + 24) == 1); /* rx_version */
-    /* the new session's seq restarted: no gap there; but the HELLO of another version is
-     * not a frame of the session, so its seq 1 was one (version 2's rule) */
-    CHECK(get_u16(s.payload + 26) == 1);
+    /* the new session's seq restarted: no gap there (a HELLO of another version counts
+     * as a rejection, never as a gap) */
+    CHECK(get_u16(s.payload + 26) == 0);
     CHECK(get_u32(s.payload) == 7u);     /* boot_count */
     CHECK(get_u16(s.payload + 8) == 196u);
 }
@@ -251,10 +251,13 @@ static void test_configure_ranges_and_rates(void) {
     fake_send(MSG_CONFIGURE, 1, p, 4);
     fw_poll();
     sent_frame f;
-    CHECK(fake_count(MSG_FAULT, &f) == 1 && f.payload[0] == FAULT_CONFIG_OUT_OF_RANGE);
+    CHECK(fake_count(MSG_CONFIGURE_REPLY, &f) == 1 && f.payload[0] == FAULT_CONFIG_OUT_OF_RANGE);
+    CHECK(f.payload[2] == 1 && get_u16(f.payload + 3) == 200u && get_u16(f.payload + 5) == 50u);
     put_u16(p + 2, 100);
     fake_send(MSG_CONFIGURE, 2, p, 4);
     fw_poll();
+    CHECK(fake_count(MSG_CONFIGURE_REPLY, &f) == 1 && f.payload[0] == 0 &&
+          get_u16(f.payload + 3) == 500u && get_u16(f.payload + 5) == 100u);
     uint32_t from = fake_time_us;
     fake_run_until(from + 1000000u, 1000u);
     CHECK(fake_count(MSG_TELEMETRY, NULL) == 100);
@@ -264,20 +267,136 @@ static void test_configure_ranges_and_rates(void) {
           get_u16(f.payload + 25) == 100u);
 }
 
+static void nan_wheels(uint8_t seq) {
+    uint8_t p[8];
+    put_u32(p, 0x7FC00000u); /* NaN */
+    put_f32(p + 4, 1.0f);
+    fake_send(MSG_SET_WHEEL_SPEEDS, seq, p, 8);
+}
+
 static void test_faults_are_rate_limited(void) {
     boot();
-    for (uint8_t k = 0; k < 10; k++)
-        wheels(k, 1.0f, 1.0f); /* before the handshake: each one a FAULT, but a burst of 5 */
+    hello(PROTO_VERSION, 0);
+    for (uint8_t k = 1; k <= 10; k++)
+        nan_wheels(k); /* each one a FAULT, but a burst of 5 */
     fw_poll();
     CHECK(fake_count(MSG_FAULT, NULL) == 5);
     fake_time_us += 100000u; /* 0.1 s: two tokens back */
-    for (uint8_t k = 10; k < 20; k++)
-        wheels(k, 1.0f, 1.0f);
+    for (uint8_t k = 11; k <= 20; k++)
+        nan_wheels(k);
     fw_poll();
     CHECK(fake_count(MSG_FAULT, NULL) == 2);
-    sent_frame s = stats(20);
+    sent_frame s = stats(21);
     CHECK(get_u16(s.payload + 28) == 7 && get_u16(s.payload + 30) == 13);
-    CHECK(get_u32(s.payload + 10) == 21u); /* frames_rx: the twenty, and this GET_STATS */
+    CHECK(get_u32(s.payload + 10) == 22u); /* frames_rx: HELLO, the twenty, this GET_STATS */
+    /* a CONFIGURE after the flood still gets its answer: a bucket of its own */
+    uint8_t p[4];
+    put_u16(p, 5); /* out of range */
+    put_u16(p + 2, 50);
+    fake_send(MSG_CONFIGURE, 22, p, 4);
+    fw_poll();
+    sent_frame f;
+    CHECK(fake_count(MSG_CONFIGURE_REPLY, &f) == 1 && f.payload[0] == FAULT_CONFIG_OUT_OF_RANGE);
+}
+
+static void test_refusals_before_the_handshake_are_never_lost(void) {
+    boot();
+    for (uint8_t k = 0; k < 10; k++)
+        wheels(k, 1.0f, 1.0f);
+    fw_poll();
+    CHECK(fake_count(MSG_FAULT, NULL) == 5); /* a burst of 5, the newest kept waiting */
+    fake_run_until(fake_time_us + 60000u, 1000u);
+    sent_frame f;
+    CHECK(fake_count(MSG_FAULT, &f) == 1 && f.payload[0] == FAULT_HANDSHAKE_REQUIRED &&
+          f.payload[2] == 9);
+    sent_frame s = stats(10);
+    CHECK(get_u16(s.payload + 28) == 6 && get_u16(s.payload + 30) == 4); /* 4 coalesced */
+    fake_send(MSG_STOP, 11, NULL, 0); /* obeyed before any session: no command seq yet */
+    fake_run_until(fake_time_us + 25000u, 1000u);
+    sent_frame t;
+    fake_count(MSG_TELEMETRY, &t);
+    CHECK(t.payload[37] == 0 && (t.payload[36] & STATUS_STOPPED));
+}
+
+static void test_duplicates_and_rejections_are_not_gaps(void) {
+    boot();
+    hello(PROTO_VERSION, 0);
+    wheels(1, 0.5f, 0.5f);
+    wheels(1, 0.5f, 0.5f); /* sent twice */
+    const uint8_t corrupt[] = {0x05, 0x99, 0x98, 0x77, 0x00};
+    fake_feed(corrupt, sizeof corrupt); /* seq 2, lost to corruption */
+    wheels(3, 0.5f, 0.5f);
+    wheels(7, 0.5f, 0.5f); /* 4, 5, 6 never came */
+    fw_poll();
+    sent_frame s = stats(8);
+    CHECK(get_u16(s.payload + 34) == 1); /* rx_duplicates */
+    CHECK(get_u16(s.payload + 26) == 3); /* rx_seq_gaps: 4, 5, 6; not 2 */
+    CHECK(s.len == LEN_STATS);
+}
+
+static void test_wiring_corrections(void) {
+    boot();
+    hello(PROTO_VERSION, 0);
+    fake_encoder[0] = 100; /* channel 0 is the right wheel once swapped, its count reversed */
+    fake_encoder[1] = 40;
+    uint8_t flags = WIRING_SWAPPED | WIRING_LEFT_MOTOR_REVERSED | WIRING_RIGHT_ENCODER_REVERSED;
+    fake_send(MSG_SET_WIRING, 1, &flags, 1);
+    fw_poll();
+    sent_frame f;
+    CHECK(fake_count(MSG_CONFIGURE_REPLY, &f) == 1 && f.payload[0] == 0 && f.payload[7] == flags);
+    wheels(2, 3.0f, 3.0f);
+    fake_run_until(fake_time_us + 25000u, 1000u);
+    sent_frame t;
+    fake_count(MSG_TELEMETRY, &t);
+    CHECK((int32_t)get_u32(t.payload + 4) == 40 && (int32_t)get_u32(t.payload + 8) == -100);
+    CHECK(fake_duty[1] < 0 && fake_duty[0] > 0); /* left on channel 1, reversed */
+    uint8_t reserved = 0x20;
+    fake_send(MSG_SET_WIRING, 3, &reserved, 1);
+    fw_poll();
+    CHECK(fake_count(MSG_CONFIGURE_REPLY, &f) == 1 && f.payload[0] == FAULT_CONFIG_OUT_OF_RANGE &&
+          f.payload[7] == flags);
+    hello(PROTO_VERSION, 0); /* stateless: a new session starts as built */
+    fw_poll();
+    fake_take(frames, 400);
+    fake_run_until(fake_time_us + 25000u, 1000u);
+    fake_count(MSG_TELEMETRY, &t);
+    CHECK((int32_t)get_u32(t.payload + 4) == 100 && (t.payload[36] & STATUS_STOPPED));
+}
+
+static void test_a_version_2_session_speaks_version_2(void) {
+    boot();
+    hello(2, 0);
+    fw_poll();
+    sent_frame f;
+    CHECK(fake_count(MSG_HELLO_REPLY, &f) == 1 && f.payload[0] == 2);
+    uint8_t flags = WIRING_SWAPPED;
+    fake_send(MSG_SET_WIRING, 1, &flags, 1); /* an unknown type in version 2 */
+    uint8_t p[4];
+    put_u16(p, 5);
+    put_u16(p + 2, 50);
+    fake_send(MSG_CONFIGURE, 2, p, 4);
+    fw_poll();
+    int replies = fake_count(MSG_CONFIGURE_REPLY, NULL);
+    CHECK(replies == 0);
+    sent_frame s = stats(3);
+    CHECK(s.len == LEN_STATS_V2 && get_u16(s.payload + 18) == 1); /* rx_unknown_type */
+    hello(1, 4); /* another version: answered with the highest */
+    fw_poll();
+    CHECK(fake_count(MSG_HELLO_REPLY, &f) == 1 && f.payload[0] == PROTO_VERSION);
+}
+
+static void test_a_watchdog_trip_stops(void) {
+    boot();
+    hello(PROTO_VERSION, 0);
+    wheels(1, 1.0f, 1.0f);
+    fake_run_until(fake_time_us + 250000u, 1000u);
+    sent_frame t;
+    fake_count(MSG_TELEMETRY, &t);
+    CHECK(t.payload[36] == (STATUS_STOPPED | STATUS_WATCHDOG_TRIPPED));
+    fake_send(MSG_STOP, 2, NULL, 0);
+    fake_run_until(fake_time_us + 25000u, 1000u);
+    fake_count(MSG_TELEMETRY, &t);
+    CHECK(t.payload[36] == STATUS_STOPPED && t.payload[37] == 2);
 }
 
 static void test_corruption_seq_gaps_and_ping(void) {
@@ -294,13 +413,13 @@ static void test_corruption_seq_gaps_and_ping(void) {
     CHECK(!(t.payload[36] & STATUS_RX_ERROR)); /* once, in the next telemetry */
     uint8_t token[4];
     put_u32(token, 0xDEADBEEFu);
-    fake_send(MSG_PING, 5, token, 4); /* seq 1..4 lost */
+    fake_send(MSG_PING, 5, token, 4); /* seq 1..4 lost: one of them the garbage */
     fw_poll();
     sent_frame f;
     CHECK(fake_count(MSG_PONG, &f) == 1 && get_u32(f.payload) == 0xDEADBEEFu &&
           get_u32(f.payload + 4) == fake_time_us);
     sent_frame s = stats(6);
-    CHECK(get_u16(s.payload + 26) == 4 && get_u16(s.payload + 20) == 1);
+    CHECK(get_u16(s.payload + 26) == 3 && get_u16(s.payload + 20) == 1);
 }
 
 static void test_motor_fault_and_clock_wrap(void) {
@@ -334,6 +453,11 @@ int main(void) {
     test_watchdog_trips_on_time();
     test_configure_ranges_and_rates();
     test_faults_are_rate_limited();
+    test_refusals_before_the_handshake_are_never_lost();
+    test_duplicates_and_rejections_are_not_gaps();
+    test_wiring_corrections();
+    test_a_version_2_session_speaks_version_2();
+    test_a_watchdog_trip_stops();
     test_corruption_seq_gaps_and_ping();
     test_motor_fault_and_clock_wrap();
     printf("%d checks, %d failed\n", check_count, check_failures);

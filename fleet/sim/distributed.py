@@ -101,7 +101,8 @@ def motor_url(
 
 
 def _backends_of(scenario: Scenario, options: DistributedOptions) -> dict[str, str]:
-    """Each robot's backend, checked: known, real time where it must be, built."""
+    """Each robot's backend, checked: known, and real time where it must be (a C firmware
+    not built is said by the agent that cannot start it, with the make command)."""
     ring = ring_ids(len(scenario.robots))
     chosen = {robot_id: options.backend for robot_id in ring}
     for robot_id, backend in options.robot_backends:
@@ -118,12 +119,6 @@ def _backends_of(scenario: Scenario, options: DistributedOptions) -> dict[str, s
                 f"{backend} runs in real time only (its firmware follows the wall clock): "
                 "give --speedup 1"
             )
-        if backend in _C_FIRMWARE_SCHEMES:
-            from firmware_bridge.firmware_process import missing
-
-            why = missing(backend)
-            if why is not None:
-                raise FleetError(f"backend {backend}: {why}")
     if options.backend in _C_FIRMWARE_SCHEMES and options.firmware_options:
         raise FleetError(
             f"the simulated firmware's options are the Python model's: the {options.backend} "

@@ -28,15 +28,22 @@ class Device:
         self.boots = 0
         self.boot()
 
-    def boot(self) -> None:
-        """(Re)start it: a new boot, with its boot counter one higher."""
+    def boot(self, motor_reversed: tuple[str, ...] = (),
+             encoder_reversed: tuple[str, ...] = ()) -> None:  # fmt: skip
+        """(Re)start it: a new boot, with its boot counter one higher; the robot around it
+        wired with these motors and encoders ("L", "R") backwards."""
         self.close()
         self.boots += 1
         if self.impl == "python":
-            from firmware_bridge.sim_firmware.config import FirmwareConfig
+            from firmware_bridge.sim_firmware.config import firmware_config_from_options
             from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 
-            self._server = PtyFirmwareServer(FirmwareConfig(boot_count=self.boots))
+            options = {"boot_count": str(self.boots)}
+            if motor_reversed:
+                options["motor_reversed"] = "".join(motor_reversed)
+            if encoder_reversed:
+                options["encoder_reversed"] = "".join(encoder_reversed)
+            self._server = PtyFirmwareServer(firmware_config_from_options(options))
             self._server.start()
             self.path = self._server.device_path
             return
@@ -45,8 +52,9 @@ class Device:
             extra = ("--boot-count-file", str(self.folder / "boot_count"))
         else:
             extra = ("--eeprom", str(self.folder / "eeprom.bin"))
+        robot = fp.RobotOptions(motor_reversed=motor_reversed, encoder_reversed=encoder_reversed)
         self._process = fp.FirmwareProcess(
-            self.impl, fp.RobotOptions(), self.folder / f"truth-{self.boots}.jsonl", extra=extra
+            self.impl, robot, self.folder / f"truth-{self.boots}.jsonl", extra=extra
         )
         self.path = self._process.device_path
 

@@ -18,6 +18,7 @@ from firmware_bridge.codec import encode
 from firmware_bridge.messages import (
     FAULT_REPLY_BURST,
     Configure,
+    ConfigureReply,
     Fault,
     FaultCode,
     GetStats,
@@ -81,8 +82,11 @@ def test_commands_before_the_handshake_are_refused_stop_ping_and_stats_obeyed(ho
     mark = host.mark()
     host.send(Configure(300, 20), seq=1)
     assert host.wait(Fault, since=mark).code == FaultCode.HANDSHAKE_REQUIRED
-    host.send(Stop(), seq=2)
-    assert host.telemetry(where=lambda t: t.last_command_seq == 2).status & StatusFlag.STOPPED
+    mark = host.mark()
+    host.send(Stop(), seq=2)  # obeyed; but a command seq counts only within a session
+    host.pump(0.05)
+    stopped = host.telemetry(since=mark)
+    assert stopped.status & StatusFlag.STOPPED and stopped.last_command_seq == 0
     mark = host.mark()
     host.send(Ping(0x12345678), seq=3)
     assert host.wait(Pong, since=mark).token == 0x12345678
@@ -101,7 +105,8 @@ def test_a_hello_of_another_version_is_answered_and_opens_no_session(host):
 
 
 def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
-    answers = {0x01: HelloReply, 0x05: Pong, 0x06: Stats}
+    answers = {0x01: HelloReply, 0x04: ConfigureReply, 0x05: Pong, 0x06: Stats,
+               0x07: ConfigureReply}  # fmt: skip
     for seq, message in VECTORS:
         if int(message.TYPE_ID) >= 0x80:
             continue  # the MCU's own frames: checked on the host's codec
@@ -112,10 +117,10 @@ def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
             answer = host.wait(kind, since=mark)
             if kind is Pong:
                 assert answer.token == 0xDEADBEEF
+            if kind is ConfigureReply:  # applied: its values are those in force
+                assert answer.result == 0 and answer.related_seq == seq
         else:  # a command: in force, as the next telemetry shows
-            configure = isinstance(message, Configure)  # which changes no command seq
-            t = host.telemetry(since=mark, where=lambda t, s=seq, c=configure: c
-                               or t.last_command_seq == s)  # fmt: skip
+            t = host.telemetry(since=mark, where=lambda t, s=seq: t.last_command_seq == s)
             assert not t.status & StatusFlag.SPEED_LIMITED
     # CONFIGURE(200 ms, 100 Hz) took effect: telemetry 10 ms apart on the MCU clock
     a = host.telemetry()
@@ -136,11 +141,13 @@ def test_refusals_leave_everything_as_it_was(host):
     assert (fault.code, fault.related_seq) == (FaultCode.NON_FINITE_COMMAND, nan_seq)
     mark = host.mark()
     host.send(Configure(5, 50))  # a watchdog below 10 ms
-    assert host.wait(Fault, since=mark).code == FaultCode.CONFIG_OUT_OF_RANGE
+    refused = host.wait(ConfigureReply, since=mark)
+    assert refused.result == FaultCode.CONFIG_OUT_OF_RANGE
+    assert (refused.watchdog_ms, refused.telemetry_hz) == (reply.watchdog_ms, reply.telemetry_hz)
     mark = host.mark()
     too_fast = max_telemetry_hz(115200) + 1
     host.send(Configure(200, too_fast))
-    assert host.wait(Fault, since=mark).code == FaultCode.CONFIG_OUT_OF_RANGE
+    assert host.wait(ConfigureReply, since=mark).result == FaultCode.CONFIG_OUT_OF_RANGE
     mark = host.mark()
     host.send(Telemetry(0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.8, 0, 0))  # the wrong way
     assert host.wait(Fault, since=mark).code == FaultCode.UNEXPECTED_MESSAGE
@@ -214,7 +221,7 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     host.send_bytes(b"\x01" * 60 + b"\x00")  # longer than any frame
     host.send_bytes(encode(Hello(1), 2))  # another version
     mark = host.mark()
-    host.send(Ping(5), seq=9)  # seq 1..8 never came: 8 lost
+    host.send(Ping(5), seq=9)  # seq 1..8 never came: 5 of them rejected, 3 lost unseen
     host.wait(Pong, since=mark)
     flagged = host.telemetry(since=before, where=lambda t: t.status & StatusFlag.RX_ERROR)
     assert flagged.status & StatusFlag.RX_ERROR
@@ -222,7 +229,7 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     stats = _stats(host)
     assert (stats.rx_bad_crc, stats.rx_stuffing, stats.rx_bad_length, stats.rx_oversize,
             stats.rx_version) == (1, 1, 1, 1, 1)  # fmt: skip
-    assert stats.rx_seq_gaps == 8
+    assert stats.rx_seq_gaps == 3  # a rejected frame counts once, as its rejection
     assert stats.boot_count >= 1 and stats.max_telemetry_hz == max_telemetry_hz(115200)
     # reported once: the telemetry after the flagged one is clear (nothing bad came since)
     after = host.telemetry(where=lambda t: t.mcu_time_us > flagged.mcu_time_us)
@@ -251,11 +258,14 @@ def test_garbage_without_a_delimiter_costs_only_the_frame_it_is_in(host):
 
 
 def test_fault_replies_are_limited_and_the_rest_counted(host):
+    host.handshake()
     mark = host.mark()
-    burst = b"".join(encode(SetWheelSpeeds(1.0, 1.0), seq) for seq in range(20))
-    host.send_bytes(burst)  # before the handshake: twenty refusals at once
+    nan = struct.pack("<ff", math.nan, 1.0)
+    host.send_bytes(b"".join(raw_frame(0x02, seq, nan) for seq in range(1, 21)))
+    host.seq = 21
     host.pump(0.3)
     faults = host.of(Fault, mark)
+    assert all(f.code == FaultCode.NON_FINITE_COMMAND for f in faults)
     assert FAULT_REPLY_BURST <= len(faults) <= FAULT_REPLY_BURST + 7  # 20/s refill over 0.3 s
     stats = _stats(host)
     assert stats.faults_sent + stats.faults_suppressed == 20
