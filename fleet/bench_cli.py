@@ -1,5 +1,5 @@
-"""`fleet bench sim|serial|agent|faults|ekf|view`: benchmarks that print tables, or one JSON object
-with --json."""
+"""`fleet bench sim|serial|firmware|agent|faults|ekf|view`: benchmarks that print tables, or
+one JSON object with --json."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from types import ModuleType
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
     from firmware_bridge import bench as serial_bench
+    from firmware_bridge import firmware_bench
     from fleet.sim import agent_bench
     from fleet.sim import bench as sim_bench
 
@@ -16,6 +17,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     which = bench.add_subparsers(dest="bench", required=True, metavar="WHAT")
     _add(which, "sim", sim_bench)
     _add(which, "serial", serial_bench)
+    _add(which, "firmware", firmware_bench)
     _add(which, "agent", agent_bench)
     _add_faults(which)
     # The EKF benchmark with its filterpy baseline, and the view's with its headless viewer,

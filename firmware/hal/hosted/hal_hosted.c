@@ -123,6 +123,8 @@ int16_t hal_uart_read(void) {
     uint8_t byte = h.rx[h.rx_head];
     h.rx_head = (h.rx_head + 1u) % sizeof h.rx;
     h.rx_len--;
+    if (hosted.trace && byte == 0)
+        fprintf(hosted.trace, "rx %lu 00\n", (unsigned long)hal_time_us());
     return byte;
 }
 
@@ -148,7 +150,14 @@ uint8_t hal_uart_write(const uint8_t *data, uint8_t len) {
 uint16_t hal_uart_tx_free(void) { return (uint16_t)(TX_BUFFER_BYTES - h.tx_len); }
 uint32_t hal_uart_baud(void) { return BOARD_UART_BAUD; }
 
-void hal_motor_drive(uint8_t wheel, int16_t duty) { h.duty[wheel & 1u] = duty; }
+void hal_motor_drive(uint8_t wheel, int16_t duty) {
+    if (hosted.trace && h.duty[wheel & 1u] != duty) {
+        int16_t d0 = wheel & 1u ? h.duty[0] : duty, d1 = wheel & 1u ? duty : h.duty[1];
+        fprintf(hosted.trace, "duty %lu %.6f %.6f\n", (unsigned long)hal_time_us(),
+                d0 / (double)HAL_DUTY_MAX, d1 / (double)HAL_DUTY_MAX);
+    }
+    h.duty[wheel & 1u] = duty;
+}
 bool hal_motor_fault(void) { return false; }
 int32_t hal_encoder_count(uint8_t wheel) { return robot_model_encoder_count(&h.robot, wheel & 1); }
 

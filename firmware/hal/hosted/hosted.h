@@ -16,6 +16,7 @@ typedef struct {
     FILE *truth_out;            /* the true pose every 10 ms as JSON lines, or NULL */
     const char *boot_count_path; /* the "EEPROM": a file holding the boot count, or NULL */
     uint32_t initial_time_us;   /* the MCU clock at boot (to test its wrap) */
+    FILE *trace;                /* timing events for benchmarks (--trace), or NULL */
 } hosted_settings;
 
 extern hosted_settings hosted;

@@ -2,8 +2,12 @@
  * `pty: /dev/pts/N`), its robot simulated. Options:
  *   --seed N  --pose X,Y,THETA  --on-blocks  --truth-out PATH  --boot-count-file PATH
  *   --motor-reversed L|R  --encoder-reversed L|R  --swapped  --initial-time-us N
- *   --duration-s S
- * It stops with exit 0 on SIGTERM or SIGINT (or after --duration-s). */
+ *   --duration-s S  --trace PATH
+ * It stops with exit 0 on SIGTERM or SIGINT (or after --duration-s).
+ *
+ * --trace appends one line per event, stamped with hal_time_us() (T, the MCU clock):
+ *   rx T 00        a frame delimiter read from the UART (hal_uart_read returned 0x00)
+ *   duty T D0 D1   a hal_motor_drive call changed a duty (-1..1: duty / HAL_DUTY_MAX) */
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -63,6 +67,11 @@ int main(int argc, char **argv) {
             hosted.initial_time_us = (uint32_t)strtoul(value, NULL, 10);
         else if (strcmp(arg, "--duration-s") == 0)
             duration_s = strtod(value, NULL);
+        else if (strcmp(arg, "--trace") == 0) {
+            hosted.trace = fopen(value, "a");
+            if (!hosted.trace)
+                usage("--trace: cannot open the file");
+        }
         else
             usage("unknown option (see the comment at the top of main.c)");
     }
@@ -80,5 +89,7 @@ int main(int argc, char **argv) {
     }
     if (hosted.truth_out)
         fclose(hosted.truth_out);
+    if (hosted.trace)
+        fclose(hosted.trace);
     return 0;
 }
