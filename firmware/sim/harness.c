@@ -6,6 +6,7 @@
  *   zf-avr-sim --elf PATH [--seed N] [--pose X,Y,THETA] [--on-blocks]
  *              [--truth-out PATH] [--motor-reversed L|R] [--encoder-reversed L|R]
  *              [--swapped] [--report-stack] [--duration-s S] [--eeprom PATH]
+ *              [--trace PATH] [--hang-at-s S]
  *
  * Prints "pty: /dev/pts/N" once the serial link is ready; runs until SIGTERM or SIGINT
  * (exit 0) or for S simulated seconds. Exit 2: bad option or unreadable ELF; exit 3:
@@ -14,6 +15,21 @@
  * on stderr). The truth lines carry, besides the pose and body rates, wheel_rad_s
  * [left, right], enc_counts [channel 0, 1] and duty [channel 0, 1]. ZF_AVR_SIM_LOG=4
  * in the environment shows simavr's trace on stderr.
+ *
+ * --trace PATH appends, for `fleet bench firmware`, one line per event, stamped with the
+ * AVR's cycle count in microseconds (T, cycles / 16 at 16 MHz, since the simulation began):
+ *   rx T XX          a byte the UART delivered: the firmware read XX (hex) out of UDR0
+ *                    (simavr raises RXC for each host byte at the line rate)
+ *   duty T D0 D1     the motor duties (-1..1, as the truth lines' duty) changed: after any
+ *                    write to OCR1A/B, TCCR1A/B, or PORTB/D or DDRB/D (direction, standby)
+ *   idle T A C       every 100 simulated ms: A cycles spent asleep (SLEEP) of C since start
+ *   end T W U A C L  at exit: W wall seconds and U CPU seconds of the run, A and C as
+ *                    idle's, L ms of lag dropped (simulated seconds / W: the speed
+ *                    against real time)
+ *
+ * --hang-at-s S hangs the firmware S simulated seconds in (every interrupt source it
+ * sleeps on is switched off), so that its hardware watchdog resets it, for the test that
+ * a host sees such a reset through the boot counter.
  *
  * The firmware must: paint its stack with 0xC5 in .init1 (for --report-stack), drive
  * the motors with Timer1's OC1A/OC1B in a PWM mode (the board's: 8-bit fast PWM, TOP
@@ -61,6 +77,12 @@
 #define AVR_EM_AVR 83u
 #define STACK_PAINT 0xC5u
 #define TRUTH_EVERY_STEPS 10u          /* one truth line per 10 ms */
+#define TRACE_IDLE_EVERY_STEPS 100u    /* one idle line per 100 ms */
+#define REG_UCSR0A 0xC0u
+#define REG_UCSR0B 0xC1u
+#define REG_UDR0 0xC6u
+#define UCSR0A_RXC 0x80u
+#define UCSR0B_RXEN 0x10u
 #define MAX_LAG_NS 50000000ull         /* behind the wall clock by more: drop the lag */
 
 typedef struct {
@@ -68,11 +90,13 @@ typedef struct {
     const char *elf_path;
     const char *truth_path;
     const char *eeprom_path;
+    const char *trace_path;
     uint64_t seed;
     double pose[3];
     robot_params params;
     bool report_stack;
     uint64_t duration_steps; /* 0: until a signal */
+    uint64_t hang_at_step;   /* 0: never; else the step at which the firmware is hung */
 
     avr_t *avr;
     elf_firmware_t fw;
@@ -83,12 +107,18 @@ typedef struct {
     twi_fix twi;
     uart_bridge uart;
     FILE *truth;
+    FILE *trace;
+    double trace_duty[2];        /* the duties of the last duty line */
+    avr_io_read_t udr_read;      /* simavr's own UDR0 read handler, which the trace wraps */
+    void *udr_param;
 
     avr_cycle_count_t cycles_per_ms;
     avr_cycle_count_t last_step_cycle;
     uint64_t steps;
     double duty[2];
     uint64_t wall_base_ns; /* wall-clock time of AVR cycle 0 */
+    uint64_t wall_start_ns; /* when the run began (wall_base_ns moves with dropped lag) */
+    avr_cycle_count_t asleep_cycles; /* cycles the AVR spent in SLEEP, since the start */
     uint64_t lag_dropped_ns;
     bool reset_seen;
     bool io_pending;
@@ -122,13 +152,17 @@ static void usage(FILE *out)
     fputs("usage: " PROG " --elf PATH [--seed N] [--pose X,Y,THETA] [--on-blocks]\n"
           "       [--truth-out PATH] [--motor-reversed L|R] [--encoder-reversed L|R]\n"
           "       [--swapped] [--report-stack] [--duration-s S] [--eeprom PATH]\n"
+          "       [--trace PATH] [--hang-at-s S]\n"
           "Runs an ATmega328P firmware ELF in simavr on the uno_tb6612 board around the\n"
           "simulated robot; prints \"pty: PATH\" (the serial link), then runs until SIGTERM\n"
           "or SIGINT, or for S simulated seconds. --truth-out appends one JSON line per\n"
           "10 ms: t_s, x_m, y_m, theta_rad, v_m_s, omega_rad_s, wheel_rad_s [left, right],\n"
           "enc_counts [ch0, ch1], duty [ch0, ch1]. --report-stack prints, at exit,\n"
           "stack_high_water_bytes and ram_static_bytes. --eeprom keeps the AVR's EEPROM\n"
-          "in a file across runs (loaded at start if it exists, saved at exit).\n",
+          "in a file across runs (loaded at start if it exists, saved at exit).\n"
+          "--trace appends timing events for benchmarks, stamped in simulated us: rx T XX\n"
+          "(a byte the firmware read from the UART), duty T D0 D1 (the duties changed),\n"
+          "idle T ASLEEP CYCLES (every 100 ms), end T WALL_S CPU_S ASLEEP CYCLES LAG_MS.\n",
           out);
 }
 
@@ -210,7 +244,7 @@ static double parse_double(const char *opt, const char *arg)
 static void parse_options(harness *h, int argc, char **argv)
 {
     enum { O_ELF = 1, O_SEED, O_POSE, O_BLOCKS, O_TRUTH, O_MREV, O_EREV, O_SWAP, O_STACK,
-           O_DUR, O_EEPROM, O_HELP };
+           O_DUR, O_EEPROM, O_TRACE, O_HANG, O_HELP };
     static const struct option opts[] = {
         {"elf", required_argument, NULL, O_ELF},
         {"seed", required_argument, NULL, O_SEED},
@@ -223,6 +257,8 @@ static void parse_options(harness *h, int argc, char **argv)
         {"report-stack", no_argument, NULL, O_STACK},
         {"duration-s", required_argument, NULL, O_DUR},
         {"eeprom", required_argument, NULL, O_EEPROM},
+        {"trace", required_argument, NULL, O_TRACE},
+        {"hang-at-s", required_argument, NULL, O_HANG},
         {"help", no_argument, NULL, O_HELP},
         {NULL, 0, NULL, 0},
     };
@@ -290,6 +326,17 @@ static void parse_options(harness *h, int argc, char **argv)
         }
         case O_EEPROM:
             h->eeprom_path = optarg;
+            break;
+        case O_HANG: {
+            double s = parse_double("--hang-at-s", optarg);
+            if (!(s > 0.0) || s > 1e7) {
+                die("--hang-at-s must be positive, not '%s'", optarg);
+            }
+            h->hang_at_step = (uint64_t)(s * 1000.0 + 0.5);
+            break;
+        }
+        case O_TRACE:
+            h->trace_path = optarg;
             break;
         case O_HELP:
             usage(stdout);
@@ -444,6 +491,78 @@ static void report_stack(harness *h)
     fflush(stdout);
 }
 
+/* ---- the trace (--trace) ---- */
+
+static double trace_us(const avr_t *avr)
+{
+    return (double)avr->cycle * 1e6 / (double)avr->frequency;
+}
+
+/* After a write to a register the duties depend on (simavr raises a register's "all" IRQ
+ * once its own handler has stored the value): a duty line if either duty changed. */
+static void on_drive_register(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)value;
+    harness *h = param;
+    const double d0 = drive_duty(&h->drv, 0), d1 = drive_duty(&h->drv, 1);
+    if (d0 != h->trace_duty[0] || d1 != h->trace_duty[1]) {
+        h->trace_duty[0] = d0;
+        h->trace_duty[1] = d1;
+        fprintf(h->trace, "duty %.4f %.6f %.6f\n", trace_us(h->avr), d0, d1);
+    }
+}
+
+/* simavr's UDR0 read handler, wrapped: a read that takes a byte (RXEN on and RXC raised,
+ * as simavr's handler checks; otherwise it returns 0 and nothing was received). */
+static uint8_t trace_udr_read(struct avr_t *avr, avr_io_addr_t addr, void *param)
+{
+    harness *h = param;
+    const bool byte = (avr->data[REG_UCSR0A] & UCSR0A_RXC) && (avr->data[REG_UCSR0B] & UCSR0B_RXEN);
+    const uint8_t v = h->udr_read(avr, addr, h->udr_param);
+    if (byte) {
+        fprintf(h->trace, "rx %.4f %02x\n", trace_us(avr), v);
+    }
+    return v;
+}
+
+static void trace_attach(harness *h)
+{
+    avr_t *avr = h->avr;
+    const avr_io_addr_t udr = AVR_DATA_TO_IO(REG_UDR0);
+    if (!avr->io[udr].r.c) {
+        die("--trace: simavr has no UDR0 read handler to wrap");
+    }
+    h->udr_read = avr->io[udr].r.c;
+    h->udr_param = avr->io[udr].r.param;
+    avr->io[udr].r.c = trace_udr_read;
+    avr->io[udr].r.param = h;
+    /* DDRB, PORTB, DDRD, PORTD, TCCR1A, TCCR1B, OCR1AL/H, OCR1BL/H: what drive_duty reads */
+    static const avr_io_addr_t regs[] = {0x24, 0x25, 0x2A, 0x2B, 0x80, 0x81, 0x88, 0x89,
+                                         0x8A, 0x8B};
+    for (size_t i = 0; i < sizeof regs / sizeof regs[0]; i++) {
+        avr_irq_register_notify(avr_iomem_getirq(avr, regs[i], NULL, AVR_IOMEM_IRQ_ALL),
+                                on_drive_register, h);
+    }
+    h->trace_duty[0] = drive_duty(&h->drv, 0);
+    h->trace_duty[1] = drive_duty(&h->drv, 1);
+    fprintf(h->trace, "duty %.4f %.6f %.6f\n", trace_us(avr), h->trace_duty[0],
+            h->trace_duty[1]);
+}
+
+static void trace_end(harness *h)
+{
+    struct timespec cpu;
+    clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &cpu);
+    const double wall_s = (double)(wall_ns() - h->wall_start_ns) / 1e9;
+    const double cpu_s = (double)cpu.tv_sec + (double)cpu.tv_nsec / 1e9;
+    fprintf(h->trace, "end %.4f %.6f %.6f %llu %llu %.1f\n", trace_us(h->avr), wall_s, cpu_s,
+            (unsigned long long)h->asleep_cycles, (unsigned long long)h->avr->cycle,
+            (double)h->lag_dropped_ns / 1e6);
+    fclose(h->trace);
+    h->trace = NULL;
+}
+
 /* ---- time and the model ---- */
 
 static void write_truth(harness *h)
@@ -477,10 +596,30 @@ static void pace(harness *h)
     }
 }
 
+/* --hang-at-s: a firmware that hangs, as a real one might (a bug, a stuck bus): every
+ * interrupt source it sleeps on is switched off, so its main loop sleeps for ever and no
+ * longer feeds the hardware watchdog, which resets the MCU; after the reset the firmware
+ * turns them on again. Data-space addresses of the ATmega328P's enable registers. */
+static void hang_firmware(avr_t *avr)
+{
+    static const uint16_t enables[] = {
+        0x6E, 0x6F, 0x70, /* TIMSK0, TIMSK1, TIMSK2 */
+        0x3D, 0x68,       /* EIMSK, PCICR */
+    };
+    for (size_t i = 0; i < sizeof enables / sizeof enables[0]; i++) {
+        avr->data[enables[i]] = 0;
+    }
+    avr->data[0xC1] &= (uint8_t)~0xE0u; /* UCSR0B: RXCIE0, TXCIE0, UDRIE0 */
+    avr->data[0xBC] &= (uint8_t)~0x01u; /* TWCR: TWIE */
+    fprintf(stderr, "zf-avr-sim: firmware hung (--hang-at-s): every interrupt source off\n");
+}
+
 static avr_cycle_count_t step_timer(struct avr_t *avr, avr_cycle_count_t when, void *param)
 {
-    (void)avr;
     harness *h = param;
+    if (h->hang_at_step && h->steps + 1 == h->hang_at_step) {
+        hang_firmware(avr);
+    }
     h->duty[0] = drive_duty(&h->drv, 0);
     h->duty[1] = drive_duty(&h->drv, 1);
     robot_model_step(&h->model, 0.001, h->duty[0], h->duty[1]);
@@ -490,6 +629,10 @@ static avr_cycle_count_t step_timer(struct avr_t *avr, avr_cycle_count_t when, v
     if (h->truth && h->steps % TRUTH_EVERY_STEPS == 0) {
         write_truth(h);
     }
+    if (h->trace && h->steps % TRACE_IDLE_EVERY_STEPS == 0) {
+        fprintf(h->trace, "idle %.4f %llu %llu\n", trace_us(h->avr),
+                (unsigned long long)h->asleep_cycles, (unsigned long long)h->avr->cycle);
+    }
     if (h->duration_steps && h->steps >= h->duration_steps) {
         g_stop = 1;
     }
@@ -498,7 +641,8 @@ static avr_cycle_count_t step_timer(struct avr_t *avr, avr_cycle_count_t when, v
     return when + h->cycles_per_ms;
 }
 
-/* simavr calls this when the AVR sleeps, with the cycles until the next timer event. */
+/* simavr calls this when the AVR sleeps, with the cycles until the next timer event
+ * (which it then adds to the clock, with the SLEEP instruction's own cycle). */
 static void harness_sleep(struct avr_t *avr, avr_cycle_count_t how_long)
 {
     harness *h = &g_h;
@@ -507,6 +651,7 @@ static void harness_sleep(struct avr_t *avr, avr_cycle_count_t how_long)
     for (;;) {
         uint64_t now = wall_ns();
         if (now >= deadline || g_stop) {
+            h->asleep_cycles += how_long;
             return;
         }
         if (uart_bridge_wait(&h->uart, deadline - now)) {
@@ -518,6 +663,7 @@ static void harness_sleep(struct avr_t *avr, avr_cycle_count_t how_long)
                                                          : 0;
             const avr_cycle_count_t lo = avr->cycle + 1, hi = avr->cycle + 1 + how_long;
             at = at < lo ? lo : at > hi ? hi : at;
+            h->asleep_cycles += at - lo;
             avr->cycle = at - 1 - how_long;
             h->io_pending = true;
             return;
@@ -591,6 +737,12 @@ int main(int argc, char **argv)
             die("cannot open --truth-out '%s': %s", h->truth_path, strerror(errno));
         }
     }
+    if (h->trace_path) {
+        h->trace = fopen(h->trace_path, "a");
+        if (!h->trace) {
+            die("cannot open --trace '%s': %s", h->trace_path, strerror(errno));
+        }
+    }
 
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
@@ -611,6 +763,9 @@ int main(int argc, char **argv)
     drive_attach(&h->drv, avr, &h->model);
     twi_fix_attach(&h->twi, avr);
     mpu6050_attach(&h->imu, avr, &h->model, (uint8_t)BOARD_IMU_I2C_ADDRESS);
+    if (h->trace) {
+        trace_attach(h);
+    }
     avr->sleep = harness_sleep;
     h->core_reset = avr->reset;
     avr->reset = on_core_reset;
@@ -622,6 +777,7 @@ int main(int argc, char **argv)
 
     int code = 0;
     h->wall_base_ns = wall_ns();
+    h->wall_start_ns = h->wall_base_ns;
     while (!g_stop) {
         /* simavr moves the pc past a crashing instruction: keep where it started. */
         const avr_flashaddr_t pc = avr->pc;
@@ -644,6 +800,9 @@ int main(int argc, char **argv)
     }
 
     uart_bridge_flush(&h->uart);
+    if (h->trace) {
+        trace_end(h);
+    }
     if (h->eeprom_path) {
         save_eeprom(h);
     }
