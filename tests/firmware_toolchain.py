@@ -5,6 +5,8 @@ skipped with the reason, unless CI=true, where a missing toolchain fails it."""
 from __future__ import annotations
 
 import os
+import subprocess
+from pathlib import Path
 
 import pytest
 
@@ -34,3 +36,19 @@ def built(impl: str) -> None:
             _built[impl] = str(err)
     if _built[impl] is not None:
         pytest.fail(_built[impl])
+
+
+FLASH_BYTES, RAM_BYTES = 32768, 2048  # the ATmega328P's
+
+
+def avr_sections(elf: Path) -> dict[str, int]:
+    """Each section's size in bytes, as `avr-size -A` gives them (read here on its own,
+    so that the tests do not check the firmware's figures with the code that made them)."""
+    out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True,
+                         check=True).stdout  # fmt: skip
+    sizes = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0].startswith(".") and parts[1].isdigit():
+            sizes[parts[0]] = int(parts[1])
+    return sizes

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 from firmware_toolchain import built, require_toolchain
+from raw_host import RawHost
 
 from firmware_bridge import firmware_process as fp
 
@@ -73,6 +74,14 @@ class Device:
             said = self._process.stop()
             self._process = None
             assert "runtime error" not in said and "AddressSanitizer" not in said, said
+
+
+@pytest.fixture
+def host(device) -> Iterator[RawHost]:
+    """A raw-frame host on the device's pty."""
+    raw = RawHost(device.path)
+    yield raw
+    raw.close()
 
 
 @pytest.fixture(params=IMPLS)

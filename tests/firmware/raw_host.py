@@ -12,7 +12,7 @@ import serial
 
 from firmware_bridge.cobs import cobs_encode
 from firmware_bridge.codec import Decoded, StreamDecoder, encode
-from firmware_bridge.messages import Hello, HelloReply, Message, Telemetry
+from firmware_bridge.messages import GetStats, Hello, HelloReply, Message, Stats, Telemetry
 from fleet import defaults
 
 VERSION = defaults.SERIAL_PROTOCOL_VERSION
@@ -87,6 +87,14 @@ class RawHost:
         reply = self.wait(HelloReply, since=mark)
         assert isinstance(reply, HelloReply)
         return reply
+
+    def stats(self) -> Stats:
+        """Ask for STATS and wait for the answer."""
+        mark = self.mark()
+        self.send(GetStats())
+        found = self.wait(Stats, since=mark)
+        assert isinstance(found, Stats)
+        return found
 
     def telemetry(self, timeout_s: float = 3.0, since: int | None = None,
                   where: Callable[[Telemetry], bool] = lambda t: True) -> Telemetry:  # fmt: skip

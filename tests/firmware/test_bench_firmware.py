@@ -9,26 +9,12 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 
-from firmware_toolchain import built, require_toolchain
+from firmware_toolchain import FLASH_BYTES, RAM_BYTES, avr_sections, built, require_toolchain
 
 from firmware_bridge import firmware_process as fp
 from firmware_bridge.firmware_bench import IMPLS, KEYS
 from fleet.cli import main
-
-FLASH_BYTES, RAM_BYTES = 32768, 2048
-
-
-def _sections(elf) -> dict[str, int]:
-    out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True,
-                         check=True).stdout  # fmt: skip
-    sizes = {}
-    for line in out.splitlines():
-        parts = line.split()
-        if len(parts) == 3 and parts[0].startswith(".") and parts[1].isdigit():
-            sizes[parts[0]] = int(parts[1])
-    return sizes
 
 
 def _number(value: object) -> bool:
@@ -69,7 +55,7 @@ def test_a_short_run_reports_every_figure_for_every_implementation(capsys):
     assert set(idle) == {"50hz", "max_hz"}
     assert _number(idle["50hz"]) and _number(idle["max_hz"])
     assert 0 < idle["max_hz"] <= idle["50hz"] <= 1, idle  # more telemetry, more work
-    sections = _sections(fp.AVR_ELF)
+    sections = avr_sections(fp.AVR_ELF)
     flash = sections[".text"] + sections[".data"]
     static = sections[".data"] + sections[".bss"] + sections.get(".noinit", 0)
     assert avr["flash_bytes"] == flash

@@ -5,32 +5,18 @@ busy on every path that goes deep: replies, refusals, telemetry at the link's ma
 
 from __future__ import annotations
 
-import subprocess
 import time
 
-from firmware_toolchain import built
+from firmware_toolchain import FLASH_BYTES, RAM_BYTES, avr_sections, built
 from raw_host import RawHost, raw_frame
 
 from firmware_bridge import firmware_process as fp
 from firmware_bridge.messages import Configure, GetStats, Ping, SetWheelSpeeds, Stats
 
-FLASH_BYTES, RAM_BYTES = 32768, 2048
-
-
-def _sections(elf) -> dict[str, int]:
-    out = subprocess.run(["avr-size", "-A", str(elf)], capture_output=True, text=True,
-                         check=True).stdout  # fmt: skip
-    sizes = {}
-    for line in out.splitlines():
-        parts = line.split()
-        if len(parts) == 3 and parts[0].startswith(".") and parts[1].isdigit():
-            sizes[parts[0]] = int(parts[1])
-    return sizes
-
 
 def test_flash_and_ram_with_the_stack_stay_within_the_budget(tmp_path):
     built("avr")
-    sections = _sections(fp.AVR_ELF)
+    sections = avr_sections(fp.AVR_ELF)
     flash = sections[".text"] + sections.get(".data", 0)
     static_ram = sections.get(".data", 0) + sections.get(".bss", 0) + sections.get(".noinit", 0)
     process = fp.FirmwareProcess("avr", fp.RobotOptions(), tmp_path / "truth.jsonl",

@@ -21,7 +21,6 @@ from firmware_bridge.messages import (
     ConfigureReply,
     Fault,
     FaultCode,
-    GetStats,
     Hello,
     HelloReply,
     Ping,
@@ -36,21 +35,6 @@ from firmware_bridge.messages import (
 from firmware_bridge.protocol_doc import VECTORS
 
 TWO_PI = 2.0 * math.pi
-
-
-@pytest.fixture
-def host(device):
-    raw = RawHost(device.path)
-    yield raw
-    raw.close()
-
-
-def _stats(host: RawHost) -> Stats:
-    mark = host.mark()
-    host.send(GetStats())
-    stats = host.wait(Stats, since=mark)
-    assert isinstance(stats, Stats)
-    return stats
 
 
 def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host):
@@ -90,7 +74,7 @@ def test_commands_before_the_handshake_are_refused_stop_ping_and_stats_obeyed(ho
     mark = host.mark()
     host.send(Ping(0x12345678), seq=3)
     assert host.wait(Pong, since=mark).token == 0x12345678
-    assert isinstance(_stats(host), Stats)
+    assert isinstance(host.stats(), Stats)
 
 
 def test_a_hello_of_another_version_is_answered_and_opens_no_session(host):
@@ -101,7 +85,7 @@ def test_a_hello_of_another_version_is_answered_and_opens_no_session(host):
     mark = host.mark()
     host.send(SetWheelSpeeds(1.0, 1.0), seq=1)
     assert host.wait(Fault, since=mark).code == FaultCode.HANDSHAKE_REQUIRED
-    assert _stats(host).rx_version == 1
+    assert host.stats().rx_version == 1
 
 
 def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
@@ -126,7 +110,7 @@ def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
     a = host.telemetry()
     b = host.telemetry(where=lambda t: t.mcu_time_us > a.mcu_time_us)
     assert abs((b.mcu_time_us - a.mcu_time_us) - 10_000) <= 1000
-    stats = _stats(host)
+    stats = host.stats()
     assert stats.rx_bad_crc == stats.rx_bad_length == stats.rx_unknown_type == 0
 
 
@@ -226,7 +210,7 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     flagged = host.telemetry(since=before, where=lambda t: t.status & StatusFlag.RX_ERROR)
     assert flagged.status & StatusFlag.RX_ERROR
     host.seq = 10
-    stats = _stats(host)
+    stats = host.stats()
     assert (stats.rx_bad_crc, stats.rx_stuffing, stats.rx_bad_length, stats.rx_oversize,
             stats.rx_version) == (1, 1, 1, 1, 1)  # fmt: skip
     assert stats.rx_seq_gaps == 3  # a rejected frame counts once, as its rejection
@@ -243,7 +227,7 @@ def test_a_new_session_resets_the_command_seq_and_counts_no_lost_frames(host):
     assert host.telemetry(where=lambda t: t.last_command_seq == 5).last_command_seq == 5
     host.handshake()  # a new host: seq 0 again
     assert host.telemetry(where=lambda t: t.last_command_seq == 0).last_command_seq == 0
-    assert _stats(host).rx_seq_gaps == 0
+    assert host.stats().rx_seq_gaps == 0
 
 
 def test_garbage_without_a_delimiter_costs_only_the_frame_it_is_in(host):
@@ -254,7 +238,7 @@ def test_garbage_without_a_delimiter_costs_only_the_frame_it_is_in(host):
     host.seq += 1
     host.send(Ping(12))
     assert host.wait(Pong, since=mark, where=lambda p: p.token == 12).token == 12
-    assert _stats(host).rx_bad_crc + _stats(host).rx_stuffing >= 1
+    assert host.stats().rx_bad_crc + host.stats().rx_stuffing >= 1
 
 
 def test_fault_replies_are_limited_and_the_rest_counted(host):
@@ -267,17 +251,17 @@ def test_fault_replies_are_limited_and_the_rest_counted(host):
     faults = host.of(Fault, mark)
     assert all(f.code == FaultCode.NON_FINITE_COMMAND for f in faults)
     assert FAULT_REPLY_BURST <= len(faults) <= FAULT_REPLY_BURST + 7  # 20/s refill over 0.3 s
-    stats = _stats(host)
+    stats = host.stats()
     assert stats.faults_sent + stats.faults_suppressed == 20
     assert stats.faults_sent == len(faults)
 
 
 def test_the_boot_counter_counts_a_restart(device, host):
-    before = _stats(host).boot_count
+    before = host.stats().boot_count
     host.close()
     device.boot()
     again = RawHost(device.path)
     try:
-        assert _stats(again).boot_count == before + 1
+        assert again.stats().boot_count == before + 1
     finally:
         again.close()

@@ -16,14 +16,12 @@ from firmware_bridge.messages import (
     ConfigureReply,
     Fault,
     FaultCode,
-    GetStats,
     Hello,
     HelloReply,
     Ping,
     Pong,
     SetWheelSpeeds,
     SetWiring,
-    Stats,
     StatusFlag,
     Stop,
     Telemetry,
@@ -31,21 +29,6 @@ from firmware_bridge.messages import (
 )
 
 TWO_PI = 2.0 * math.pi
-
-
-@pytest.fixture
-def host(device):
-    raw = RawHost(device.path)
-    yield raw
-    raw.close()
-
-
-def _stats(host: RawHost) -> Stats:
-    mark = host.mark()
-    host.send(GetStats())
-    found = host.wait(Stats, since=mark)
-    assert isinstance(found, Stats)
-    return found
 
 
 @pytest.mark.parametrize("version", [1, 4])
@@ -69,7 +52,7 @@ def test_a_version_2_host_gets_a_version_2_session(host):
     mark = host.mark()
     host.send(Configure(5, 50))  # refused the version-2 way: a FAULT
     assert host.wait(Fault, since=mark).code == FaultCode.CONFIG_OUT_OF_RANGE
-    stats = _stats(host)  # decoded with the 34-byte layout, or it would not arrive
+    stats = host.stats()  # decoded with the 34-byte layout, or it would not arrive
     assert stats.rx_unknown_type == 1
     host.pump(0.1)
     assert host.decoder.stats.rejected_total == 0  # nothing of version 3 was sent
@@ -89,7 +72,7 @@ def test_configure_is_confirmed_and_never_lost_after_a_flood_of_bad_commands(hos
     replies = host.of(ConfigureReply, mark)
     assert len(replies) < 10 and replies[-1].related_seq == 17
     assert (replies[-1].result, replies[-1].telemetry_hz) == (0, 29)
-    assert _stats(host).faults_suppressed >= 10 - len(replies)
+    assert host.stats().faults_suppressed >= 10 - len(replies)
 
 
 def test_refusals_before_the_handshake_are_never_lost(host):
@@ -111,7 +94,7 @@ def test_duplicates_and_corrupted_frames_are_not_gaps(host):
     host.send_bytes(encode(Ping(3), 3) + encode(Ping(7), 7))  # 4, 5, 6 never came
     host.wait(Pong, since=mark, where=lambda p: p.token == 7)
     host.seq = 8
-    stats = _stats(host)
+    stats = host.stats()
     assert (stats.rx_duplicates, stats.rx_seq_gaps, stats.rx_bad_crc) == (1, 3, 1)
     assert len(host.of(Pong)) == 4  # the repeated frame was acted on too
 
@@ -125,7 +108,7 @@ def test_a_watchdog_trip_stops_and_stop_clears_the_trip(host):
     seq = host.send(Stop())
     back = host.telemetry(where=lambda t: t.last_command_seq == seq)
     assert back.status & StatusFlag.STOPPED and not back.status & StatusFlag.WATCHDOG_TRIPPED
-    stats = _stats(host)
+    stats = host.stats()
     assert stats.watchdog_trips >= 1  # this one (and boot's own, had it come first)
     assert stats.frames_rx >= 5  # the handshake, the commands, and this GET_STATS
 
