@@ -36,19 +36,23 @@ from firmware_bridge.link import (
     LinkDownError,
     LinkState,
     SerialLink,
+    checked_wiring,
     limited_wheel_speeds,
     validate_hello_reply,
     wheel_speed_limit_rad_s,
 )
 from firmware_bridge.messages import (
+    ConfigureReply,
     GetStats,
     Hello,
     HelloReply,
     Message,
     SetWheelSpeeds,
+    SetWiring,
     Stats,
     Stop,
     Telemetry,
+    wiring_names,
 )
 from firmware_bridge.sim_firmware.config import FirmwareConfig, firmware_config_from_options
 from firmware_bridge.sim_firmware.line_noise import LineNoise
@@ -150,13 +154,15 @@ def _truth_of(model: FirmwareModel) -> TrueState:
 class SimPtyMotorController(SerialMotorController):
     """A `PtyFirmwareServer` in this process and the real `SerialLink` to its pty."""
 
-    def __init__(self, config: FirmwareConfig, seed: int, record: Path | None = None) -> None:
+    def __init__(
+        self, config: FirmwareConfig, seed: int, record: Path | None = None, wiring: int = 0
+    ) -> None:
         from firmware_bridge.sim_firmware.pty_server import PtyFirmwareServer
 
         self._server = PtyFirmwareServer(config, seed)
         self._record = record
         self._server.start()
-        super().__init__(self._server.address)
+        super().__init__(self._server.address, wiring=wiring)
 
     def truth(self) -> TrueState | None:
         with self._server.lock:
@@ -178,9 +184,10 @@ class LoopbackMotorController:
 
     def __init__(
         self, config: FirmwareConfig, seed: int, clock: Clock = time.monotonic,
-        record: Path | None = None,
+        record: Path | None = None, wiring: int = 0,
     ) -> None:  # fmt: skip
         self.model = FirmwareModel(config, seed)
+        self.wiring = checked_wiring(wiring)  # the robot's wiring corrections (SET_WIRING)
         self.firmware: HelloReply | None = None
         self.mcu_stats: Stats | None = None
         self._next_stats_s = float("inf")
@@ -224,10 +231,32 @@ class LoopbackMotorController:
         validate_hello_reply(reply)
         self.firmware = reply
         self._to_host.use_version(reply.protocol_version)
+        self._correct_wiring(reply)
         if reply.protocol_version >= 2:
             self._ask_stats()
         self._set_state(LinkState.CONNECTED)
         return reply
+
+    def _correct_wiring(self, reply: HelloReply) -> None:
+        """SET_WIRING after the handshake, as SerialLink does (version 3; an older firmware
+        cannot correct wiring, so corrections asked of it are an error)."""
+        if reply.protocol_version < 3:
+            if self.wiring:
+                raise FleetError(
+                    f"loopback firmware speaks protocol version {reply.protocol_version}: "
+                    f"it cannot correct this robot's wiring ({wiring_names(self.wiring)})"
+                )
+            return
+        for _ in range(_HELLO_TRIES):  # a noisy line may lose it, as SerialLink repeats it
+            replies = self._exchange(SetWiring(self.wiring))
+            answers = [m for m in replies if isinstance(m, ConfigureReply)]
+            if answers:
+                break
+        if not answers or answers[0].result != 0 or answers[0].wiring != self.wiring:
+            raise FleetError(
+                f"loopback firmware did not take the wiring corrections "
+                f"{wiring_names(self.wiring)}: {answers or 'no reply'}"
+            )
 
     def _hello(self, version: int) -> HelloReply:
         for _ in range(_HELLO_TRIES):  # a noisy line may lose one, as SerialLink repeats it
@@ -402,16 +431,19 @@ def check_motor_url(url: str) -> str:
     return url
 
 
-def open_motor_controller(url: str, clock: Clock = time.monotonic) -> MotorController:
-    """The motor controller a URL names (not yet opened: call `open()`)."""
+def open_motor_controller(
+    url: str, clock: Clock = time.monotonic, wiring: int = 0
+) -> MotorController:
+    """The motor controller a URL names (not yet opened: call `open()`); `wiring` are the
+    robot's wiring corrections (WiringFlag bits), sent after every handshake."""
     scheme = url.partition("://")[0] if "://" in url else ""
     if scheme in SIM_SCHEMES:
         scheme, seed, record, config = parse_sim_url(url)
         if scheme == "loopback":
-            return LoopbackMotorController(config, seed, clock, record)
-        return SimPtyMotorController(config, seed, record)
+            return LoopbackMotorController(config, seed, clock, record, wiring)
+        return SimPtyMotorController(config, seed, record, wiring)
     if scheme in defaults.FIRMWARE_PROCESS_SCHEMES:
         from firmware_bridge.process_motor import ProcessMotorController
 
-        return ProcessMotorController(url)
-    return SerialMotorController(url)
+        return ProcessMotorController(url, wiring)
+    return SerialMotorController(url, wiring=wiring)

@@ -90,13 +90,13 @@ def parse_process_url(url: str) -> tuple[str, RobotOptions, Path | None, Path | 
 class ProcessMotorController(SerialMotorController):
     """A firmware process, started here, and the real `SerialLink` to its pty."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, wiring: int = 0) -> None:
         impl, robot, record, elf = parse_process_url(url)
         self._folder = tempfile.TemporaryDirectory(prefix=f"zf-{impl}-")
         self._process = FirmwareProcess(impl, robot, Path(self._folder.name) / "truth.jsonl", elf)
         self._record = record
         self._sent: list[ReceivedMessage] = []
-        super().__init__(self._process.device_path)
+        super().__init__(self._process.device_path, wiring=wiring)
 
     def set_wheel_speeds(self, left_rad_s: float, right_rad_s: float) -> int:
         seq = super().set_wheel_speeds(left_rad_s, right_rad_s)

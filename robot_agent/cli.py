@@ -94,7 +94,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         clock = AgentClock(args.sim_time)
         # A simulated motor controller runs on the agent's clock (simulated in lockstep).
-        motor = open_motor_controller(config.motor_controller, clock=clock.motor_s)
+        motor = open_motor_controller(
+            config.motor_controller, clock=clock.motor_s, wiring=config.wiring.flags()
+        )
         agent = RobotAgent(config, bus, motor, clock)
         agent.stats.process_start_s = _STARTED_S
         if not args.sim_time:

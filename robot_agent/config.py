@@ -11,6 +11,11 @@
     left_wheel_radius_multiplier = 1.0
     right_wheel_radius_multiplier = 1.0
 
+    [wiring]                               # corrected by the motor controller (protocol v3)
+    left_motor_reversed = false            # a positive duty turns the left wheel backwards
+    right_encoder_reversed = false         # the right encoder counts down driving forward
+    swapped = false                        # the left channels drive and count the right wheel
+
     [timeouts]
     telemetry_timeout_s = 0.1              # no telemetry for this long: the link counts as down
 
@@ -70,6 +75,23 @@ class WheelsConfig(_Strict):
         return DiffDriveGeometry(**self.model_dump())
 
 
+class WiringConfig(_Strict):
+    """What the motor controller corrects of the robot's wiring (SET_WIRING, sent after
+    every handshake): a mis-wired robot drives right without rewiring or reflashing."""
+
+    left_motor_reversed: Annotated[bool, Strict()] = False
+    right_motor_reversed: Annotated[bool, Strict()] = False
+    left_encoder_reversed: Annotated[bool, Strict()] = False
+    right_encoder_reversed: Annotated[bool, Strict()] = False
+    swapped: Annotated[bool, Strict()] = False
+
+    def flags(self) -> int:
+        """The WiringFlag bits these settings ask for."""
+        from firmware_bridge.messages import WiringFlag
+
+        return sum(int(WiringFlag[name.upper()]) for name, on in self.model_dump().items() if on)
+
+
 class TimeoutsConfig(_Strict):
     # no telemetry for this long and the wheels stop: it must be able to trip
     telemetry_timeout_s: _within(0.001, 10.0) = defaults.AGENT_TELEMETRY_TIMEOUT_S
@@ -121,6 +143,7 @@ class RobotAgentConfig(_Strict):
     motor_controller: Annotated[str, Field(min_length=1)]
     initial_pose: tuple[Coordinate, Coordinate, Real] | Literal["first_pose_fix"] = (0.0, 0.0, 0.0)
     wheels: WheelsConfig = WheelsConfig()
+    wiring: WiringConfig = WiringConfig()
     timeouts: TimeoutsConfig = TimeoutsConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     loop: LoopConfig = LoopConfig()

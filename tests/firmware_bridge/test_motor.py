@@ -103,15 +103,17 @@ def test_loopback_handshakes_streams_telemetry_on_its_clock_and_records(tmp_path
     motor.close()
     lines = read_record(record)
     types = [line["type"] for line in lines]
-    # a version-2 host asks for STATS after its handshake, then once a second of its clock
-    assert types[:2] == ["Hello", "GetStats"] and types.count("GetStats") == 2
-    # the second STATS (at 1.1 s) counts every frame before it: HELLO, 2 GET_STATS, 10 commands
+    # the handshake, its wiring (none: sent anyway, as SerialLink does), then STATS after
+    # the handshake and once a second of its clock
+    assert types[:3] == ["Hello", "SetWiring", "GetStats"] and types.count("GetStats") == 2
+    # the second STATS (at 1.1 s) counts every frame before it: HELLO, SET_WIRING,
+    # 2 GET_STATS, 10 commands
     assert motor.mcu_stats is not None
-    assert (motor.mcu_stats.boot_count, motor.mcu_stats.frames_rx) == (1, 13)
-    assert [t for t in types[2:] if t != "GetStats"] == ["SetWheelSpeeds"] * 11 + ["Stop"]
+    assert (motor.mcu_stats.boot_count, motor.mcu_stats.frames_rx) == (1, 14)
+    assert [t for t in types[3:] if t != "GetStats"] == ["SetWheelSpeeds"] * 11 + ["Stop"]
     limit = firmware.max_wheel_speed_rad_s
     assert lines[-2]["left_rad_s"] == limit and lines[-2]["right_rad_s"] == -limit
-    assert lines[2]["mcu_time_us"] == 100_000  # the first command, on the controller's clock
+    assert lines[3]["mcu_time_us"] == 100_000  # the first command, on the controller's clock
 
 
 def test_loopback_commands_fail_cleanly_when_closed():

@@ -163,7 +163,8 @@ def test_a_late_joiner_into_an_estopped_fleet_does_not_move_then_takes_its_place
     assert f"e-stop heard before its first tick; tick {states[0].sim_tick} took it in" in said
     released = next(s.stamp_s for s in states if s.mode != "estop")
     held = [line for t, line in sim_time_of_record(events, "r5", fleet) if t < released]
-    assert held and all(line["type"] in ("Hello", "Stop") for line in held)
+    # held: the handshake (and its wiring, none here) and Stops, never a wheel speed
+    assert held and all(line["type"] in ("Hello", "SetWiring", "GetStats", "Stop") for line in held)
     running = [s for s in states if s.mode == "running"]
     assert running and all(s.front_id == "r4" for s in running)
     first, last = running[0], running[-1]
