@@ -84,12 +84,12 @@ def handler(args: argparse.Namespace) -> int:
 
 def _serve_c_firmware(args: argparse.Namespace, seed: int, options: dict[str, str]) -> int:
     """The reference C firmware in a process of its own, its pty printed, until stopped."""
-    import os
     import tempfile
     from pathlib import Path
 
     from firmware_bridge.firmware_process import FirmwareProcess
     from firmware_bridge.process_motor import parse_process_url
+    from firmware_bridge.sim_firmware.pty_server import make_link, remove_link
     from fleet.errors import FleetError
     from fleet.signals import stop_on_signals
 
@@ -106,12 +106,10 @@ def _serve_c_firmware(args: argparse.Namespace, seed: int, options: dict[str, st
     stop = stop_on_signals()
     with tempfile.TemporaryDirectory(prefix="zf-firmware-") as folder:
         process = FirmwareProcess(args.impl, robot, Path(folder) / "truth.jsonl")
+        device = process.device_path
         try:
-            device = process.device_path
             if args.link is not None:
-                tmp = f"{args.link}.{os.getpid()}.tmp"
-                os.symlink(device, tmp)
-                os.replace(tmp, args.link)
+                make_link(args.link, device)
                 print(f"{args.link} -> {device}", flush=True)
             else:
                 print(device, flush=True)
@@ -120,6 +118,10 @@ def _serve_c_firmware(args: argparse.Namespace, seed: int, options: dict[str, st
                     raise FleetError(f"the {args.impl} firmware stopped: {process.stop()}")
         finally:
             said = process.stop()
-            if args.link is not None and os.path.islink(args.link):
-                os.unlink(args.link)
-    return 0 if not said or "error" not in said.lower() else 2
+            if args.link is not None:
+                remove_link(args.link, device)
+    # a clean stop exits 0 (the harness and the hosted build do on SIGTERM); anything else,
+    # a sanitizer's report say, is the firmware's failure
+    if process.process.returncode != 0:
+        raise FleetError(f"the {args.impl} firmware exited {process.process.returncode}: {said}")
+    return 0

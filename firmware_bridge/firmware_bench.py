@@ -468,12 +468,11 @@ def _empty(impl: str) -> dict[str, Any]:
     return {key: None for key in KEYS} | {"impl": impl}
 
 
-def _measure_c(
-    impl: str, folder: Path, args: argparse.Namespace, progress: Callable[[str], None]
-) -> tuple[dict[str, Any], dict[str, str]]:
-    from fleet.errors import FleetError
-
-    device = _CDevice(impl, folder)
+def _drive_device(
+    device: Any, args: argparse.Namespace, progress: Callable[[str], None]
+) -> tuple[_Host, _Run, Any]:
+    """Drive `device` (a _CDevice or _PythonDevice) through the bench's run; the host, the
+    run, and what the device's stop() returns. The device is stopped whatever happens."""
     try:
         host = _Host(device.path)
         try:
@@ -481,7 +480,17 @@ def _measure_c(
         finally:
             host.close()
     finally:
-        stdout = device.stop()
+        stopped = device.stop()
+    return host, run, stopped
+
+
+def _measure_c(
+    impl: str, folder: Path, args: argparse.Namespace, progress: Callable[[str], None]
+) -> tuple[dict[str, Any], dict[str, str]]:
+    from fleet.errors import FleetError
+
+    device = _CDevice(impl, folder)
+    host, run, stdout = _drive_device(device, args, progress)
     trace = _read_trace(device.trace_path)
     if len(trace.rx0) != host.zeros:
         raise FleetError(
@@ -625,14 +634,7 @@ def _measure_python(
 
     del folder
     device = _PythonDevice()
-    try:
-        host = _Host(device.path)
-        try:
-            run = _drive(host, args, progress)
-        finally:
-            host.close()
-    finally:
-        received = device.stop()
+    host, run, received = _drive_device(device, args, progress)
     # the model received every frame sent, in order (the line is clean: no noise)
     if len(received) != len(host.sent) or any(
         type(r.message) is not type(s.message) for r, s in zip(received, host.sent, strict=True)

@@ -38,7 +38,7 @@ IMPLEMENTATIONS = ("hosted", "avr")  # the C firmware's two ways of running here
 
 def toolchain_missing() -> str | None:
     """What the AVR build and its simulation lack on this machine, or None."""
-    lacking = [tool for tool in ("make", "cc", "avr-gcc") if shutil.which(tool) is None]
+    lacking = [tool for tool in ("make", "cc", "avr-gcc", "avr-size") if shutil.which(tool) is None]
     if not Path("/usr/include/simavr/sim_avr.h").exists():
         lacking.append("the simavr headers")
     if not lacking:

@@ -366,19 +366,26 @@ class LoopbackMotorController:
 SIM_SCHEMES = defaults.SIM_MOTOR_SCHEMES
 
 
-def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:
-    """(scheme, seed, record path, firmware config) of a `loopback://` or `sim-pty://` URL."""
-    scheme, _, rest = url.partition("://")
-    if scheme not in SIM_SCHEMES:
-        raise FleetError(f"{url!r} is not a simulated motor controller ({', '.join(SIM_SCHEMES)})")
+def url_options(url: str) -> dict[str, str]:
+    """A simulated motor controller's OPTIONS: `name=value` pairs after `://`, joined by
+    `&`, each value URL-decoded; FleetError for a pair that is not one, or a name twice."""
     options: dict[str, str] = {}
-    for pair in filter(None, rest.split("&")):
+    for pair in filter(None, url.partition("://")[2].split("&")):
         name, sep, value = pair.partition("=")
         if not sep or not name:
             raise FleetError(f"motor controller {url!r}: option {pair!r} is not name=value")
         if name in options:
             raise FleetError(f"motor controller {url!r}: option {name!r} given twice")
         options[name] = urllib.parse.unquote(value)
+    return options
+
+
+def parse_sim_url(url: str) -> tuple[str, int, Path | None, FirmwareConfig]:
+    """(scheme, seed, record path, firmware config) of a `loopback://` or `sim-pty://` URL."""
+    scheme = url.partition("://")[0]
+    if scheme not in SIM_SCHEMES:
+        raise FleetError(f"{url!r} is not a simulated motor controller ({', '.join(SIM_SCHEMES)})")
+    options = url_options(url)
     known = ["seed", "record", *(p.name for p in CONFIG_PARAMETERS)]  # every one a URL takes
     unknown = [name for name in options if name not in known]
     if unknown:

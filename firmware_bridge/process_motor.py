@@ -15,12 +15,11 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-import urllib.parse
 from pathlib import Path
 
 from firmware_bridge.firmware_process import FirmwareProcess, RobotOptions
 from firmware_bridge.messages import SetWheelSpeeds, Stop
-from firmware_bridge.motor import SerialMotorController, TrueState, write_record
+from firmware_bridge.motor import SerialMotorController, TrueState, url_options, write_record
 from firmware_bridge.sim_firmware.model import ReceivedMessage
 from fleet.errors import FleetError
 from fleet.output import output_file
@@ -42,16 +41,11 @@ def _true(url: str, name: str, text: str) -> bool:
 def parse_process_url(url: str) -> tuple[str, RobotOptions, Path | None, Path | None]:
     """(implementation, robot, record path, ELF path) of a `sim-avr://` or `sim-hosted://`
     URL; FleetError naming what is wrong."""
-    scheme, _, rest = url.partition("://")
+    scheme = url.partition("://")[0]
     if scheme not in SCHEMES:
         raise FleetError(f"{url!r} is not a firmware process ({', '.join(SCHEMES)})")
     impl = SCHEMES[scheme]
-    options: dict[str, str] = {}
-    for pair in filter(None, rest.split("&")):
-        name, sep, value = pair.partition("=")
-        if not sep or not name:
-            raise FleetError(f"motor controller {url!r}: option {pair!r} is not name=value")
-        options[name] = urllib.parse.unquote(value)
+    options = url_options(url)
     known = (*_KNOWN, "elf") if impl == "avr" else _KNOWN
     unknown = [name for name in options if name not in known]
     if unknown:

@@ -51,7 +51,6 @@ static struct {
     rx_state rx;
     uint8_t tx_seq;
     uint8_t session; /* the protocol version of the host's session, 0 before any */
-    bool rx_seq_known;
     uint8_t rx_expected_seq;
     uint8_t rejected_since_good; /* frames rejected since the last that passed (seq rule) */
     uint8_t wiring;              /* SET_WIRING's corrections in force */
@@ -344,11 +343,10 @@ static void track_seq(const rx_frame *f, bool opens_session) {
     uint8_t rejected = fw.rejected_since_good;
     fw.rejected_since_good = 0;
     if (opens_session) { /* the host's seq restarts with its session: no frames lost */
-        fw.rx_seq_known = true;
         fw.rx_expected_seq = (uint8_t)(f->seq + 1u);
         return;
     }
-    if (!fw.session || !fw.rx_seq_known)
+    if (!fw.session)
         return; /* before any session nothing is counted as lost */
     uint8_t ahead = (uint8_t)(f->seq - fw.rx_expected_seq);
     if (ahead >= 128u) { /* a repeat or an old frame: acted on, the order unchanged */
@@ -440,7 +438,7 @@ static void handle(const rx_frame *f) {
 }
 
 /* --- time ---------------------------------------------------------------------------- */
-static void control(uint32_t now_us) {
+static void control(void) {
     bool fault = hal_motor_fault();
     if (fault && !fw.motor_fault) {
         brake();
@@ -464,7 +462,6 @@ static void control(uint32_t now_us) {
             fw.gyro_z_samples++;
         }
     }
-    (void)now_us;
 }
 
 void fw_init(void) {
@@ -516,7 +513,7 @@ void fw_poll(void) {
         fw.watchdog_trips = plus(fw.watchdog_trips, 1);
     }
     if (due(now, fw.next_control_us)) {
-        control(now);
+        control();
         fw.next_control_us += CONTROL_PERIOD_US;
         if (due(now, fw.next_control_us)) /* fell behind: no burst to catch up */
             fw.next_control_us = now + CONTROL_PERIOD_US;

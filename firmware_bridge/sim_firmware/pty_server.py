@@ -18,6 +18,26 @@ from firmware_bridge.sim_firmware.server import FirmwareServer
 from fleet import defaults
 
 
+def make_link(link_path: str, device_path: str) -> None:
+    """A stable symlink `link_path` → `device_path`, made atomically (as udev's
+    /dev/serial/by-id names are). A stale link of an earlier run is replaced; anything
+    else at that path is someone's: FileExistsError."""
+    if os.path.lexists(link_path) and not os.path.islink(link_path):
+        raise FileExistsError(f"{link_path} exists and is not a symlink: not replaced")
+    tmp = f"{link_path}.{os.getpid()}.tmp"
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+    os.symlink(device_path, tmp)
+    os.replace(tmp, link_path)
+
+
+def remove_link(link_path: str, device_path: str) -> None:
+    """Remove `link_path` if it still points at `device_path` (not a newer run's)."""
+    with contextlib.suppress(OSError):
+        if os.readlink(link_path) == device_path:
+            os.unlink(link_path)
+
+
 class PtyFirmwareServer(FirmwareServer):
     """A simulated MCU on a pty."""
 
@@ -37,16 +57,8 @@ class PtyFirmwareServer(FirmwareServer):
         os.set_blocking(self._master_fd, False)
         self.device_path = os.ttyname(self._slave_fd)
         if link_path is not None:
-            tmp = f"{link_path}.{os.getpid()}.tmp"
-            if os.path.lexists(link_path) and not os.path.islink(link_path):
-                # a stale link of an earlier run is replaced; anything else is someone's
-                self.close()
-                raise FileExistsError(f"{link_path} exists and is not a symlink: not replaced")
             try:
-                with contextlib.suppress(FileNotFoundError):
-                    os.unlink(tmp)
-                os.symlink(self.device_path, tmp)
-                os.replace(tmp, link_path)
+                make_link(link_path, self.device_path)
             except OSError:
                 self.link_path = None
                 self.close()
@@ -81,6 +93,4 @@ class PtyFirmwareServer(FirmwareServer):
             with contextlib.suppress(OSError):
                 os.close(fd)
         if self.link_path is not None:
-            with contextlib.suppress(OSError):
-                if os.readlink(self.link_path) == self.device_path:
-                    os.unlink(self.link_path)
+            remove_link(self.link_path, self.device_path)

@@ -9,13 +9,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from firmware_toolchain import built, require_toolchain
+from firmware_toolchain import built
 from raw_host import RawHost
 
 from firmware_bridge import firmware_process as fp
 
 IMPLS = ("python", "hosted", "avr")
-__all__ = ["built", "require_toolchain"]
 
 
 class Device:
@@ -58,13 +57,6 @@ class Device:
             self.impl, robot, self.folder / f"truth-{self.boots}.jsonl", extra=extra
         )
         self.path = self._process.device_path
-
-    def truth(self) -> dict[str, float] | None:
-        if self._server is not None:
-            pose = self._server.model.pose
-            return {"x_m": pose.x_m, "y_m": pose.y_m, "theta_rad": pose.theta_rad}
-        assert self._process is not None
-        return self._process.truth()
 
     def close(self) -> None:
         if self._server is not None:

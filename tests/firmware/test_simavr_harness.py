@@ -15,7 +15,6 @@ import os
 import random
 import re
 import select
-import shutil
 import signal
 import subprocess
 import time
@@ -23,10 +22,12 @@ from pathlib import Path
 
 import pytest
 import serial
+from firmware_toolchain import require_toolchain
+
+from firmware_bridge import firmware_process as fp
 
 ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
-HARNESS = FIRMWARE / "build" / "sim" / "zf-avr-sim"
 SELFTEST_SRC = FIRMWARE / "sim" / "selftest" / "selftest.c"
 AVR_CFLAGS = [
     "-std=gnu99",
@@ -38,36 +39,20 @@ AVR_CFLAGS = [
     "-mmcu=atmega328p",
     "-DF_CPU=16000000UL",
 ]
-PACKAGES = "make gcc gcc-avr avr-libc simavr libsimavr-dev"
 RAMEND = 0x8FF
 DUTY_LSB = 1.0 / 255.0
 
 
-def _missing() -> str | None:
-    for tool in ("avr-gcc", "avr-size", "make", "cc"):
-        if shutil.which(tool) is None:
-            return f"{tool} is not installed (apt-get install --no-install-recommends {PACKAGES})"
-    if not Path("/usr/include/simavr/sim_avr.h").exists():
-        return f"simavr's headers are not installed (apt-get install {PACKAGES})"
-    return None
-
-
 @pytest.fixture(scope="module")
 def tools() -> None:
-    reason = _missing()
-    if reason is None:
-        return
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"CI=true and the simavr harness cannot be tested: {reason}")
-    pytest.skip(reason)
+    require_toolchain()
 
 
 @pytest.fixture(scope="module")
 def harness(tools) -> Path:
-    r = subprocess.run(["make", "-C", str(FIRMWARE), "sim"], capture_output=True, text=True)
-    assert r.returncode == 0, f"make sim failed:\n{r.stdout}\n{r.stderr}"
-    assert HARNESS.exists()
-    return HARNESS
+    fp.build("sim")
+    assert fp.SIM_HARNESS.exists()
+    return fp.SIM_HARNESS
 
 
 def _build_selftest(out: Path, *defines: str) -> Path:
