@@ -168,6 +168,11 @@ class SimPtyMotorController(SerialMotorController):
         with self._server.lock:
             return _truth_of(self._server.model)
 
+    def place(self, on_blocks: bool) -> None:
+        """Simulation: the robot lifted onto blocks, or set down on the floor."""
+        with self._server.lock:
+            self._server.model.on_blocks = on_blocks
+
     def close(self) -> None:
         super().close()
         self._server.stop()
@@ -352,6 +357,10 @@ class LoopbackMotorController:
 
     def truth(self) -> TrueState | None:
         return _truth_of(self.model)
+
+    def place(self, on_blocks: bool) -> None:
+        """Simulation: the robot lifted onto blocks, or set down on the floor."""
+        self.model.on_blocks = on_blocks
 
     def close(self) -> None:
         if self._state is LinkState.CLOSED and self._t0_s is None:

@@ -55,6 +55,9 @@ class FirmwareConfig:
     motor_reversed: str = "none"
     encoder_reversed: str = "none"
     swapped: bool = False
+    imu_flipped: bool = False
+    counts_per_rev_factor: float = 1.0
+    on_blocks: bool = False
     gyro_noise_density_rad_s_sqrt_hz: float = defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ
     gyro_bias_std_rad_s: float = defaults.SIM_GYRO_BIAS_STD_RAD_S
     gyro_bias_walk_rad_s_sqrt_s: float = defaults.SIM_GYRO_BIAS_WALK_RAD_S_SQRT_S

@@ -140,6 +140,8 @@ class FirmwareModel:
         self.left = _Wheel()
         self.right = _Wheel()
         self._ticks_offset = cfg.initial_ticks  # the counts reported at start, left and right
+        # On blocks the wheels turn and the body stays; an operator may move it (`place`).
+        self.on_blocks = cfg.on_blocks
         self.gyro_bias_rad_s = self._rng.gauss(0.0, cfg.gyro_bias_std_rad_s)
         # What the handshake reports, exactly as configured (whole ms, whole Hz); version 3
         # clamps a default rate the link cannot carry.
@@ -497,7 +499,8 @@ class FirmwareModel:
         limit = self.config.max_wheel_speed_rad_s
         for setpoint, path in zip(self.setpoints_rad_s, self._paths, strict=True):
             if path.drive_sign == path.count_sign:
-                target = setpoint * path.count_sign
+                # the loop sees counts_per_rev_factor times the wheel's speed in its counts
+                target = setpoint * path.count_sign / self.config.counts_per_rev_factor
             else:
                 target = -math.copysign(limit, setpoint) * path.count_sign if setpoint else 0.0
             wheels[path.physical].setpoint_rad_s = target
@@ -545,6 +548,7 @@ class FirmwareModel:
         full_max_change = accel_rad_s2 * full_h
         full_sqrt_h = sqrt(full_h)
         left, right, pose = self.left, self.right, self.pose
+        body_moves = not self.on_blocks
         x, y, theta = pose.x_m, pose.y_m, pose.theta_rad
         v, omega = pose.v_m_s, pose.omega_rad_s
         left_set, right_set = left.setpoint_rad_s, right.setpoint_rad_s
@@ -582,10 +586,13 @@ class FirmwareModel:
             right_speed += max(-max_change, min(max_change, change))
             right_angle += right_speed * h
             ground_right = right_speed * (1.0 + (gauss(0.0, slip_std) if slip_std else 0.0))
-            left_m_s = left_radius_m * ground_left
-            right_m_s = right_radius_m * ground_right
-            v = (left_m_s + right_m_s) / 2.0
-            omega = (right_m_s - left_m_s) / separation_m
+            if body_moves:
+                left_m_s = left_radius_m * ground_left
+                right_m_s = right_radius_m * ground_right
+                v = (left_m_s + right_m_s) / 2.0
+                omega = (right_m_s - left_m_s) / separation_m
+            else:
+                v = omega = 0.0
             if v != 0.0 or omega != 0.0:  # standing still, arc_step returns the same pose
                 half_turn_rad = 0.5 * omega * h
                 if abs(half_turn_rad) < series_below:
@@ -611,7 +618,7 @@ class FirmwareModel:
     def ticks(self) -> tuple[int, int]:
         """Encoder counts as the MCU reports them, left and right: quantised, through the
         wiring and its corrections, wrapped to int32."""
-        per_rad = self.config.counts_per_rev / math.tau
+        per_rad = self.config.counts_per_rev * self.config.counts_per_rev_factor / math.tau
         counts = tuple(math.floor(w.angle_rad * per_rad) for w in (self.left, self.right))
         left, right = (
             _wrap_i32(path.count_sign * counts[path.physical] + offset)
@@ -638,18 +645,23 @@ class FirmwareModel:
             truth.popitem(last=False)
         status = int(self.status)
         self.status &= ~StatusFlag.RX_ERROR
+        # an IMU upside down (half a turn about x) reads y and z negated
+        up = -1.0 if cfg.imu_flipped else 1.0
         return Telemetry(
             mcu_time_us=self.time_us % _U32,
             ticks_left=ticks_left,
             ticks_right=ticks_right,
             gyro_x_rad_s=gauss(0.0, gyro_std),
-            gyro_y_rad_s=gauss(0.0, gyro_std),
-            gyro_z_rad_s=(1.0 + cfg.gyro_scale_error) * mean_yaw_rate
-            + self.gyro_bias_rad_s
-            + gauss(0.0, gyro_std),
+            gyro_y_rad_s=up * gauss(0.0, gyro_std),
+            gyro_z_rad_s=up
+            * (
+                (1.0 + cfg.gyro_scale_error) * mean_yaw_rate
+                + self.gyro_bias_rad_s
+                + gauss(0.0, gyro_std)
+            ),
             accel_x_m_s2=forward_accel + gauss(0.0, accel_std),
-            accel_y_m_s2=self.pose.v_m_s * self.pose.omega_rad_s + gauss(0.0, accel_std),
-            accel_z_m_s2=GRAVITY_M_S2 + gauss(0.0, accel_std),
+            accel_y_m_s2=up * (self.pose.v_m_s * self.pose.omega_rad_s + gauss(0.0, accel_std)),
+            accel_z_m_s2=up * (GRAVITY_M_S2 + gauss(0.0, accel_std)),
             status=status,
             last_command_seq=self.last_command_seq,
         )

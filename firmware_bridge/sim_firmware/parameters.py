@@ -449,6 +449,30 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "other way round",
     ),
     FirmwareParameter(
+        "imu_flipped",
+        "-",
+        False,
+        Flag(),
+        "wiring fault: the IMU is mounted upside down (turned half a turn about x): gyro y and "
+        "z and accel y and z read negated, accel z about −9.81 at rest",
+    ),
+    FirmwareParameter(
+        "counts_per_rev_factor",
+        "-",
+        1.0,
+        POSITIVE,
+        "wiring fault: the encoders really give this many times counts_per_rev counts a "
+        "revolution (2: x4 counted where the firmware assumes x2); the wheel loop then turns "
+        "each wheel at setpoint/factor while its counts show the setpoint",
+    ),
+    FirmwareParameter(
+        "on_blocks",
+        "-",
+        False,
+        Flag(),
+        "the robot stands on blocks: the wheels turn and count, the body stays where it is",
+    ),
+    FirmwareParameter(
         "gyro_noise_density_rad_s_sqrt_hz",
         "rad/s/√Hz",
         defaults.SIM_GYRO_NOISE_DENSITY_RAD_S_SQRT_HZ,
