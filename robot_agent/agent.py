@@ -329,8 +329,9 @@ class RobotAgent:
             x0[:3] = math.nan
         # the geometry the commands are made for: a calibration corrects the odometry too
         self.estimator = TelemetryEstimator.for_firmware(
-            firmware, self.core.geometry, ekf=PlanarEkf(x0)
-        )
+            firmware, self.core.geometry, ekf=PlanarEkf(x0),
+            gyro_scale=self.config.imu.gyro_scale,
+        )  # fmt: skip
         self._still_until_s = self.now_s() + self.config.estimator.still_at_start_s
         self._stop_wheels()
 

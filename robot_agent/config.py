@@ -16,6 +16,9 @@
     right_encoder_reversed = false         # the right encoder counts down driving forward
     swapped = false                        # the left channels drive and count the right wheel
 
+    [imu]
+    gyro_scale = 1.0                       # the gyro's rate over the true rate (calibrated)
+
     [timeouts]
     telemetry_timeout_s = 0.1              # no telemetry for this long: the link counts as down
 
@@ -92,6 +95,13 @@ class WiringConfig(_Strict):
         return sum(int(WiringFlag[name.upper()]) for name, on in self.model_dump().items() if on)
 
 
+class ImuConfig(_Strict):
+    # The gyro's scale factor: the rate it reads over the true rate (a MEMS gyro is off by
+    # up to a few per cent); `robot-agent calibrate` measures it against an absolute
+    # heading, and the estimator divides every reading by it.
+    gyro_scale: _within(0.5, 2.0) = 1.0
+
+
 class TimeoutsConfig(_Strict):
     # no telemetry for this long and the wheels stop: it must be able to trip
     telemetry_timeout_s: _within(0.001, 10.0) = defaults.AGENT_TELEMETRY_TIMEOUT_S
@@ -144,6 +154,7 @@ class RobotAgentConfig(_Strict):
     initial_pose: tuple[Coordinate, Coordinate, Real] | Literal["first_pose_fix"] = (0.0, 0.0, 0.0)
     wheels: WheelsConfig = WheelsConfig()
     wiring: WiringConfig = WiringConfig()
+    imu: ImuConfig = ImuConfig()
     timeouts: TimeoutsConfig = TimeoutsConfig()
     estimator: EstimatorConfig = EstimatorConfig()
     loop: LoopConfig = LoopConfig()
