@@ -2,7 +2,8 @@
 build (the portable core on Linux with the simulated robot), or the real AVR binary in the
 simavr harness. Either prints `pty: /dev/pts/N` once ready; the host opens that device
 with `SerialLink`, exactly as it opens a USB adapter, and the true pose comes from the
-process's `--truth-out` file.
+process's `--truth-out` file. SIGUSR2 moves its robot between blocks and floor, which it
+confirms with a line `placement: blocks` or `placement: floor` (`FirmwareProcess.place`).
 
 `firmware/` builds them (`make -C firmware hosted avr sim`); `build()` runs that make, which
 rebuilds only what changed, and `missing()` says what is not there and how to get it.
@@ -17,6 +18,8 @@ import selectors
 import shutil
 import signal
 import subprocess
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,6 +37,8 @@ READY_TIMEOUT_S = 30.0
 STOP_TIMEOUT_S = 10.0
 
 IMPLEMENTATIONS = ("hosted", "avr")  # the C firmware's two ways of running here
+PLACE_SIGNAL = signal.SIGUSR2  # moves the robot between blocks and floor
+PLACEMENT_PREFIX = "placement: "  # the process's report of the move: blocks or floor
 
 
 def toolchain_missing() -> str | None:
@@ -81,17 +86,25 @@ class RobotOptions:
     motor_reversed: tuple[str, ...] = ()  # "L", "R"
     encoder_reversed: tuple[str, ...] = ()
     swapped: bool = False
+    imu_flipped: bool = False  # the IMU upside down: its y and z negated
+    # the encoders' true counts per revolution over the firmware's counts_per_rev (> 0)
+    counts_per_rev_factor: float = 1.0
 
     def argv(self) -> list[str]:
         args = ["--seed", str(self.seed), "--pose", ",".join(repr(v) for v in self.pose)]
         args += ["--on-blocks"] if self.on_blocks else []
         args += [a for wheel in self.motor_reversed for a in ("--motor-reversed", wheel)]
         args += [a for wheel in self.encoder_reversed for a in ("--encoder-reversed", wheel)]
-        return args + (["--swapped"] if self.swapped else [])
+        args += ["--swapped"] if self.swapped else []
+        args += ["--imu-flipped"] if self.imu_flipped else []
+        if self.counts_per_rev_factor != 1.0:
+            args += ["--counts-per-rev-factor", repr(self.counts_per_rev_factor)]
+        return args
 
 
 class FirmwareProcess:
-    """One firmware process: started, its pty known, its true pose readable, stopped."""
+    """One firmware process: started, its pty known, its true pose readable, its robot
+    moved between blocks and floor, stopped."""
 
     def __init__(
         self, impl: str, robot: RobotOptions, truth_path: Path, elf: Path | None = None,
@@ -110,6 +123,11 @@ class FirmwareProcess:
             argv = [str(SIM_HARNESS), "--elf", str(elf or AVR_ELF)]
         argv += [*robot.argv(), "--truth-out", str(truth_path), *extra]
         self.log_path = truth_path.with_suffix(".log")  # what it says on stderr
+        self.on_blocks = robot.on_blocks  # where the robot stands, as the process last said
+        self._stdout_pending = b""  # read from its stdout, not yet a whole line
+        self._stdout_closed = False
+        self._stdout_kept: list[str] = []  # lines read that were no placement report
+        self._place_lock = threading.Lock()
         with self.log_path.open("wb") as log:
             self.process = subprocess.Popen(
                 argv, stdout=subprocess.PIPE, stderr=log, stdin=subprocess.DEVNULL,
@@ -120,20 +138,73 @@ class FirmwareProcess:
         self._truth: dict[str, float] | None = None
         self.last_words = ""
 
-    def _wait_for_pty(self) -> str:
+    def _read_line(self, timeout_s: float) -> str | None:
+        """The next line the process printed on stdout, stripped; None if no whole line
+        came within timeout_s (0: only what is there already) or stdout closed. Read from
+        the pipe itself, so that nothing waits unseen in a buffer."""
         assert self.process.stdout is not None
+        if self.process.stdout.closed:  # stopped
+            return None
+        fd = self.process.stdout.fileno()
+        deadline = time.monotonic() + timeout_s
         with selectors.DefaultSelector() as selector:
-            selector.register(self.process.stdout, selectors.EVENT_READ)
-            if not selector.select(READY_TIMEOUT_S):
-                self.stop()
-                raise FleetError(
-                    f"the {self.impl} firmware printed no pty in {READY_TIMEOUT_S:g} s"
-                )
-        line = self.process.stdout.readline().decode(errors="replace").strip()
-        if not line.startswith("pty: "):
+            selector.register(fd, selectors.EVENT_READ)
+            while b"\n" not in self._stdout_pending:
+                if self._stdout_closed:
+                    return None
+                if not selector.select(max(0.0, deadline - time.monotonic())):
+                    return None
+                chunk = os.read(fd, 4096)
+                self._stdout_pending += chunk
+                self._stdout_closed = not chunk
+        line, _, self._stdout_pending = self._stdout_pending.partition(b"\n")
+        return line.decode(errors="replace").strip()
+
+    def _wait_for_pty(self) -> str:
+        line = self._read_line(READY_TIMEOUT_S)
+        if line is None and not self._stdout_closed:
+            self.stop()
+            raise FleetError(f"the {self.impl} firmware printed no pty in {READY_TIMEOUT_S:g} s")
+        if line is None or not line.startswith("pty: "):
             said = self.stop()
             raise FleetError(f"the {self.impl} firmware did not start: {line or said}")
         return line.removeprefix("pty: ")
+
+    def _take_line(self, line: str) -> bool:
+        """Note a placement report (True), or keep any other line for `last_words`."""
+        if not line.startswith(PLACEMENT_PREFIX):
+            self._stdout_kept.append(line)
+            return False
+        self.on_blocks = line.removeprefix(PLACEMENT_PREFIX) == "blocks"
+        return True
+
+    def place(self, on_blocks: bool, timeout_s: float = 5.0) -> None:
+        """Lift the robot onto blocks (True) or set it down on the floor (False) while the
+        firmware runs: the process is signalled (PLACE_SIGNAL) and this waits for its
+        report of the move. Nothing to do if it stands so already; FleetError if it does
+        not report the move within timeout_s."""
+        with self._place_lock:
+            while (line := self._read_line(0.0)) is not None:  # reports not yet read
+                self._take_line(line)
+            if self.on_blocks == on_blocks:
+                return
+            where = "on blocks" if on_blocks else "on the floor"
+            if not self.alive():
+                raise FleetError(f"the {self.impl} firmware has stopped: cannot put it {where}")
+            with contextlib.suppress(ProcessLookupError):  # it just ended: said below
+                os.kill(self.process.pid, PLACE_SIGNAL)
+            deadline = time.monotonic() + timeout_s
+            while True:
+                line = self._read_line(max(0.0, deadline - time.monotonic()))
+                if line is None:
+                    raise FleetError(
+                        f"the {self.impl} firmware did not report being put {where} within "
+                        f"{timeout_s:g} s{'' if self.alive() else ' (it stopped)'}"
+                    )
+                if self._take_line(line):
+                    break
+            if self.on_blocks != on_blocks:  # someone else signalled it meanwhile
+                raise FleetError(f"the {self.impl} firmware reported {line!r}, not {where}")
 
     def truth(self) -> dict[str, float] | None:
         """The newest true pose the process wrote (t_s, x_m, y_m, theta_rad, v_m_s, omega_rad_s)."""
@@ -161,8 +232,15 @@ class FirmwareProcess:
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(self.process.pid, signal.SIGKILL)
                 self.process.wait(STOP_TIMEOUT_S)
-        if self.process.stdout is not None:
-            # what it printed after its pty line (the harness's --report-stack figures)
-            self.last_words = self.process.stdout.read().decode(errors="replace")
+        if self.process.stdout is not None and not self.process.stdout.closed:
+            # what it printed after its pty line (the harness's --report-stack figures),
+            # without its placement reports
+            rest = (self._stdout_pending + self.process.stdout.read()).decode(errors="replace")
+            self._stdout_pending = b""
+            lines = [*self._stdout_kept, *rest.splitlines()]
+            self._stdout_kept = []
+            self.last_words = "".join(
+                line + "\n" for line in lines if not line.startswith(PLACEMENT_PREFIX)
+            )
             self.process.stdout.close()
         return self.log_path.read_text(errors="replace")[-2000:].strip()

@@ -5,9 +5,12 @@ follows the wall clock.
 
 OPTIONS are `name=value` pairs joined by `&`, as for the other simulated controllers:
 `seed`, `initial_pose=x,y,theta`, `record=PATH` (the commands this host sent, as JSON
-lines, when the controller closes: the firmware keeps no log), `on_blocks=true`,
-`motor_reversed=L|R|LR`, `encoder_reversed=L|R|LR`, `swapped=true` (wiring faults), and for
-`sim-avr` `elf=PATH` (default: the build's `firmware/build/avr/zf-firmware.elf`).
+lines, when the controller closes: the firmware keeps no log), `on_blocks=true`, the
+wiring faults `motor_reversed=L|R|LR`, `encoder_reversed=L|R|LR`, `swapped=true`,
+`imu_flipped=true` (the IMU upside down) and `counts_per_rev_factor=F` (encoders that give
+F times the counts per revolution the firmware believes, F > 0), and for `sim-avr`
+`elf=PATH` (default: the build's `firmware/build/avr/zf-firmware.elf`). `place()` moves
+the running robot between blocks and floor.
 """
 
 from __future__ import annotations
@@ -25,9 +28,9 @@ from fleet.errors import FleetError
 from fleet.output import output_file
 
 SCHEMES = {"sim-avr": "avr", "sim-hosted": "hosted"}  # URL scheme → implementation
-_FLAGS = ("on_blocks", "swapped")
+_FLAGS = ("on_blocks", "swapped", "imu_flipped")
 _WHEELS = ("motor_reversed", "encoder_reversed")
-_KNOWN = ("seed", "initial_pose", "record", *_FLAGS, *_WHEELS)
+_KNOWN = ("seed", "initial_pose", "record", *_FLAGS, *_WHEELS, "counts_per_rev_factor")
 
 
 def _true(url: str, name: str, text: str) -> bool:
@@ -36,6 +39,21 @@ def _true(url: str, name: str, text: str) -> bool:
     if text.lower() in ("0", "false", "no"):
         return False
     raise FleetError(f"motor controller {url!r}: {name}={text!r} is not true or false")
+
+
+def _counts_per_rev_factor(url: str, text: str | None) -> float:
+    if text is None:
+        return 1.0
+    try:
+        factor = float(text)
+    except ValueError:
+        factor = math.nan
+    if not (math.isfinite(factor) and factor > 0):
+        raise FleetError(
+            f"motor controller {url!r}: counts_per_rev_factor={text!r} is not a positive "
+            "finite number"
+        )
+    return factor
 
 
 def parse_process_url(url: str) -> tuple[str, RobotOptions, Path | None, Path | None]:
@@ -68,11 +86,12 @@ def parse_process_url(url: str) -> tuple[str, RobotOptions, Path | None, Path | 
         if set(text) - {"L", "R"}:
             raise FleetError(f"motor controller {url!r}: {name}={text!r} is L, R or LR")
         wheels[name] = tuple(sorted(set(text)))
+    flags = {name: _true(url, name, options.get(name, "false")) for name in _FLAGS}
     robot = RobotOptions(
         seed=seed, pose=(pose_parts[0], pose_parts[1], pose_parts[2]),
-        on_blocks=_true(url, "on_blocks", options.get("on_blocks", "false")),
         motor_reversed=wheels["motor_reversed"], encoder_reversed=wheels["encoder_reversed"],
-        swapped=_true(url, "swapped", options.get("swapped", "false")),
+        on_blocks=flags["on_blocks"], swapped=flags["swapped"], imu_flipped=flags["imu_flipped"],
+        counts_per_rev_factor=_counts_per_rev_factor(url, options.get("counts_per_rev_factor")),
     )  # fmt: skip
     record = Path(options["record"]) if options.get("record") else None
     if record is not None:
@@ -116,6 +135,11 @@ class ProcessMotorController(SerialMotorController):
             return None
         return TrueState(pose["x_m"], pose["y_m"], pose["theta_rad"], pose["v_m_s"],
                          pose["omega_rad_s"])  # fmt: skip
+
+    def place(self, on_blocks: bool) -> None:
+        """Simulation: the robot lifted onto blocks, or set down on the floor (the process
+        confirms the move before this returns)."""
+        self._process.place(on_blocks)
 
     def close(self) -> None:
         super().close()

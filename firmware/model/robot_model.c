@@ -17,6 +17,7 @@ robot_params robot_params_default(void)
     p.no_load_speed_rad_s = 25.0;
     p.time_constant_s = 0.05;
     p.counts_per_rev = 1440.0;
+    p.counts_per_rev_factor = 1.0;
     p.wheel_radius_m[0] = 0.033;
     p.wheel_radius_m[1] = 0.033;
     p.wheel_separation_m = 0.16;
@@ -88,6 +89,30 @@ static double clamp_duty(double d)
     return d < -1.0 ? -1.0 : 0.0; /* the last case is NaN: treat as a brake */
 }
 
+/* The body's speed and turn rate from the wheels' speeds; zero on blocks. */
+static void body_rates(robot_model *m)
+{
+    const double r_l = m->p.wheel_radius_m[0];
+    const double r_r = m->p.wheel_radius_m[1];
+    const double sep = m->p.wheel_separation_m;
+    if (m->p.on_blocks || !(sep > 0.0)) {
+        m->v_m_s = 0.0;
+        m->omega_rad_s = 0.0;
+    } else {
+        m->v_m_s = 0.5 * (r_l * m->wheel_speed_rad_s[0] + r_r * m->wheel_speed_rad_s[1]);
+        m->omega_rad_s = (r_r * m->wheel_speed_rad_s[1] - r_l * m->wheel_speed_rad_s[0]) / sep;
+    }
+}
+
+void robot_model_place(robot_model *m, bool on_blocks)
+{
+    m->p.on_blocks = on_blocks;
+    body_rates(m);
+    /* The next step's forward acceleration is then the wheels' own, not the jump from
+     * the old placement's speed to the new one's. */
+    m->v_prev_m_s = m->v_m_s;
+}
+
 /* The wheel (0 left, 1 right) that motor/encoder channel c is connected to. A swapped
  * robot has both of a wheel's cables (motor and encoder) on the other channel. */
 static int wheel_of_channel(const robot_params *p, int c)
@@ -129,16 +154,9 @@ void robot_model_step(robot_model *m, double dt_s, double duty_channel0, double 
         dist_m[w] = dangle * m->p.wheel_radius_m[w];
     }
 
-    const double r_l = m->p.wheel_radius_m[0];
-    const double r_r = m->p.wheel_radius_m[1];
     const double sep = m->p.wheel_separation_m;
-    if (m->p.on_blocks || !(sep > 0.0)) {
-        m->v_m_s = 0.0;
-        m->omega_rad_s = 0.0;
-    } else {
-        m->v_m_s = 0.5 * (r_l * m->wheel_speed_rad_s[0] + r_r * m->wheel_speed_rad_s[1]);
-        m->omega_rad_s = (r_r * m->wheel_speed_rad_s[1] - r_l * m->wheel_speed_rad_s[0]) / sep;
-
+    body_rates(m);
+    if (!m->p.on_blocks && sep > 0.0) {
         /* The pose over the step from the distances the wheels rolled: an arc of constant
          * curvature (exact for that), the midpoint rule when it is all but straight. */
         const double ds = 0.5 * (dist_m[0] + dist_m[1]);
@@ -168,7 +186,8 @@ int32_t robot_model_encoder_count(const robot_model *m, int channel)
     const int w = wheel_of_channel(&m->p, channel);
     /* The edges sit at fixed angles, so a reversed encoder reports exactly the negated
      * count (not floor of the negated angle). */
-    const double edges = floor(m->wheel_angle_rad[w] * m->p.counts_per_rev / (2.0 * MODEL_PI));
+    const double counts_per_rev = m->p.counts_per_rev * m->p.counts_per_rev_factor;
+    const double edges = floor(m->wheel_angle_rad[w] * counts_per_rev / (2.0 * MODEL_PI));
     /* Cumulative counts wrap as an int32 does in the firmware; fmod keeps the
      * conversion defined however long the run. */
     const int64_t wrapped = (int64_t)fmod(edges, 4294967296.0);
@@ -183,13 +202,17 @@ void robot_model_imu(robot_model *m, double gyro_rad_s[3], double accel_m_s2[3])
 {
     const double gn = m->p.gyro_noise_std_rad_s;
     const double an = m->p.accel_noise_std_m_s2;
+    /* The body's rates, and its specific force: the forward acceleration, the centripetal
+     * acceleration v * omega towards the turn's centre (+y for a left turn), and the
+     * reaction to gravity on z. An IMU turned by pi about x sees y and z negated. */
+    const double flip = m->p.imu_flipped ? -1.0 : 1.0;
+    const double rate_z = flip * m->omega_rad_s;
+    const double force_y = flip * (m->v_m_s * m->omega_rad_s);
+    const double force_z = flip * MODEL_GRAVITY_M_S2;
     gyro_rad_s[0] = gn * robot_model_gauss(m);
     gyro_rad_s[1] = gn * robot_model_gauss(m);
-    gyro_rad_s[2] = m->omega_rad_s + m->gyro_bias_rad_s + gn * robot_model_gauss(m);
-    /* Specific force in the body frame: the forward acceleration, the centripetal
-     * acceleration v * omega towards the turn's centre (+y for a left turn), and the
-     * reaction to gravity on z. */
+    gyro_rad_s[2] = rate_z + m->gyro_bias_rad_s + gn * robot_model_gauss(m);
     accel_m_s2[0] = m->accel_forward_m_s2 + an * robot_model_gauss(m);
-    accel_m_s2[1] = m->v_m_s * m->omega_rad_s + an * robot_model_gauss(m);
-    accel_m_s2[2] = MODEL_GRAVITY_M_S2 + an * robot_model_gauss(m);
+    accel_m_s2[1] = force_y + an * robot_model_gauss(m);
+    accel_m_s2[2] = force_z + an * robot_model_gauss(m);
 }

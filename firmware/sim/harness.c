@@ -5,7 +5,8 @@
  *
  *   zf-avr-sim --elf PATH [--seed N] [--pose X,Y,THETA] [--on-blocks]
  *              [--truth-out PATH] [--motor-reversed L|R] [--encoder-reversed L|R]
- *              [--swapped] [--report-stack] [--duration-s S] [--eeprom PATH]
+ *              [--swapped] [--imu-flipped] [--counts-per-rev-factor F]
+ *              [--report-stack] [--duration-s S] [--eeprom PATH]
  *              [--trace PATH] [--hang-at-s S]
  *
  * Prints "pty: /dev/pts/N" once the serial link is ready; runs until SIGTERM or SIGINT
@@ -26,6 +27,17 @@
  *   end T W U A C L  at exit: W wall seconds and U CPU seconds of the run, A and C as
  *                    idle's, L ms of lag dropped (simulated seconds / W: the speed
  *                    against real time)
+ *
+ * Wiring faults (model/robot_model.h): --motor-reversed, --encoder-reversed, --swapped;
+ * --imu-flipped, the MPU-6050 mounted upside down (turned by pi about x: its y and z rates
+ * and accelerations negated, accel z about -9.8 m/s^2 at rest); --counts-per-rev-factor F
+ * (positive, default 1), encoders that give F times the board's BOARD_COUNTS_PER_REV per
+ * revolution (the firmware's speed loop then turns the wheels at setpoint / F).
+ *
+ * SIGUSR2 moves the robot between blocks and floor while it runs (--on-blocks says where
+ * it starts): the handler only counts the signal, the next 1 ms model step makes the move
+ * and prints "placement: blocks" or "placement: floor" on stdout (after the pty line, one
+ * line per signal, flushed).
  *
  * --hang-at-s S hangs the firmware S simulated seconds in (every interrupt source it
  * sleeps on is switched off), so that its hardware watchdog resets it, for the test that
@@ -48,6 +60,7 @@
 #include <errno.h>
 #include <fcntl.h>
 #include <getopt.h>
+#include <math.h>
 #include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -120,6 +133,7 @@ typedef struct {
     uint64_t wall_start_ns; /* when the run began (wall_base_ns moves with dropped lag) */
     avr_cycle_count_t asleep_cycles; /* cycles the AVR spent in SLEEP, since the start */
     uint64_t lag_dropped_ns;
+    sig_atomic_t placements_applied; /* of g_placement_signals, modulo 128 */
     bool reset_seen;
     bool io_pending;
     bool halt_warned;
@@ -129,11 +143,20 @@ typedef struct {
 
 static harness g_h; /* the simavr callbacks reach it through this */
 static volatile sig_atomic_t g_stop;
+/* SIGUSR2s received, modulo 128 (within any sig_atomic_t's range); only the handler
+ * writes it, so none is lost while the model step catches up. */
+static volatile sig_atomic_t g_placement_signals;
 
 static void on_signal(int sig)
 {
     (void)sig;
     g_stop = 1;
+}
+
+static void on_placement_signal(int sig)
+{
+    (void)sig;
+    g_placement_signals = (sig_atomic_t)((g_placement_signals + 1) & 0x7F);
 }
 
 static void die(const char *fmt, ...)
@@ -151,11 +174,16 @@ static void usage(FILE *out)
 {
     fputs("usage: " PROG " --elf PATH [--seed N] [--pose X,Y,THETA] [--on-blocks]\n"
           "       [--truth-out PATH] [--motor-reversed L|R] [--encoder-reversed L|R]\n"
-          "       [--swapped] [--report-stack] [--duration-s S] [--eeprom PATH]\n"
+          "       [--swapped] [--imu-flipped] [--counts-per-rev-factor F]\n"
+          "       [--report-stack] [--duration-s S] [--eeprom PATH]\n"
           "       [--trace PATH] [--hang-at-s S]\n"
           "Runs an ATmega328P firmware ELF in simavr on the uno_tb6612 board around the\n"
           "simulated robot; prints \"pty: PATH\" (the serial link), then runs until SIGTERM\n"
-          "or SIGINT, or for S simulated seconds. --truth-out appends one JSON line per\n"
+          "or SIGINT, or for S simulated seconds. Wiring faults: --motor-reversed,\n"
+          "--encoder-reversed, --swapped, --imu-flipped (the IMU upside down: y and z\n"
+          "negated), --counts-per-rev-factor F (encoders with F times the board's counts per\n"
+          "revolution, F > 0). SIGUSR2 moves the robot between blocks and floor, then prints\n"
+          "\"placement: blocks\" or \"placement: floor\". --truth-out appends one JSON line per\n"
           "10 ms: t_s, x_m, y_m, theta_rad, v_m_s, omega_rad_s, wheel_rad_s [left, right],\n"
           "enc_counts [ch0, ch1], duty [ch0, ch1]. --report-stack prints, at exit,\n"
           "stack_high_water_bytes and ram_static_bytes. --eeprom keeps the AVR's EEPROM\n"
@@ -173,7 +201,7 @@ static int g_log_level = LOG_ERROR;
 static void simavr_logger(struct avr_t *avr, const int level, const char *fmt, va_list ap)
 {
     (void)avr;
-    /* Everything to stderr: stdout carries only the pty line and the stack report. */
+    /* Everything to stderr: stdout carries only the pty, placement and stack lines. */
     if (level > g_log_level) {
         return;
     }
@@ -243,8 +271,8 @@ static double parse_double(const char *opt, const char *arg)
 
 static void parse_options(harness *h, int argc, char **argv)
 {
-    enum { O_ELF = 1, O_SEED, O_POSE, O_BLOCKS, O_TRUTH, O_MREV, O_EREV, O_SWAP, O_STACK,
-           O_DUR, O_EEPROM, O_TRACE, O_HANG, O_HELP };
+    enum { O_ELF = 1, O_SEED, O_POSE, O_BLOCKS, O_TRUTH, O_MREV, O_EREV, O_SWAP, O_IMUFLIP,
+           O_CPRF, O_STACK, O_DUR, O_EEPROM, O_TRACE, O_HANG, O_HELP };
     static const struct option opts[] = {
         {"elf", required_argument, NULL, O_ELF},
         {"seed", required_argument, NULL, O_SEED},
@@ -254,6 +282,8 @@ static void parse_options(harness *h, int argc, char **argv)
         {"motor-reversed", required_argument, NULL, O_MREV},
         {"encoder-reversed", required_argument, NULL, O_EREV},
         {"swapped", no_argument, NULL, O_SWAP},
+        {"imu-flipped", no_argument, NULL, O_IMUFLIP},
+        {"counts-per-rev-factor", required_argument, NULL, O_CPRF},
         {"report-stack", no_argument, NULL, O_STACK},
         {"duration-s", required_argument, NULL, O_DUR},
         {"eeprom", required_argument, NULL, O_EEPROM},
@@ -310,6 +340,17 @@ static void parse_options(harness *h, int argc, char **argv)
         case O_SWAP:
             h->params.swapped = true;
             break;
+        case O_IMUFLIP:
+            h->params.imu_flipped = true;
+            break;
+        case O_CPRF: {
+            double f = parse_double("--counts-per-rev-factor", optarg);
+            if (!(f > 0.0) || !isfinite(f)) {
+                die("--counts-per-rev-factor must be positive and finite, not '%s'", optarg);
+            }
+            h->params.counts_per_rev_factor = f;
+            break;
+        }
         case O_STACK:
             h->report_stack = true;
             break;
@@ -614,9 +655,22 @@ static void hang_firmware(avr_t *avr)
     fprintf(stderr, "zf-avr-sim: firmware hung (--hang-at-s): every interrupt source off\n");
 }
 
+/* One move between blocks and floor per SIGUSR2 that arrived, each reported on stdout. */
+static void apply_placement_signals(harness *h)
+{
+    while (h->placements_applied != g_placement_signals) {
+        h->placements_applied = (sig_atomic_t)((h->placements_applied + 1) & 0x7F);
+        const bool on_blocks = !h->model.p.on_blocks;
+        robot_model_place(&h->model, on_blocks);
+        printf("placement: %s\n", on_blocks ? "blocks" : "floor");
+        fflush(stdout);
+    }
+}
+
 static avr_cycle_count_t step_timer(struct avr_t *avr, avr_cycle_count_t when, void *param)
 {
     harness *h = param;
+    apply_placement_signals(h);
     if (h->hang_at_step && h->steps + 1 == h->hang_at_step) {
         hang_firmware(avr);
     }
@@ -751,6 +805,8 @@ int main(int argc, char **argv)
     sigaction(SIGTERM, &sa, NULL);
     sigaction(SIGINT, &sa, NULL);
     sigaction(SIGHUP, &sa, NULL);
+    sa.sa_handler = on_placement_signal;
+    sigaction(SIGUSR2, &sa, NULL);
     signal(SIGPIPE, SIG_IGN); /* a parent that closed our stdout must not kill the report */
     (void)prctl(PR_SET_TIMERSLACK, 1000UL, 0UL, 0UL, 0UL); /* 1 us: sleeps end on time */
 

@@ -47,6 +47,8 @@ static void on_signal(int signum) {
 
 bool hosted_running(void) { return !stop_requested; }
 const char *hosted_pty_path(void) { return h.path; }
+bool hosted_on_blocks(void) { return h.robot.p.on_blocks; }
+void hosted_place(bool on_blocks) { robot_model_place(&h.robot, on_blocks); }
 
 static uint64_t elapsed_us(void) {
     struct timespec now;

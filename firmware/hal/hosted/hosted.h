@@ -1,5 +1,6 @@
 /* The hosted build's own settings and controls, beyond hal.h: what main.c sets from the
- * command line before hal_init, and whether a signal asked the process to stop. */
+ * command line before hal_init, whether a signal asked the process to stop, and where
+ * the simulated robot stands. */
 #ifndef FW_HOSTED_H
 #define FW_HOSTED_H
 
@@ -26,5 +27,12 @@ const char *hosted_pty_path(void);
 
 /* False once SIGTERM or SIGINT arrived. */
 bool hosted_running(void);
+
+/* Whether the simulated robot stands on blocks now (valid after hal_init). */
+bool hosted_on_blocks(void);
+
+/* Lift the simulated robot onto blocks or set it down on the floor, between two of its
+ * steps (robot_model_place). */
+void hosted_place(bool on_blocks);
 
 #endif

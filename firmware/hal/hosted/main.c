@@ -1,13 +1,27 @@
 /* The hosted firmware: the portable core on Linux, its UART a pty (printed as
  * `pty: /dev/pts/N`), its robot simulated. Options:
  *   --seed N  --pose X,Y,THETA  --on-blocks  --truth-out PATH  --boot-count-file PATH
- *   --motor-reversed L|R  --encoder-reversed L|R  --swapped  --initial-time-us N
- *   --duration-s S  --trace PATH
- * It stops with exit 0 on SIGTERM or SIGINT (or after --duration-s).
+ *   --motor-reversed L|R  --encoder-reversed L|R  --swapped  --imu-flipped
+ *   --counts-per-rev-factor F  --initial-time-us N  --duration-s S  --trace PATH
+ * It stops with exit 0 on SIGTERM or SIGINT (or after --duration-s); a bad option exits 2.
+ *
+ * Wiring faults: --motor-reversed, --encoder-reversed and --swapped (model/robot_model.h);
+ * --imu-flipped, the IMU mounted upside down (turned by pi about x: its y and z rates and
+ * accelerations negated, accel z about -9.8 m/s^2 at rest); --counts-per-rev-factor F
+ * (positive, default 1), encoders that give F times the counts per revolution the
+ * firmware is built for (its speed loop then turns the wheels at setpoint / F).
+ *
+ * SIGUSR2 moves the robot between blocks and floor while it runs (--on-blocks says where
+ * it starts): the handler only counts the signal, the main loop makes the move and then
+ * prints `placement: blocks` or `placement: floor` on stdout (after the pty line, one
+ * line per signal, flushed).
  *
  * --trace appends one line per event, stamped with hal_time_us() (T, the MCU clock):
  *   rx T 00        a frame delimiter read from the UART (hal_uart_read returned 0x00)
  *   duty T D0 D1   a hal_motor_drive call changed a duty (-1..1: duty / HAL_DUTY_MAX) */
+#include <errno.h>
+#include <math.h>
+#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -30,6 +44,38 @@ static int wheel_of(const char *text) {
     return 0;
 }
 
+static double counts_per_rev_factor(const char *text) {
+    char *end;
+    errno = 0;
+    double f = strtod(text, &end);
+    if (errno != 0 || end == text || *end != '\0' || !isfinite(f) || !(f > 0.0)) {
+        fprintf(stderr, "zf-firmware: --counts-per-rev-factor takes a positive finite number, "
+                        "not '%s'\n", text);
+        exit(2);
+    }
+    return f;
+}
+
+/* SIGUSR2s received, modulo 128 (within any sig_atomic_t's range); only the handler
+ * writes it, so none is lost while the main loop catches up. */
+static volatile sig_atomic_t placement_signals;
+
+static void on_placement_signal(int signum) {
+    (void)signum;
+    placement_signals = (sig_atomic_t)((placement_signals + 1) & 0x7F);
+}
+
+/* One move between blocks and floor per SIGUSR2 that arrived, each reported on stdout. */
+static void apply_placement_signals(sig_atomic_t *applied) {
+    while (*applied != placement_signals) {
+        *applied = (sig_atomic_t)((*applied + 1) & 0x7F);
+        bool on_blocks = !hosted_on_blocks();
+        hosted_place(on_blocks);
+        printf("placement: %s\n", on_blocks ? "blocks" : "floor");
+        fflush(stdout);
+    }
+}
+
 int main(int argc, char **argv) {
     hosted.robot = robot_params_default();
     hosted.seed = 1;
@@ -43,6 +89,10 @@ int main(int argc, char **argv) {
         }
         if (strcmp(arg, "--swapped") == 0) {
             hosted.robot.swapped = true;
+            continue;
+        }
+        if (strcmp(arg, "--imu-flipped") == 0) {
+            hosted.robot.imu_flipped = true;
             continue;
         }
         if (!value)
@@ -63,6 +113,8 @@ int main(int argc, char **argv) {
             hosted.robot.motor_reversed[wheel_of(value)] = true;
         else if (strcmp(arg, "--encoder-reversed") == 0)
             hosted.robot.encoder_reversed[wheel_of(value)] = true;
+        else if (strcmp(arg, "--counts-per-rev-factor") == 0)
+            hosted.robot.counts_per_rev_factor = counts_per_rev_factor(value);
         else if (strcmp(arg, "--initial-time-us") == 0)
             hosted.initial_time_us = (uint32_t)strtoul(value, NULL, 10);
         else if (strcmp(arg, "--duration-s") == 0)
@@ -77,10 +129,17 @@ int main(int argc, char **argv) {
     }
     hal_init();
     fw_init();
+    struct sigaction placement;
+    memset(&placement, 0, sizeof placement);
+    placement.sa_handler = on_placement_signal;
+    sigemptyset(&placement.sa_mask);
+    sigaction(SIGUSR2, &placement, NULL); /* before the pty line: a caller may signal then */
+    sig_atomic_t placements_applied = 0;
     printf("pty: %s\n", hosted_pty_path());
     fflush(stdout);
     uint32_t start_us = hal_time_us();
     while (hosted_running()) {
+        apply_placement_signals(&placements_applied);
         fw_poll();
         hal_watchdog_kick();
         hal_idle();
