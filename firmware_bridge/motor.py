@@ -47,6 +47,8 @@ from firmware_bridge.messages import (
     Hello,
     HelloReply,
     Message,
+    Ping,
+    Pong,
     SetWheelSpeeds,
     SetWiring,
     Stats,
@@ -90,6 +92,15 @@ class MotorController(Protocol):
     def open(self) -> HelloReply: ...
     def set_wheel_speeds(self, left_rad_s: float, right_rad_s: float) -> int: ...
     def stop(self) -> int: ...
+    def ping(self, timeout_s: float = 1.0) -> float:
+        """The round trip of a PING to the MCU and its PONG back, s (FleetError if none)."""
+        ...
+
+    def set_wiring(self, wiring: int, timeout_s: float = 1.0) -> object:
+        """New wiring corrections (WiringFlag bits): sent now if connected, and after every
+        handshake from then on (FleetError if the firmware refuses them)."""
+        ...
+
     def poll(self) -> None:
         """Let a simulated controller's time catch up with its clock (no-op on hardware)."""
         ...
@@ -347,6 +358,25 @@ class LoopbackMotorController:
 
     def stop(self) -> int:
         return self._command(Stop())
+
+    def set_wiring(self, wiring: int, timeout_s: float = 1.0) -> None:
+        """New wiring corrections, sent now if open (as SerialLink.set_wiring)."""
+        self.wiring = checked_wiring(wiring)
+        if self._state is LinkState.CONNECTED and self.firmware is not None:
+            self._correct_wiring(self.firmware)
+
+    def ping(self, timeout_s: float = 1.0) -> float:
+        """A PING through the in-memory wire: its round trip on the caller's clock (none
+        passes while the model answers, so 0 in simulated time)."""
+        if self._state is not LinkState.CONNECTED:
+            raise LinkDownError(f"loopback motor controller is {self._state.value}")
+        sent_s = self._clock()
+        token = self._mcu_now_us() & 0xFFFFFFFF
+        for _ in range(_HELLO_TRIES):  # a noisy line may lose either frame
+            replies = self._exchange(Ping(token))
+            if any(isinstance(m, Pong) and m.token == token for m in replies):
+                return self._clock() - sent_s
+        raise FleetError(f"loopback firmware: no PONG within {timeout_s} s")
 
     def _command(self, message: Message) -> int:
         if self._state is not LinkState.CONNECTED:
