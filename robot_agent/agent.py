@@ -330,7 +330,7 @@ class RobotAgent:
         # the geometry the commands are made for: a calibration corrects the odometry too
         self.estimator = TelemetryEstimator.for_firmware(
             firmware, self.core.geometry, ekf=PlanarEkf(x0),
-            gyro_scale=self.config.imu.gyro_scale,
+            gyro_z_gain=self.config.imu.gyro_z_gain,
         )  # fmt: skip
         self._still_until_s = self.now_s() + self.config.estimator.still_at_start_s
         self._stop_wheels()

@@ -18,6 +18,7 @@
 
     [imu]
     gyro_scale = 1.0                       # the gyro's rate over the true rate (calibrated)
+    mounted_upside_down = false            # the IMU's z axis points down (its rate negated)
 
     [timeouts]
     telemetry_timeout_s = 0.1              # no telemetry for this long: the link counts as down
@@ -100,6 +101,14 @@ class ImuConfig(_Strict):
     # up to a few per cent); `robot-agent calibrate` measures it against an absolute
     # heading, and the estimator divides every reading by it.
     gyro_scale: _within(0.5, 2.0) = 1.0
+    # An IMU board mounted under a deck, upside down (half a turn about x): its z rate is
+    # the robot's negated. `robot-agent check` tells it by the accelerometer's z.
+    mounted_upside_down: Annotated[bool, Strict()] = False
+
+    @property
+    def gyro_z_gain(self) -> float:
+        """What a gyro z reading is multiplied by to give the robot's yaw rate."""
+        return (-1.0 if self.mounted_upside_down else 1.0) / self.gyro_scale
 
 
 class TimeoutsConfig(_Strict):

@@ -69,14 +69,15 @@ class TelemetryEstimator:
         ekf: PlanarEkf | None = None,
         noise: SensorNoise | None = None,
         max_wheel_speed_rad_s: float = defaults.MAX_WHEEL_SPEED_RAD_S,
-        gyro_scale: float = 1.0,
+        gyro_z_gain: float = 1.0,
     ) -> None:
         self.geometry = geometry or WheelGeometry()
-        # the gyro reads gyro_scale times the true rate (calibrated): divided out here, so
-        # the EKF's gyro row is the true rate plus a bias (the bias over the scale)
-        if not (math.isfinite(gyro_scale) and gyro_scale > 0.0):
-            raise ValueError(f"gyro_scale must be positive and finite, not {gyro_scale!r}")
-        self.gyro_scale = gyro_scale
+        # The gyro reads its scale times the true rate, negated if mounted upside down
+        # (`ImuConfig.gyro_z_gain`): multiplied out here, so the EKF's gyro row is the
+        # true rate plus a bias (the bias times the gain).
+        if not (math.isfinite(gyro_z_gain) and gyro_z_gain != 0.0):
+            raise ValueError(f"gyro_z_gain must be finite and non-zero, not {gyro_z_gain!r}")
+        self.gyro_z_gain = gyro_z_gain
         self.odometry = TickOdometry(self.geometry, telemetry_hz, max_wheel_speed_rad_s)
         self.ekf = ekf or PlanarEkf()
         self.noise = noise or SensorNoise()
@@ -123,7 +124,7 @@ class TelemetryEstimator:
         self.last_sample = sample
         if sample is None:
             return False
-        gyro_z = telemetry.gyro_z_rad_s / self.gyro_scale
+        gyro_z = telemetry.gyro_z_rad_s * self.gyro_z_gain
         gyro_ok = math.isfinite(gyro_z)
         if not gyro_ok:
             # A broken gyro sample must not lose the interval's wheel motion: fuse the
