@@ -1,0 +1,1 @@
+"""Bring-up tools for a new robot: the wiring check and the odometry and gyro calibration."""
