@@ -1,9 +1,11 @@
 """`robot-agent --config robot.toml`: the process on each robot (the composition root).
 
-Opens the motor controller named in the config (its wheels stopped), then the Zenoh
-session (waiting for the router if it is not up yet), fetches the mission and the fleet
-status, and runs the loop until SIGINT or SIGTERM: then the wheels are stopped, the
-session closed, and the process exits 0.
+`robot-agent check --config …` and `robot-agent calibrate --config …` are a new robot's
+bring-up tools beside it (`robot_agent.bringup.cli`). The agent itself opens the motor
+controller named in the config (its wheels stopped), then the Zenoh session (waiting for
+the router if it is not up yet), fetches the mission and the fleet status, and runs the
+loop until SIGINT or SIGTERM: then the wheels are stopped, the session closed, and the
+process exits 0.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from fleet.errors import FleetError, StoppedEarly, dump_stacks_on_sigusr1
 from fleet.signals import stop_on_signals
 
 if TYPE_CHECKING:
+    from fleet.bus import FleetBus
     from robot_agent.config import RobotAgentConfig
 
 # Taken before the heavy imports (numpy, zenoh, pydantic models): start-up time counts them.
@@ -31,7 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="robot-agent",
         description="Run one robot of the fleet: EKF, control law, wheels, over Zenoh. "
-        "See docs/deploy.md for the configuration file.",
+        "See docs/deploy.md for the configuration file. A new robot's bring-up: "
+        "`robot-agent check --config FILE` (its wiring) and `robot-agent calibrate --config "
+        "FILE` (its odometry and gyro); see docs/bring-up.md.",
     )
     parser.add_argument("--config", type=path_arg, required=True, help="the robot's TOML file")
     parser.add_argument(
@@ -47,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in ("check", "calibrate"):
+        from robot_agent.bringup.cli import main as bringup_main
+
+        return bringup_main(argv)
     args = build_parser().parse_args(argv)
     dump_stacks_on_sigusr1()
     try:
@@ -63,31 +73,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from firmware_bridge.motor import open_motor_controller
-    from fleet.bus import FleetBus
     from fleet.output import output_file
     from fleet.pacing import freeze_startup_objects
     from fleet.router_link import RouterLink
-    from fleet.zenoh_config import client_config
     from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
     config = load_robot_config(args.config)
     if args.stats_out is not None:
         output_file(args.stats_out, "--stats-out")
-    zc = config.zenoh
-    connect = args.connect or zc.connect
-    config_file = args.zenoh_config or zc.config_file
-    fleet_id = args.fleet_id or config.fleet_id
-    try:
-        zenoh_config = client_config(
-            args.profile or zc.profile, connect, args.certs or zc.certs, config.robot_id,
-            config_file,
-        )  # fmt: skip
-        bus = FleetBus(zenoh_config, fleet_id)  # builds it: a file's own settings checked
-    except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
-        raise FleetError(
-            f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"
-        ) from None
+    bus = robot_bus(args, config)
+    fleet_id = bus.keys.fleet_id
     stop = stop_on_signals()
     agent: RobotAgent | None = None
     motor = None
@@ -131,6 +127,25 @@ def run(args: argparse.Namespace) -> int:
         finally:
             bus.close()
     return 0
+
+
+def robot_bus(args: argparse.Namespace, config: RobotAgentConfig) -> FleetBus:
+    """The robot's Zenoh session (not opened): the file's [zenoh] under the flags'."""
+    from fleet.bus import FleetBus
+    from fleet.zenoh_config import client_config
+
+    zc = config.zenoh
+    try:
+        zenoh_config = client_config(
+            args.profile or zc.profile, args.connect or zc.connect, args.certs or zc.certs,
+            config.robot_id, args.zenoh_config or zc.config_file,
+        )  # fmt: skip
+        # building it checks a file's own settings
+        return FleetBus(zenoh_config, args.fleet_id or config.fleet_id)
+    except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
+        raise FleetError(
+            f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"
+        ) from None
 
 
 def _set_loop_scheduler(config: RobotAgentConfig, sim_time: bool) -> None:
