@@ -9,6 +9,7 @@ link, and its [imu] mounting applied to the gyro and the accelerometer.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
@@ -16,7 +17,6 @@ import statistics
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_bridge.messages import StatusFlag
 from robot_agent.bringup.diagnosis import (
     BlocksFacts,
     Diagnosis,
@@ -32,7 +32,7 @@ from robot_agent.bringup.operator import Operator, PoseMeasure
 from robot_agent.bringup.session import DriveSession, Frame, wheel_rates_rad_s
 from robot_agent.config import ImuConfig
 
-_BRAKED = StatusFlag.WATCHDOG_TRIPPED | StatusFlag.STOPPED
+_HALF_SPEED_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -42,11 +42,13 @@ class CheckPlan:
     wheel_rad_s: float = 3.0  # a wheel alone on blocks: a small speed (0.1 m/s here)
     hold_s: float = 1.0  # each wheel test; the rate is taken over its second half
     pings: int = 50
+    rate_window_s: float = 1.0  # telemetry counted over this long
     straight_m: float = 0.5
     speed_m_s: float = 0.15
     turn_rad: float = math.pi
     turn_rate_rad_s: float = 1.0
     still_s: float = 1.0  # standing, to read gravity and the gyro's bias
+    settle_s: float = 0.5  # standing after a motion, before it is measured
 
 
 def _steady(frames: list[Frame]) -> list[Frame]:
@@ -149,7 +151,7 @@ class BringUpCheck:
         firmware = session.firmware
         assert firmware is not None
         session.stand_still(0.2)
-        frames = session.idle(1.0)
+        frames = session.idle(plan.rate_window_s)
         span_s = (frames[-1].telemetry.mcu_time_us - frames[0].telemetry.mcu_time_us) % (1 << 32)
         achieved_hz = (len(frames) - 1) / (span_s * 1e-6) if span_s else 0.0
         rtts = sorted(session.motor.ping() for _ in range(plan.pings))
@@ -188,7 +190,7 @@ class BringUpCheck:
         alone = (self._rates(w, 0.0), self._rates(0.0, w))
         self._set_wiring(steadied(alone, self.in_force))  # no loop runs away from here on
         both = self._rates(w, w)
-        stopped_after_s = self._watchdog()
+        braking_after_s, still_after_s = self._watchdog()
         firmware = session.firmware
         assert firmware is not None
         period_s = 1.0 / firmware.telemetry_hz
@@ -197,28 +199,44 @@ class BringUpCheck:
             alone=alone,
             both=both,
             watchdog_s=session.watchdog_s,
-            stopped_after_s=stopped_after_s,
-            # the watchdog, two telemetry periods to see it, a command period's lateness
-            # and the wheels' braking
-            stop_bound_s=session.watchdog_s + 2 * period_s + session.command_period_s + 0.1,
+            stopped_after_s=braking_after_s,
+            still_after_s=still_after_s,
+            # the watchdog, three telemetry periods to see it, a command period's lateness,
+            # and the time a braked wheel takes to lose half its speed (a small motor's
+            # time constant is tens of milliseconds)
+            stop_bound_s=session.watchdog_s
+            + 3 * period_s
+            + session.command_period_s
+            + _HALF_SPEED_S,
         )
 
-    def _watchdog(self) -> float | None:
+    def _watchdog(self) -> tuple[float | None, float | None]:
         """Drive both wheels, then send nothing: how long after the last command the
-        encoders stood still (None: not within three watchdog periods)."""
+        wheels were braking (both below half their speed: the watchdog's reaction, not
+        the motor's spin-down), and how long until they stood still (None: not within
+        two watchdog periods and 0.3 s)."""
         session = self.session
         w = self.plan.wheel_rad_s
         session.hold(0.5, w, w)
         last_command_s = session.last_command_s
-        frames = session.idle(3 * session.watchdog_s + 0.3)
+        frames = session.idle(2 * session.watchdog_s + 0.3)
         session.stand_still(0.2)
-        for i in range(1, len(frames) - 2):
-            # still from here on: no count moves over this frame and the next two
-            window = frames[i - 1 : i + 3]
-            counts = {(f.telemetry.ticks_left, f.telemetry.ticks_right) for f in window}
-            if len(counts) == 1:
-                return max(0.0, frames[i - 1].host_s - last_command_s)
-        return None
+        per_count = math.tau / session.counts_per_rev
+        braking_s = still_s = None
+        for before, after in itertools.pairwise(frames):
+            dt_s = ((after.telemetry.mcu_time_us - before.telemetry.mcu_time_us) % (1 << 32)) * 1e-6
+            if dt_s <= 0.0:
+                continue
+            rates = (
+                abs(after.telemetry.ticks_left - before.telemetry.ticks_left) * per_count / dt_s,
+                abs(after.telemetry.ticks_right - before.telemetry.ticks_right) * per_count / dt_s,
+            )
+            since_s = max(0.0, after.host_s - last_command_s)
+            if braking_s is None and max(rates) < w / 2:
+                braking_s = since_s
+            if still_s is None and max(rates) == 0.0:
+                still_s = since_s
+        return braking_s, still_s
 
     def _accel_z(self, frames: list[Frame]) -> float:
         return self.imu_sign * statistics.fmean(f.telemetry.accel_z_m_s2 for f in frames)
@@ -237,7 +255,7 @@ class BringUpCheck:
         session.drive_straight(
             plan.straight_m, plan.speed_m_s, timeout_s=plan.straight_m * 20 / plan.speed_m_s
         )
-        session.stand_still(0.5)
+        session.stand_still(plan.settle_s)
         straight_encoder_m = session.pose.x_m
         straight_gyro = (session.gyro_angle_rad - bias * self._moving_s()) * gain
         self.operator.say("  the straight drive is done")
@@ -248,7 +266,7 @@ class BringUpCheck:
         session.turn(
             plan.turn_rad, plan.turn_rate_rad_s, timeout_s=plan.turn_rad * 20 / plan.turn_rate_rad_s
         )
-        session.stand_still(0.5)
+        session.stand_still(plan.settle_s)
         turn_gyro = (session.gyro_angle_rad - bias * self._moving_s()) * gain
         return FloorFacts(
             straight_encoder_m=straight_encoder_m,

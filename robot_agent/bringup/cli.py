@@ -146,7 +146,10 @@ def _bench(
             bus.open(timeout_s=10.0, who=f"robot-agent {args.command}")
             measure = PoseFixMeasure(bus, config.robot_id)
         elif args.sim_tape:
-            if motor.truth() is None:
+            from fleet import defaults
+
+            simulated = (*defaults.SIM_MOTOR_SCHEMES, *defaults.FIRMWARE_PROCESS_SCHEMES)
+            if url.partition("://")[0] not in simulated:
                 raise FleetError(f"--sim-tape: {url} is not a simulated robot")
             measure = SimulatedTape(motor.truth)
         else:

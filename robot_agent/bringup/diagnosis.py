@@ -88,8 +88,9 @@ class BlocksFacts:
     alone: tuple[WheelTest, WheelTest]  # each wheel commanded alone, left then right
     both: WheelTest | None  # both together (None: not run, a wheel failed alone)
     watchdog_s: float  # as the handshake announced it
-    stopped_after_s: float | None  # last command → wheels still (None: they never stopped)
-    stop_bound_s: float  # the bound the check allows: the watchdog plus frames and braking
+    stopped_after_s: float | None  # last command → both wheels braking (None: never)
+    stop_bound_s: float  # the bound the check allows: the watchdog, and frames to see it
+    still_after_s: float | None = None  # last command → both wheels still
 
 
 @dataclass(frozen=True)
@@ -269,7 +270,9 @@ def judge_blocks(facts: BlocksFacts, in_force: int, diagnosis: Diagnosis) -> Non
     stopped = facts.stopped_after_s
     add(Finding(
         "blocks", "watchdog", stopped is not None and stopped <= bound,
-        "never stopped" if stopped is None else f"stopped {stopped:.3f} s after the last command",
+        "never stopped" if stopped is None else
+        f"braking {stopped:.3f} s after the last command"
+        + ("" if facts.still_after_s is None else f", still after {facts.still_after_s:.2f} s"),
         f"≤ {bound:.3f} s (watchdog {facts.watchdog_s:g} s)",
         "the wheels do not stop when commands stop: the firmware's watchdog is not working",
         "do not run this robot: reflash the firmware and check its watchdog",
@@ -361,33 +364,34 @@ def judge_floor(facts: FloorFacts, blocks_faults: list[str], diagnosis: Diagnosi
         "" if distance_ok else
         "the encoders' counts per revolution (firmware) or [wheels] wheel_radius_m",
     ))  # fmt: skip
-    size_ok = abs(abs(turn_ratio) - 1.0) <= GYRO_TOLERANCE
+    size = abs(turn_ratio)
+    size_ok = abs(size - 1.0) <= GYRO_TOLERANCE
     turn = (
         f"gyro {math.degrees(up * facts.turn_gyro_rad):+.1f}°, "
         f"encoders {math.degrees(facts.turn_encoder_rad):+.1f}°"
     )
-    turn_expected = "the gyro's turn of the encoders' sign, its size within 5 %"
+    imu = " (the IMU's upside-down mounting taken into account)" if up < 0 else ""
+    add(Finding(
+        "floor", "turn direction", not swapped, turn, "the gyro's turn of the encoders' sign",
+        f"the robot turns the other way than its encoders count{imu}: the left and right "
+        "wheels are exchanged (each channel's motor and encoder are the other wheel's)",
+        "check --apply sets [wiring] swapped; or exchange the left and right connectors",
+    ))  # fmt: skip
     if swapped:
         diagnosis.faults.append("swapped")
         wiring = swap_sides(wiring) ^ WiringFlag.SWAPPED
-        imu = " (the IMU's upside-down mounting taken into account)" if up < 0 else ""
-        add(Finding(
-            "floor", "turn in place", False, turn, turn_expected,
-            f"the robot turns the other way than its encoders count{imu}: the left and right "
-            "wheels are exchanged (each channel's motor and encoder are the other wheel's)",
-            "check --apply sets [wiring] swapped; or exchange the left and right connectors",
-        ))  # fmt: skip
-    elif not distance_ok and abs(turn_ratio / distance_ratio - 1.0) <= SCALE_AGREEMENT:
+    size_expected = "the gyro's turn the encoders' within 5 %"
+    if not distance_ok and abs(size / distance_ratio - 1.0) <= SCALE_AGREEMENT:
         # both short (or long) by one factor: the distance carries the wheel radius's
         # error as well, the turn the separation's and the gyro's: their mean is the count's
-        factor = 1.0 / math.sqrt(turn_ratio * distance_ratio)
+        factor = 1.0 / math.sqrt(size * distance_ratio)
         wheel_scale = (
             "counts_per_rev" if _nice_factor(factor) != f"{factor:.3f}" else "wheel_radius"
         )
         diagnosis.faults.append(wheel_scale)
         add(Finding(
-            "floor", "turn in place", False, turn, turn_expected,
-            f"the gyro sees {turn_ratio:.3f} of the turn the encoders count, as the "
+            "floor", "turn size", False, turn, size_expected,
+            f"the gyro sees {size:.3f} of the turn the encoders count, as the "
             f"straight drive: the encoders give {_nice_factor(factor)} times the counts per "
             "revolution the firmware assumes"
             + ("" if wheel_scale == "counts_per_rev" else ", or the wheel radius is off"),
@@ -399,7 +403,7 @@ def judge_floor(facts: FloorFacts, blocks_faults: list[str], diagnosis: Diagnosi
         ))  # fmt: skip
     else:
         add(Finding(
-            "floor", "turn in place", size_ok, turn, turn_expected,
+            "floor", "turn size", size_ok, turn, size_expected,
             "" if size_ok else "the gyro's scale or the wheel separation is off by more than 5 %",
             "" if size_ok else "robot-agent calibrate",
         ))  # fmt: skip

@@ -278,7 +278,7 @@ class DriveSession:
 # the wheels' lag does not carry the robot past it
 _ARRIVED_M = 0.001
 _ARRIVED_RAD = math.radians(0.1)
-_CREEP_M_S = 0.02
-_CREEP_RAD_S = 0.1
-_SLOW_GAIN_PER_S = 1.5
+_CREEP_M_S = 0.03
+_CREEP_RAD_S = 0.15
+_SLOW_GAIN_PER_S = 3.0
 _HEADING_GAIN_PER_S = 2.0

@@ -3,7 +3,7 @@ cables: an IMU mounted upside down (`--imu-flipped`, `imu_flipped=true`), encode
 give another count per revolution than the firmware believes (`--counts-per-rev-factor`,
 `counts_per_rev_factor=F`), and a robot moved between blocks and floor while it runs
 (`FirmwareProcess.place`, the process's SIGUSR2). On the hosted build, which starts at
-once; one test runs them all on the AVR binary in simavr."""
+once (the bring-up check meets them all on the AVR binary in simavr)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ import math
 import subprocess
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import pytest
 from firmware_toolchain import built
@@ -156,33 +155,11 @@ def test_a_bad_counts_per_rev_factor_is_refused_with_a_usage_message():
         parse_process_url("sim-avr://imu_flipped=upside-down")
 
 
-def test_the_avr_binary_on_blocks_with_a_flipped_imu_and_twice_the_counts(tmp_path: Path):
+def test_the_avr_harness_refuses_a_bad_counts_per_rev_factor():
+    # the harness's faults at work on the AVR firmware: tests/firmware/test_bringup_avr.py
     built("avr")
     done = subprocess.run(
         [str(fp.SIM_HARNESS), "--elf", str(fp.AVR_ELF), "--counts-per-rev-factor", "0"],
         capture_output=True, text=True, timeout=5, check=False,
     )  # fmt: skip
     assert done.returncode == 2 and "--counts-per-rev-factor" in done.stderr, done
-    _, robot, _, _ = parse_process_url("sim-avr://on_blocks=true&imu_flipped=true"
-                                       "&counts_per_rev_factor=2")  # fmt: skip
-    process = fp.FirmwareProcess("avr", robot, tmp_path / "truth.jsonl")
-    link = SerialLink(process.device_path)
-    try:
-        reply = link.open()
-        a = _drive(link, 0.6, WHEEL_RAD_S, WHEEL_RAD_S)
-        b = _drive(link, 0.4, WHEEL_RAD_S, WHEEL_RAD_S)
-        on_blocks = _truth(process)
-        process.place(on_blocks=False)
-        turning = _drive(link, 0.5, -4.0, 4.0)
-        on_floor = _truth(process)
-        link.stop()
-    finally:
-        link.close()
-        _finish(process)
-    assert _counted_rad_s(reply, a, b) == pytest.approx((WHEEL_RAD_S, WHEEL_RAD_S), rel=0.1)
-    assert on_blocks["wheel_rad_s"] == pytest.approx([WHEEL_RAD_S / 2] * 2, rel=0.1)
-    assert (on_blocks["x_m"], on_blocks["v_m_s"]) == (0.0, 0.0)
-    assert b.accel_z_m_s2 == pytest.approx(-GRAVITY_M_S2, abs=0.3)
-    # turning left on the floor now, which the flipped gyro sees the other way round
-    assert on_floor["omega_rad_s"] > 0.5, on_floor
-    assert turning.gyro_z_rad_s == pytest.approx(-on_floor["omega_rad_s"], rel=0.1)

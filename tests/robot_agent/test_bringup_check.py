@@ -27,8 +27,8 @@ from robot_agent.bringup.operator import SimulatedOperator, SimulatedTape
 from robot_agent.bringup.session import DriveSession, SteppedClock
 from robot_agent.config import ImuConfig, load_robot_config
 
-# the physics in 2 ms steps: the check's verdicts do not need finer, and it halves the time
-ROBOT = "loopback://seed=4&on_blocks=true&physics_step_s=0.002"
+# the physics in 5 ms steps and telemetry at 50 Hz: the check's verdicts need no finer
+ROBOT = "loopback://seed=4&on_blocks=true&physics_step_s=0.005&telemetry_hz=50"
 
 
 def _check(
@@ -71,7 +71,7 @@ def test_a_robot_wired_right_passes_and_names_nothing():
     assert diagnosis.passed, [f for f in diagnosis.findings if not f.passed]
     assert diagnosis.faults == [] and diagnosis.wiring == 0 and not diagnosis.upside_down
     names = [f.name for f in diagnosis.findings]
-    assert {"telemetry rate", "PING round trip", "watchdog", "turn in place"} <= set(names)
+    assert {"telemetry rate", "PING round trip", "watchdog", "turn direction"} <= set(names)
 
 
 @pytest.mark.parametrize(("faults", "named"), CORRECTABLE, ids=[c[0][1:] for c in CORRECTABLE])
@@ -94,7 +94,7 @@ def test_encoders_of_another_counts_per_rev_look_right_on_blocks_and_show_on_the
     assert _check(faults, phases=("blocks",)).passed
     diagnosis = _check(faults)
     assert diagnosis.faults == ["counts_per_rev"]
-    (turn,) = [f for f in diagnosis.findings if f.name == "turn in place"]
+    (turn,) = [f for f in diagnosis.findings if f.name == "turn size"]
     assert f"{factor:g} times" in turn.meaning and "ENCODER_COUNTS_PER_REV" in turn.fix
     assert diagnosis.wiring == 0  # nothing the protocol can correct
 
@@ -110,7 +110,7 @@ def test_a_reversed_motor_and_a_reversed_encoder_look_alike_on_blocks_and_the_fl
 def test_a_swap_and_an_upside_down_imu_both_turn_the_gyro_and_gravity_tells_them_apart():
     swapped, flipped = _check("&swapped=true"), _check("&imu_flipped=true")
     # on blocks the swap looks right, the IMU does not: its z reads −g
-    assert [f.name for f in swapped.findings if not f.passed] == ["turn in place"]
+    assert [f.name for f in swapped.findings if not f.passed] == ["turn direction"]
     assert [f.name for f in flipped.findings if not f.passed] == ["IMU level and upright"]
     assert swapped.faults == ["swapped"] and flipped.faults == ["imu_flipped"]
     # a wheel reversed both ways and a swap look right on blocks too

@@ -1,0 +1,121 @@
+"""`robot-agent calibrate` on simulated robots whose true wheels, wheelbase and gyro differ
+from their configs, in simulated time, measured as a tape measure would (1 cm, 1°): it
+must recover the wheel-diameter ratio within 0.1 percentage points, the wheelbase within
+0.5 % and the gyro's scale within 0.2 %, and the squares driven again with its
+corrections must err at most a fifth of what they erred before."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from firmware_bridge.motor import open_motor_controller
+from fleet import defaults
+from fleet.diff_drive import DiffDriveGeometry
+from robot_agent import cli
+from robot_agent.bringup.calibrate import Calibration, CalibrationPlan, Calibrator
+from robot_agent.bringup.operator import SimulatedOperator, SimulatedTape
+from robot_agent.bringup.session import DriveSession, SteppedClock
+from robot_agent.config import load_robot_config
+
+# Coarser physics and telemetry than the defaults: a square's errors do not depend on them,
+# and ten 4 m squares are then seconds of CPU, not tens.
+FAST = "&physics_step_s=0.005&telemetry_hz=50&wheel_radius_error=0"
+
+
+def _robot(seed: int, mismatch: float, separation_error: float, gyro_error: float) -> str:
+    """A robot whose left wheel is r·(1 + m/2) and right r·(1 − m/2), whose wheels are
+    (1 + e) further apart than nominal, and whose gyro reads (1 + g) of the rate."""
+    return (
+        f"loopback://seed={seed}&wheel_radius_mismatch={mismatch}"
+        f"&wheel_separation_error={separation_error}&gyro_scale_error={gyro_error}{FAST}"
+    )
+
+
+# faster than a first calibration would drive (the wheels at 15 of their 20 rad/s)
+BRISK = {"speed_m_s": 0.5, "turn_rate_rad_s": 2.0, "corner_pause_s": 0.2}
+
+
+def _calibrate(url: str, plan: CalibrationPlan, tape_seed: int) -> Calibration:
+    clock = SteppedClock()
+    motor = open_motor_controller(url, clock=clock.now_s)
+    # commands at 20 Hz rather than 50: simulated time, and well inside the watchdog
+    session = DriveSession(motor, clock, DiffDriveGeometry(), command_period_s=0.05)
+    try:
+        tape = SimulatedTape(motor.truth, seed=tape_seed)
+        return Calibrator(session, SimulatedOperator(), tape, plan).run()
+    finally:
+        session.close()
+
+
+def _assert_recovered(calibration: Calibration, mismatch: float, sep_err: float, gyro: float):
+    c = calibration.corrections
+    true_ed = (1 - mismatch / 2) / (1 + mismatch / 2)  # D_R / D_L
+    assert abs(c.ed - true_ed) <= 0.001, (c.ed, true_ed)
+    true_separation_m = defaults.WHEEL_SEPARATION_M * (1 + sep_err)
+    assert c.wheel_separation_m == pytest.approx(true_separation_m, rel=0.005)
+    assert calibration.gyro_scale == pytest.approx(1 + gyro, abs=0.002)
+
+
+def test_ten_4_m_squares_recover_the_wheels_and_the_gyro():
+    # the left wheel 1.5 % larger, the wheelbase 3 % off, the gyro 1 % off
+    url = _robot(7, 0.015, 0.03, 0.01)
+    plan = CalibrationPlan(side_m=4.0, runs=5, verify=False, **BRISK)
+    calibration = _calibrate(url, plan, tape_seed=1)
+    _assert_recovered(calibration, 0.015, 0.03, 0.01)
+    assert calibration.after is None
+    assert calibration.before.e_max_syst_m > 3.0  # the robot was far off: a real test
+
+
+def test_in_a_smaller_room_other_errors_are_recovered_and_the_squares_again_err_a_fifth():
+    # the right wheel 1 % larger, the wheelbase 2 % short, the gyro 0.8 % slow
+    url = _robot(11, -0.01, -0.02, -0.008)
+    calibration = _calibrate(url, CalibrationPlan(side_m=2.0, runs=5, **BRISK), tape_seed=2)
+    _assert_recovered(calibration, -0.01, -0.02, -0.008)
+    assert calibration.after is not None and calibration.before.e_max_syst_m > 0.3
+    assert calibration.after.e_max_syst_m <= calibration.before.e_max_syst_m / 5
+
+
+CONFIG = """# r3: the lab's third robot
+robot_id = "r3"
+motor_controller = "{url}"
+
+[wheels]
+wheel_radius_m = 0.033        # measured with calipers
+wheel_separation_m = 0.16     # centre to centre of the tyres
+"""
+
+
+def test_calibrate_writes_the_corrections_into_the_config_keeping_its_comments(tmp_path, capsys):
+    path = tmp_path / "robot.toml"
+    path.write_text(CONFIG.format(url=_robot(5, 0.02, 0.04, 0.015)))
+    argv = ["calibrate", "--config", str(path), "--yes", "--sim-tape", "--side-m", "1"]
+    assert cli.main([*argv, "--runs", "1", "--no-verify", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["after"] is None and report["before"]["e_max_syst_m"] > 0.1
+    text = path.read_text()
+    assert "# measured with calipers" in text and "# centre to centre of the tyres" in text
+    config = load_robot_config(path)
+    wheels = config.wheels
+    assert wheels.wheel_separation_m == pytest.approx(0.16 * 1.04, rel=0.01)
+    assert wheels.left_wheel_radius_multiplier == pytest.approx(1.01, abs=0.002)
+    assert wheels.right_wheel_radius_multiplier == pytest.approx(0.99, abs=0.002)
+    assert config.imu.gyro_scale == pytest.approx(1.015, abs=0.003)
+    assert report["corrections"]["imu"]["gyro_scale"] == config.imu.gyro_scale
+    # a dry run reports and writes nothing
+    before = path.read_bytes()
+    assert cli.main([*argv, "--runs", "1", "--no-verify", "--dry-run"]) == 0
+    assert "E_max,syst" in capsys.readouterr().out and path.read_bytes() == before
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "why"), [("--side-m", "0", "positive length"), ("--runs", "0", "at least")]
+)
+def test_a_plan_that_cannot_be_driven_is_refused_before_anything_moves(
+    tmp_path, capsys, flag, value, why
+):
+    path = tmp_path / "robot.toml"
+    path.write_text(CONFIG.format(url=_robot(5, 0.0, 0.0, 0.0)))
+    assert cli.main(["calibrate", "--config", str(path), "--yes", "--sim-tape", flag, value]) == 2
+    assert why in capsys.readouterr().err
