@@ -46,10 +46,18 @@ def test_serial_bench_json(capsys):
 
 
 def test_ekf_bench_json(capsys):
-    argv = ["--json", "--repeat", "1", "--side-m", "0.5"]  # a short square: fast
-    assert ekf_bench.run(_args(ekf_bench, argv)) == 0
+    # short squares and a short circle: fast
+    argv = ["--json", "--repeat", "1", "--side-m", "0.5", "--calibration-side-m", "1"]
+    calibrated = ["--calibration-runs", "1", "--circle-s", "20"]
+    assert ekf_bench.run(_args(ekf_bench, [*argv, *calibrated])) == 0
     result = json.loads(capsys.readouterr().out)
-    assert set(result) == {"step_us", "filterpy_step_us", "square_cw", "square_ccw"}
+    assert set(result) == {"step_us", "filterpy_step_us", "square_cw", "square_ccw", "calibrated"}
+    for row in result["calibrated"]:
+        before, after = row["before"], row["after"]
+        assert set(before) == set(after) == {"odom_drift_percent", "ekf_drift_percent"}
+        # calibrated, both drift less: the encoders' alone by far
+        assert after["odom_drift_percent"] < before["odom_drift_percent"] / 5
+        assert after["ekf_drift_percent"] < before["ekf_drift_percent"]
     # The figures are those of the UMBmark runs the benchmark drives (seeds 0 and 1).
     for name, clockwise, seed in (("square_cw", True, 0), ("square_ccw", False, 1)):
         assert set(result[name]) == FIGURES
