@@ -148,6 +148,5 @@ class Calibrator:
             )
             session.stand_still(0.5)
             gyro_rad = self.gyro_sign * (session.gyro_angle_rad - bias_rad_s * session.integrated_s)
-            measured = self.measure.end()
-            turns.append(GyroTurn(gyro_rad, session.turned_rad, measured[2]))
+            turns.append(GyroTurn(gyro_rad, session.turned_rad, self.measure.end_heading()))
         return turns

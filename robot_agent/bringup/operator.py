@@ -92,6 +92,11 @@ class PoseMeasure(Protocol):
         """How far forward of the start (along its heading) the robot stands now, m."""
         ...
 
+    def end_heading(self) -> float:
+        """How far the robot's heading is turned from the start's, counter-clockwise, rad
+        in (−π, π]."""
+        ...
+
 
 def relative_pose(start: RelativePose, end: RelativePose) -> RelativePose:
     """`end` (world frame) in the frame of `start` (world frame)."""
@@ -120,6 +125,12 @@ class TapeMeasure:
         return self.operator.ask_number(
             "  measured: how far forward of the mark did it stop, m (negative: behind)?"
         )
+
+    def end_heading(self) -> float:
+        turned_deg = self.operator.ask_number(
+            "  measured: its heading against the line, degrees counter-clockwise:"
+        )
+        return math.remainder(math.radians(turned_deg), math.tau)
 
 
 class SimulatedTape:
@@ -158,6 +169,9 @@ class SimulatedTape:
 
     def end_distance(self) -> float:
         return self.end()[0]
+
+    def end_heading(self) -> float:
+        return self.end()[2]
 
 
 class SimulatedOperator:

@@ -62,3 +62,6 @@ class PoseFixMeasure:
 
     def end_distance(self) -> float:
         return self.end()[0]
+
+    def end_heading(self) -> float:
+        return self.end()[2]

@@ -1,10 +1,15 @@
+import math
 import threading
+import time
 
+import pytest
 from tests_fleet_helpers import robot_state
 from waiting import eventually
 
-from fleet.messages import FleetStatus, Mission, RobotState, TargetState, encode
+from fleet.errors import FleetError
+from fleet.messages import FleetStatus, Mission, PoseFix, RobotState, TargetState, encode
 from fleet.mission import load_mission
+from robot_agent.bringup.pose_fix import PoseFixMeasure
 
 
 def test_valid_messages_arrive_typed_and_malformed_ones_are_counted(bus_factory):
@@ -168,3 +173,36 @@ def test_a_sibling_session_hears_what_its_first_sends_through_the_router(router,
         second.subscribe(second.keys.robot_state("r1"), RobotState, lambda k, m: heard.append(m))
         assert eventually(lambda: first.publish(first.keys.robot_state("r1"), robot_state("r1"))
                           or heard, 30.0)  # fmt: skip
+
+
+def test_a_pose_fix_measure_reads_where_a_robot_stopped_from_its_fixes(bus_factory):
+    """`robot-agent check|calibrate --pose-fix`: the start and the end of a motion from the
+    robot's own pose fixes (the mean of those that arrive once it stands)."""
+    mocap, robot = bus_factory(), bus_factory()
+    pose = [1.0, 2.0, math.pi / 2]
+    stop = threading.Event()
+
+    def publish() -> None:
+        seq = 0
+        while not stop.wait(0.01):
+            seq += 1
+            fix = PoseFix(seq=seq, stamp_s=time.time(), x_m=pose[0], y_m=pose[1],
+                          theta_rad=pose[2], std_xy_m=0.001, std_theta_rad=0.001)  # fmt: skip
+            mocap.publish(mocap.keys.pose_fix("r1"), fix)
+
+    measure = PoseFixMeasure(robot, "r1", settle_s=0.1, timeout_s=5.0)
+    publisher = threading.Thread(target=publish, daemon=True)
+    publisher.start()
+    try:
+        measure.start()
+        pose[:] = [1.0, 2.5, math.pi]  # 0.5 m along the start heading, then a left turn
+        forward_m, left_m, turned_rad = measure.end()
+        assert measure.end_distance() == pytest.approx(0.5, abs=1e-6)
+        assert measure.end_heading() == pytest.approx(math.pi / 2, abs=1e-6)
+    finally:
+        stop.set()
+        publisher.join()
+    assert (forward_m, left_m, turned_rad) == pytest.approx((0.5, 0.0, math.pi / 2), abs=1e-6)
+    silent = PoseFixMeasure(robot, "r2", settle_s=0.1, timeout_s=0.3)
+    with pytest.raises(FleetError, match="is the motion capture publishing"):
+        silent.start()

@@ -6,6 +6,7 @@ corrections must err at most a fifth of what they erred before."""
 
 from __future__ import annotations
 
+import io
 import json
 
 import pytest
@@ -119,3 +120,21 @@ def test_a_plan_that_cannot_be_driven_is_refused_before_anything_moves(
     path.write_text(CONFIG.format(url=_robot(5, 0.0, 0.0, 0.0)))
     assert cli.main(["calibrate", "--config", str(path), "--yes", "--sim-tape", flag, value]) == 2
     assert why in capsys.readouterr().err
+
+
+def test_the_operator_enters_each_measurement_by_hand(tmp_path, capsys, monkeypatch):
+    path = tmp_path / "robot.toml"
+    # a robot as its config says (its gyro's own noise and bias aside)
+    path.write_text(CONFIG.format(url=_robot(5, 0.0, 0.0, 0.0)))
+    square = "y\n0\n0\n0\n"  # may it drive? yes; forward 0 m, left 0 m, heading 0°
+    turn = "y\n0\n"  # may it turn? yes; heading 0° against the mark
+    monkeypatch.setattr("sys.stdin", io.StringIO(square * 2 + turn))
+    argv = ["calibrate", "--config", str(path), "--side-m", "1", "--runs", "1"]
+    assert cli.main([*argv, "--no-verify", "--dry-run", "--json"]) == 0
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert "forward of the mark along its line" in captured.err
+    assert "heading against the line" in captured.err
+    assert report["ed"] == pytest.approx(1.0, abs=0.002)
+    assert report["eb"] == pytest.approx(1.0, abs=0.005)
+    assert report["gyro_scale"] == pytest.approx(1.0, abs=0.003)
