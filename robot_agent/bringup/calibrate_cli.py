@@ -95,7 +95,7 @@ def report(calibration: Calibration) -> str:
     if calibration.after is not None:
         lines += _figure_lines("after ", calibration.after)
         ratio = calibration.after.e_max_syst_m / calibration.before.e_max_syst_m
-        lines.append(f"  after / before: {ratio:.2f}")
+        lines.append(f"  after / before: {ratio:.4f}")
     lines += [
         "",
         f"wheel diameters: Ed = D_R/D_L = {c.ed:.5f} ({(c.ed - 1) * 100:+.2f} %), "

@@ -380,7 +380,7 @@ def judge_floor(facts: FloorFacts, blocks_faults: list[str], diagnosis: Diagnosi
     if swapped:
         diagnosis.faults.append("swapped")
         wiring = swap_sides(wiring) ^ WiringFlag.SWAPPED
-    size_expected = "the gyro's turn the encoders' within 5 %"
+    size_expected = "the gyro's turn within 5 % of the encoders'"
     if not distance_ok and abs(size / distance_ratio - 1.0) <= SCALE_AGREEMENT:
         # both short (or long) by one factor: the distance carries the wheel radius's
         # error as well, the turn the separation's and the gyro's: their mean is the count's
