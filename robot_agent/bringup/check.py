@@ -181,7 +181,7 @@ class BringUpCheck:
     def _rates(self, left: float, right: float) -> WheelTest:
         frames = _steady(self.session.hold(self.plan.hold_s, left, right))
         rates = wheel_rates_rad_s(frames, self.session.counts_per_rev)
-        self.session.stand_still(0.3)
+        self.session.stand_still(self.plan.settle_s)
         return WheelTest((left, right), rates)
 
     def _blocks_facts(self) -> BlocksFacts:
@@ -217,10 +217,10 @@ class BringUpCheck:
         two watchdog periods and 0.3 s)."""
         session = self.session
         w = self.plan.wheel_rad_s
-        session.hold(0.5, w, w)
+        session.hold(self.plan.hold_s, w, w)
         last_command_s = session.last_command_s
         frames = session.idle(2 * session.watchdog_s + 0.3)
-        session.stand_still(0.2)
+        session.stand_still(self.plan.settle_s)
         per_count = math.tau / session.counts_per_rev
         braking_s = still_s = None
         for before, after in itertools.pairwise(frames):

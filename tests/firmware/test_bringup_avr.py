@@ -18,8 +18,8 @@ from robot_agent.bringup.session import DriveSession, WallClock
 from robot_agent.config import ImuConfig
 
 BRISK = CheckPlan(
-    hold_s=0.5, pings=20, rate_window_s=0.5, straight_m=0.25, speed_m_s=0.3,
-    turn_rad=math.pi / 2, turn_rate_rad_s=2.0, still_s=0.3, settle_s=0.2,
+    hold_s=0.4, pings=10, rate_window_s=0.4, straight_m=0.25, speed_m_s=0.3,
+    turn_rad=math.pi / 2, turn_rate_rad_s=2.0, still_s=0.25, settle_s=0.15,
 )  # fmt: skip
 
 

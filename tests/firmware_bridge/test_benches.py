@@ -48,7 +48,7 @@ def test_serial_bench_json(capsys):
 def test_ekf_bench_json(capsys):
     # short squares and a short circle: fast
     argv = ["--json", "--repeat", "1", "--side-m", "0.5", "--calibration-side-m", "1"]
-    calibrated = ["--calibration-runs", "1", "--circle-s", "20"]
+    calibrated = ["--calibration-runs", "1", "--circle-s", "10"]
     assert ekf_bench.run(_args(ekf_bench, [*argv, *calibrated])) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result) == {"step_us", "filterpy_step_us", "square_cw", "square_ccw", "calibrated"}

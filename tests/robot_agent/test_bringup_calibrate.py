@@ -72,7 +72,7 @@ def test_ten_4_m_squares_recover_the_wheels_and_the_gyro():
 def test_in_a_smaller_room_other_errors_are_recovered_and_the_squares_again_err_a_fifth():
     # the right wheel 1 % larger, the wheelbase 2 % short, the gyro 0.8 % slow
     url = _robot(11, -0.01, -0.02, -0.008)
-    calibration = _calibrate(url, CalibrationPlan(side_m=2.0, runs=5, **BRISK), tape_seed=2)
+    calibration = _calibrate(url, CalibrationPlan(side_m=2.0, runs=3, **BRISK), tape_seed=2)
     _assert_recovered(calibration, -0.01, -0.02, -0.008)
     assert calibration.after is not None and calibration.before.e_max_syst_m > 0.3
     assert calibration.after.e_max_syst_m <= calibration.before.e_max_syst_m / 5

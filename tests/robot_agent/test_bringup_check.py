@@ -53,10 +53,9 @@ def _true_correction(faults: str) -> int:
     return firmware_config_from_options(url_options("loopback://" + faults[1:])).wiring_correction
 
 
+# (the left wheel's reversed motor and encoder: in the look-alike test below)
 CORRECTABLE = [
-    ("&motor_reversed=L", ["left_motor_reversed"]),
     ("&motor_reversed=R", ["right_motor_reversed"]),
-    ("&encoder_reversed=L", ["left_encoder_reversed"]),
     ("&encoder_reversed=R", ["right_encoder_reversed"]),
     ("&swapped=true", ["swapped"]),
     ("&imu_flipped=true", ["imu_flipped"]),
