@@ -18,12 +18,15 @@ def _command_words(program, parser):
 def _every_command():
     from fleet.cli import build_parser as fleet_parser
     from ground_station.cli import build_parser as ground_parser
+    from robot_agent.bringup.cli import build_parser as bringup_parser
     from robot_agent.cli import build_parser as agent_parser
 
     out = []
     for program, build in (("fleet", fleet_parser), ("robot-agent", agent_parser),
                            ("ground-station", ground_parser)):  # fmt: skip
         out += [(program, *words[1:]) for words in _command_words(program, build())]
+    # `robot-agent check|calibrate`: the bring-up tools beside the agent's own options
+    out += [words for words in _command_words("robot-agent", bringup_parser()) if len(words) > 1]
     return out
 
 
@@ -34,6 +37,7 @@ def test_the_command_list_is_walked_from_the_parsers():
     # the list above is read from the parsers, so a new subcommand is in it by itself
     assert ("ground-station", "certs", "init") in COMMANDS
     assert ("fleet", "bench", "agent") in COMMANDS and ("ground-station", "view") in COMMANDS
+    assert ("robot-agent", "check") in COMMANDS and ("robot-agent", "calibrate") in COMMANDS
     assert len(COMMANDS) == len(set(COMMANDS)) > 25
 
 
@@ -90,6 +94,7 @@ def _parsers():
     """(words, parser) for every command and subcommand."""
     from fleet.cli import build_parser as fleet_parser
     from ground_station.cli import build_parser as ground_parser
+    from robot_agent.bringup.cli import build_parser as bringup_parser
     from robot_agent.cli import build_parser as agent_parser
 
     def walk(words, parser):
@@ -105,6 +110,7 @@ def _parsers():
     for program, build in (("fleet", fleet_parser), ("robot-agent", agent_parser),
                            ("ground-station", ground_parser)):  # fmt: skip
         yield from walk((program,), build())
+    yield from list(walk(("robot-agent",), bringup_parser()))[1:]
 
 
 def test_every_subcommand_has_a_description_and_every_option_a_help_text():

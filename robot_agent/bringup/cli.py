@@ -4,7 +4,8 @@ root of `robot_agent.bringup`).
 Both open the motor controller the robot config names, with its [wiring] corrections, as
 the agent does (the agent must not be running: two programs cannot share the serial
 device). A `loopback://` robot runs in simulated time; every other one in real time.
-Exit status: 0 all passed, 1 something failed (or the operator declined), 2 an error.
+Exit status: 0 all passed, 1 something failed (or the operator declined), 2 an error,
+130 interrupted.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from dataclasses import asdict
 from typing import TextIO
 
 from fleet.cli_args import path_arg
-from fleet.errors import FleetError, StoppedEarly
+from fleet.errors import FleetError, run_command
 from robot_agent.bringup.diagnosis import Diagnosis
 from robot_agent.bringup.operator import (
     DeclinedError,
@@ -102,8 +103,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # an error is one line and status 2, Ctrl-C 130: the wheels are stopped on the way out
+    return run_command(f"robot-agent {args.command}", lambda: _run(args))
+
+
+def _run(args: argparse.Namespace) -> int:
+    config = load_robot_config(args.config)
     try:
-        config = load_robot_config(args.config)
         with _bench(args, config) as (session, operator, measure):
             if args.command == "check":
                 return run_check(args, config, session, operator, measure)
@@ -112,12 +118,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             return run_calibrate(args, config, session, operator, measure)
     except DeclinedError as err:
         print(f"robot-agent {args.command}: {err}", file=sys.stderr)
-        return 1
-    except FleetError as err:
-        print(f"robot-agent {args.command}: error: {err}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, StoppedEarly):
-        print(f"robot-agent {args.command}: interrupted, the wheels stopped", file=sys.stderr)
         return 1
 
 
