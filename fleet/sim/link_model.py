@@ -1,0 +1,225 @@
+"""A WLAN link's behaviour, packet by packet: delay, jitter, burst loss, duplication, a
+rate cap, stalls and cuts. Pure and seeded; the link emulator (`fleet.sim.link_emulator`)
+applies it to real packets, one `LinkDirection` per robot and direction.
+
+Each packet admitted at `now_s` gets the times its copies are to be released: none (lost),
+one, or two (duplicated). Release times never go backwards within a direction (a queue,
+not a scatter: no reordering unless the profile asks for it). The losses follow a
+Gilbert–Elliott chain: in the good state no packet is lost, in the bad state each is
+lost with `bad_loss`; the chain stays bad for `burst_packets` packets on average, and
+is bad for the fraction of packets that gives the long-run `loss_rate`. A rate cap
+serialises the packets at `rate_bit_s`. Every `stall_every_s` the link stalls for
+`stall_s`: a packet sent meanwhile is held until the stall ends, as a radio holds its
+queue while it retries. A cut link loses everything.
+
+The three built-in profiles are ours, chosen to span a good lab network to a bad one,
+not measured on any particular WLAN.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import tomllib
+from dataclasses import dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+
+
+@dataclass(frozen=True)
+class LinkProfile:
+    name: str
+    delay_s: float = 0.0  # mean one-way delay
+    jitter_s: float = 0.0  # spread of the delay about its mean (std, clipped at ±3σ)
+    loss_rate: float = 0.0  # long-run fraction of packets lost
+    burst_packets: float = 1.0  # mean length of a loss burst (1: losses independent)
+    bad_loss: float = 1.0  # chance that a packet is lost in the bad state
+    duplicate_rate: float = 0.0  # fraction of packets delivered twice
+    rate_bit_s: float | None = None  # the link's capacity (None: no cap)
+    stall_every_s: float | None = None  # a stall begins this often (None: never)
+    stall_s: float = 0.0  # and lasts this long
+    reorder: bool = False  # let a packet's jitter carry it past the one before
+
+    def __post_init__(self) -> None:
+        problems = []
+        if not (math.isfinite(self.delay_s) and self.delay_s >= 0):
+            problems.append(f"delay_s={self.delay_s!r}: must be ≥ 0 s")
+        if not (math.isfinite(self.jitter_s) and self.jitter_s >= 0):
+            problems.append(f"jitter_s={self.jitter_s!r}: must be ≥ 0 s")
+        if not 0 <= self.loss_rate < 1:
+            problems.append(f"loss_rate={self.loss_rate!r}: must be in [0, 1)")
+        if not 0 < self.bad_loss <= 1:
+            problems.append(f"bad_loss={self.bad_loss!r}: must be in (0, 1]")
+        elif self.loss_rate > self.bad_loss:
+            problems.append(f"loss_rate={self.loss_rate!r}: above bad_loss={self.bad_loss!r}")
+        if not (math.isfinite(self.burst_packets) and self.burst_packets >= 1):
+            problems.append(f"burst_packets={self.burst_packets!r}: must be ≥ 1")
+        if not 0 <= self.duplicate_rate < 1:
+            problems.append(f"duplicate_rate={self.duplicate_rate!r}: must be in [0, 1)")
+        if self.rate_bit_s is not None and not (
+            math.isfinite(self.rate_bit_s) and self.rate_bit_s > 0
+        ):
+            problems.append(f"rate_bit_s={self.rate_bit_s!r}: must be > 0 (or absent)")
+        if self.stall_every_s is not None and not (
+            math.isfinite(self.stall_every_s) and self.stall_every_s > self.stall_s >= 0
+        ):
+            every, stall = self.stall_every_s, self.stall_s
+            problems.append(f"stall_every_s={every!r}: must be longer than stall_s={stall!r}")
+        if not (math.isfinite(self.stall_s) and self.stall_s >= 0):
+            problems.append(f"stall_s={self.stall_s!r}: must be ≥ 0 s")
+        if problems:
+            raise FleetError(f"link profile {self.name!r}: {'; '.join(problems)}")
+
+    @property
+    def bad_fraction(self) -> float:
+        """The share of packets that meet the chain in its bad state."""
+        return self.loss_rate / self.bad_loss
+
+    @property
+    def bad_to_good(self) -> float:
+        """The chance per packet that a bad state ends: one over the mean burst."""
+        return 1.0 / self.burst_packets
+
+    @property
+    def good_to_bad(self) -> float:
+        """The chance per packet that a good state ends, for the long-run bad fraction."""
+        bad = self.bad_fraction
+        return 0.0 if bad == 0 else bad * self.bad_to_good / (1.0 - bad)
+
+
+PROFILES: dict[str, LinkProfile] = {
+    p.name: p
+    for p in (
+        LinkProfile("perfect"),
+        LinkProfile("wlan-good", delay_s=0.002, jitter_s=0.001, loss_rate=0.001, rate_bit_s=20e6),
+        LinkProfile(
+            "wlan-busy",
+            delay_s=0.008,
+            jitter_s=0.006,
+            loss_rate=0.02,
+            burst_packets=3,
+            rate_bit_s=5e6,
+            stall_every_s=10.0,
+            stall_s=0.15,
+        ),
+        LinkProfile(
+            "wlan-poor",
+            delay_s=0.025,
+            jitter_s=0.020,
+            loss_rate=0.08,
+            burst_packets=5,
+            rate_bit_s=1e6,
+            stall_every_s=20.0,
+            stall_s=1.0,
+        ),
+    )
+}
+_FIELDS = {f.name for f in fields(LinkProfile)} - {"name"}
+
+
+def profile_from_mapping(name: str, values: dict[str, Any]) -> LinkProfile:
+    """A profile from a table (a TOML file's, a scenario's): unknown keys are an error."""
+    values = dict(values)
+    based_on = str(values.pop("based_on", "perfect"))  # a built-in profile, changed
+    if based_on not in PROFILES:
+        raise FleetError(f"link profile {name!r}: based_on {based_on!r} is not one of "
+                         f"{', '.join(PROFILES)}")  # fmt: skip
+    unknown = sorted(set(values) - _FIELDS)
+    if unknown:
+        known = ", ".join(["based_on", *sorted(_FIELDS)])
+        raise FleetError(f"link profile {name!r}: unknown {', '.join(unknown)} (known: {known})")
+    try:
+        return replace(PROFILES[based_on], name=name, **values)
+    except TypeError as err:
+        raise FleetError(f"link profile {name!r}: {err}") from None
+
+
+def load_profile(name_or_path: str) -> LinkProfile:
+    """A built-in profile by name, or one from a TOML file of the profile's fields."""
+    if name_or_path in PROFILES:
+        return PROFILES[name_or_path]
+    path = Path(name_or_path)
+    if not path.suffix == ".toml":
+        raise FleetError(
+            f"link profile {name_or_path!r}: not one of {', '.join(PROFILES)} nor a .toml file"
+        )
+    try:
+        values = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise FleetError(f"link profile {path}: {err.strerror or err}") from None
+    except tomllib.TOMLDecodeError as err:
+        raise FleetError(f"link profile {path}: not TOML: {err}") from None
+    return profile_from_mapping(path.stem, values)
+
+
+class LinkDirection:
+    """One direction of one link: call `admit` for every packet, in time order."""
+
+    def __init__(self, profile: LinkProfile, rng: random.Random, start_s: float = 0.0) -> None:
+        self.profile = profile
+        self.rng = rng
+        self.start_s = start_s
+        self.cut = False
+        self.bad = False
+        self._last_release_s = -math.inf
+        self._free_at_s = -math.inf  # when the rate cap has sent what it holds
+        self.admitted = self.lost = self.duplicated = self.held_by_stall = 0
+
+    def set_profile(self, profile: LinkProfile) -> None:
+        self.profile = profile
+
+    def stall_end_s(self, now_s: float) -> float | None:
+        """The end of the stall `now_s` falls in, or None."""
+        p = self.profile
+        if p.stall_every_s is None or p.stall_s <= 0:
+            return None
+        into_s = (now_s - self.start_s) % p.stall_every_s
+        # the first stall comes a period after the start, not at once
+        if now_s - self.start_s < p.stall_every_s or into_s >= p.stall_s:
+            return None
+        return now_s - into_s + p.stall_s
+
+    def _lost(self) -> bool:
+        p, rng = self.profile, self.rng
+        if p.loss_rate == 0:
+            self.bad = False
+            return False
+        if self.bad:
+            self.bad = rng.random() >= p.bad_to_good
+        else:
+            self.bad = rng.random() < p.good_to_bad
+        return self.bad and rng.random() < p.bad_loss
+
+    def _delay_s(self) -> float:
+        p = self.profile
+        if p.jitter_s == 0:
+            return p.delay_s
+        spread = max(-3.0, min(3.0, self.rng.gauss(0.0, 1.0))) * p.jitter_s
+        return max(0.0, p.delay_s + spread)
+
+    def admit(self, now_s: float, size_bytes: int) -> list[float]:
+        """When this packet's copies leave the link: [] lost, [t] once, [t, t'] twice."""
+        self.admitted += 1
+        if self.cut or self._lost():
+            self.lost += 1
+            return []
+        p = self.profile
+        send_s = now_s
+        stall_end = self.stall_end_s(now_s)
+        if stall_end is not None:
+            self.held_by_stall += 1
+            send_s = stall_end
+        if p.rate_bit_s is not None:  # serialised behind what the link still holds
+            send_s = max(send_s, self._free_at_s) + size_bytes * 8 / p.rate_bit_s
+            self._free_at_s = send_s
+        release_s = send_s + self._delay_s()
+        if not p.reorder:
+            release_s = max(release_s, self._last_release_s)
+        self._last_release_s = max(self._last_release_s, release_s)
+        copies = [release_s]
+        if p.duplicate_rate and self.rng.random() < p.duplicate_rate:
+            self.duplicated += 1
+            copies.append(release_s)
+        return copies

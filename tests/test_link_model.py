@@ -1,0 +1,108 @@
+"""The emulated WLAN link's per-packet model: the loss chain gives the long-run rate and
+the burst length a profile asks for, the delay its mean and spread without reordering,
+the rate cap serialises, stalls hold, cuts lose everything, and bad profiles are refused
+by name."""
+
+from __future__ import annotations
+
+import math
+import random
+import statistics
+
+import pytest
+
+from fleet.errors import FleetError
+from fleet.sim.link_model import (
+    PROFILES,
+    LinkDirection,
+    LinkProfile,
+    load_profile,
+    profile_from_mapping,
+)
+
+
+def _send(direction: LinkDirection, count: int, spacing_s: float, size: int = 200):
+    """(admitted at, copies' release times) of `count` packets `spacing_s` apart."""
+    return [(i * spacing_s, direction.admit(i * spacing_s, size)) for i in range(count)]
+
+
+def _bursts(results) -> list[int]:
+    bursts, run = [], 0
+    for _, copies in results:
+        if not copies:
+            run += 1
+        elif run:
+            bursts.append(run)
+            run = 0
+    return bursts
+
+
+@pytest.mark.parametrize("name", ["wlan-good", "wlan-busy", "wlan-poor"])
+def test_each_profile_loses_at_its_rate_in_bursts_of_its_length(name):
+    profile = PROFILES[name]
+    results = _send(LinkDirection(profile, random.Random(3)), 100_000, 0.05)
+    lost = sum(1 for _, copies in results if not copies) / len(results)
+    # four standard deviations of a count of this many expected losses
+    tolerance = max(0.1, 4 / math.sqrt(profile.loss_rate * len(results)))
+    assert lost == pytest.approx(profile.loss_rate, rel=tolerance)
+    bursts = statistics.fmean(_bursts(results))
+    assert bursts == pytest.approx(profile.burst_packets, rel=tolerance)
+
+
+def test_the_delay_has_its_mean_and_spread_and_never_reorders_unless_asked():
+    profile = LinkProfile("d", delay_s=0.020, jitter_s=0.005)
+    results = _send(LinkDirection(profile, random.Random(1)), 20_000, 0.05)  # far apart
+    delays = [copies[0] - t for t, copies in results]
+    assert statistics.fmean(delays) == pytest.approx(0.020, abs=0.0005)
+    assert statistics.stdev(delays) == pytest.approx(0.005, rel=0.1)
+    assert min(delays) >= 0.020 - 3 * 0.005 - 1e-12 and max(delays) <= 0.020 + 3 * 0.005 + 1e-12
+    close = _send(LinkDirection(profile, random.Random(1)), 5000, 0.001)  # closer than jitter
+    releases = [copies[0] for _, copies in close]
+    assert releases == sorted(releases)
+    shuffled = _send(
+        LinkDirection(LinkProfile("r", 0.020, 0.005, reorder=True), random.Random(1)), 5000, 0.001
+    )
+    releases = [copies[0] for _, copies in shuffled]
+    assert releases != sorted(releases)
+
+
+def test_a_rate_cap_serialises_packets_at_its_bit_rate():
+    direction = LinkDirection(LinkProfile("cap", rate_bit_s=1e6), random.Random(0))
+    results = [direction.admit(0.0, 1250) for _ in range(10)]  # 10 kbit each: 10 ms each
+    assert [r[0] for r in results] == pytest.approx([0.01 * (k + 1) for k in range(10)])
+
+
+def test_a_stall_holds_every_packet_until_it_ends_and_the_first_comes_a_period_late():
+    profile = LinkProfile("stall", delay_s=0.001, stall_every_s=10.0, stall_s=0.15)
+    direction = LinkDirection(profile, random.Random(0), start_s=100.0)
+    assert direction.admit(100.05, 100) == [pytest.approx(100.051)]  # no stall at the start
+    assert direction.admit(110.05, 100) == [pytest.approx(110.151)]  # held to the end
+    assert direction.admit(110.20, 100) == [pytest.approx(110.201)]
+    assert direction.held_by_stall == 1
+
+
+def test_a_cut_loses_everything_and_duplicates_come_as_two_copies():
+    direction = LinkDirection(LinkProfile("dup", duplicate_rate=0.5), random.Random(2))
+    copies = [len(direction.admit(t * 0.01, 100)) for t in range(1000)]
+    assert set(copies) == {1, 2} and 400 < copies.count(2) < 600
+    direction.cut = True
+    assert direction.admit(20.0, 100) == [] and direction.lost == 1
+
+
+def test_profiles_come_by_name_or_from_a_file_and_bad_ones_are_refused_by_field(tmp_path):
+    assert load_profile("wlan-busy") is PROFILES["wlan-busy"]
+    path = tmp_path / "lab.toml"
+    path.write_text('based_on = "wlan-busy"\nloss_rate = 0.05\n')
+    lab = load_profile(str(path))
+    assert lab.name == "lab" and lab.loss_rate == 0.05 and lab.stall_s == 0.15
+    with pytest.raises(FleetError, match="not one of perfect, wlan-good"):
+        load_profile("wlan-bad")
+    with pytest.raises(FleetError, match="unknown loss"):
+        profile_from_mapping("x", {"loss": 0.1})
+    with pytest.raises(FleetError, match=r"loss_rate=1\.5"):
+        profile_from_mapping("x", {"loss_rate": 1.5})
+    with pytest.raises(FleetError, match=r"stall_every_s=0\.1: must be longer"):
+        profile_from_mapping("x", {"stall_every_s": 0.1, "stall_s": 0.2})
+    path.write_text("loss_rate = [")
+    with pytest.raises(FleetError, match="not TOML"):
+        load_profile(str(path))
