@@ -169,6 +169,11 @@ QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
 # A one-shot command (estop, mission push) gives up on an absent router after this long,
 # saying that nothing was sent; the long-running ones wait for it as long as it takes.
 ONE_SHOT_ROUTER_WAIT_S = 5.0
+# `ground-station estop` repeats the e-stop this often until every live robot's state
+# shows it (a lossy link may lose one), for at most ESTOP_CONFIRM_S, then names those
+# that have not: a lost e-stop is said, never assumed delivered.
+ESTOP_REPEAT_S = 0.05
+ESTOP_CONFIRM_S = 2.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
 # ... and in a simulated fleet in real time, whose processes are up when it is pushed
 SIM_MISSION_LEAD_S = 0.2

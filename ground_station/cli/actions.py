@@ -1,5 +1,6 @@
 """`ground-station estop|clear|start|stop [--robot ID]`: one command to the fleet; `start` is
-refused while an e-stop holds a robot."""
+refused while an e-stop holds a robot; an e-stop is repeated until every live robot shows
+it (`ground_station.estop_delivery`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import time
 from typing import Any
 
 from fleet import defaults
+from fleet.cli_args import non_negative_of
 from fleet.errors import FleetError
 from fleet.zenoh_config import add_zenoh_arguments
 from ground_station.cli.common import add_router_wait, one_shot_client
@@ -21,6 +23,12 @@ def cmd_action(args: argparse.Namespace) -> int:
 
         check_id(args.robot)
     with one_shot_client(args, f"{args.action} NOT sent") as bus:
+        if args.action == "estop" and args.confirm_s > 0:
+            from ground_station.estop_delivery import deliver_estop
+
+            delivery = deliver_estop(bus, args.robot, args.confirm_s)
+            print(delivery.report(args.confirm_s))
+            return 0 if delivery.delivered else 1
         if args.action == "start":
             _refuse_start_if_latched(bus, args.robot)
         command = send_command(bus, args.action, args.robot, seq=0)
@@ -54,6 +62,13 @@ def add_parsers(sub: argparse._SubParsersAction) -> list[argparse.ArgumentParser
     ):
         command = sub.add_parser(action, help=text)
         command.add_argument("--robot", metavar="ID", help="only this robot")
+        if action == "estop":
+            confirm_s = defaults.ESTOP_CONFIRM_S
+            command.add_argument(
+                "--confirm-s", type=non_negative_of("time in s"), default=confirm_s, metavar="S",
+                help="repeat the e-stop until every live robot's state shows it, for at most "
+                f"S, and name those that do not (exit 1); 0: send once (default {confirm_s:g})",
+            )  # fmt: skip
         add_router_wait(command)
         command.set_defaults(func=cmd_action, action=action)
         add_zenoh_arguments(command)

@@ -1,0 +1,78 @@
+"""`ground-station estop` on a lossy link: repeated until every live robot's state shows
+it, and the robots that never do named. Real sessions through a real router; the robots
+are sessions that lose the first e-stops they are sent, as a bad link would."""
+
+from __future__ import annotations
+
+import threading
+
+from tests_fleet_helpers import robot_state
+
+from fleet.messages import Command
+from ground_station.estop_delivery import deliver_estop
+
+
+class LossyRobot:
+    """A robot's liveliness token and states at 50 Hz; it goes to estop on the e-stop
+    after it has lost `loses` of them (None: it never hears one)."""
+
+    def __init__(self, bus, robot_id: str, loses: int | None) -> None:
+        self.bus, self.robot_id, self.loses = bus, robot_id, loses
+        self.heard = 0
+        self.mode = "running"
+        self.token = bus.declare_token(bus.keys.alive_robot(robot_id))
+        bus.subscribe(bus.keys.cmd, Command, self._on_command)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._publish, daemon=True)
+        self.thread.start()
+
+    def _on_command(self, _key: str, command: Command) -> None:
+        if command.action != "estop" or self.loses is None:
+            return
+        self.heard += 1
+        if self.heard > self.loses:
+            self.mode = "estop"
+
+    def _publish(self) -> None:
+        seq = 0
+        while not self.stop.wait(0.02):
+            seq += 1
+            state = robot_state(self.robot_id, seq=seq, mode=self.mode)
+            self.bus.publish(self.bus.keys.robot_state(self.robot_id), state)
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join()
+
+
+def test_an_estop_is_repeated_until_every_live_robot_shows_it_and_the_deaf_one_is_named(
+    bus_factory,
+):
+    operator = bus_factory()
+    robots = [
+        LossyRobot(bus_factory(), "r1", loses=0),
+        LossyRobot(bus_factory(), "r2", loses=3),  # the first three e-stops lost
+        LossyRobot(bus_factory(), "r3", loses=None),  # never hears one
+    ]
+    try:
+        delivery = deliver_estop(operator, timeout_s=1.5, repeat_s=0.05)
+    finally:
+        for robot in robots:
+            robot.close()
+    assert sorted(delivery.confirmed_s) == ["r1", "r2"] and delivery.missing == ["r3"]
+    assert delivery.sends >= 4 and robots[1].heard >= 4
+    assert delivery.confirmed_s["r1"] < delivery.confirmed_s["r2"] < 1.5
+    report = delivery.report(1.5)
+    assert "NOT in estop after 1.5 s: r3" in report and "in estop: r1" in report
+
+
+def test_an_estop_for_one_robot_waits_for_that_robot_alone(bus_factory):
+    operator = bus_factory()
+    robots = [LossyRobot(bus_factory(), "r1", loses=1), LossyRobot(bus_factory(), "r2", None)]
+    try:
+        delivery = deliver_estop(operator, "r1", timeout_s=1.5, repeat_s=0.05)
+    finally:
+        for robot in robots:
+            robot.close()
+    assert list(delivery.confirmed_s) == ["r1"] and delivery.missing == []
+    assert delivery.delivered and delivery.sends >= 2
