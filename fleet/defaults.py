@@ -174,6 +174,13 @@ ONE_SHOT_ROUTER_WAIT_S = 5.0
 # that have not: a lost e-stop is said, never assumed delivered.
 ESTOP_REPEAT_S = 0.05
 ESTOP_CONFIRM_S = 2.0
+# An agent's clock against the ground station's, from the targets' stamps
+# (`fleet.clock_offset`): off by more than CLOCK_CORRECT_ABOVE_S it is corrected (and
+# said), off by more than CLOCK_OFFSET_MAX_S the robot waits (a clock that far off is a
+# fault to fix, not to hide).
+CLOCK_CORRECT_ABOVE_S = 0.02
+CLOCK_OFFSET_MAX_S = 1.0
+CLOCK_CHECK_PERIOD_S = 1.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
 # ... and in a simulated fleet in real time, whose processes are up when it is pushed
 SIM_MISSION_LEAD_S = 0.2

@@ -29,6 +29,7 @@ from firmware_bridge.motor import MotorController
 from fleet import defaults
 from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus, MessageQueue
+from fleet.clock_offset import ClockOffset
 from fleet.errors import FleetError
 from fleet.freshness import Freshness
 from fleet.messages import (
@@ -86,13 +87,22 @@ def _as_of(history: collections.deque[M], sim_tick: int | None) -> M | None:
 class AgentClock:
     """The agent's time: simulated (moved by the lockstep clock) or the machine's own."""
 
-    def __init__(self, sim_time: bool) -> None:
+    def __init__(self, sim_time: bool, offset_s: float = 0.0) -> None:
         self.sim_time = sim_time
         self.sim_now_s = 0.0  # the current tick's time, in sim_time mode
+        # simulation: how far this robot's wall clock runs ahead of the machine's, as an
+        # unsynchronised robot's would (the agent must find it out)
+        self.offset_s = offset_s
+        self.correction_s = 0.0  # taken off, as found against the ground station's stamps
+
+    def raw_s(self) -> float:
+        """This robot's own wall clock, uncorrected."""
+        return time.time() + self.offset_s
 
     def now_s(self) -> float:
-        """Fleet time: simulated time in lockstep, else UNIX time (for stamps and ages)."""
-        return self.sim_now_s if self.sim_time else time.time()
+        """Fleet time: simulated time in lockstep, else UNIX time (for stamps and ages),
+        corrected by the offset found against the ground station's clock."""
+        return self.sim_now_s if self.sim_time else self.raw_s() - self.correction_s
 
     def motor_s(self) -> float:
         """What a simulated motor controller runs on: simulated time, else monotonic."""
@@ -153,6 +163,10 @@ class RobotAgent:
         self._awaiting_fix = config.initial_pose == "first_pose_fix"
         self._last_fix_stamp_s = -math.inf
         self._still_until_s = math.inf  # set when the motor controller opens
+        # this clock against the ground station's, from the targets' stamps (real time)
+        self.clock_offset = ClockOffset()
+        self._clock_checked_s = -math.inf
+        self._clock_note: str | None = None  # set while the clock is too far off to use
 
     # --- clock ----------------------------------------------------------------------------
     def now_s(self) -> float:
@@ -285,6 +299,8 @@ class RobotAgent:
 
     def _on_target(self, key: str, target: TargetState) -> None:
         with self.lock:
+            if not self.sim_time:
+                self.clock_offset.add(self.time.raw_s(), target.stamp_s)
             self.targets.append(target)
             self.lock.notify_all()
 
@@ -335,7 +351,39 @@ class RobotAgent:
         self._still_until_s = self.now_s() + self.config.estimator.still_at_start_s
         self._stop_wheels()
 
+    def check_clock(self) -> None:
+        """Correct this clock by its offset from the ground station's when it is off by
+        more than CLOCK_CORRECT_ABOVE_S, and say so; wait while it is off by more than
+        CLOCK_OFFSET_MAX_S. Never a silent mis-extrapolation (real time only)."""
+        raw_s = self.time.raw_s()
+        if self.sim_time or raw_s - self._clock_checked_s < defaults.CLOCK_CHECK_PERIOD_S:
+            return
+        self._clock_checked_s = raw_s
+        with self.lock:
+            offset_s = self.clock_offset.estimate_s()
+        if offset_s is None:
+            return
+        if abs(offset_s) > defaults.CLOCK_OFFSET_MAX_S:
+            note = (
+                f"clock {offset_s:+.2f} s off the ground station's: fix its time sync "
+                "(chrony, docs/deploy.md)"
+            )
+            if note != self._clock_note:
+                self.say(f"waiting: {note}")
+            self._clock_note = note
+            return
+        if self._clock_note is not None:
+            self._clock_note = None
+        if abs(offset_s - self.time.correction_s) > defaults.CLOCK_CORRECT_ABOVE_S:
+            self.time.correction_s = offset_s
+            self.say(
+                f"clock {offset_s * 1e3:+.0f} ms off the ground station's (from the targets' "
+                "stamps): corrected; fix its time sync (chrony, docs/deploy.md)"
+            )
+
     def _estimate_note(self, now_s: float) -> str | None:
+        if self._clock_note is not None:
+            return self._clock_note
         if self._awaiting_fix:
             return "waiting for the first pose fix"
         if now_s < self._still_until_s:
@@ -417,6 +465,7 @@ class RobotAgent:
         started_cpu = time.thread_time()
         simulated_cpu_before_s = self.motor.simulated_cpu_s
         self._drain_streams()
+        self.check_clock()
         self.motor.poll()
         estimator = self.estimator
         if estimator is not None:

@@ -11,6 +11,7 @@ process exits 0.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -42,6 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--sim-time", action="store_true",
         help="follow the simulation's lockstep clock (sim/clock) instead of the wall clock",
+    )  # fmt: skip
+    parser.add_argument(
+        "--sim-clock-offset-s", type=float, default=0.0, metavar="S",
+        help="simulation: this robot's wall clock runs S ahead of the machine's (negative: "
+        "behind), as an unsynchronised robot's would; the agent finds and corrects it",
     )  # fmt: skip
     parser.add_argument(
         "--stats-out", type=path_arg, metavar="FILE",
@@ -88,7 +94,11 @@ def run(args: argparse.Namespace) -> int:
     agent: RobotAgent | None = None
     motor = None
     try:
-        clock = AgentClock(args.sim_time)
+        if args.sim_time and args.sim_clock_offset_s:
+            raise FleetError("--sim-clock-offset-s shifts the wall clock: not with --sim-time")
+        if not math.isfinite(args.sim_clock_offset_s):
+            raise FleetError("--sim-clock-offset-s must be a finite number of seconds")
+        clock = AgentClock(args.sim_time, offset_s=args.sim_clock_offset_s)
         # A simulated motor controller runs on the agent's clock (simulated in lockstep).
         motor = open_motor_controller(
             config.motor_controller, clock=clock.motor_s, wiring=config.wiring.flags()
