@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from datetime import UTC, datetime
 from pathlib import Path
@@ -78,6 +79,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--robot-backend", action="append", default=[], metavar="ID=BACKEND",
         help="this robot on another backend than --backend (repeatable), e.g. r1=avr: a "
         "fleet of which some robots run the real firmware binary",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--clock-offset", action="append", default=[], metavar="ID=S",
+        help="this robot's wall clock S seconds ahead of the others' (negative: behind; "
+        "repeatable; real time only), as an unsynchronised robot's: its agent must find it",
     )  # fmt: skip
     fleet.add_argument(
         "--speedup", type=speedup, default="1", metavar="K|max",
@@ -222,7 +228,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
     options = DistributedOptions(
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
-        speedup=args.speedup,
+        clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
@@ -246,6 +252,21 @@ def _robot_backends(texts: list[str]) -> tuple[tuple[str, str], ...]:
                 f"{', '.join(defaults.SIM_BACKENDS)}, got {text!r}"
             )
         pairs.append((robot_id, backend))
+    return tuple(pairs)
+
+
+def _clock_offsets(texts: list[str]) -> tuple[tuple[str, float], ...]:
+    """--clock-offset ID=S pairs; the ids are checked by the run."""
+    pairs = []
+    for text in texts:
+        robot_id, sep, seconds = text.partition("=")
+        try:
+            offset_s = float(seconds)
+        except ValueError:
+            offset_s = math.nan
+        if not sep or not robot_id or not math.isfinite(offset_s):
+            raise FleetError(f"--clock-offset takes ID=SECONDS, got {text!r}")
+        pairs.append((robot_id, offset_s))
     return tuple(pairs)
 
 

@@ -244,3 +244,23 @@ def test_a_distributed_run_it_cannot_make_is_refused_before_any_process_starts(
     assert main(["sim", "paper-case-1", "--distributed", "--out", str(out), *extra]) == 2
     assert said in capsys.readouterr().err
     assert not (out / "firmware").exists() and not (out / "summary.json").exists()
+
+
+def test_a_clock_offset_names_a_robot_of_the_scenario_and_runs_in_real_time_only():
+    from fleet.errors import FleetError
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.distributed import DistributedOptions, _clock_offsets_of
+    from fleet.sim_cli import _clock_offsets
+
+    assert _clock_offsets(["r2=0.2", "r3=-1"]) == (("r2", 0.2), ("r3", -1.0))
+    for bad in ("r2", "r2=soon", "=0.2", "r2=nan"):
+        with pytest.raises(FleetError, match="--clock-offset takes ID=SECONDS"):
+            _clock_offsets([bad])
+    scenario = load_scenario("paper-case-1")
+    assert _clock_offsets_of(scenario, DistributedOptions(clock_offsets=(("r2", 0.2),))) == {
+        "r2": 0.2
+    }
+    with pytest.raises(FleetError, match="the scenario's robots are r1"):
+        _clock_offsets_of(scenario, DistributedOptions(clock_offsets=(("r9", 0.2),)))
+    with pytest.raises(FleetError, match="real time only"):
+        _clock_offsets_of(scenario, DistributedOptions(clock_offsets=(("r2", 0.2),), speedup=None))

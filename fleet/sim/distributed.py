@@ -44,6 +44,8 @@ class DistributedOptions:
     backend: str = "loopback"  # one of defaults.SIM_BACKENDS
     # robots on another backend than `backend`: (robot id, backend) pairs
     robot_backends: tuple[tuple[str, str], ...] = ()
+    # robots whose wall clock runs ahead of the others': (robot id, seconds) pairs
+    clock_offsets: tuple[tuple[str, float], ...] = ()
     # 1.0: wall-clock real time, no clock; K: lockstep at most K× real time; None: as fast
     # as the agents go (lockstep)
     speedup: float | None = 1.0
@@ -127,11 +129,25 @@ def _backends_of(scenario: Scenario, options: DistributedOptions) -> dict[str, s
     return chosen
 
 
+def _clock_offsets_of(scenario: Scenario, options: DistributedOptions) -> dict[str, float]:
+    ring = ring_ids(len(scenario.robots))
+    offsets = dict(options.clock_offsets)
+    unknown = sorted(set(offsets) - set(ring))
+    if unknown:
+        raise FleetError(
+            f"--clock-offset {unknown[0]}: the scenario's robots are {', '.join(ring)}"
+        )
+    if offsets and options.lockstep:
+        raise FleetError("--clock-offset shifts wall clocks: real time only (give --speedup 1)")
+    return offsets
+
+
 def run_distributed(
     scenario: Scenario, out_dir: Path, options: DistributedOptions
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
     backends = _backends_of(scenario, options)
+    clock_offsets = _clock_offsets_of(scenario, options)
     output_folder(out_dir / "firmware")
     secure = options.profile == "secure"
     if options.profile not in ("local", "secure"):
@@ -190,6 +206,8 @@ def run_distributed(
             argv = ["--config", str(config_path), *zenoh_args]
             if lockstep:
                 argv.append("--sim-time")
+            if robot_id in clock_offsets:
+                argv += ["--sim-clock-offset-s", repr(clock_offsets[robot_id])]
             agents.append(children.start(robot_id, command("robot_agent.cli", *argv)))
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
