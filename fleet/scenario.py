@@ -164,6 +164,9 @@ TargetConfig = Annotated[
 
 class RobotConfig(_Strict):
     pose: tuple[Coordinate, Coordinate, Real]  # x m, y m, heading rad
+    # a distributed run in real time: this robot's emulated WLAN link (a built-in profile
+    # of fleet.sim.link_model; --link-profile sets every robot's)
+    link_profile: str | None = None
 
 
 class ObstacleConfig(_Strict):
@@ -195,6 +198,34 @@ class EventConfig(_Strict):
     action: Literal["leave", "return"]
 
 
+class LinkEventConfig(_Strict):
+    """A robot's emulated link changed at a time of the run (a distributed run in real
+    time): a new profile, cut (every packet lost, as out of range), or healed."""
+
+    at_s: NonNegativeFloat
+    robot_id: str
+    profile: str | None = None
+    cut: Literal[True] | None = None
+    heal: Literal[True] | None = None
+
+    @model_validator(mode="after")
+    def _one_change(self) -> LinkEventConfig:
+        given = [name for name in ("profile", "cut", "heal") if getattr(self, name) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                f"a link event is one of profile = NAME, cut = true, heal = true, not "
+                f"{' and '.join(given) or 'none'}"
+            )
+        return self
+
+    @property
+    def change(self) -> dict[str, object]:
+        """The link emulator's command for it."""
+        if self.profile is not None:
+            return {"robot_id": self.robot_id, "profile": self.profile}
+        return {"robot_id": self.robot_id, "cut" if self.cut else "heal": True}
+
+
 class Scenario(_Strict):
     name: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")] | None = None
     description: Annotated[str, Field(max_length=10_000)] = ""  # a paragraph, not a file
@@ -206,10 +237,11 @@ class Scenario(_Strict):
     robots: Annotated[list[RobotConfig], Field(min_length=1)]
     obstacles: list[ObstacleConfig] = []
     events: list[EventConfig] = []
+    link_events: list[LinkEventConfig] = []
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        problems = self._event_problems()
+        problems = self._event_problems() + self._link_problems()
         if len(self.robots) != len(self.formation.radii_m):
             problems.append(
                 f"{len(self.robots)} [[robots]] but formation.radii_m has "
@@ -250,6 +282,30 @@ class Scenario(_Strict):
                 if len(out_of) == len(ids):
                     problems.append(f"{where}: no robot would be left")
         return problems
+
+    def _link_problems(self) -> list[str]:
+        from fleet.sim.link_model import PROFILES
+
+        ids = ring_ids(len(self.robots))
+        problems = []
+        named = [(f"robots[{k}]", r.link_profile) for k, r in enumerate(self.robots)]
+        named += [(f"link_events at {e.at_s:g} s", e.profile) for e in self.link_events]
+        for where, profile in named:
+            if profile is not None and profile not in PROFILES:
+                problems.append(f"{where}: link profile {profile!r} is not one of "
+                                f"{', '.join(PROFILES)}")  # fmt: skip
+        for event in self.link_events:
+            where = f"link_events at {event.at_s:g} s"
+            if event.robot_id not in ids:
+                problems.append(f"{where}: no such robot {event.robot_id!r} (r1 … r{len(ids)})")
+            elif event.at_s > self.duration_s:
+                problems.append(f"{where}: after the end of the run ({self.duration_s:g} s)")
+        return problems
+
+    @property
+    def emulates_links(self) -> bool:
+        """Whether the scenario asks for emulated links (a real-time distributed run's)."""
+        return bool(self.link_events) or any(r.link_profile for r in self.robots)
 
     def alive(self, t_s: np.ndarray) -> np.ndarray:
         """(T, n) flags: which robots are in the fleet at each time (events apply from the

@@ -259,3 +259,31 @@ def test_the_ground_station_warns_of_a_mission_that_cannot_settle_before_it_send
     err = capsys.readouterr().err
     assert "ground-station: warning: robots 2 and 5 (ring order)" in err
     assert "NOT pushed" in err
+
+
+def test_a_scenario_gives_robots_emulated_links_and_changes_them_over_time(tmp_path):
+    text = (Path(__file__).parents[1] / "fleet/scenarios/paper-case-1.toml").read_text()
+    base = load_scenario("paper-case-1")
+    assert not base.emulates_links
+    path = tmp_path / "lossy.toml"
+    path.write_text(
+        text.replace("[[robots]]", '[[robots]]\nlink_profile = "wlan-busy"', 1)
+        + '\n[[link_events]]\nat_s = 5.0\nrobot_id = "r2"\ncut = true\n'
+        + '\n[[link_events]]\nat_s = 6.0\nrobot_id = "r2"\nheal = true\n'
+        + '\n[[link_events]]\nat_s = 9.0\nrobot_id = "r1"\nprofile = "wlan-poor"\n'
+    )
+    scenario = load_scenario(path)
+    assert scenario.emulates_links and scenario.robots[0].link_profile == "wlan-busy"
+    assert [e.change for e in scenario.link_events] == [
+        {"robot_id": "r2", "cut": True},
+        {"robot_id": "r2", "heal": True},
+        {"robot_id": "r1", "profile": "wlan-poor"},
+    ]
+    for bad, why in (
+        ('robot_id = "r9"\ncut = true', "no such robot 'r9'"),
+        ('robot_id = "r1"\ncut = true\nheal = true', "not cut and heal"),
+        ('robot_id = "r1"\nprofile = "wlan-bad"', "'wlan-bad' is not one of perfect"),
+    ):
+        path.write_text(text + f"\n[[link_events]]\nat_s = 1.0\n{bad}\n")
+        with pytest.raises(FleetError, match=why):
+            load_scenario(path)
