@@ -10,6 +10,9 @@ this machine has them, `missing()` why not.
 Slots are claimed by creating the namespace itself (`ip netns add` fails on a name that
 exists), so runs at the same time, or a run beside one that crashed and left its namespace
 behind, never share a subnet.
+
+`Namespace(prefix)` is a bare namespace, `<prefix><slot>` claimed the same way with only
+`lo` in it (up): what `fleet.sim.link_hosts` joins to another by an emulated link.
 """
 
 from __future__ import annotations
@@ -46,19 +49,60 @@ def subnet_of(slot: int) -> tuple[str, str]:
     return f"{prefix}.{base % 256 + 1}", f"{prefix}.{base % 256 + 2}"
 
 
-def claim_slot() -> int:
-    """A slot no namespace holds, claimed by making its namespace `zf<slot>`."""
+def claim_slot(prefix: str = "zf") -> int:
+    """A slot no namespace holds, claimed by making its namespace `<prefix><slot>`."""
     start = random.randrange(SLOTS)
     for step in range(SLOTS):
         slot = (start + step) % SLOTS
+        name = f"{prefix}{slot}"
         made = subprocess.run(
-            ["ip", "netns", "add", f"zf{slot}"], capture_output=True, text=True, timeout=10.0
+            ["ip", "netns", "add", name], capture_output=True, text=True, timeout=10.0
         )
         if made.returncode == 0:
             return slot
         if "exists" not in made.stderr:
-            raise RuntimeError(f"ip netns add zf{slot}: {made.stderr.strip()}")
-    raise RuntimeError("every network-namespace slot of 10.231.0.0/16 is taken")
+            raise RuntimeError(f"ip netns add {name}: {made.stderr.strip()}")
+    raise RuntimeError(f"every network-namespace slot of {prefix}0…{prefix}{SLOTS - 1} is taken")
+
+
+def wrap_in(name: str, argv: list[str]) -> list[str]:
+    """`argv` run inside namespace `name` (`ip netns exec` replaces itself with it)."""
+    return ["ip", "netns", "exec", name, *argv]
+
+
+def namespaces() -> list[str]:
+    """The names of the namespaces `ip netns` knows, on this machine now."""
+    listed = subprocess.run(
+        ["ip", "netns", "list"], capture_output=True, text=True, check=True, timeout=10.0
+    )
+    return [line.split()[0] for line in listed.stdout.splitlines() if line.strip()]
+
+
+class Namespace:
+    """A network namespace of its own, `<prefix><slot>`, with `lo` up and nothing else;
+    `close()` deletes it (the processes still in it keep it until they end)."""
+
+    def __init__(self, prefix: str = "zf") -> None:
+        self.slot = claim_slot(prefix)
+        self.name = f"{prefix}{self.slot}"
+        try:
+            _ip("-n", self.name, "link", "set", "lo", "up")
+        except subprocess.CalledProcessError:
+            self.close()
+            raise
+
+    def wrap(self, argv: list[str]) -> list[str]:
+        """`argv` run inside the namespace (`ip netns exec` replaces itself with it)."""
+        return wrap_in(self.name, argv)
+
+    def close(self) -> None:
+        subprocess.run(["ip", "netns", "del", self.name], capture_output=True, timeout=10.0)
+
+    def __enter__(self) -> Namespace:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class VethNamespace:
@@ -82,7 +126,7 @@ class VethNamespace:
 
     def wrap(self, argv: list[str]) -> list[str]:
         """`argv` run inside the namespace (`ip netns exec` replaces itself with it)."""
-        return ["ip", "netns", "exec", self.name, *argv]
+        return wrap_in(self.name, argv)
 
     def cut(self) -> None:
         _ip("link", "set", self.host_if, "down")

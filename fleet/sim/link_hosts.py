@@ -1,0 +1,104 @@
+"""Where robots and the ground station run when their links are emulated: one network
+namespace for the ground (router, ground station), one per robot, and for each robot a
+point-to-point link of its own between its namespace and the ground's.
+
+`LinkHosts(robot_ids)` claims the namespaces: the ground's `zfg<slot>` and each robot's
+`zf<slot>`, slots claimed atomically as `netns.claim_slot` does. A robot's link gets the
+/30 of its namespace's slot (`netns.subnet_of`): the ground side `.1`, the robot side
+`.2`. The namespaces start with `lo` alone; the link emulator (`fleet.sim.link_emulator`)
+puts a TUN device at each end of each link and forwards between them, so nothing reaches
+the ground from a robot until it runs. `link_specs()` says what the emulator needs to know.
+
+`close()` deletes the namespaces (also those of a half-made set): stop the processes in
+them first (a namespace lasts as long as a process in it). An emulator still running
+loses its devices with them, and ends.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable
+from typing import Any
+
+from fleet.sim import netns
+
+TUN_PATH = "/dev/net/tun"
+
+
+def missing() -> str | None:
+    """Why emulated links cannot be made here, or None when they can."""
+    why_not = netns.missing()
+    if why_not is not None:
+        return why_not
+    if not os.path.exists(TUN_PATH):
+        return f"emulated links need TUN devices ({TUN_PATH} is missing)"
+    if not os.access(TUN_PATH, os.R_OK | os.W_OK):
+        return f"emulated links need TUN devices ({TUN_PATH} cannot be opened)"
+    return None
+
+
+class LinkHosts:
+    """The ground's namespace and each robot's, addressed; a context manager."""
+
+    def __init__(self, robot_ids: Iterable[str]) -> None:
+        ids = list(robot_ids)
+        if len(set(ids)) != len(ids) or not all(ids):
+            raise ValueError(f"robot ids must be distinct and non-empty: {ids!r}")
+        self._robots: dict[str, netns.Namespace] = {}
+        self.ground = netns.Namespace("zfg")
+        try:
+            for robot_id in ids:
+                self._robots[robot_id] = netns.Namespace("zf")
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def robot_ids(self) -> list[str]:
+        return list(self._robots)
+
+    def robot(self, robot_id: str) -> netns.Namespace:
+        """The namespace `robot_id` runs in."""
+        return self._robots[robot_id]
+
+    def ground_ip(self, robot_id: str) -> str:
+        """The ground namespace's address on `robot_id`'s link: what that robot dials."""
+        return netns.subnet_of(self._robots[robot_id].slot)[0]
+
+    def robot_ip(self, robot_id: str) -> str:
+        """`robot_id`'s address on its link, as the ground namespace sees it."""
+        return netns.subnet_of(self._robots[robot_id].slot)[1]
+
+    def namespace_names(self) -> list[str]:
+        """Every namespace of this set, the ground's first."""
+        return [self.ground.name, *(ns.name for ns in self._robots.values())]
+
+    def link_specs(
+        self, up: str | dict[str, Any] = "perfect", down: str | dict[str, Any] | None = None
+    ) -> list[dict[str, Any]]:
+        """The emulator spec's `links`: every robot's, `up` (robot → ground) and `down`
+        (ground → robot) a profile's name or table (`down` as `up` unless given)."""
+        return [
+            {
+                "robot_id": robot_id,
+                "robot_ns": ns.name,
+                "ground_ns": self.ground.name,
+                "robot_ip": self.robot_ip(robot_id),
+                "ground_ip": self.ground_ip(robot_id),
+                "slot": ns.slot,
+                "up": up,
+                "down": up if down is None else down,
+            }
+            for robot_id, ns in self._robots.items()
+        ]
+
+    def close(self) -> None:
+        for ns in self._robots.values():
+            ns.close()
+        self.ground.close()
+
+    def __enter__(self) -> LinkHosts:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

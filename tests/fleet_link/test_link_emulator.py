@@ -1,0 +1,309 @@
+"""The link emulator, for real: robot and ground in namespaces of their own, joined by TUN
+devices and the userspace forwarder that applies the link model to every packet. What it
+delivers is measured with UDP probes (`fleet.sim.link_selftest`), the kernel's TCP is
+carried through it, cuts, heals and scripted events take effect, and nothing of a run is
+left behind, also when the emulator is killed.
+
+That needs root, which CI is: as root an emulated link that cannot be made fails the
+test; elsewhere it is skipped, saying why. The spec's checks and the self-test's
+arithmetic need nothing and always run.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+from waiting import eventually
+
+from fleet.errors import FleetError
+from fleet.sim import netns
+from fleet.sim.link_emulator import EVENT, LinkEmulator, spec_of, write_spec
+from fleet.sim.link_hosts import LinkHosts, missing
+from fleet.sim.link_model import PROFILES, LinkProfile
+from fleet.sim.link_selftest import direction_figures, profile_table, run_selftest
+
+PORT = 47_700
+
+# A busy WLAN without its stalls: 20 ms ± 5 ms, 10 % of packets lost in bursts of 3.
+BUSY_NO_STALLS = LinkProfile(
+    "busy-no-stalls", delay_s=0.020, jitter_s=0.005, loss_rate=0.10, burst_packets=3,
+    rate_bit_s=5e6,
+)  # fmt: skip
+
+
+@pytest.fixture
+def need_links():
+    why_not = missing()
+    if why_not is not None:
+        if os.geteuid() == 0:
+            pytest.fail(f"{why_not}: as root (as in CI) the link emulator must be tested")
+        pytest.skip(f"{why_not}: the link emulator needs namespaces and TUN devices (CI is root)")
+
+
+def leftovers(hosts: LinkHosts) -> list[str]:
+    """What of `hosts` and its emulator is still there: namespaces, and TUN devices here
+    or in them."""
+    names = set(hosts.namespace_names())
+    slots = [hosts.robot(r).slot for r in hosts.robot_ids]
+    devices = {f"{prefix}{slot}" for slot in slots for prefix in ("zfu", "zfd")}
+    left = [ns for ns in netns.namespaces() if ns in names]
+    for where in [None, *left]:
+        argv = ["ip", *([] if where is None else ["-n", where]), "-o", "link"]
+        listed = subprocess.run(argv, capture_output=True, text=True).stdout
+        links = {line.split(":")[1].strip().split("@")[0] for line in listed.splitlines()}
+        left += [f"{where or 'here'}:{dev}" for dev in sorted(links & devices)]
+    return left
+
+
+def start_emulator(hosts, tmp_path, up, down=None, events=None, seed=1) -> LinkEmulator:
+    spec = write_spec(tmp_path / "spec.json", hosts.link_specs(up, down), seed, events)
+    emulator = LinkEmulator(spec, tmp_path / "link-emulator.log")
+    emulator.wait_ready()
+    return emulator
+
+
+# --- through the emulator ----------------------------------------------------------------
+
+
+def test_a_busy_link_delays_and_loses_in_bursts_as_its_profile_says(need_links, tmp_path):
+    # 3 links × both ways × 300 packets: 1800 packets, ~60 loss bursts
+    report = run_selftest(BUSY_NO_STALLS, 3.0, rate_hz=100.0, robots=3, log_dir=tmp_path)
+    for name, measured in report["directions"].items():
+        assert abs(measured["delay_mean_s"] - 0.020) < 0.005, (name, measured)
+        assert 0.003 < measured["delay_std_s"] < 0.010, (name, measured)
+        assert measured["held_by_stall"] == 0 and measured["emulator"]["lost_write"] == 0
+    lost = sum(d["lost"] for d in report["directions"].values())
+    sent = sum(d["sent"] for d in report["directions"].values())
+    bursts = sum(d["loss_bursts"] for d in report["directions"].values())
+    assert 0.05 <= lost / sent <= 0.15, report["directions"]
+    assert 2.0 <= lost / bursts <= 4.5, report["directions"]
+
+
+def test_a_perfect_link_loses_nothing_and_adds_next_to_no_delay(need_links, tmp_path):
+    report = run_selftest(PROFILES["perfect"], 1.0, rate_hz=50.0, log_dir=tmp_path)
+    for name, measured in report["directions"].items():
+        assert measured["sent"] == measured["received"] == 50, (name, measured)
+        assert measured["lost"] == measured["duplicates"] == 0
+        assert measured["delay_p50_s"] < 0.003, (name, measured)
+
+
+ECHO_SERVER = """
+import socket, sys
+server = socket.socket()
+server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+server.bind((sys.argv[1], int(sys.argv[2])))
+server.listen(1)
+print("listening", flush=True)
+conn, _ = server.accept()
+while data := conn.recv(65536):
+    conn.sendall(data)
+conn.close()
+"""
+
+ECHO_CLIENT = """
+import json, os, socket, sys, threading, time
+payload = os.urandom(int(sys.argv[3]))
+conn = socket.create_connection((sys.argv[1], int(sys.argv[2])), timeout=20.0)
+start = time.monotonic()
+got = []
+reader = threading.Thread(target=lambda: [got.append(c) for c in iter(lambda: conn.recv(65536), b"")])
+reader.start()
+conn.sendall(payload)
+conn.shutdown(socket.SHUT_WR)
+reader.join(20.0)
+print(json.dumps({"same": b"".join(got) == payload, "s": time.monotonic() - start}))
+"""
+
+
+def test_the_kernels_tcp_carries_data_through_a_lossy_link(need_links, tmp_path):
+    lossy = dict(profile_table(PROFILES["perfect"]), name="lossy", delay_s=0.002, loss_rate=0.05)
+    with LinkHosts(["r1"]) as hosts:
+        emulator = start_emulator(hosts, tmp_path, lossy)
+        with emulator:
+            ground_ip = hosts.ground_ip("r1")
+            server = subprocess.Popen(
+                hosts.ground.wrap([sys.executable, "-c", ECHO_SERVER, ground_ip, str(PORT)]),
+                stdout=subprocess.PIPE, text=True,
+            )  # fmt: skip
+            try:
+                assert server.stdout.readline().strip() == "listening"
+                client = subprocess.run(
+                    hosts.robot("r1").wrap(
+                        [sys.executable, "-c", ECHO_CLIENT, ground_ip, str(PORT), "100000"]
+                    ),
+                    capture_output=True, text=True, timeout=30.0,
+                )  # fmt: skip
+            finally:
+                server.kill()
+                server.wait()
+            assert client.returncode == 0, client.stderr
+            assert json.loads(client.stdout)["same"]
+            counts = emulator.stop()
+            assert emulator.process.returncode == 0
+        assert counts is not None
+        up, down = counts["r1"]["up"], counts["r1"]["down"]
+        assert up["bytes_in"] > 100_000 and down["bytes_in"] > 100_000
+        assert up["lost"] > 0 and down["lost"] > 0  # TCP made up for real losses
+        assert up["delivered"] == up["packets_in"] - up["lost"] - up["lost_write"]
+        assert [x for x in leftovers(hosts) if ":" in x] == []  # devices gone on SIGTERM
+    assert leftovers(hosts) == []
+
+
+UDP_ECHO = """
+import socket, sys
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+sock.bind((sys.argv[1], int(sys.argv[2])))
+print("listening", flush=True)
+while True:
+    data, peer = sock.recvfrom(2048)
+    sock.sendto(data, peer)
+"""
+
+# One probe per line read: "reply RTT_S" or "silent" (nothing back in the wait given)
+UDP_PROBE = """
+import socket, sys, time
+sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+peer = (sys.argv[1], int(sys.argv[2]))
+print("ready", flush=True)
+for n, line in enumerate(sys.stdin):
+    wait_s = float(line)
+    sock.settimeout(wait_s)
+    start = time.monotonic()
+    sock.sendto(str(n).encode(), peer)
+    answer = "silent"
+    while time.monotonic() - start < wait_s:
+        try:
+            if sock.recv(2048) == str(n).encode():
+                answer = f"reply {time.monotonic() - start}"
+                break
+        except (TimeoutError, ConnectionRefusedError):
+            break
+    print(answer, flush=True)
+"""
+
+
+def test_cut_heal_commands_and_a_scripted_event_and_nothing_left_when_killed(need_links, tmp_path):
+    slow = {"name": "slow", "delay_s": 0.1}
+    events = [{"at_s": 0.5, "robot_id": "r1", "profile": slow}]
+    with LinkHosts(["r1"]) as hosts:
+        emulator = start_emulator(hosts, tmp_path, "perfect", events=events)
+        ground_ip = hosts.ground_ip("r1")
+        server = subprocess.Popen(
+            hosts.ground.wrap([sys.executable, "-c", UDP_ECHO, ground_ip, str(PORT)]),
+            stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        prober = subprocess.Popen(
+            hosts.robot("r1").wrap([sys.executable, "-c", UDP_PROBE, ground_ip, str(PORT)]),
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+        )  # fmt: skip
+
+        def probe(wait_s: float) -> float | None:
+            prober.stdin.write(f"{wait_s}\n")
+            prober.stdin.flush()
+            answer = prober.stdout.readline().split()
+            return float(answer[1]) if answer[0] == "reply" else None
+
+        try:
+            assert server.stdout.readline().strip() == "listening"
+            assert prober.stdout.readline().strip() == "ready"
+            # the scripted event, half a second after ready: 100 ms each way from then on
+            assert eventually(lambda: any(x.startswith(EVENT) for x in emulator.lines), 5.0)
+            event = json.loads(next(x for x in emulator.lines if x.startswith(EVENT))[len(EVENT) :])
+            assert event["profile"] == "slow" and 0.5 <= event["applied_at_s"] < 0.7
+            rtt_s = probe(2.0)
+            assert rtt_s is not None and 0.2 <= rtt_s < 0.5
+            emulator.set_profile("r1", "perfect")  # a command on stdin, applied at once
+            rtt_s = probe(1.0)
+            assert rtt_s is not None and rtt_s < 0.05
+            emulator.cut("r1")
+            assert probe(0.3) is None  # silence: no reply, no error
+            assert emulator.counts()["r1"]["up"]["cut"] is True
+            emulator.heal("r1")
+            assert probe(1.0) is not None
+            with pytest.raises(FleetError, match="no link for robot 'r9'"):
+                emulator.cut("r9")
+            emulator.kill()  # SIGKILL: its devices go with its fds
+            assert eventually(lambda: [x for x in leftovers(hosts) if ":" in x] == [], 5.0)
+        finally:
+            for child in (prober, server):
+                child.kill()
+                child.wait()
+            emulator.stop()
+    assert leftovers(hosts) == []
+
+
+def test_the_emulator_exits_0_on_sigint_its_half_made_links_go_and_it_ends_with_them(
+    need_links, tmp_path
+):
+    with LinkHosts(["r1", "r2"]) as hosts:
+        links = hosts.link_specs("wlan-good")
+        links[1]["robot_ns"] = "zf-no-such-namespace"  # the second link cannot be made
+        spec = tmp_path / "bad.json"
+        spec.write_text(json.dumps({"links": links}))
+        bad = LinkEmulator(spec, tmp_path / "bad.log")
+        with pytest.raises(FleetError, match="cannot make the links"):
+            bad.wait_ready()
+        assert bad.stop() is None and bad.process.returncode == 1
+        assert sorted(leftovers(hosts)) == sorted(hosts.namespace_names())  # namespaces only
+        emulator = start_emulator(hosts, tmp_path, "wlan-good")
+        os.killpg(emulator.process.pid, signal.SIGINT)
+        assert emulator.process.wait(10.0) == 0
+        assert set(emulator.stop()) == {"r1", "r2"}
+        assert sorted(leftovers(hosts)) == sorted(hosts.namespace_names())
+        # the namespaces deleted under a running emulator: its devices go, and so does it
+        emulator = start_emulator(hosts, tmp_path, "wlan-good")
+        hosts.close()
+        assert emulator.process.wait(10.0) == 0
+        assert emulator.stop() is not None
+    assert leftovers(hosts) == []
+
+
+# --- without root ------------------------------------------------------------------------
+
+
+def _link(**changes):
+    link = {"robot_id": "r1", "robot_ns": "zf1", "ground_ns": "zfg1", "robot_ip": "10.0.0.2",
+            "ground_ip": "10.0.0.1", "up": "wlan-busy", "down": {"based_on": "wlan-poor"}}  # fmt: skip
+    return dict(link, **changes)
+
+
+def test_a_spec_names_what_is_wrong_with_it():
+    spec = spec_of({"seed": 3, "links": [_link(slot=5)], "events": [
+        {"at_s": 2, "robot_id": "r1", "heal": True},
+        {"at_s": 1, "robot_id": "r1", "cut": True, "direction": "up"},
+    ]})  # fmt: skip
+    assert spec.links[0].robot_dev == "zfu5" and spec.links[0].ground_dev == "zfd5"
+    assert spec.links[0].down.delay_s == PROFILES["wlan-poor"].delay_s
+    assert [(e.at_s, e.cut, e.directions) for e in spec.events] == [
+        (1.0, True, ("up",)), (2.0, False, ("up", "down"))
+    ]  # fmt: skip
+    for raw, said in [
+        ({"links": []}, "links must be a non-empty list"),
+        ({"links": [_link(up="wlan-moon")]}, "wlan-moon"),
+        ({"links": [_link(down={"delay_s": -1})]}, "delay_s=-1"),
+        ({"links": [_link(), _link(slot=1)]}, "a robot has two links"),
+        ({"links": [_link()], "events": [{"at_s": 1, "robot_id": "r2", "cut": True}]},
+         "no link for robot 'r2'"),
+        ({"links": [_link()], "events": [{"robot_id": "r1", "cut": True}]}, "at_s"),
+        ({"links": [_link()], "events": [{"at_s": 1, "robot_id": "r1", "cut": True,
+                                          "heal": True}]}, "exactly one"),
+        ({"links": [_link()], "events": [{"at_s": 1, "robot_id": "r1", "cut": False}]},
+         "cut must be true"),
+    ]:  # fmt: skip
+        with pytest.raises(FleetError, match=said):
+            spec_of(raw)
+
+
+def test_the_self_tests_figures_count_bursts_duplicates_and_delays():
+    arrivals = [(0, 0.0, 0.010), (3, 0.3, 0.320), (3, 0.3, 0.321), (4, 0.4, 0.430), (8, 0.8, 0.81)]
+    figures = direction_figures([{"sent": 10, "arrivals": arrivals}])
+    # missing: 1 2 | 5 6 7 | 9 (a trailing burst counts)
+    assert figures["lost"] == 6 and figures["loss_bursts"] == 3
+    assert figures["mean_burst_packets"] == 2.0 and figures["loss_rate"] == 0.6
+    assert figures["duplicates"] == 1 and figures["received"] == 4
+    assert figures["delay_p50_s"] == pytest.approx(0.010)
+    assert figures["delay_mean_s"] == pytest.approx(0.0175)
+    assert figures["delay_max_s"] == pytest.approx(0.030)
