@@ -81,6 +81,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "fleet of which some robots run the real firmware binary",
     )  # fmt: skip
     fleet.add_argument(
+        "--link-profile", metavar="NAME|FILE",
+        help="each robot's agent in a network namespace of its own, reaching the router over "
+        "an emulated WLAN link: wlan-good, wlan-busy, wlan-poor, perfect, or a .toml file of "
+        "a profile's fields (real time only; needs root, else said and run without)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--clock-offset", action="append", default=[], metavar="ID=S",
         help="this robot's wall clock S seconds ahead of the others' (negative: behind; "
         "repeatable; real time only), as an unsynchronised robot's: its agent must find it",
@@ -229,6 +235,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
     options = DistributedOptions(
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
+        link_profile=args.link_profile,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,

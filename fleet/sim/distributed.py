@@ -26,6 +26,7 @@ from fleet.mission import mission_from_scenario
 from fleet.output import output_folder
 from fleet.scenario import Scenario, ring_ids
 from fleet.sim.dropouts import DropoutDriver
+from fleet.sim.emulated_links import EmulatedLinks, emulated_links
 from fleet.sim.processes import (
     ANY_PORT_TCP,
     ANY_PORT_TLS,
@@ -62,6 +63,9 @@ class DistributedOptions:
     certs: Path | None = None  # secure: the fleet's certificates (default: made in OUT/certs)
     view: str | None = None  # HOST:PORT: the recorder serves the Foxglove view there
     view_backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES  # per viewer, in its server
+    # every robot's emulated WLAN link (a profile's name or .toml file); a scenario's own
+    # `link_profile` and `[[link_events]]` ask for emulated links too (real time only)
+    link_profile: str | None = None
 
     @property
     def lockstep(self) -> bool:
@@ -169,12 +173,25 @@ def run_distributed(
         router_args += ["--certs", str(certs), "--fleet-id", options.fleet_id,
                         "--robots", ",".join(ring)]  # fmt: skip
     wall_start_s = time.monotonic()
-    with ChildGroup(out_dir / "logs") as children:
+    links, links_missing = emulated_links(
+        scenario, ring, options.link_profile, out_dir, options.seed, lockstep
+    )
+    if links is not None and (secure or options.router is not None):
+        raise FleetError("emulated links need the run's own plain router (not --router, "
+                         "not the secure profile)")  # fmt: skip
+    with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
         router = options.router
+        endpoints = [router] if router is not None else []
+        if links is not None:
+            # closed after the children: the ChildGroup's exit stops them first
+            link_stack.callback(links.close)
+            links.start()
+            router_args += [a for endpoint in links.listen() for a in ("--listen", endpoint)]
         if router is None:  # on a port of its own choosing: nothing can take it first
-            router = children.start(
+            endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
-            ).wait_for_router(START_TIMEOUT_S)
+            ).wait_for_endpoints(START_TIMEOUT_S)
+            router = endpoints[0]
         print(f"router: {router}", flush=True)
         zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
         own_session = profile_config(options.profile, [router], certs, "ground")
@@ -202,13 +219,21 @@ def run_distributed(
                 () if backend in _C_FIRMWARE_SCHEMES else options.firmware_options,
             )  # fmt: skip
             config_path = out_dir / f"{robot_id}.toml"
-            config_path.write_text(robot_config_toml(robot_id, options.fleet_id, url, pose, router))
-            argv = ["--config", str(config_path), *zenoh_args]
+            # over its emulated link, the router's endpoint on that link
+            robot_router = router if links is None else links.endpoint(robot_id, endpoints)
+            config_path.write_text(
+                robot_config_toml(robot_id, options.fleet_id, url, pose, robot_router)
+            )
+            argv = ["--config", str(config_path), "--connect", robot_router,
+                    "--fleet-id", options.fleet_id, *secure_args]  # fmt: skip
             if lockstep:
                 argv.append("--sim-time")
             if robot_id in clock_offsets:
                 argv += ["--sim-clock-offset-s", repr(clock_offsets[robot_id])]
-            agents.append(children.start(robot_id, command("robot_agent.cli", *argv)))
+            agent_argv = command("robot_agent.cli", *argv)
+            if links is not None:
+                agent_argv = links.wrap(robot_id, agent_argv)
+            agents.append(children.start(robot_id, agent_argv))
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
         recorder.wait_for_line("recording: ", START_TIMEOUT_S)
@@ -247,11 +272,12 @@ def run_distributed(
         else:
             wall_s = _run_realtime(
                 children, mission, scenario.duration_s, zenoh_args, own_session, options,
-                dropouts,
+                dropouts, links,
             )  # fmt: skip
         codes = children.stop_all(
             last_timeout_s=RECORDER_FINISH_TIMEOUT_S if options.lockstep else STOP_TIMEOUT_S
         )
+        link_summary = None if links is None else links.stop()
     # a process killed by a signal (a fault injected on purpose) is reported, not an error
     failed = {name: code for name, code in codes.items() if code is not None and code > 0}
     from fleet.sim.fleet_run import load_fleet_run, plot_fleet_run, summarise
@@ -263,6 +289,10 @@ def run_distributed(
     summary["backend"] = options.backend
     summary["robot_backends"] = backends
     summary["lockstep"] = lockstep
+    summary["links"] = (
+        {"emulated": False, "why_not": links_missing} if link_summary is None
+        else {"emulated": True, **link_summary}
+    )  # fmt: skip
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s
     summary["inprocess_settle_time_s"] = _inprocess_settle_time(scenario)
@@ -300,6 +330,7 @@ def _pose_fix_args(options: DistributedOptions) -> list[str]:
 def _run_realtime(
     children: ChildGroup, mission: Mission, duration_s: float, zenoh_args: list[str],
     own_session: dict[str, Any], options: DistributedOptions, dropouts: DropoutDriver,
+    links: EmulatedLinks | None = None,
 ) -> float:  # fmt: skip
     """Wall-clock run: hand the ground station the mission with t0 = now, start the fleet
     (as `ground-station mission push` and `start` would, from a session opened before,
@@ -320,6 +351,8 @@ def _run_realtime(
         bus.publish(bus.keys.cmd, Command(seq=0, stamp_s=time.time(), action="start"))
         start_s = time.monotonic()
         dropouts.schedule(t0_s)
+        if links is not None:
+            links.schedule(t0_s)
         delay_s = t0_s + duration_s + 2.0 / mission.loop_hz - time.time()
         time.sleep(max(delay_s, 0.0))
         dropouts.cancel()

@@ -155,9 +155,9 @@ class Spec:
     events: tuple[Action, ...]
 
 
-def _text(entry: dict[str, Any], key: str, where: str) -> str:
+def _text(entry: dict[str, Any], key: str, where: str, empty: bool = False) -> str:
     value = entry.get(key)
-    if not isinstance(value, str) or not value:
+    if not isinstance(value, str) or not (value or empty):
         raise FleetError(f"{where}: {key!r} must be a non-empty string, not {value!r}")
     return value
 
@@ -226,7 +226,8 @@ def spec_of(raw: Any) -> Spec:
             LinkSpec(
                 robot_id=_text(entry, "robot_id", where),
                 robot_ns=_text(entry, "robot_ns", where),
-                ground_ns=_text(entry, "ground_ns", where),
+                # "": the ground's end stays in the emulator's own namespace
+                ground_ns=_text(entry, "ground_ns", where, empty=True),
                 robot_ip=_text(entry, "robot_ip", where),
                 ground_ip=_text(entry, "ground_ip", where),
                 up=profile_of(entry.get("up", "perfect"), f"{where}.up"),
@@ -278,7 +279,7 @@ def open_tun(name: str) -> int:
 
 
 def _ip_batch(lines: list[str], namespace: str | None = None) -> None:
-    where = [] if namespace is None else ["-n", namespace]
+    where = [] if not namespace else ["-n", namespace]
     done = subprocess.run(
         ["ip", *where, "-b", "-"], input="\n".join(lines) + "\n", capture_output=True,
         text=True, timeout=30.0,
@@ -292,9 +293,9 @@ def _ipv6_off(namespace: str, devices: list[str]) -> None:
     if shutil.which("sysctl") is None:
         return
     settings = [f"net.ipv6.conf.{dev}.disable_ipv6=1" for dev in devices]
+    inside = ["ip", "netns", "exec", namespace] if namespace else []
     subprocess.run(
-        ["ip", "netns", "exec", namespace, "sysctl", "-q", "-w", *settings],
-        capture_output=True, timeout=30.0,
+        [*inside, "sysctl", "-q", "-w", *settings], capture_output=True, timeout=30.0
     )  # fmt: skip
 
 
@@ -312,7 +313,8 @@ def make_devices(links: tuple[LinkSpec, ...]) -> list[tuple[int, int]]:
         moves = []
         for link in links:
             moves.append(f"link set {link.robot_dev} netns {link.robot_ns}")
-            moves.append(f"link set {link.ground_dev} netns {link.ground_ns}")
+            if link.ground_ns:
+                moves.append(f"link set {link.ground_dev} netns {link.ground_ns}")
         _ip_batch(moves)
         inside: dict[str, list[tuple[str, str, str]]] = {}  # namespace: (dev, local, peer)
         for link in links:

@@ -40,12 +40,14 @@ def missing() -> str | None:
 class LinkHosts:
     """The ground's namespace and each robot's, addressed; a context manager."""
 
-    def __init__(self, robot_ids: Iterable[str]) -> None:
+    def __init__(self, robot_ids: Iterable[str], ground_namespace: bool = True) -> None:
+        """With `ground_namespace` False the ground's ends of the links are in this
+        process's own namespace, where the router and the ground station then run."""
         ids = list(robot_ids)
         if len(set(ids)) != len(ids) or not all(ids):
             raise ValueError(f"robot ids must be distinct and non-empty: {ids!r}")
         self._robots: dict[str, netns.Namespace] = {}
-        self.ground = netns.Namespace("zfg")
+        self.ground: netns.Namespace | None = netns.Namespace("zfg") if ground_namespace else None
         try:
             for robot_id in ids:
                 self._robots[robot_id] = netns.Namespace("zf")
@@ -71,7 +73,8 @@ class LinkHosts:
 
     def namespace_names(self) -> list[str]:
         """Every namespace of this set, the ground's first."""
-        return [self.ground.name, *(ns.name for ns in self._robots.values())]
+        ground = [] if self.ground is None else [self.ground.name]
+        return [*ground, *(ns.name for ns in self._robots.values())]
 
     def link_specs(
         self, up: str | dict[str, Any] = "perfect", down: str | dict[str, Any] | None = None
@@ -82,7 +85,7 @@ class LinkHosts:
             {
                 "robot_id": robot_id,
                 "robot_ns": ns.name,
-                "ground_ns": self.ground.name,
+                "ground_ns": "" if self.ground is None else self.ground.name,
                 "robot_ip": self.robot_ip(robot_id),
                 "ground_ip": self.ground_ip(robot_id),
                 "slot": ns.slot,
@@ -95,7 +98,8 @@ class LinkHosts:
     def close(self) -> None:
         for ns in self._robots.values():
             ns.close()
-        self.ground.close()
+        if self.ground is not None:
+            self.ground.close()
 
     def __enter__(self) -> LinkHosts:
         return self

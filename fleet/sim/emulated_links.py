@@ -1,0 +1,133 @@
+"""A distributed run's emulated WLAN: each robot's agent in a network namespace of its
+own, reaching the router over its own link through the link emulator.
+
+The ground's ends of the links stay in this process's namespace, where the router, the
+ground station, the recorder and this process itself run: the router listens on the
+loopback as before and on each robot's link, and each robot dials its own link's
+address. The profile of a robot's link is its scenario `link_profile`, else
+`--link-profile`, else `perfect`; the scenario's `[[link_events]]` are sent to the
+emulator at their times of the run (real time only: link profiles act on wall time,
+which lockstep would hide).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+from fleet.scenario import LinkEventConfig, Scenario
+from fleet.sim import link_hosts
+from fleet.sim.link_emulator import LinkEmulator, write_spec
+from fleet.sim.link_model import load_profile
+
+
+def wanted(scenario: Scenario, link_profile: str | None) -> bool:
+    return link_profile is not None or scenario.emulates_links
+
+
+class EmulatedLinks:
+    def __init__(
+        self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
+        seed: int,
+    ) -> None:  # fmt: skip
+        if link_profile is not None:
+            load_profile(link_profile)  # a bad name or file is said before anything starts
+        self.profiles = {
+            robot_id: robot.link_profile or link_profile or "perfect"
+            for robot_id, robot in zip(ring, scenario.robots, strict=True)
+        }
+        self.events: list[LinkEventConfig] = sorted(scenario.link_events, key=lambda e: e.at_s)
+        self.ring = ring
+        self.out_dir = out_dir
+        self.seed = seed
+        self.hosts: link_hosts.LinkHosts | None = None
+        self.emulator: LinkEmulator | None = None
+        self._timers: list[threading.Timer] = []
+        self.applied: list[dict[str, Any]] = []
+
+    def start(self) -> None:
+        """The namespaces, the links and the emulator, ready for the router to listen."""
+        self.hosts = hosts = link_hosts.LinkHosts(self.ring, ground_namespace=False)
+        links = []
+        for spec in hosts.link_specs():
+            profile = self.profiles[spec["robot_id"]]
+            links.append(spec | {"up": profile, "down": profile})
+        path = write_spec(self.out_dir / "links.json", links, self.seed)
+        self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
+        self.emulator.wait_ready()
+
+    def listen(self) -> list[str]:
+        """The router's extra endpoints: one on each robot's link, on a port it picks."""
+        assert self.hosts is not None, "start the links first"
+        return [f"tcp/{self.hosts.ground_ip(robot_id)}:0" for robot_id in self.ring]
+
+    def endpoint(self, robot_id: str, endpoints: list[str]) -> str:
+        """Of the router's endpoints, the one on `robot_id`'s link."""
+        assert self.hosts is not None, "start the links first"
+        ip = self.hosts.ground_ip(robot_id)
+        for endpoint in endpoints:
+            if endpoint.startswith(f"tcp/{ip}:"):
+                return endpoint
+        raise FleetError(f"the router does not listen on {robot_id}'s link ({ip}): {endpoints}")
+
+    def wrap(self, robot_id: str, argv: list[str]) -> list[str]:
+        """`argv` run in `robot_id`'s namespace."""
+        assert self.hosts is not None, "start the links first"
+        return self.hosts.robot(robot_id).wrap(argv)
+
+    def schedule(self, t0_s: float) -> None:
+        """Send each link event to the emulator at UNIX time t0_s + at_s."""
+        for event in self.events:
+            delay_s = max(0.0, t0_s + event.at_s - time.time())
+            timer = threading.Timer(delay_s, self._apply, args=(event,))
+            timer.daemon = True
+            timer.start()
+            self._timers.append(timer)
+
+    def _apply(self, event: LinkEventConfig) -> None:
+        emulator = self.emulator
+        if emulator is None or not emulator.alive():
+            return
+        try:
+            emulator.send(event.change)
+            self.applied.append({"at_s": event.at_s, **event.change})
+        except FleetError as err:  # said in the summary, the run goes on
+            self.applied.append({"at_s": event.at_s, **event.change, "error": str(err)})
+
+    def stop(self) -> dict[str, Any]:
+        """Stop the emulator (after the processes that use the links); what it counted."""
+        for timer in self._timers:
+            timer.cancel()
+        counts = self.emulator.stop() if self.emulator is not None else None
+        self.emulator = None
+        return {"profiles": self.profiles, "events": self.applied, "counts": counts}
+
+    def close(self) -> None:
+        if self.emulator is not None:
+            self.emulator.stop()
+            self.emulator = None
+        if self.hosts is not None:
+            self.hosts.close()
+            self.hosts = None
+
+
+def emulated_links(
+    scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path, seed: int,
+    lockstep: bool, say: Any = print,
+) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
+    """The run's emulated links, or (None, why not) when the machine cannot make them:
+    said, never silent; FleetError when the run asks for them where they mean nothing."""
+    if not wanted(scenario, link_profile):
+        return None, None
+    if lockstep:
+        raise FleetError(
+            "link profiles act on wall time: a lockstep run would hide them (give --speedup 1)"
+        )
+    why_not = link_hosts.missing()
+    if why_not is not None:
+        say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
+        return None, why_not
+    return EmulatedLinks(scenario, ring, link_profile, out_dir, seed), None
