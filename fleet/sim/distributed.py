@@ -191,7 +191,8 @@ def run_distributed(
             endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
             ).wait_for_endpoints(START_TIMEOUT_S)
-            router = endpoints[0]
+            # the loopback's, for the ground's processes (the links' are the robots')
+            router = next((e for e in endpoints if "/127.0.0.1:" in e), endpoints[0])
         print(f"router: {router}", flush=True)
         zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
         own_session = profile_config(options.profile, [router], certs, "ground")
