@@ -14,6 +14,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import pytest
 from waiting import eventually
@@ -307,3 +308,45 @@ def test_the_self_tests_figures_count_bursts_duplicates_and_delays():
     assert figures["delay_p50_s"] == pytest.approx(0.010)
     assert figures["delay_mean_s"] == pytest.approx(0.0175)
     assert figures["delay_max_s"] == pytest.approx(0.030)
+
+
+def test_a_runs_link_events_reach_the_emulator_at_their_times(tmp_path, need_links):
+    """`fleet sim --distributed`'s links (fleet/sim/emulated_links.py): each robot's
+    profile, and the scenario's [[link_events]] sent at t0 + at_s."""
+    from fleet.scenario import LinkEventConfig
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.emulated_links import EmulatedLinks
+
+    base = load_scenario("paper-case-1")
+    robots = [base.robots[0].model_copy(update={"link_profile": "wlan-poor"}), *base.robots[1:]]
+    events = [
+        LinkEventConfig(at_s=0.1, robot_id="r2", cut=True),
+        LinkEventConfig(at_s=0.2, robot_id="r3", profile="wlan-good"),
+    ]
+    scenario = base.model_copy(update={"robots": robots, "link_events": events})
+    (tmp_path / "logs").mkdir()
+    ring = ["r1", "r2", "r3", "r4", "r5"]
+    links = EmulatedLinks(scenario, ring, "wlan-busy", tmp_path, seed=1)
+    try:
+        links.start()
+        names = links.hosts.namespace_names()
+        assert len(links.listen()) == 5 and links.listen()[0].endswith(":0")
+        endpoint = links.endpoint(
+            "r2", ["tcp/127.0.0.1:7447", f"tcp/{links.hosts.ground_ip('r2')}:9"]
+        )
+        assert endpoint.endswith(":9")
+        links.schedule(time.time())
+        assert eventually(lambda: len(links.applied) == 2, 10.0)
+        summary = links.stop()
+    finally:
+        links.close()
+    assert summary["profiles"] == {"r1": "wlan-poor", "r2": "wlan-busy", "r3": "wlan-busy",
+                                   "r4": "wlan-busy", "r5": "wlan-busy"}  # fmt: skip
+    counts = summary["counts"]
+    assert counts["r2"]["up"]["cut"] and counts["r2"]["down"]["cut"]
+    assert (
+        counts["r3"]["up"]["profile"] == "wlan-good"
+        and counts["r1"]["up"]["profile"] == "wlan-poor"
+    )
+    assert [e["robot_id"] for e in summary["events"]] == ["r2", "r3"]
+    assert not set(names) & set(netns.namespaces())  # the robots' namespaces went
