@@ -63,7 +63,6 @@ import signal
 import struct
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,6 +71,7 @@ from typing import Any, TextIO
 
 from fleet.errors import FleetError
 from fleet.sim.link_model import LinkDirection, LinkProfile, load_profile, profile_from_mapping
+from fleet.sim.processes import Child
 
 PREFIX = "link-emulator: "
 READY = f"{PREFIX}ready"
@@ -638,53 +638,16 @@ class LinkEmulator:
 
     def __init__(self, spec_path: Path, log_path: Path) -> None:
         self.log_path = log_path
-        self._lines: list[str] = []
-        self._cv = threading.Condition()
-        self._log = log_path.open("w")
         self._stopped = False
-        self.process = subprocess.Popen(
-            emulator_argv(spec_path), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-            start_new_session=True,
-        )  # fmt: skip
-        self._reader = threading.Thread(target=self._read, name="log-link-emulator", daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.process.stdout is not None
-        for line in self.process.stdout:
-            self._log.write(line)
-            self._log.flush()
-            with self._cv:
-                self._lines.append(line.rstrip("\n"))
-                self._cv.notify_all()
-        with self._cv:
-            self._cv.notify_all()
+        self.child = Child("link emulator", emulator_argv(spec_path), log_path, stdin_pipe=True)
+        self.process = self.child.process
 
     @property
     def lines(self) -> list[str]:
-        with self._cv:
-            return list(self._lines)
+        return self.child.lines
 
     def _wait_for(self, prefixes: tuple[str, ...], after: int, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        with self._cv:
-            while True:
-                for line in self._lines[after:]:
-                    if line.startswith(prefixes):
-                        return line
-                if self.process.poll() is not None and not self._reader.is_alive():
-                    said = next((line for line in reversed(self._lines) if line.strip()), "")
-                    raise FleetError(
-                        f"link emulator exited ({self.process.returncode}) before printing "
-                        f"{prefixes[0]!r}" + (f": {said}" if said else "")
-                        + f"; see {self.log_path}"
-                    )  # fmt: skip
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise FleetError(f"link emulator did not print {prefixes[0]!r} in "
-                                     f"{timeout_s:g} s; see {self.log_path}")  # fmt: skip
-                self._cv.wait(min(left, 0.2))
+        return self.child.wait_for_any(prefixes, timeout_s, after)
 
     def wait_ready(self, timeout_s: float = 30.0) -> None:
         self._wait_for((READY,), 0, timeout_s)
@@ -735,18 +698,10 @@ class LinkEmulator:
         """SIGTERM, wait (SIGKILL if it will not go); its final counts, if it printed them."""
         if not self._stopped:
             self._stopped = True
-            if self.alive():
-                with contextlib.suppress(ProcessLookupError):
-                    os.killpg(self.process.pid, signal.SIGTERM)
-            try:
-                self.process.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.kill()
-            self._reader.join(timeout=5.0)
+            self.child.stop(timeout_s)
             if self.process.stdin is not None:
                 with contextlib.suppress(OSError):
                     self.process.stdin.close()
-            self._log.close()
         final = [line for line in self.lines if line.startswith(STATS)]
         return json.loads(final[-1].removeprefix(STATS)) if final else None
 

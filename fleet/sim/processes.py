@@ -45,9 +45,12 @@ def command(module: str, *args: str) -> list[str]:
 
 
 class Child:
-    """One child process; its stdout and stderr go to `log_path`, lines are watched."""
+    """One child process; its stdout and stderr go to `log_path`, lines are watched;
+    with `stdin_pipe`, `process.stdin` is a pipe to it (else it reads /dev/null)."""
 
-    def __init__(self, name: str, argv: list[str], log_path: Path) -> None:
+    def __init__(
+        self, name: str, argv: list[str], log_path: Path, stdin_pipe: bool = False
+    ) -> None:
         self.name = name
         self.argv = argv
         self.log_path = log_path
@@ -57,8 +60,9 @@ class Child:
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self._log = log_path.open("w")
         self.process = subprocess.Popen(
-            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            text=True, env=env, start_new_session=True,
+            argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL, text=True, env=env,
+            start_new_session=True,
         )  # fmt: skip
         self._reader = threading.Thread(target=self._read, name=f"log-{name}", daemon=True)
         self._reader.start()
@@ -76,11 +80,16 @@ class Child:
 
     def wait_for_line(self, prefix: str, timeout_s: float) -> str:
         """The first line starting with `prefix`; FleetError if the child exits or times out."""
+        return self.wait_for_any((prefix,), timeout_s)
+
+    def wait_for_any(self, prefixes: tuple[str, ...], timeout_s: float, after: int = 0) -> str:
+        """The first line from line number `after` on that starts with one of `prefixes`."""
+        prefix = prefixes[0]
         deadline = time.monotonic() + timeout_s
         with self._cv:
             while True:
-                for line in self._lines:
-                    if line.startswith(prefix):
+                for line in self._lines[after:]:
+                    if line.startswith(prefixes):
                         return line
                 if self.process.poll() is not None and not self._reader.is_alive():
                     said = next((line for line in reversed(self._lines) if line.strip()), "")
