@@ -25,6 +25,7 @@ from fleet.messages import FleetStatus, Mission, RobotState
 from fleet.router_link import RouterLink
 from fleet.sim.metrics import SettleThresholds
 from ground_station.commands import send_command
+from ground_station.estop_delivery import deliver_estop
 from ground_station.latch import refuse_start_if_latched
 from ground_station.monitor_keys import KEYS_HELP, OperatorKeys, terminal_keys
 
@@ -263,6 +264,9 @@ def run_monitor(
             said[0] = f"{KEYS_HELP} · {words}"
 
     def _send(action: str) -> str:
+        if action == "estop":  # repeated until every live robot shows it, in a thread
+            threading.Thread(target=_estop, name="monitor-estop", daemon=True).start()
+            return f"estop sent to every robot at {time.strftime('%H:%M:%S')}, repeating"
         try:
             if action == "start":
                 with lock:
@@ -272,6 +276,18 @@ def run_monitor(
         except FleetError as err:
             return f"{action} NOT sent: {err}"
         return f"{command.action} sent to every robot at {time.strftime('%H:%M:%S')}"
+
+    def _estop() -> None:
+        try:
+            delivery = deliver_estop(bus)
+        except Exception as err:  # a closed session at exit: said, never a traceback
+            said[0] = f"{KEYS_HELP} · estop: {err}"
+            return
+        outcome = (
+            "every robot in estop" if delivery.delivered
+            else f"NOT in estop: {', '.join(delivery.missing)}"
+        )  # fmt: skip
+        said[0] = f"{KEYS_HELP} · estop sent {delivery.sends} times: {outcome}"
 
     terminal = sys.stdout.isatty()
     # printed to a pipe or a file (--once in a script, `| tee`), the table keeps every
