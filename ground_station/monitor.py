@@ -20,12 +20,12 @@ from fleet import defaults
 from fleet.agents_seen import AgentsSeen
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
+from fleet.estop_delivery import deliver_estop
 from fleet.formation import FormationSpec
 from fleet.messages import FleetStatus, Mission, RobotState
 from fleet.router_link import RouterLink
 from fleet.sim.metrics import SettleThresholds
 from ground_station.commands import send_command
-from ground_station.estop_delivery import deliver_estop
 from ground_station.latch import refuse_start_if_latched
 from ground_station.monitor_keys import KEYS_HELP, OperatorKeys, terminal_keys
 

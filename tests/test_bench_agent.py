@@ -9,6 +9,7 @@ import sys
 import pytest
 
 from fleet.cli import main
+from fleet.sim import link_hosts
 
 KEYS = {
     "tick_p50_ms",
@@ -21,6 +22,7 @@ KEYS = {
     "zenoh_oneway_p99_ms",
     "estop_latency_ms",
     "monitor_estop_ms",
+    "monitor_estop_p50_ms",
     "estop_command_cold_ms",
     "estop_command_warm_ms",
     "agent_rss_mb",
@@ -29,6 +31,7 @@ KEYS = {
     "lockstep_realtime_factor",
     "python",
     "backend",
+    "link_profile",
 }
 
 
@@ -38,24 +41,30 @@ def _positive(value):
 
 @pytest.mark.parametrize("backend", ["loopback", "sim-pty"])
 def test_bench_agent_tiny_run_reports_every_key(backend, capsys):
+    # as root (CI is), the loopback fleet's agents are hosts of their own on busy WLAN
+    # links, and the operator's e-stops go over them
+    links = backend == "loopback" and link_hosts.missing() is None
     code = main(
         [
             "bench", "agent", "--json", "--sizes", "2", "--seconds", "1",
             "--lockstep-sizes", "2", "--lockstep-duration-s", "1", "--repeats", "1",
             "--backend", backend, "--estop-rounds", "1" if backend == "loopback" else "0",
+            *(["--link-profile", "wlan-busy"] if links else []),
         ]
     )  # fmt: skip
     assert code == 0
     report = json.loads(capsys.readouterr().out)
     assert set(report) == KEYS
     assert report["backend"] == backend
+    assert report["link_profile"] == ("wlan-busy" if links else None)
     if backend == "sim-pty":  # the firmware in a process of its own: nothing simulated in
         assert report["agent_tick_p99_ms"] == report["tick_p99_ms"]  # the agent's tick
     else:
         assert report["agent_tick_p99_ms"] < report["tick_p99_ms"]
-    operator = {"monitor_estop_ms", "estop_command_cold_ms", "estop_command_warm_ms"}
+    operator = {"monitor_estop_ms", "monitor_estop_p50_ms", "estop_command_cold_ms",
+                "estop_command_warm_ms"}  # fmt: skip
     for key in KEYS - {"fleets", "lockstep_realtime_factor", "jitter_p99_ms", "python",
-                       "backend"} - operator:  # fmt: skip
+                       "backend", "link_profile"} - operator:  # fmt: skip
         assert _positive(report[key]), (key, report[key])
     # the operator's e-stops: measured with --estop-rounds 1 (the monitor's key once, the
     # command twice), not run with 0

@@ -1,6 +1,6 @@
 """`ground-station estop|clear|start|stop [--robot ID]`: one command to the fleet; `start` is
 refused while an e-stop holds a robot; an e-stop is repeated until every live robot shows
-it (`ground_station.estop_delivery`)."""
+it (`fleet.estop_delivery`)."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ def cmd_action(args: argparse.Namespace) -> int:
         check_id(args.robot)
     with one_shot_client(args, f"{args.action} NOT sent") as bus:
         if args.action == "estop" and args.confirm_s > 0:
-            from ground_station.estop_delivery import deliver_estop
+            from fleet.estop_delivery import deliver_estop
 
             delivery = deliver_estop(bus, args.robot, args.confirm_s)
             print(delivery.report(args.confirm_s))

@@ -8,8 +8,8 @@ import threading
 
 from tests_fleet_helpers import robot_state
 
+from fleet.estop_delivery import deliver_estop
 from fleet.messages import Command
-from ground_station.estop_delivery import deliver_estop
 
 
 class LossyRobot:

@@ -66,6 +66,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "N + 1 `ground-station estop` processes, the first cold (default 5; 0: none)",
     )  # fmt: skip
     parser.add_argument(
+        "--link-profile", metavar="NAME|FILE",
+        help="each agent a host of its own (a network namespace) on an emulated WLAN link of "
+        "this profile (wlan-good, wlan-busy, wlan-poor, or a .toml file; needs root)",
+    )  # fmt: skip
+    parser.add_argument(
         "--drop-caches", action="store_true",
         help="drop the page cache before the first `ground-station estop` (root): a start "
         "as after boot",
@@ -115,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
             run_fleet(
                 n, args.seconds, args.probe_hz, root / f"realtime-{n}", log, priority, backend,
                 operator_rounds=args.estop_rounds if n == reference_size else 0,
-                drop_caches=args.drop_caches,
+                drop_caches=args.drop_caches, link_profile=args.link_profile,
             )
             for n in args.sizes
         ]  # fmt: skip
@@ -128,7 +133,7 @@ def run(args: argparse.Namespace) -> int:
                 )
                 lockstep.setdefault(n, []).append(factor)
     reference = next(f for f in fleets if f.robots == reference_size)
-    report = report_of(fleets, reference, lockstep, args.backend)
+    report = report_of(fleets, reference, lockstep, args.backend, args.link_profile)
     if args.keep is not None:
         details = {
             "fleets": [{**asdict(f), "deadline_miss_rate": f.deadline_miss_rate} for f in fleets],

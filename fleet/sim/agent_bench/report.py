@@ -29,7 +29,7 @@ AIM_LOCKSTEP_ROBOTS = 5
 
 def report_of(
     fleets: list[FleetFigures], reference: FleetFigures, lockstep: dict[int, list[float]],
-    backend: str,
+    backend: str, link_profile: str | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The JSON report: the reference fleet's figures at the top, each size's and each
     lockstep size's below."""
@@ -47,6 +47,7 @@ def report_of(
         # the operator's e-stops (None when --estop-rounds 0): the monitor's key, the
         # worst round; the e-stop command's process, its first (cold) run and warm median
         "monitor_estop_ms": max(operator.monitor_ms) if operator else None,
+        "monitor_estop_p50_ms": statistics.median(operator.monitor_ms) if operator else None,
         "estop_command_cold_ms": operator.cold_ms if operator else None,
         "estop_command_warm_ms": operator.warm_median_ms if operator else None,
         "agent_rss_mb": reference.agent_rss_mb,
@@ -65,6 +66,8 @@ def report_of(
         # the figures depend on the interpreter's build as much as on the code
         "python": sys.version,
         "backend": backend,
+        # each agent a host of its own on an emulated link of this profile (None: loopback)
+        "link_profile": link_profile,
     }
 
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.errors import FleetError
+from fleet.estop_delivery import deliver_estop
 from fleet.scenario import Scenario
 from fleet.sim.agent_bench.operator_estop import OperatorEstops, operator_estops
 from fleet.sim.agent_bench.probes import LatencyProbe, StateWatch, cpu_time_s, percentile
@@ -111,9 +112,10 @@ def run_fleet(
     backend: str = "loopback",
     operator_rounds: int = 0,
     drop_caches: bool = False,
+    link_profile: str | None = None,
 ) -> FleetFigures:
-    """One real-time fleet of `robots` agents; every process stopped before it returns."""
-    from fleet.messages import Command
+    """One real-time fleet of `robots` agents; every process stopped before it returns.
+    With `link_profile`, each agent is a host of its own on an emulated WLAN link."""
     from fleet.mission import mission_from_scenario
     from fleet.sim.distributed import motor_url
 
@@ -125,10 +127,25 @@ def run_fleet(
     mission_path = out_dir / "mission.json"
     mission_path.write_text(mission.model_dump_json(indent=2))
     stats_paths: dict[str, Path] = {}
-    with ChildGroup(out_dir / "logs") as children:
-        router = children.start(
-            "router", command("ground_station.cli", "router", "--listen", ANY_PORT_TCP)
-        ).wait_for_router(START_TIMEOUT_S)
+    links = None
+    if link_profile is not None:
+        from fleet.sim import link_hosts
+        from fleet.sim.emulated_links import EmulatedLinks
+
+        why_not = link_hosts.missing()
+        if why_not is not None:
+            raise FleetError(f"--link-profile: {why_not}")
+        links = EmulatedLinks(scenario, mission.ring, link_profile, out_dir, seed=0)
+    with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
+        listen = ["--listen", ANY_PORT_TCP]
+        if links is not None:
+            link_stack.callback(links.close)  # after the children: their exit stops them first
+            links.start()
+            listen += [a for endpoint in links.listen() for a in ("--listen", endpoint)]
+        endpoints = children.start(
+            "router", command("ground_station.cli", "router", *listen)
+        ).wait_for_endpoints(START_TIMEOUT_S)
+        router = next((e for e in endpoints if "/127.0.0.1:" in e), endpoints[0])
         zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
         ground_args = [
             "run", str(mission_path), "--no-router", "--start", "--t0-s", repr(t0_s), *zenoh_args,
@@ -144,15 +161,19 @@ def run_fleet(
                 pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
                 url = motor_url(backend, k + 1, pose, out_dir / "firmware" / f"{robot_id}.jsonl")
                 config_path = out_dir / f"{robot_id}.toml"
-                config_text = _agent_config(robot_id, url, pose, router, realtime_priority)
+                robot_router = router if links is None else links.endpoint(robot_id, endpoints)
+                config_text = _agent_config(robot_id, url, pose, robot_router, realtime_priority)
                 config_path.write_text(config_text)
                 stats_paths[robot_id] = out_dir / f"{robot_id}.stats.json"
                 argv = [
                     "--config", str(config_path), "--stats-out", str(stats_paths[robot_id]),
-                    *zenoh_args,
+                    "--connect", robot_router, "--fleet-id", FLEET_ID,
                 ]  # fmt: skip
+                agent_argv = command("robot_agent.cli", *argv)
+                if links is not None:
+                    agent_argv = links.wrap(robot_id, agent_argv)
                 spawned_s[robot_id] = time.monotonic()
-                agents.append(children.start(robot_id, command("robot_agent.cli", *argv)))
+                agents.append(children.start(robot_id, agent_argv))
             spawn_to_command = _wait_started(agents, spawned_s, watch)
         if realtime_priority is not None:
             for agent in agents:  # figures of a fleet that fell back would be mislabelled
@@ -174,7 +195,9 @@ def run_fleet(
                 lambda: ring <= set(watch.mode), START_TIMEOUT_S, "not every agent's state arrived"
             )
             sent_s = time.time()
-            watch.bus.publish(watch.bus.keys.cmd, Command(seq=0, stamp_s=sent_s, action="estop"))
+            # repeated until every robot shows it, as the operator's commands do: a lossy
+            # link may lose one
+            deliver_estop(watch.bus, timeout_s=ESTOP_TIMEOUT_S)
             watch.wait(
                 lambda: ring <= set(watch.first_estop_s),
                 ESTOP_TIMEOUT_S,

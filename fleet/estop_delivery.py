@@ -1,4 +1,5 @@
-"""An e-stop that is not fire-and-forget: sent, repeated until every live robot's state
+"""An e-stop that is not fire-and-forget (`ground-station estop`, the monitor's `e`, the
+agent bench): sent, repeated until every live robot's state
 shows `estop`, and the robots that never showed it named.
 
 A lossy link loses commands as it loses everything else. The e-stop goes out at once (the
@@ -16,8 +17,7 @@ from dataclasses import dataclass, field
 
 from fleet import defaults
 from fleet.bus import FleetBus
-from fleet.messages import RobotState
-from ground_station.commands import send_command
+from fleet.messages import Command, RobotState
 
 
 @dataclass
@@ -44,6 +44,12 @@ class EstopDelivery:
         return "\n".join(lines)
 
 
+def _send(bus: FleetBus, robot_id: str | None, seq: int) -> None:
+    bus.publish(
+        bus.keys.cmd, Command(seq=seq, stamp_s=time.time(), action="estop", robot_id=robot_id)
+    )
+
+
 def deliver_estop(
     bus: FleetBus, robot_id: str | None = None, timeout_s: float = defaults.ESTOP_CONFIRM_S,
     repeat_s: float = defaults.ESTOP_REPEAT_S, clock: Callable[[], float] = time.monotonic,
@@ -52,7 +58,7 @@ def deliver_estop(
     states = bus.subscribe_queue(keys.robot_states, RobotState, 4096, fresh=False)
     delivery = EstopDelivery(robot_id)
     started_s = clock()
-    send_command(bus, "estop", robot_id, seq=0)
+    _send(bus, robot_id, 0)
     delivery.sends = 1
     tokens = bus.liveliness_present(keys.alive_robots, timeout_s=min(1.0, timeout_s))
     live = {r for key in tokens if (r := keys.robot_of(key)) is not None}
@@ -72,7 +78,7 @@ def deliver_estop(
             delivery.missing = sorted(waiting)
             return delivery
         if now_s >= next_send_s:
-            send_command(bus, "estop", robot_id, seq=delivery.sends)
+            _send(bus, robot_id, delivery.sends)
             delivery.sends += 1
             next_send_s = now_s + repeat_s
         time.sleep(min(0.005, max(0.0, next_send_s - now_s)))
