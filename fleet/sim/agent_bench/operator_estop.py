@@ -117,7 +117,12 @@ def operator_estops(
                 Path("/proc/sys/vm/drop_caches").write_text("3\n")
             heard = len(watch.commands_heard_s)
             spawned_s = time.monotonic()
-            subprocess.run(cli("estop"), check=True, capture_output=True)
+            done = subprocess.run(cli("estop"), capture_output=True, text=True, check=False)
+            if done.returncode != 0:
+                raise FleetError(
+                    f"ground-station estop exited {done.returncode}: "
+                    f"{(done.stdout + done.stderr).strip()}"
+                )
             watch.wait(lambda n=heard: len(watch.commands_heard_s) > n, "no estop command heard")
             command_ms.append((watch.commands_heard_s[heard] - spawned_s) * 1e3)
     return OperatorEstops(monitor_ms, command_ms)
