@@ -8,7 +8,6 @@ import contextlib
 import itertools
 import json
 import math
-import os
 import random
 import subprocess
 import threading
@@ -342,32 +341,17 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
     """The real serial path (a pty per robot): r1 and r2 drive the reference firmware's
     real AVR binary in simavr, the others the Python model with 1 % of the frames damaged
     each way; the agents drive on the good frames and the formation settles like the
-    simulator. Each robot is a host of its own (a network namespace) on an emulated busy
-    WLAN link: 2 % of the packets lost in bursts, a 150 ms stall every 10 s. A viewer of
-    the run's view stops reading for 10 s: no agent's loop is held up. (The AVR robots'
-    records are of the commands their hosts sent.)"""
+    simulator. A viewer of the run's view stops reading for 10 s: no agent's loop is held
+    up. (The AVR robots' records are of the commands their hosts sent; the robots as
+    hosts on emulated WLAN links: tests/test_bench_agent.py and test_link_emulator.py.)"""
     from firmware_toolchain import built
-
-    from fleet.sim import link_hosts
 
     built("avr")
     summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "30",
                         "--robot-backend", "r1=avr", "--robot-backend", "r2=avr",
                         "--firmware", "frame_fault_rate=0.01", "--no-plot",
-                        "--link-profile", "wlan-busy", viewer=viewer_stuck_for_10_s)  # fmt: skip
-    links = summary["links"]
-    if link_hosts.missing() is None or os.environ.get("CI") == "true":
-        # (as root, and in CI, which runs as root: the links were emulated)
-        assert links["emulated"], links
-        for robot_id, counts in links["counts"].items():
-            up, down = counts["up"], counts["down"]
-            assert up["profile"] == down["profile"] == "wlan-busy"
-            # the robot's own traffic went over its link, and the link lost some of it
-            assert up["packets_in"] > 1000 and down["packets_in"] > 1000, robot_id
-            assert 0 < up["lost"] < 0.06 * up["packets_in"], (robot_id, up)
-            assert up["held_by_stall"] > 0 or down["held_by_stall"] > 0, robot_id
-    else:
-        assert links == {"emulated": False, "why_not": link_hosts.missing()}
+                        viewer=viewer_stuck_for_10_s)  # fmt: skip
+    assert summary["links"] == {"emulated": False, "why_not": None}
     assert not summary["lockstep"] and summary["backend"] == "sim-pty"
     assert summary["robot_backends"] == {"r1": "avr", "r2": "avr", "r3": "sim-pty",
                                          "r4": "sim-pty", "r5": "sim-pty"}  # fmt: skip
