@@ -175,10 +175,13 @@ ONE_SHOT_ROUTER_WAIT_S = 5.0
 ESTOP_REPEAT_S = 0.05
 ESTOP_CONFIRM_S = 2.0
 # An agent's clock against the ground station's, from the targets' stamps
-# (`fleet.clock_offset`): off by more than CLOCK_CORRECT_ABOVE_S it is corrected (and
-# said), off by more than CLOCK_OFFSET_MAX_S the robot waits (a clock that far off is a
-# fault to fix, not to hide).
-CLOCK_CORRECT_ABOVE_S = 0.02
+# (`fleet.clock_offset`, once CLOCK_OFFSET_SAMPLES targets have come): off by more than
+# CLOCK_CORRECT_ABOVE_S it is corrected (and said), off by more than CLOCK_OFFSET_MAX_S the
+# robot waits (a clock that far off is a fault to fix, not to hide). The threshold is
+# above what a loaded machine's delivery delays add: a 2-core machine three times slower
+# made its agents' least delays 10–90 ms, and correcting by them moved their formation.
+CLOCK_CORRECT_ABOVE_S = 0.1
+CLOCK_OFFSET_SAMPLES = 100
 CLOCK_OFFSET_MAX_S = 1.0
 CLOCK_CHECK_PERIOD_S = 1.0
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued

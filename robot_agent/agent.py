@@ -164,7 +164,7 @@ class RobotAgent:
         self._last_fix_stamp_s = -math.inf
         self._still_until_s = math.inf  # set when the motor controller opens
         # this clock against the ground station's, from the targets' stamps (real time)
-        self.clock_offset = ClockOffset()
+        self.clock_offset = ClockOffset(min_samples=defaults.CLOCK_OFFSET_SAMPLES)
         self._clock_checked_s = -math.inf
         self._clock_note: str | None = None  # set while the clock is too far off to use
 

@@ -50,7 +50,7 @@ def _agent(tmp_path, bus, offset_s: float) -> RobotAgent:
     return agent
 
 
-def _targets_from_the_ground(agent: RobotAgent, count: int = 30) -> None:
+def _targets_from_the_ground(agent: RobotAgent, count: int = 120) -> None:
     """Targets stamped by the ground station's clock (the machine's) as they are sent."""
     for seq in range(1, count + 1):
         target = TargetState(
