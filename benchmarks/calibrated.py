@@ -20,6 +20,7 @@ from fleet.diff_drive import DiffDriveGeometry, wheel_speeds
 from robot_agent.bringup.calibrate import Calibration, CalibrationPlan, Calibrator
 from robot_agent.bringup.operator import SimulatedOperator, SimulatedTape
 from robot_agent.bringup.session import DriveSession, SteppedClock
+from robot_agent.bringup.umbmark import corrected_geometry
 from robot_agent.estimator import TelemetryEstimator
 from robot_agent.odometry import DeadReckoning, TickOdometry, WheelGeometry
 
@@ -31,13 +32,16 @@ class MiscalibratedRobot:
     wheel_radius_mismatch: float  # left r·(1 + m/2), right r·(1 − m/2)
     wheel_separation_error: float
     gyro_scale_error: float
+    options: str = ""  # more of the simulated firmware's URL options, "&name=value…"
 
     @property
     def url(self) -> str:
+        """Its motor controller: the simulated firmware with these errors, the mean wheel
+        radius right (a square does not see it)."""
         return (
             f"loopback://seed={self.seed}&wheel_radius_mismatch={self.wheel_radius_mismatch}"
             f"&wheel_separation_error={self.wheel_separation_error}"
-            f"&gyro_scale_error={self.gyro_scale_error}&wheel_radius_error=0"
+            f"&gyro_scale_error={self.gyro_scale_error}&wheel_radius_error=0{self.options}"
         )
 
 
@@ -50,19 +54,29 @@ CIRCLE_W_RAD_S = 0.2
 CIRCLE_S = 60.0
 
 
-def calibrate(
-    robot: MiscalibratedRobot, side_m: float = 4.0, runs: int = 5, tape_seed: int = 1
+# faster than a first calibration would drive (the wheels at 15 of their 20 rad/s)
+BRISK = {"speed_m_s": 0.5, "turn_rate_rad_s": 2.0, "corner_pause_s": 0.2}
+
+
+def calibrate_simulated(
+    robot: MiscalibratedRobot, plan: CalibrationPlan, tape_seed: int = 1
 ) -> Calibration:
+    """`robot-agent calibrate` on a simulated robot in simulated time, measured by a
+    simulated tape measure (1 cm, 1°)."""
     clock = SteppedClock()
     motor = open_motor_controller(robot.url, clock=clock.now_s)
+    # commands at 20 Hz rather than 50: simulated time, and well inside the watchdog
     session = DriveSession(motor, clock, DiffDriveGeometry(), command_period_s=0.05)
     try:
-        plan = CalibrationPlan(side_m=side_m, runs=runs, verify=False, speed_m_s=0.5,
-                               turn_rate_rad_s=2.0, corner_pause_s=0.2)  # fmt: skip
         tape = SimulatedTape(motor.truth, seed=tape_seed)
         return Calibrator(session, SimulatedOperator(), tape, plan).run()
     finally:
         session.close()
+
+
+def calibrate(robot: MiscalibratedRobot, side_m: float = 4.0, runs: int = 5) -> Calibration:
+    plan = CalibrationPlan(side_m=side_m, runs=runs, verify=False, **BRISK)
+    return calibrate_simulated(robot, plan)
 
 
 def circle_drift(
@@ -115,10 +129,7 @@ def calibrated_rows(
     for robot in ROBOTS:
         calibration = calibrate(robot, side_m, runs)
         c = calibration.corrections
-        corrected = DiffDriveGeometry(
-            calibration.geometry.wheel_radius_m, c.wheel_separation_m,
-            c.left_wheel_radius_multiplier, c.right_wheel_radius_multiplier,
-        )  # fmt: skip
+        corrected = corrected_geometry(c, calibration.geometry).drive
         before = circle_drift(robot, DiffDriveGeometry(), 1.0, circle_s)
         after = circle_drift(robot, corrected, calibration.gyro_scale, circle_s)
         rows.append({

@@ -95,6 +95,13 @@ class WiringConfig(_Strict):
 
         return sum(int(WiringFlag[name.upper()]) for name, on in self.model_dump().items() if on)
 
+    @classmethod
+    def from_flags(cls, flags: int) -> WiringConfig:
+        """The settings that ask for these WiringFlag bits (`flags()` undone)."""
+        from firmware_bridge.messages import WiringFlag
+
+        return cls(**{name: bool(flags & WiringFlag[name.upper()]) for name in cls.model_fields})
+
 
 class ImuConfig(_Strict):
     # The gyro's scale factor: the rate it reads over the true rate (a MEMS gyro is off by

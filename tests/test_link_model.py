@@ -106,3 +106,18 @@ def test_profiles_come_by_name_or_from_a_file_and_bad_ones_are_refused_by_field(
     path.write_text("loss_rate = [")
     with pytest.raises(FleetError, match="not TOML"):
         load_profile(str(path))
+
+
+def test_a_run_refuses_a_bad_link_profile_before_anything_starts_root_or_not(tmp_path):
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.emulated_links import emulated_links, loopback_endpoint
+
+    scenario = load_scenario("paper-case-1")
+    ring = ["r1", "r2", "r3", "r4", "r5"]
+    with pytest.raises(FleetError, match="'wlan-bad': not one of"):
+        emulated_links(scenario, ring, "wlan-bad", tmp_path, 0, lockstep=False)
+    with pytest.raises(FleetError, match="lockstep run would hide them"):
+        emulated_links(scenario, ring, "wlan-busy", tmp_path, 0, lockstep=True)
+    assert emulated_links(scenario, ring, None, tmp_path, 0, lockstep=True) == (None, None)
+    endpoints = ["tcp/10.231.0.1:4001", "tcp/127.0.0.1:4000"]
+    assert loopback_endpoint(endpoints) == "tcp/127.0.0.1:4000"

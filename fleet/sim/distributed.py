@@ -26,7 +26,7 @@ from fleet.mission import mission_from_scenario
 from fleet.output import output_folder
 from fleet.scenario import Scenario, ring_ids
 from fleet.sim.dropouts import DropoutDriver
-from fleet.sim.emulated_links import EmulatedLinks, emulated_links
+from fleet.sim.emulated_links import EmulatedLinks, emulated_links, loopback_endpoint
 from fleet.sim.processes import (
     ANY_PORT_TCP,
     ANY_PORT_TLS,
@@ -191,8 +191,7 @@ def run_distributed(
             endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
             ).wait_for_endpoints(START_TIMEOUT_S)
-            # the loopback's, for the ground's processes (the links' are the robots')
-            router = next((e for e in endpoints if "/127.0.0.1:" in e), endpoints[0])
+            router = loopback_endpoint(endpoints)
         print(f"router: {router}", flush=True)
         zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
         own_session = profile_config(options.profile, [router], certs, "ground")

@@ -28,13 +28,17 @@ def wanted(scenario: Scenario, link_profile: str | None) -> bool:
     return link_profile is not None or scenario.emulates_links
 
 
+def loopback_endpoint(endpoints: list[str]) -> str:
+    """Of a router's endpoints, the loopback's: the ground's processes dial it (the links'
+    are the robots')."""
+    return next((e for e in endpoints if "/127.0.0.1:" in e), endpoints[0])
+
+
 class EmulatedLinks:
     def __init__(
         self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
         seed: int,
     ) -> None:  # fmt: skip
-        if link_profile is not None:
-            load_profile(link_profile)  # a bad name or file is said before anything starts
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
             for robot_id, robot in zip(ring, scenario.robots, strict=True)
@@ -122,6 +126,8 @@ def emulated_links(
     said, never silent; FleetError when the run asks for them where they mean nothing."""
     if not wanted(scenario, link_profile):
         return None, None
+    if link_profile is not None:
+        load_profile(link_profile)  # a bad name or file is said before anything starts
     if lockstep:
         raise FleetError(
             "link profiles act on wall time: a lockstep run would hide them (give --speedup 1)"

@@ -14,7 +14,6 @@ import math
 import statistics
 from dataclasses import dataclass
 
-from fleet.diff_drive import DiffDriveGeometry
 from robot_agent.bringup.operator import Operator, PoseMeasure
 from robot_agent.bringup.session import DriveSession
 from robot_agent.bringup.umbmark import (
@@ -82,10 +81,7 @@ class Calibrator:
         after = None
         if plan.verify:
             corrected = corrected_geometry(corrections, geometry)
-            session.drive = DiffDriveGeometry(
-                corrected.wheel_radius_m, corrected.wheel_separation_m,
-                corrected.left_wheel_radius_multiplier, corrected.right_wheel_radius_multiplier,
-            )  # fmt: skip
+            session.drive = corrected.drive
             session.reopen_odometry()
             say("\nthe squares again, with the corrections")
             after = umbmark_figures(self._squares(corrected, "after"))
@@ -111,12 +107,10 @@ class Calibrator:
         start = session.mark()
         first = session.frames[start - 1].telemetry if start else None
         turn_rad = (-1.0 if clockwise else 1.0) * math.pi / 2.0
-        leg_timeout_s = 10.0 * plan.side_m / plan.speed_m_s
-        turn_timeout_s = 10.0 * math.pi / plan.turn_rate_rad_s
         for _ in range(4):
-            session.drive_straight(plan.side_m, plan.speed_m_s, leg_timeout_s)
+            session.drive_straight(plan.side_m, plan.speed_m_s)
             session.stand_still(plan.corner_pause_s)
-            session.turn(turn_rad, plan.turn_rate_rad_s, turn_timeout_s)
+            session.turn(turn_rad, plan.turn_rate_rad_s)
             session.stand_still(plan.corner_pause_s)
         frames = session.since(start)
         ticks = [(t.ticks_left, t.ticks_right) for t in ([first] if first else [])]
@@ -143,9 +137,7 @@ class Calibrator:
             self.measure.start()
             session.reset_pose()
             angle_rad = sign * plan.turn_revolutions * math.tau
-            session.turn(
-                angle_rad, plan.turn_rate_rad_s, 10.0 * abs(angle_rad) / plan.turn_rate_rad_s
-            )
+            session.turn(angle_rad, plan.turn_rate_rad_s)
             session.stand_still(0.5)
             gyro_rad = self.gyro_sign * (session.gyro_angle_rad - bias_rad_s * session.integrated_s)
             turns.append(GyroTurn(gyro_rad, session.turned_rad, self.measure.end_heading()))

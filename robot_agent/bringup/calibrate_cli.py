@@ -10,7 +10,7 @@ from fleet.errors import FleetError
 from robot_agent.bringup.calibrate import Calibration, CalibrationPlan, Calibrator
 from robot_agent.bringup.operator import Operator, PoseMeasure
 from robot_agent.bringup.session import DriveSession
-from robot_agent.bringup.umbmark import CONFIG_SIGNIFICANT_DIGITS, UmbmarkFigures
+from robot_agent.bringup.umbmark import UmbmarkFigures, for_config
 from robot_agent.config import RobotAgentConfig
 
 
@@ -40,19 +40,10 @@ def run_calibrate(
     return 0
 
 
-def _rounded(value: float) -> float:
-    return float(f"{value:.{CONFIG_SIGNIFICANT_DIGITS}g}")
-
-
 def config_changes(calibration: Calibration) -> dict[str, dict[str, object]]:
-    c = calibration.corrections
     return {
-        "wheels": {
-            "left_wheel_radius_multiplier": _rounded(c.left_wheel_radius_multiplier),
-            "right_wheel_radius_multiplier": _rounded(c.right_wheel_radius_multiplier),
-            "wheel_separation_m": _rounded(c.wheel_separation_m),
-        },
-        "imu": {"gyro_scale": _rounded(calibration.gyro_scale)},
+        **calibration.corrections.config_updates(),
+        "imu": {"gyro_scale": for_config(calibration.gyro_scale)},
     }
 
 

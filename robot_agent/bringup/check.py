@@ -252,9 +252,7 @@ class BringUpCheck:
         accel_z, bias = self._accel_z(rest), self._gyro_bias(rest)
         self.measure.start()
         session.reset_pose()
-        session.drive_straight(
-            plan.straight_m, plan.speed_m_s, timeout_s=plan.straight_m * 20 / plan.speed_m_s
-        )
+        session.drive_straight(plan.straight_m, plan.speed_m_s)
         session.stand_still(plan.settle_s)
         straight_encoder_m = session.pose.x_m
         straight_gyro = (session.gyro_angle_rad - bias * self._moving_s()) * gain
@@ -263,9 +261,7 @@ class BringUpCheck:
         rest = session.stand_still(plan.still_s)
         bias = self._gyro_bias(rest)
         session.reset_pose()
-        session.turn(
-            plan.turn_rad, plan.turn_rate_rad_s, timeout_s=plan.turn_rad * 20 / plan.turn_rate_rad_s
-        )
+        session.turn(plan.turn_rad, plan.turn_rate_rad_s)
         session.stand_still(plan.settle_s)
         turn_gyro = (session.gyro_angle_rad - bias * self._moving_s()) * gain
         return FloorFacts(

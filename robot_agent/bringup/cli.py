@@ -190,19 +190,12 @@ def run_check(
 def corrections(config: RobotAgentConfig, diagnosis: Diagnosis) -> dict[str, dict[str, object]]:
     """What the robot config must say to correct what the check found (empty: nothing)."""
     changes: dict[str, dict[str, object]] = {}
-    wiring = wiring_config(diagnosis.wiring)
+    wiring = WiringConfig.from_flags(diagnosis.wiring)
     if wiring != config.wiring:
         changes["wiring"] = wiring.model_dump()
     if diagnosis.upside_down:
         changes["imu"] = {"mounted_upside_down": not config.imu.mounted_upside_down}
     return changes
-
-
-def wiring_config(flags: int) -> WiringConfig:
-    from firmware_bridge.messages import WiringFlag
-
-    names = WiringConfig.model_fields
-    return WiringConfig(**{name: bool(flags & WiringFlag[name.upper()]) for name in names})
 
 
 def check_json(diagnosis: Diagnosis, changes: dict[str, dict[str, object]]) -> dict[str, object]:

@@ -241,7 +241,18 @@ class DriveSession:
         finally:
             self.motor.stop()
 
-    def drive_straight(self, distance_m: float, speed_m_s: float, timeout_s: float) -> bool:
+    def _finish(self, what: str, velocity: Callable[[], tuple[float, float] | None],
+                 nominal_s: float) -> None:  # fmt: skip
+        """Drive `velocity` to its end; FleetError if it takes more than MOTION_SLACK
+        times `nominal_s` (a robot held back, or wheels that do not count)."""
+        timeout_s = MOTION_SLACK * nominal_s + 1.0
+        if not self.drive_until(velocity, timeout_s):
+            raise FleetError(
+                f"{what} did not finish in {timeout_s:.1f} s (the wheels stopped): is the "
+                "robot held back, or are its encoders not counting?"
+            )
+
+    def drive_straight(self, distance_m: float, speed_m_s: float) -> None:
         """Forward (or back, for a negative distance) by `distance_m` as the encoders
         measure it, holding the encoders' heading; slows down over the last part."""
         start_x, start_y, start_th = self.pose.x_m, self.pose.y_m, self.pose.theta_rad
@@ -257,9 +268,9 @@ class DriveSession:
             v = sign * max(_CREEP_M_S, min(speed_m_s, _SLOW_GAIN_PER_S * left_m))
             return v, -_HEADING_GAIN_PER_S * heading_err
 
-        return self.drive_until(velocity, timeout_s)
+        self._finish(f"the drive of {distance_m:g} m", velocity, abs(distance_m) / speed_m_s)
 
-    def turn(self, angle_rad: float, rate_rad_s: float, timeout_s: float) -> bool:
+    def turn(self, angle_rad: float, rate_rad_s: float) -> None:
         """Turn in place by `angle_rad` (counter-clockwise positive) as the encoders
         measure it."""
         target_rad = self.turned_rad + angle_rad
@@ -271,9 +282,11 @@ class DriveSession:
                 return None
             return 0.0, sign * max(_CREEP_RAD_S, min(rate_rad_s, _SLOW_GAIN_PER_S * left_rad))
 
-        return self.drive_until(velocity, timeout_s)
+        what = f"the turn of {math.degrees(angle_rad):g}°"
+        self._finish(what, velocity, abs(angle_rad) / rate_rad_s)
 
 
+MOTION_SLACK = 10.0  # a motion may take this many times its time at full speed
 # how the motions steer on the encoders: close enough, and slow enough near the end that
 # the wheels' lag does not carry the robot past it
 _ARRIVED_M = 0.001

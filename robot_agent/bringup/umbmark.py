@@ -123,9 +123,7 @@ class Corrections:
         """The corrections as `config_edit.update_robot_config` takes them, rounded to
         `CONFIG_SIGNIFICANT_DIGITS` (what the calibration resolves, without float noise)."""
 
-        def rounded(value: float) -> float:
-            return float(f"{value:.{CONFIG_SIGNIFICANT_DIGITS}g}")
-
+        rounded = for_config
         return {
             "wheels": {
                 "wheel_separation_m": rounded(self.wheel_separation_m),
@@ -133,6 +131,11 @@ class Corrections:
                 "right_wheel_radius_multiplier": rounded(self.right_wheel_radius_multiplier),
             }
         }
+
+
+def for_config(value: float) -> float:
+    """`value` rounded to `CONFIG_SIGNIFICANT_DIGITS`, as a calibration writes it."""
+    return float(f"{value:.{CONFIG_SIGNIFICANT_DIGITS}g}")
 
 
 def corrected_geometry(corrections: Corrections, geometry: WheelGeometry) -> WheelGeometry:

@@ -11,43 +11,25 @@ import json
 
 import pytest
 
-from firmware_bridge.motor import open_motor_controller
+from benchmarks.calibrated import BRISK, MiscalibratedRobot, calibrate_simulated
 from fleet import defaults
-from fleet.diff_drive import DiffDriveGeometry
 from robot_agent import cli
-from robot_agent.bringup.calibrate import Calibration, CalibrationPlan, Calibrator
-from robot_agent.bringup.operator import SimulatedOperator, SimulatedTape
-from robot_agent.bringup.session import DriveSession, SteppedClock
+from robot_agent.bringup.calibrate import Calibration, CalibrationPlan
 from robot_agent.config import load_robot_config
 
 # Coarser physics and telemetry than the defaults: a square's errors do not depend on them,
 # and ten 4 m squares are then seconds of CPU, not tens.
-FAST = "&physics_step_s=0.005&telemetry_hz=50&wheel_radius_error=0"
+FAST = "&physics_step_s=0.005&telemetry_hz=50"
 
 
 def _robot(seed: int, mismatch: float, separation_error: float, gyro_error: float) -> str:
     """A robot whose left wheel is r·(1 + m/2) and right r·(1 − m/2), whose wheels are
     (1 + e) further apart than nominal, and whose gyro reads (1 + g) of the rate."""
-    return (
-        f"loopback://seed={seed}&wheel_radius_mismatch={mismatch}"
-        f"&wheel_separation_error={separation_error}&gyro_scale_error={gyro_error}{FAST}"
-    )
+    return MiscalibratedRobot("", seed, mismatch, separation_error, gyro_error, FAST).url
 
 
-# faster than a first calibration would drive (the wheels at 15 of their 20 rad/s)
-BRISK = {"speed_m_s": 0.5, "turn_rate_rad_s": 2.0, "corner_pause_s": 0.2}
-
-
-def _calibrate(url: str, plan: CalibrationPlan, tape_seed: int) -> Calibration:
-    clock = SteppedClock()
-    motor = open_motor_controller(url, clock=clock.now_s)
-    # commands at 20 Hz rather than 50: simulated time, and well inside the watchdog
-    session = DriveSession(motor, clock, DiffDriveGeometry(), command_period_s=0.05)
-    try:
-        tape = SimulatedTape(motor.truth, seed=tape_seed)
-        return Calibrator(session, SimulatedOperator(), tape, plan).run()
-    finally:
-        session.close()
+def _calibrate(robot: tuple[int, float, float, float], plan: CalibrationPlan, tape_seed: int):
+    return calibrate_simulated(MiscalibratedRobot("", *robot, FAST), plan, tape_seed)
 
 
 def _assert_recovered(calibration: Calibration, mismatch: float, sep_err: float, gyro: float):
@@ -61,9 +43,8 @@ def _assert_recovered(calibration: Calibration, mismatch: float, sep_err: float,
 
 def test_ten_4_m_squares_recover_the_wheels_and_the_gyro():
     # the left wheel 1.5 % larger, the wheelbase 3 % off, the gyro 1 % off
-    url = _robot(7, 0.015, 0.03, 0.01)
     plan = CalibrationPlan(side_m=4.0, runs=5, verify=False, **BRISK)
-    calibration = _calibrate(url, plan, tape_seed=1)
+    calibration = _calibrate((7, 0.015, 0.03, 0.01), plan, tape_seed=1)
     _assert_recovered(calibration, 0.015, 0.03, 0.01)
     assert calibration.after is None
     assert calibration.before.e_max_syst_m > 3.0  # the robot was far off: a real test
@@ -71,8 +52,8 @@ def test_ten_4_m_squares_recover_the_wheels_and_the_gyro():
 
 def test_in_a_smaller_room_other_errors_are_recovered_and_the_squares_again_err_a_fifth():
     # the right wheel 1 % larger, the wheelbase 2 % short, the gyro 0.8 % slow
-    url = _robot(11, -0.01, -0.02, -0.008)
-    calibration = _calibrate(url, CalibrationPlan(side_m=2.0, runs=3, **BRISK), tape_seed=2)
+    plan = CalibrationPlan(side_m=2.0, runs=3, **BRISK)
+    calibration = _calibrate((11, -0.01, -0.02, -0.008), plan, tape_seed=2)
     _assert_recovered(calibration, -0.01, -0.02, -0.008)
     assert calibration.after is not None and calibration.before.e_max_syst_m > 0.3
     assert calibration.after.e_max_syst_m <= calibration.before.e_max_syst_m / 5

@@ -218,3 +218,20 @@ def test_the_operator_measures_the_straight_drive_with_a_tape(tmp_path, capsys, 
     assert cli.main(["check", "--config", str(path)]) == 1
     out = capsys.readouterr().out
     assert "how far forward of the mark" in out and "faults: counts_per_rev" in out
+
+
+def test_a_motion_that_cannot_finish_stops_the_wheels_and_says_why():
+    from fleet.errors import FleetError
+
+    clock = SteppedClock()
+    # asked for a speed its wheels cannot reach, it is not there in ten times the time
+    motor = open_motor_controller(ROBOT.replace("on_blocks=true", "on_blocks=false"),
+                                  clock=clock.now_s)  # fmt: skip
+    session = DriveSession(motor, clock, DiffDriveGeometry())
+    try:
+        session.open()
+        with pytest.raises(FleetError, match=r"did not finish in 1\.1 s \(the wheels stopped\)"):
+            session.drive_straight(1.0, 100.0)  # 100 m/s: far beyond its wheels
+        assert motor.model.setpoints_rad_s == (0.0, 0.0)
+    finally:
+        session.close()

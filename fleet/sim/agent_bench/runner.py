@@ -17,6 +17,7 @@ from fleet.scenario import Scenario
 from fleet.sim.agent_bench.operator_estop import OperatorEstops, operator_estops
 from fleet.sim.agent_bench.probes import LatencyProbe, StateWatch, cpu_time_s, percentile
 from fleet.sim.agent_bench.scenario import LOCKSTEP_BUILTIN, ring_scenario
+from fleet.sim.emulated_links import loopback_endpoint
 from fleet.sim.processes import ANY_PORT_TCP, Child, ChildGroup, command
 
 FLEET_ID = "bench"
@@ -145,7 +146,7 @@ def run_fleet(
         endpoints = children.start(
             "router", command("ground_station.cli", "router", *listen)
         ).wait_for_endpoints(START_TIMEOUT_S)
-        router = next((e for e in endpoints if "/127.0.0.1:" in e), endpoints[0])
+        router = loopback_endpoint(endpoints)
         zenoh_args = ["--connect", router, "--fleet-id", FLEET_ID]
         ground_args = [
             "run", str(mission_path), "--no-router", "--start", "--t0-s", repr(t0_s), *zenoh_args,
