@@ -51,6 +51,7 @@ from firmware_bridge.messages import (
     max_telemetry_hz,
     wiring_names,
 )
+from firmware_bridge.serial_write import write_within
 from fleet import defaults
 from fleet.errors import FleetError
 
@@ -961,7 +962,7 @@ class SerialLink:
             self._tx_seq = (seq + 1) & 0xFF
             now = self._clock()
             try:
-                port.write(frame)
+                write_within(port, frame, self.write_timeout_s)
             except serial.SerialTimeoutException as err:
                 with self._lock:
                     self._counters.tx_timeouts += 1
