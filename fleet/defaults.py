@@ -204,8 +204,12 @@ AGENT_STATE_ECHO_S = 2.0
 # An agent that finds its robot id's token held waits this long for that agent's state,
 # to say when it was last heard.
 AGENT_OTHER_HEARD_WAIT_S = 0.5
-# No telemetry for this long and the agent counts its motor-controller link as down.
-AGENT_TELEMETRY_TIMEOUT_S = 0.1
+# No telemetry for this long and the agent counts its motor-controller link as down (and
+# stops commanding). Longer than the firmware's watchdog: a host too busy to read for a
+# tenth of a second (a loaded board, many agents on a few cores) is not a silent MCU, and
+# 0.1 s stopped the robots there every second or so; the watchdog brakes them anyway if
+# the commands stop, which it does not need the host to notice.
+AGENT_TELEMETRY_TIMEOUT_S = 0.25
 # After its motor controller opens, an agent stands still this long: zero-velocity updates
 # teach the EKF the gyro's start-up offset before the robot drives on its heading.
 AGENT_STILL_AT_START_S = 1.0

@@ -519,12 +519,15 @@ class RobotAgent:
             duplicate = as_self.session_id
         pose = estimator.pose if estimator is not None else (math.nan,) * 3
         link_state = self.motor.link_state
-        link_ok = (
-            link_state == LinkState.CONNECTED.value
-            and now_s - self._last_telemetry_s <= self.config.timeouts.telemetry_timeout_s
-        )
+        telemetry_age_s = now_s - self._last_telemetry_s
+        telemetry_timeout_s = self.config.timeouts.telemetry_timeout_s
+        link_ok = link_state == LinkState.CONNECTED.value and telemetry_age_s <= telemetry_timeout_s
+        link_why = link_state  # what the operator reads after "motor controller link"
+        if link_state == LinkState.CONNECTED.value and not link_ok:
+            heard = "yet" if math.isinf(telemetry_age_s) else f"for {telemetry_age_s:.2f} s"
+            link_why = f"silent: no telemetry {heard} (telemetry_timeout_s {telemetry_timeout_s:g})"
         result = core.tick(
-            now_s, pose, link_ok, link_state, target, neighbours,
+            now_s, pose, link_ok, link_why, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
             motor_fault=link_ok and self._motor_fault, duplicate_session=duplicate,
             also_there=also_there,

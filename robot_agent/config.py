@@ -21,7 +21,7 @@
     mounted_upside_down = false            # the IMU's z axis points down (its rate negated)
 
     [timeouts]
-    telemetry_timeout_s = 0.1              # no telemetry for this long: the link counts as down
+    telemetry_timeout_s = 0.25             # no telemetry for this long: the link counts as down
 
     [estimator]
     still_at_start_s = 1.0                 # stand still first: the EKF learns the gyro bias

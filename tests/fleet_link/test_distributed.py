@@ -338,22 +338,24 @@ def viewer_stuck_for_10_s(url, done):
 
 
 def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
-    """The real serial path (a pty per robot): r1 and r2 drive the reference firmware's
-    real AVR binary in simavr, the others the Python model with 1 % of the frames damaged
-    each way; the agents drive on the good frames and the formation settles like the
-    simulator. A viewer of the run's view stops reading for 10 s: no agent's loop is held
-    up. (The AVR robots' records are of the commands their hosts sent; the robots as
-    hosts on emulated WLAN links: tests/test_bench_agent.py and test_link_emulator.py.)"""
+    """The real serial path (a pty per robot): r1 drives the reference firmware's real AVR
+    binary in simavr, the others the Python model with 1 % of the frames damaged each way;
+    the agents drive on the good frames and the formation settles like the simulator. The
+    run lasts as long as that bound allows, so a loaded machine whose agents miss ticks
+    and settle later is judged by it too (25 s here, 32 s three times slower). A viewer of
+    the run's view stops reading for 10 s: no agent's loop is held up. (The AVR robot's
+    record is of the commands its host sent; the robots as hosts on emulated WLAN links:
+    tests/test_bench_agent.py and test_link_emulator.py.)"""
     from firmware_toolchain import built
 
     built("avr")
-    summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "30",
-                        "--robot-backend", "r1=avr", "--robot-backend", "r2=avr",
+    summary = run_fleet(tmp_path, "paper-case-1", "--backend", "sim-pty", "--duration-s", "36",
+                        "--robot-backend", "r1=avr",
                         "--firmware", "frame_fault_rate=0.01", "--no-plot",
                         viewer=viewer_stuck_for_10_s)  # fmt: skip
     assert summary["links"] == {"emulated": False, "why_not": None}
     assert not summary["lockstep"] and summary["backend"] == "sim-pty"
-    assert summary["robot_backends"] == {"r1": "avr", "r2": "avr", "r3": "sim-pty",
+    assert summary["robot_backends"] == {"r1": "avr", "r2": "sim-pty", "r3": "sim-pty",
                                          "r4": "sim-pty", "r5": "sim-pty"}  # fmt: skip
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)

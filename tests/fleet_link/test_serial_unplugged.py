@@ -1,12 +1,17 @@
-"""A robot's serial device goes away (its USB cable pulled: here the simulated firmware's
-pty disappears with its process) and comes back: the agent stops commanding, reports the
-link, reconnects by itself, and drives on from where its estimate was."""
+"""A robot's motor controller falls silent (its firmware frozen, the device still there),
+then its serial device goes away (its USB cable pulled: here the simulated firmware's pty
+disappears with its process) and comes back: each time the agent stops commanding, says
+why, and drives on when the controller is back; after the cable it reconnects by itself
+and drives on from where its estimate was."""
 
 import math
+import os
+import signal
 import threading
 
 from waiting import eventually
 
+from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.messages import RobotState
 from fleet.mission import mission_from_scenario
@@ -59,6 +64,18 @@ def test_an_agent_whose_serial_device_goes_waits_and_resumes_when_it_returns(rou
             bus.subscribe(bus.keys.robot_state("r1"), RobotState, on_state)
             assert eventually(lambda: in_mode("running"), 60.0)
             assert eventually(lambda: (now().v_m_s or 0.0) != 0.0, 30.0)  # driving
+            # the MCU hangs: the device stays, its telemetry stops
+            os.kill(firmware.process.pid, signal.SIGSTOP)
+            try:
+                assert eventually(lambda: in_mode("waiting"), 30.0)
+                silent = now()
+            finally:
+                os.kill(firmware.process.pid, signal.SIGCONT)
+            assert silent.link == "connected" and silent.v_m_s == 0.0
+            assert silent.reason.startswith("motor controller link silent: no telemetry for ")
+            timeout = f"s (telemetry_timeout_s {defaults.AGENT_TELEMETRY_TIMEOUT_S:g})"
+            assert silent.reason.endswith(timeout), silent.reason
+            assert eventually(lambda: in_mode("running"), 30.0)
             children.stop("firmware")  # the cable is pulled
             assert eventually(lambda: in_mode("waiting"), 30.0)
             cut = now()
