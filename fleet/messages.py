@@ -12,6 +12,7 @@ No I/O here: `encode` and `decode` work on bytes.
 from __future__ import annotations
 
 import functools
+import math
 import secrets
 from collections.abc import Mapping
 from types import MappingProxyType
@@ -98,6 +99,23 @@ class RobotState(FleetMessage):
     deadline_misses: Seq
     mission_id: Annotated[str, Field(max_length=64)] | None = None
     sim_tick: Seq | None = None  # the lockstep tick this state belongs to
+
+    def bias_at(self, t_s: float, bias_m: float, horizon_s: float) -> tuple[float, float] | None:
+        """Where this robot's bias point is at `t_s`, moved on by the command it was
+        executing for at most `horizon_s` (a state heard late, through a stalled link,
+        is where the robot was, not where it is); None while the robot does not know
+        where it is. The bias point b = p + d·u(θ) (Eq. 3) moves at ḃ = v·u(θ) + d·ω·u⊥(θ)."""
+        if self.bias_x_m is None or self.bias_y_m is None:
+            return None
+        age_s = min(max(t_s - self.stamp_s, 0.0), horizon_s)
+        if self.theta_rad is None or age_s == 0.0:
+            return (self.bias_x_m, self.bias_y_m)
+        cos_t, sin_t = math.cos(self.theta_rad), math.sin(self.theta_rad)
+        turn_m_s = bias_m * self.w_rad_s
+        return (
+            self.bias_x_m + (self.v_m_s * cos_t - turn_m_s * sin_t) * age_s,
+            self.bias_y_m + (self.v_m_s * sin_t + turn_m_s * cos_t) * age_s,
+        )
 
 
 class TargetState(FleetMessage):

@@ -224,22 +224,23 @@ class AgentCore:
         for robot_id, state in neighbours.items():
             if robot_id == self.robot_id:
                 continue
-            if state.bias_x_m is None or state.bias_y_m is None:
-                continue  # it does not know where it is
             if robot_id not in fresh and robot_id not in ring:
                 continue  # a stale stranger: unknown (no repulsion)
-            # a ring member that has left still repels from where it was last heard of
-            other = (state.bias_x_m, state.bias_y_m)
+            # where it is now, by the command it was executing when it was heard (a
+            # late state through a stalled link); a ring member that has left repels
+            # from where it was last heard of (its wheels have stopped by now)
+            horizon_s = mission.state_timeout_s if robot_id in fresh else 0.0
+            other = state.bias_at(now_s, bias_d, horizon_s)
+            if other is None:
+                continue  # it does not know where it is
             repellers.append(other)
             if robot_id == front_id and robot_id in fresh:
                 front_bias = other
         for state in also_there:  # the second robot of a duplicate id, while heard
-            if (
-                state.bias_x_m is not None
-                and state.bias_y_m is not None
-                and (abs(now_s - state.stamp_s) <= mission.state_timeout_s)
-            ):
-                repellers.append((state.bias_x_m, state.bias_y_m))
+            if abs(now_s - state.stamp_s) <= mission.state_timeout_s:
+                other = state.bias_at(now_s, bias_d, mission.state_timeout_s)
+                if other is not None:
+                    repellers.append(other)
         repeller_xy = ctx.obstacle_xy_m + repellers
         repeller_r = ctx.obstacle_radius_m + [0.0] * len(repellers)
         assert ring_spec is not None  # set with ctx

@@ -20,20 +20,20 @@ def target(stamp_s, x=1.5, y=-1.5, vx=0.0, vy=0.0):
     return TargetState(seq=0, stamp_s=stamp_s, x_m=x, y_m=y, vx_m_s=vx, vy_m_s=vy, source="model")
 
 
-def neighbour(robot_id, stamp_s, bias=(0.0, 0.0)):
+def neighbour(robot_id, stamp_s, bias=(0.0, 0.0), theta_rad=0.0, v_m_s=0.0, w_rad_s=0.0):
     return RobotState(
         robot_id=robot_id,
         seq=0,
         stamp_s=stamp_s,
         x_m=bias[0],
         y_m=bias[1],
-        theta_rad=0.0,
+        theta_rad=theta_rad,
         bias_x_m=bias[0],
         bias_y_m=bias[1],
         phase_rad=None,
         radius_m=None,
-        v_m_s=0.0,
-        w_rad_s=0.0,
+        v_m_s=v_m_s,
+        w_rad_s=w_rad_s,
         mode="running",
         reason="",
         front_id=None,
@@ -242,3 +242,42 @@ def test_wheels_are_never_non_finite_or_beyond_the_limit(pose, target_xy, target
     if result.wheels_rad_s is not None:
         assert all(math.isfinite(s) and abs(s) <= MAX_WHEEL for s in result.wheels_rad_s)
     assert math.isfinite(result.v_m_s) and math.isfinite(result.w_rad_s)
+
+
+def test_a_state_heard_late_is_moved_on_by_the_command_its_robot_was_executing():
+    state = neighbour("r1", 100.0, (1.0, 2.0), theta_rad=math.pi / 2, v_m_s=0.4, w_rad_s=0.5)
+    bias_m = 0.1
+    # the bias point's velocity (Eq. 3): v·u(θ) + d·ω·u⊥(θ) = (−0.05, 0.4) m/s here
+    assert state.bias_at(100.2, bias_m, 0.5) == pytest.approx((1.0 - 0.01, 2.0 + 0.08))
+    assert state.bias_at(101.0, bias_m, 0.5) == pytest.approx((1.0 - 0.025, 2.0 + 0.2))  # at most
+    assert state.bias_at(99.0, bias_m, 0.5) == (1.0, 2.0)  # a stamp ahead: not moved back
+    unknown = state.model_copy(update={"bias_x_m": None, "bias_y_m": None})
+    assert unknown.bias_at(100.2, bias_m, 0.5) is None
+
+
+def test_the_front_robot_and_the_repellers_are_where_their_commands_took_them():
+    """r1 (r2's front) heard 0.3 s ago driving at 0.5 m/s along +x is followed where it is
+    now, 0.15 m further on; r3, a ring member that has left (heard 2 s ago), repels from
+    where it was last heard of."""
+    now_s, pose, r1_at = 1010.0, (2.03, -0.97, 3 * math.pi / 4), (1.49, -0.75)
+    others = {
+        "r1": neighbour("r1", now_s - 0.3, r1_at, v_m_s=0.5),
+        "r3": neighbour("r3", now_s - 2.0, (3.4, 1.0), v_m_s=0.5),
+    }
+    result = tick(running_core("r2"), now_s, pose, neighbours=others, tgt=target(now_s))
+    obstacles = [o.position_m for o in MISSION.obstacles]
+
+    def law(front):
+        return robot_command(
+            1, pose, (1.5, -1.5), (0.0, 0.0), 10.0, MISSION.formation.spec(),
+            MISSION.control.gains(), front, np.array([*obstacles, front, (3.4, 1.0)]),
+            np.zeros(len(obstacles) + 2),
+        )  # fmt: skip
+
+    moved, heard = law((r1_at[0] + 0.15, r1_at[1])), law(r1_at)
+    # the two places give arcs far apart: the test tells them apart
+    assert abs(moved.w_rad_s / moved.v_m_s - heard.w_rad_s / heard.v_m_s) > 1.0
+    assert result.front_id == "r1" and result.wheels_rad_s is not None
+    # the moved front's command, on its arc (the wheel-speed limit may slow it down)
+    assert result.w_rad_s / result.v_m_s == pytest.approx(moved.w_rad_s / moved.v_m_s)
+    assert abs(result.v_m_s) <= abs(float(moved.v_m_s)) + 1e-9
