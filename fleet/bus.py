@@ -193,13 +193,17 @@ class FleetBus:
         at a batching delay far inside a 20 ms period. Otherwise (the lockstep clock, and
         every stream of a lockstep fleet: each message is a tick's input) nothing is
         dropped, a full queue blocks as a session put does, and each message goes out at
-        once (express), since there its latency is the simulation's speed.
+        once (express), since there its latency is the simulation's speed. Real-time
+        streams are sent best effort, the others reliably.
         """
         if key not in self._publishers:
             congestion = zenoh.CongestionControl.DROP if realtime else zenoh.CongestionControl.BLOCK
+            # best effort: over a link that has a best-effort lane (a mixed udp or quic
+            # link's datagrams) a lost one is not sent again behind the next tick's
+            reliability = zenoh.Reliability.BEST_EFFORT if realtime else zenoh.Reliability.RELIABLE
             publisher = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(model.encoding()),
-                congestion_control=congestion, express=not realtime,
+                congestion_control=congestion, express=not realtime, reliability=reliability,
             )  # fmt: skip
             self._publishers[key] = publisher
             self._handles.append(publisher)

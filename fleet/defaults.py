@@ -223,3 +223,6 @@ MAX_COORDINATE_M = 1e6
 MAX_SPEED_M_S = 1e3
 MAX_RATE_RAD_S = 1e3
 MAX_TIME_S = 1e11  # UNIX seconds until the year 5138; simulated time starts at 0
+# What a simulated robot's session runs over on its emulated WLAN link: tcp; quic; or udp,
+# a best-effort udp link beside the reliable tcp one (fleet.sim.emulated_links)
+LINK_TRANSPORTS = ("tcp", "quic", "udp")

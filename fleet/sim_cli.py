@@ -87,6 +87,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "a profile's fields (real time only; needs root, else said and run without)",
     )  # fmt: skip
     fleet.add_argument(
+        "--link-transport", choices=defaults.LINK_TRANSPORTS, default="tcp",
+        help="what the robots' sessions run over on their emulated links: tcp (the "
+        "default), quic, or udp (a best-effort udp link for the per-tick streams beside a "
+        "reliable tcp one)",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--estop-rounds", type=int, default=0, metavar="N",
+        help="after the run, N operator e-stops, each repeated until every robot shows it "
+        "and then cleared: the times in the summary (real time only)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--clock-offset", action="append", default=[], metavar="ID=S",
         help="this robot's wall clock S seconds ahead of the others' (negative: behind; "
         "repeatable; real time only), as an unsynchronised robot's: its agent must find it",
@@ -235,8 +246,8 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
     options = DistributedOptions(
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
-        link_profile=args.link_profile,
-        router=args.router, fleet_id=args.fleet_id, seed=args.seed,
+        link_profile=args.link_profile, link_transport=args.link_transport,
+        estop_rounds=args.estop_rounds, router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),

@@ -94,8 +94,11 @@ def client_config_dict(
     profile: Profile = "local",
     connect: list[str] | None = None,
     scouting: bool = False,
+    link_ca: Path | None = None,
 ) -> dict[str, Any]:
-    """A client's configuration: connect to the router, wait for it if it is not up yet."""
+    """A client's configuration: connect to the router, wait for it if it is not up yet.
+    `link_ca`: the CA that signed a `quic/` router's certificate (QUIC is TLS inside, so
+    its links need one even outside the secure profile; no client certificate)."""
     if profile not in PROFILES:
         raise FleetError(f"unknown Zenoh profile {profile!r}; choose one of {', '.join(PROFILES)}")
     if profile == "secure":
@@ -103,7 +106,7 @@ def client_config_dict(
     endpoints = [check_endpoint(e) for e in connect or [defaults.ZENOH_LOCAL_ROUTER]]
     if profile == "wlan" and not connect:
         raise FleetError("the wlan profile needs the router's endpoint: --connect tcp/HOST:7447")
-    return {
+    config = {
         "mode": "client",
         # timeout -1: zenoh.open waits until the router is there (an agent started first
         # waits with its wheels stopped), then reconnects by itself whenever it goes.
@@ -112,16 +115,22 @@ def client_config_dict(
         "scouting": {"multicast": {"enabled": scouting}, "gossip": {"enabled": False}},
         "transport": _transport(),
     }
+    if link_ca is not None:
+        config["transport"]["link"]["tls"] = {"root_ca_certificate": str(link_ca)}
+    return config
 
 
 def router_config_dict(
     listen: list[str], scouting: bool = False, certs: CertPaths | None = None,
     access_control: dict[str, Any] | None = None, connect: list[str] | None = None,
+    quic_certs: CertPaths | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """A router listening exactly on `listen`; with `certs`, on TLS with every client's
     certificate required (mutual TLS), and with `access_control`, that policy. With
     `connect`, it links to those routers (tried again and again while they are not up):
-    routers so linked route between their clients as one."""
+    routers so linked route between their clients as one. `quic_certs`: the router's
+    certificate for its `quic/` listeners, clients not asked for theirs (QUIC is TLS
+    inside; this is not the secure profile)."""
     if not listen:
         raise FleetError("a router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447")
     listen = [check_endpoint(e, listening=True) for e in listen]
@@ -145,6 +154,13 @@ def router_config_dict(
             "listen_certificate": str(certs.cert("router")),
             "listen_private_key": str(certs.key("router")),
             "enable_mtls": True,
+        }
+    elif quic_certs is not None:
+        quic_certs.check("router")
+        config["transport"]["link"]["tls"] = {
+            "root_ca_certificate": str(quic_certs.ca),
+            "listen_certificate": str(quic_certs.cert("router")),
+            "listen_private_key": str(quic_certs.key("router")),
         }
     if access_control is not None:
         config["access_control"] = access_control

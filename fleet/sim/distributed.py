@@ -66,6 +66,11 @@ class DistributedOptions:
     # every robot's emulated WLAN link (a profile's name or .toml file); a scenario's own
     # `link_profile` and `[[link_events]]` ask for emulated links too (real time only)
     link_profile: str | None = None
+    # what the robots' sessions run over on their emulated links (emulated_links.TRANSPORTS)
+    link_transport: str = "tcp"
+    # after the run, this many operator e-stops (each repeated until every robot shows
+    # it, then cleared): how long until the last robot showed `estop`, in the summary
+    estop_rounds: int = 0
 
     @property
     def lockstep(self) -> bool:
@@ -151,6 +156,9 @@ def run_distributed(
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
     backends = _backends_of(scenario, options)
+    if options.estop_rounds and options.lockstep:
+        raise FleetError("--estop-rounds measures wall time: real time only (give --speedup 1)")
+    estops = None
     clock_offsets = _clock_offsets_of(scenario, options)
     output_folder(out_dir / "firmware")
     secure = options.profile == "secure"
@@ -174,8 +182,9 @@ def run_distributed(
                         "--robots", ",".join(ring)]  # fmt: skip
     wall_start_s = time.monotonic()
     links, links_missing = emulated_links(
-        scenario, ring, options.link_profile, out_dir, options.seed, lockstep
-    )
+        scenario, ring, options.link_profile, out_dir, options.seed, lockstep,
+        transport=options.link_transport,
+    )  # fmt: skip
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "
                          "not the secure profile)")  # fmt: skip
@@ -187,6 +196,10 @@ def run_distributed(
             link_stack.callback(links.close)
             links.start()
             router_args += [a for endpoint in links.listen() for a in ("--listen", endpoint)]
+            if links.transport == "quic":
+                certs = out_dir / "certs"
+                _make_certs(certs, options.fleet_id, ring, tuple(links.ground_addresses()))
+                router_args += ["--quic-certs", str(certs)]
         if router is None:  # on a port of its own choosing: nothing can take it first
             endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
@@ -219,13 +232,21 @@ def run_distributed(
                 () if backend in _C_FIRMWARE_SCHEMES else options.firmware_options,
             )  # fmt: skip
             config_path = out_dir / f"{robot_id}.toml"
-            # over its emulated link, the router's endpoint on that link
-            robot_router = router if links is None else links.endpoint(robot_id, endpoints)
+            # over its emulated link, the router's endpoints on that link
+            robot_routers = [router] if links is None else links.endpoints(robot_id, endpoints)
             config_path.write_text(
-                robot_config_toml(robot_id, options.fleet_id, url, pose, robot_router)
+                robot_config_toml(robot_id, options.fleet_id, url, pose, robot_routers[0])
             )
-            argv = ["--config", str(config_path), "--connect", robot_router,
-                    "--fleet-id", options.fleet_id, *secure_args]  # fmt: skip
+            argv = [*(a for e in robot_routers for a in ("--connect", e)),
+                    "--config", str(config_path), "--fleet-id", options.fleet_id,
+                    *secure_args]  # fmt: skip
+            own = None if links is None else links.client_config(
+                robot_routers, certs / "ca.pem" if certs is not None else None
+            )  # fmt: skip
+            if own is not None:
+                own_path = out_dir / f"{robot_id}-zenoh.json5"
+                own_path.write_text(json.dumps(own, indent=2) + "\n")
+                argv += ["--zenoh-config", str(own_path)]
             if lockstep:
                 argv.append("--sim-time")
             if robot_id in clock_offsets:
@@ -270,7 +291,7 @@ def run_distributed(
             if code != 0:
                 raise FleetError(f"the lockstep clock failed ({code}); see {clock.log_path}")
         else:
-            wall_s = _run_realtime(
+            wall_s, estops = _run_realtime(
                 children, mission, scenario.duration_s, zenoh_args, own_session, options,
                 dropouts, links,
             )  # fmt: skip
@@ -293,6 +314,7 @@ def run_distributed(
         {"emulated": False, "why_not": links_missing} if link_summary is None
         else {"emulated": True, **link_summary}
     )  # fmt: skip
+    summary["estops"] = estops
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s
     summary["inprocess_settle_time_s"] = _inprocess_settle_time(scenario)
@@ -304,13 +326,17 @@ def run_distributed(
     return summary
 
 
-def _make_certs(directory: Path, fleet_id: str, ring: list[str]) -> None:
-    """A fresh CA and certificates for this run, by the command an operator would use."""
+def _make_certs(
+    directory: Path, fleet_id: str, ring: list[str], addresses: tuple[str, ...] = ()
+) -> None:  # fmt: skip
+    """A fresh CA and certificates for this run, by the command an operator would use;
+    the router's names `addresses` too."""
     import subprocess
 
+    extra = [a for address in addresses for a in ("--address", address)]
     result = subprocess.run(
         command("ground_station.cli", "certs", "init", str(directory), "--fleet-id", fleet_id,
-                "--robots", ",".join(ring), "--force"),
+                "--robots", ",".join(ring), "--force", *extra),
         capture_output=True, text=True, timeout=START_TIMEOUT_S, check=False,
     )  # fmt: skip
     if result.returncode != 0:
@@ -331,10 +357,11 @@ def _run_realtime(
     children: ChildGroup, mission: Mission, duration_s: float, zenoh_args: list[str],
     own_session: dict[str, Any], options: DistributedOptions, dropouts: DropoutDriver,
     links: EmulatedLinks | None = None,
-) -> float:  # fmt: skip
+) -> tuple[float, dict[str, Any] | None]:  # fmt: skip
     """Wall-clock run: hand the ground station the mission with t0 = now, start the fleet
     (as `ground-station mission push` and `start` would, from a session opened before,
-    so that no process start-up falls between t0 and the start), wait duration_s."""
+    so that no process start-up falls between t0 and the start), wait duration_s; then
+    the operator's e-stops if asked for. The run's wall time, and the e-stops' figures."""
     from fleet.messages import Command, encode
 
     if options.absolute_pose_hz:
@@ -356,7 +383,13 @@ def _run_realtime(
         delay_s = t0_s + duration_s + 2.0 / mission.loop_hz - time.time()
         time.sleep(max(delay_s, 0.0))
         dropouts.cancel()
-    return time.monotonic() - start_s
+    wall_s = time.monotonic() - start_s
+    estops = None
+    if options.estop_rounds:
+        from fleet.sim.estop_rounds import estop_rounds
+
+        estops = estop_rounds(own_session, options.fleet_id, options.estop_rounds)
+    return wall_s, estops
 
 
 def _inprocess_settle_time(scenario: Scenario) -> float | None:

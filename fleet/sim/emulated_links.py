@@ -4,7 +4,15 @@ own, reaching the router over its own link through the link emulator.
 The ground's ends of the links stay in this process's namespace, where the router, the
 ground station, the recorder and this process itself run: the router listens on the
 loopback as before and on each robot's link, and each robot dials its own link's
-address. The profile of a robot's link is its scenario `link_profile`, else
+address, over the run's transport (`TRANSPORTS`): `tcp`; `quic` (TLS inside: the router
+gets a certificate for every link's address, the robots the CA); or `udp`, Zenoh's
+reliable UDP link with a best-effort lane beside its reliable streams (`?rel=1;
+mixed_rel=1`: QUIC without TLS), so the per-tick streams, sent best effort, go as
+datagrams that are never sent again. (A client session opens only its first endpoint
+that answers, so a best-effort `udp/` link beside a `tcp/` one is not open to a robot:
+only a peer opens both, and a peer's links bypass the router's access control.)
+
+The profile of a robot's link is its scenario `link_profile`, else
 `--link-profile`, else `perfect`; the scenario's `[[link_events]]` are sent to the
 emulator at their times of the run (real time only: link profiles act on wall time,
 which lockstep would hide).
@@ -17,11 +25,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fleet import defaults
 from fleet.errors import FleetError
 from fleet.scenario import LinkEventConfig, Scenario
 from fleet.sim import link_hosts
 from fleet.sim.link_emulator import LinkEmulator, write_spec
 from fleet.sim.link_model import load_profile
+from fleet.zenoh_config import client_config_dict
+
+TRANSPORTS = defaults.LINK_TRANSPORTS
+# a udp endpoint's metadata: reliable streams and a best-effort lane in one link
+UDP_MIXED = "?rel=1;mixed_rel=1"
 
 
 def wanted(scenario: Scenario, link_profile: str | None) -> bool:
@@ -37,7 +51,7 @@ def loopback_endpoint(endpoints: list[str]) -> str:
 class EmulatedLinks:
     def __init__(
         self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
-        seed: int,
+        seed: int, transport: str = "tcp",
     ) -> None:  # fmt: skip
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
@@ -47,6 +61,9 @@ class EmulatedLinks:
         self.ring = ring
         self.out_dir = out_dir
         self.seed = seed
+        if transport not in TRANSPORTS:
+            raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
+        self.transport = transport
         self.hosts: link_hosts.LinkHosts | None = None
         self.emulator: LinkEmulator | None = None
         self._timers: list[threading.Timer] = []
@@ -63,19 +80,47 @@ class EmulatedLinks:
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.emulator.wait_ready()
 
-    def listen(self) -> list[str]:
-        """The router's extra endpoints: one on each robot's link, on a port it picks."""
-        assert self.hosts is not None, "start the links first"
-        return [f"tcp/{self.hosts.ground_ip(robot_id)}:0" for robot_id in self.ring]
+    @property
+    def _protocols(self) -> tuple[str, ...]:
+        return {"tcp": ("tcp",), "quic": ("quic",), "udp": ("udp",)}[self.transport]
 
-    def endpoint(self, robot_id: str, endpoints: list[str]) -> str:
-        """Of the router's endpoints, the one on `robot_id`'s link."""
+    def ground_addresses(self) -> list[str]:
+        """The ground's address on each link (a quic router's certificate names them)."""
+        assert self.hosts is not None, "start the links first"
+        return [self.hosts.ground_ip(robot_id) for robot_id in self.ring]
+
+    def listen(self) -> list[str]:
+        """The router's extra endpoints: on each robot's link, one per protocol of the
+        transport, on ports it picks."""
+        return [f"{p}/{ip}:0{self._metadata(p)}" for ip in self.ground_addresses()
+                for p in self._protocols]  # fmt: skip
+
+    @staticmethod
+    def _metadata(protocol: str) -> str:
+        return UDP_MIXED if protocol == "udp" else ""
+
+    def endpoints(self, robot_id: str, endpoints: list[str]) -> list[str]:
+        """Of the router's endpoints, those on `robot_id`'s link (with the metadata the
+        transport's links need)."""
         assert self.hosts is not None, "start the links first"
         ip = self.hosts.ground_ip(robot_id)
-        for endpoint in endpoints:
-            if endpoint.startswith(f"tcp/{ip}:"):
-                return endpoint
-        raise FleetError(f"the router does not listen on {robot_id}'s link ({ip}): {endpoints}")
+        mine = []
+        for protocol in self._protocols:
+            found = [e for e in endpoints if e.startswith(f"{protocol}/{ip}:")]
+            if not found:
+                raise FleetError(
+                    f"the router does not listen on {protocol} on {robot_id}'s link ({ip}): "
+                    f"{endpoints}"
+                )
+            mine.append(found[0].split("?", 1)[0] + self._metadata(protocol))
+        return mine
+
+    def client_config(self, endpoints: list[str], ca: Path | None) -> dict[str, Any] | None:
+        """A robot's own Zenoh configuration for the transport (None: the profile's): a
+        quic link's client needs the CA."""
+        if self.transport != "quic":
+            return None
+        return client_config_dict("local", endpoints, link_ca=ca)
 
     def wrap(self, robot_id: str, argv: list[str]) -> list[str]:
         """`argv` run in `robot_id`'s namespace."""
@@ -107,7 +152,8 @@ class EmulatedLinks:
             timer.cancel()
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
-        return {"profiles": self.profiles, "events": self.applied, "counts": counts}
+        return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
+                "counts": counts}  # fmt: skip
 
     def close(self) -> None:
         if self.emulator is not None:
@@ -120,11 +166,17 @@ class EmulatedLinks:
 
 def emulated_links(
     scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path, seed: int,
-    lockstep: bool, say: Any = print,
+    lockstep: bool, say: Any = print, transport: str = "tcp",
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
+    if transport not in TRANSPORTS:
+        raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
     if not wanted(scenario, link_profile):
+        if transport != "tcp":
+            raise FleetError(
+                f"--link-transport {transport} is for emulated links: give --link-profile"
+            )
         return None, None
     if link_profile is not None:
         load_profile(link_profile)  # a bad name or file is said before anything starts
@@ -136,4 +188,4 @@ def emulated_links(
     if why_not is not None:
         say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
         return None, why_not
-    return EmulatedLinks(scenario, ring, link_profile, out_dir, seed), None
+    return EmulatedLinks(scenario, ring, link_profile, out_dir, seed, transport), None

@@ -39,6 +39,7 @@ from fleet.sim.link_emulator import LinkEmulator, write_spec
 from fleet.sim.link_hosts import LinkHosts, missing
 from fleet.sim.link_model import LinkProfile, load_profile
 from fleet.sim.processes import ChildGroup, command
+from fleet.sim.quantile import nearest_rank
 
 PORT = 47_631  # the probers' port, on each link's own addresses
 READY = "probe: ready"
@@ -110,12 +111,6 @@ def probe(
 # --- the figures ----------------------------------------------------------------------
 
 
-def _quantile(ordered: list[float], q: float) -> float | None:
-    if not ordered:
-        return None
-    return ordered[min(len(ordered) - 1, max(0, math.ceil(q * len(ordered)) - 1))]
-
-
 def direction_figures(results: list[dict[str, Any]]) -> dict[str, Any]:
     """One direction's figures from its receivers' results (each with its sender's count)."""
     delays: list[float] = []
@@ -154,8 +149,8 @@ def direction_figures(results: list[dict[str, Any]]) -> dict[str, Any]:
         "loss_bursts": bursts,
         "mean_burst_packets": lost / bursts if bursts else None,
         "duplicates": duplicates,
-        "delay_p50_s": _quantile(ordered, 0.50),
-        "delay_p99_s": _quantile(ordered, 0.99),
+        "delay_p50_s": nearest_rank(ordered, 0.50),
+        "delay_p99_s": nearest_rank(ordered, 0.99),
         "delay_mean_s": mean,
         "delay_std_s": std,
         "delay_max_s": ordered[-1] if ordered else None,

@@ -50,9 +50,13 @@ def cmd_router(args: argparse.Namespace) -> int:
         raise FleetError("--no-access-control is for a TLS router (--certs DIR)")
     stop = stop_on_signals()
     try:
+        quic_certs = None if args.quic_certs is None else CertPaths(args.quic_certs)
+        if quic_certs is not None and certs is not None:
+            raise FleetError("--quic-certs is for a plain router: with --certs, TLS is set")
         config = router_config_dict(
-            listen, certs=certs, access_control=policy, connect=args.connect
-        )
+            listen, certs=certs, access_control=policy, connect=args.connect,
+            quic_certs=quic_certs,
+        )  # fmt: skip
         session = zenoh.open(to_zenoh(config))
     except FleetError:
         raise
@@ -88,6 +92,11 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--robots", type=robot_ids, metavar="r1,r2,…",
         help="with --certs: enforce the fleet's access-control policy for these robots "
         "(needs --fleet-id)",
+    )  # fmt: skip
+    router.add_argument(
+        "--quic-certs", type=path_arg, metavar="DIR",
+        help="the router's certificate (certs init) for quic/ listeners of a plain router; "
+        "clients need the CA only",
     )  # fmt: skip
     router.add_argument("--fleet-id", help="the fleet the policy is for")
     router.add_argument(

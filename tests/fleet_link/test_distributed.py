@@ -243,25 +243,6 @@ def test_ground_station_plot_draws_the_recording(flooded, tmp_path):
         assert (tmp_path / f"{name}.png").stat().st_size > 10_000
 
 
-def test_case3_moving_target_under_the_paper_law_without_absolute_poses(tmp_path):
-    """paper-case-3's moving target under the paper's own law, on dead reckoning alone:
-    the estimate settles like the simulator, and the truth is off by no more than the
-    localization error the run reports. The one distributed run here that draws its plots."""
-    summary = run_fleet(tmp_path, "paper-case-3", "--speedup", "max", "--duration-s", "26")
-    assert summary["spacing_law"] == "paper" and summary["lockstep"]
-    assert set(summary["process_exit_codes"].values()) == {0}
-    assert_settles_like_the_simulator(summary)
-    assert_truth_within_localization(summary)
-    # the run's plots, as the in-process simulator draws them, from the run's recording
-    for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
-                 "linear_speeds", "angular_speeds"):  # fmt: skip
-        assert (tmp_path / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
-    # the target the agents were sent moved metres during the run
-    targets = [r.message for r in read_recording(tmp_path / "run.mcap")["TargetState"]]
-    first, last = min(targets, key=lambda t: t.stamp_s), max(targets, key=lambda t: t.stamp_s)
-    assert math.hypot(last.x_m - first.x_m, last.y_m - first.y_m) > 3.0
-
-
 DROPOUT = """
 [[events]]
 at_s = 3.0
@@ -280,7 +261,8 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     (the paper's own law runs in the case-1 runs), with a 30 Hz motion-capture feed, and
     r3's agent frozen from 3 s to 6 s: the others re-link the ring over it and take it
     back, and what the agents estimated and what the robots really did both settle like
-    the simulator given the same events."""
+    the simulator given the same events. (The paper's law on dead reckoning alone: the
+    case-1 runs.) The one distributed run here that draws its plots."""
     from importlib import resources
 
     text = resources.files("fleet.scenarios").joinpath("paper-case-3.toml").read_text()
@@ -290,7 +272,7 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     )
     out = tmp_path / "out"
     summary = run_fleet(out, str(scenario_path), "--spacing-law", "neighbour", "--speedup",
-                        "max", "--duration-s", "31", "--absolute-pose-hz", "30", "--no-plot")  # fmt: skip
+                        "max", "--duration-s", "31", "--absolute-pose-hz", "30")  # fmt: skip
     assert summary["spacing_law"] == "neighbour"
     assert set(summary["process_exit_codes"].values()) == {0}
     assert_settles_like_the_simulator(summary, truth=True)
@@ -306,6 +288,14 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     assert fronts[round(2.9 / 0.02)] == "r3"
     assert {fronts[k] for k in range(round(3.52 / 0.02), round(5.98 / 0.02))} == {"r2"}
     assert {fronts[k] for k in range(round(6.1 / 0.02), round(31.0 / 0.02))} == {"r3"}
+    # the run's plots, as the in-process simulator draws them, from the run's recording
+    for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
+                 "linear_speeds", "angular_speeds"):  # fmt: skip
+        assert (out / f"{name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+    # the target the agents were sent moved metres during the run
+    targets = [r.message for r in read_recording(out / "run.mcap")["TargetState"]]
+    first, last = min(targets, key=lambda t: t.stamp_s), max(targets, key=lambda t: t.stamp_s)
+    assert math.hypot(last.x_m - first.x_m, last.y_m - first.y_m) > 3.0
     # who was in the fleet, as the agents judged it (a fresh state) and as the simulator
     # has it from the events: the same, but for the state timeout (0.5 s) after the leave
     # and the tick the thawed agent takes to report

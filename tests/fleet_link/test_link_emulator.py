@@ -331,10 +331,24 @@ def test_a_runs_link_events_reach_the_emulator_at_their_times(tmp_path, need_lin
         links.start()
         names = links.hosts.namespace_names()
         assert len(links.listen()) == 5 and links.listen()[0].endswith(":0")
-        endpoint = links.endpoint(
-            "r2", ["tcp/127.0.0.1:7447", f"tcp/{links.hosts.ground_ip('r2')}:9"]
-        )
-        assert endpoint.endswith(":9")
+        r2_ip = links.hosts.ground_ip("r2")
+        endpoints = links.endpoints("r2", ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"])
+        assert endpoints == [f"tcp/{r2_ip}:9"]
+        # a robot's udp link carries its reliable streams and a best-effort lane
+        udp = EmulatedLinks(scenario, ring, "wlan-busy", tmp_path, seed=1, transport="udp")
+        udp.hosts = links.hosts
+        assert udp.listen()[1] == f"udp/{r2_ip}:0?rel=1;mixed_rel=1"
+        router_said = [f"udp/{r2_ip}:9?mixed_rel=1;rel=1", "tcp/127.0.0.1:7447"]
+        assert udp.endpoints("r2", router_said) == [f"udp/{r2_ip}:9?rel=1;mixed_rel=1"]
+        assert udp.client_config([f"udp/{r2_ip}:9"], None) is None
+        quic = EmulatedLinks(scenario, ring, "wlan-busy", tmp_path, seed=1, transport="quic")
+        quic.hosts = links.hosts
+        config = quic.client_config([f"quic/{r2_ip}:9"], tmp_path / "ca.pem")
+        assert config["transport"]["link"]["tls"] == {
+            "root_ca_certificate": str(tmp_path / "ca.pem")
+        }
+        with pytest.raises(FleetError, match="does not listen on quic on r2's link"):
+            quic.endpoints("r2", ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"])
         links.schedule(time.time())
         assert eventually(lambda: len(links.applied) == 2, 10.0)
         summary = links.stop()

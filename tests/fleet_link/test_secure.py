@@ -374,3 +374,38 @@ def test_a_tls_router_without_a_policy_is_refused_unless_said(certs, capsys):
     linked = [*both, "--connect", "tcp/127.0.0.1:7447"]  # a plain link around mutual TLS
     assert main(linked) == 2
     assert "--connect cannot link a TLS router" in capsys.readouterr().err
+
+
+def test_a_plain_router_on_quic_carries_a_clients_messages_with_the_ca_alone(certs, tmp_path):
+    """QUIC is TLS inside: `ground-station router --quic-certs` listens on quic/ with the
+    router's certificate and asks no client for one; a client that has the CA talks to
+    it. (The emulated WLAN runs put robots on such links: `fleet bench links`.)"""
+    with ChildGroup(tmp_path) as children:
+        router = children.start(
+            "router", command("ground_station.cli", "router", "--listen", "quic/127.0.0.1:0",
+                              "--quic-certs", str(certs.directory)),
+        ).wait_for_router(60.0)  # fmt: skip
+        assert router.startswith("quic/127.0.0.1:")
+        got: list[RobotState] = []
+        with (
+            FleetBus(client_config_dict("local", [router], link_ca=certs.ca), FLEET) as sub,
+            FleetBus(client_config_dict("local", [router], link_ca=certs.ca), FLEET) as pub,
+        ):
+            sub.subscribe(sub.keys.robot_state("r1"), RobotState, lambda k, m: got.append(m))
+            for k in range(100):
+                pub.publish(pub.keys.robot_state("r1"), robot_state("r1", seq=k, stamp_s=k))
+            assert eventually(lambda: len(got) == 100, 10.0)
+        assert [m.seq for m in got] == list(range(100))
+        # without the CA a client cannot check the router's certificate: no session
+        with pytest.raises(FleetError):
+            FleetBus(client_config_dict("local", [router]) | {"connect": {
+                "endpoints": [router], "timeout_ms": 2000}}, FLEET).open()  # fmt: skip
+
+
+def test_quic_certs_are_for_a_plain_router(certs, tmp_path, capsys):
+    from ground_station.cli import main
+
+    argv = ["router", "--listen", "tls/127.0.0.1:0", "--certs", str(certs.directory),
+            "--no-access-control", "--quic-certs", str(certs.directory)]  # fmt: skip
+    assert main(argv) == 2
+    assert "--quic-certs is for a plain router" in capsys.readouterr().err
