@@ -167,6 +167,9 @@ class RobotConfig(_Strict):
     # a distributed run in real time: this robot's emulated WLAN link (a built-in profile
     # of fleet.sim.link_model; --link-profile sets every robot's)
     link_profile: str | None = None
+    # the WLAN cell (and so the router) it starts in, where the fleet spreads over two
+    # (`a` holds the ground station's router; `b` a second router meshed with it)
+    cell: Literal["a", "b"] = "a"
 
 
 class ObstacleConfig(_Strict):
@@ -200,21 +203,25 @@ class EventConfig(_Strict):
 
 class LinkEventConfig(_Strict):
     """A robot's emulated link changed at a time of the run (a distributed run in real
-    time): a new profile, cut (every packet lost, as out of range), or healed."""
+    time): a new profile, cut (every packet lost, as out of range), healed, or a handover
+    to the other WLAN cell (`handover = "b"`: its link to cell a cut, its link to cell b
+    opened; its session finds the other router by itself)."""
 
     at_s: NonNegativeFloat
     robot_id: str
     profile: str | None = None
     cut: Literal[True] | None = None
     heal: Literal[True] | None = None
+    handover: Literal["a", "b"] | None = None
 
     @model_validator(mode="after")
     def _one_change(self) -> LinkEventConfig:
-        given = [name for name in ("profile", "cut", "heal") if getattr(self, name) is not None]
+        changes = ("profile", "cut", "heal", "handover")
+        given = [name for name in changes if getattr(self, name) is not None]
         if len(given) != 1:
             raise ValueError(
-                f"a link event is one of profile = NAME, cut = true, heal = true, not "
-                f"{' and '.join(given) or 'none'}"
+                f"a link event is one of profile = NAME, cut = true, heal = true, "
+                f"handover = CELL, not {' and '.join(given) or 'none'}"
             )
         return self
 
@@ -294,18 +301,36 @@ class Scenario(_Strict):
             if profile is not None and profile not in PROFILES:
                 problems.append(f"{where}: link profile {profile!r} is not one of "
                                 f"{', '.join(PROFILES)}")  # fmt: skip
-        for event in self.link_events:
+        cell = {robot_id: robot.cell for robot_id, robot in zip(ids, self.robots, strict=True)}
+        for event in sorted(self.link_events, key=lambda e: e.at_s):
             where = f"link_events at {event.at_s:g} s"
             if event.robot_id not in ids:
                 problems.append(f"{where}: no such robot {event.robot_id!r} (r1 … r{len(ids)})")
             elif event.at_s > self.duration_s:
                 problems.append(f"{where}: after the end of the run ({self.duration_s:g} s)")
+            elif event.handover is not None:
+                if event.handover == cell[event.robot_id]:
+                    problems.append(f"{where}: {event.robot_id} is in cell {event.handover} "
+                                    "already")  # fmt: skip
+                cell[event.robot_id] = event.handover
         return problems
+
+    @property
+    def cells(self) -> bool:
+        """Whether the fleet spreads over two WLAN cells (two meshed routers)."""
+        return any(r.cell == "b" for r in self.robots) or any(
+            e.handover is not None for e in self.link_events
+        )
+
+    def handovers(self) -> set[str]:
+        """The robots that move between cells (each has a link to either)."""
+        ids = ring_ids(len(self.robots))
+        return {e.robot_id for e in self.link_events if e.handover is not None} & set(ids)
 
     @property
     def emulates_links(self) -> bool:
         """Whether the scenario asks for emulated links (a real-time distributed run's)."""
-        return bool(self.link_events) or any(r.link_profile for r in self.robots)
+        return bool(self.link_events) or self.cells or any(r.link_profile for r in self.robots)
 
     def alive(self, t_s: np.ndarray) -> np.ndarray:
         """(T, n) flags: which robots are in the fleet at each time (events apply from the

@@ -287,3 +287,27 @@ def test_a_scenario_gives_robots_emulated_links_and_changes_them_over_time(tmp_p
         path.write_text(text + f"\n[[link_events]]\nat_s = 1.0\n{bad}\n")
         with pytest.raises(FleetError, match=why):
             load_scenario(path)
+
+
+def test_a_scenario_spreads_its_robots_over_two_cells_and_moves_one(tmp_path):
+    text = (Path(__file__).parents[1] / "fleet/scenarios/paper-exp-1.toml").read_text()
+    base = load_scenario("paper-exp-1")
+    assert not base.cells and base.handovers() == set()
+    path = tmp_path / "cells.toml"
+    last = text.rindex("[[robots]]")
+    in_b = text[:last] + '[[robots]]\ncell = "b"' + text[last + len("[[robots]]") :]
+    path.write_text(in_b)
+    scenario = load_scenario(path)
+    assert scenario.cells and scenario.emulates_links and scenario.handovers() == set()
+    assert [r.cell for r in scenario.robots] == ["a", "a", "b"]
+    path.write_text(in_b + '\n[[link_events]]\nat_s = 5.0\nrobot_id = "r2"\nhandover = "b"\n'
+                    + '\n[[link_events]]\nat_s = 8.0\nrobot_id = "r2"\nhandover = "a"\n')  # fmt: skip
+    assert load_scenario(path).handovers() == {"r2"}
+    for bad, why in (
+        ('robot_id = "r3"\nhandover = "b"', "r3 is in cell b already"),
+        ('robot_id = "r1"\nhandover = "c"', "handover"),
+        ('robot_id = "r1"\nhandover = "b"\ncut = true', "not cut and handover"),
+    ):
+        path.write_text(in_b + f"\n[[link_events]]\nat_s = 1.0\n{bad}\n")
+        with pytest.raises(FleetError, match=why):
+            load_scenario(path)

@@ -195,7 +195,7 @@ def run_distributed(
             # closed after the children: the ChildGroup's exit stops them first
             link_stack.callback(links.close)
             links.start()
-            router_args += [a for endpoint in links.listen() for a in ("--listen", endpoint)]
+            router_args += [a for endpoint in links.listen("a") for a in ("--listen", endpoint)]
             if links.transport == "quic":
                 certs = out_dir / "certs"
                 _make_certs(certs, options.fleet_id, ring, tuple(links.ground_addresses()))
@@ -206,6 +206,18 @@ def run_distributed(
             ).wait_for_endpoints(START_TIMEOUT_S)
             router = loopback_endpoint(endpoints)
         print(f"router: {router}", flush=True)
+        by_cell = {"a": endpoints}
+        if links is not None and "b" in links.cells:
+            # cell b's router, meshed with cell a's (the ground station's): Zenoh routes
+            # between their clients as one
+            cell_b = ["router", "--connect", router, *(a for e in links.listen("b")
+                                                       for a in ("--listen", e))]  # fmt: skip
+            if links.transport == "quic":
+                cell_b += ["--quic-certs", str(certs)]
+            by_cell["b"] = children.start(
+                "router-b", command("ground_station.cli", *cell_b)
+            ).wait_for_endpoints(START_TIMEOUT_S)
+            print(f"router of cell b: {' '.join(by_cell['b'])}", flush=True)
         zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
         own_session = profile_config(options.profile, [router], certs, "ground")
         # Recorder, ground station and agents start together (each waits for the router,
@@ -233,7 +245,7 @@ def run_distributed(
             )  # fmt: skip
             config_path = out_dir / f"{robot_id}.toml"
             # over its emulated link, the router's endpoints on that link
-            robot_routers = [router] if links is None else links.endpoints(robot_id, endpoints)
+            robot_routers = [router] if links is None else links.endpoints(robot_id, by_cell)
             config_path.write_text(
                 robot_config_toml(robot_id, options.fleet_id, url, pose, robot_routers[0])
             )
@@ -384,6 +396,8 @@ def _run_realtime(
         time.sleep(max(delay_s, 0.0))
         dropouts.cancel()
     wall_s = time.monotonic() - start_s
+    if links is not None:
+        links.snapshot()  # what the links carried during the run, before the e-stops
     estops = None
     if options.estop_rounds:
         from fleet.sim.estop_rounds import estop_rounds

@@ -64,19 +64,30 @@ class EmulatedLinks:
         if transport not in TRANSPORTS:
             raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
         self.transport = transport
+        # two WLAN cells: each robot's first link goes to the cell it starts in, a mover's
+        # second to the other (cut until it moves there)
+        self.first_cell = {r: robot.cell for r, robot in zip(ring, scenario.robots, strict=True)}
+        self.movers = sorted(scenario.handovers())
+        self.cells = ("a", "b") if scenario.cells else ("a",)
         self.hosts: link_hosts.LinkHosts | None = None
         self.emulator: LinkEmulator | None = None
         self._timers: list[threading.Timer] = []
         self.applied: list[dict[str, Any]] = []
+        self.at_run_end: dict[str, Any] | None = None  # `snapshot()`
 
     def start(self) -> None:
         """The namespaces, the links and the emulator, ready for the router to listen."""
-        self.hosts = hosts = link_hosts.LinkHosts(self.ring, ground_namespace=False)
+        self.hosts = hosts = link_hosts.LinkHosts(
+            self.ring, ground_namespace=False, second_links=self.movers
+        )
         links = []
         for spec in hosts.link_specs():
-            profile = self.profiles[spec["robot_id"]]
+            profile = self.profiles[spec["robot_id"].split("@")[0]]
             links.append(spec | {"up": profile, "down": profile})
-        path = write_spec(self.out_dir / "links.json", links, self.seed)
+        # a mover is out of its other cell's range until it moves there
+        closed = [{"at_s": 0.0, "robot_id": hosts.second_link_id(r), "cut": True}
+                  for r in self.movers]  # fmt: skip
+        path = write_spec(self.out_dir / "links.json", links, self.seed, closed)
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.emulator.wait_ready()
 
@@ -84,35 +95,48 @@ class EmulatedLinks:
     def _protocols(self) -> tuple[str, ...]:
         return {"tcp": ("tcp",), "quic": ("quic",), "udp": ("udp",)}[self.transport]
 
-    def ground_addresses(self) -> list[str]:
-        """The ground's address on each link (a quic router's certificate names them)."""
-        assert self.hosts is not None, "start the links first"
-        return [self.hosts.ground_ip(robot_id) for robot_id in self.ring]
+    def _links_to(self, cell: str) -> list[tuple[str, bool]]:
+        """The links (robot, second?) whose ground end is in `cell`."""
+        first = [(r, False) for r in self.ring if self.first_cell[r] == cell]
+        return first + [(r, True) for r in self.movers if self.first_cell[r] != cell]
 
-    def listen(self) -> list[str]:
-        """The router's extra endpoints: on each robot's link, one per protocol of the
-        transport, on ports it picks."""
-        return [f"{p}/{ip}:0{self._metadata(p)}" for ip in self.ground_addresses()
+    def ground_addresses(self, cell: str | None = None) -> list[str]:
+        """The ground's address on each link (of `cell`'s): a quic router's certificate
+        names them."""
+        assert self.hosts is not None, "start the links first"
+        cells = self.cells if cell is None else (cell,)
+        return [self.hosts.ground_ip(r, second) for c in cells for r, second in self._links_to(c)]
+
+    def listen(self, cell: str = "a") -> list[str]:
+        """`cell`'s router's extra endpoints: on each robot's link to that cell, one per
+        protocol of the transport, on ports it picks."""
+        return [f"{p}/{ip}:0{self._metadata(p)}" for ip in self.ground_addresses(cell)
                 for p in self._protocols]  # fmt: skip
 
     @staticmethod
     def _metadata(protocol: str) -> str:
         return UDP_MIXED if protocol == "udp" else ""
 
-    def endpoints(self, robot_id: str, endpoints: list[str]) -> list[str]:
-        """Of the router's endpoints, those on `robot_id`'s link (with the metadata the
-        transport's links need)."""
+    def endpoints(self, robot_id: str, by_cell: dict[str, list[str]]) -> list[str]:
+        """Of the routers' endpoints (each cell's router's), those on `robot_id`'s links
+        (with the metadata the transport's links need): its first cell's first, where
+        its session looks first (a client opens the first that answers)."""
         assert self.hosts is not None, "start the links first"
-        ip = self.hosts.ground_ip(robot_id)
+        first = self.first_cell[robot_id]
+        links = [(first, False)]
+        if robot_id in self.movers:
+            links.append(("b" if first == "a" else "a", True))
         mine = []
-        for protocol in self._protocols:
-            found = [e for e in endpoints if e.startswith(f"{protocol}/{ip}:")]
-            if not found:
-                raise FleetError(
-                    f"the router does not listen on {protocol} on {robot_id}'s link ({ip}): "
-                    f"{endpoints}"
-                )
-            mine.append(found[0].split("?", 1)[0] + self._metadata(protocol))
+        for cell, second in links:
+            ip, endpoints = self.hosts.ground_ip(robot_id, second), by_cell.get(cell, [])
+            for protocol in self._protocols:
+                found = [e for e in endpoints if e.startswith(f"{protocol}/{ip}:")]
+                if not found:
+                    raise FleetError(
+                        f"the router does not listen on {protocol} on {robot_id}'s link "
+                        f"({ip}): {endpoints}"
+                    )
+                mine.append(found[0].split("?", 1)[0] + self._metadata(protocol))
         return mine
 
     def client_config(self, endpoints: list[str], ca: Path | None) -> dict[str, Any] | None:
@@ -136,15 +160,40 @@ class EmulatedLinks:
             timer.start()
             self._timers.append(timer)
 
+    def _changes(self, event: LinkEventConfig) -> list[dict[str, Any]]:
+        """The emulator's commands for a link event: a handover cuts the robot's link
+        to the cell it leaves and heals its link to the one it enters."""
+        if event.handover is None:
+            return [event.change]
+        assert self.hosts is not None, "start the links first"
+        second = self.hosts.second_link_id(event.robot_id)
+        into_first = event.handover == self.first_cell[event.robot_id]
+        leaving, entering = (second, event.robot_id) if into_first else (event.robot_id, second)
+        return [{"robot_id": leaving, "cut": True}, {"robot_id": entering, "heal": True}]
+
     def _apply(self, event: LinkEventConfig) -> None:
         emulator = self.emulator
         if emulator is None or not emulator.alive():
             return
+        said = event.model_dump(exclude_none=True)
         try:
-            emulator.send(event.change)
-            self.applied.append({"at_s": event.at_s, **event.change})
+            for change in self._changes(event):
+                emulator.send(change)
+            self.applied.append(said)
         except FleetError as err:  # said in the summary, the run goes on
-            self.applied.append({"at_s": event.at_s, **event.change, "error": str(err)})
+            self.applied.append({**said, "error": str(err)})
+
+    def snapshot(self) -> None:
+        """Keep the emulator's counts as they are now (the end of a run's formation
+        part) and how many times each robot's agent has said its router was back."""
+        emulator = self.emulator
+        counts = emulator.counts() if emulator is not None and emulator.alive() else None
+        back = {}
+        for robot_id in self.ring:
+            log = self.out_dir / "logs" / f"{robot_id}.log"
+            text = log.read_text(errors="replace") if log.is_file() else ""
+            back[robot_id] = text.count("router back at")
+        self.at_run_end = {"counts": counts, "router_back": back}
 
     def stop(self) -> dict[str, Any]:
         """Stop the emulator (after the processes that use the links); what it counted."""
@@ -153,7 +202,7 @@ class EmulatedLinks:
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
-                "counts": counts}  # fmt: skip
+                "counts": counts, "at_run_end": self.at_run_end}  # fmt: skip
 
     def close(self) -> None:
         if self.emulator is not None:

@@ -9,6 +9,11 @@ point-to-point link of its own between its namespace and the ground's.
 puts a TUN device at each end of each link and forwards between them, so nothing reaches
 the ground from a robot until it runs. `link_specs()` says what the emulator needs to know.
 
+A robot that moves between two WLAN cells (`second_links`) gets a second link from the
+same namespace to the ground's, with a /30 of its own (its slot held by a namespace of
+its own that nothing runs in, so that no other set takes it): in the emulator's spec
+that link is `<robot>@2`.
+
 `close()` deletes the namespaces (also those of a half-made set): stop the processes in
 them first (a namespace lasts as long as a process in it). An emulator still running
 loses its devices with them, and ends.
@@ -40,17 +45,26 @@ def missing() -> str | None:
 class LinkHosts:
     """The ground's namespace and each robot's, addressed; a context manager."""
 
-    def __init__(self, robot_ids: Iterable[str], ground_namespace: bool = True) -> None:
+    def __init__(
+        self, robot_ids: Iterable[str], ground_namespace: bool = True,
+        second_links: Iterable[str] = (),
+    ) -> None:  # fmt: skip
         """With `ground_namespace` False the ground's ends of the links are in this
         process's own namespace, where the router and the ground station then run."""
         ids = list(robot_ids)
         if len(set(ids)) != len(ids) or not all(ids):
             raise ValueError(f"robot ids must be distinct and non-empty: {ids!r}")
+        seconds = list(second_links)
+        if set(seconds) - set(ids):
+            raise ValueError(f"second links for robots that are not here: {seconds!r}")
         self._robots: dict[str, netns.Namespace] = {}
+        self._second: dict[str, netns.Namespace] = {}  # slot holders
         self.ground: netns.Namespace | None = netns.Namespace("zfg") if ground_namespace else None
         try:
             for robot_id in ids:
                 self._robots[robot_id] = netns.Namespace("zf")
+            for robot_id in seconds:
+                self._second[robot_id] = netns.Namespace("zf")
         except BaseException:
             self.close()
             raise
@@ -63,40 +77,52 @@ class LinkHosts:
         """The namespace `robot_id` runs in."""
         return self._robots[robot_id]
 
-    def ground_ip(self, robot_id: str) -> str:
-        """The ground namespace's address on `robot_id`'s link: what that robot dials."""
-        return netns.subnet_of(self._robots[robot_id].slot)[0]
+    def _slot(self, robot_id: str, second: bool) -> int:
+        return (self._second if second else self._robots)[robot_id].slot
 
-    def robot_ip(self, robot_id: str) -> str:
-        """`robot_id`'s address on its link, as the ground namespace sees it."""
-        return netns.subnet_of(self._robots[robot_id].slot)[1]
+    def ground_ip(self, robot_id: str, second: bool = False) -> str:
+        """The ground namespace's address on `robot_id`'s link (its second link): what
+        that robot dials."""
+        return netns.subnet_of(self._slot(robot_id, second))[0]
+
+    def robot_ip(self, robot_id: str, second: bool = False) -> str:
+        """`robot_id`'s address on its link (its second), as the ground sees it."""
+        return netns.subnet_of(self._slot(robot_id, second))[1]
+
+    @staticmethod
+    def second_link_id(robot_id: str) -> str:
+        """The emulator's name for `robot_id`'s second link."""
+        return f"{robot_id}@2"
 
     def namespace_names(self) -> list[str]:
         """Every namespace of this set, the ground's first."""
         ground = [] if self.ground is None else [self.ground.name]
-        return [*ground, *(ns.name for ns in self._robots.values())]
+        robots = [*self._robots.values(), *self._second.values()]
+        return [*ground, *(ns.name for ns in robots)]
 
     def link_specs(
         self, up: str | dict[str, Any] = "perfect", down: str | dict[str, Any] | None = None
     ) -> list[dict[str, Any]]:
         """The emulator spec's `links`: every robot's, `up` (robot → ground) and `down`
         (ground → robot) a profile's name or table (`down` as `up` unless given)."""
-        return [
-            {
-                "robot_id": robot_id,
-                "robot_ns": ns.name,
-                "ground_ns": "" if self.ground is None else self.ground.name,
-                "robot_ip": self.robot_ip(robot_id),
-                "ground_ip": self.ground_ip(robot_id),
-                "slot": ns.slot,
-                "up": up,
-                "down": up if down is None else down,
-            }
-            for robot_id, ns in self._robots.items()
-        ]
+        ground_ns = "" if self.ground is None else self.ground.name
+        specs = []
+        for robot_id, ns in self._robots.items():
+            for second in (False, True) if robot_id in self._second else (False,):
+                specs.append({
+                    "robot_id": self.second_link_id(robot_id) if second else robot_id,
+                    "robot_ns": ns.name,
+                    "ground_ns": ground_ns,
+                    "robot_ip": self.robot_ip(robot_id, second),
+                    "ground_ip": self.ground_ip(robot_id, second),
+                    "slot": self._slot(robot_id, second),
+                    "up": up,
+                    "down": up if down is None else down,
+                })  # fmt: skip
+        return specs
 
     def close(self) -> None:
-        for ns in self._robots.values():
+        for ns in [*self._robots.values(), *self._second.values()]:
             ns.close()
         if self.ground is not None:
             self.ground.close()

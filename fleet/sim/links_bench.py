@@ -17,7 +17,18 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   `estop` (nearest rank: of ten rounds, p99 is the worst); `estop_missed` rounds where a
   robot never showed it;
 - `bytes_per_s_per_robot`: bytes into each robot's link, both directions, per second;
-- `reconnects`: the agents' sessions that lost their router and found it again.
+- `reconnects`: the agents' sessions that lost their router and found it again;
+  (everything but the e-stops is of the run's formation part, before them)
+- `wheel_commands`, `bad_wheel_commands`: the wheel-speed commands the simulated
+  firmware decoded, and those of them not finite or beyond its wheel-speed limit.
+
+Then the handover (`handover_s`, `handover`): the same scenario over two WLAN cells, cell
+a's router (the ground station's) meshed with cell b's; the last two robots start in
+cell b, and the middle one moves from cell a to cell b (its link to a cut, its link to b
+opened) at `--handover-at-s`. `handover_s` is the time from the cut until the ground
+heard it again, through the other router; with it, the formation's worst errors from the
+cut until 5 s after it was back, and whether every robot still followed its own front at
+the end (the run lasts 10 s after the handover).
 
 Needs root (network namespaces); real time throughout, so its figures depend on the
 machine's load as a real fleet's would.
@@ -26,8 +37,10 @@ machine's load as a real fleet's would.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -56,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--estop-rounds", type=int, default=10, metavar="N",
         help="operator e-stops after each run (default 10)",
     )  # fmt: skip
+    parser.add_argument(
+        "--handover-at-s", type=float, default=30.0, metavar="S",
+        help="when the handover run's robot moves to the other cell (default 30 s; "
+        "0: no handover run)",
+    )  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
@@ -74,7 +92,15 @@ def run(args: argparse.Namespace) -> int:
             for profile in profiles
             for transport in transports
         ]  # fmt: skip
-    report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows}
+        handover = None
+        if args.handover_at_s > 0:
+            handover = measure_handover(
+                args.scenario, profiles[0] if profiles else "wlan-good", transports[0],
+                args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
+            )  # fmt: skip
+    report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
+              "handover_s": None if handover is None else handover["handover_s"],
+              "handover": handover}  # fmt: skip
     if args.json:
         print(json.dumps(report, indent=2))
     else:
@@ -89,7 +115,7 @@ def measure(
     """One run's row (see the module's docstring)."""
     from fleet.output import output_folder
     from fleet.scenario_files import load_scenario
-    from fleet.sim.distributed import DistributedOptions, run_distributed
+    from fleet.sim.distributed import DistributedOptions
 
     scenario = load_scenario(scenario_name).model_copy(update={"duration_s": duration_s})
     output_folder(out_dir)
@@ -97,10 +123,99 @@ def measure(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
         plot=False, seed=seed,
     )  # fmt: skip
-    summary = run_distributed(scenario, out_dir, options)
+    summary = _run(scenario, out_dir, options)
+    return row(summary, out_dir, scenario)
+
+
+def _run(scenario: Any, out_dir: Path, options: Any) -> dict[str, Any]:
+    """A distributed run whose own lines (where its routers listen) go to stderr: the
+    bench's stdout is its table or its JSON."""
+    from fleet.sim.distributed import run_distributed
+
+    with contextlib.redirect_stdout(sys.stderr):
+        summary = run_distributed(scenario, out_dir, options)
     if not summary["links"]["emulated"]:
         raise FleetError(f"links not emulated ({summary['links']['why_not']}): run as root")
-    return row(summary, out_dir, scenario)
+    return summary
+
+
+def two_cells(scenario: Any, handover_at_s: float, duration_s: float) -> Any:
+    """`scenario` over two cells: its last robot in cell b (its last two, from five
+    robots up), its middle one moving from cell a to cell b at `handover_at_s`."""
+    from fleet.scenario import LinkEventConfig
+
+    n = len(scenario.robots)
+    if n < 3:
+        raise FleetError(f"a handover run needs 3 robots or more, not {n}")
+    in_b = 2 if n >= 5 else 1
+    robots = [r.model_copy(update={"cell": "b" if k >= n - in_b else "a"})
+              for k, r in enumerate(scenario.robots)]  # fmt: skip
+    mover = f"r{(n - in_b + 1) // 2 + 1}"
+    event = LinkEventConfig(at_s=handover_at_s, robot_id=mover, handover="b")
+    return scenario.model_copy(
+        update={"robots": robots, "link_events": [event], "duration_s": duration_s}
+    )
+
+
+def measure_handover(
+    scenario_name: str, profile: str, transport: str, handover_at_s: float,
+    duration_s: float, out_dir: Path, seed: int = 0,
+) -> dict[str, Any]:  # fmt: skip
+    """The handover run and its figures (the module's docstring)."""
+    from fleet.output import output_folder
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.distributed import DistributedOptions
+
+    scenario = two_cells(load_scenario(scenario_name), handover_at_s, duration_s)
+    output_folder(out_dir)
+    options = DistributedOptions(
+        link_profile=profile, link_transport=transport, plot=False, seed=seed
+    )
+    summary = _run(scenario, out_dir, options)
+    figures = handover_figures(out_dir, scenario)
+    return {"profile": profile, "transport": transport,
+            "settle_time_s": summary["settle_time_s"], **figures}  # fmt: skip
+
+
+def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
+    """The first handover of a two-cell run, from its recording."""
+    import numpy as np
+
+    from fleet.recording import read_recording
+    from fleet.sim.fleet_run import errors_and_trace, load_fleet_run
+
+    event = next(e for e in scenario.link_events if e.handover is not None)
+    run = load_fleet_run(out_dir / "run.mcap", until_s=scenario.duration_s)
+    t0_s, dt_s, ring = run.mission.t0_s, run.dt_s, run.mission.ring
+    states = [r.message for r in read_recording(out_dir / "run.mcap")["RobotState"]]
+    heard = sorted(s.stamp_s - t0_s for s in states if s.robot_id == event.robot_id)
+    # its outage: from the cut to the first state after a gap of more than three ticks
+    since = [event.at_s, *(t for t in heard if t > event.at_s)]
+    back_s = next((b for a, b in itertools.pairwise(since) if b - a > 3 * dt_s), None)
+    if back_s is None and len(since) > 1:
+        back_s = since[1]  # no outage the ground could see
+    errors, _, _ = errors_and_trace(run)
+    until_s = (back_s if back_s is not None else scenario.duration_s) + 5.0
+    window = (run.t_s >= event.at_s) & (run.t_s <= until_s)
+    last = {s.robot_id: s for s in sorted(states, key=lambda s: s.stamp_s)}
+    fronts = {r: ring[k - 1] for k, r in enumerate(ring) if k > 0}
+    return {
+        "robot_id": event.robot_id,
+        "at_s": event.at_s,
+        "handover_s": None if back_s is None else back_s - event.at_s,
+        "radius_err_max_m": _nanmax(np.abs(errors.radius_err_m[window])),
+        "spacing_err_max_rad": _nanmax(np.abs(errors.spacing_err_rad[window])),
+        "final_spacing_err_max_rad": _nanmax(np.abs(errors.spacing_err_rad[-1])),
+        "kept_places": all(last[r].front_id == f for r, f in fronts.items() if r in last),
+        "modes_at_end": {r: last[r].mode for r in ring if r in last},
+    }
+
+
+def _nanmax(values: Any) -> float | None:
+    import numpy as np
+
+    finite = values[np.isfinite(values)]
+    return float(finite.max()) if finite.size else None
 
 
 def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]:
@@ -109,13 +224,23 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     from fleet.recording import read_recording
 
     mission = mission_from_scenario(scenario, 0.0)
-    states = [r.message for r in read_recording(out_dir / "run.mcap")["RobotState"]]
+    recording = read_recording(out_dir / "run.mcap")
+    # the formation part of the run, not the e-stops after it
+    t0_s = recording["Mission"][-1].message.t0_s
+    end_s = t0_s + scenario.duration_s
+    states = [r.message for r in recording["RobotState"] if r.message.stamp_s <= end_s]
     ages_ms = [1000.0 * s.target_age_s for s in states
                if s.mode == "running" and s.target_age_s is not None]  # fmt: skip
     links = summary["links"]
-    counts = links.get("counts") or {}
+    at_end = links.get("at_run_end") or {}
+    counts = at_end.get("counts") or links.get("counts") or {}
     wall_s = summary["sim_wall_time_s"] or scenario.duration_s
-    per_robot = [(c["up"]["bytes_in"] + c["down"]["bytes_in"]) / wall_s for c in counts.values()]
+    by_robot: dict[str, float] = {}  # a robot's links (two for one that moves between cells)
+    for link, c in counts.items():
+        robot_id = link.split("@")[0]
+        both = c["up"]["bytes_in"] + c["down"]["bytes_in"]
+        by_robot[robot_id] = by_robot.get(robot_id, 0.0) + both
+    per_robot = [total / wall_s for total in by_robot.values()]
     estops = summary.get("estops") or {}
     truth = summary["truth_final"]
     return {
@@ -132,8 +257,29 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "estop_max_ms": estops.get("estop_max_ms"),
         "estop_missed": len(estops.get("missing", [])),
         "bytes_per_s_per_robot": sum(per_robot) / len(per_robot) if per_robot else None,
-        "reconnects": reconnects(out_dir / "logs", mission.ring),
+        "reconnects": sum((at_end.get("router_back") or {}).values()),
+        **wheel_commands(out_dir / "firmware", mission.ring),
     }
+
+
+def wheel_commands(records: Path, ring: list[str]) -> dict[str, int]:
+    """How many wheel-speed commands the simulated firmware decoded, and how many of
+    them were not finite or beyond its limit (what no robot may ever be sent)."""
+    import math
+
+    total = bad = 0
+    for robot_id in ring:
+        path = records / f"{robot_id}.jsonl"
+        for line in path.read_text().splitlines() if path.is_file() else ():
+            record = json.loads(line)
+            if record.get("type") != "SetWheelSpeeds":
+                continue
+            total += 1
+            speeds = (record["left_rad_s"], record["right_rad_s"])
+            if not all(math.isfinite(v) and abs(v) <= defaults.MAX_WHEEL_SPEED_RAD_S
+                       for v in speeds):  # fmt: skip
+                bad += 1
+    return {"wheel_commands": total, "bad_wheel_commands": bad}
 
 
 def stale_s(states: list[Any], mission: Any) -> dict[str, float]:
@@ -156,16 +302,6 @@ def stale_s(states: list[Any], mission: Any) -> dict[str, float]:
     return out
 
 
-def reconnects(logs: Path, ring: list[str]) -> int:
-    """How many times the agents said their router was back after losing it."""
-    count = 0
-    for robot_id in ring:
-        path = logs / f"{robot_id}.log"
-        if path.is_file():
-            count += sum(1 for line in path.read_text().splitlines() if "router back at" in line)
-    return count
-
-
 def _print(report: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -182,9 +318,7 @@ def _print(report: dict[str, Any]) -> None:
     for title, *_ in columns:
         table.add_column(title, justify="right")
 
-    def fmt(value: Any, pattern: str) -> str:
-        return "—" if value is None else pattern.format(value)
-
+    fmt = fmt_or_dash
     for r in report["links"]:
         cells = []
         for title, key, pattern in columns:
@@ -197,4 +331,20 @@ def _print(report: dict[str, Any]) -> None:
             else:
                 cells.append(fmt(r[key], pattern))
         table.add_row(*cells)
-    Console(width=160).print(table)
+    console = Console(width=160)
+    console.print(table)
+    h = report.get("handover")
+    if h is not None:
+        gone = "never back" if h["handover_s"] is None else f"back after {h['handover_s']:.2f} s"
+        console.print(
+            f"handover ({h['profile']}, {h['transport']}): {h['robot_id']} moved to cell b at "
+            f"{h['at_s']:g} s, {gone}; worst errors until 5 s after: "
+            f"{fmt_or_dash(h['radius_err_max_m'], '{:.3f}')} m, "
+            f"{fmt_or_dash(h['spacing_err_max_rad'], '{:.3f}')} rad; at the end "
+            f"{fmt_or_dash(h['final_spacing_err_max_rad'], '{:.3f}')} rad, every robot "
+            f"{'behind its own front' if h['kept_places'] else 'NOT behind its own front'}"
+        )
+
+
+def fmt_or_dash(value: Any, pattern: str) -> str:
+    return "—" if value is None else pattern.format(value)

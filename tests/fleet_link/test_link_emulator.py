@@ -9,6 +9,7 @@ test; elsewhere it is skipped, saying why. The spec's checks and the self-test's
 arithmetic need nothing and always run.
 """
 
+import itertools
 import json
 import os
 import signal
@@ -364,3 +365,59 @@ def test_a_runs_link_events_reach_the_emulator_at_their_times(tmp_path, need_lin
     )
     assert [e["robot_id"] for e in summary["events"]] == ["r2", "r3"]
     assert not set(names) & set(netns.namespaces())  # the robots' namespaces went
+
+
+# a handover is the lease noticing the cut link (1 s), the first router's endpoint
+# timing out (the open timeout, 1 s) and the other's answering: well inside this
+HANDOVER_MAX_S = 6.0
+
+
+def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_links, tmp_path):
+    """`fleet bench links` on three robots: a row for wlan-busy over udp, e-stops
+    included; then two WLAN cells, r1 and r2 on cell a's router (the ground station's),
+    r3 on cell b's, meshed with it, and r2 moving to cell b at 4 s (its link to a cut,
+    its link to b opened). r3 is heard through the mesh all along; r2's session finds
+    cell b's router by itself, and every robot is back behind its own front."""
+    import subprocess
+    import sys
+
+    from fleet.recording import read_recording
+
+    argv = [sys.executable, "-m", "fleet.cli", "bench", "links", "--json", "--scenario",
+            "paper-exp-1", "--profiles", "wlan-busy", "--transports", "udp", "--duration-s",
+            "5", "--estop-rounds", "2", "--handover-at-s", "4", "--keep", str(tmp_path)]  # fmt: skip
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stdout + done.stderr
+    report = json.loads(done.stdout)
+    (row,) = report["links"]
+    assert (row["profile"], row["transport"]) == ("wlan-busy", "udp")
+    assert set(row) == {
+        "profile", "transport", "settle_time_s", "truth_final_m", "truth_spacing_final_rad",
+        "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
+        "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
+        "wheel_commands", "bad_wheel_commands",
+    }  # fmt: skip
+    # every command a robot got over its lossy link was finite and within its limit
+    assert row["wheel_commands"] > 3 * 100 and row["bad_wheel_commands"] == 0
+    assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
+    assert 0 < row["target_age_p50_ms"] <= row["target_age_p99_ms"]
+    assert row["bytes_per_s_per_robot"] > 1000 and row["stale_s_max"] is not None
+    # the robots' sessions ran over udp on their links
+    assert 'connect = ["udp/' in (tmp_path / "wlan-busy-udp" / "r1.toml").read_text()
+    handover = report["handover"]
+    assert report["handover_s"] == handover["handover_s"]
+    assert handover["robot_id"] == "r2" and handover["at_s"] == 4.0
+    assert handover["handover_s"] is not None and handover["handover_s"] < HANDOVER_MAX_S
+    assert handover["kept_places"], handover
+    assert handover["modes_at_end"] == {"r1": "running", "r2": "running", "r3": "running"}
+    out = tmp_path / "handover"
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["links"]["events"] == [{"at_s": 4.0, "robot_id": "r2", "handover": "b"}]
+    counts = summary["links"]["counts"]
+    assert set(counts) == {"r1", "r2", "r2@2", "r3"}
+    assert counts["r2@2"]["up"]["delivered"] > 100  # r2 spoke over its cell-b link
+    assert (out / "logs" / "router-b.log").read_text().startswith("router: udp/10.231.")
+    # r3, in cell b from the start, was heard through the mesh all along
+    states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
+    r3 = sorted(s.stamp_s for s in states if s.robot_id == "r3" and s.mode == "running")
+    assert r3 and max(b - a for a, b in itertools.pairwise(r3)) < 0.5
