@@ -392,10 +392,13 @@ def test_a_plain_router_on_quic_carries_a_clients_messages_with_the_ca_alone(cer
             FleetBus(client_config_dict("local", [router], link_ca=certs.ca), FLEET) as pub,
         ):
             sub.subscribe(sub.keys.robot_state("r1"), RobotState, lambda k, m: got.append(m))
-            for k in range(100):
-                pub.publish(pub.keys.robot_state("r1"), robot_state("r1", seq=k, stamp_s=k))
-            assert eventually(lambda: len(got) == 100, 10.0)
-        assert [m.seq for m in got] == list(range(100))
+            key = pub.keys.robot_state("r1")
+            # until the subscription has reached the router, a put finds no one
+            assert eventually(lambda: pub.publish(key, robot_state("r1", seq=0)) or got, 10.0)
+            for k in range(1, 101):
+                pub.publish(key, robot_state("r1", seq=k, stamp_s=k))
+            assert eventually(lambda: got[-1].seq == 100, 10.0)
+        assert [m.seq for m in got if m.seq > 0] == list(range(1, 101))
         # without the CA a client cannot check the router's certificate: no session
         with pytest.raises(FleetError):
             FleetBus(client_config_dict("local", [router]) | {"connect": {
