@@ -53,7 +53,11 @@ def _send(bus: FleetBus, robot_id: str | None, seq: int) -> None:
 def deliver_estop(
     bus: FleetBus, robot_id: str | None = None, timeout_s: float = defaults.ESTOP_CONFIRM_S,
     repeat_s: float = defaults.ESTOP_REPEAT_S, clock: Callable[[], float] = time.monotonic,
+    cancelled: Callable[[], bool] = lambda: False,
 ) -> EstopDelivery:  # fmt: skip
+    """Send the e-stop and repeat it until every live robot shows it, `timeout_s` passes
+    or `cancelled()` (the operator cleared it meanwhile: a repeat must not latch the
+    fleet again)."""
     keys = bus.keys
     states = bus.subscribe_queue(keys.robot_states, RobotState, 4096, fresh=False)
     delivery = EstopDelivery(robot_id)
@@ -74,7 +78,7 @@ def deliver_estop(
             if state.mode == "estop" and state.robot_id not in delivery.confirmed_s:
                 delivery.confirmed_s[state.robot_id] = now_s - started_s
         waiting = live - set(delivery.confirmed_s)
-        if not waiting or now_s - started_s >= timeout_s:
+        if not waiting or now_s - started_s >= timeout_s or cancelled():
             delivery.missing = sorted(waiting)
             return delivery
         if now_s >= next_send_s:

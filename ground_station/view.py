@@ -12,7 +12,8 @@ robot) publish the same `Command` as `ground-station estop` and friends, from th
 thread, whatever the view's loop is doing. They are offered only on a loopback address or
 over TLS (`tls_cert`/`tls_key`): never open on a network without it. `clear`, `start` and
 `stop` also need the operator secret in the request (`"secret"`): TLS proves the view to
-the viewer, not the viewer to the view. `estop` is open to every viewer.
+the viewer, not the viewer to the view. `estop` is open to every viewer, and repeated
+until every live robot shows it (`fleet.estop_delivery`), unless a newer order comes.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from foxglove import Capability, Context, MessageSchema, Schema, Service, Servic
 from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
+from fleet.estop_delivery import deliver_estop
 from fleet.keys import ID_PATTERN, check_id
 from fleet.messages import FleetStatus, Mission, RobotState, SimTruth, TargetState
 from fleet.pacing import Pacer
@@ -153,6 +155,7 @@ class FleetView:
         self.recorder = recorder
         self.frames = ViewFrames(self.context, recorder)
         self._seq = itertools.count(1)
+        self._estop_cancel = threading.Event()  # set: no e-stop is being repeated
         keys = bus.keys
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
         self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
@@ -231,9 +234,17 @@ class FleetView:
                 check_id(robot_id)
             if action == "start":
                 refuse_start_if_latched(*self.picture.states_and_status(), robot_id)
-            command = send_command(self.bus, action, robot_id, next(self._seq))
+            self._estop_cancel.set()  # an e-stop still being repeated stops: a newer order
+            if action == "estop":
+                self._estop_cancel = threading.Event()
+                threading.Thread(
+                    target=self._deliver_estop, args=(robot_id, self._estop_cancel),
+                    name="view-estop", daemon=True,
+                ).start()  # fmt: skip
+            else:
+                send_command(self.bus, action, robot_id, next(self._seq))
             _log.info("view: %s sent to %s", action, robot_id or "every robot")
-            return json.dumps({"action": command.action, "robot_id": command.robot_id}).encode()
+            return json.dumps({"action": action, "robot_id": robot_id}).encode()
 
         schema = ServiceSchema(
             name="fleet.Action",
@@ -241,6 +252,17 @@ class FleetView:
             response=_json_schema(_RESPONSE_SCHEMA),
         )
         return Service(action, schema=schema, handler=handle)
+
+    def _deliver_estop(self, robot_id: str | None, cancel: threading.Event) -> None:
+        """The e-stop sent at once and repeated until every live robot shows it, as
+        `ground-station estop` does (`fleet.estop_delivery`), off the viewer's thread."""
+        try:
+            delivery = deliver_estop(self.bus, robot_id, cancelled=cancel.is_set)
+        except Exception as err:  # the view closing under it: said, never a traceback
+            _log.warning("view: estop: %s", err)
+            return
+        if delivery.missing:
+            _log.warning("view: %s", delivery.report(defaults.ESTOP_CONFIRM_S))
 
     def _check_secret(self, action: str, given: object) -> None:
         """FleetError (the viewer's refusal) unless `given` is the operator secret."""

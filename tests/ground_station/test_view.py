@@ -525,6 +525,56 @@ def test_the_services_publish_commands_and_refuse_bad_requests(live_view):
     assert commands[0].seq < commands[1].seq  # one session, counting: never taken for a replay
 
 
+def test_the_views_estop_is_repeated_until_every_live_robot_shows_it(live_view):
+    """As `ground-station estop` does: the button's e-stop goes out at once and again
+    every 50 ms while a live robot is not in estop; it stops once every robot shows it,
+    and a clear sent meanwhile ends the repeats (a repeat after it would latch again)."""
+    view, bus, _, commands = live_view
+    mode, done = ["running"], threading.Event()
+
+    def robot():  # r1 at 50 Hz, in the mode the test sets
+        for seq in range(1, 100_000):
+            bus.publish(bus.keys.robot_state("r1"), state("r1", time.time(), mode=mode[0], seq=seq))
+            if done.wait(0.02):
+                return
+
+    def estops():
+        return sum(1 for c in list(commands) if c.action == "estop")
+
+    def quiet_for(wait_s):  # how many e-stops, once none has come for `wait_s`
+        before = estops()
+        return before if estops_after(wait_s, estops) == before else None
+
+    bus.declare_token(bus.keys.alive_robot("r1"))  # live, as its agent's token says
+    ticking = threading.Thread(target=robot, daemon=True)
+    ticking.start()
+    try:
+        with ViewClient(f"ws://127.0.0.1:{view.server.port}") as client:
+            client.wait_for(lambda c: len(c.services) == 4 and c.services)
+            assert client.call("estop", {}) == ("ok", b'{"action": "estop", "robot_id": null}')
+            assert eventually(lambda: estops() >= 3, 10.0)  # r1 runs on: sent again
+            mode[0] = "estop"
+            settled = eventually(lambda: quiet_for(0.2), 10.0)  # r1 shows it: no more
+            # again, and the operator clears before r1 shows the e-stop
+            mode[0] = "running"
+            assert client.call("estop", {})[0] == "ok"
+            assert eventually(lambda: estops() >= settled + 2, 10.0)
+            assert client.call("clear", {"secret": view.operator_secret.value})[0] == "ok"
+            assert eventually(lambda: commands and commands[-1].action == "clear", 10.0)
+            last = estops()
+            assert estops_after(0.3, estops) == last  # not one e-stop after the clear
+    finally:
+        done.set()
+        ticking.join(5.0)
+    assert commands[-1].action == "clear"
+
+
+def estops_after(wait_s, count):
+    """`count()` after `wait_s`: that nothing more came (absence has no condition)."""
+    time.sleep(wait_s)
+    return count()
+
+
 def test_clear_start_and_stop_need_the_operator_secret_and_estop_does_not(live_view):
     """Anyone who reaches the view's port may stop the fleet; only a viewer holding the
     operator secret may release an e-stop, start it or stop it."""
