@@ -156,6 +156,7 @@ class FleetView:
         self.frames = ViewFrames(self.context, recorder)
         self._seq = itertools.count(1)
         self._estop_cancel = threading.Event()  # set: no e-stop is being repeated
+        self._estop_thread: threading.Thread | None = None
         keys = bus.keys
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 4096)
         self._truths = bus.subscribe_queue(keys.truths, SimTruth, 4096)
@@ -234,13 +235,18 @@ class FleetView:
                 check_id(robot_id)
             if action == "start":
                 refuse_start_if_latched(*self.picture.states_and_status(), robot_id)
-            self._estop_cancel.set()  # an e-stop still being repeated stops: a newer order
+            # an e-stop still being repeated stops, and has stopped before a newer order
+            # goes out (its loop checks every few ms): none can follow a clear
+            self._estop_cancel.set()
+            if self._estop_thread is not None:
+                self._estop_thread.join(timeout=1.0)
             if action == "estop":
                 self._estop_cancel = threading.Event()
-                threading.Thread(
+                self._estop_thread = threading.Thread(
                     target=self._deliver_estop, args=(robot_id, self._estop_cancel),
                     name="view-estop", daemon=True,
-                ).start()  # fmt: skip
+                )  # fmt: skip
+                self._estop_thread.start()
             else:
                 send_command(self.bus, action, robot_id, next(self._seq))
             _log.info("view: %s sent to %s", action, robot_id or "every robot")
