@@ -26,8 +26,12 @@ class Say:
     def __call__(self, text: str) -> None:
         with self._lock:
             if self._thread is None:
-                self._thread = threading.Thread(target=self._write, name="say", daemon=True)
-                self._thread.start()
+                # started before it is published: `close` from another thread (the
+                # process stopping while Zenoh's thread says "router lost") joins only a
+                # started thread
+                thread = threading.Thread(target=self._write, name="say", daemon=True)
+                thread.start()
+                self._thread = thread
         try:
             self._lines.put_nowait(f"{self.prefix}{text}")
         except queue.Full:
@@ -45,7 +49,8 @@ class Say:
         sys.stdout.flush()
 
     def close(self) -> None:
-        thread = self._thread
+        with self._lock:
+            thread = self._thread
         if thread is None:
             return
         try:

@@ -74,7 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="when the handover run's robot moves to the other cell (default 30 s; "
         "0: no handover run)",
     )  # fmt: skip
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the runs' seed (the links' losses, the robots)"
+    )
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
 

@@ -333,14 +333,14 @@ def test_a_runs_link_events_reach_the_emulator_at_their_times(tmp_path, need_lin
         names = links.hosts.namespace_names()
         assert len(links.listen()) == 5 and links.listen()[0].endswith(":0")
         r2_ip = links.hosts.ground_ip("r2")
-        endpoints = links.endpoints("r2", ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"])
+        endpoints = links.endpoints("r2", {"a": ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"]})
         assert endpoints == [f"tcp/{r2_ip}:9"]
         # a robot's udp link carries its reliable streams and a best-effort lane
         udp = EmulatedLinks(scenario, ring, "wlan-busy", tmp_path, seed=1, transport="udp")
         udp.hosts = links.hosts
         assert udp.listen()[1] == f"udp/{r2_ip}:0?rel=1;mixed_rel=1"
         router_said = [f"udp/{r2_ip}:9?mixed_rel=1;rel=1", "tcp/127.0.0.1:7447"]
-        assert udp.endpoints("r2", router_said) == [f"udp/{r2_ip}:9?rel=1;mixed_rel=1"]
+        assert udp.endpoints("r2", {"a": router_said}) == [f"udp/{r2_ip}:9?rel=1;mixed_rel=1"]
         assert udp.client_config([f"udp/{r2_ip}:9"], None) is None
         quic = EmulatedLinks(scenario, ring, "wlan-busy", tmp_path, seed=1, transport="quic")
         quic.hosts = links.hosts
@@ -349,7 +349,7 @@ def test_a_runs_link_events_reach_the_emulator_at_their_times(tmp_path, need_lin
             "root_ca_certificate": str(tmp_path / "ca.pem")
         }
         with pytest.raises(FleetError, match="does not listen on quic on r2's link"):
-            quic.endpoints("r2", ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"])
+            quic.endpoints("r2", {"a": ["tcp/127.0.0.1:7447", f"tcp/{r2_ip}:9"]})
         links.schedule(time.time())
         assert eventually(lambda: len(links.applied) == 2, 10.0)
         summary = links.stop()

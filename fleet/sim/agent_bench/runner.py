@@ -162,7 +162,9 @@ def run_fleet(
                 pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
                 url = motor_url(backend, k + 1, pose, out_dir / "firmware" / f"{robot_id}.jsonl")
                 config_path = out_dir / f"{robot_id}.toml"
-                robot_router = router if links is None else links.endpoint(robot_id, endpoints)
+                robot_router = (
+                    router if links is None else links.endpoints(robot_id, {"a": endpoints})[0]
+                )
                 config_text = _agent_config(robot_id, url, pose, robot_router, realtime_priority)
                 config_path.write_text(config_text)
                 stats_paths[robot_id] = out_dir / f"{robot_id}.stats.json"
