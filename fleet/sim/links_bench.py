@@ -28,7 +28,8 @@ cell b, and the middle one moves from cell a to cell b (its link to a cut, its l
 opened) at `--handover-at-s`. `handover_s` is the time from the cut until the ground
 heard it again, through the other router; with it, the formation's worst errors from the
 cut until 5 s after it was back, and whether every robot still followed its own front at
-the end (the run lasts 10 s after the handover).
+the end (the run lasts 10 s after the handover). `--handover-only` runs that alone, on
+the first profile and transport, with the e-stops and its own row (`handover.row`).
 
 Needs root (network namespaces); real time throughout, so its figures depend on the
 machine's load as a real fleet's would.
@@ -75,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "0: no handover run)",
     )  # fmt: skip
     parser.add_argument(
+        "--handover-only", action="store_true",
+        help="only the handover run, on the first profile and transport, with its own row",
+    )  # fmt: skip
+    parser.add_argument(
         "--seed", type=int, default=0, help="the runs' seed (the links' losses, the robots)"
     )
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
@@ -88,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
         raise FleetError(f"unknown transport {unknown[0]!r}: {', '.join(defaults.LINK_TRANSPORTS)}")
     with tempfile.TemporaryDirectory(prefix="fleet-bench-links-") as scratch:
         root = args.keep or Path(scratch)
-        rows = [
+        rows = [] if args.handover_only else [
             measure(args.scenario, profile, transport, args.duration_s, args.estop_rounds,
                     root / f"{profile}-{transport}", args.seed)
             for profile in profiles
@@ -99,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
             handover = measure_handover(
                 args.scenario, profiles[0] if profiles else "wlan-good", transports[0],
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
+                estop_rounds=args.estop_rounds if args.handover_only else 0,
             )  # fmt: skip
     report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
               "handover_s": None if handover is None else handover["handover_s"],
@@ -161,9 +167,10 @@ def two_cells(scenario: Any, handover_at_s: float, duration_s: float) -> Any:
 
 def measure_handover(
     scenario_name: str, profile: str, transport: str, handover_at_s: float,
-    duration_s: float, out_dir: Path, seed: int = 0,
+    duration_s: float, out_dir: Path, seed: int = 0, estop_rounds: int = 0,
 ) -> dict[str, Any]:  # fmt: skip
-    """The handover run and its figures (the module's docstring)."""
+    """The handover run and its figures (the module's docstring); with `estop_rounds`,
+    also its row of the table (`row`), e-stops included."""
     from fleet.output import output_folder
     from fleet.scenario_files import load_scenario
     from fleet.sim.distributed import DistributedOptions
@@ -171,12 +178,16 @@ def measure_handover(
     scenario = two_cells(load_scenario(scenario_name), handover_at_s, duration_s)
     output_folder(out_dir)
     options = DistributedOptions(
-        link_profile=profile, link_transport=transport, plot=False, seed=seed
-    )
+        link_profile=profile, link_transport=transport, plot=False, seed=seed,
+        estop_rounds=estop_rounds,
+    )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     figures = handover_figures(out_dir, scenario)
-    return {"profile": profile, "transport": transport,
-            "settle_time_s": summary["settle_time_s"], **figures}  # fmt: skip
+    handover = {"profile": profile, "transport": transport,
+                "settle_time_s": summary["settle_time_s"], **figures}  # fmt: skip
+    if estop_rounds:
+        handover["row"] = row(summary, out_dir, scenario)
+    return handover
 
 
 def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
@@ -189,7 +200,9 @@ def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
     event = next(e for e in scenario.link_events if e.handover is not None)
     run = load_fleet_run(out_dir / "run.mcap", until_s=scenario.duration_s)
     t0_s, dt_s, ring = run.mission.t0_s, run.dt_s, run.mission.ring
-    states = [r.message for r in read_recording(out_dir / "run.mcap")["RobotState"]]
+    end_s = t0_s + scenario.duration_s  # the run's formation part, not e-stops after it
+    states = [r.message for r in read_recording(out_dir / "run.mcap")["RobotState"]
+              if r.message.stamp_s <= end_s]  # fmt: skip
     heard = sorted(s.stamp_s - t0_s for s in states if s.robot_id == event.robot_id)
     # its outage: from the cut to the first state after a gap of more than three ticks
     since = [event.at_s, *(t for t in heard if t > event.at_s)]

@@ -373,24 +373,26 @@ HANDOVER_MAX_S = 6.0
 
 
 def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_links, tmp_path):
-    """`fleet bench links` on three robots: a row for wlan-busy over udp, e-stops
-    included; then two WLAN cells, r1 and r2 on cell a's router (the ground station's),
-    r3 on cell b's, meshed with it, and r2 moving to cell b at 4 s (its link to a cut,
-    its link to b opened). r3 is heard through the mesh all along; r2's session finds
-    cell b's router by itself, and every robot is back behind its own front."""
+    """`fleet bench links --handover-only` on three robots on wlan-busy links over tcp:
+    two WLAN cells, r1 and r2 on cell a's router (the ground station's), r3 on cell b's,
+    meshed with it, and r2 moving to cell b at 4 s (its link to a cut, its link to b
+    opened), then e-stops. r3 is heard through the mesh all along; r2's session finds cell
+    b's router by itself, and every robot is back behind its own front. (The table's
+    other rows are the same measurement on one cell: `fleet bench links`.)"""
     import subprocess
     import sys
 
     from fleet.recording import read_recording
 
     argv = [sys.executable, "-m", "fleet.cli", "bench", "links", "--json", "--scenario",
-            "paper-exp-1", "--profiles", "wlan-busy", "--transports", "udp", "--duration-s",
-            "5", "--estop-rounds", "2", "--handover-at-s", "4", "--keep", str(tmp_path)]  # fmt: skip
+            "paper-exp-1", "--profiles", "wlan-busy", "--transports", "tcp", "--handover-only",
+            "--estop-rounds", "2", "--handover-at-s", "4", "--keep", str(tmp_path)]  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=600, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
     report = json.loads(done.stdout)
-    (row,) = report["links"]
-    assert (row["profile"], row["transport"]) == ("wlan-busy", "udp")
+    assert report["links"] == []
+    row = report["handover"]["row"]
+    assert (row["profile"], row["transport"]) == ("wlan-busy", "tcp")
     assert set(row) == {
         "profile", "transport", "settle_time_s", "truth_final_m", "truth_spacing_final_rad",
         "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
@@ -401,9 +403,11 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
     assert row["wheel_commands"] > 3 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
     assert 0 < row["target_age_p50_ms"] <= row["target_age_p99_ms"]
-    assert row["bytes_per_s_per_robot"] > 1000 and row["stale_s_max"] is not None
-    # the robots' sessions ran over udp on their links
-    assert 'connect = ["udp/' in (tmp_path / "wlan-busy-udp" / "r1.toml").read_text()
+    # r2's handover is one reconnect and its outage its stale time, more or less
+    assert row["bytes_per_s_per_robot"] > 1000 and row["reconnects"] >= 1
+    assert row["stale_s_max"] >= report["handover"]["handover_s"] - 0.5
+    # the robots' sessions ran over their links, not the loopback
+    assert 'connect = ["tcp/10.231.' in (tmp_path / "handover" / "r1.toml").read_text()
     handover = report["handover"]
     assert report["handover_s"] == handover["handover_s"]
     assert handover["robot_id"] == "r2" and handover["at_s"] == 4.0
@@ -416,7 +420,7 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
     counts = summary["links"]["counts"]
     assert set(counts) == {"r1", "r2", "r2@2", "r3"}
     assert counts["r2@2"]["up"]["delivered"] > 100  # r2 spoke over its cell-b link
-    assert (out / "logs" / "router-b.log").read_text().startswith("router: udp/10.231.")
+    assert (out / "logs" / "router-b.log").read_text().startswith("router: tcp/10.231.")
     # r3, in cell b from the start, was heard through the mesh all along
     states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
     r3 = sorted(s.stamp_s for s in states if s.robot_id == "r3" and s.mode == "running")
