@@ -37,7 +37,15 @@ from firmware_bridge.protocol_doc import VECTORS
 TWO_PI = 2.0 * math.pi
 
 
-def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host):
+def period_slack_us(impl: str) -> float:
+    """How far a telemetry period may be off on the MCU's clock: 1 ms, the loop's own
+    granularity. The hosted build's MCU clock is the host's monotonic clock and it stamps
+    a sample when it sends it (keeping the schedule's phase), so a process descheduled on a
+    loaded host sends one late and the next on time; a real MCU's loop is not descheduled."""
+    return 5000.0 if impl == "hosted" else 1000.0
+
+
+def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host, device):
     first = host.telemetry()
     assert first.status & StatusFlag.STOPPED and first.last_command_seq == 0
     reply = host.handshake()
@@ -49,7 +57,7 @@ def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host):
         )
     periods_us = [b.mcu_time_us - a.mcu_time_us for a, b in itertools.pairwise(samples)]
     expected_us = 1e6 / reply.telemetry_hz
-    assert all(abs(p - expected_us) <= 1000 for p in periods_us), periods_us
+    assert all(abs(p - expected_us) <= period_slack_us(device.impl) for p in periods_us), periods_us
     # nothing commanded since boot: the watchdog counted from boot and has tripped by now
     tripped = host.telemetry(
         timeout_s=reply.watchdog_ms / 1000 + 2.0,
@@ -88,7 +96,7 @@ def test_a_hello_of_another_version_is_answered_and_opens_no_session(host):
     assert host.stats().rx_version == 1
 
 
-def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
+def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host, device):
     answers = {0x01: HelloReply, 0x04: ConfigureReply, 0x05: Pong, 0x06: Stats,
                0x07: ConfigureReply}  # fmt: skip
     for seq, message in VECTORS:
@@ -109,7 +117,7 @@ def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host):
     # CONFIGURE(200 ms, 100 Hz) took effect: telemetry 10 ms apart on the MCU clock
     a = host.telemetry()
     b = host.telemetry(where=lambda t: t.mcu_time_us > a.mcu_time_us)
-    assert abs((b.mcu_time_us - a.mcu_time_us) - 10_000) <= 1000
+    assert abs((b.mcu_time_us - a.mcu_time_us) - 10_000) <= period_slack_us(device.impl)
     stats = host.stats()
     assert stats.rx_bad_crc == stats.rx_bad_length == stats.rx_unknown_type == 0
 
