@@ -368,8 +368,8 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
         mine = sorted((s for s in states if s.robot_id == robot_id), key=lambda s: s.stamp_s)
         during = [s for s in mine if viewer["stuck_s"] <= s.stamp_s <= viewer["resumed_s"]]
         # it ran all along (500 ticks at 50 Hz; a loaded machine makes some late, and a
-        # late tick is skipped, not made up: three times slower, a fifth went)
-        assert len(during) > 250, robot_id
+        # late tick is skipped, not made up: three times slower, up to three fifths went)
+        assert len(during) > 150, robot_id
         longest_gap_s = max(b.stamp_s - a.stamp_s for a, b in itertools.pairwise(during))
         missed += during[-1].deadline_misses - during[0].deadline_misses
         ticks_in += len(during)
