@@ -375,11 +375,12 @@ def test_case1_in_real_time_over_the_real_serial_path_with_line_noise(tmp_path):
         ticks_in += len(during)
         per_robot[robot_id] = (during[0].deadline_misses, during[-1].deadline_misses,
                                mine[-1].deadline_misses, round(longest_gap_s, 3))  # fmt: skip
-    # A viewer that held anything up would stall every agent's loop for seconds: no loop
-    # went a second without a state. How many ticks were late is the machine's load, not
-    # the view's (three times slower than this one, 1.5 % to 20 % of the ticks, with up to
-    # 0.53 s between two states): the fleet's aim of 0.1 % is a benchmark figure.
-    assert max(gap for *_, gap in per_robot.values()) < 1.0, (per_robot, missed, ticks_in)
+    # A viewer that held anything up would stall the agents' loops as long as it is stuck
+    # (10 s): no loop went 3 s without a state. How many ticks were late is the machine's
+    # load, not the view's (three times slower than this one, up to three fifths of the
+    # ticks, with up to 1.06 s between two states): the fleet's aim of 0.1 % is a
+    # benchmark figure.
+    assert max(gap for *_, gap in per_robot.values()) < 3.0, (per_robot, missed, ticks_in)
     assert viewer["current_after_s"] < 2.0  # and the viewer got current frames at once
 
 
