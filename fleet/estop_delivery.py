@@ -1,6 +1,6 @@
 """An e-stop that is not fire-and-forget (`ground-station estop`, the monitor's `e`, the
-agent bench): sent, repeated until every live robot's state
-shows `estop`, and the robots that never showed it named.
+view's button, the benches' operator e-stops): sent, repeated until every live robot's
+state shows `estop`, and the robots that never showed it named.
 
 A lossy link loses commands as it loses everything else. The e-stop goes out at once (the
 first send waits for nothing), then again every `repeat_s` (each with the next seq: an

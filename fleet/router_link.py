@@ -8,6 +8,10 @@ import threading
 import time
 from collections.abc import Callable
 
+# how a regained router is said (`ROUTER_BACK HH:MM:SS UTC, N s after it was lost`): what
+# benches count reconnects by in agents' logs
+ROUTER_BACK = "router back at"
+
 
 def utc(wall_s: float) -> str:
     """A wall time as HH:MM:SS.mmm UTC."""
@@ -39,7 +43,7 @@ class RouterLink:
             return
         if linked:
             assert lost_at_s is not None
-            self._say(f"router back at {utc(now_s)}, {now_s - lost_at_s:.1f} s after it was lost")
+            self._say(f"{ROUTER_BACK} {utc(now_s)}, {now_s - lost_at_s:.1f} s after it was lost")
         else:
             self._say(f"router lost at {utc(now_s)} ({self.where})")
 

@@ -36,10 +36,10 @@ def test_bad_wheel_commands_in_a_record_are_counted(tmp_path):
         {"type": "SetWheelSpeeds", "left_rad_s": 1e9, "right_rad_s": 0.5},
     ]
     (tmp_path / "r1.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
-    assert fault_bench._bad_commands(tmp_path) == (2, 4)
+    assert fault_bench.bad_wheel_setpoints(tmp_path) == (2, 4)
     (tmp_path / "r1.jsonl").write_text("")
     with pytest.raises(FleetError, match="no wheel commands"):
-        fault_bench._bad_commands(tmp_path)
+        fault_bench.bad_wheel_setpoints(tmp_path)
 
 
 def test_the_command_injects_every_fault_and_prints_the_record(tmp_path):

@@ -264,3 +264,28 @@ def test_a_clock_offset_names_a_robot_of_the_scenario_and_runs_in_real_time_only
         _clock_offsets_of(scenario, DistributedOptions(clock_offsets=(("r9", 0.2),)))
     with pytest.raises(FleetError, match="real time only"):
         _clock_offsets_of(scenario, DistributedOptions(clock_offsets=(("r2", 0.2),), speedup=None))
+
+
+@pytest.mark.parametrize(
+    "argv, complaint",
+    [
+        (["bench", "links", "--profiles", "wlan-good,wlan-bad"], "wlan-bad"),
+        (["bench", "links", "--transports", "tcp,carrier-pigeon"], "unknown transport"),
+        (["bench", "links", "--transports", ","], "each need one name at least"),
+        (["bench", "links", "--duration-s", "0"], "--duration-s must be more than 0"),
+        (["bench", "links", "--estop-rounds", "-1"], "--estop-rounds must be 0 or more"),
+        (["bench", "links", "--handover-only", "--handover-at-s", "0"], "needs a handover"),
+        (["bench", "links", "--scenario", "paper-case-9"], "paper-case-9"),
+        (["sim", "paper-exp-1", "--distributed", "--estop-rounds", "-2"], "0 or more, not -2"),
+        (["sim", "paper-exp-1", "--distributed", "--link-transport", "quic"], "--link-profile"),
+    ],
+)
+def test_a_bad_links_run_is_refused_before_anything_starts(argv, complaint, tmp_path, capsys):
+    """Each run of `fleet bench links` takes a minute: a wrong name or figure anywhere in
+    its arguments is said at once, in one line, with no traceback (and so for `fleet sim`'s
+    link options), whether or not this machine can emulate links."""
+    if argv[0] == "sim":
+        argv = [*argv, "--out", str(tmp_path / "out")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert complaint in err and "Traceback" not in err, err

@@ -156,6 +156,8 @@ def run_distributed(
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
     backends = _backends_of(scenario, options)
+    if options.estop_rounds < 0:
+        raise FleetError(f"--estop-rounds must be 0 or more, not {options.estop_rounds}")
     if options.estop_rounds and options.lockstep:
         raise FleetError("--estop-rounds measures wall time: real time only (give --speedup 1)")
     estops = None
@@ -191,15 +193,16 @@ def run_distributed(
     with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
         router = options.router
         endpoints = [router] if router is not None else []
+        quic_certs: Path | None = None
         if links is not None:
             # closed after the children: the ChildGroup's exit stops them first
             link_stack.callback(links.close)
             links.start()
             router_args += [a for endpoint in links.listen("a") for a in ("--listen", endpoint)]
-            if links.transport == "quic":
-                certs = out_dir / "certs"
-                _make_certs(certs, options.fleet_id, ring, tuple(links.ground_addresses()))
-                router_args += ["--quic-certs", str(certs)]
+            if links.transport == "quic":  # the routers' certificate for the links
+                quic_certs = out_dir / "certs"
+                _make_certs(quic_certs, options.fleet_id, ring, tuple(links.ground_addresses()))
+                router_args += ["--quic-certs", str(quic_certs)]
         if router is None:  # on a port of its own choosing: nothing can take it first
             endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
@@ -212,8 +215,8 @@ def run_distributed(
             # between their clients as one
             cell_b = ["router", "--connect", router, *(a for e in links.listen("b")
                                                        for a in ("--listen", e))]  # fmt: skip
-            if links.transport == "quic":
-                cell_b += ["--quic-certs", str(certs)]
+            if quic_certs is not None:
+                cell_b += ["--quic-certs", str(quic_certs)]
             by_cell["b"] = children.start(
                 "router-b", command("ground_station.cli", *cell_b)
             ).wait_for_endpoints(START_TIMEOUT_S)
@@ -253,7 +256,7 @@ def run_distributed(
                     "--config", str(config_path), "--fleet-id", options.fleet_id,
                     *secure_args]  # fmt: skip
             own = None if links is None else links.client_config(
-                robot_routers, certs / "ca.pem" if certs is not None else None
+                robot_routers, None if quic_certs is None else quic_certs / "ca.pem"
             )  # fmt: skip
             if own is not None:
                 own_path = out_dir / f"{robot_id}-zenoh.json5"

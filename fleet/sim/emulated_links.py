@@ -27,6 +27,7 @@ from typing import Any
 
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.router_link import ROUTER_BACK
 from fleet.scenario import LinkEventConfig, Scenario
 from fleet.sim import link_hosts
 from fleet.sim.link_emulator import LinkEmulator, write_spec
@@ -36,6 +37,12 @@ from fleet.zenoh_config import client_config_dict
 TRANSPORTS = defaults.LINK_TRANSPORTS
 # a udp endpoint's metadata: reliable streams and a best-effort lane in one link
 UDP_MIXED = "?rel=1;mixed_rel=1"
+
+
+def _checked_transport(transport: str) -> str:
+    if transport not in TRANSPORTS:
+        raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
+    return transport
 
 
 def wanted(scenario: Scenario, link_profile: str | None) -> bool:
@@ -61,9 +68,7 @@ class EmulatedLinks:
         self.ring = ring
         self.out_dir = out_dir
         self.seed = seed
-        if transport not in TRANSPORTS:
-            raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
-        self.transport = transport
+        self.transport = _checked_transport(transport)
         # two WLAN cells: each robot's first link goes to the cell it starts in, a mover's
         # second to the other (cut until it moves there)
         self.first_cell = {r: robot.cell for r, robot in zip(ring, scenario.robots, strict=True)}
@@ -82,7 +87,7 @@ class EmulatedLinks:
         )
         links = []
         for spec in hosts.link_specs():
-            profile = self.profiles[spec["robot_id"].split("@")[0]]
+            profile = self.profiles[hosts.robot_of_link(spec["robot_id"])]
             links.append(spec | {"up": profile, "down": profile})
         # a mover is out of its other cell's range until it moves there
         closed = [{"at_s": 0.0, "robot_id": hosts.second_link_id(r), "cut": True}
@@ -90,10 +95,6 @@ class EmulatedLinks:
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed)
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.emulator.wait_ready()
-
-    @property
-    def _protocols(self) -> tuple[str, ...]:
-        return {"tcp": ("tcp",), "quic": ("quic",), "udp": ("udp",)}[self.transport]
 
     def _links_to(self, cell: str) -> list[tuple[str, bool]]:
         """The links (robot, second?) whose ground end is in `cell`."""
@@ -108,14 +109,14 @@ class EmulatedLinks:
         return [self.hosts.ground_ip(r, second) for c in cells for r, second in self._links_to(c)]
 
     def listen(self, cell: str = "a") -> list[str]:
-        """`cell`'s router's extra endpoints: on each robot's link to that cell, one per
-        protocol of the transport, on ports it picks."""
-        return [f"{p}/{ip}:0{self._metadata(p)}" for ip in self.ground_addresses(cell)
-                for p in self._protocols]  # fmt: skip
+        """`cell`'s router's extra endpoints: one on each robot's link to that cell, over
+        the transport, on a port it picks."""
+        return [f"{self.transport}/{ip}:0{self._metadata}" for ip in self.ground_addresses(cell)]
 
-    @staticmethod
-    def _metadata(protocol: str) -> str:
-        return UDP_MIXED if protocol == "udp" else ""
+    @property
+    def _metadata(self) -> str:
+        """What the transport's endpoints carry after the address."""
+        return UDP_MIXED if self.transport == "udp" else ""
 
     def endpoints(self, robot_id: str, by_cell: dict[str, list[str]]) -> list[str]:
         """Of the routers' endpoints (each cell's router's), those on `robot_id`'s links
@@ -129,14 +130,13 @@ class EmulatedLinks:
         mine = []
         for cell, second in links:
             ip, endpoints = self.hosts.ground_ip(robot_id, second), by_cell.get(cell, [])
-            for protocol in self._protocols:
-                found = [e for e in endpoints if e.startswith(f"{protocol}/{ip}:")]
-                if not found:
-                    raise FleetError(
-                        f"the router does not listen on {protocol} on {robot_id}'s link "
-                        f"({ip}): {endpoints}"
-                    )
-                mine.append(found[0].split("?", 1)[0] + self._metadata(protocol))
+            found = [e for e in endpoints if e.startswith(f"{self.transport}/{ip}:")]
+            if not found:
+                raise FleetError(
+                    f"the router does not listen on {self.transport} on {robot_id}'s link "
+                    f"({ip}): {endpoints}"
+                )
+            mine.append(found[0].split("?", 1)[0] + self._metadata)
         return mine
 
     def client_config(self, endpoints: list[str], ca: Path | None) -> dict[str, Any] | None:
@@ -192,7 +192,7 @@ class EmulatedLinks:
         for robot_id in self.ring:
             log = self.out_dir / "logs" / f"{robot_id}.log"
             text = log.read_text(errors="replace") if log.is_file() else ""
-            back[robot_id] = text.count("router back at")
+            back[robot_id] = text.count(ROUTER_BACK)
         self.at_run_end = {"counts": counts, "router_back": back}
 
     def stop(self) -> dict[str, Any]:
@@ -219,8 +219,7 @@ def emulated_links(
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
-    if transport not in TRANSPORTS:
-        raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
+    _checked_transport(transport)
     if not wanted(scenario, link_profile):
         if transport != "tcp":
             raise FleetError(

@@ -331,7 +331,7 @@ def fleet_part(
         {*dead, *(n for n, code in codes.items() if n not in on_purpose and code != 0)}
     )
     result["crashed"] = crashed
-    result["bad_wheel_commands"], result["wheel_setpoints"] = _bad_commands(out / "firmware")
+    result["bad_wheel_commands"], result["wheel_setpoints"] = bad_wheel_setpoints(out / "firmware")
     return result
 
 
@@ -351,8 +351,9 @@ def _fuzz(router: str, ring: list[str], seconds: float, hz: float) -> dict[str, 
     return {"sent": sent, "kinds": len(cases)}
 
 
-def _bad_commands(records: Path) -> tuple[int, int]:
-    """(non-finite or over-limit wheel setpoints, all setpoints) in the firmware records."""
+def bad_wheel_setpoints(records: Path) -> tuple[int, int]:
+    """(non-finite or over-limit wheel setpoints, all setpoints) in the firmware records
+    (what no robot may ever be sent); FleetError if they hold no wheel command at all."""
     limit = defaults.MAX_WHEEL_SPEED_RAD_S
     bad = total = 0
     for path in sorted(records.glob("*.jsonl")):

@@ -28,6 +28,7 @@ from typing import Any
 from fleet.sim import netns
 
 TUN_PATH = "/dev/net/tun"
+SECOND_LINK = "@2"  # a robot's second link is `<robot>@2` in the emulator's spec
 
 
 def missing() -> str | None:
@@ -92,7 +93,12 @@ class LinkHosts:
     @staticmethod
     def second_link_id(robot_id: str) -> str:
         """The emulator's name for `robot_id`'s second link."""
-        return f"{robot_id}@2"
+        return f"{robot_id}{SECOND_LINK}"
+
+    @staticmethod
+    def robot_of_link(link_id: str) -> str:
+        """The robot a link of the emulator's spec belongs to (its first or second)."""
+        return link_id.removesuffix(SECOND_LINK)
 
     def namespace_names(self) -> list[str]:
         """Every namespace of this set, the ground's first."""

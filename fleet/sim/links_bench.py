@@ -19,8 +19,9 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
 - `bytes_per_s_per_robot`: bytes into each robot's link, both directions, per second;
 - `reconnects`: the agents' sessions that lost their router and found it again;
   (everything but the e-stops is of the run's formation part, before them)
-- `wheel_commands`, `bad_wheel_commands`: the wheel-speed commands the simulated
-  firmware decoded, and those of them not finite or beyond its wheel-speed limit.
+- `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
+  decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
+  faults` counts them).
 
 Then the handover (`handover_s`, `handover`): the same scenario over two WLAN cells, cell
 a's router (the ground station's) meshed with cell b's; the last two robots start in
@@ -48,6 +49,7 @@ from typing import Any
 
 from fleet import defaults
 from fleet.errors import FleetError
+from fleet.sim.fault_bench import bad_wheel_setpoints
 from fleet.sim.quantile import nearest_rank
 
 PROFILES = ("wlan-good", "wlan-busy", "wlan-poor")
@@ -86,11 +88,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    profiles = [p for p in args.profiles.split(",") if p]
-    transports = [t for t in args.transports.split(",") if t]
-    unknown = [t for t in transports if t not in defaults.LINK_TRANSPORTS]
-    if unknown:
-        raise FleetError(f"unknown transport {unknown[0]!r}: {', '.join(defaults.LINK_TRANSPORTS)}")
+    profiles, transports = _checked(args)
     with tempfile.TemporaryDirectory(prefix="fleet-bench-links-") as scratch:
         root = args.keep or Path(scratch)
         rows = [] if args.handover_only else [
@@ -102,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         handover = None
         if args.handover_at_s > 0:
             handover = measure_handover(
-                args.scenario, profiles[0] if profiles else "wlan-good", transports[0],
+                args.scenario, profiles[0], transports[0],
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
                 estop_rounds=args.estop_rounds if args.handover_only else 0,
             )  # fmt: skip
@@ -116,6 +114,48 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
+    """The profiles and transports asked for; FleetError for anything wrong, before the
+    first run (each takes a minute)."""
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.link_model import load_profile
+
+    profiles = [p for p in args.profiles.split(",") if p]
+    transports = [t for t in args.transports.split(",") if t]
+    if not profiles or not transports:
+        raise FleetError("--profiles and --transports each need one name at least")
+    for profile in profiles:
+        load_profile(profile)  # an unknown name or a bad file, said now
+    unknown = [t for t in transports if t not in defaults.LINK_TRANSPORTS]
+    if unknown:
+        raise FleetError(f"unknown transport {unknown[0]!r}: {', '.join(defaults.LINK_TRANSPORTS)}")
+    if not args.duration_s > 0:
+        raise FleetError(f"--duration-s must be more than 0, not {args.duration_s:g}")
+    if args.estop_rounds < 0:
+        raise FleetError(f"--estop-rounds must be 0 or more, not {args.estop_rounds}")
+    if not args.handover_at_s >= 0:
+        raise FleetError(f"--handover-at-s must be 0 or more, not {args.handover_at_s:g}")
+    if args.handover_only and args.handover_at_s == 0:
+        raise FleetError("--handover-only needs a handover: --handover-at-s S, S > 0")
+    load_scenario(args.scenario)  # an unknown scenario, said now
+    return profiles, transports
+
+
+def _with(scenario: Any, **changes: Any) -> Any:
+    """`scenario` with `changes`, checked as a scenario file is."""
+    return type(scenario).model_validate({**scenario.model_dump(), **changes})
+
+
+def _formation_states(out_dir: Path, duration_s: float) -> tuple[float, list[Any]]:
+    """The run's t0 and its robots' states up to its end (not the e-stops after it)."""
+    from fleet.recording import read_recording
+
+    recording = read_recording(out_dir / "run.mcap")
+    t0_s = recording["Mission"][-1].message.t0_s
+    end_s = t0_s + duration_s
+    return t0_s, [r.message for r in recording["RobotState"] if r.message.stamp_s <= end_s]
+
+
 def measure(
     scenario_name: str, profile: str, transport: str, duration_s: float, estop_rounds: int,
     out_dir: Path, seed: int = 0,
@@ -125,7 +165,7 @@ def measure(
     from fleet.scenario_files import load_scenario
     from fleet.sim.distributed import DistributedOptions
 
-    scenario = load_scenario(scenario_name).model_copy(update={"duration_s": duration_s})
+    scenario = _with(load_scenario(scenario_name), duration_s=duration_s)
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
@@ -156,13 +196,11 @@ def two_cells(scenario: Any, handover_at_s: float, duration_s: float) -> Any:
     if n < 3:
         raise FleetError(f"a handover run needs 3 robots or more, not {n}")
     in_b = 2 if n >= 5 else 1
-    robots = [r.model_copy(update={"cell": "b" if k >= n - in_b else "a"})
+    robots = [{**r.model_dump(), "cell": "b" if k >= n - in_b else "a"}
               for k, r in enumerate(scenario.robots)]  # fmt: skip
     mover = f"r{(n - in_b + 1) // 2 + 1}"
     event = LinkEventConfig(at_s=handover_at_s, robot_id=mover, handover="b")
-    return scenario.model_copy(
-        update={"robots": robots, "link_events": [event], "duration_s": duration_s}
-    )
+    return _with(scenario, robots=robots, link_events=[event.model_dump()], duration_s=duration_s)
 
 
 def measure_handover(
@@ -194,15 +232,12 @@ def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
     """The first handover of a two-cell run, from its recording."""
     import numpy as np
 
-    from fleet.recording import read_recording
     from fleet.sim.fleet_run import errors_and_trace, load_fleet_run
 
     event = next(e for e in scenario.link_events if e.handover is not None)
     run = load_fleet_run(out_dir / "run.mcap", until_s=scenario.duration_s)
-    t0_s, dt_s, ring = run.mission.t0_s, run.dt_s, run.mission.ring
-    end_s = t0_s + scenario.duration_s  # the run's formation part, not e-stops after it
-    states = [r.message for r in read_recording(out_dir / "run.mcap")["RobotState"]
-              if r.message.stamp_s <= end_s]  # fmt: skip
+    dt_s, ring = run.dt_s, run.mission.ring
+    t0_s, states = _formation_states(out_dir, scenario.duration_s)
     heard = sorted(s.stamp_s - t0_s for s in states if s.robot_id == event.robot_id)
     # its outage: from the cut to the first state after a gap of more than three ticks
     since = [event.at_s, *(t for t in heard if t > event.at_s)]
@@ -213,7 +248,7 @@ def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
     until_s = (back_s if back_s is not None else scenario.duration_s) + 5.0
     window = (run.t_s >= event.at_s) & (run.t_s <= until_s)
     last = {s.robot_id: s for s in sorted(states, key=lambda s: s.stamp_s)}
-    fronts = {r: ring[k - 1] for k, r in enumerate(ring) if k > 0}
+    fronts = _fronts(ring)
     return {
         "robot_id": event.robot_id,
         "at_s": event.at_s,
@@ -236,14 +271,10 @@ def _nanmax(values: Any) -> float | None:
 def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]:
     """The figures of a run's summary and folder."""
     from fleet.mission import mission_from_scenario
-    from fleet.recording import read_recording
+    from fleet.sim.link_hosts import LinkHosts
 
     mission = mission_from_scenario(scenario, 0.0)
-    recording = read_recording(out_dir / "run.mcap")
-    # the formation part of the run, not the e-stops after it
-    t0_s = recording["Mission"][-1].message.t0_s
-    end_s = t0_s + scenario.duration_s
-    states = [r.message for r in recording["RobotState"] if r.message.stamp_s <= end_s]
+    _, states = _formation_states(out_dir, scenario.duration_s)
     ages_ms = [1000.0 * s.target_age_s for s in states
                if s.mode == "running" and s.target_age_s is not None]  # fmt: skip
     links = summary["links"]
@@ -252,12 +283,13 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     wall_s = summary["sim_wall_time_s"] or scenario.duration_s
     by_robot: dict[str, float] = {}  # a robot's links (two for one that moves between cells)
     for link, c in counts.items():
-        robot_id = link.split("@")[0]
+        robot_id = LinkHosts.robot_of_link(link)
         both = c["up"]["bytes_in"] + c["down"]["bytes_in"]
         by_robot[robot_id] = by_robot.get(robot_id, 0.0) + both
     per_robot = [total / wall_s for total in by_robot.values()]
     estops = summary.get("estops") or {}
     truth = summary["truth_final"]
+    bad, setpoints = bad_wheel_setpoints(out_dir / "firmware")
     return {
         "profile": next(iter(links["profiles"].values())),
         "transport": links.get("transport", "tcp"),
@@ -273,34 +305,15 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "estop_missed": len(estops.get("missing", [])),
         "bytes_per_s_per_robot": sum(per_robot) / len(per_robot) if per_robot else None,
         "reconnects": sum((at_end.get("router_back") or {}).values()),
-        **wheel_commands(out_dir / "firmware", mission.ring),
+        "bad_wheel_commands": bad,
+        "wheel_setpoints": setpoints,
     }
-
-
-def wheel_commands(records: Path, ring: list[str]) -> dict[str, int]:
-    """How many wheel-speed commands the simulated firmware decoded, and how many of
-    them were not finite or beyond its limit (what no robot may ever be sent)."""
-    import math
-
-    total = bad = 0
-    for robot_id in ring:
-        path = records / f"{robot_id}.jsonl"
-        for line in path.read_text().splitlines() if path.is_file() else ():
-            record = json.loads(line)
-            if record.get("type") != "SetWheelSpeeds":
-                continue
-            total += 1
-            speeds = (record["left_rad_s"], record["right_rad_s"])
-            if not all(math.isfinite(v) and abs(v) <= defaults.MAX_WHEEL_SPEED_RAD_S
-                       for v in speeds):  # fmt: skip
-                bad += 1
-    return {"wheel_commands": total, "bad_wheel_commands": bad}
 
 
 def stale_s(states: list[Any], mission: Any) -> dict[str, float]:
     """Per robot, the seconds it went without fresh inputs (the module's docstring)."""
     ring = mission.ring
-    fronts = {robot_id: ring[k - 1] for k, robot_id in enumerate(ring)}
+    fronts = _fronts(ring)
     out: dict[str, float] = {}
     for robot_id in ring:
         mine = sorted((s for s in states if s.robot_id == robot_id), key=lambda s: s.stamp_s)
@@ -311,10 +324,16 @@ def stale_s(states: list[Any], mission: Any) -> dict[str, float]:
                 total_s += gap_s  # the robot itself went unheard
             elif a.mode == "waiting" and (a.reason.startswith("target") or a.reason == "no target"):
                 total_s += gap_s
-            elif a.mode == "running" and robot_id != ring[0] and a.front_id != fronts[robot_id]:
+            elif a.mode == "running" and a.front_id != fronts.get(robot_id):
                 total_s += gap_s  # followed another robot: its front went stale
         out[robot_id] = total_s
     return out
+
+
+def _fronts(ring: list[str]) -> dict[str, str]:
+    """Each robot's own front while the whole ring is there: the one before it (the
+    first robot follows no one)."""
+    return {robot_id: ring[k - 1] for k, robot_id in enumerate(ring) if k > 0}
 
 
 def _print(report: dict[str, Any]) -> None:
@@ -323,29 +342,22 @@ def _print(report: dict[str, Any]) -> None:
 
     table = Table(title=f"fleet bench links: {report['scenario']}, {report['duration_s']:g} s "
                         "runs on emulated WLAN links")  # fmt: skip
-    columns = [
-        ("profile", "profile", "{}"), ("transport", "transport", "{}"),
-        ("settle s", "settle_time_s", "{:.1f}"), ("truth m", "truth_final_m", "{:.3f}"),
-        ("stale s", "stale_s_max", "{:.1f}"), ("target age p50/p99 ms", None, ""),
-        ("e-stop p50/p99/max ms", None, ""), ("B/s/robot", "bytes_per_s_per_robot", "{:,.0f}"),
-        ("reconnects", "reconnects", "{}"),
-    ]  # fmt: skip
-    for title, *_ in columns:
-        table.add_column(title, justify="right")
 
-    fmt = fmt_or_dash
+    def figures(row: dict[str, Any], pattern: str, *keys: str) -> str:
+        return "/".join(fmt_or_dash(row[key], pattern) for key in keys)
+
+    columns = {
+        "profile": ("{}", "profile"), "transport": ("{}", "transport"),
+        "settle s": ("{:.1f}", "settle_time_s"), "truth m": ("{:.3f}", "truth_final_m"),
+        "stale s": ("{:.1f}", "stale_s_max"),
+        "target age p50/p99 ms": ("{:.0f}", "target_age_p50_ms", "target_age_p99_ms"),
+        "e-stop p50/p99/max ms": ("{:.0f}", "estop_p50_ms", "estop_p99_ms", "estop_max_ms"),
+        "B/s/robot": ("{:,.0f}", "bytes_per_s_per_robot"), "reconnects": ("{}", "reconnects"),
+    }  # fmt: skip
+    for title in columns:
+        table.add_column(title, justify="right")
     for r in report["links"]:
-        cells = []
-        for title, key, pattern in columns:
-            if title.startswith("target age"):
-                cells.append(f"{fmt(r['target_age_p50_ms'], '{:.0f}')}/"
-                             f"{fmt(r['target_age_p99_ms'], '{:.0f}')}")  # fmt: skip
-            elif title.startswith("e-stop"):
-                keys = ("estop_p50_ms", "estop_p99_ms", "estop_max_ms")
-                cells.append("/".join(fmt(r[k], "{:.0f}") for k in keys))
-            else:
-                cells.append(fmt(r[key], pattern))
-        table.add_row(*cells)
+        table.add_row(*(figures(r, *spec) for spec in columns.values()))
     console = Console(width=160)
     console.print(table)
     h = report.get("handover")

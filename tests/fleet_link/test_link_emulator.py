@@ -397,10 +397,10 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "profile", "transport", "settle_time_s", "truth_final_m", "truth_spacing_final_rad",
         "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
         "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
-        "wheel_commands", "bad_wheel_commands",
+        "wheel_setpoints", "bad_wheel_commands",
     }  # fmt: skip
     # every command a robot got over its lossy link was finite and within its limit
-    assert row["wheel_commands"] > 3 * 100 and row["bad_wheel_commands"] == 0
+    assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
     assert 0 < row["target_age_p50_ms"] <= row["target_age_p99_ms"]
     # r2's handover is one reconnect and its outage its stale time, more or less
