@@ -63,7 +63,7 @@ def robot_grants(keys: FleetKeys, robot_id: str) -> Grants:
     own = [keys.robot_state(robot_id), keys.truth(robot_id)]
     return {
         "put": own,
-        "sub": [keys.mission, keys.status, keys.cmd, keys.target, keys.robot_states,
+        "sub": [keys.mission, keys.status, keys.roster, keys.cmd, keys.target, keys.robot_states,
                 keys.pose_fix(robot_id), keys.clock],
         "query": [keys.mission, keys.status],
         "token": [keys.alive_robot(robot_id)],
@@ -74,8 +74,8 @@ def robot_grants(keys: FleetKeys, robot_id: str) -> Grants:
 
 
 def ground_grants(keys: FleetKeys) -> Grants:
-    published = [keys.target, keys.target_fix, keys.mission, keys.status, keys.cmd,
-                 keys.clock, keys.pose_fixes]  # fmt: skip
+    published = [keys.target, keys.target_fix, keys.mission, keys.status, keys.roster,
+                 keys.cmd, keys.clock, keys.pose_fixes]  # fmt: skip
     asked = [keys.mission, keys.mission_push, keys.status]
     return {
         "put": published,

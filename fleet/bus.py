@@ -51,6 +51,10 @@ class FleetBus:
         self._session: Any = None
         self._lock = threading.Lock()
         self.rejected: collections.Counter[str] = collections.Counter()
+        # every sample that reached validation, and its payload bytes: what the fleet's
+        # traffic costs this session (the benchmarks' received messages and bytes)
+        self.received = 0
+        self.received_bytes = 0
         self._handles: list[Any] = []
         self._publishers: dict[str, Any] = {}
         self._freshness: Freshness | None = None
@@ -157,6 +161,13 @@ class FleetBus:
                 handle.undeclare()
         self._handles.clear()
         session.close()
+
+    def forget(self, handle: Any) -> None:
+        """Undeclare one subscription of this session's before the session closes."""
+        if handle in self._handles:
+            self._handles.remove(handle)
+        with contextlib.suppress(Exception):  # already gone with a lost router
+            handle.undeclare()
 
     @property
     def session(self) -> Any:
@@ -275,7 +286,10 @@ class FleetBus:
         `fresh` (and a guard), replayed and stale ones are rejected too, and the guard
         remembers it: a second subscription of this process's to the same key must not
         ask again (it would be told the sample is a replay)."""
-        message = decode(model, sample.payload.to_bytes(), str(sample.encoding))
+        payload = sample.payload.to_bytes()
+        self.received += 1  # (a lost count under a race is a benchmark's, never a message)
+        self.received_bytes += len(payload)
+        message = decode(model, payload, str(sample.encoding))
         check_robot_key(message, key, self.keys)
         if fresh and self._freshness is not None:
             with self._lock:  # callbacks and the loop's drains validate from several threads
@@ -394,6 +408,10 @@ class MessageQueue(Generic[M]):
     def _reject(self, err: MessageRejectedError) -> None:
         self.rejected += 1
         self._bus.count_rejection(err.kind)
+
+    def close(self) -> None:
+        """Undeclare the subscription: nothing more arrives (what had is dropped)."""
+        self._bus.forget(self._subscriber)
 
     def drain(self) -> list[tuple[str, M]]:
         """Every sample that arrived since the last drain, valid ones only, oldest first."""

@@ -132,6 +132,13 @@ LOOP_HZ = 50.0  # the agent's control loop
 TARGET_HZ = 50.0  # the ground station's target state
 TARGET_TIMEOUT_S = 0.5  # a target older than this stops the robot (mode `waiting`)
 STATE_TIMEOUT_S = 0.5  # a neighbour's state older than this is ignored
+# The roster: every agent's newest state in brief, from the ground station, so that an
+# agent hears at full rate only the robots that matter to it now (fleet.roster)
+ROSTER_HZ = 10.0
+ROSTER_MEMORY_S = 5.0  # an agent not heard for this long leaves the roster
+# how late a roster's news can be, besides its period: transit, the full-rate
+# subscription's set-up (the watch radius covers what robots close in this time)
+ROSTER_SLACK_S = 0.1
 # a message stamped further than this from the receiver's clock is dropped as stale
 # (real time only; an e-stop never is): clocks synchronised by chrony agree to milliseconds
 STAMP_WINDOW_S = 5.0

@@ -11,6 +11,7 @@ reserved for the infrastructure and refused as robot ids.
     fleet/<fleet>/ground/mission            Mission: published on change, and a queryable
     fleet/<fleet>/ground/mission_push       queryable: hand a new mission to the ground station
     fleet/<fleet>/ground/status             FleetStatus: published on change, and a queryable
+    fleet/<fleet>/ground/roster             FleetRoster at the status's roster_hz
     fleet/<fleet>/ground/cmd                Command (start, stop, estop, clear)
     fleet/<fleet>/sim/truth/<robot>         SimTruth (simulation only)
     fleet/<fleet>/sim/clock                 SimClock, the lockstep clock's ticks
@@ -101,6 +102,10 @@ class FleetKeys:
         return f"{self.root}/ground/status"
 
     @property
+    def roster(self) -> str:
+        return f"{self.root}/ground/roster"
+
+    @property
     def cmd(self) -> str:
         return f"{self.root}/ground/cmd"
 
@@ -157,6 +162,7 @@ class FleetKeys:
             self.target_fix,
             self.mission,
             self.status,
+            self.roster,
             self.cmd,
             self.truths,
             self.clock,

@@ -16,7 +16,7 @@ import math
 import secrets
 from collections.abc import Mapping
 from types import MappingProxyType
-from typing import Annotated, Any, ClassVar, Literal, TypeVar
+from typing import Annotated, Any, ClassVar, Literal, Protocol, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -73,6 +73,37 @@ Mode = Literal["idle", "waiting", "running", "stopped", "estop", "fault"]
 FleetState = Literal["idle", "running", "stopped", "estop"]
 
 
+class _Moving(Protocol):
+    """What a robot's bias point is moved on from: a state, or its roster entry."""
+
+    stamp_s: float
+    bias_x_m: float | None
+    bias_y_m: float | None
+    theta_rad: float | None
+    v_m_s: float
+    w_rad_s: float
+
+
+def moved_bias_point(
+    heard: _Moving, t_s: float, bias_m: float, horizon_s: float
+) -> tuple[float, float] | None:
+    """Where a robot's bias point is at `t_s`, moved on by the command it was executing
+    for at most `horizon_s` (a state heard late, through a stalled link, is where the
+    robot was, not where it is); None while the robot does not know where it is. The
+    bias point b = p + d·u(θ) (Eq. 3) moves at ḃ = v·u(θ) + d·ω·u⊥(θ)."""
+    if heard.bias_x_m is None or heard.bias_y_m is None:
+        return None
+    age_s = min(max(t_s - heard.stamp_s, 0.0), horizon_s)
+    if heard.theta_rad is None or age_s == 0.0:
+        return (heard.bias_x_m, heard.bias_y_m)
+    cos_t, sin_t = math.cos(heard.theta_rad), math.sin(heard.theta_rad)
+    turn_m_s = bias_m * heard.w_rad_s
+    return (
+        heard.bias_x_m + (heard.v_m_s * cos_t - turn_m_s * sin_t) * age_s,
+        heard.bias_y_m + (heard.v_m_s * sin_t + turn_m_s * cos_t) * age_s,
+    )
+
+
 class RobotState(FleetMessage):
     """What an agent reports each tick: its estimate, its command, its health."""
 
@@ -99,23 +130,12 @@ class RobotState(FleetMessage):
     deadline_misses: Seq
     mission_id: Annotated[str, Field(max_length=64)] | None = None
     sim_tick: Seq | None = None  # the lockstep tick this state belongs to
+    # the robots it hears at full rate (fleet.roster); None: every robot, without a roster
+    full_rate_ids: Annotated[list[RobotId], Field(max_length=1000)] | None = None
 
     def bias_at(self, t_s: float, bias_m: float, horizon_s: float) -> tuple[float, float] | None:
-        """Where this robot's bias point is at `t_s`, moved on by the command it was
-        executing for at most `horizon_s` (a state heard late, through a stalled link,
-        is where the robot was, not where it is); None while the robot does not know
-        where it is. The bias point b = p + d·u(θ) (Eq. 3) moves at ḃ = v·u(θ) + d·ω·u⊥(θ)."""
-        if self.bias_x_m is None or self.bias_y_m is None:
-            return None
-        age_s = min(max(t_s - self.stamp_s, 0.0), horizon_s)
-        if self.theta_rad is None or age_s == 0.0:
-            return (self.bias_x_m, self.bias_y_m)
-        cos_t, sin_t = math.cos(self.theta_rad), math.sin(self.theta_rad)
-        turn_m_s = bias_m * self.w_rad_s
-        return (
-            self.bias_x_m + (self.v_m_s * cos_t - turn_m_s * sin_t) * age_s,
-            self.bias_y_m + (self.v_m_s * sin_t + turn_m_s * cos_t) * age_s,
-        )
+        """Where this robot's bias point is at `t_s` (`moved_bias_point`)."""
+        return moved_bias_point(self, t_s, bias_m, horizon_s)
 
 
 class TargetState(FleetMessage):
@@ -242,9 +262,53 @@ class FleetStatus(FleetMessage):
     state: FleetState
     robots: dict[RobotId, FleetState] = {}  # robots told otherwise than the fleet
     mission_id: Annotated[str, Field(max_length=64)] | None = None
+    # how often the ground station publishes the roster (None: it does not, and every
+    # agent hears every robot's full state instead)
+    roster_hz: Rate_hz | None = None
 
     def state_of(self, robot_id: str) -> FleetState:
         return self.robots.get(robot_id, self.state)
+
+
+class RosterEntry(BaseModel):
+    """One agent as the roster lists it: from its newest state the ground station heard."""
+
+    model_config = ConfigDict(strict=True, extra="ignore", allow_inf_nan=False, frozen=True)
+    robot_id: RobotId
+    session_id: SessionId  # two entries of one robot id: two agents, two robots
+    seq: Seq
+    stamp_s: Stamp_s  # the state's own stamp (the robot's clock)
+    bias_x_m: Coordinate_m | None
+    bias_y_m: Coordinate_m | None
+    theta_rad: Angle_rad | None
+    v_m_s: Speed_m_s
+    w_rad_s: Rate_rad_s
+    mode: Mode
+    sim_tick: Seq | None = None
+
+    @classmethod
+    def of(cls, state: RobotState) -> RosterEntry:
+        return cls(
+            robot_id=state.robot_id, session_id=state.session_id, seq=state.seq,
+            stamp_s=state.stamp_s, bias_x_m=state.bias_x_m, bias_y_m=state.bias_y_m,
+            theta_rad=state.theta_rad, v_m_s=state.v_m_s, w_rad_s=state.w_rad_s,
+            mode=state.mode, sim_tick=state.sim_tick,
+        )  # fmt: skip
+
+    def bias_at(self, t_s: float, bias_m: float, horizon_s: float) -> tuple[float, float] | None:
+        """Where this robot's bias point is at `t_s` (`moved_bias_point`)."""
+        return moved_bias_point(self, t_s, bias_m, horizon_s)
+
+
+class FleetRoster(FleetMessage):
+    """Every agent the ground station hears, at `FleetStatus.roster_hz`: what each agent
+    judges the ring's members alive by and picks the robots it hears at full rate from."""
+
+    key_template: ClassVar[str] = "fleet/{fleet_id}/ground/roster"
+    seq: Seq
+    stamp_s: Stamp_s
+    robots: Annotated[list[RosterEntry], Field(max_length=1000)] = []
+    sim_tick: Seq | None = None  # in lockstep: built from the states of the tick before
 
 
 class PoseFix(FleetMessage):
@@ -304,6 +368,7 @@ MESSAGE_TYPES: tuple[type[FleetMessage], ...] = (
     Mission,
     Command,
     FleetStatus,
+    FleetRoster,
     PoseFix,
     PositionFix,
     SimTruth,

@@ -5,12 +5,14 @@ publishes both on change, turns operator commands into the fleet status, and pub
 the target state at the mission's `target_hz`: from the mission's motion model, or,
 relaying a tracker's `PositionFix`es through a velocity filter. With `sim_time` it
 follows the lockstep clock and publishes one target state per tick. It listens to the
-robots' states too, and says when two agents publish as one robot id (and when that
-ends).
+robots' states too, says when two agents publish as one robot id (and when that
+ends), and publishes the roster of every agent it hears at `roster_hz` (`fleet.roster`):
+in lockstep at every roster tick, from the states of the tick before, once they are in.
 """
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -24,6 +26,7 @@ from fleet.bus import FleetBus, MessageQueue
 from fleet.freshness import Freshness
 from fleet.messages import (
     Command,
+    FleetRoster,
     FleetState,
     FleetStatus,
     MessageRejectedError,
@@ -35,6 +38,7 @@ from fleet.messages import (
     decode,
 )
 from fleet.pacing import Pacer
+from fleet.roster import build_roster, roster_every_ticks
 from fleet.sim.tick_follower import TickFollower
 from fleet.target import target_trajectory
 from ground_station.commands import ACTION_STATE
@@ -50,6 +54,7 @@ class GroundStation:
         self, bus: FleetBus, mission: Mission | None, start: bool = False,
         sim_time: bool = False, relay_fixes: bool = False, publish_target: bool = True,
         fix_key: str | None = None, stamp_window_s: float = defaults.STAMP_WINDOW_S,
+        roster_hz: float | None = defaults.ROSTER_HZ,
     ) -> None:  # fmt: skip
         self.bus = bus
         self.keys = bus.keys
@@ -61,9 +66,10 @@ class GroundStation:
         self.fix_key = fix_key or self.keys.target_fix
         self.lock = threading.Condition()
         self.mission = mission
+        self.roster_hz = roster_hz
         self.status = FleetStatus(
             seq=0, stamp_s=0.0, state="running" if start else "idle",
-            mission_id=mission.mission_id if mission else None,
+            mission_id=mission.mission_id if mission else None, roster_hz=roster_hz,
         )  # fmt: skip
         self.target_seq = 0
         self.clock = TickFollower(self.lock)
@@ -73,6 +79,11 @@ class GroundStation:
         self.agents = AgentsSeen()
         self.duplicates: dict[str, list[str]] = {}  # as last said
         self._states: MessageQueue[RobotState] | None = None
+        # each agent's newest few states, by (robot id, session id): the roster's source
+        self._recent: dict[tuple[str, str], collections.deque[RobotState]] = {}
+        self.roster_seq = 0
+        self._lockstep_ticks = 0  # the ticks it has done
+        self._next_roster_s = 0.0
 
     @property
     def clock_tick(self) -> SimClock | None:
@@ -94,6 +105,9 @@ class GroundStation:
         # an onlooker's: the view may share this session and check the same states. The
         # ring bounds the work a flood of states costs a target period (the oldest go)
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 512, fresh=False)
+        # as the target: in lockstep sent at once and in order with it, so an agent that
+        # has a tick's target has that tick's roster too
+        bus.declare_stream(keys.roster, FleetRoster, realtime=not self.sim_time)
         self.connect_target_only()
         self._set_status(self.status.state, self.status.robots)
         if self.mission is not None:
@@ -142,7 +156,7 @@ class GroundStation:
             current = self.status
             self.status = FleetStatus(
                 seq=current.seq + 1, stamp_s=self.now_s(), state=state, robots=robots,
-                mission_id=mission_id or current.mission_id,
+                mission_id=mission_id or current.mission_id, roster_hz=self.roster_hz,
             )  # fmt: skip
             status = self.status
         self.bus.publish(self.keys.status, status)
@@ -196,7 +210,14 @@ class GroundStation:
         try:
             if self.sim_time:
                 while not stop.is_set():
-                    if self.clock.next_tick(stop) is not None:
+                    tick = self.clock.next_tick(stop)
+                    if tick is not None:
+                        # and at its first tick, so one that comes back mid-run lists the
+                        # fleet before the target it sends lets the robots drive
+                        if self._roster_tick(tick):
+                            self._wait_for_states(tick)
+                            self.publish_roster(joined=self._lockstep_ticks == 0)
+                        self._lockstep_ticks += 1
                         self.publish_target()
                         self.watch_agents()
                     self.report_rejections()
@@ -205,6 +226,9 @@ class GroundStation:
             while pacer.wait(1.0 / self._target_hz(), stop):
                 self.publish_target()
                 self.watch_agents()
+                if self.roster_hz is not None and time.monotonic() >= self._next_roster_s:
+                    self._next_roster_s = time.monotonic() + 1.0 / self.roster_hz
+                    self.publish_roster()
                 self.report_rejections()
         finally:
             self.report_rejections(final=True)
@@ -218,6 +242,7 @@ class GroundStation:
         # later every period
         for _key, state in self._states.drain():
             self.agents.add(state)
+            self._remember(state)
         mission = self.mission
         timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
         now = self.agents.duplicates(self.now_s(), timeout_s)
@@ -230,6 +255,77 @@ class GroundStation:
             print(f"ground-station: robot id {robot_id} is one agent again", flush=True)
         self.duplicates = now
         return now
+
+    # --- the roster ------------------------------------------------------------------------
+    def _remember(self, state: RobotState) -> None:
+        if self.sim_time and state.sim_tick is None:
+            return  # an agent's connecting state: no tick's, so no lockstep roster's
+        heard = self._recent.get((state.robot_id, state.session_id))
+        if heard is None:
+            if len(self._recent) >= 1000:  # a flood of made-up ids cannot grow memory
+                return
+            heard = self._recent[(state.robot_id, state.session_id)] = collections.deque(maxlen=4)
+        heard.append(state)
+
+    def _roster_tick(self, tick: SimClock) -> bool:
+        if self.roster_hz is None or self._states is None:
+            return False
+        return tick.tick % roster_every_ticks(self._loop_hz(), self.roster_hz) == 0 or (
+            self._lockstep_ticks == 0
+        )
+
+    def _wait_for_states(self, tick: SimClock) -> None:
+        """Lockstep: wait (bounded) until the tick k − 1 states of every robot the clock
+        counted are in, so that tick k's roster is the same each run."""
+        previous = tick.tick - 1
+        robots = set(tick.reported) - {"ground"}
+
+        def arrived() -> bool:
+            newest: dict[str, int] = {}
+            for (robot_id, _session), heard in self._recent.items():
+                newest[robot_id] = max(newest.get(robot_id, -1), heard[-1].sim_tick or 0)
+            return all(newest.get(robot_id, -1) >= previous for robot_id in robots)
+
+        deadline_s = time.monotonic() + defaults.LOCKSTEP_INPUT_WAIT_S
+        self.watch_agents()
+        while not arrived() and time.monotonic() < deadline_s:
+            time.sleep(0.0002)
+            self.watch_agents()
+
+    def roster_now(self, joined: bool = False) -> FleetRoster:
+        """The roster of every agent heard within ROSTER_MEMORY_S; in lockstep tick k,
+        from each agent's newest state of a tick before k. `joined`: the first of a
+        station that joined a running fleet, which may have heard an agent's tick-k
+        state alone: that stands in (a restart mid-run is not reproducible anyway)."""
+        now_s = self.now_s()
+        tick = self.clock_tick
+        sim_tick = tick.tick if self.sim_time and tick is not None else None
+        newest = []
+        for key, heard in list(self._recent.items()):
+            if now_s - heard[-1].stamp_s > defaults.ROSTER_MEMORY_S:
+                del self._recent[key]  # an agent gone (or restarted: a new session)
+                continue
+            for state in reversed(heard):
+                if sim_tick is None or (state.sim_tick or 0) < sim_tick:
+                    newest.append(state)
+                    break
+            else:
+                if joined and sim_tick:
+                    newest.append(heard[0])
+        return build_roster(newest, now_s, self.roster_seq, sim_tick)
+
+    def publish_roster(self, joined: bool = False) -> None:
+        if self._states is None:
+            return  # a station that only publishes the target lists no one
+        roster = self.roster_now(joined)
+        self.roster_seq += 1
+        try:
+            self.bus.publish(self.keys.roster, roster)
+        except Exception as err:  # a closed session at shutdown
+            _log.warning("could not publish the roster: %s", err)
+
+    def _loop_hz(self) -> float:
+        return self.mission.loop_hz if self.mission else defaults.LOOP_HZ
 
     def report_rejections(self, final: bool = False) -> None:
         """Say (stdout) how many malformed, replayed or stale messages this process's

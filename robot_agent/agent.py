@@ -35,15 +35,24 @@ from fleet.freshness import Freshness
 from fleet.messages import (
     PROCESS_SESSION_ID,
     Command,
+    FleetRoster,
     FleetStatus,
     Mission,
     PoseFix,
     RobotState,
+    RosterEntry,
     SimClock,
     SimTruth,
     TargetState,
 )
 from fleet.pacing import Pacer
+from fleet.roster import (
+    bias_speed_max_m_s,
+    full_rate_ids,
+    newest_entries,
+    roster_every_ticks,
+    watch_radius_m,
+)
 from fleet.sim.tick_follower import TickFollower
 from robot_agent.config import RobotAgentConfig
 from robot_agent.core import AgentCore, TickResult, within_fleet
@@ -54,7 +63,7 @@ from robot_agent.say import Say
 from robot_agent.stats import AgentStats
 
 _log = logging.getLogger(__name__)
-M = TypeVar("M", RobotState, TargetState)
+M = TypeVar("M", RobotState, TargetState, FleetRoster)
 
 
 @dataclass
@@ -133,12 +142,19 @@ class RobotAgent:
         # tick-k message may arrive before this agent's tick k, which must use tick k − 1
         self.neighbours: dict[str, collections.deque[RobotState]] = {}
         self.targets: collections.deque[TargetState] = collections.deque(maxlen=4)
+        self.rosters: collections.deque[FleetRoster] = collections.deque(maxlen=4)
         self.pose_fixes: collections.deque[PoseFix] = collections.deque(maxlen=64)
         self.present: set[str] = set()  # robots whose liveliness token is there (real time)
         self.telemetry: collections.deque[tuple[Telemetry, float]] = collections.deque(maxlen=1024)
         self.clock = TickFollower(self.lock)
         self.target_queue: MessageQueue[TargetState] | None = None
+        # every robot's state (without a roster), or those heard at full rate: robot id
+        # → (queue, the first tick whose state it takes: in lockstep the tick after the
+        # one that subscribed, the first the subscription is sure to have caught)
         self.state_queue: MessageQueue[RobotState] | None = None
+        self.full_rate: dict[str, tuple[MessageQueue[RobotState], int]] = {}
+        self.roster_queue: MessageQueue[FleetRoster] | None = None
+        self.scoped = False  # it goes by the roster (else it hears every robot's state)
         self.fix_queue: MessageQueue[PoseFix] | None = None
         # states on this robot's own key from another agent: a duplicate robot id
         self.self_queue: MessageQueue[RobotState] | None = None
@@ -233,10 +249,88 @@ class RobotAgent:
         keys, bus = self.keys, self.bus
         self.target_queue = bus.subscribe_queue(keys.target, TargetState, 256)
         own = keys.robot_state(self.robot_id)
+        self.roster_queue = bus.subscribe_queue(keys.roster, FleetRoster, 16)
+        # every robot's state until the loop goes by a roster (`_choose_hearing`)
         self.state_queue = bus.subscribe_queue(keys.robot_states, RobotState, 1024, own)
         self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
         # its own key, from other sessions only: empty unless another agent has its id
         self.self_queue = bus.subscribe_queue(own, RobotState, 16, remote_only=True)
+
+    # --- whom it hears at full rate (fleet.roster) -----------------------------------------
+    def _roster_hz(self) -> float | None:
+        status = self.inbox.status
+        return None if status is None else status.roster_hz
+
+    def _roster_due(self) -> bool:
+        """Whether it goes by the roster: the fleet status says one is published and, in
+        real time, one has been heard within the state timeout (else the ground station
+        is away, and every robot's state is heard as without a roster)."""
+        if self._roster_hz() is None:
+            return False
+        if self.sim_time:
+            return True
+        newest = self.rosters[-1] if self.rosters else None
+        return newest is not None and abs(self.now_s() - newest.stamp_s) <= self._state_timeout_s()
+
+    def _state_timeout_s(self) -> float:
+        mission = self.inbox.mission
+        return mission.state_timeout_s if mission is not None else defaults.STATE_TIMEOUT_S
+
+    def _choose_hearing(self) -> None:
+        """Every robot's state, or the roster and those at full rate (in the loop's thread;
+        in lockstep before a tick takes its inputs, so what it takes is the same each run)."""
+        if self.roster_queue is None:
+            return  # not connected yet
+        scoped = self._roster_due()
+        if scoped and not self.scoped:
+            if self.state_queue is not None:
+                self.state_queue.close()
+                self.state_queue = None
+            with self.lock:
+                self.neighbours.clear()  # from now on only what is heard at full rate
+        elif not scoped and self.scoped:
+            for queue, _since in self.full_rate.values():
+                queue.close()
+            self.full_rate.clear()
+        if not scoped and self.state_queue is None:
+            own = self.keys.robot_state(self.robot_id)
+            self.state_queue = self.bus.subscribe_queue(
+                self.keys.robot_states, RobotState, 1024, own
+            )
+        self.scoped = scoped
+
+    def _rescope(
+        self, result: TickResult, entries: dict[str, RosterEntry] | None, now_s: float,
+        sim_tick: int | None,
+    ) -> None:  # fmt: skip
+        """After a tick: hear at full rate its predecessor and the robots within the watch
+        radius (`fleet.roster.full_rate_ids`), subscribing before this tick's state goes
+        out: in lockstep, every state of the next tick on is then sure to come."""
+        ctx = self.core.context
+        roster_hz = self._roster_hz()
+        if entries is None or ctx is None or roster_hz is None or not self.scoped:
+            return
+        gains = ctx.gains
+        speed_m_s = bias_speed_max_m_s(
+            self.core.geometry, self.motor.max_wheel_speed_rad_s, gains.bias_m
+        )
+        radius_m = watch_radius_m(gains.rho0_m, speed_m_s, roster_hz)
+        wanted = full_rate_ids(
+            result.bias_m, entries, now_s, gains.bias_m, ctx.mission.state_timeout_s,
+            radius_m, result.front_id, self.full_rate,
+        )  # fmt: skip
+        for robot_id in sorted(set(self.full_rate) - wanted):
+            queue, _since = self.full_rate.pop(robot_id)
+            queue.close()
+            with self.lock:
+                self.neighbours.pop(robot_id, None)
+        since_tick = 0 if sim_tick is None else sim_tick + 1
+        for robot_id in sorted(wanted - set(self.full_rate)):
+            if len(self.full_rate) >= _NEIGHBOURS_MAX:
+                break
+            key = self.keys.robot_state(robot_id)
+            queue = self.bus.subscribe_queue(key, RobotState, 16)
+            self.full_rate[robot_id] = (queue, since_tick)
 
     def _on_mission(self, key: str, mission: Mission) -> None:
         with self.lock:
@@ -279,12 +373,22 @@ class RobotAgent:
 
     def _drain_streams(self) -> None:
         """Take what arrived on the streamed keys (in the loop's thread)."""
-        if self.target_queue is None or self.state_queue is None or self.fix_queue is None:
+        if self.target_queue is None or self.fix_queue is None:
             return  # not connected yet
         for key, target in self.target_queue.drain():
             self._on_target(key, target)
-        for key, state in self.state_queue.drain():
-            self._on_state(key, state)
+        if self.state_queue is not None:
+            for key, state in self.state_queue.drain():
+                self._on_state(key, state)
+        for queue, since_tick in self.full_rate.values():
+            for key, state in queue.drain():
+                if self.sim_time and (state.sim_tick or 0) < since_tick:
+                    continue  # caught by chance: a lockstep run takes what is sure to come
+                self._on_state(key, state)
+        if self.roster_queue is not None:
+            for _key, roster in self.roster_queue.drain():
+                with self.lock:
+                    self.rosters.append(roster)
         for key, fix in self.fix_queue.drain():
             self._on_pose_fix(key, fix)
         if self.self_queue is not None:
@@ -410,6 +514,7 @@ class RobotAgent:
             tick = self.clock.next_tick(stop)
             if tick is None:
                 continue
+            self._choose_hearing()
             if last_tick is None or tick.tick == last_tick + 1:
                 self._wait_for_previous_tick(tick)
             # else this agent was away (frozen, cut off): what the others sent for the
@@ -423,6 +528,12 @@ class RobotAgent:
     def _wait_for_previous_tick(self, tick: SimClock) -> None:
         """Wait (bounded) until the tick k − 1 messages of everyone the clock counted are in."""
         previous = tick.tick - 1
+        scoped = self.scoped
+        roster_hz = self._roster_hz()
+        roster_tick = (
+            scoped and roster_hz is not None
+            and previous % roster_every_ticks(self._loop_hz(), roster_hz) == 0
+        )  # fmt: skip
 
         def arrived() -> bool:
             fix_s = tick.pose_fix_stamp_s
@@ -435,7 +546,14 @@ class RobotAgent:
                     target = self.targets[-1] if self.targets else None
                     if target is None or target.sim_tick is None or target.sim_tick < previous:
                         return False
+                    roster = self.rosters[-1] if self.rosters else None
+                    if roster_tick and (roster is None or (roster.sim_tick or 0) < previous):
+                        return False
                     continue
+                if scoped:
+                    heard = self.full_rate.get(participant)
+                    if heard is None or heard[1] > previous:
+                        continue  # not heard at full rate, or not yet for sure
                 history = self.neighbours.get(participant)
                 state = history[-1] if history else None
                 if state is None or state.sim_tick is None or state.sim_tick < previous:
@@ -461,10 +579,14 @@ class RobotAgent:
 
     # --- one tick -------------------------------------------------------------------------
     def tick(self, sim_tick: int | None) -> TickResult:
+        if not self.ticks:
+            self.stats.loop_started(self.bus.received, self.bus.received_bytes)
         started = time.perf_counter()
         started_cpu = time.thread_time()
         simulated_cpu_before_s = self.motor.simulated_cpu_s
         self._drain_streams()
+        if not self.sim_time:
+            self._choose_hearing()
         self.check_clock()
         self.motor.poll()
         estimator = self.estimator
@@ -494,13 +616,23 @@ class RobotAgent:
                 state = _as_of(history, sim_tick)
                 if state is not None:
                     neighbours[robot_id] = state
-            # the other robots of a duplicate id: repellers too
-            also_there = [
-                other for robot_id in self.agents.shared
-                for other in self.agents.by_id[robot_id].values()
-                if robot_id not in neighbours
-                or other.session_id != neighbours[robot_id].session_id
-            ]  # fmt: skip
+            roster = _as_of(self.rosters, sim_tick) if self.scoped else None
+            entries: dict[str, RosterEntry] | None = None
+            also_there: list[RobotState | RosterEntry]
+            if roster is not None:
+                # the other robots of a duplicate id, as the roster lists them
+                entries, further = newest_entries(roster, self.robot_id)
+                also_there = list(further)
+            elif self.scoped:
+                entries, also_there = {}, []  # no roster yet: nobody else known
+            else:
+                # the other robots of a duplicate id: repellers too
+                also_there = [
+                    other for robot_id in self.agents.shared
+                    for other in self.agents.by_id[robot_id].values()
+                    if robot_id not in neighbours
+                    or other.session_id != neighbours[robot_id].session_id
+                ]  # fmt: skip
         # now, after the inputs were taken: none of them is newer than the tick's time
         now_s = self.now_s()
         core = self.core
@@ -530,7 +662,8 @@ class RobotAgent:
             now_s, pose, link_ok, link_why, target, neighbours,
             self.motor.max_wheel_speed_rad_s, self._estimate_note(now_s), present,
             motor_fault=link_ok and self._motor_fault, duplicate_session=duplicate,
-            also_there=also_there,
+            also_there=also_there, roster=entries,
+            roster_stamp_s=None if roster is None else roster.stamp_s,
         )  # fmt: skip
         if duplicate != self._duplicate_said:
             self._say_duplicate(duplicate)
@@ -545,6 +678,7 @@ class RobotAgent:
             except FleetError:
                 self.command_errors += 1
                 self._stop_wheels()
+        self._rescope(result, entries, now_s, sim_tick)
         self._publish(result, pose, now_s, link_state, sim_tick)
         if estop_heard_after is not None:  # what an operator checks after an e-stop
             heard = (
@@ -618,6 +752,7 @@ class RobotAgent:
             link=link_state, rejected=self.bus.rejected_total,
             deadline_misses=self.deadline_misses,
             mission_id=ctx.mission.mission_id if ctx else None, sim_tick=sim_tick,
+            full_rate_ids=sorted(self.full_rate) if self.scoped else None,
         )  # fmt: skip
         self.seq += 1
         try:

@@ -24,6 +24,7 @@ from fleet.messages import (
     Mission,
     Mode,
     RobotState,
+    RosterEntry,
     TargetState,
 )
 from fleet.mission import obstacle_arrays
@@ -138,7 +139,9 @@ class AgentCore:
         present: frozenset[str] | None = None,
         motor_fault: bool = False,
         duplicate_session: str | None = None,
-        also_there: Sequence[RobotState] = (),
+        also_there: Sequence[RobotState | RosterEntry] = (),
+        roster: Mapping[str, RosterEntry] | None = None,
+        roster_stamp_s: float | None = None,
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
         still to learn the gyro bias, waiting for the first pose fix), or None.
@@ -150,17 +153,36 @@ class AgentCore:
         heard. `also_there`: further agents' states on robot ids already in `neighbours`
         (a duplicate id: each is a robot), which repel while they are fresh.
 
-        A ring member is alive when its state is fresher than `state_timeout_s` and, if
+        `roster`: the newest roster's entries by robot id (`fleet.roster`) and the
+        roster's stamp, or None where the ground station publishes none and every
+        robot's state is heard. `neighbours` are then the robots heard at full rate; for
+        the others, and for those whose full-rate state is not fresh, the roster entry
+        stands in. A roster older than `state_timeout_s` (or none yet) means `waiting`:
+        who is alive is not known.
+
+        A ring member is alive when its news is fresher than `state_timeout_s`: its roster
+        entry when the roster was made (without a roster: its state, now) and, if
         `present` is given (the robots whose liveliness token is there), its token is
-        present; the ring is re-linked over the others (`MissionContext.ring_for`)."""
+        present; the ring is re-linked over the others (`MissionContext.ring_for`).
+        Every agent judges by the same roster, so all derive the same ring."""
         ctx = self.context
         ring_spec: FormationSpec | None = None
         front_id = None
         fresh: set[str] = set()
+        # the newest known of each other robot: its full-rate state, or its roster entry
+        heard: dict[str, RobotState | RosterEntry] = dict(roster or {})
+        for robot_id, state in neighbours.items():
+            entry = heard.get(robot_id)
+            if entry is None or state.stamp_s >= entry.stamp_s:
+                heard[robot_id] = state
         if ctx is not None:
             timeout_s = ctx.mission.state_timeout_s
-            for robot_id, state in neighbours.items():
-                if abs(now_s - state.stamp_s) <= timeout_s and (
+            judged = neighbours if roster is None else roster
+            judged_at_s = now_s if roster is None else roster_stamp_s
+            for robot_id, news in judged.items():
+                if judged_at_s is None:
+                    break
+                if abs(judged_at_s - news.stamp_s) <= timeout_s and (
                     present is None or robot_id in present
                 ):
                     fresh.add(robot_id)
@@ -217,11 +239,16 @@ class AgentCore:
             return stopped("waiting", "no target")
         if not abs(target_age_s or 0.0) <= mission.target_timeout_s:
             return stopped("waiting", f"target stale ({target_age_s:.2f} s old)")
+        if roster is not None:
+            if roster_stamp_s is None:
+                return stopped("waiting", "no roster yet")
+            if not abs(now_s - roster_stamp_s) <= mission.state_timeout_s:
+                return stopped("waiting", f"roster stale ({now_s - roster_stamp_s:.2f} s old)")
 
         front_bias = None
         repellers: list[tuple[float, float]] = []
         ring = mission.ring
-        for robot_id, state in neighbours.items():
+        for robot_id, state in heard.items():
             if robot_id == self.robot_id:
                 continue
             if robot_id not in fresh and robot_id not in ring:

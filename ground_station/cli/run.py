@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 from fleet import defaults
-from fleet.cli_args import path_arg, unix_time_s
+from fleet.cli_args import path_arg, positive_of, unix_time_s
 from fleet.errors import FleetError
 from fleet.signals import stop_on_signals
 from fleet.zenoh_config import add_zenoh_arguments
@@ -72,6 +72,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                 bus, mission, start=args.start, sim_time=args.sim_time,
                 relay_fixes=args.relay_fixes, publish_target=not args.no_target,
                 stamp_window_s=args.stamp_window_s,
+                roster_hz=None if args.no_roster else args.roster_hz,
             )  # fmt: skip
             station.connect()
             if settings is not None:
@@ -113,6 +114,15 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     run.add_argument(
         "--no-target", action="store_true", help="publish no target (`target` does it)"
     )
+    run.add_argument(
+        "--roster-hz", type=positive_of("--roster-hz"), default=defaults.ROSTER_HZ,
+        help="how often the roster goes out: every agent hears it, and at full rate only "
+        f"the robots near it (default {defaults.ROSTER_HZ:g})",
+    )  # fmt: skip
+    run.add_argument(
+        "--no-roster", action="store_true",
+        help="publish no roster: every agent hears every robot's state at full rate",
+    )  # fmt: skip
     add_stamp_window(run)
     run.add_argument("--view", action="store_true", help="serve the live Foxglove view too")
     add_view_arguments(run)

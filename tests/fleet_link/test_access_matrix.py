@@ -53,6 +53,7 @@ EXPECTED = {
     "ground/mission_push": {"ground": "query serve", "monitor": "", "robot": ""},
     "ground/status": {"ground": "put sub query serve", "monitor": "sub query",
                       "robot": "sub query"},
+    "ground/roster": {"ground": "put sub", "monitor": "", "robot": "sub"},
     "ground/cmd": {"ground": "put sub", "monitor": "", "robot": "sub"},
     "sim/truth/K": {"ground": "sub", "monitor": "", "robot": "put"},
     "sim/truth/J": {"ground": "sub", "monitor": "", "robot": ""},
@@ -107,7 +108,7 @@ def test_the_expectations_name_every_key_of_the_layout_and_agree_for_non_robots(
     keys = FleetKeys(FLEET)
     layout = {
         keys.robot_state("r1"), keys.pose_fix("r1"), keys.target, keys.target_fix, keys.mission,
-        keys.mission_push, keys.status, keys.cmd, keys.truth("r1"), keys.clock,
+        keys.mission_push, keys.status, keys.roster, keys.cmd, keys.truth("r1"), keys.clock,
         keys.alive_robot("r1"), keys.alive_ground,
     }  # fmt: skip
     assert layout <= set(concrete_keys())

@@ -21,7 +21,7 @@ from tests_fleet_helpers import robot_state
 
 from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
-from fleet.defaults import EXIT_STOP_FRAMES
+from fleet.defaults import EXIT_STOP_FRAMES, ROSTER_HZ
 from fleet.keys import FleetKeys
 from fleet.messages import Mission, SimClock
 from fleet.recording import read_recording, schemas_of
@@ -287,7 +287,10 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     fronts = {round(s.stamp_s / 0.02): s.front_id for s in states if s.robot_id == "r4"}
     assert fronts[round(2.9 / 0.02)] == "r3"
     assert {fronts[k] for k in range(round(3.52 / 0.02), round(5.98 / 0.02))} == {"r2"}
-    assert {fronts[k] for k in range(round(6.1 / 0.02), round(31.0 / 0.02))} == {"r3"}
+    # and r3 again once back: its first state at 6.0 s, listed by the next roster (one
+    # roster period at most), which the agents take the tick after
+    back_s = 6.0 + 1.0 / ROSTER_HZ + 2 * 0.02
+    assert {fronts[k] for k in range(round(back_s / 0.02), round(31.0 / 0.02))} == {"r3"}
     # the run's plots, as the in-process simulator draws them, from the run's recording
     for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
                  "linear_speeds", "angular_speeds"):  # fmt: skip

@@ -123,6 +123,7 @@ def test_every_key_template_matches_the_key_layout():
         "Mission": keys.mission,
         "Command": keys.cmd,
         "FleetStatus": keys.status,
+        "FleetRoster": keys.roster,
         "PoseFix": keys.pose_fix("r7"),
         "PositionFix": keys.target_fix,
         "SimTruth": keys.truth("r7"),
