@@ -1,5 +1,5 @@
-"""`fleet bench sim|serial|firmware|agent|links|faults|ekf|view`: benchmarks that print tables, or
-one JSON object with --json."""
+"""`fleet bench sim|serial|firmware|agent|links|scale|faults|ekf|view`: benchmarks that
+print tables, or one JSON object with --json."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from types import ModuleType
 def add_parser(commands: argparse._SubParsersAction) -> None:
     from firmware_bridge import bench as serial_bench
     from firmware_bridge import firmware_bench
-    from fleet.sim import agent_bench, links_bench
+    from fleet.sim import agent_bench, links_bench, scale_bench
     from fleet.sim import bench as sim_bench
 
     bench = commands.add_parser("bench", help="measure speed against in-process baselines")
@@ -20,6 +20,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     _add(which, "firmware", firmware_bench)
     _add(which, "agent", agent_bench)
     _add(which, "links", links_bench)
+    _add(which, "scale", scale_bench)
     _add_faults(which)
     # The EKF benchmark with its filterpy baseline, and the view's with its headless viewer,
     # are benchmark-only code: they live in `benchmarks`, which a source checkout has and

@@ -129,7 +129,13 @@ def run(args: argparse.Namespace) -> int:
                 agent.shutdown()
                 if args.stats_out is not None:
                     try:
-                        agent.stats.write(args.stats_out, agent.ticks, agent.deadline_misses)
+                        agent.stats.write(
+                            args.stats_out,
+                            agent.ticks,
+                            agent.deadline_misses,
+                            bus.received,
+                            bus.received_bytes,
+                        )
                     except OSError as err:  # a full disk: said, and the session still closed
                         print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
             elif motor is not None:

@@ -16,11 +16,13 @@ from fleet.sim.simulator import step_times
 from fleet.target import target_trajectory
 
 BUILTINS = builtin_names()
+PAPER = [name for name in BUILTINS if name.startswith("paper-")]  # the paper's own
 
 
 def test_the_builtin_set():
     assert BUILTINS == [
         "paper-case-1", "paper-case-2", "paper-case-3", "paper-exp-1", "paper-exp-2", "paper-exp-3",
+        "ring-50",
     ]  # fmt: skip
 
 
@@ -31,21 +33,26 @@ def _with_law(name: str, law: str):
     )
 
 
-@pytest.mark.parametrize("law", ["paper", "neighbour"])
-@pytest.mark.parametrize("name", BUILTINS)
+@pytest.mark.parametrize(
+    ("name", "law"),
+    [(name, law) for name in PAPER for law in ("paper", "neighbour")] + [("ring-50", "paper")],
+)
 def test_every_builtin_settles_in_both_spacing_laws(tmp_path, name, law):
+    """ring-50 flies the paper law alone: under the neighbour law its fifty-robot cascade
+    leaves one robot a slot behind at 60 s (docs/scenarios.md)."""
     summary = run_scenario(_with_law(name, law), tmp_path, plot=False).summary
     assert summary["settle_time_s"] is not None
     assert summary["settle_time_s"] < summary["duration_s"] - 5.0
     assert summary["final"]["radius_err_max_m"] < 0.02
     assert summary["final"]["spacing_err_max_rad"] < math.radians(2)
     assert summary["final"]["phase1_err_rad"] < math.radians(2)
-    assert summary["min_obstacle_clearance_m"] > 0.0
+    clearance_m = summary["min_obstacle_clearance_m"]
+    assert clearance_m > 0.0 if load_scenario(name).obstacles else clearance_m is None
     assert summary["min_robot_separation_m"] > 0.0
     assert summary["max_speed_m_s"] <= 1.5 and summary["max_turn_rate_rad_s"] <= 1.5
 
 
-@pytest.mark.parametrize("name", BUILTINS)
+@pytest.mark.parametrize("name", PAPER)
 def test_builtin_obstacles_are_clear_of_the_final_slots(name):
     scenario = load_scenario(name)
     spec = scenario.formation_spec()

@@ -71,6 +71,10 @@ class DistributedOptions:
     # after the run, this many operator e-stops (each repeated until every robot shows
     # it, then cleared): how long until the last robot showed `estop`, in the summary
     estop_rounds: int = 0
+    # the ground station's roster (fleet.roster); False: every agent hears every robot
+    roster: bool = True
+    # each agent writes its figures (`robot-agent --stats-out`) to OUT/<robot>.stats.json
+    agent_stats: bool = False
 
     @property
     def lockstep(self) -> bool:
@@ -236,6 +240,8 @@ def run_distributed(
         ground_args += ["--t0-s", repr(t0_s)]
         if lockstep:
             ground_args += ["--sim-time", "--start"]
+        if not options.roster:
+            ground_args.append("--no-roster")
         ground = children.start("ground", command("ground_station.cli", *ground_args))
         agents = []
         for k, robot_id in enumerate(ring):
@@ -264,6 +270,8 @@ def run_distributed(
                 argv += ["--zenoh-config", str(own_path)]
             if lockstep:
                 argv.append("--sim-time")
+            if options.agent_stats:
+                argv += ["--stats-out", str(out_dir / f"{robot_id}.stats.json")]
             if robot_id in clock_offsets:
                 argv += ["--sim-clock-offset-s", repr(clock_offsets[robot_id])]
             agent_argv = command("robot_agent.cli", *argv)
@@ -310,6 +318,13 @@ def run_distributed(
                 children, mission, scenario.duration_s, zenoh_args, own_session, options,
                 dropouts, links,
             )  # fmt: skip
+        # the routers' CPU over the whole run (they start first and are stopped last)
+        from fleet.sim.agent_bench.probes import cpu_time_s
+
+        router_cpu_s = {
+            child.name: cpu_time_s(child.process.pid) for child in children.children
+            if child.name.startswith("router") and child.alive()
+        }  # fmt: skip
         codes = children.stop_all(
             last_timeout_s=RECORDER_FINISH_TIMEOUT_S if options.lockstep else STOP_TIMEOUT_S
         )
@@ -332,6 +347,7 @@ def run_distributed(
     summary["estops"] = estops
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s
+    summary["router_cpu_s"] = router_cpu_s
     summary["inprocess_settle_time_s"] = _inprocess_settle_time(scenario)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if options.plot:

@@ -14,10 +14,12 @@ START_RADIUS_MIN_M = 4.0
 LOCKSTEP_BUILTIN = {5: "paper-case-1"}
 
 
-def ring_scenario(robots: int, duration_s: float = 60.0) -> Scenario:
+def ring_scenario(
+    robots: int, duration_s: float = 60.0, radii_m: tuple[float, ...] = RING_RADII_M
+) -> Scenario:
     """`robots` robots evenly spaced in phase (2π/n) about a static target, their radii
-    cycling through 1.0, 1.8 and 2.6 m; they start on a circle around the formation, 1.5 m
-    apart, no obstacles."""
+    cycling through `radii_m` (1.0, 1.8 and 2.6 m); they start on a circle around the
+    formation, 1.5 m apart, no obstacles."""
     if robots < 1:
         raise FleetError("a ring scenario needs at least one robot")
     start_radius_m = max(START_RADIUS_MIN_M, START_ARC_M * robots / (2.0 * math.pi))
@@ -32,7 +34,7 @@ def ring_scenario(robots: int, duration_s: float = 60.0) -> Scenario:
         "duration_s": duration_s,
         "dt_s": 0.01,
         "formation": {
-            "radii_m": [RING_RADII_M[k % len(RING_RADII_M)] for k in range(robots)],
+            "radii_m": [radii_m[k % len(radii_m)] for k in range(robots)],
             "spacings_rad": [2.0 * math.pi / robots] * robots,
             "phase1_rad": 0.0,
         },

@@ -1,0 +1,223 @@
+"""The fleet's cost as it grows: 5 to 50 robots in lockstep (`fleet bench scale`).
+
+For each fleet size, one lockstep distributed run (`fleet sim --distributed --speedup
+max --no-plot`, one process per robot on the loopback backend) of a ring scenario: for
+5, 10 and 20 robots the ring `fleet bench agent` flies (static target, radii cycling
+through 1.0, 1.8 and 2.6 m), for 50 the built-in `ring-50` (five circles). Each agent
+writes its figures from its first tick to its last (`robot-agent --stats-out`). Each
+object of `fleets`:
+
+- `cpu_ms_per_agent_tick`: the agents' whole-process CPU time (Zenoh's threads and the
+  simulated motor controller included) over their ticks;
+- `tick_p50_ms`, `tick_p99_ms`: one tick's compute (the CPU time of the loop's thread);
+- `rx_msgs_per_s_per_robot`, `bytes_per_s_per_robot`: the messages (and their payload
+  bytes) each agent's session received, per second of simulated time: what it would
+  receive flying in real time;
+- `router_cpu_percent`: the router's CPU over the run's wall time;
+- `lockstep_realtime_factor`: simulated seconds per wall second;
+- `agent_rss_mb`: the largest agent's resident memory;
+- `settle_time_s` (None: not within the run), `min_separation_m` (the closest two
+  robots' bias points came, on their estimates) and `unheard_close_ticks` (agent ticks
+  at which a robot within ρ₀ was not heard at full rate: `fleet.roster`'s promise).
+
+`--no-roster` runs the same fleets with every agent hearing every robot's state, the
+baseline. `--repeats N` keeps each figure's best of N runs (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+from fleet.sim.quantile import nearest_rank
+
+SIZES = (5, 10, 20, 50)
+BUILTIN = {50: "ring-50"}
+LOWER_IS_BETTER = (
+    "cpu_ms_per_agent_tick", "tick_p50_ms", "tick_p99_ms", "router_cpu_percent",
+    "agent_rss_mb",
+)  # fmt: skip
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--sizes", default=",".join(map(str, SIZES)), metavar="N,…",
+        help=f"fleet sizes (default {','.join(map(str, SIZES))})",
+    )  # fmt: skip
+    parser.add_argument(
+        "--duration-s", type=float, default=20.0,
+        help="simulated seconds of each run (default 20)",
+    )  # fmt: skip
+    parser.add_argument("--repeats", type=int, default=1, help="runs per size, best kept")
+    parser.add_argument(
+        "--no-roster", action="store_true",
+        help="every agent hears every robot's state (the baseline)",
+    )  # fmt: skip
+    parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files here")
+
+
+def _sizes(text: str) -> list[int]:
+    try:
+        sizes = [int(part) for part in text.split(",") if part.strip()]
+    except ValueError:
+        raise FleetError(f"--sizes {text!r}: fleet sizes separated by commas") from None
+    if not sizes or any(n < 2 or n > 200 for n in sizes):
+        raise FleetError(f"--sizes {text!r}: each from 2 to 200 robots")
+    return sizes
+
+
+def scenario_of(robots: int, duration_s: float) -> Any:
+    from fleet.scenario import Scenario
+    from fleet.scenario_files import load_scenario
+    from fleet.sim.agent_bench.scenario import ring_scenario
+
+    base = load_scenario(BUILTIN[robots]) if robots in BUILTIN else ring_scenario(robots)
+    data = base.model_dump()
+    data["duration_s"] = duration_s
+    return Scenario.model_validate(data)
+
+
+def unheard_close_ticks(states: list[Any], rho0_m: float) -> tuple[int, float]:
+    """Of recorded lockstep states: the agent ticks at which a robot whose bias point was
+    within `rho0_m` was not among those the agent heard at full rate (as its state two
+    ticks before listed them: a subscription of tick k takes the states of tick k + 1 on),
+    and the closest two bias points came. Without a roster an agent hears everyone."""
+    by_tick: dict[int, dict[str, Any]] = {}
+    for state in states:
+        if state.sim_tick is not None and state.bias_x_m is not None:
+            by_tick.setdefault(state.sim_tick, {})[state.robot_id] = state
+    unheard, closest_m = 0, math.inf
+    for tick, here in by_tick.items():
+        before = by_tick.get(tick - 2, {})
+        ids = sorted(here)
+        for n, a in enumerate(ids):
+            for b in ids[n + 1 :]:
+                gap_m = math.hypot(
+                    here[a].bias_x_m - here[b].bias_x_m, here[a].bias_y_m - here[b].bias_y_m
+                )
+                closest_m = min(closest_m, gap_m)
+                if gap_m > rho0_m:
+                    continue
+                for me, other in ((a, b), (b, a)):
+                    mine = before.get(me)
+                    heard = None if mine is None else mine.full_rate_ids
+                    if mine is not None and heard is not None and other not in heard:
+                        unheard += 1
+    return unheard, closest_m
+
+
+def measure(robots: int, duration_s: float, roster: bool, out_dir: Path) -> dict[str, Any]:
+    """One lockstep fleet of `robots`; its figures."""
+    import contextlib
+    import io
+
+    from fleet.recording import read_recording
+    from fleet.sim.distributed import DistributedOptions, run_distributed
+
+    scenario = scenario_of(robots, duration_s)
+    options = DistributedOptions(
+        speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True
+    )
+    with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
+        summary = run_distributed(scenario, out_dir, options)
+    mission = json.loads((out_dir / "mission.json").read_text())
+    loop_hz = float(mission["loop_hz"])
+    stats = [json.loads(p.read_text()) for p in sorted(out_dir.glob("*.stats.json"))]
+    if len(stats) != robots or any(s.get("loop") is None for s in stats):
+        raise FleetError(f"not every agent wrote its figures; see {out_dir / 'logs'}")
+    ticks = sum(int(s["ticks"]) for s in stats)
+    if ticks == 0:
+        raise FleetError(f"no agent ticked; see {out_dir / 'logs'}")
+    tick_cpu_ms = [v for s in stats for v in s["tick_cpu_ms"]]
+    sim_s = [int(s["ticks"]) / loop_hz for s in stats]
+    rx = [s["loop"]["rx_messages"] / t for s, t in zip(stats, sim_s, strict=True) if t > 0]
+    rx_bytes = [s["loop"]["rx_bytes"] / t for s, t in zip(stats, sim_s, strict=True) if t > 0]
+    wall_s = float(summary["total_wall_time_s"])
+    router_cpu = sum(summary.get("router_cpu_s", {}).values())
+    recorded = read_recording(out_dir / "run.mcap")
+    unheard, closest_m = unheard_close_ticks(
+        [r.message for r in recorded.get("RobotState", [])], scenario.control.rho0_m
+    )
+    return {
+        "robots": robots,
+        "roster": roster,
+        "cpu_ms_per_agent_tick": sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3,
+        "tick_p50_ms": nearest_rank(tick_cpu_ms, 50),
+        "tick_p99_ms": nearest_rank(tick_cpu_ms, 99),
+        "rx_msgs_per_s_per_robot": sum(rx) / len(rx),
+        "bytes_per_s_per_robot": sum(rx_bytes) / len(rx_bytes),
+        "router_cpu_percent": router_cpu / wall_s * 100.0,
+        "lockstep_realtime_factor": summary.get("realtime_factor"),
+        "agent_rss_mb": max(float(s["rss_mb"]) for s in stats),
+        "settle_time_s": summary.get("settle_time_s"),
+        "min_separation_m": closest_m,
+        "unheard_close_ticks": unheard,
+        "ticks": ticks,
+    }
+
+
+def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    best = dict(runs[0])
+    for run in runs[1:]:
+        for key in LOWER_IS_BETTER:
+            best[key] = min(best[key], run[key])
+        factor = run["lockstep_realtime_factor"]
+        if factor is not None and factor > (best["lockstep_realtime_factor"] or 0.0):
+            best["lockstep_realtime_factor"] = factor
+        best["unheard_close_ticks"] = max(best["unheard_close_ticks"], run["unheard_close_ticks"])
+        best["min_separation_m"] = min(best["min_separation_m"], run["min_separation_m"])
+    best["runs"] = len(runs)
+    return best
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = _sizes(args.sizes)
+    if args.repeats < 1:
+        raise FleetError(f"--repeats must be 1 or more, not {args.repeats}")
+    if not args.duration_s > 2.0:
+        raise FleetError(f"--duration-s must be more than 2 s, not {args.duration_s:g}")
+    fleets = []
+    with tempfile.TemporaryDirectory(prefix="fleet-bench-scale-") as tmp:
+        root = args.keep or Path(tmp)
+        for robots in sizes:
+            runs = []
+            for k in range(args.repeats):
+                out_dir = root / f"{robots}-robots-{k}"
+                out_dir.mkdir(parents=True, exist_ok=True)
+                print(f"bench scale: {robots} robots, run {k + 1} of {args.repeats}",
+                      file=sys.stderr, flush=True)  # fmt: skip
+                runs.append(measure(robots, args.duration_s, not args.no_roster, out_dir))
+            fleets.append(_best(runs))
+    if args.json:
+        print(json.dumps({"fleets": fleets}, indent=2))
+        return 0
+    _print_table(fleets)
+    return 0
+
+
+def _print_table(fleets: list[dict[str, Any]]) -> None:
+    columns = (
+        ("robots", "robots", "{:d}"), ("cpu_ms_per_agent_tick", "CPU ms/tick", "{:.2f}"),
+        ("tick_p50_ms", "tick p50 ms", "{:.2f}"), ("tick_p99_ms", "tick p99 ms", "{:.2f}"),
+        ("rx_msgs_per_s_per_robot", "rx msg/s", "{:.0f}"),
+        ("bytes_per_s_per_robot", "rx kB/s", "{:.1f}"),
+        ("router_cpu_percent", "router %", "{:.0f}"),
+        ("lockstep_realtime_factor", "× real time", "{:.2f}"),
+        ("agent_rss_mb", "RSS MB", "{:.0f}"), ("settle_time_s", "settle s", "{}"),
+        ("min_separation_m", "closest m", "{:.2f}"), ("unheard_close_ticks", "unheard", "{:d}"),
+    )  # fmt: skip
+    print(" | ".join(title for _key, title, _fmt in columns))
+    for fleet in fleets:
+        cells = []
+        for key, _title, fmt in columns:
+            value = fleet[key]
+            if key == "bytes_per_s_per_robot":
+                value = value / 1e3
+            cells.append("—" if value is None else fmt.format(value))
+        print(" | ".join(cells))
