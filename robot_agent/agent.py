@@ -262,19 +262,10 @@ class RobotAgent:
         return None if status is None else status.roster_hz
 
     def _roster_due(self) -> bool:
-        """Whether it goes by the roster: the fleet status says one is published and, in
-        real time, one has been heard within the state timeout (else the ground station
-        is away, and every robot's state is heard as without a roster)."""
-        if self._roster_hz() is None:
-            return False
-        if self.sim_time:
-            return True
-        newest = self.rosters[-1] if self.rosters else None
-        return newest is not None and abs(self.now_s() - newest.stamp_s) <= self._state_timeout_s()
-
-    def _state_timeout_s(self) -> float:
-        mission = self.inbox.mission
-        return mission.state_timeout_s if mission is not None else defaults.STATE_TIMEOUT_S
+        """Whether it goes by the roster: the fleet status says one is published. A roster
+        that stops coming then means waiting (`AgentCore.tick`), not hearing everyone: on
+        a congested link that would multiply its traffic just when it can least carry it."""
+        return self._roster_hz() is not None
 
     def _choose_hearing(self) -> None:
         """Every robot's state, or the roster and those at full rate (in the loop's thread;
