@@ -144,10 +144,6 @@ ROSTER_SLACK_S = 0.1
 STAMP_WINDOW_S = 5.0
 # a long-running ground station says how many messages it dropped at most this often
 REJECTION_REPORT_S = 5.0
-# In real time the ground station publishes the fleet status again this often, unchanged
-# (agents apply each status once, by its seq): an agent whose session was away when it
-# changed (a WLAN stall longer than the lease) is told within this long of its return
-STATUS_REPEAT_S = 1.0
 FLEET_ID = "sim"
 # The live Foxglove view (`ground-station view`): loopback unless told otherwise, on
 # Foxglove's usual port, redrawn this often.

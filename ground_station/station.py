@@ -83,7 +83,6 @@ class GroundStation:
         self._recent: dict[tuple[str, str], collections.deque[RobotState]] = {}
         self.roster_seq = 0
         self._lockstep_ticks = 0  # the ticks it has done
-        self._next_status_s = time.monotonic() + defaults.STATUS_REPEAT_S
         self._next_roster_s = 0.0
 
     @property
@@ -230,7 +229,6 @@ class GroundStation:
                 if self.roster_hz is not None and time.monotonic() >= self._next_roster_s:
                     self._next_roster_s = time.monotonic() + 1.0 / self.roster_hz
                     self.publish_roster()
-                self.repeat_status()
                 self.report_rejections()
         finally:
             self.report_rejections(final=True)
@@ -325,20 +323,6 @@ class GroundStation:
             self.bus.publish(self.keys.roster, roster)
         except Exception as err:  # a closed session at shutdown
             _log.warning("could not publish the roster: %s", err)
-
-    def repeat_status(self) -> None:
-        """The fleet status again, unchanged, every STATUS_REPEAT_S (real time): what was
-        published while an agent's session was away is lost to it, and a start or clear
-        it missed would leave it stopped for good."""
-        if self._states is None or time.monotonic() < self._next_status_s:
-            return  # (a station that only publishes the target has no status to repeat)
-        self._next_status_s = time.monotonic() + defaults.STATUS_REPEAT_S
-        with self.lock:
-            status = self.status
-        try:
-            self.bus.publish(self.keys.status, status)
-        except Exception as err:  # a closed session at shutdown
-            _log.warning("could not publish the fleet status: %s", err)
 
     def _loop_hz(self) -> float:
         return self.mission.loop_hz if self.mission else defaults.LOOP_HZ

@@ -242,6 +242,27 @@ class RobotAgent:
             )  # fmt: skip
         bus.declare_token(keys.alive_robot(self.robot_id))
 
+    def router_changed(self, linked: bool) -> None:
+        """Zenoh's thread: the router lost or back. What was published meanwhile (a
+        start, a clear, a new mission) is lost to this session, so once it is back the
+        mission and the fleet status are asked for again, as at connect: in a thread of
+        its own, never blocking Zenoh's or the loop's."""
+        if linked:
+            threading.Thread(target=self._ask_again, name="ask-again", daemon=True).start()
+
+    def _ask_again(self) -> None:
+        keys = self.keys
+        try:
+            missions, _ = self.bus.query(keys.mission, Mission)
+            statuses, _ = self.bus.query(keys.status, FleetStatus)
+        except Exception as err:  # the session closing at shutdown, the router gone again
+            _log.warning("could not ask for the mission and status again: %s", err)
+            return
+        if missions:
+            self._on_mission(keys.mission, missions[0])
+        if statuses:
+            self._on_status(keys.status, statuses[0])
+
     def subscribe_streams(self) -> None:
         """The target, the neighbours' states and the pose fixes: they arrive every tick, so
         they are kept in rings and drained by the loop (no thread is woken per sample); the

@@ -22,11 +22,27 @@ from fleet.errors import FleetError, StoppedEarly, dump_stacks_on_sigusr1
 from fleet.signals import stop_on_signals
 
 if TYPE_CHECKING:
+    import threading
+    from pathlib import Path
+
     from fleet.bus import FleetBus
+    from robot_agent.agent import RobotAgent
     from robot_agent.config import RobotAgentConfig
 
 # Taken before the heavy imports (numpy, zenoh, pydantic models): start-up time counts them.
 _STARTED_S = time.monotonic()
+
+
+def _run_profiled(agent: RobotAgent, stop: threading.Event, path: Path) -> None:
+    import cProfile
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    try:
+        agent.run(stop)
+    finally:
+        profiler.disable()
+        profiler.dump_stats(path)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -52,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--stats-out", type=path_arg, metavar="FILE",
         help="on exit, write tick times, jitter, target ages and memory as JSON (benchmarks)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--profile-out", type=path_arg, metavar="FILE",
+        help="profile the loop's thread (cProfile; it runs slower) and write the stats "
+        "there on exit: `python -m pstats FILE`",
     )  # fmt: skip
     add_zenoh_arguments(parser)
     return parser
@@ -86,8 +107,9 @@ def run(args: argparse.Namespace) -> int:
     from robot_agent.config import load_robot_config
 
     config = load_robot_config(args.config)
-    if args.stats_out is not None:
-        output_file(args.stats_out, "--stats-out")
+    for path, flag in ((args.stats_out, "--stats-out"), (args.profile_out, "--profile-out")):
+        if path is not None:
+            output_file(path, flag)
     bus = robot_bus(args, config)
     fleet_id = bus.keys.fleet_id
     stop = stop_on_signals()
@@ -114,13 +136,22 @@ def run(args: argparse.Namespace) -> int:
         agent.connect(stop)
         print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
         # the router lost and regained, with times (said from Zenoh's thread, via `say`)
-        bus.watch_router(RouterLink(bus.router_endpoints(), agent.say).changed)
+        link = RouterLink(bus.router_endpoints(), agent.say)
+
+        def router_changed(linked: bool, agent: RobotAgent = agent) -> None:
+            link.changed(linked)
+            agent.router_changed(linked)  # and asks for what it may have missed
+
+        bus.watch_router(router_changed)
         if not args.sim_time:
             # after connect: the session's and the subscriptions' threads exist by now,
             # and a thread made later by this one would inherit its policy
             _set_loop_scheduler(config, sim_time=False)
         freeze_startup_objects()
-        agent.run(stop)
+        if args.profile_out is None:
+            agent.run(stop)
+        else:
+            _run_profiled(agent, stop, args.profile_out)
     finally:
         # the session is closed whatever failed before: an open one keeps Zenoh's threads,
         # and with them the process, alive after the error

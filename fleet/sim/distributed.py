@@ -75,6 +75,8 @@ class DistributedOptions:
     roster: bool = True
     # each agent writes its figures (`robot-agent --stats-out`) to OUT/<robot>.stats.json
     agent_stats: bool = False
+    # each agent profiles its loop (`robot-agent --profile-out`) to OUT/<robot>.prof
+    agent_profile: bool = False
 
     @property
     def lockstep(self) -> bool:
@@ -272,6 +274,8 @@ def run_distributed(
                 argv.append("--sim-time")
             if options.agent_stats:
                 argv += ["--stats-out", str(out_dir / f"{robot_id}.stats.json")]
+            if options.agent_profile:
+                argv += ["--profile-out", str(out_dir / f"{robot_id}.prof")]
             if robot_id in clock_offsets:
                 argv += ["--sim-clock-offset-s", repr(clock_offsets[robot_id])]
             agent_argv = command("robot_agent.cli", *argv)

@@ -22,6 +22,9 @@ object of `fleets`:
 
 `--no-roster` runs the same fleets with every agent hearing every robot's state, the
 baseline. `--repeats N` keeps each figure's best of N runs (the machine is shared).
+`--profile` profiles every agent's loop (cProfile: it runs slower, so its figures are
+not the others') and prints, per fleet, where the loops' time went, every agent's
+profile merged.
 """
 
 from __future__ import annotations
@@ -60,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="every agent hears every robot's state (the baseline)",
     )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files here")
+    parser.add_argument(
+        "--profile", action="store_true",
+        help="profile the agents' loops and print where their time went (to stderr)",
+    )  # fmt: skip
 
 
 def _sizes(text: str) -> list[int]:
@@ -112,7 +119,9 @@ def unheard_close_ticks(states: list[Any], rho0_m: float) -> tuple[int, float]:
     return unheard, closest_m
 
 
-def measure(robots: int, duration_s: float, roster: bool, out_dir: Path) -> dict[str, Any]:
+def measure(
+    robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False
+) -> dict[str, Any]:
     """One lockstep fleet of `robots`; its figures."""
     import contextlib
     import io
@@ -122,8 +131,9 @@ def measure(robots: int, duration_s: float, roster: bool, out_dir: Path) -> dict
 
     scenario = scenario_of(robots, duration_s)
     options = DistributedOptions(
-        speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True
-    )
+        speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True,
+        agent_profile=profile,
+    )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
         summary = run_distributed(scenario, out_dir, options)
     mission = json.loads((out_dir / "mission.json").read_text())
@@ -192,7 +202,11 @@ def run(args: argparse.Namespace) -> int:
                 out_dir.mkdir(parents=True, exist_ok=True)
                 print(f"bench scale: {robots} robots, run {k + 1} of {args.repeats}",
                       file=sys.stderr, flush=True)  # fmt: skip
-                runs.append(measure(robots, args.duration_s, not args.no_roster, out_dir))
+                runs.append(
+                    measure(robots, args.duration_s, not args.no_roster, out_dir, args.profile)
+                )
+                if args.profile:
+                    print_profile(out_dir, robots)
             fleets.append(_best(runs))
     if args.json:
         print(json.dumps({"fleets": fleets}, indent=2))
@@ -221,3 +235,20 @@ def _print_table(fleets: list[dict[str, Any]]) -> None:
                 value = value / 1e3
             cells.append("—" if value is None else fmt.format(value))
         print(" | ".join(cells))
+
+
+def print_profile(out_dir: Path, robots: int, top: int = 30) -> None:
+    """Every agent's loop profile of one run, merged: the functions that took the most
+    time of their own, and the per-tick share of each (to stderr)."""
+    import pstats
+
+    paths = sorted(out_dir.glob("*.prof"))
+    if not paths:
+        raise FleetError(f"no agent wrote a profile; see {out_dir / 'logs'}")
+    merged = pstats.Stats(str(paths[0]), stream=sys.stderr)
+    for path in paths[1:]:
+        merged.add(str(path))
+    print(f"--- {robots} robots: the agents' loops, {len(paths)} profiles merged ---",
+          file=sys.stderr)  # fmt: skip
+    merged.sort_stats("tottime").print_stats(top)
+    merged.sort_stats("cumulative").print_stats(top)

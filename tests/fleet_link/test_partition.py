@@ -1,6 +1,7 @@
 """One robot partitioned from the rest, in real time: its link to the router goes silent,
 then heals. The robot stops within its timeouts, the others re-link the ring over it, and
-on heal it rejoins.
+on heal it rejoins, in the fleet's state as it changed meanwhile (the operator stopped it
+while it was cut off: a command it never heard).
 
 The partitioned agent runs in a network namespace of its own, joined to the router by a
 veth pair whose link is taken down and up. That needs root, which CI is: as root a
@@ -19,7 +20,7 @@ import pytest
 from waiting import eventually
 
 from fleet.bus import FleetBus
-from fleet.messages import RobotState
+from fleet.messages import Command, RobotState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from fleet.sim import netns
@@ -135,9 +136,16 @@ def test_a_partitioned_robot_stops_the_others_relink_and_it_rejoins_on_heal(part
             alive_r3 = bus.keys.alive_robot("r3")
             assert eventually(lambda: alive_r3 not in bus.liveliness_present(alive_r3), 10.0)
             outlasted_s = cut_s + 3 * mission.target_timeout_s + 0.5
+            # meanwhile the operator stops r3: the ground station's status says so
+            bus.publish(bus.keys.cmd, Command(seq=1, stamp_s=time.time(), action="stop",
+                                              robot_id="r3"))  # fmt: skip
             assert eventually(lambda: time.monotonic() > outlasted_s, 10.0)
             partition.heal()
             healed_unix_s = time.time()
+            # back, r3 asks for the fleet status again and takes what it missed
+            assert eventually(lambda: watch.fresh_since("r3", healed_unix_s) == "stopped", 30.0)
+            bus.publish(bus.keys.cmd, Command(seq=2, stamp_s=time.time(), action="start",
+                                              robot_id="r3"))  # fmt: skip
             assert eventually(lambda: watch.fresh_since("r3", healed_unix_s) == "running", 30.0)
             assert eventually(lambda: watch.front_of_r4() == "r3", 10.0)
         codes = children.stop_all()

@@ -1,5 +1,5 @@
 """The ground station in real time, on a session of its own: it lists the agents it hears
-in a roster at `roster_hz`, and says the fleet status again every STATUS_REPEAT_S."""
+in a roster at `roster_hz`, and its fleet status says at what rate."""
 
 import threading
 import time
@@ -7,7 +7,6 @@ import time
 from waiting import eventually
 
 from benchmarks.tick import ISOLATED
-from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.messages import FleetRoster, FleetStatus, RobotState
 from fleet.mission import mission_from_scenario
@@ -24,7 +23,7 @@ def a_state(robot_id, seq, session_id):
     )  # fmt: skip
 
 
-def test_the_roster_lists_every_agent_heard_and_the_status_is_said_again_unchanged():
+def test_the_roster_lists_every_agent_heard_at_the_rate_the_status_names():
     mission = mission_from_scenario(load_scenario("paper-case-1"), time.time())
     with FleetBus(ISOLATED, "gs") as bus:
         statuses = bus.subscribe_queue(bus.keys.status, FleetStatus, 64, fresh=False)
@@ -46,14 +45,13 @@ def test_the_roster_lists_every_agent_heard_and_the_status_is_said_again_unchang
                     bus.publish(bus.keys.robot_state(robot_id), a_state(robot_id, seq, session))
                 seen_status.extend(s for _k, s in statuses.drain())
                 seen_roster.extend(r for _k, r in rosters.drain())
-                return len(seen_status) >= 3 and any(len(r.robots) == 2 for r in seen_roster)
+                return len(seen_roster) >= 5 and any(len(r.robots) == 2 for r in seen_roster)
 
-            assert eventually(heard, 5 * defaults.STATUS_REPEAT_S + 5.0)
+            assert eventually(heard, 10.0)
         finally:
             stop.set()
             loop.join()
-    # the status as it was, unchanged: the same seq again, so agents apply it once
-    assert seen_status[-1] == seen_status[-2] and seen_status[-1].roster_hz == 20.0
+    assert seen_status and seen_status[-1].roster_hz == 20.0
     listed = next(r for r in seen_roster if len(r.robots) == 2)
     assert [(e.robot_id, e.session_id) for e in listed.robots] == [("r1", "a" * 16),
                                                                   ("r2", "b" * 16)]  # fmt: skip
