@@ -155,6 +155,8 @@ class RobotAgent:
         self.full_rate: dict[str, tuple[MessageQueue[RobotState], int]] = {}
         self.roster_queue: MessageQueue[FleetRoster] | None = None
         self.scoped = False  # it goes by the roster (else it hears every robot's state)
+        # what the robots heard at full rate were last chosen by (`_rescope`)
+        self._scoped_by: tuple[str, int, str | None, bool] | None = None
         self.fix_queue: MessageQueue[PoseFix] | None = None
         # states on this robot's own key from another agent: a duplicate robot id
         self.self_queue: MessageQueue[RobotState] | None = None
@@ -300,6 +302,7 @@ class RobotAgent:
                 self.state_queue = None
             with self.lock:
                 self.neighbours.clear()  # from now on only what is heard at full rate
+            self._scoped_by = None
         elif not scoped and self.scoped:
             for queue, _since in self.full_rate.values():
                 queue.close()
@@ -312,16 +315,25 @@ class RobotAgent:
         self.scoped = scoped
 
     def _rescope(
-        self, result: TickResult, entries: dict[str, RosterEntry] | None, now_s: float,
-        sim_tick: int | None,
+        self, result: TickResult, roster: FleetRoster | None,
+        entries: dict[str, RosterEntry] | None, now_s: float, sim_tick: int | None,
     ) -> None:  # fmt: skip
         """After a tick: hear at full rate its predecessor and the robots within the watch
         radius (`fleet.roster.full_rate_ids`), subscribing before this tick's state goes
-        out: in lockstep, every state of the next tick on is then sure to come."""
+        out: in lockstep, every state of the next tick on is then sure to come. Done
+        when a new roster came, the front changed or this robot found where it is: the
+        watch radius covers what robots close until the next roster."""
         ctx = self.core.context
         roster_hz = self._roster_hz()
-        if entries is None or ctx is None or roster_hz is None or not self.scoped:
+        if roster is None or entries is None or ctx is None or roster_hz is None:
             return
+        if not self.scoped:
+            return
+        known = all(math.isfinite(c) for c in result.bias_m)
+        news = (roster.session_id, roster.seq, result.front_id, known)
+        if news == self._scoped_by:
+            return
+        self._scoped_by = news
         gains = ctx.gains
         speed_m_s = bias_speed_max_m_s(
             self.core.geometry, self.motor.max_wheel_speed_rad_s, gains.bias_m
@@ -508,10 +520,13 @@ class RobotAgent:
 
     # --- the loop -------------------------------------------------------------------------
     def run(self, stop: threading.Event) -> None:
-        if self.sim_time:
-            self._run_lockstep(stop)
-        else:
-            self._run_realtime(stop)
+        try:
+            if self.sim_time:
+                self._run_lockstep(stop)
+            else:
+                self._run_realtime(stop)
+        finally:
+            self.stats.loop_ended()
 
     def _run_realtime(self, stop: threading.Event) -> None:
         pacer = Pacer()
@@ -676,6 +691,7 @@ class RobotAgent:
             motor_fault=link_ok and self._motor_fault, duplicate_session=duplicate,
             also_there=also_there, roster=entries,
             roster_stamp_s=None if roster is None else roster.stamp_s,
+            repel_ids=self.full_rate.keys() if self.scoped else None,
         )  # fmt: skip
         if duplicate != self._duplicate_said:
             self._say_duplicate(duplicate)
@@ -690,7 +706,7 @@ class RobotAgent:
             except FleetError:
                 self.command_errors += 1
                 self._stop_wheels()
-        self._rescope(result, entries, now_s, sim_tick)
+        self._rescope(result, roster, entries, now_s, sim_tick)
         self._publish(result, pose, now_s, link_state, sim_tick)
         if estop_heard_after is not None:  # what an operator checks after an e-stop
             heard = (

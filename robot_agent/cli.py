@@ -36,7 +36,9 @@ _STARTED_S = time.monotonic()
 def _run_profiled(agent: RobotAgent, stop: threading.Event, path: Path) -> None:
     import cProfile
 
-    profiler = cProfile.Profile()
+    # the thread's CPU time, not the wall clock: with more agents than cores, a wall-clock
+    # profile charges each function with the time its process waited for a core
+    profiler = cProfile.Profile(time.thread_time)
     profiler.enable()
     try:
         agent.run(stop)

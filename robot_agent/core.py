@@ -10,7 +10,7 @@ with `reason` saying which; an e-stop is latched until `clear`.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 from fleet.diff_drive import DiffDriveGeometry, body_velocity, wheel_speeds
@@ -142,6 +142,7 @@ class AgentCore:
         also_there: Sequence[RobotState | RosterEntry] = (),
         roster: Mapping[str, RosterEntry] | None = None,
         roster_stamp_s: float | None = None,
+        repel_ids: Collection[str] | None = None,
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
         still to learn the gyro bias, waiting for the first pose fix), or None.
@@ -158,7 +159,9 @@ class AgentCore:
         robot's state is heard. `neighbours` are then the robots heard at full rate; for
         the others, and for those whose full-rate state is not fresh, the roster entry
         stands in. A roster older than `state_timeout_s` (or none yet) means `waiting`:
-        who is alive is not known.
+        who is alive is not known. `repel_ids`: the robots that may be near enough to
+        repel (those heard at full rate: the others are beyond the watch radius); None:
+        every robot known.
 
         A ring member is alive when its news is fresher than `state_timeout_s`: its roster
         entry when the roster was made (without a roster: its state, now) and, if
@@ -251,6 +254,8 @@ class AgentCore:
         for robot_id, state in heard.items():
             if robot_id == self.robot_id:
                 continue
+            if repel_ids is not None and robot_id not in repel_ids and robot_id != front_id:
+                continue  # beyond the watch radius at the last roster: too far to repel
             if robot_id not in fresh and robot_id not in ring:
                 continue  # a stale stranger: unknown (no repulsion)
             # where it is now, by the command it was executing when it was heard (a

@@ -34,11 +34,20 @@ class AgentStats:
         # threads and the simulated motor controller's included, and what its session
         # received (messages, payload bytes), for per-tick and per-second figures
         self._since_first_tick: tuple[float, float, int, int] | None = None
+        self._loop_cpu0_s = 0.0  # the loop thread's CPU time at its first tick
+        self.loop_cpu_s: float | None = None  # and since then, set by the loop at its end
 
     def loop_started(self, received: int, received_bytes: int) -> None:
-        """At the first tick: what the figures from here on are counted from."""
+        """At the first tick (in the loop's thread): what the figures from here on are
+        counted from."""
         if self._since_first_tick is None:
             self._since_first_tick = (time.monotonic(), _process_cpu_s(), received, received_bytes)
+            self._loop_cpu0_s = time.thread_time()
+
+    def loop_ended(self) -> None:
+        """In the loop's thread, as it ends: its CPU time since the first tick."""
+        if self._since_first_tick is not None:
+            self.loop_cpu_s = time.thread_time() - self._loop_cpu0_s
 
     def tick_done(self, wall_s: float, cpu_s: float, simulated_cpu_s: float) -> None:
         self.tick_ms.append(wall_s * 1e3)
@@ -66,6 +75,10 @@ class AgentStats:
                 "cpu_s": _process_cpu_s() - cpu0_s,
                 "rx_messages": received - rx0,
                 "rx_bytes": received_bytes - rx_bytes0,
+                # the loop's thread, ticks and the waits between them; the other threads'
+                # CPU by name, since the process started (Zenoh's rx, tx, net, app)
+                "loop_thread_cpu_s": self.loop_cpu_s,
+                "threads_cpu_s": _threads_cpu_s(),
             }
         path.write_text(
             json.dumps(
@@ -89,3 +102,24 @@ class AgentStats:
 def _process_cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
+
+
+def _threads_cpu_s() -> dict[str, float]:
+    """Each thread name's CPU time (utime + stime) in this process, from /proc (Linux)."""
+    import os
+
+    ticks_per_s = os.sysconf("SC_CLK_TCK")
+    by_name: dict[str, float] = {}
+    try:
+        tasks = list(Path("/proc/self/task").iterdir())
+    except OSError:
+        return by_name
+    for task in tasks:
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue  # a thread that ended meanwhile
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 1 :].split()
+        by_name[name] = by_name.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks_per_s
+    return by_name
