@@ -65,7 +65,7 @@ class AgentStats:
         self, path: Path, ticks: int, deadline_misses: int, received: int = 0,
         received_bytes: int = 0,
     ) -> None:  # fmt: skip
-        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB
+        rss_mb = _peak_rss_mb()
         since = self._since_first_tick
         loop: dict[str, float | int] | None = None
         if since is not None:
@@ -123,3 +123,16 @@ def _threads_cpu_s() -> dict[str, float]:
         fields = stat[stat.rindex(")") + 1 :].split()
         by_name[name] = by_name.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks_per_s
     return by_name
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory: VmHWM (Linux), which starts again at exec.
+    Not `ru_maxrss`: a process forked from a large one (a bench that has read recordings)
+    and exec'd keeps its parent's figure there."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux: KiB

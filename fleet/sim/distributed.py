@@ -38,6 +38,8 @@ from fleet.sim.processes import (
 from fleet.zenoh_config import profile_config
 
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
+# and every agent started at once shares the cores: fifty agents on two cores take minutes
+START_S_PER_AGENT = 3.0
 
 
 @dataclass(frozen=True)
@@ -300,8 +302,11 @@ def run_distributed(
             print(recorder.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
             print(recorder.wait_for_line("view app: ", START_TIMEOUT_S).strip(), flush=True)
             print(recorder.wait_for_line("view: operator ", START_TIMEOUT_S).strip(), flush=True)
+        connect_by_s = time.monotonic() + START_TIMEOUT_S + START_S_PER_AGENT * len(agents)
         for agent in agents:
-            agent.wait_for_line(f"robot-agent {agent.name}: connected", START_TIMEOUT_S)
+            agent.wait_for_line(
+                f"robot-agent {agent.name}: connected", max(1.0, connect_by_s - time.monotonic())
+            )
         by_id = {agent.name: agent for agent in agents}
         dropouts = DropoutDriver(
             scenario.events, lambda robot_id, signum: by_id[robot_id].signal(signum)

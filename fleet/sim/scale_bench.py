@@ -126,7 +126,6 @@ def measure(
     import contextlib
     import io
 
-    from fleet.recording import read_recording
     from fleet.sim.distributed import DistributedOptions, run_distributed
 
     scenario = scenario_of(robots, duration_s)
@@ -135,7 +134,16 @@ def measure(
         agent_profile=profile,
     )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
-        summary = run_distributed(scenario, out_dir, options)
+        run_distributed(scenario, out_dir, options)
+    return figures(out_dir, robots, duration_s, roster)
+
+
+def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict[str, Any]:
+    """The figures of one run's files (`measure`, or a run kept with --keep)."""
+    from fleet.recording import read_recording
+
+    scenario = scenario_of(robots, duration_s)
+    summary = json.loads((out_dir / "summary.json").read_text())
     mission = json.loads((out_dir / "mission.json").read_text())
     loop_hz = float(mission["loop_hz"])
     stats = [json.loads(p.read_text()) for p in sorted(out_dir.glob("*.stats.json"))]
