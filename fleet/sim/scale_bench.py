@@ -17,7 +17,9 @@ object of `fleets`:
 - `lockstep_realtime_factor`: simulated seconds per wall second;
 - `agent_rss_mb`: the largest agent's resident memory;
 - `settle_time_s` (None: not within the run), `min_separation_m` (the closest two
-  robots' bias points came, on their estimates) and `unheard_close_ticks` (agent ticks
+  robots' bias points came, on their estimates), `min_true_separation_m` (the closest
+  two true robots' axle centres came, from the simulated firmwares' truth; the
+  documented minimum is twice the bias distance) and `unheard_close_ticks` (agent ticks
   at which a robot within ρ₀ was not heard at full rate: `fleet.roster`'s promise).
 
 `--no-roster` runs the same fleets with every agent hearing every robot's state, the
@@ -119,6 +121,26 @@ def unheard_close_ticks(states: list[Any], rho0_m: float) -> tuple[int, float]:
     return unheard, closest_m
 
 
+def closest_truths_m(truths: list[Any]) -> float:
+    """The closest two true robots came, over the ticks at which every robot's truth
+    was recorded (axle centres, m)."""
+    import numpy as np
+
+    by_tick: dict[int, dict[str, complex]] = {}
+    for truth in truths:
+        if truth.sim_tick is not None:
+            by_tick.setdefault(truth.sim_tick, {})[truth.robot_id] = complex(truth.x_m, truth.y_m)
+    closest_m = math.inf
+    for here in by_tick.values():
+        if len(here) < 2:
+            continue
+        points = np.array(list(here.values()))
+        gaps = np.abs(points[:, None] - points[None, :])
+        np.fill_diagonal(gaps, math.inf)
+        closest_m = min(closest_m, float(gaps.min()))
+    return closest_m
+
+
 def measure(
     robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False
 ) -> dict[str, Any]:
@@ -162,6 +184,7 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     unheard, closest_m = unheard_close_ticks(
         [r.message for r in recorded.get("RobotState", [])], scenario.control.rho0_m
     )
+    true_closest_m = closest_truths_m([r.message for r in recorded.get("SimTruth", [])])
     return {
         "robots": robots,
         "roster": roster,
@@ -175,6 +198,7 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         "agent_rss_mb": max(float(s["rss_mb"]) for s in stats),
         "settle_time_s": summary.get("settle_time_s"),
         "min_separation_m": closest_m,
+        "min_true_separation_m": true_closest_m,
         "unheard_close_ticks": unheard,
         "ticks": ticks,
     }
@@ -189,7 +213,8 @@ def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:
         if factor is not None and factor > (best["lockstep_realtime_factor"] or 0.0):
             best["lockstep_realtime_factor"] = factor
         best["unheard_close_ticks"] = max(best["unheard_close_ticks"], run["unheard_close_ticks"])
-        best["min_separation_m"] = min(best["min_separation_m"], run["min_separation_m"])
+        for key in ("min_separation_m", "min_true_separation_m"):
+            best[key] = min(best[key], run[key])
     best["runs"] = len(runs)
     return best
 
@@ -232,7 +257,9 @@ def _print_table(fleets: list[dict[str, Any]]) -> None:
         ("router_cpu_percent", "router %", "{:.0f}"),
         ("lockstep_realtime_factor", "× real time", "{:.2f}"),
         ("agent_rss_mb", "RSS MB", "{:.0f}"), ("settle_time_s", "settle s", "{}"),
-        ("min_separation_m", "closest m", "{:.2f}"), ("unheard_close_ticks", "unheard", "{:d}"),
+        ("min_separation_m", "closest m", "{:.2f}"),
+        ("min_true_separation_m", "true closest m", "{:.2f}"),
+        ("unheard_close_ticks", "unheard", "{:d}"),
     )  # fmt: skip
     print(" | ".join(title for _key, title, _fmt in columns))
     for fleet in fleets:

@@ -1,0 +1,55 @@
+"""`fleet bench scale`'s own arithmetic, on made-up states: the close pairs it counts as
+unheard, its arguments, and how it keeps the best of several runs."""
+
+import pytest
+
+from fleet.errors import FleetError
+from fleet.messages import RobotState
+from fleet.sim.scale_bench import _best, _sizes, unheard_close_ticks
+
+
+def state(robot_id, tick, x_m, heard):
+    return RobotState(
+        robot_id=robot_id, seq=tick, stamp_s=tick * 0.02, x_m=x_m, y_m=0.0, theta_rad=0.0,
+        bias_x_m=x_m, bias_y_m=0.0, phase_rad=None, radius_m=None, v_m_s=0.0, w_rad_s=0.0,
+        mode="running", reason="", front_id=None, target_age_s=None, link="connected",
+        rejected=0, deadline_misses=0, sim_tick=tick, full_rate_ids=heard,
+    )  # fmt: skip
+
+
+def test_a_pair_within_rho0_counts_unless_each_heard_the_other_two_ticks_before():
+    states = [
+        state("r1", 0, 0.0, []), state("r2", 0, 2.0, []),  # far apart, hearing nobody
+        state("r1", 1, 0.0, ["r2"]), state("r2", 1, 1.0, []),
+        state("r1", 2, 0.0, ["r2"]), state("r2", 2, 0.8, []),
+        state("r1", 3, 0.0, ["r2"]), state("r2", 3, 0.4, ["r1"]),  # within 0.5 m
+        state("r1", 4, 0.0, ["r2"]), state("r2", 4, 0.3, ["r1"]),
+    ]  # fmt: skip
+    unheard, closest_m = unheard_close_ticks(states, 0.5)
+    # tick 3: r1 (at tick 1) heard r2, r2 (at tick 1) did not hear r1; tick 4: r2 had
+    # not at tick 2 either; so two agent ticks
+    assert unheard == 2 and closest_m == pytest.approx(0.3)
+    # without a roster an agent hears everyone: nothing is unheard
+    everyone = [s.model_copy(update={"full_rate_ids": None}) for s in states]
+    assert unheard_close_ticks(everyone, 0.5) == (0, pytest.approx(0.3))
+
+
+def test_its_arguments_are_checked_before_any_fleet_starts():
+    assert _sizes("5,10, 50") == [5, 10, 50]
+    for bad in ("", "five", "1", "5,500"):
+        with pytest.raises(FleetError, match="--sizes"):
+            _sizes(bad)
+
+
+def test_the_best_of_several_runs_is_the_least_cost_and_the_most_speed_and_the_worst_miss():
+    one = {"cpu_ms_per_agent_tick": 1.2, "tick_p50_ms": 0.8, "tick_p99_ms": 1.5,
+           "router_cpu_percent": 10.0, "agent_rss_mb": 50.0, "lockstep_realtime_factor": 2.0,
+           "unheard_close_ticks": 0, "min_separation_m": 0.7,
+           "min_true_separation_m": 0.5}  # fmt: skip
+    two = dict(one, cpu_ms_per_agent_tick=1.0, lockstep_realtime_factor=2.5,
+               unheard_close_ticks=3, min_separation_m=0.6, agent_rss_mb=55.0)  # fmt: skip
+    best = _best([one, two])
+    assert best["cpu_ms_per_agent_tick"] == 1.0 and best["agent_rss_mb"] == 50.0
+    assert best["lockstep_realtime_factor"] == 2.5
+    assert best["unheard_close_ticks"] == 3 and best["min_separation_m"] == 0.6
+    assert best["runs"] == 2
