@@ -136,9 +136,9 @@ STATE_TIMEOUT_S = 0.5  # a neighbour's state older than this is ignored
 # agent hears at full rate only the robots that matter to it now (fleet.roster)
 ROSTER_HZ = 10.0
 ROSTER_MEMORY_S = 5.0  # an agent not heard for this long leaves the roster
-# how late a roster's news can be, besides its period: transit, the full-rate
-# subscription's set-up (the watch radius covers what robots close in this time)
-ROSTER_SLACK_S = 0.1
+# how late a roster's news can be, besides two periods: transit, a short stall, the
+# full-rate subscription's set-up (the watch radius covers what robots close in this time)
+ROSTER_SLACK_S = 0.2
 # a message stamped further than this from the receiver's clock is dropped as stale
 # (real time only; an e-stop never is): clocks synchronised by chrony agree to milliseconds
 STAMP_WINDOW_S = 5.0

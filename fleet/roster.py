@@ -67,29 +67,45 @@ def bias_speed_max_m_s(
     return rim_m_s * max(1.0, 2.0 * bias_m / geometry.wheel_separation_m)
 
 
-def watch_radius_m(rho0_m: float, bias_speed_max_m_s: float, roster_hz: float) -> float:
+def roster_timeout_s(roster_hz: float, state_timeout_s: float) -> float:
+    """How old a roster an agent still drives by: two periods (it may be a period old
+    already, and the next is a period away) and `ROSTER_SLACK_S`, at most the state
+    timeout. The watch radius covers what robots close in this time, so an agent never
+    drives on news older than its radius allows for."""
+    return min(state_timeout_s, 2.0 / roster_hz + defaults.ROSTER_SLACK_S)
+
+
+def watch_radius_m(
+    rho0_m: float, bias_speed_max_m_s: float, roster_hz: float,
+    state_timeout_s: float = defaults.STATE_TIMEOUT_S,
+) -> float:  # fmt: skip
     """Robots closer than this are heard at full rate: ρ₀, plus what two robots of this
-    top speed close head-on while a roster's news ages (a period until the next, a
-    period it may be old already) and `ROSTER_SLACK_S`. A fleet of like robots is
-    assumed: a faster robot than this one could close more."""
-    horizon_s = 2.0 / roster_hz + defaults.ROSTER_SLACK_S
-    return rho0_m + 2.0 * bias_speed_max_m_s * horizon_s
+    top speed close head-on while a roster's news ages (`roster_timeout_s`). A fleet of
+    like robots is assumed: a faster robot than this one could close more."""
+    return rho0_m + 2.0 * bias_speed_max_m_s * roster_timeout_s(roster_hz, state_timeout_s)
 
 
 def full_rate_ids(
     own_bias: tuple[float, float], entries: Mapping[str, RosterEntry], now_s: float,
     bias_m: float, state_timeout_s: float, radius_m: float, front_id: str | None,
-    already: Iterable[str] = (),
+    already: Iterable[str] = (), heard: Mapping[str, RobotState] | None = None,
 ) -> set[str]:  # fmt: skip
     """The robots to hear at full rate: the ring predecessor, and every robot whose
     entry (moved on by its command) lies within `radius_m` of this robot's bias point,
-    or within KEEP_FACTOR · `radius_m` for those heard at full rate already. A robot
-    that does not know where it is (it does not drive) hears its predecessor alone."""
+    or within KEEP_FACTOR · `radius_m` for those heard at full rate already (by their
+    newer full-rate state, in `heard`, where the roster has none: a robot one roster
+    left out is not dropped while it is near). A robot that does not know where it is
+    (it does not drive) hears its predecessor alone."""
     wanted = {front_id} if front_id is not None else set()
     if not all(math.isfinite(c) for c in own_bias):
         return wanted
     keep = set(already)
-    for robot_id, entry in entries.items():
+    news: dict[str, RosterEntry | RobotState] = dict(entries)
+    for robot_id, state in (heard or {}).items():
+        listed = news.get(robot_id)
+        if robot_id in keep and (listed is None or state.stamp_s > listed.stamp_s):
+            news[robot_id] = state
+    for robot_id, entry in news.items():
         other = entry.bias_at(now_s, bias_m, state_timeout_s)
         if other is None:
             continue

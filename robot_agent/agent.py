@@ -47,10 +47,12 @@ from fleet.messages import (
 )
 from fleet.pacing import Pacer
 from fleet.roster import (
+    KEEP_FACTOR,
     bias_speed_max_m_s,
     full_rate_ids,
     newest_entries,
     roster_every_ticks,
+    roster_timeout_s,
     watch_radius_m,
 )
 from fleet.sim.tick_follower import TickFollower
@@ -157,6 +159,9 @@ class RobotAgent:
         self.scoped = False  # it goes by the roster (else it hears every robot's state)
         # what the robots heard at full rate were last chosen by (`_rescope`)
         self._scoped_by: tuple[str, int, str | None, bool] | None = None
+        # each robot's newest roster entry, kept after the roster forgets it: a ring
+        # member that left still repels from where it was last known
+        self.remembered: dict[str, RosterEntry] = {}
         self.fix_queue: MessageQueue[PoseFix] | None = None
         # states on this robot's own key from another agent: a duplicate robot id
         self.self_queue: MessageQueue[RobotState] | None = None
@@ -335,13 +340,12 @@ class RobotAgent:
             return
         self._scoped_by = news
         gains = ctx.gains
-        speed_m_s = bias_speed_max_m_s(
-            self.core.geometry, self.motor.max_wheel_speed_rad_s, gains.bias_m
-        )
-        radius_m = watch_radius_m(gains.rho0_m, speed_m_s, roster_hz)
+        radius_m = self._watch_radius_m()
+        with self.lock:
+            heard = {r: h[-1] for r, h in self.neighbours.items() if h and r in self.full_rate}
         wanted = full_rate_ids(
             result.bias_m, entries, now_s, gains.bias_m, ctx.mission.state_timeout_s,
-            radius_m, result.front_id, self.full_rate,
+            radius_m, result.front_id, self.full_rate, heard,
         )  # fmt: skip
         for robot_id in sorted(set(self.full_rate) - wanted):
             queue, _since = self.full_rate.pop(robot_id)
@@ -353,8 +357,31 @@ class RobotAgent:
             if len(self.full_rate) >= _NEIGHBOURS_MAX:
                 break
             key = self.keys.robot_state(robot_id)
-            queue = self.bus.subscribe_queue(key, RobotState, 16)
+            try:
+                queue = self.bus.subscribe_queue(key, RobotState, 16)
+            except Exception as err:  # the session closing; tried again at the next roster
+                _log.warning("could not subscribe to %s: %s", key, err)
+                self._scoped_by = None
+                continue
             self.full_rate[robot_id] = (queue, since_tick)
+
+    def _watch_radius_m(self) -> float:
+        """The watch radius of this robot (`fleet.roster.watch_radius_m`)."""
+        ctx, roster_hz = self.core.context, self._roster_hz()
+        if ctx is None or roster_hz is None:
+            return math.inf
+        gains = ctx.gains
+        speed_m_s = bias_speed_max_m_s(
+            self.core.geometry, self.motor.max_wheel_speed_rad_s, gains.bias_m
+        )
+        return watch_radius_m(gains.rho0_m, speed_m_s, roster_hz, ctx.mission.state_timeout_s)
+
+    def _roster_max_age_s(self) -> float | None:
+        """How old a roster it still drives by (`fleet.roster.roster_timeout_s`)."""
+        ctx, roster_hz = self.core.context, self._roster_hz()
+        if ctx is None or roster_hz is None:
+            return None
+        return roster_timeout_s(roster_hz, ctx.mission.state_timeout_s)
 
     def _on_mission(self, key: str, mission: Mission) -> None:
         with self.lock:
@@ -648,7 +675,10 @@ class RobotAgent:
             also_there: list[RobotState | RosterEntry]
             if roster is not None:
                 # the other robots of a duplicate id, as the roster lists them
-                entries, further = newest_entries(roster, self.robot_id)
+                listed, further = newest_entries(roster, self.robot_id)
+                if len(self.remembered) < _NEIGHBOURS_MAX or set(listed) <= set(self.remembered):
+                    self.remembered.update(listed)
+                entries = {**self.remembered, **listed}
                 also_there = list(further)
             elif self.scoped:
                 entries, also_there = {}, []  # no roster yet: nobody else known
@@ -692,6 +722,8 @@ class RobotAgent:
             also_there=also_there, roster=entries,
             roster_stamp_s=None if roster is None else roster.stamp_s,
             repel_ids=self.full_rate.keys() if self.scoped else None,
+            near_m=self._watch_radius_m() * KEEP_FACTOR,
+            roster_max_age_s=self._roster_max_age_s(),
         )  # fmt: skip
         if duplicate != self._duplicate_said:
             self._say_duplicate(duplicate)

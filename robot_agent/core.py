@@ -143,6 +143,8 @@ class AgentCore:
         roster: Mapping[str, RosterEntry] | None = None,
         roster_stamp_s: float | None = None,
         repel_ids: Collection[str] | None = None,
+        near_m: float = math.inf,
+        roster_max_age_s: float | None = None,
     ) -> TickResult:
         """`estimate_note` says why the estimate is not ready for driving yet (standing
         still to learn the gyro bias, waiting for the first pose fix), or None.
@@ -158,10 +160,10 @@ class AgentCore:
         roster's stamp, or None where the ground station publishes none and every
         robot's state is heard. `neighbours` are then the robots heard at full rate; for
         the others, and for those whose full-rate state is not fresh, the roster entry
-        stands in. A roster older than `state_timeout_s` (or none yet) means `waiting`:
-        who is alive is not known. `repel_ids`: the robots that may be near enough to
-        repel (those heard at full rate: the others are beyond the watch radius); None:
-        every robot known.
+        stands in. A roster older than `roster_max_age_s` (default `state_timeout_s`), or
+        none yet, means `waiting`: who is alive is not known. `repel_ids`: the robots
+        heard at full rate, which repel wherever they are; of the others only those last
+        known within `near_m` are looked at (the rest are beyond the watch radius).
 
         A ring member is alive when its news is fresher than `state_timeout_s`: its roster
         entry when the roster was made (without a roster: its state, now) and, if
@@ -174,10 +176,15 @@ class AgentCore:
         fresh: set[str] = set()
         # the newest known of each other robot: its full-rate state, or its roster entry
         heard: dict[str, RobotState | RosterEntry] = dict(roster or {})
+        other_agents: list[RobotState | RosterEntry] = []  # a duplicate id's other robot
         for robot_id, state in neighbours.items():
             entry = heard.get(robot_id)
-            if entry is None or state.stamp_s >= entry.stamp_s:
+            if entry is None or (
+                entry.session_id == state.session_id and state.stamp_s >= entry.stamp_s
+            ):
                 heard[robot_id] = state
+            elif entry.session_id != state.session_id:
+                other_agents.append(state)
         if ctx is not None:
             timeout_s = ctx.mission.state_timeout_s
             judged = neighbours if roster is None else roster
@@ -245,7 +252,8 @@ class AgentCore:
         if roster is not None:
             if roster_stamp_s is None:
                 return stopped("waiting", "no roster yet")
-            if not abs(now_s - roster_stamp_s) <= mission.state_timeout_s:
+            max_age_s = mission.state_timeout_s if roster_max_age_s is None else roster_max_age_s
+            if not abs(now_s - roster_stamp_s) <= max_age_s:
                 return stopped("waiting", f"roster stale ({now_s - roster_stamp_s:.2f} s old)")
 
         front_bias = None
@@ -254,8 +262,12 @@ class AgentCore:
         for robot_id, state in heard.items():
             if robot_id == self.robot_id:
                 continue
-            if repel_ids is not None and robot_id not in repel_ids and robot_id != front_id:
-                continue  # beyond the watch radius at the last roster: too far to repel
+            if (
+                repel_ids is not None and robot_id not in repel_ids and robot_id != front_id
+                and state.bias_x_m is not None and state.bias_y_m is not None
+                and math.hypot(state.bias_x_m - bias[0], state.bias_y_m - bias[1]) > near_m
+            ):  # fmt: skip
+                continue  # not heard at full rate, and last known far: too far to repel
             if robot_id not in fresh and robot_id not in ring:
                 continue  # a stale stranger: unknown (no repulsion)
             # where it is now, by the command it was executing when it was heard (a
@@ -268,7 +280,7 @@ class AgentCore:
             repellers.append(other)
             if robot_id == front_id and robot_id in fresh:
                 front_bias = other
-        for state in also_there:  # the second robot of a duplicate id, while heard
+        for state in [*also_there, *other_agents]:  # a duplicate id's other robots
             if abs(now_s - state.stamp_s) <= mission.state_timeout_s:
                 other = state.bias_at(now_s, bias_d, mission.state_timeout_s)
                 if other is not None:

@@ -17,6 +17,7 @@ from fleet.roster import (
     full_rate_ids,
     newest_entries,
     roster_every_ticks,
+    roster_timeout_s,
     watch_radius_m,
 )
 from robot_agent.core import AgentCore
@@ -91,10 +92,11 @@ def test_two_robots_closing_head_on_from_the_watch_radius_reach_rho0_no_sooner_t
     speed, roster_hz, rho0
 ):
     """Two robots of top speed heading straight at each other from just outside the watch
-    radius: by the time the next roster after the one that listed them far apart is a
-    period old, and the subscription took its slack, they are still outside ρ₀."""
+    radius: by the time the roster that listed them far apart is too old to drive by,
+    they are still outside ρ₀."""
     radius = watch_radius_m(rho0, speed, roster_hz)
-    news_late_s = 2.0 / roster_hz + 0.1  # ROSTER_SLACK_S
+    news_late_s = roster_timeout_s(roster_hz, 0.5)  # the oldest roster an agent drives by
+    assert news_late_s == min(0.5, 2.0 / roster_hz + 0.2)
     assert radius - 2.0 * speed * news_late_s >= rho0 - 1e-9
 
 
@@ -128,14 +130,15 @@ def running_core(robot_id="r2"):
     return core
 
 
-def core_tick(core, neighbours, roster, present=None, now_s=1010.0, roster_stamp_s=1009.96):
+def core_tick(core, neighbours, roster, present=None, now_s=1010.0, roster_stamp_s=1009.96,
+              **more):  # fmt: skip
     from fleet.messages import TargetState
 
     target = TargetState(seq=0, stamp_s=now_s - 0.01, x_m=1.5, y_m=-1.5, vx_m_s=0.0,
                          vy_m_s=0.0, source="model")  # fmt: skip
     return core.tick(now_s, (4.0, -2.0, math.pi), True, "connected", target, neighbours, 20.0,
                      present=present, roster=roster,
-                     roster_stamp_s=roster_stamp_s)  # fmt: skip
+                     roster_stamp_s=roster_stamp_s, **more)  # fmt: skip
 
 
 def test_with_a_roster_the_ring_member_is_alive_by_its_entry_not_by_its_full_rate_state():
@@ -190,3 +193,26 @@ def test_a_roster_message_round_trips_and_bounds_its_entries():
     roster = build_roster([state("r1", 5.0, sim_tick=3)], 5.0, 1, 4)
     assert decode(FleetRoster, encode(roster)) == roster
     assert roster.robots[0].sim_tick == 3
+
+
+def test_a_ring_member_that_left_repels_from_where_it_was_last_known_if_near():
+    """Not heard at full rate and stale: still a repeller, when its last news is near."""
+    core = running_core("r2")
+    left = entries_of(state("r3", 1000.0, bias=(3.75, -2.0)))  # 10 s old: gone
+    near = core_tick(core, {}, left, repel_ids=set(), near_m=1.5)
+    alone = core_tick(core, {}, {}, repel_ids=set(), near_m=1.5)
+    assert near.mode == alone.mode == "running" and near.wheels_rad_s != alone.wheels_rad_s
+    # last known far away, it is passed over
+    far = entries_of(state("r3", 1000.0, bias=(9.0, 9.0)))
+    assert core_tick(core, {}, far, repel_ids=set(), near_m=1.5).wheels_rad_s == alone.wheels_rad_s
+
+
+def test_two_agents_on_one_id_both_repel_whichever_the_full_rate_state_came_from():
+    core = running_core("r2")
+    a, b = "a" * 16, "b" * 16
+    listed_b = entries_of(state("r9", 1009.95, bias=(3.75, -2.0), session=b))
+    heard_a = {"r9": state("r9", 1009.99, bias=(3.95, -1.75), session=a)}
+    both = core_tick(core, heard_a, listed_b)
+    only_b = core_tick(core, {}, listed_b)
+    only_a = core_tick(core, heard_a, {"r9": RosterEntry.of(heard_a["r9"])})
+    assert both.wheels_rad_s not in (only_a.wheels_rad_s, only_b.wheels_rad_s)

@@ -286,7 +286,9 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     # r4 followed r2 across the gap, from one state timeout after the leave (fleet time)
     fronts = {round(s.stamp_s / 0.02): s.front_id for s in states if s.robot_id == "r4"}
     assert fronts[round(2.9 / 0.02)] == "r3"
-    assert {fronts[k] for k in range(round(3.52 / 0.02), round(5.98 / 0.02))} == {"r2"}
+    # (as the roster judges it: a roster period later at most)
+    gone_s = 3.52 + 1.0 / ROSTER_HZ
+    assert {fronts[k] for k in range(round(gone_s / 0.02), round(5.98 / 0.02))} == {"r2"}
     # and r3 again once back: its first state at 6.0 s, listed by the next roster (one
     # roster period at most), which the agents take the tick after
     back_s = 6.0 + 1.0 / ROSTER_HZ + 2 * 0.02
