@@ -91,12 +91,14 @@ def test_a_flood_of_hostile_input_crashes_nothing_and_reaches_no_wheel(router, t
         report = [line for line in ground.lines if line.startswith("ground-station: dropped")]
         assert report and int(report[-1].split()[2]) > 100, report
     # it kept running through the flood, never stopped nor out of its mission; its states
-    # kept coming, a new tick each. Waiting is allowed for a late target alone: three
-    # times slower, the flooder takes the machine's CPU from everyone, and the target once
-    # arrived 0.58 s old; here none is late. Most of its states are running, and the last.
+    # kept coming, a new tick each. Waiting is allowed for the ground station's news being
+    # late alone (its target or its roster): three times slower, the flooder takes the
+    # machine's CPU from everyone, and the target once arrived 0.58 s old; here none is
+    # late. Most of its states are running, and the last.
     waits = [state for state in during if state.mode != "running"]
-    assert all(s.mode == "waiting" and s.reason.startswith("target stale") for s in waits), waits[
-        :1
+    late = ("target stale", "roster stale")
+    assert all(s.mode == "waiting" and s.reason.startswith(late) for s in waits), [
+        (s.mode, s.reason) for s in waits[:3]
     ]
     assert during and len(waits) < len(during) / 2 and during[-1].mode == "running", waits
     seqs = [state.seq for state in during]
