@@ -10,10 +10,10 @@ heading, command, mode, stamp). From it every agent
   in real time, the liveliness token present), so every agent derives the same ring
   from the same news;
 - hears at full rate only its ring predecessor and the robots whose entry puts them
-  within the *watch radius*: ρ₀ plus what two robots can close between one roster and
-  the next plus `ROSTER_SLACK_S`, so a robot that reaches ρ₀ (Eq. 24) is heard at full
-  rate before it gets there. Until its full-rate state arrives, its roster entry,
-  moved on by its command, stands in.
+  within the *watch radius*: ρ₀ plus what two robots can close while a roster is as old
+  as an agent still drives by (`roster_timeout_s`), so a robot that reaches ρ₀ (Eq. 24)
+  is heard at full rate before it gets there. Until its full-rate state arrives, its
+  roster entry, moved on by its command, stands in.
 
 A received roster or state counts as one message, so an agent's messages per second do
 not grow with the fleet (only the roster's size does).
@@ -73,6 +73,20 @@ def roster_timeout_s(roster_hz: float, state_timeout_s: float) -> float:
     timeout. The watch radius covers what robots close in this time, so an agent never
     drives on news older than its radius allows for."""
     return min(state_timeout_s, 2.0 / roster_hz + defaults.ROSTER_SLACK_S)
+
+
+def roster_rate_problem(roster_hz: float, state_timeout_s: float) -> str | None:
+    """Why a roster this slow would not do (None: it would): an agent must get a fresh
+    roster well inside the age it drives by, or it waits every period."""
+    timeout_s = roster_timeout_s(roster_hz, state_timeout_s)
+    if 1.0 / roster_hz > timeout_s / 2.0:
+        return (
+            f"a roster every {1.0 / roster_hz:g} s is too slow: agents drive by one at most "
+            f"{timeout_s:g} s old (two periods and {defaults.ROSTER_SLACK_S:g} s, at most "
+            f"state_timeout_s {state_timeout_s:g}), so it must come at least every "
+            f"{timeout_s / 2.0:g} s"
+        )
+    return None
 
 
 def watch_radius_m(

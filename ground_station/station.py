@@ -39,7 +39,7 @@ from fleet.messages import (
 )
 from fleet.pacing import Pacer
 from fleet.roster import build_roster, roster_every_ticks
-from fleet.sim.tick_follower import TickFollower
+from fleet.sim.tick_follower import TickFollower, poll_until
 from fleet.target import target_trajectory
 from ground_station.commands import ACTION_STATE
 from ground_station.target_filter import TargetVelocityFilter
@@ -286,11 +286,7 @@ class GroundStation:
                 newest[robot_id] = max(newest.get(robot_id, -1), heard[-1].sim_tick or 0)
             return all(newest.get(robot_id, -1) >= previous for robot_id in robots)
 
-        deadline_s = time.monotonic() + defaults.LOCKSTEP_INPUT_WAIT_S
-        self.watch_agents()
-        while not arrived() and time.monotonic() < deadline_s:
-            time.sleep(0.0002)
-            self.watch_agents()
+        poll_until(arrived, self.watch_agents, defaults.LOCKSTEP_INPUT_WAIT_S)
 
     def roster_now(self, joined: bool = False) -> FleetRoster:
         """The roster of every agent heard within ROSTER_MEMORY_S; in lockstep tick k,

@@ -55,7 +55,7 @@ from fleet.roster import (
     roster_timeout_s,
     watch_radius_m,
 )
-from fleet.sim.tick_follower import TickFollower
+from fleet.sim.tick_follower import TickFollower, poll_until
 from robot_agent.config import RobotAgentConfig
 from robot_agent.core import AgentCore, TickResult, within_fleet
 from robot_agent.ekf import PlanarEkf
@@ -79,9 +79,6 @@ class _Inbox:
     status_unapplied: FleetStatus | None = None
 
 
-# In lockstep, how often the loop looks again for the previous tick's messages when they
-# are not all in yet (rare: the clock counted them, so they are on their way).
-_LOCKSTEP_POLL_S = 0.0002
 _NEIGHBOURS_MAX = 1000  # robots remembered; a flood of made-up ids cannot grow memory
 CONNECTING = "connecting: checking that the router passes this robot's state"
 
@@ -162,6 +159,10 @@ class RobotAgent:
         # each robot's newest roster entry, kept after the roster forgets it: a ring
         # member that left still repels from where it was last known
         self.remembered: dict[str, RosterEntry] = {}
+        # the roster the tick took last, and what was made of it (a roster serves
+        # loop_hz / roster_hz ticks: read once)
+        self._roster_view: tuple[FleetRoster, dict[str, RosterEntry], list[RosterEntry]] | None
+        self._roster_view = None
         self.fix_queue: MessageQueue[PoseFix] | None = None
         # states on this robot's own key from another agent: a duplicate robot id
         self.self_queue: MessageQueue[RobotState] | None = None
@@ -364,6 +365,20 @@ class RobotAgent:
                 self._scoped_by = None
                 continue
             self.full_rate[robot_id] = (queue, since_tick)
+
+    def _read_roster(self, roster: FleetRoster) -> tuple[dict[str, RosterEntry], list[RosterEntry]]:
+        """Every robot's newest entry (this roster's, else the last one that listed it),
+        and the further entries of duplicate ids; once per roster."""
+        view = self._roster_view
+        if view is not None and view[0] is roster:
+            return view[1], view[2]
+        listed, further = newest_entries(roster, self.robot_id)
+        for robot_id, entry in listed.items():
+            if robot_id in self.remembered or len(self.remembered) < _NEIGHBOURS_MAX:
+                self.remembered[robot_id] = entry
+        entries = {**self.remembered, **listed}
+        self._roster_view = (roster, entries, further)
+        return entries, further
 
     def _watch_radius_m(self) -> float:
         """The watch radius of this robot (`fleet.roster.watch_radius_m`)."""
@@ -614,11 +629,7 @@ class RobotAgent:
                     return False
             return True
 
-        deadline_s = time.monotonic() + defaults.LOCKSTEP_INPUT_WAIT_S
-        self._drain_streams()
-        while not arrived() and time.monotonic() < deadline_s:
-            time.sleep(_LOCKSTEP_POLL_S)
-            self._drain_streams()
+        poll_until(arrived, self._drain_streams, defaults.LOCKSTEP_INPUT_WAIT_S)
 
     def _loop_hz(self) -> float:
         mission = self.inbox.mission
@@ -674,12 +685,8 @@ class RobotAgent:
             entries: dict[str, RosterEntry] | None = None
             also_there: list[RobotState | RosterEntry]
             if roster is not None:
-                # the other robots of a duplicate id, as the roster lists them
-                listed, further = newest_entries(roster, self.robot_id)
-                if len(self.remembered) < _NEIGHBOURS_MAX or set(listed) <= set(self.remembered):
-                    self.remembered.update(listed)
-                entries = {**self.remembered, **listed}
-                also_there = list(further)
+                entries, further = self._read_roster(roster)
+                also_there = list(further)  # a duplicate id's other robots, as listed
             elif self.scoped:
                 entries, also_there = {}, []  # no roster yet: nobody else known
             else:

@@ -189,13 +189,12 @@ class AgentCore:
             timeout_s = ctx.mission.state_timeout_s
             judged = neighbours if roster is None else roster
             judged_at_s = now_s if roster is None else roster_stamp_s
-            for robot_id, news in judged.items():
-                if judged_at_s is None:
-                    break
-                if abs(judged_at_s - news.stamp_s) <= timeout_s and (
-                    present is None or robot_id in present
-                ):
-                    fresh.add(robot_id)
+            if judged_at_s is not None:  # (no roster yet: nobody known alive)
+                for robot_id, news in judged.items():
+                    if abs(judged_at_s - news.stamp_s) <= timeout_s and (
+                        present is None or robot_id in present
+                    ):
+                        fresh.add(robot_id)
             alive = [r == self.robot_id or r in fresh for r in ctx.mission.ring]
             ring_spec, front_id = ctx.ring_for(alive)
         x_m, y_m, theta_rad = pose

@@ -12,6 +12,8 @@ import resource
 import time
 from pathlib import Path
 
+from fleet.cpu_time import threads_cpu_s
+
 SAMPLES_MAX = 100_000
 
 
@@ -78,7 +80,7 @@ class AgentStats:
                 # the loop's thread, ticks and the waits between them; the other threads'
                 # CPU by name, since the process started (Zenoh's rx, tx, net, app)
                 "loop_thread_cpu_s": self.loop_cpu_s,
-                "threads_cpu_s": _threads_cpu_s(),
+                "threads_cpu_s": threads_cpu_s(),
             }
         path.write_text(
             json.dumps(
@@ -102,27 +104,6 @@ class AgentStats:
 def _process_cpu_s() -> float:
     usage = resource.getrusage(resource.RUSAGE_SELF)
     return usage.ru_utime + usage.ru_stime
-
-
-def _threads_cpu_s() -> dict[str, float]:
-    """Each thread name's CPU time (utime + stime) in this process, from /proc (Linux)."""
-    import os
-
-    ticks_per_s = os.sysconf("SC_CLK_TCK")
-    by_name: dict[str, float] = {}
-    try:
-        tasks = list(Path("/proc/self/task").iterdir())
-    except OSError:
-        return by_name
-    for task in tasks:
-        try:
-            stat = (task / "stat").read_text()
-        except OSError:
-            continue  # a thread that ended meanwhile
-        name = stat[stat.index("(") + 1 : stat.rindex(")")]
-        fields = stat[stat.rindex(")") + 1 :].split()
-        by_name[name] = by_name.get(name, 0.0) + (int(fields[11]) + int(fields[12])) / ticks_per_s
-    return by_name
 
 
 def _peak_rss_mb() -> float:

@@ -44,6 +44,9 @@ def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
     [
         (ground_main, ["record", "x.mcap", "--fleet-id", ""], "--fleet-id: fleet id ''"),
         (ground_main, ["run", "--no-router", "--listen", "tcp/127.0.0.1:9"], "--listen is where"),
+        (ground_main, ["run", "paper-case-1", "--roster-hz", "3"],
+         "--roster-hz 3: a roster every 0.333333 s is too slow"),
+        (ground_main, ["run", "paper-case-1", "--roster-hz", "0"], "--roster-hz"),
         (fleet_main, ["sim", "paper-case-1", "--distributed", "--firmware",
                       "frame_fault_rate=2"], "--firmware: simulated firmware: frame_fault_rate"),
         (fleet_main, ["sim", "paper-case-1", "--absolute-pose-hz", "30"],

@@ -216,3 +216,12 @@ def test_two_agents_on_one_id_both_repel_whichever_the_full_rate_state_came_from
     only_b = core_tick(core, {}, listed_b)
     only_a = core_tick(core, heard_a, {"r9": RosterEntry.of(heard_a["r9"])})
     assert both.wheels_rad_s not in (only_a.wheels_rad_s, only_b.wheels_rad_s)
+
+
+def test_a_roster_slower_than_half_the_age_an_agent_drives_by_is_refused():
+    from fleet.roster import roster_rate_problem
+
+    assert roster_rate_problem(10.0, 0.5) is None  # the default: 0.1 s within 0.4 s
+    assert roster_rate_problem(4.0, 0.5) is None  # 0.25 s, half of 0.5 s
+    assert "at least every 0.25 s" in roster_rate_problem(3.0, 0.5)
+    assert roster_rate_problem(10.0, 0.15) is not None  # a tight state timeout wants more

@@ -328,7 +328,7 @@ def run_distributed(
                 dropouts, links,
             )  # fmt: skip
         # the routers' CPU over the whole run (they start first and are stopped last)
-        from fleet.sim.agent_bench.probes import cpu_time_s
+        from fleet.cpu_time import cpu_time_s
 
         router_cpu_s = {
             child.name: cpu_time_s(child.process.pid) for child in children.children

@@ -2,12 +2,14 @@
 
 Agents and the ground station both follow `sim/clock` this way: the Zenoh callback only
 stores the tick and wakes the loop; the loop waits for a tick newer than the last one it
-did.
+did, then (`poll_until`) for the previous tick's messages it takes as inputs.
 """
 
 from __future__ import annotations
 
 import threading
+import time
+from collections.abc import Callable
 
 from fleet.messages import SimClock
 
@@ -37,3 +39,21 @@ class TickFollower:
                 return None
             self.done = tick.tick
             return tick
+
+
+# How often a lockstep participant looks again for the previous tick's messages when they
+# are not all in yet (rare: the clock counted them, so they are on their way).
+LOCKSTEP_POLL_S = 0.0002
+
+
+def poll_until(arrived: Callable[[], bool], take: Callable[[], object], timeout_s: float) -> bool:
+    """Take what came (`take`, from the subscriptions' rings), until `arrived()` or
+    `timeout_s` passed; whether it arrived."""
+    deadline_s = time.monotonic() + timeout_s
+    take()
+    while not arrived():
+        if time.monotonic() >= deadline_s:
+            return False
+        time.sleep(LOCKSTEP_POLL_S)
+        take()
+    return True

@@ -44,6 +44,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     t0_s = args.t0_s if args.t0_s is not None else time.time() + defaults.MISSION_LEAD_S
     mission = load_mission(args.mission, t0_s) if args.mission else None
     warn_of(mission)
+    if not args.no_roster:
+        from fleet.roster import roster_rate_problem
+
+        state_timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
+        problem = roster_rate_problem(args.roster_hz, state_timeout_s)
+        if problem is not None:
+            raise FleetError(f"--roster-hz {args.roster_hz:g}: {problem}")
     profile = args.profile or "local"
     host_router = args.router if args.router is not None else profile == "local"
     if args.listen and not host_router:

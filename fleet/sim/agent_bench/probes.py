@@ -4,15 +4,16 @@ e-stop), a Zenoh latency probe through the router, CPU time from /proc."""
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import numpy as np
 
+from fleet.cpu_time import cpu_time_s, stat_cpu_s
 from fleet.errors import FleetError
+
+__all__ = ["LatencyProbe", "StateWatch", "cpu_time_s", "percentile", "stat_cpu_s"]
 
 PROBE_WARMUP_TIMEOUT_S = 10.0
 
@@ -21,21 +22,6 @@ def percentile(values: list[float], q: float, what: str) -> float:
     if not values:
         raise FleetError(f"no samples of {what}")
     return float(np.percentile(np.asarray(values, dtype=np.float64), q))
-
-
-def stat_cpu_s(stat_path: Path) -> tuple[str, float]:
-    """The command name and utime + stime (s) in a /proc `stat` file: a process's
-    (`/proc/<pid>/stat`, every thread) or one thread's (`/proc/<pid>/task/<tid>/stat`)."""
-    stat = stat_path.read_text()
-    name = stat[stat.index("(") + 1 : stat.rindex(")")]  # a name may hold spaces, ")"
-    fields = stat[stat.rindex(")") + 1 :].split()
-    # after the command name: state is field 3, utime 14 and stime 15 (1-based)
-    return name, (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def cpu_time_s(pid: int) -> float:
-    """utime + stime of a process (every thread), from /proc/<pid>/stat."""
-    return stat_cpu_s(Path(f"/proc/{pid}/stat"))[1]
 
 
 class StateWatch:
