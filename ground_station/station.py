@@ -212,11 +212,9 @@ class GroundStation:
                 while not stop.is_set():
                     tick = self.clock.next_tick(stop)
                     if tick is not None:
-                        # and at its first tick, so one that comes back mid-run lists the
-                        # fleet before the target it sends lets the robots drive
                         if self._roster_tick(tick):
                             self._wait_for_states(tick)
-                            self.publish_roster(joined=self._lockstep_ticks == 0)
+                            self.publish_roster()
                         self._lockstep_ticks += 1
                         self.publish_target()
                         self.watch_agents()
@@ -268,11 +266,15 @@ class GroundStation:
         heard.append(state)
 
     def _roster_tick(self, tick: SimClock) -> bool:
+        """Lockstep: whether tick k gets a roster. Not the first tick of a station that
+        joined a running fleet: the states of the tick before went out before it
+        listened, and those of this tick wait for its target. Until its first roster the
+        agents wait (the last roster, its predecessor's, is stale by then)."""
         if self.roster_hz is None or self._states is None:
             return False
-        return tick.tick % roster_every_ticks(self._loop_hz(), self.roster_hz) == 0 or (
-            self._lockstep_ticks == 0
-        )
+        if self._lockstep_ticks == 0 and tick.tick > 0:
+            return False
+        return tick.tick % roster_every_ticks(self._loop_hz(), self.roster_hz) == 0
 
     def _wait_for_states(self, tick: SimClock) -> None:
         """Lockstep: wait (bounded) until the tick k − 1 states of every robot the clock
@@ -288,11 +290,9 @@ class GroundStation:
 
         poll_until(arrived, self.watch_agents, defaults.LOCKSTEP_INPUT_WAIT_S)
 
-    def roster_now(self, joined: bool = False) -> FleetRoster:
+    def roster_now(self) -> FleetRoster:
         """The roster of every agent heard within ROSTER_MEMORY_S; in lockstep tick k,
-        from each agent's newest state of a tick before k. `joined`: the first of a
-        station that joined a running fleet, which may have heard an agent's tick-k
-        state alone: that stands in (a restart mid-run is not reproducible anyway)."""
+        from each agent's newest state of a tick before k."""
         now_s = self.now_s()
         tick = self.clock_tick
         sim_tick = tick.tick if self.sim_time and tick is not None else None
@@ -305,15 +305,12 @@ class GroundStation:
                 if sim_tick is None or (state.sim_tick or 0) < sim_tick:
                     newest.append(state)
                     break
-            else:
-                if joined and sim_tick:
-                    newest.append(heard[0])
         return build_roster(newest, now_s, self.roster_seq, sim_tick)
 
-    def publish_roster(self, joined: bool = False) -> None:
+    def publish_roster(self) -> None:
         if self._states is None:
             return  # a station that only publishes the target lists no one
-        roster = self.roster_now(joined)
+        roster = self.roster_now()
         self.roster_seq += 1
         try:
             self.bus.publish(self.keys.roster, roster)

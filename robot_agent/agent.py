@@ -615,8 +615,14 @@ class RobotAgent:
                     target = self.targets[-1] if self.targets else None
                     if target is None or target.sim_tick is None or target.sim_tick < previous:
                         return False
+                    # the roster of that tick, from the station that sent the target: one
+                    # that joined mid-run sends its first at a later roster tick
                     roster = self.rosters[-1] if self.rosters else None
-                    if roster_tick and (roster is None or (roster.sim_tick or 0) < previous):
+                    if roster_tick and (
+                        roster is None
+                        or (roster.session_id == target.session_id
+                            and (roster.sim_tick or 0) < previous)
+                    ):  # fmt: skip
                         return False
                     continue
                 if scoped:

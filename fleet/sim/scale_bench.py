@@ -97,48 +97,50 @@ def unheard_close_ticks(states: list[Any], rho0_m: float) -> tuple[int, float]:
     within `rho0_m` was not among those the agent heard at full rate (as its state two
     ticks before listed them: a subscription of tick k takes the states of tick k + 1 on),
     and the closest two bias points came. Without a roster an agent hears everyone."""
+    import numpy as np
+
+    from fleet.neighbours import pairs_within
+
     by_tick: dict[int, dict[str, Any]] = {}
     for state in states:
         if state.sim_tick is not None and state.bias_x_m is not None:
             by_tick.setdefault(state.sim_tick, {})[state.robot_id] = state
     unheard, closest_m = 0, math.inf
     for tick, here in by_tick.items():
+        ids = list(here)
+        points = np.array([complex(here[r].bias_x_m, here[r].bias_y_m) for r in ids])
+        closest_m = min(closest_m, _closest_m(points))
         before = by_tick.get(tick - 2, {})
-        ids = sorted(here)
-        for n, a in enumerate(ids):
-            for b in ids[n + 1 :]:
-                gap_m = math.hypot(
-                    here[a].bias_x_m - here[b].bias_x_m, here[a].bias_y_m - here[b].bias_y_m
-                )
-                closest_m = min(closest_m, gap_m)
-                if gap_m > rho0_m:
-                    continue
-                for me, other in ((a, b), (b, a)):
-                    mine = before.get(me)
-                    heard = None if mine is None else mine.full_rate_ids
-                    if mine is not None and heard is not None and other not in heard:
-                        unheard += 1
+        for i, j, _gap_m in zip(*pairs_within(points, rho0_m), strict=True):
+            mine = before.get(ids[i])  # each pair comes once from each side
+            heard = None if mine is None else mine.full_rate_ids
+            if heard is not None and ids[j] not in heard:
+                unheard += 1
     return unheard, closest_m
 
 
 def closest_truths_m(truths: list[Any]) -> float:
-    """The closest two true robots came, over the ticks at which every robot's truth
-    was recorded (axle centres, m)."""
+    """The closest two true robots came (axle centres, m), over the ticks at which two
+    or more truths were recorded."""
     import numpy as np
 
     by_tick: dict[int, dict[str, complex]] = {}
     for truth in truths:
         if truth.sim_tick is not None:
             by_tick.setdefault(truth.sim_tick, {})[truth.robot_id] = complex(truth.x_m, truth.y_m)
-    closest_m = math.inf
-    for here in by_tick.values():
-        if len(here) < 2:
-            continue
-        points = np.array(list(here.values()))
-        gaps = np.abs(points[:, None] - points[None, :])
-        np.fill_diagonal(gaps, math.inf)
-        closest_m = min(closest_m, float(gaps.min()))
-    return closest_m
+    closest = (_closest_m(np.array(list(here.values()))) for here in by_tick.values())
+    return min(closest, default=math.inf)
+
+
+def _closest_m(points: Any) -> float:
+    """The least distance between two of these points (complex x + iy); inf for fewer."""
+    import numpy as np
+
+    if len(points) < 2:
+        return math.inf
+    gaps = np.abs(points[:, None] - points[None, :])
+    np.fill_diagonal(gaps, math.inf)
+    return float(gaps.min())
 
 
 def measure(
