@@ -93,6 +93,17 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "reliable tcp one)",
     )  # fmt: skip
     fleet.add_argument(
+        "--hosts", type=int, default=0, metavar="N",
+        help="the robots' agents spread over N network namespaces, each joined to this one "
+        "by a veth pair, ring neighbours on different hosts (needs root, else said and run "
+        "on the loopback; lockstep or real time)",
+    )  # fmt: skip
+    fleet.add_argument(
+        "--routers", type=int, choices=(1, 2), default=1,
+        help="2: a second router meshed with the first, every second host's robots (or "
+        "every second robot's) on it; the ground station on the first",
+    )  # fmt: skip
+    fleet.add_argument(
         "--estop-rounds", type=int, default=0, metavar="N",
         help="after the run, N operator e-stops, each repeated until every robot shows it "
         "and then cleared: the times in the summary (real time only)",
@@ -247,7 +258,8 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         link_profile=args.link_profile, link_transport=args.link_transport,
-        estop_rounds=args.estop_rounds, router=args.router, fleet_id=args.fleet_id, seed=args.seed,
+        estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
+        router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),

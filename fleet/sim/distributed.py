@@ -25,6 +25,7 @@ from fleet.messages import Mission
 from fleet.mission import mission_from_scenario
 from fleet.output import output_folder
 from fleet.scenario import Scenario, ring_ids
+from fleet.sim import spread_hosts
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.emulated_links import EmulatedLinks, emulated_links, loopback_endpoint
 from fleet.sim.processes import (
@@ -35,6 +36,7 @@ from fleet.sim.processes import (
     ChildGroup,
     command,
 )
+from fleet.sim.spread_hosts import SpreadHosts
 from fleet.zenoh_config import profile_config
 
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
@@ -79,6 +81,14 @@ class DistributedOptions:
     agent_stats: bool = False
     # each agent profiles its loop (`robot-agent --profile-out`) to OUT/<robot>.prof
     agent_profile: bool = False
+    # the agents spread over this many network namespaces (hosts; 0: this machine's
+    # loopback), and a second router meshed with the first (fleet.sim.spread_hosts)
+    hosts: int = 0
+    routers: int = 1
+
+    @property
+    def spread(self) -> bool:
+        return self.hosts > 0 or self.routers > 1
 
     @property
     def lockstep(self) -> bool:
@@ -164,6 +174,7 @@ def run_distributed(
 ) -> dict[str, Any]:
     """Run the scenario as a fleet of processes; return the summary (also written)."""
     backends = _backends_of(scenario, options)
+    spread_hosts.checked(options.hosts, options.routers, len(scenario.robots))
     if options.estop_rounds < 0:
         raise FleetError(f"--estop-rounds must be 0 or more, not {options.estop_rounds}")
     if options.estop_rounds and options.lockstep:
@@ -198,6 +209,13 @@ def run_distributed(
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "
                          "not the secure profile)")  # fmt: skip
+    if options.spread and (links is not None or secure or options.router is not None):
+        raise FleetError(
+            "--hosts and --routers need the run's own plain router and no emulated links "
+            "(a scenario's cells place robots on links of their own): not --router, "
+            "--link-profile or the secure profile"
+        )
+    spread: SpreadHosts | None = None
     with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
         router = options.router
         endpoints = [router] if router is not None else []
@@ -211,6 +229,10 @@ def run_distributed(
                 quic_certs = out_dir / "certs"
                 _make_certs(quic_certs, options.fleet_id, ring, tuple(links.ground_addresses()))
                 router_args += ["--quic-certs", str(quic_certs)]
+        if options.spread:
+            spread = SpreadHosts(ring, options.hosts, options.routers)
+            link_stack.callback(spread.close)  # after the children, as the links
+            router_args += [a for endpoint in spread.listen("a") for a in ("--listen", endpoint)]
         if router is None:  # on a port of its own choosing: nothing can take it first
             endpoints = children.start(
                 "router", command("ground_station.cli", *router_args)
@@ -229,6 +251,14 @@ def run_distributed(
                 "router-b", command("ground_station.cli", *cell_b)
             ).wait_for_endpoints(START_TIMEOUT_S)
             print(f"router of cell b: {' '.join(by_cell['b'])}", flush=True)
+        if spread is not None and spread.routers == 2:
+            cell_b = ["router", "--connect", router,
+                      *(a for e in spread.listen("b") for a in ("--listen", e))]  # fmt: skip
+            by_cell["b"] = children.start(
+                "router-b", command("ground_station.cli", *cell_b)
+            ).wait_for_endpoints(START_TIMEOUT_S)
+            print(f"router of cell b: {' '.join(by_cell['b'])}", flush=True)
+        spread_summary = None if spread is None else spread.summary()
         zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
         own_session = profile_config(options.profile, [router], certs, "ground")
         # Recorder, ground station and agents start together (each waits for the router,
@@ -259,6 +289,8 @@ def run_distributed(
             config_path = out_dir / f"{robot_id}.toml"
             # over its emulated link, the router's endpoints on that link
             robot_routers = [router] if links is None else links.endpoints(robot_id, by_cell)
+            if spread is not None:
+                robot_routers = [spread.endpoint(robot_id, by_cell)]
             config_path.write_text(
                 robot_config_toml(robot_id, options.fleet_id, url, pose, robot_routers[0])
             )
@@ -283,6 +315,8 @@ def run_distributed(
             agent_argv = command("robot_agent.cli", *argv)
             if links is not None:
                 agent_argv = links.wrap(robot_id, agent_argv)
+            if spread is not None:
+                agent_argv = spread.wrap(robot_id, agent_argv)
             agents.append(children.start(robot_id, agent_argv))
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
@@ -353,6 +387,7 @@ def run_distributed(
         {"emulated": False, "why_not": links_missing} if link_summary is None
         else {"emulated": True, **link_summary}
     )  # fmt: skip
+    summary["spread"] = spread_summary
     summary["estops"] = estops
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s

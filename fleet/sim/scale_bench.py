@@ -23,7 +23,9 @@ object of `fleets`:
   at which a robot within ρ₀ was not heard at full rate: `fleet.roster`'s promise).
 
 `--no-roster` runs the same fleets with every agent hearing every robot's state, the
-baseline. `--repeats N` keeps each figure's best of N runs (the machine is shared).
+baseline. `--hosts N --routers 2` spreads each fleet's agents over N network namespaces
+and two meshed routers (`fleet.sim.spread_hosts`); `router_cpu_percent` is then both
+routers' together. `--repeats N` keeps each figure's best of N runs (the machine is shared).
 `--profile` profiles every agent's loop (cProfile: it runs slower, so its figures are
 not the others') and prints, per fleet, where the loops' time went, every agent's
 profile merged.
@@ -63,6 +65,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--no-roster", action="store_true",
         help="every agent hears every robot's state (the baseline)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--hosts", type=int, default=0, metavar="N",
+        help="each fleet's agents spread over N network namespaces (default 0: the loopback)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--routers", type=int, choices=(1, 2), default=1,
+        help="2: a second router meshed with the first, every second host's robots on it",
     )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files here")
     parser.add_argument(
@@ -144,9 +154,10 @@ def _closest_m(points: Any) -> float:
 
 
 def measure(
-    robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False
-) -> dict[str, Any]:
-    """One lockstep fleet of `robots`; its figures."""
+    robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False,
+    hosts: int = 0, routers: int = 1,
+) -> dict[str, Any]:  # fmt: skip
+    """One lockstep fleet of `robots` (spread over `hosts` and `routers`); its figures."""
     import contextlib
     import io
 
@@ -155,7 +166,7 @@ def measure(
     scenario = scenario_of(robots, duration_s)
     options = DistributedOptions(
         speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True,
-        agent_profile=profile,
+        agent_profile=profile, hosts=min(hosts, robots), routers=routers,
     )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
         run_distributed(scenario, out_dir, options)
@@ -187,9 +198,12 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         [r.message for r in recorded.get("RobotState", [])], scenario.control.rho0_m
     )
     true_closest_m = closest_truths_m([r.message for r in recorded.get("SimTruth", [])])
+    spread = summary.get("spread") or {}
     return {
         "robots": robots,
         "roster": roster,
+        "hosts": spread.get("hosts", 0),
+        "routers": spread.get("routers", 1),
         "cpu_ms_per_agent_tick": sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3,
         "tick_p50_ms": nearest_rank(tick_cpu_ms, 0.5),
         "tick_p99_ms": nearest_rank(tick_cpu_ms, 0.99),
@@ -227,6 +241,10 @@ def run(args: argparse.Namespace) -> int:
         raise FleetError(f"--repeats must be 1 or more, not {args.repeats}")
     if not args.duration_s > 2.0:
         raise FleetError(f"--duration-s must be more than 2 s, not {args.duration_s:g}")
+    from fleet.sim.spread_hosts import MAX_HOSTS
+
+    if not 0 <= args.hosts <= MAX_HOSTS:  # a fleet smaller than that: one robot a host
+        raise FleetError(f"--hosts must be from 0 to {MAX_HOSTS}, not {args.hosts}")
     fleets = []
     with tempfile.TemporaryDirectory(prefix="fleet-bench-scale-") as tmp:
         root = args.keep or Path(tmp)
@@ -237,9 +255,11 @@ def run(args: argparse.Namespace) -> int:
                 out_dir.mkdir(parents=True, exist_ok=True)
                 print(f"bench scale: {robots} robots, run {k + 1} of {args.repeats}",
                       file=sys.stderr, flush=True)  # fmt: skip
-                runs.append(
-                    measure(robots, args.duration_s, not args.no_roster, out_dir, args.profile)
-                )
+                figures_of_run = measure(
+                    robots, args.duration_s, not args.no_roster, out_dir, args.profile,
+                    args.hosts, args.routers,
+                )  # fmt: skip
+                runs.append(figures_of_run)
                 if args.profile:
                     print_profile(out_dir, robots)
             fleets.append(_best(runs))

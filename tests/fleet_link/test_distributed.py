@@ -26,6 +26,7 @@ from fleet.keys import FleetKeys
 from fleet.messages import Mission, SimClock
 from fleet.recording import read_recording, schemas_of
 from fleet.scenario_files import load_scenario
+from fleet.sim import netns
 from fleet.sim.fleet_run import load_fleet_run, summarise
 from fleet.sim.processes import command
 from fleet.zenoh_config import client_config_dict
@@ -120,10 +121,12 @@ def stuck_viewer(url, done):
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
-    """With a stuck viewer on its view all along: the runs it is compared with have none."""
+    """With a stuck viewer on its view all along: the runs it is compared with have none.
+    Its robots spread over five hosts (network namespaces, where the machine allows) and
+    two meshed routers; the runs it is compared with are on one router and the loopback."""
     out = tmp_path_factory.mktemp("case1")
     return out, run_fleet(out, "paper-case-1", "--speedup", CASE1_SPEEDUP, "--duration-s",
-                          repr(CASE1_S),
+                          repr(CASE1_S), "--hosts", "5", "--routers", "2",
                           "--no-plot", "--view-backlog", str(STUCK_BACKLOG_MESSAGES),
                           viewer=stuck_viewer)  # fmt: skip
 
@@ -132,6 +135,12 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     _, summary = case1
     assert summary["lockstep"] and summary["backend"] == "loopback"
     assert summary["robots"] == 5 and summary["dt_s"] == 0.02
+    # five hosts (or, without root, said and the loopback), ring neighbours on two routers
+    spread = summary["spread"]
+    assert (spread["hosts"], spread["why_not"]) == (
+        (5, None) if netns.available() else (0, netns.missing())
+    )
+    assert spread["cells"] == {"r1": "a", "r2": "b", "r3": "a", "r4": "b", "r5": "a"}
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     assert set(summary["process_exit_codes"].values()) == {0}
@@ -486,6 +495,14 @@ def records_until(path, until_s):
     return [line for line in lines if line["mcu_time_us"] <= until_s * 1e6 - 1]
 
 
+def first_difference(one, other):
+    """Where two firmware records part (for a failure's message)."""
+    pairs = enumerate(zip(one, other, strict=False))
+    k = next((i for i, (a, b) in pairs if a != b), min(len(one), len(other)))
+    return {"index": k, "lengths": (len(one), len(other)),
+            "one": one[k:k + 2], "other": other[k:k + 2]}  # fmt: skip
+
+
 def test_the_stuck_viewer_was_stuck_ten_seconds_and_lost_frames_early(case1):
     """case1's firmware records are compared with the flooded run's, which had no viewer,
     over the whole run: its viewer was stuck for more than 10 s of it, and from its first
@@ -512,9 +529,10 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
         clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
-        assert flooded_record == clean_record
+        assert flooded_record == clean_record, first_difference(flooded_record, clean_record)
         assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 400
-    # the same seed gives the same summary over the same time (their wall times aside)
+    # the same seed gives the same summary over the same time (their wall times aside),
+    # on one router and the loopback as over five hosts and two meshed routers
     clean = summarise(load_fleet_run(case1_out / "run.mcap", until_s=FLOODED_S), 1.0)
     dirty = summarise(load_fleet_run(out / "run.mcap", until_s=FLOODED_S), 1.0)
     assert clean == dirty and clean["robots"] == 5

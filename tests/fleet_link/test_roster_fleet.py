@@ -1,5 +1,8 @@
 """The roster in a fleet of real processes: two robots whose ways to their places meet
-head on, from 3 m apart, each heard by the other at full rate before it reaches ρ₀."""
+head on, from 3 m apart, each heard by the other at full rate before it reaches ρ₀; each
+robot on a host of its own (a network namespace, where the machine allows) and on a
+router of its own, the two routers meshed, so every subscription an agent changes on the
+way is routed across the mesh."""
 
 import math
 
@@ -8,6 +11,7 @@ from fleet.diff_drive import DiffDriveGeometry
 from fleet.recording import read_recording
 from fleet.roster import bias_speed_max_m_s, watch_radius_m
 from fleet.scenario_files import load_scenario
+from fleet.sim import netns
 from fleet.sim.distributed import DistributedOptions, run_distributed
 from fleet.sim.scale_bench import unheard_close_ticks
 
@@ -42,9 +46,16 @@ def test_robots_closing_head_on_from_beyond_the_watch_radius_hear_each_other_fir
     path.write_text(HEAD_ON)
     scenario = load_scenario(str(path))
     out = tmp_path / "out"
-    options = DistributedOptions(speedup=None, plot=False, fleet_id="headon")
+    options = DistributedOptions(speedup=None, plot=False, fleet_id="headon", hosts=2, routers=2)
     summary = run_distributed(scenario, out, options)
     assert set(summary["process_exit_codes"].values()) == {0}
+    spread = summary["spread"]
+    assert spread["routers"] == 2 and spread["cells"] == {"r1": "a", "r2": "b"}
+    assert set(summary["router_cpu_s"]) == {"router", "router-b"}
+    # on two hosts where namespaces can be made; else said, and on the loopback
+    assert (spread["hosts"], spread["why_not"]) == (
+        (2, None) if netns.available() else (0, netns.missing())
+    )
     recorded = read_recording(out / "run.mcap")
     states = [r.message for r in recorded["RobotState"] if r.message.sim_tick is not None]
     control = scenario.control
