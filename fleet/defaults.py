@@ -168,6 +168,11 @@ ZENOH_OPEN_TIMEOUT_MS = 1000
 # closed. Zenoh's default (5 s) held the router's forwarding of everyone else's traffic
 # for 5 s when one robot's veth link went down; a lease's worth bounds the stall.
 ZENOH_BLOCK_WAIT_BEFORE_CLOSE_US = ZENOH_LEASE_MS * 1000
+# Zenoh's shared memory, off: a fleet's sessions are on different machines. On one machine
+# Zenoh's default put every message over 3 kB (the roster, past about eleven robots) into a
+# 16 MB pool that each receiving session maps and touches: 20 MB more per agent, and the
+# bytes a robot would send over its WLAN not sent at all.
+ZENOH_SHARED_MEMORY = False
 # Reconnect pacing: a restarted router is rejoined within about 0.35 s.
 ZENOH_RETRY_PERIOD_INIT_MS = 100
 ZENOH_RETRY_PERIOD_MAX_MS = 500

@@ -40,6 +40,7 @@ PROFILES: tuple[Profile, ...] = ("local", "wlan", "secure")
 
 def _transport() -> dict[str, Any]:
     return {
+        "shared_memory": {"enabled": defaults.ZENOH_SHARED_MEMORY},
         "unicast": {"open_timeout": defaults.ZENOH_OPEN_TIMEOUT_MS},
         "link": {
             "tx": {
