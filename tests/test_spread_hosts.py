@@ -54,3 +54,20 @@ def test_a_distributed_run_refuses_a_spread_it_cannot_make_before_starting(
     with pytest.raises(FleetError, match=complaint):
         run_distributed(load_scenario("paper-case-1"), tmp_path, options)
     assert not (tmp_path / "logs").exists()  # nothing started
+
+
+def test_without_root_the_hosts_are_said_missing_and_every_robot_is_on_the_loopback(
+    monkeypatch,
+):
+    from fleet.sim import netns
+
+    monkeypatch.setattr(netns, "missing", lambda: "network namespaces need root")
+    said = []
+    with SpreadHosts(RING, hosts=3, routers=2, say=lambda *a, **k: said.append(a[0])) as spread:
+        assert said == ["robots not spread over hosts (network namespaces need root): every "
+                        "robot on the loopback"]  # fmt: skip
+        summary = spread.summary()
+        assert (summary["hosts_asked"], summary["hosts"]) == (3, 0)
+        assert summary["why_not"] == "network namespaces need root"
+        assert spread.listen("b") == ["tcp/127.0.0.1:0"]  # cell b's robots on its loopback
+        assert spread.wrap("r2", ["robot-agent"]) == ["robot-agent"]
