@@ -15,7 +15,8 @@ def test_options_that_make_no_sense_are_refused():
     checked(0, 1, 5)
     checked(5, 2, 5)
     for hosts, routers, complaint in ((6, 1, "--hosts must be from 0 to 5"),
-                                      (-1, 1, "--hosts"), (2, 3, "--routers must be 1 or 2")):  # fmt: skip
+                                      (-1, 1, "--hosts"), (2, 3, "--routers must be 1 or 2"),
+                                      (1, 2, "give no --hosts, or two or more")):  # fmt: skip
         with pytest.raises(FleetError, match=complaint):
             checked(hosts, routers, 5)
 

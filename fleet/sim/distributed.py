@@ -27,7 +27,12 @@ from fleet.output import output_folder
 from fleet.scenario import Scenario, ring_ids
 from fleet.sim import spread_hosts
 from fleet.sim.dropouts import DropoutDriver
-from fleet.sim.emulated_links import EmulatedLinks, emulated_links, loopback_endpoint
+from fleet.sim.emulated_links import (
+    EmulatedLinks,
+    emulated_links,
+    loopback_endpoint,
+)
+from fleet.sim.emulated_links import wanted as emulated_links_wanted
 from fleet.sim.processes import (
     ANY_PORT_TCP,
     ANY_PORT_TLS,
@@ -175,6 +180,13 @@ def run_distributed(
     """Run the scenario as a fleet of processes; return the summary (also written)."""
     backends = _backends_of(scenario, options)
     spread_hosts.checked(options.hosts, options.routers, len(scenario.robots))
+    emulating = emulated_links_wanted(scenario, options.link_profile)
+    if options.spread and (emulating or options.profile == "secure" or options.router):
+        raise FleetError(
+            "--hosts and --routers need the run's own plain router and no emulated links "
+            "(a scenario's cells place robots on links of their own): not --router, "
+            "--link-profile or the secure profile"
+        )
     if options.estop_rounds < 0:
         raise FleetError(f"--estop-rounds must be 0 or more, not {options.estop_rounds}")
     if options.estop_rounds and options.lockstep:
@@ -209,12 +221,6 @@ def run_distributed(
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "
                          "not the secure profile)")  # fmt: skip
-    if options.spread and (links is not None or secure or options.router is not None):
-        raise FleetError(
-            "--hosts and --routers need the run's own plain router and no emulated links "
-            "(a scenario's cells place robots on links of their own): not --router, "
-            "--link-profile or the secure profile"
-        )
     spread: SpreadHosts | None = None
     with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
         router = options.router

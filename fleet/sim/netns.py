@@ -87,7 +87,7 @@ class Namespace:
         self.name = f"{prefix}{self.slot}"
         try:
             _ip("-n", self.name, "link", "set", "lo", "up")
-        except subprocess.CalledProcessError:
+        except BaseException:  # as VethNamespace: nothing left behind
             self.close()
             raise
 
@@ -120,7 +120,7 @@ class VethNamespace:
             _ip(*inside, "addr", "add", f"{self.ns_ip}/30", "dev", self.ns_if)
             _ip(*inside, "link", "set", self.ns_if, "up")
             _ip(*inside, "link", "set", "lo", "up")
-        except subprocess.CalledProcessError:
+        except BaseException:  # a failed or timed-out `ip`, or an interrupt: none left behind
             self.close()
             raise
 

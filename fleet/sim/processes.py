@@ -173,7 +173,7 @@ class ChildGroup:
         return None
 
     def stop_all(
-        self, last: tuple[str, ...] = ("recorder", "router"),
+        self, last: tuple[str, ...] = ("recorder", "router-b", "router"),
         last_timeout_s: float = STOP_TIMEOUT_S,
     ) -> dict[str, int]:  # fmt: skip
         """SIGTERM every child at once and wait for them; the `last` ones (which must

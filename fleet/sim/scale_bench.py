@@ -169,7 +169,11 @@ def measure(
         agent_profile=profile, hosts=min(hosts, robots), routers=routers,
     )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
-        run_distributed(scenario, out_dir, options)
+        summary = run_distributed(scenario, out_dir, options)
+    spread = summary.get("spread") or {}
+    if spread.get("why_not"):  # never silently on the loopback
+        print(f"bench scale: {robots} robots not spread over hosts ({spread['why_not']}): "
+              "every robot on the loopback", file=sys.stderr, flush=True)  # fmt: skip
     return figures(out_dir, robots, duration_s, roster)
 
 

@@ -1,7 +1,9 @@
 """A distributed run spread as a real fleet is: robots on several hosts, two routers.
 
 `--hosts N` puts the robots' agents in N network namespaces, robot k (0-based, ring
-order) on host k mod N, so that ring neighbours sit on different hosts. Each host is a
+order) on host k mod N, so that consecutive robots sit on different hosts (all but the
+last and the first, where the ring closes, when the fleet is one more than a multiple
+of N). Each host is a
 namespace joined to this one by a veth pair (`netns.VethNamespace`): its agents reach
 their router over a real interface with the kernel's own TCP, with no link emulation in
 the way, so lockstep runs are as valid over it as on the loopback. Several agents share
@@ -11,8 +13,10 @@ Zenoh session.
 `--routers 2` starts a second router meshed with the first (router-to-router links,
 Zenoh's own routing), as a fleet spread over two cells would have: the ground station,
 the recorder and the clock stay on the first (cell a); the robots of every second host
-(or, without hosts, every second robot) dial the second (cell b), so that every ring
-link with hosts of both cells crosses the mesh.
+(hosts 1, 3, …; without hosts, every second robot) dial the second (cell b), so that
+ring links between hosts of the two cells cross the mesh. A host is in one cell, as a
+board is: with an odd number of hosts cell a has one more. Two routers need no host or
+two or more.
 
 Without root the hosts cannot be made: the run says why and puts every robot on this
 machine's loopback, never silently; two routers need nothing special.
@@ -36,6 +40,9 @@ def checked(hosts: int, routers: int, robots: int) -> None:
     """FleetError unless `hosts` and `routers` make sense for a fleet of `robots`."""
     if routers not in ROUTERS:
         raise FleetError(f"--routers must be 1 or 2, not {routers}")
+    if routers == 2 and hosts == 1:
+        raise FleetError("--routers 2 puts every second host in the second cell: give no "
+                         "--hosts, or two or more")  # fmt: skip
     if not 0 <= hosts <= min(MAX_HOSTS, robots):
         most = min(MAX_HOSTS, robots)
         raise FleetError(f"--hosts must be from 0 to {most} (at most one a robot), not {hosts}")

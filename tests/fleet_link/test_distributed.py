@@ -135,7 +135,8 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     _, summary = case1
     assert summary["lockstep"] and summary["backend"] == "loopback"
     assert summary["robots"] == 5 and summary["dt_s"] == 0.02
-    # five hosts (or, without root, said and the loopback), ring neighbours on two routers
+    # five hosts (or, without root, said and the loopback), hosts 1 and 3 on the second
+    # router
     spread = summary["spread"]
     assert (spread["hosts"], spread["why_not"]) == (
         (5, None) if netns.available() else (0, netns.missing())
