@@ -8,6 +8,12 @@ offset of this clock from the ground's; the delay is never negative and is at it
 smallest (a millisecond or two) often, so the smallest `arrival − stamp` over a window is
 the offset plus that least delay (the filter NTP's clock filter uses for one way).
 
+That holds only if the least delay is reached often: a window whose delays all sit
+high and spread (a backlog released at once, as a WLAN link catching up or a session
+back after a drop delivers it) has a least `arrival − stamp` that is delay, not offset.
+Such a window gives no estimate: fewer than `quiet_share` of its samples lie within
+`quiet_band_s` of its least.
+
 Pure: arrivals and stamps are handed in.
 """
 
@@ -15,14 +21,23 @@ from __future__ import annotations
 
 import collections
 
+from fleet import defaults
+
 
 class ClockOffset:
     """Feed `add(arrival_s, stamp_s)` per message; `estimate_s()` is this clock minus the
-    sender's (positive: this one is ahead), or None before `min_samples` in the window."""
+    sender's (positive: this one is ahead), or None before `min_samples` in the window and
+    while its least delay is not reached often."""
 
-    def __init__(self, window_s: float = 10.0, min_samples: int = 20) -> None:
+    def __init__(
+        self, window_s: float = 10.0, min_samples: int = 20,
+        quiet_band_s: float = defaults.CLOCK_QUIET_BAND_S,
+        quiet_share: float = defaults.CLOCK_QUIET_SHARE,
+    ) -> None:  # fmt: skip
         self.window_s = window_s
         self.min_samples = min_samples
+        self.quiet_band_s = quiet_band_s
+        self.quiet_share = quiet_share
         self._samples: collections.deque[tuple[float, float]] = collections.deque(maxlen=4096)
 
     def add(self, arrival_s: float, stamp_s: float) -> None:
@@ -32,6 +47,13 @@ class ClockOffset:
             self._samples.popleft()
 
     def estimate_s(self) -> float | None:
-        if len(self._samples) < self.min_samples:
+        """The offset, or None: too few samples, or a window whose least delay is not
+        reached often (no floor to read the offset from)."""
+        count = len(self._samples)
+        if count < self.min_samples:
             return None
-        return min(difference for _, difference in self._samples)
+        least_s = min(difference for _, difference in self._samples)
+        quiet = sum(
+            1 for _, difference in self._samples if difference <= least_s + self.quiet_band_s
+        )
+        return least_s if quiet >= self.quiet_share * count else None

@@ -196,6 +196,12 @@ CLOCK_CORRECT_ABOVE_S = 0.1
 CLOCK_OFFSET_SAMPLES = 100
 CLOCK_OFFSET_MAX_S = 1.0
 CLOCK_CHECK_PERIOD_S = 1.0
+# The least delay must be reached often, as the offset filter assumes: at least this share
+# of the window's samples within this band of the least. A backlog released at once (a
+# WLAN link catching up, a session back after a drop) spreads its delays over hundreds of
+# ms with no floor: on wlan-poor it made agents "correct" by 445 ms that were not off.
+CLOCK_QUIET_BAND_S = 0.02
+CLOCK_QUIET_SHARE = 0.05
 MISSION_LEAD_S = 1.0  # a new mission's formation time starts this long after it is issued
 # ... and in a simulated fleet in real time, whose processes are up when it is pushed
 SIM_MISSION_LEAD_S = 0.2

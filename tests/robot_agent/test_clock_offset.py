@@ -36,6 +36,26 @@ def test_the_offset_is_the_least_arrival_minus_stamp_over_the_window():
     assert offset.estimate_s() == pytest.approx(0.001, abs=1e-9)
 
 
+def test_a_released_backlog_is_delay_not_offset_and_moves_nothing():
+    """A synchronised clock on a WLAN link: quiet at first, then the link stalls and,
+    its session dropped, the old samples leave the window; what comes back is a backlog
+    released at once, every delay 0.57 s or more and spread. Its least is no offset."""
+    offset = ClockOffset(window_s=10.0, min_samples=20)
+    rng = random.Random(5)
+    for k in range(200):  # 10 s of targets at 20 Hz, 25 ± 20 ms on the way
+        sent_s = 100.0 + 0.05 * k
+        offset.add(sent_s + max(0.002, rng.gauss(0.025, 0.02)), sent_s)
+    assert offset.estimate_s() == pytest.approx(0.0, abs=0.01)
+    for k in range(120):  # 11 s of silence, then 2.4 s of targets released in 0.12 s
+        sent_s = 119.0 + 0.02 * k
+        offset.add(121.83 + 0.001 * k + rng.uniform(0.0, 0.001), sent_s)
+    assert offset.estimate_s() is None  # no floor: a 0.57 s "offset" would be wrong
+    for k in range(200):  # the link flows again: the floor comes back
+        sent_s = 122.0 + 0.05 * k
+        offset.add(sent_s + max(0.002, rng.gauss(0.025, 0.02)), sent_s)
+    assert offset.estimate_s() == pytest.approx(0.0, abs=0.01)
+
+
 def _agent(tmp_path, bus, offset_s: float) -> RobotAgent:
     scenario = load_scenario("paper-case-1")
     pose = scenario.robots[0].pose
