@@ -160,7 +160,13 @@ class FleetBus:
             with contextlib.suppress(Exception):
                 handle.undeclare()
         self._handles.clear()
-        session.close()
+        try:
+            session.close()
+        except zenoh.ZError as err:
+            # Zenoh gives up closing a session whose router is unreachable (a link cut as
+            # the process ends): what it would have said goodbye to is gone already, and a
+            # process that did its work must not fail for that
+            print(f"the Zenoh session did not close cleanly: {err}", file=sys.stderr, flush=True)
 
     def forget(self, handle: Any) -> None:
         """Undeclare one subscription of this session's before the session closes."""

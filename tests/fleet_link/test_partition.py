@@ -173,3 +173,29 @@ def longest_run(flags, value):
         run = run + 1 if flag == value else 0
         best = max(best, run)
     return best
+
+
+def test_a_session_whose_router_went_silent_closes_without_an_error(tmp_path, capfd):
+    """A process that ends while its link is cut (as the last stall of a WLAN run can
+    catch an agent): Zenoh gives up closing the session after its own timeout, and the
+    process, its work done, must not fail for that."""
+    from fleet.messages import TargetState
+
+    why_not = netns.missing()
+    if why_not is not None:
+        if os.geteuid() == 0:
+            pytest.fail(f"{why_not}: as root (as in CI) the cut link must be tested")
+        pytest.skip(f"{why_not}: the test cuts a veth link (CI runs it as root)")
+    with netns.VethNamespace() as ns, ChildGroup(tmp_path / "logs") as children:
+        argv = ns.wrap(command("ground_station.cli", "router", "--listen", f"tcp/{ns.ns_ip}:0"))
+        endpoint = children.start("router", argv).wait_for_endpoints(60.0)[0]
+        bus = FleetBus(client_config_dict("local", [endpoint]), FLEET).open()
+        bus.declare_stream(bus.keys.target, TargetState, realtime=False)
+        target = TargetState(
+            seq=1, stamp_s=time.time(), x_m=0.0, y_m=0.0, vx_m_s=0.0, vy_m_s=0.0, source="model"
+        )
+        ns.cut()  # silence: no reset, the router simply unreachable
+        for _ in range(2000):  # queued for a link that takes nothing any more
+            bus.publish(bus.keys.target, target)
+        bus.close()  # would raise zenoh.ZError: close operation timed out
+    assert "the Zenoh session did not close cleanly" in capfd.readouterr().err
