@@ -216,13 +216,6 @@ START_CHECK_LISTEN_S = 0.3
 # Lockstep: how long (wall s) an agent waits for the previous tick's states it was told of
 # before it goes on without them (a participant that died between two ticks).
 LOCKSTEP_INPUT_WAIT_S = 2.0
-# In lockstep a subscription an agent makes at tick k takes the states of tick k + this on
-# (those before, caught by chance, are dropped): its declaration has whole ticks (every
-# state to the clock and the clock's tick back, across every router) to reach the
-# publisher's router. One tick was not enough across two meshed routers: the declaration
-# sometimes crossed the mesh after the next tick's state, which was lost. The watch
-# radius leaves twenty ticks between a robot heard and a robot within rho0.
-LOCKSTEP_SUBSCRIBE_LEAD_TICKS = 5
 # An agent whose own state has not come back through the router this long after it
 # connected fails (a certificate of another robot's, a policy that does not list it).
 AGENT_STATE_ECHO_S = 2.0

@@ -326,8 +326,7 @@ class RobotAgent:
     ) -> None:  # fmt: skip
         """After a tick: hear at full rate its predecessor and the robots within the watch
         radius (`fleet.roster.full_rate_ids`), subscribing before this tick's state goes
-        out: in lockstep, its states are taken from LOCKSTEP_SUBSCRIBE_LEAD_TICKS on,
-        by when the subscription has reached every router. Done
+        out: in lockstep, every state of the next tick on is then sure to come. Done
         when a new roster came, the front changed or this robot found where it is: the
         watch radius covers what robots close until the next roster."""
         ctx = self.core.context
@@ -354,8 +353,7 @@ class RobotAgent:
             queue.close()
             with self.lock:
                 self.neighbours.pop(robot_id, None)
-        lead_ticks = defaults.LOCKSTEP_SUBSCRIBE_LEAD_TICKS
-        since_tick = 0 if sim_tick is None else sim_tick + lead_ticks
+        since_tick = 0 if sim_tick is None else sim_tick + 1
         for robot_id in sorted(wanted - set(self.full_rate)):
             if len(self.full_rate) >= _NEIGHBOURS_MAX:
                 break

@@ -17,7 +17,7 @@ def state(robot_id, tick, x_m, heard):
     )  # fmt: skip
 
 
-def test_a_pair_within_rho0_counts_unless_each_heard_the_other_a_lead_before():
+def test_a_pair_within_rho0_counts_unless_each_heard_the_other_two_ticks_before():
     states = [
         state("r1", 0, 0.0, []), state("r2", 0, 2.0, []),  # far apart, hearing nobody
         state("r1", 1, 0.0, ["r2"]), state("r2", 1, 1.0, []),
@@ -25,16 +25,13 @@ def test_a_pair_within_rho0_counts_unless_each_heard_the_other_a_lead_before():
         state("r1", 3, 0.0, ["r2"]), state("r2", 3, 0.4, ["r1"]),  # within 0.5 m
         state("r1", 4, 0.0, ["r2"]), state("r2", 4, 0.3, ["r1"]),
     ]  # fmt: skip
-    unheard, closest_m = unheard_close_ticks(states, 0.5, lead_ticks=1)
+    unheard, closest_m = unheard_close_ticks(states, 0.5)
     # tick 3: r1 (at tick 1) heard r2, r2 (at tick 1) did not hear r1; tick 4: r2 had
     # not at tick 2 either; so two agent ticks
     assert unheard == 2 and closest_m == pytest.approx(0.3)
-    # with a lead of two ticks what counts is three ticks before: at tick 3 neither had
-    # subscribed (at tick 0), at tick 4 r1 had (at tick 1) and r2 had not; three
-    assert unheard_close_ticks(states, 0.5, lead_ticks=2) == (3, pytest.approx(0.3))
     # without a roster an agent hears everyone: nothing is unheard
     everyone = [s.model_copy(update={"full_rate_ids": None}) for s in states]
-    assert unheard_close_ticks(everyone, 0.5, lead_ticks=1) == (0, pytest.approx(0.3))
+    assert unheard_close_ticks(everyone, 0.5) == (0, pytest.approx(0.3))
 
 
 def test_its_arguments_are_checked_before_any_fleet_starts():

@@ -41,7 +41,6 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from fleet import defaults
 from fleet.errors import FleetError
 from fleet.sim.quantile import nearest_rank
 
@@ -103,14 +102,11 @@ def scenario_of(robots: int, duration_s: float) -> Any:
     return Scenario.model_validate(data)
 
 
-def unheard_close_ticks(
-    states: list[Any], rho0_m: float, lead_ticks: int = defaults.LOCKSTEP_SUBSCRIBE_LEAD_TICKS
-) -> tuple[int, float]:
+def unheard_close_ticks(states: list[Any], rho0_m: float) -> tuple[int, float]:
     """Of recorded lockstep states: the agent ticks at which a robot whose bias point was
-    within `rho0_m` was not among those the agent heard at full rate (as its state
-    1 + `lead_ticks` ticks before listed them: a subscription of tick k takes the states
-    of tick k + lead_ticks on), and the closest two bias points came. Without a roster an
-    agent hears everyone."""
+    within `rho0_m` was not among those the agent heard at full rate (as its state two
+    ticks before listed them: a subscription of tick k takes the states of tick k + 1 on),
+    and the closest two bias points came. Without a roster an agent hears everyone."""
     import numpy as np
 
     from fleet.neighbours import pairs_within
@@ -124,7 +120,7 @@ def unheard_close_ticks(
         ids = list(here)
         points = np.array([complex(here[r].bias_x_m, here[r].bias_y_m) for r in ids])
         closest_m = min(closest_m, _closest_m(points))
-        before = by_tick.get(tick - 1 - lead_ticks, {})
+        before = by_tick.get(tick - 2, {})
         for i, j, _gap_m in zip(*pairs_within(points, rho0_m), strict=True):
             mine = before.get(ids[i])  # each pair comes once from each side
             heard = None if mine is None else mine.full_rate_ids

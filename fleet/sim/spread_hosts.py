@@ -16,8 +16,8 @@ the recorder and the clock stay on the first (cell a); the robots of every secon
 (hosts 1, 3, …; without hosts, every second robot) dial the second (cell b), so that
 ring links between hosts of the two cells cross the mesh. A host is in one cell, as a
 board is: with an odd number of hosts cell a has one more. Two routers need no host or
-two or more. A lockstep run repeats over two routers as on one: an agent's new
-subscription has LOCKSTEP_SUBSCRIBE_LEAD_TICKS to cross the mesh before its states count.
+two or more. Over two routers a lockstep run is not yet sure to repeat bit for bit
+(docs/scale.md).
 
 Without root the hosts cannot be made: the run says why and puts every robot on this
 machine's loopback, never silently; two routers need nothing special.

@@ -79,11 +79,10 @@ def test_robots_closing_head_on_from_beyond_the_watch_radius_hear_each_other_fir
     close = [k for k in ticks if gap_m(k) <= control.rho0_m]
     assert close, min(gap_m(k) for k in ticks)
     # robot 1 subscribed to robot 2 once its roster entry came within the watch radius,
-    # long enough before they were within ρ₀ (a tick-k subscription takes the states of
-    # tick k + LOCKSTEP_SUBSCRIBE_LEAD_TICKS on): at every tick within ρ₀ each heard the
-    # other at full rate
+    # two ticks or more before they were within ρ₀ (a tick-k subscription takes the
+    # states of tick k + 1 on): at every tick within ρ₀ each heard the other at full rate
     first_heard = min(k for k in ticks if by_tick[k]["r1"].full_rate_ids == ["r2"])
-    assert first_heard <= close[0] - 1 - defaults.LOCKSTEP_SUBSCRIBE_LEAD_TICKS
+    assert first_heard <= close[0] - 2
     assert gap_m(first_heard) > control.rho0_m
     unheard, closest_m = unheard_close_ticks(states, control.rho0_m)
     assert unheard == 0 and closest_m < control.rho0_m
