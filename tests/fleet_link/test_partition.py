@@ -190,12 +190,19 @@ def test_a_session_whose_router_went_silent_closes_without_an_error(tmp_path, ca
         argv = ns.wrap(command("ground_station.cli", "router", "--listen", f"tcp/{ns.ns_ip}:0"))
         endpoint = children.start("router", argv).wait_for_endpoints(60.0)[0]
         bus = FleetBus(client_config_dict("local", [endpoint]), FLEET).open()
-        bus.declare_stream(bus.keys.target, TargetState, realtime=False)
+        bus.declare_stream(bus.keys.target, TargetState, realtime=True)  # never blocks
         target = TargetState(
             seq=1, stamp_s=time.time(), x_m=0.0, y_m=0.0, vx_m_s=0.0, vy_m_s=0.0, source="model"
         )
         ns.cut()  # silence: no reset, the router simply unreachable
-        for _ in range(2000):  # queued for a link that takes nothing any more
+        for _ in range(5000):  # queued for a link that takes nothing any more
             bus.publish(bus.keys.target, target)
-        bus.close()  # would raise zenoh.ZError: close operation timed out
-    assert "the Zenoh session did not close cleanly" in capfd.readouterr().err
+        # closed within the lease, while the session still has its router: Zenoh cannot
+        # flush what is queued and gives up after its close timeout (10 s), which raised
+        # zenoh.ZError out of close() before; a lease that ran out first (a slow machine)
+        # leaves nothing to flush, and the close is quick
+        closing_s = time.monotonic()
+        bus.close()
+        took_s = time.monotonic() - closing_s
+    said = capfd.readouterr().err
+    assert ("the Zenoh session did not close cleanly" in said) == (took_s > 5.0), (took_s, said)
