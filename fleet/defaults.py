@@ -178,6 +178,11 @@ ZENOH_RETRY_PERIOD_INIT_MS = 100
 ZENOH_RETRY_PERIOD_MAX_MS = 500
 ZENOH_RETRY_PERIOD_INCREASE = 1.5
 QUERY_TIMEOUT_S = 2.0  # mission and fleet-status queries
+# After its router comes back an agent asks for the mission and the status this many
+# times, this far apart, until each is answered: a query made as the session returns can
+# find no route to the ground station yet.
+ASK_AGAIN_TRIES = 5
+ASK_AGAIN_GAP_S = 0.5
 # A one-shot command (estop, mission push) gives up on an absent router after this long,
 # saying that nothing was sent; the long-running ones wait for it as long as it takes.
 ONE_SHOT_ROUTER_WAIT_S = 5.0

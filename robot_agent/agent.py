@@ -259,17 +259,29 @@ class RobotAgent:
             threading.Thread(target=self._ask_again, name="ask-again", daemon=True).start()
 
     def _ask_again(self) -> None:
+        """The mission and the status, asked for until the ground station answers each (a
+        query made as the session comes back can find no route to it yet), a few times."""
         keys = self.keys
-        try:
-            missions, _ = self.bus.query(keys.mission, Mission)
-            statuses, _ = self.bus.query(keys.status, FleetStatus)
-        except Exception as err:  # the session closing at shutdown, the router gone again
-            _log.warning("could not ask for the mission and status again: %s", err)
-            return
-        if missions:
-            self._on_mission(keys.mission, missions[0])
-        if statuses:
-            self._on_status(keys.status, statuses[0])
+        wanted: dict[str, type[Mission] | type[FleetStatus]] = {
+            keys.mission: Mission, keys.status: FleetStatus,
+        }  # fmt: skip
+        for attempt in range(defaults.ASK_AGAIN_TRIES):
+            if attempt:
+                time.sleep(defaults.ASK_AGAIN_GAP_S)  # its own thread: the loop goes on meanwhile
+            for key, model in list(wanted.items()):
+                try:
+                    answers, _ = self.bus.query(key, model)
+                except Exception as err:  # the session closing, the router gone again
+                    _log.warning("could not ask for the mission and status again: %s", err)
+                    return
+                if answers:
+                    del wanted[key]
+                    if model is Mission:
+                        self._on_mission(key, answers[0])
+                    else:
+                        self._on_status(key, answers[0])
+            if not wanted:
+                return
 
     def subscribe_streams(self) -> None:
         """The target, the neighbours' states and the pose fixes: they arrive every tick, so
