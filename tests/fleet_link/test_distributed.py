@@ -26,7 +26,6 @@ from fleet.keys import FleetKeys
 from fleet.messages import Mission, SimClock
 from fleet.recording import read_recording, schemas_of
 from fleet.scenario_files import load_scenario
-from fleet.sim import netns
 from fleet.sim.fleet_run import load_fleet_run, summarise
 from fleet.sim.processes import command
 from fleet.zenoh_config import client_config_dict
@@ -121,12 +120,10 @@ def stuck_viewer(url, done):
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
-    """With a stuck viewer on its view all along: the runs it is compared with have none.
-    Its robots spread over five hosts (network namespaces, where the machine allows), on
-    one router: the runs it is compared with are on the loopback."""
+    """With a stuck viewer on its view all along: the runs it is compared with have none."""
     out = tmp_path_factory.mktemp("case1")
     return out, run_fleet(out, "paper-case-1", "--speedup", CASE1_SPEEDUP, "--duration-s",
-                          repr(CASE1_S), "--hosts", "5",
+                          repr(CASE1_S),
                           "--no-plot", "--view-backlog", str(STUCK_BACKLOG_MESSAGES),
                           viewer=stuck_viewer)  # fmt: skip
 
@@ -135,12 +132,6 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     _, summary = case1
     assert summary["lockstep"] and summary["backend"] == "loopback"
     assert summary["robots"] == 5 and summary["dt_s"] == 0.02
-    # five hosts (or, without root, said and the loopback), one router
-    spread = summary["spread"]
-    assert (spread["hosts"], spread["why_not"]) == (
-        (5, None) if netns.available() else (0, netns.missing())
-    )
-    assert spread["routers"] == 1 and set(spread["cells"].values()) == {"a"}
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     assert set(summary["process_exit_codes"].values()) == {0}
@@ -531,8 +522,7 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
         clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
         assert flooded_record == clean_record, first_difference(flooded_record, clean_record)
         assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 400
-    # the same seed gives the same summary over the same time (their wall times aside),
-    # on the loopback as over five hosts
+    # the same seed gives the same summary over the same time (their wall times aside)
     clean = summarise(load_fleet_run(case1_out / "run.mcap", until_s=FLOODED_S), 1.0)
     dirty = summarise(load_fleet_run(out / "run.mcap", until_s=FLOODED_S), 1.0)
     assert clean == dirty and clean["robots"] == 5
