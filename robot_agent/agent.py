@@ -18,8 +18,9 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -262,13 +263,13 @@ class RobotAgent:
         """The mission and the status, asked for until the ground station answers each (a
         query made as the session comes back can find no route to it yet), a few times."""
         keys = self.keys
-        wanted: dict[str, type[Mission] | type[FleetStatus]] = {
-            keys.mission: Mission, keys.status: FleetStatus,
+        wanted: dict[str, tuple[Any, Callable[[str, Any], None]]] = {
+            keys.mission: (Mission, self._on_mission), keys.status: (FleetStatus, self._on_status),
         }  # fmt: skip
         for attempt in range(defaults.ASK_AGAIN_TRIES):
             if attempt:
                 time.sleep(defaults.ASK_AGAIN_GAP_S)  # its own thread: the loop goes on meanwhile
-            for key, model in list(wanted.items()):
+            for key, (model, take) in list(wanted.items()):
                 try:
                     answers, _ = self.bus.query(key, model)
                 except Exception as err:  # the session closing, the router gone again
@@ -276,10 +277,7 @@ class RobotAgent:
                     return
                 if answers:
                     del wanted[key]
-                    if model is Mission:
-                        self._on_mission(key, answers[0])
-                    else:
-                        self._on_status(key, answers[0])
+                    take(key, answers[0])
             if not wanted:
                 return
 

@@ -73,13 +73,18 @@ class Partition:
     heal: Callable[[], None]
 
 
-@pytest.fixture
-def partition(tmp_path) -> Iterator[Partition]:
+def _needs_namespaces() -> None:
+    """As root (as in CI) a veth link must be cut for real; elsewhere the test cannot run."""
     why_not = netns.missing()
     if why_not is not None:
         if os.geteuid() == 0:
-            pytest.fail(f"{why_not}: as root (as in CI) the partition must be tested")
-        pytest.skip(f"{why_not}: the partition cuts a veth link (CI runs it as root)")
+            pytest.fail(f"{why_not}: as root (as in CI) the cut link must be tested")
+        pytest.skip(f"{why_not}: the test cuts a veth link (CI runs it as root)")
+
+
+@pytest.fixture
+def partition(tmp_path) -> Iterator[Partition]:
+    _needs_namespaces()
     with netns.VethNamespace() as ns, _router(tmp_path, ["127.0.0.1", ns.host_ip]) as bound:
         yield Partition(bound["127.0.0.1"], bound[ns.host_ip], ns.wrap, ns.cut, ns.heal)
 
@@ -181,11 +186,7 @@ def test_a_session_whose_router_went_silent_closes_without_an_error(tmp_path, ca
     process, its work done, must not fail for that."""
     from fleet.messages import TargetState
 
-    why_not = netns.missing()
-    if why_not is not None:
-        if os.geteuid() == 0:
-            pytest.fail(f"{why_not}: as root (as in CI) the cut link must be tested")
-        pytest.skip(f"{why_not}: the test cuts a veth link (CI runs it as root)")
+    _needs_namespaces()
     with netns.VethNamespace() as ns, ChildGroup(tmp_path / "logs") as children:
         argv = ns.wrap(command("ground_station.cli", "router", "--listen", f"tcp/{ns.ns_ip}:0"))
         endpoint = children.start("router", argv).wait_for_endpoints(60.0)[0]
