@@ -263,6 +263,8 @@ class GroundStation:
             if len(self._recent) >= 1000:  # a flood of made-up ids cannot grow memory
                 return
             heard = self._recent[(state.robot_id, state.session_id)] = collections.deque(maxlen=4)
+        elif state.seq <= heard[-1].seq:
+            return  # played back (this onlooker's queue checks no seq): never the newest
         heard.append(state)
 
     def _roster_tick(self, tick: SimClock) -> bool:

@@ -57,3 +57,24 @@ def test_the_roster_lists_every_agent_heard_at_the_rate_the_status_names():
                                                                   ("r2", "b" * 16)]  # fmt: skip
     assert listed.robots[0].bias_x_m == 1.1 and listed.robots[0].v_m_s == 0.2
     assert [r.seq for r in seen_roster] == sorted({r.seq for r in seen_roster})
+
+
+def test_a_replayed_state_never_takes_the_place_of_the_newest_in_the_roster():
+    """The station hears the states as an onlooker (no replay check on its session): the
+    roster still lists each robot where its newest state put it, not where a state played
+    back again put it long ago."""
+    with FleetBus(ISOLATED, "gs") as bus:
+        station = GroundStation(bus, None, start=True, roster_hz=20.0)
+        station.connect()
+        newest = a_state("r1", 10, "a" * 16).model_copy(update={"bias_x_m": 3.0})
+        bus.publish(bus.keys.robot_state("r1"), newest)
+
+        def listed():
+            station.watch_agents()
+            return {e.robot_id: e for e in station.roster_now().robots}
+
+        assert eventually(lambda: "r1" in listed(), 10.0)
+        bus.publish(bus.keys.robot_state("r1"), a_state("r1", 3, "a" * 16))  # played back
+        bus.publish(bus.keys.robot_state("r2"), a_state("r2", 1, "b" * 16))  # sent after it
+        assert eventually(lambda: "r2" in listed(), 10.0)
+        assert listed()["r1"].seq == 10 and listed()["r1"].bias_x_m == 3.0
