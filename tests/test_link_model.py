@@ -72,6 +72,23 @@ def test_a_rate_cap_serialises_packets_at_its_bit_rate():
     assert [r[0] for r in results] == pytest.approx([0.01 * (k + 1) for k in range(10)])
 
 
+def test_a_full_queue_drops_at_its_tail_and_takes_packets_again_as_it_empties():
+    # 1 Mbit/s, 1250 B a packet (10 ms of link time), a queue of 50 ms
+    direction = LinkDirection(LinkProfile("q", rate_bit_s=1e6, queue_s=0.05), random.Random(0))
+    burst = [direction.admit(0.0, 1250) for _ in range(10)]
+    assert [len(r) for r in burst] == [1] * 6 + [0] * 4  # 5 waiting ahead: the 7th is dropped
+    assert direction.queue_dropped == direction.lost == 4
+    assert burst[5][0] == pytest.approx(0.06)  # never delayed by more than the queue
+    assert direction.admit(0.02, 1250) == [pytest.approx(0.07)]  # two sent: room again
+    # a stall fills the queue and drops the rest, as a radio retrying does
+    stalled = LinkProfile("qs", rate_bit_s=1e6, queue_s=0.05, stall_every_s=10.0, stall_s=1.0)
+    direction = LinkDirection(stalled, random.Random(0))
+    held = [direction.admit(10.0 + k * 0.01, 1250) for k in range(50)]
+    assert sum(map(len, held)) == 6 and max(r[0] for r in held if r) == pytest.approx(11.06)
+    with pytest.raises(FleetError, match="queue_s"):
+        LinkProfile("bad", queue_s=0.1)  # no rate to queue at
+
+
 def test_a_stall_holds_every_packet_until_it_ends_and_the_first_comes_a_period_late():
     profile = LinkProfile("stall", delay_s=0.001, stall_every_s=10.0, stall_s=0.15)
     direction = LinkDirection(profile, random.Random(0), start_s=100.0)

@@ -40,9 +40,10 @@ kernel refuses (EAGAIN, ENOBUFS, a device gone) is a loss of its own, `lost_writ
 SIGTERM or SIGINT (or SIGHUP) ends it with code 0, and so does the end of every device
 (their namespaces deleted): the devices close (and disappear) and it prints one line
 `link-emulator: stats {...}`, per robot and direction: packets_in, bytes_in, lost (by
-the model, cuts included), delivered (copies written, duplicates included),
-bytes_delivered, lost_write, duplicated, held_by_stall, pending (still on their way at
-the end), and the direction's profile and whether it is cut.
+the model, cuts and a full queue's tail drops included), queue_dropped, delivered
+(copies written, duplicates included), bytes_delivered, lost_write, duplicated,
+held_by_stall, pending (still on their way at the end), and the direction's profile
+and whether it is cut.
 
 `LinkEmulator` runs it as a child of this process and tells it what to do.
 """
@@ -364,6 +365,7 @@ class Direction:
             "packets_in": model.admitted,
             "bytes_in": self.bytes_in,
             "lost": model.lost,
+            "queue_dropped": model.queue_dropped,
             "delivered": self.delivered,
             "bytes_delivered": self.bytes_delivered,
             "lost_write": self.lost_write,

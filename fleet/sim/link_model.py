@@ -8,7 +8,10 @@ not a scatter: no reordering unless the profile asks for it). The losses follow 
 Gilbert–Elliott chain: in the good state no packet is lost, in the bad state each is
 lost with `bad_loss`; the chain stays bad for `burst_packets` packets on average, and
 is bad for the fraction of packets that gives the long-run `loss_rate`. A rate cap
-serialises the packets at `rate_bit_s`. Every `stall_every_s` the link stalls for
+serialises the packets at `rate_bit_s` behind a queue that holds at most `queue_s` of
+the link's time: a packet that finds it full is dropped (tail drop, as an access point's
+transmit queue does), so a link driven past its capacity loses packets, and TCP backs
+off, instead of delaying everything by ever more. Every `stall_every_s` the link stalls for
 `stall_s`: a packet sent meanwhile is held until the stall ends, as a radio holds its
 queue while it retries. A cut link loses everything.
 
@@ -38,6 +41,7 @@ class LinkProfile:
     bad_loss: float = 1.0  # chance that a packet is lost in the bad state
     duplicate_rate: float = 0.0  # fraction of packets delivered twice
     rate_bit_s: float | None = None  # the link's capacity (None: no cap)
+    queue_s: float | None = None  # the most the rate cap queues, in link time (None: no end)
     stall_every_s: float | None = None  # a stall begins this often (None: never)
     stall_s: float = 0.0  # and lasts this long
     reorder: bool = False  # let a packet's jitter carry it past the one before
@@ -62,6 +66,10 @@ class LinkProfile:
             math.isfinite(self.rate_bit_s) and self.rate_bit_s > 0
         ):
             problems.append(f"rate_bit_s={self.rate_bit_s!r}: must be > 0 (or absent)")
+        if self.queue_s is not None and not (
+            math.isfinite(self.queue_s) and self.queue_s > 0 and self.rate_bit_s is not None
+        ):
+            problems.append(f"queue_s={self.queue_s!r}: must be > 0 s, with a rate_bit_s")
         if self.stall_every_s is not None and not (
             math.isfinite(self.stall_every_s) and self.stall_every_s > self.stall_s >= 0
         ):
@@ -89,11 +97,21 @@ class LinkProfile:
         return 0.0 if bad == 0 else bad * self.bad_to_good / (1.0 - bad)
 
 
+# an access point's transmit queue, as link time: a quarter second (ours, as the profiles)
+QUEUE_S = 0.25
+
 PROFILES: dict[str, LinkProfile] = {
     p.name: p
     for p in (
         LinkProfile("perfect"),
-        LinkProfile("wlan-good", delay_s=0.002, jitter_s=0.001, loss_rate=0.001, rate_bit_s=20e6),
+        LinkProfile(
+            "wlan-good",
+            delay_s=0.002,
+            jitter_s=0.001,
+            loss_rate=0.001,
+            rate_bit_s=20e6,
+            queue_s=QUEUE_S,
+        ),
         LinkProfile(
             "wlan-busy",
             delay_s=0.008,
@@ -101,6 +119,7 @@ PROFILES: dict[str, LinkProfile] = {
             loss_rate=0.02,
             burst_packets=3,
             rate_bit_s=5e6,
+            queue_s=QUEUE_S,
             stall_every_s=10.0,
             stall_s=0.15,
         ),
@@ -111,6 +130,7 @@ PROFILES: dict[str, LinkProfile] = {
             loss_rate=0.08,
             burst_packets=5,
             rate_bit_s=1e6,
+            queue_s=QUEUE_S,
             stall_every_s=20.0,
             stall_s=1.0,
         ),
@@ -166,6 +186,7 @@ class LinkDirection:
         self._last_release_s = -math.inf
         self._free_at_s = -math.inf  # when the rate cap has sent what it holds
         self.admitted = self.lost = self.duplicated = self.held_by_stall = 0
+        self.queue_dropped = 0  # of `lost`: those that found the queue full
 
     def set_profile(self, profile: LinkProfile) -> None:
         self.profile = profile
@@ -212,6 +233,10 @@ class LinkDirection:
             self.held_by_stall += 1
             send_s = stall_end
         if p.rate_bit_s is not None:  # serialised behind what the link still holds
+            if p.queue_s is not None and self._free_at_s - send_s > p.queue_s:
+                self.lost += 1
+                self.queue_dropped += 1
+                return []
             send_s = max(send_s, self._free_at_s) + size_bytes * 8 / p.rate_bit_s
             self._free_at_s = send_s
         release_s = send_s + self._delay_s()
