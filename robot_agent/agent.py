@@ -18,7 +18,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -80,6 +80,7 @@ class _Inbox:
     status_unapplied: FleetStatus | None = None
 
 
+REALTIME_RING, LOCKSTEP_RING = 16, 256  # samples of one key kept until drained
 _NEIGHBOURS_MAX = 1000  # robots remembered; a flood of made-up ids cannot grow memory
 CONNECTING = "connecting: checking that the router passes this robot's state"
 
@@ -180,6 +181,7 @@ class RobotAgent:
         self._inputs_tick = -1
         self._estop_heard_after: int | None = None
         self.command_errors = 0
+        self.inputs_missed = 0  # lockstep ticks that went on without all their inputs
         self.last_result: TickResult | None = None
         self.stats = AgentStats()
         self._last_telemetry_s = -math.inf
@@ -288,12 +290,20 @@ class RobotAgent:
         keys, bus = self.keys, self.bus
         self.target_queue = bus.subscribe_queue(keys.target, TargetState, 256)
         own = keys.robot_state(self.robot_id)
-        self.roster_queue = bus.subscribe_queue(keys.roster, FleetRoster, 16)
+        self.roster_queue = bus.subscribe_queue(keys.roster, FleetRoster, self._ring_capacity())
         # every robot's state until the loop goes by a roster (`_choose_hearing`)
         self.state_queue = bus.subscribe_queue(keys.robot_states, RobotState, 1024, own)
         self.fix_queue = bus.subscribe_queue(keys.pose_fix(self.robot_id), PoseFix, 256)
         # its own key, from other sessions only: empty unless another agent has its id
         self.self_queue = bus.subscribe_queue(own, RobotState, 16, remote_only=True)
+
+    def _ring_capacity(self) -> int:
+        """How many samples a one-key ring (a robot's state, the roster) keeps until the
+        loop drains it. In real time few: a flood on the key costs a tick the draining of
+        that many at most, and the newest is all a tick uses. In lockstep every tick's
+        message is an input the run cannot do without: enough that a flood's burst on the
+        key cannot push one out before the loop drains it."""
+        return LOCKSTEP_RING if self.sim_time else REALTIME_RING
 
     # --- whom it hears at full rate (fleet.roster) -----------------------------------------
     def _roster_hz(self) -> float | None:
@@ -369,7 +379,7 @@ class RobotAgent:
                 break
             key = self.keys.robot_state(robot_id)
             try:
-                queue = self.bus.subscribe_queue(key, RobotState, 16)
+                queue = self.bus.subscribe_queue(key, RobotState, self._ring_capacity())
             except Exception as err:  # the session closing; tried again at the next roster
                 _log.warning("could not subscribe to %s: %s", key, err)
                 self._scoped_by = None
@@ -605,47 +615,62 @@ class RobotAgent:
             self.tick(tick.tick)
 
     def _wait_for_previous_tick(self, tick: SimClock) -> None:
-        """Wait (bounded) until the tick k − 1 messages of everyone the clock counted are in."""
+        """Wait (bounded) until the tick k − 1 messages of everyone the clock counted are
+        in; if some never come, go on without them and say so: from there on this run
+        may differ from another of the same seed."""
         previous = tick.tick - 1
-        scoped = self.scoped
         roster_hz = self._roster_hz()
         roster_tick = (
-            scoped and roster_hz is not None
+            self.scoped and roster_hz is not None
             and previous % roster_every_ticks(self._loop_hz(), roster_hz) == 0
         )  # fmt: skip
 
         def arrived() -> bool:
-            fix_s = tick.pose_fix_stamp_s
-            if fix_s is not None and self._last_fix_stamp_s < fix_s:
-                return False
-            for participant in tick.reported:
-                if participant == self.robot_id:
-                    continue
-                if participant == "ground":
-                    target = self.targets[-1] if self.targets else None
-                    if target is None or target.sim_tick is None or target.sim_tick < previous:
-                        return False
-                    # the roster of that tick, from the station that sent the target: one
-                    # that joined mid-run sends its first at a later roster tick
-                    roster = self.rosters[-1] if self.rosters else None
-                    if roster_tick and (
-                        roster is None
-                        or (roster.session_id == target.session_id
-                            and (roster.sim_tick or 0) < previous)
-                    ):  # fmt: skip
-                        return False
-                    continue
-                if scoped:
-                    heard = self.full_rate.get(participant)
-                    if heard is None or heard[1] > previous:
-                        continue  # not heard at full rate, or not yet for sure
-                history = self.neighbours.get(participant)
-                state = history[-1] if history else None
-                if state is None or state.sim_tick is None or state.sim_tick < previous:
-                    return False
-            return True
+            return next(self._missing_inputs(tick, roster_tick), None) is None
 
-        poll_until(arrived, self._drain_streams, defaults.LOCKSTEP_INPUT_WAIT_S)
+        if poll_until(arrived, self._drain_streams, defaults.LOCKSTEP_INPUT_WAIT_S):
+            return
+        self.inputs_missed += 1
+        missing = ", ".join(self._missing_inputs(tick, roster_tick))
+        self.say(
+            f"lockstep tick {tick.tick}: went on without tick {previous}'s {missing} (not in "
+            f"after {defaults.LOCKSTEP_INPUT_WAIT_S:g} s); from here this run may differ "
+            "from another of the same seed"
+        )
+
+    def _missing_inputs(self, tick: SimClock, roster_tick: bool) -> Iterator[str]:
+        """What of tick k − 1 is not in yet: the pose fix, the ground station's target (and
+        roster), the states of the robots heard at full rate (all, without a roster)."""
+        previous = tick.tick - 1
+        fix_s = tick.pose_fix_stamp_s
+        if fix_s is not None and self._last_fix_stamp_s < fix_s:
+            yield "pose fix"
+        for participant in tick.reported:
+            if participant == self.robot_id:
+                continue
+            if participant == "ground":
+                target = self.targets[-1] if self.targets else None
+                if target is None or target.sim_tick is None or target.sim_tick < previous:
+                    yield "target"
+                    continue
+                # the roster of that tick, from the station that sent the target: one
+                # that joined mid-run sends its first at a later roster tick
+                roster = self.rosters[-1] if self.rosters else None
+                if roster_tick and (
+                    roster is None
+                    or (roster.session_id == target.session_id
+                        and (roster.sim_tick or 0) < previous)
+                ):  # fmt: skip
+                    yield "roster"
+                continue
+            if self.scoped:
+                heard = self.full_rate.get(participant)
+                if heard is None or heard[1] > previous:
+                    continue  # not heard at full rate, or not yet for sure
+            history = self.neighbours.get(participant)
+            state = history[-1] if history else None
+            if state is None or state.sim_tick is None or state.sim_tick < previous:
+                yield f"state of {participant}"
 
     def _loop_hz(self) -> float:
         mission = self.inbox.mission

@@ -4,6 +4,7 @@ Each fixture runs the real command once; the tests judge its summary, its record
 the simulated firmwares' records.
 """
 
+import collections
 import contextlib
 import itertools
 import json
@@ -23,7 +24,16 @@ from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
 from fleet.defaults import EXIT_STOP_FRAMES, ROSTER_HZ
 from fleet.keys import FleetKeys
-from fleet.messages import Mission, SimClock
+from fleet.messages import (
+    FleetRoster,
+    FleetStatus,
+    MessageRejectedError,
+    Mission,
+    RobotState,
+    SimClock,
+    TargetState,
+    decode,
+)
 from fleet.recording import read_recording, schemas_of
 from fleet.scenario_files import load_scenario
 from fleet.sim.fleet_run import load_fleet_run, summarise
@@ -289,9 +299,14 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     # (as the roster judges it: a roster period later at most)
     gone_s = 3.52 + 1.0 / ROSTER_HZ
     assert {fronts[k] for k in range(round(gone_s / 0.02), round(5.98 / 0.02))} == {"r2"}
-    # and r3 again once back: its first state at 6.0 s, listed by the next roster (one
-    # roster period at most), which the agents take the tick after
-    back_s = 6.0 + 1.0 / ROSTER_HZ + 2 * 0.02
+    # and r3 again once back: its first state after the thaw, listed by the next roster
+    # (one roster period at most), which the agents take the tick after. That first state
+    # is at 6.0 s if the thawed agent's session came back at once; its lease ran out while
+    # it was frozen, so the clock runs on without it until it has (a reconnect of 0.1 s of
+    # wall time is some ticks at full speed)
+    returned_s = min(t for t in r3_stamps if t > 6.0 - 1e-9)
+    assert returned_s < 10.0
+    back_s = returned_s + 1.0 / ROSTER_HZ + 2 * 0.02
     assert {fronts[k] for k in range(round(back_s / 0.02), round(31.0 / 0.02))} == {"r3"}
     # the run's plots, as the in-process simulator draws them, from the run's recording
     for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
@@ -407,6 +422,19 @@ def garbage_payloads(rng):
     yield good.encode(), "application/json;TargetState"  # right bytes, wrong schema
 
 
+REPLAYED_PER_KEY = 8
+
+
+def of_a_tick(model, payload, encoding):
+    """Whether a payload is a valid message that a lockstep tick sent (a status is of no
+    tick, and counts): the run's, or a replay of one (not this flood's garbage)."""
+    try:
+        message = decode(model, payload, encoding)
+    except MessageRejectedError:
+        return False
+    return getattr(message, "sim_tick", 0) is not None
+
+
 def inject_garbage(router, fleet_id, ring, stop, running_s=None):
     """Garbage on every key until `stop`, or until `running_s` after the run's first tick."""
     keys = FleetKeys(fleet_id)
@@ -415,13 +443,17 @@ def inject_garbage(router, fleet_id, ring, stop, running_s=None):
     until_s = math.inf
     rng = random.Random(7)
     state = robot_state("r1", stamp_s=1.0).model_dump_json().encode()
-    targets = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix, keys.clock]
+    targets = [keys.mission, keys.status, keys.cmd, keys.target, keys.target_fix, keys.clock,
+               keys.roster]  # fmt: skip
     targets += [keys.robot_state(r) for r in ring] + [keys.pose_fix(r) for r in ring]
     sent = replayed = 0
     pushes: list[str] = []
-    # real messages of the run, heard here and played back later: replays
-    heard = [bus.subscribe_raw_queue(p, 64) for p in (keys.target, keys.robot_states, keys.status)]
-    captured: list[tuple[str, bytes, str]] = []
+    # real messages of the run, heard here and played back later: replays. Of each key,
+    # the first REPLAYED_PER_KEY that a tick sent (a tick's input, the kind that matters)
+    models = {keys.target: TargetState, keys.robot_states: RobotState, keys.status: FleetStatus,
+              keys.roster: FleetRoster}  # fmt: skip
+    heard = [(bus.subscribe_raw_queue(p, 256), model) for p, model in models.items()]
+    captured: dict[str, list[tuple[str, bytes, str]]] = collections.defaultdict(list)
     try:
         while not stop.is_set() and time.monotonic() < until_s:
             if running_s is not None and until_s == math.inf and ticks.drain():
@@ -431,9 +463,14 @@ def inject_garbage(router, fleet_id, ring, stop, running_s=None):
                     bus.put_raw(key, payload, encoding)
                     sent += 1
             bus.put_raw(keys.robot_state("r2"), state, "application/json;RobotState")
-            for queue in heard:
-                captured = (captured + queue.drain())[:40]  # the run's first messages
-            for key, payload, encoding in captured:
+            for queue, model in heard:
+                for message in queue.drain():
+                    key, payload, encoding = message
+                    kept = captured[key]
+                    fits = len(kept) < REPLAYED_PER_KEY and message not in kept
+                    if fits and of_a_tick(model, payload, encoding):
+                        kept.append(message)
+            for key, payload, encoding in itertools.chain(*captured.values()):
                 bus.put_raw(key, payload, encoding)
                 replayed += 1
             _, refusals = bus.query(keys.mission_push, Mission, 1.0, payload=b"\x00garbage")
@@ -486,6 +523,12 @@ def records_until(path, until_s):
     return [line for line in lines if line["mcu_time_us"] <= until_s * 1e6 - 1]
 
 
+def went_on_without(out):
+    """The lines in which a run's agents said a lockstep tick went on without an input."""
+    return [line for log in sorted((out / "logs").glob("r*.log"))
+            for line in log.read_text().splitlines() if "went on without" in line]  # fmt: skip
+
+
 def first_difference(one, other):
     """Where two firmware records part (for a failure's message)."""
     pairs = enumerate(zip(one, other, strict=False))
@@ -516,6 +559,9 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     assert summary["replayed"] > 100  # the run's own messages, played back again and again
     assert any(text.startswith("refused") for text in summary["refusals"])
     assert set(summary["process_exit_codes"].values()) == {0}
+    # every tick had all its inputs, in both runs (a flood that pushed one out of an
+    # agent's ring would have made that agent go on without it, and say so)
+    assert went_on_without(out) == went_on_without(case1_out) == []
     # garbage on every key in one run, a stuck viewer in the other: the same commands
     for robot_id in ("r1", "r2", "r3", "r4", "r5"):
         flooded_record = records_until(out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
