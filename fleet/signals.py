@@ -47,3 +47,21 @@ def termination_unwinds() -> Iterator[None]:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+@contextlib.contextmanager
+def deaf_while_stopping() -> Iterator[None]:
+    """Inside the block, SIGINT, SIGTERM and SIGHUP do nothing: a process stopping its
+    children is not cut short by a second signal (a supervisor that sends SIGTERM to a
+    process group, then again to each process; a second Ctrl-C), which would leave the
+    children not yet stopped running without a parent. Main thread only, as above."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stopping = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    previous = {s: signal.signal(s, lambda signum, frame: None) for s in stopping}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)

@@ -1,6 +1,12 @@
 """The fleet's child processes: one that will not stop says where it is stuck, then goes."""
 
+import contextlib
+import os
+import signal
+import subprocess
 import sys
+
+from waiting import eventually
 
 from fleet.sim.processes import ChildGroup
 
@@ -23,3 +29,62 @@ def test_a_child_that_will_not_stop_dumps_its_stacks_to_its_log_and_is_killed(tm
         assert not child.alive()
     log = (tmp_path / "stuck.log").read_text()
     assert "in wait_forever" in log and "in run_command" in log
+
+
+# an owner of two children: "router" (stopped last, as a fleet's router is) and "slow",
+# which takes a second to go once asked
+SLOW = """
+import signal, sys, time
+def going(*_):
+    print("stopping", flush=True)
+    time.sleep(1.0)
+    sys.exit(0)
+signal.signal(signal.SIGTERM, going)
+print("ready", flush=True)
+time.sleep(600)
+"""
+IDLE = "import time; print('ready', flush=True); time.sleep(600)"
+OWNER = f"""
+import sys, time
+from pathlib import Path
+from fleet.sim.processes import ChildGroup
+with ChildGroup(Path(sys.argv[1])) as children:
+    started = [children.start("router", [sys.executable, "-c", {IDLE!r}]),
+               children.start("slow", [sys.executable, "-c", {SLOW!r}])]
+    for child in started:
+        child.wait_for_line("ready", 60)
+    print(*(child.process.pid for child in started), flush=True)
+    time.sleep(600)
+"""
+
+
+def _gone(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_a_second_sigterm_while_the_owner_stops_its_children_leaves_none_running(tmp_path):
+    """A supervisor may send SIGTERM twice (to the process group, then to the process):
+    the owner goes on stopping every child, the one it stops last included."""
+    owner = subprocess.Popen([sys.executable, "-c", OWNER, str(tmp_path)],
+                             stdout=subprocess.PIPE, text=True)  # fmt: skip
+    pids = []
+    try:
+        pids = [int(p) for p in owner.stdout.readline().split()]
+        assert len(pids) == 2
+        owner.send_signal(signal.SIGTERM)
+        # the slow child is stopping (a second to go): the owner waits for it, signalled
+        assert eventually(lambda: "stopping" in (tmp_path / "slow.log").read_text(), 30)
+        owner.send_signal(signal.SIGTERM)
+        owner.wait(30)
+    finally:
+        owner.kill()
+        owner.wait()
+        left = eventually(lambda: all(_gone(pid) for pid in pids), 10)
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+    assert left

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from fleet.errors import FleetError
-from fleet.signals import termination_unwinds
+from fleet.signals import deaf_while_stopping, termination_unwinds
 
 STOP_TIMEOUT_S = 10.0  # from SIGTERM to SIGKILL
 # A lockstep recorder draws the view's frames from its file as it closes (seconds for a
@@ -197,6 +197,7 @@ class ChildGroup:
 
     def __exit__(self, *exc: object) -> None:
         try:
-            self.stop_all()
+            with deaf_while_stopping():
+                self.stop_all()
         finally:
             self._unwinding.close()
