@@ -16,8 +16,8 @@ the recorder and the clock stay on the first (cell a); the robots of every secon
 (hosts 1, 3, …; without hosts, every second robot) dial the second (cell b), so that
 ring links between hosts of the two cells cross the mesh. A host is in one cell, as a
 board is: with an odd number of hosts cell a has one more. Two routers need no host or
-two or more. Spread lockstep runs matched loopback runs bit for bit in most tries, not
-in all (docs/scale.md).
+two or more. A spread lockstep run gives the firmwares the same commands as a loopback
+run of the same seed (docs/scale.md).
 
 Without root the hosts cannot be made: the run says why and puts every robot on this
 machine's loopback, never silently; two routers need nothing special.

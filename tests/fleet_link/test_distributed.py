@@ -36,6 +36,7 @@ from fleet.messages import (
 )
 from fleet.recording import read_recording, schemas_of
 from fleet.scenario_files import load_scenario
+from fleet.sim import netns
 from fleet.sim.fleet_run import load_fleet_run, summarise
 from fleet.sim.processes import command
 from fleet.zenoh_config import client_config_dict
@@ -130,10 +131,12 @@ def stuck_viewer(url, done):
 
 @pytest.fixture(scope="module")
 def case1(tmp_path_factory):
-    """With a stuck viewer on its view all along: the runs it is compared with have none."""
+    """With a stuck viewer on its view all along: the runs it is compared with have none.
+    Its robots spread over five hosts (network namespaces, where the machine allows) and
+    two meshed routers: the runs it is compared with are on the loopback, on one."""
     out = tmp_path_factory.mktemp("case1")
     return out, run_fleet(out, "paper-case-1", "--speedup", CASE1_SPEEDUP, "--duration-s",
-                          repr(CASE1_S),
+                          repr(CASE1_S), "--hosts", "5", "--routers", "2",
                           "--no-plot", "--view-backlog", str(STUCK_BACKLOG_MESSAGES),
                           viewer=stuck_viewer)  # fmt: skip
 
@@ -142,6 +145,12 @@ def test_case1_lockstep_settles_within_one_and_a_half_times_the_simulator(case1)
     _, summary = case1
     assert summary["lockstep"] and summary["backend"] == "loopback"
     assert summary["robots"] == 5 and summary["dt_s"] == 0.02
+    # five hosts (or, without root, said and the loopback), two routers
+    spread = summary["spread"]
+    assert (spread["hosts"], spread["why_not"]) == (
+        (5, None) if netns.available() else (0, netns.missing())
+    )
+    assert spread["routers"] == 2 and set(spread["cells"].values()) == {"a", "b"}
     assert_settles_like_the_simulator(summary)
     assert_truth_within_localization(summary)
     assert set(summary["process_exit_codes"].values()) == {0}
@@ -305,6 +314,8 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     # it was frozen, so the clock runs on without it until it has (a reconnect of 0.1 s of
     # wall time is some ticks at full speed)
     returned_s = min(t for t in r3_stamps if t > 6.0 - 1e-9)
+    # and its first ticks back waited for nothing its new session could not have heard
+    assert went_on_without(out) == []
     assert returned_s < 10.0
     back_s = returned_s + 1.0 / ROSTER_HZ + 2 * 0.02
     assert {fronts[k] for k in range(round(back_s / 0.02), round(31.0 / 0.02))} == {"r3"}
@@ -568,7 +579,8 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
         clean_record = records_until(case1_out / "firmware" / f"{robot_id}.jsonl", FLOODED_S)
         assert flooded_record == clean_record, first_difference(flooded_record, clean_record)
         assert sum(line["type"] == "SetWheelSpeeds" for line in clean_record) > 400
-    # the same seed gives the same summary over the same time (their wall times aside)
+    # the same seed gives the same summary over the same time (their wall times aside),
+    # on the loopback as over five hosts and two routers
     clean = summarise(load_fleet_run(case1_out / "run.mcap", until_s=FLOODED_S), 1.0)
     dirty = summarise(load_fleet_run(out / "run.mcap", until_s=FLOODED_S), 1.0)
     assert clean == dirty and clean["robots"] == 5
