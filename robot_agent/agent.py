@@ -182,6 +182,8 @@ class RobotAgent:
         self._estop_heard_after: int | None = None
         self.command_errors = 0
         self.inputs_missed = 0  # lockstep ticks that went on without all their inputs
+        self._router_lost = False
+        self._rejoined = threading.Event()  # the session is back (a lockstep tick waits not)
         self.last_result: TickResult | None = None
         self.stats = AgentStats()
         self._last_telemetry_s = -math.inf
@@ -258,6 +260,11 @@ class RobotAgent:
         start, a clear, a new mission) is lost to this session, so once it is back the
         mission and the fleet status are asked for again, as at connect: in a thread of
         its own, never blocking Zenoh's or the loop's."""
+        if not linked:
+            self._router_lost = True
+        elif self._router_lost:  # (not a second transport's event on a live session)
+            self._router_lost = False
+            self._rejoined.set()
         if linked:
             threading.Thread(target=self._ask_again, name="ask-again", daemon=True).start()
 
@@ -599,15 +606,24 @@ class RobotAgent:
 
     def _run_lockstep(self, stop: threading.Event) -> None:
         last_tick: int | None = None
+        # the first tick taken since the session came back: it may be one the clock sent
+        # again, whose messages (and those of the tick before) went out before this
+        # session's subscriptions were back at the router
+        back_at_tick: int | None = None
         while not stop.is_set():
             tick = self.clock.next_tick(stop)
             if tick is None:
                 continue
             self._choose_hearing()
-            if last_tick is None or tick.tick == last_tick + 1:
+            if self._rejoined.is_set():
+                self._rejoined.clear()
+                back_at_tick = tick.tick
+            missed = back_at_tick is not None and tick.tick - 1 <= back_at_tick
+            if last_tick is None or (tick.tick == last_tick + 1 and not missed):
                 self._wait_for_previous_tick(tick)
-            # else this agent was away (frozen, cut off): what the others sent for the
-            # tick before went out while it could not hear it, so there is none to wait for
+            # else this agent was away (frozen, cut off, its session just back): what the
+            # others sent for the tick before went out while it could not hear it, so
+            # there is none to wait for
             last_tick = tick.tick
             self.time.sim_now_s = tick.t_s
             if self.estimator is None:
@@ -626,6 +642,8 @@ class RobotAgent:
         )  # fmt: skip
 
         def arrived() -> bool:
+            if self._rejoined.is_set():
+                return True  # the session came back meanwhile: what it missed is lost
             return next(self._missing_inputs(tick, roster_tick), None) is None
 
         if poll_until(arrived, self._drain_streams, defaults.LOCKSTEP_INPUT_WAIT_S):
