@@ -41,6 +41,18 @@ _OPEN_POLL_S = 0.1  # how often a session waiting for its router looks for a sto
 _SAY_WAITING_AFTER_S = 1.0
 
 
+def close_session(session: Any) -> None:
+    """Close a Zenoh session; if Zenoh gives up (its close timeout), say so on stderr.
+
+    Zenoh gives up closing a session whose peer is unreachable (a link cut as the process
+    ends, a router's client gone silent): what it would have said goodbye to is gone
+    already, and a process that did its work must not fail for that."""
+    try:
+        session.close()
+    except zenoh.ZError as err:
+        print(f"the Zenoh session did not close cleanly: {err}", file=sys.stderr, flush=True)
+
+
 class FleetBus:
     """A Zenoh session bound to one fleet. Close it (or use `with`)."""
 
@@ -160,13 +172,7 @@ class FleetBus:
             with contextlib.suppress(Exception):
                 handle.undeclare()
         self._handles.clear()
-        try:
-            session.close()
-        except zenoh.ZError as err:
-            # Zenoh gives up closing a session whose router is unreachable (a link cut as
-            # the process ends): what it would have said goodbye to is gone already, and a
-            # process that did its work must not fail for that
-            print(f"the Zenoh session did not close cleanly: {err}", file=sys.stderr, flush=True)
+        close_session(session)
 
     def forget(self, handle: Any) -> None:
         """Undeclare one subscription of this session's before the session closes."""

@@ -64,11 +64,15 @@ def cmd_router(args: argparse.Namespace) -> int:
         from fleet.zenoh_errors import listen_error
 
         raise FleetError(listen_error(err, listen)) from None
-    with session:
-        from fleet.listeners import bound_endpoints
+    from fleet.bus import close_session
+    from fleet.listeners import bound_endpoints
 
+    try:
         print(f"router: {' '.join(bound_endpoints(session, listen))}", flush=True)
         stop.wait()
+    finally:
+        # a client whose link is cut as the router stops makes Zenoh give up closing
+        close_session(session)
     return 0
 
 
