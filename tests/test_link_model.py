@@ -40,13 +40,29 @@ def _bursts(results) -> list[int]:
 @pytest.mark.parametrize("name", ["wlan-good", "wlan-busy", "wlan-poor"])
 def test_each_profile_loses_at_its_rate_in_bursts_of_its_length(name):
     profile = PROFILES[name]
-    results = _send(LinkDirection(profile, random.Random(3)), 100_000, 0.05)
+    # 200 packets a second, as a robot's busy link carries: bursts as long as asked
+    results = _send(LinkDirection(profile, random.Random(3)), 100_000, 0.005)
     lost = sum(1 for _, copies in results if not copies) / len(results)
     # four standard deviations of a count of this many expected losses
     tolerance = max(0.1, 4 / math.sqrt(profile.loss_rate * len(results)))
     assert lost == pytest.approx(profile.loss_rate, rel=tolerance)
     bursts = statistics.fmean(_bursts(results))
     assert bursts == pytest.approx(profile.burst_packets, rel=tolerance)
+
+
+def test_a_loss_burst_ends_with_time_on_a_quiet_link():
+    # bursts of 50 packets on average: packets a second apart, as a reconnect's SYNs go,
+    # would meet one burst for 50 s if it were counted in packets alone
+    fading = LinkProfile("fade", loss_rate=0.2, burst_packets=50, burst_hold_s=0.5)
+    counted = LinkProfile("count", loss_rate=0.2, burst_packets=50)
+    quiet = [max(_bursts(_send(LinkDirection(p, random.Random(5)), 2000, 1.0)))
+             for p in (fading, counted)]  # fmt: skip
+    assert quiet[0] <= 5 < 50 <= quiet[1]
+    # and on a busy link it holds its length in packets
+    busy = statistics.fmean(_bursts(_send(LinkDirection(fading, random.Random(5)), 50_000, 0.002)))
+    assert busy == pytest.approx(50, rel=0.25)
+    with pytest.raises(FleetError, match="burst_hold_s"):
+        LinkProfile("bad", burst_hold_s=0.0)
 
 
 def test_the_delay_has_its_mean_and_spread_and_never_reorders_unless_asked():

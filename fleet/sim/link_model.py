@@ -7,7 +7,11 @@ one, or two (duplicated). Release times never go backwards within a direction (a
 not a scatter: no reordering unless the profile asks for it). The losses follow a
 Gilbert–Elliott chain: in the good state no packet is lost, in the bad state each is
 lost with `bad_loss`; the chain stays bad for `burst_packets` packets on average, and
-is bad for the fraction of packets that gives the long-run `loss_rate`. A rate cap
+is bad for the fraction of packets that gives the long-run `loss_rate`. With
+`burst_hold_s` a bad state also ends with time, as a fade does: it outlasts a gap of t
+between two packets with chance exp(−t / burst_hold_s). Without it a burst counted in
+packets would hold a quiet link for seconds: a session's reconnect sends one SYN a
+second, and five of them in a row would be lost to one burst of five. A rate cap
 serialises the packets at `rate_bit_s` behind a queue that holds at most `queue_s` of
 the link's time: a packet that finds it full is dropped (tail drop, as an access point's
 transmit queue does), so a link driven past its capacity loses packets, and TCP backs
@@ -39,6 +43,7 @@ class LinkProfile:
     loss_rate: float = 0.0  # long-run fraction of packets lost
     burst_packets: float = 1.0  # mean length of a loss burst (1: losses independent)
     bad_loss: float = 1.0  # chance that a packet is lost in the bad state
+    burst_hold_s: float | None = None  # a bad state's time scale (None: packets alone)
     duplicate_rate: float = 0.0  # fraction of packets delivered twice
     rate_bit_s: float | None = None  # the link's capacity (None: no cap)
     queue_s: float | None = None  # the most the rate cap queues, in link time (None: no end)
@@ -66,6 +71,10 @@ class LinkProfile:
             math.isfinite(self.rate_bit_s) and self.rate_bit_s > 0
         ):
             problems.append(f"rate_bit_s={self.rate_bit_s!r}: must be > 0 (or absent)")
+        if self.burst_hold_s is not None and not (
+            math.isfinite(self.burst_hold_s) and self.burst_hold_s > 0
+        ):
+            problems.append(f"burst_hold_s={self.burst_hold_s!r}: must be > 0 s (or absent)")
         if self.queue_s is not None and not (
             math.isfinite(self.queue_s) and self.queue_s > 0 and self.rate_bit_s is not None
         ):
@@ -97,8 +106,11 @@ class LinkProfile:
         return 0.0 if bad == 0 else bad * self.bad_to_good / (1.0 - bad)
 
 
-# an access point's transmit queue, as link time: a quarter second (ours, as the profiles)
+# an access point's transmit queue, as link time: a quarter second; and a loss burst's
+# time scale, half a second: on a busy link (a robot's, some hundred packets a second)
+# bursts are as long in packets as the profile says (ours, as the profiles are)
 QUEUE_S = 0.25
+BURST_HOLD_S = 0.5
 
 PROFILES: dict[str, LinkProfile] = {
     p.name: p
@@ -118,6 +130,7 @@ PROFILES: dict[str, LinkProfile] = {
             jitter_s=0.006,
             loss_rate=0.02,
             burst_packets=3,
+            burst_hold_s=BURST_HOLD_S,
             rate_bit_s=5e6,
             queue_s=QUEUE_S,
             stall_every_s=10.0,
@@ -129,6 +142,7 @@ PROFILES: dict[str, LinkProfile] = {
             jitter_s=0.020,
             loss_rate=0.08,
             burst_packets=5,
+            burst_hold_s=BURST_HOLD_S,
             rate_bit_s=1e6,
             queue_s=QUEUE_S,
             stall_every_s=20.0,
@@ -184,6 +198,7 @@ class LinkDirection:
         self.cut = False
         self.bad = False
         self._last_release_s = -math.inf
+        self._last_admit_s: float | None = None
         self._free_at_s = -math.inf  # when the rate cap has sent what it holds
         self.admitted = self.lost = self.duplicated = self.held_by_stall = 0
         self.queue_dropped = 0  # of `lost`: those that found the queue full
@@ -202,11 +217,15 @@ class LinkDirection:
             return None
         return now_s - into_s + p.stall_s
 
-    def _lost(self) -> bool:
+    def _lost(self, now_s: float) -> bool:
         p, rng = self.profile, self.rng
+        last_s, self._last_admit_s = self._last_admit_s, now_s
         if p.loss_rate == 0:
             self.bad = False
             return False
+        if self.bad and p.burst_hold_s is not None and last_s is not None:
+            gap_s = max(0.0, now_s - last_s)
+            self.bad = rng.random() < math.exp(-gap_s / p.burst_hold_s)
         if self.bad:
             self.bad = rng.random() >= p.bad_to_good
         else:
@@ -223,7 +242,7 @@ class LinkDirection:
     def admit(self, now_s: float, size_bytes: int) -> list[float]:
         """When this packet's copies leave the link: [] lost, [t] once, [t, t'] twice."""
         self.admitted += 1
-        if self.cut or self._lost():
+        if self.cut or self._lost(now_s):
             self.lost += 1
             return []
         p = self.profile
