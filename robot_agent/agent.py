@@ -181,7 +181,6 @@ class RobotAgent:
         self._inputs_tick = -1
         self._estop_heard_after: int | None = None
         self.command_errors = 0
-        self.inputs_missed = 0  # lockstep ticks that went on without all their inputs
         self._router_lost = False
         self._rejoined = threading.Event()  # the session is back (a lockstep tick waits not)
         self.last_result: TickResult | None = None
@@ -633,7 +632,8 @@ class RobotAgent:
     def _wait_for_previous_tick(self, tick: SimClock) -> None:
         """Wait (bounded) until the tick k − 1 messages of everyone the clock counted are
         in; if some never come, go on without them and say so: from there on this run
-        may differ from another of the same seed."""
+        may differ from another of the same seed. A session back from a lost router ends
+        the wait at once (what it missed meanwhile is lost, and the router loss was said)."""
         previous = tick.tick - 1
         roster_hz = self._roster_hz()
         roster_tick = (
@@ -648,7 +648,6 @@ class RobotAgent:
 
         if poll_until(arrived, self._drain_streams, defaults.LOCKSTEP_INPUT_WAIT_S):
             return
-        self.inputs_missed += 1
         missing = ", ".join(self._missing_inputs(tick, roster_tick))
         self.say(
             f"lockstep tick {tick.tick}: went on without tick {previous}'s {missing} (not in "

@@ -11,7 +11,9 @@ is bad for the fraction of packets that gives the long-run `loss_rate`. With
 `burst_hold_s` a bad state also ends with time, as a fade does: it outlasts a gap of t
 between two packets with chance exp(−t / burst_hold_s). Without it a burst counted in
 packets would hold a quiet link for seconds: a session's reconnect sends one SYN a
-second, and five of them in a row would be lost to one burst of five. A rate cap
+second, and five of them in a row would be lost to one burst of five. So `loss_rate` and
+`burst_packets` are what a busy link meets (a robot's, some hundred packets a second); a
+link that sends a packet a second loses fewer, in shorter bursts. A rate cap
 serialises the packets at `rate_bit_s` behind a queue that holds at most `queue_s` of
 the link's time: a packet that finds it full is dropped (tail drop, as an access point's
 transmit queue does), so a link driven past its capacity loses packets, and TCP backs
@@ -40,7 +42,7 @@ class LinkProfile:
     name: str
     delay_s: float = 0.0  # mean one-way delay
     jitter_s: float = 0.0  # spread of the delay about its mean (std, clipped at ±3σ)
-    loss_rate: float = 0.0  # long-run fraction of packets lost
+    loss_rate: float = 0.0  # long-run fraction of packets lost (on a busy link: below)
     burst_packets: float = 1.0  # mean length of a loss burst (1: losses independent)
     bad_loss: float = 1.0  # chance that a packet is lost in the bad state
     burst_hold_s: float | None = None  # a bad state's time scale (None: packets alone)

@@ -44,16 +44,29 @@ class TickFollower:
 # How often a lockstep participant looks again for the previous tick's messages when they
 # are not all in yet (rare: the clock counted them, so they are on their way).
 LOCKSTEP_POLL_S = 0.0002
+# Two looks further apart than this mean the process did not run in between (frozen, or
+# starved of a core): such a gap counts as this much waiting, no more.
+NOT_RUNNING_GAP_S = 0.25
 
 
-def poll_until(arrived: Callable[[], bool], take: Callable[[], object], timeout_s: float) -> bool:
+def poll_until(
+    arrived: Callable[[], bool], take: Callable[[], object], timeout_s: float,
+    clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+) -> bool:  # fmt: skip
     """Take what came (`take`, from the subscriptions' rings), until `arrived()` or
-    `timeout_s` passed; whether it arrived."""
-    deadline_s = time.monotonic() + timeout_s
+    `timeout_s` of waiting passed; whether it arrived. A gap between two looks counts
+    as NOT_RUNNING_GAP_S at most: a process frozen mid-wait (SIGSTOP, a laptop's lid)
+    and thawed must not give up at once, before its threads could receive what came
+    meanwhile; a starved one still reaches its end."""
+    waited_s = 0.0
+    last_s = clock()
     take()
     while not arrived():
-        if time.monotonic() >= deadline_s:
+        now_s = clock()
+        waited_s += min(now_s - last_s, NOT_RUNNING_GAP_S)
+        last_s = now_s
+        if waited_s >= timeout_s:
             return False
-        time.sleep(LOCKSTEP_POLL_S)
+        sleep(LOCKSTEP_POLL_S)
         take()
     return True
