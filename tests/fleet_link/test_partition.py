@@ -200,10 +200,13 @@ def test_a_session_whose_router_went_silent_closes_without_an_error(tmp_path, ca
             bus.publish(bus.keys.target, target)
         # closed within the lease, while the session still has its router: Zenoh cannot
         # flush what is queued and gives up after its close timeout (10 s), which raised
-        # zenoh.ZError out of close() before; a lease that ran out first (a slow machine)
-        # leaves nothing to flush, and the close is quick
+        # zenoh.ZError out of close() before (this line); a lease that ran out first (a
+        # slow machine) leaves nothing to flush, and the close is quick. Near the timeout
+        # Zenoh may also end the close without an error (one clean-clone run: 10.05 s)
         closing_s = time.monotonic()
         bus.close()
         took_s = time.monotonic() - closing_s
     said = capfd.readouterr().err
-    assert ("the Zenoh session did not close cleanly" in said) == (took_s > 5.0), (took_s, said)
+    # what was said is said only of a close that gave up, at Zenoh's timeout
+    if "the Zenoh session did not close cleanly" in said:
+        assert took_s > 5.0, (took_s, said)
