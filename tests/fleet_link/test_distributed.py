@@ -314,11 +314,11 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     # it was frozen, so the clock runs on without it until it has (a reconnect of 0.1 s of
     # wall time is some ticks at full speed)
     returned_s = min(t for t in r3_stamps if t > 6.0 - 1e-9)
-    # and its first ticks back waited for nothing its new session could not have heard
-    assert went_on_without(out) == []
     assert returned_s < 10.0
     back_s = returned_s + 1.0 / ROSTER_HZ + 2 * 0.02
     assert {fronts[k] for k in range(round(back_s / 0.02), round(31.0 / 0.02))} == {"r3"}
+    # and its first ticks back waited for nothing its new session could not have heard
+    assert went_on_without(out) == []
     # the run's plots, as the in-process simulator draws them, from the run's recording
     for name in ("trajectories", "phase_error", "distance_errors", "spacing_errors",
                  "linear_speeds", "angular_speeds"):  # fmt: skip
