@@ -18,6 +18,7 @@ from fleet.sim.link_model import (
     LinkProfile,
     load_profile,
     profile_from_mapping,
+    stalls_between,
 )
 
 
@@ -154,3 +155,21 @@ def test_a_run_refuses_a_bad_link_profile_before_anything_starts_root_or_not(tmp
     assert emulated_links(scenario, ring, None, tmp_path, 0, lockstep=True) == (None, None)
     endpoints = ["tcp/10.231.0.1:4001", "tcp/127.0.0.1:4000"]
     assert loopback_endpoint(endpoints) == "tcp/127.0.0.1:4000"
+
+
+def test_the_stall_schedule_is_the_one_the_link_applies():
+    profile = LinkProfile("stall", stall_every_s=10.0, stall_s=1.5)
+    direction = LinkDirection(profile, random.Random(0), start_s=-7.0)
+    stalls = stalls_between(profile, -7.0, 0.0, 40.0)
+    assert stalls == [pytest.approx((3.0, 4.5)), (13.0, 14.5), (23.0, 24.5), (33.0, 34.5)]
+    for k in range(4000):
+        t_s = k * 0.01
+        inside = [end for begin, end in stalls if begin <= t_s < end]
+        end_s = direction.stall_end_s(t_s)
+        assert (end_s is None) == (not inside) and (
+            end_s is None or end_s == pytest.approx(inside[0])
+        )
+    # clipped to the span asked for; none in the first period, none without stalls
+    assert stalls_between(profile, -7.0, 3.5, 13.2) == [(3.5, 4.5), (13.0, 13.2)]
+    assert stalls_between(profile, 0.0, 0.0, 9.9) == []
+    assert stalls_between(LinkProfile("none"), 0.0, 0.0, 100.0) == []

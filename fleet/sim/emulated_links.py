@@ -31,7 +31,7 @@ from fleet.router_link import ROUTER_BACK
 from fleet.scenario import LinkEventConfig, Scenario
 from fleet.sim import link_hosts
 from fleet.sim.link_emulator import LinkEmulator, write_spec
-from fleet.sim.link_model import load_profile
+from fleet.sim.link_model import load_profile, stalls_between
 from fleet.zenoh_config import client_config_dict
 
 TRANSPORTS = defaults.LINK_TRANSPORTS
@@ -79,6 +79,9 @@ class EmulatedLinks:
         self._timers: list[threading.Timer] = []
         self.applied: list[dict[str, Any]] = []
         self.at_run_end: dict[str, Any] | None = None  # `snapshot()`
+        self.clock_unix_s: float | None = None  # when the emulator's clock started
+        self.t0_s: float | None = None  # the run's t0 (`schedule`)
+        self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
 
     def start(self) -> None:
         """The namespaces, the links and the emulator, ready for the router to listen."""
@@ -94,7 +97,7 @@ class EmulatedLinks:
                   for r in self.movers]  # fmt: skip
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed)
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
-        self.emulator.wait_ready()
+        self.clock_unix_s = self.emulator.wait_ready()
 
     def _links_to(self, cell: str) -> list[tuple[str, bool]]:
         """The links (robot, second?) whose ground end is in `cell`."""
@@ -140,11 +143,11 @@ class EmulatedLinks:
         return mine
 
     def client_config(self, endpoints: list[str], ca: Path | None) -> dict[str, Any] | None:
-        """A robot's own Zenoh configuration for the transport (None: the profile's): a
-        quic link's client needs the CA."""
+        """A robot's own Zenoh configuration for the transport (None: the wlan profile's):
+        a quic link's client needs the CA."""
         if self.transport != "quic":
             return None
-        return client_config_dict("local", endpoints, link_ca=ca)
+        return client_config_dict("wlan", endpoints, link_ca=ca)
 
     def wrap(self, robot_id: str, argv: list[str]) -> list[str]:
         """`argv` run in `robot_id`'s namespace."""
@@ -153,6 +156,7 @@ class EmulatedLinks:
 
     def schedule(self, t0_s: float) -> None:
         """Send each link event to the emulator at UNIX time t0_s + at_s."""
+        self.t0_s = t0_s
         for event in self.events:
             delay_s = max(0.0, t0_s + event.at_s - time.time())
             timer = threading.Timer(delay_s, self._apply, args=(event,))
@@ -186,6 +190,7 @@ class EmulatedLinks:
     def snapshot(self) -> None:
         """Keep the emulator's counts as they are now (the end of a run's formation
         part) and how many times each robot's agent has said its router was back."""
+        self.run_end_s = time.time()
         emulator = self.emulator
         counts = emulator.counts() if emulator is not None and emulator.alive() else None
         back = {}
@@ -202,7 +207,29 @@ class EmulatedLinks:
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
-                "counts": counts, "at_run_end": self.at_run_end}  # fmt: skip
+                "counts": counts, "at_run_end": self.at_run_end,
+                "stalls_s": self.stalls_s()}  # fmt: skip
+
+    def stalls_s(self) -> dict[str, list[list[float]]]:
+        """Each robot's link stalls in the run's formation part, as [begin, end] s after
+        t0, by the profiles its link had then (its own, then its link events')."""
+        clock_s, t0_s, end_s = self.clock_unix_s, self.t0_s, self.run_end_s
+        if clock_s is None or t0_s is None or end_s is None:
+            return {}
+        start_s = clock_s - t0_s  # the emulator's clock, in the run's time
+        out = {}
+        for robot_id in self.ring:
+            changes = [(0.0, self.profiles[robot_id])] + [
+                (e.at_s, e.profile) for e in self.events
+                if e.robot_id == robot_id and e.profile is not None
+            ]  # fmt: skip
+            bounds = [at_s for at_s, _ in changes[1:]] + [end_s - t0_s]
+            stalls = []
+            for (from_s, profile), until_s in zip(changes, bounds, strict=True):
+                found = stalls_between(load_profile(profile), start_s, from_s, until_s)
+                stalls += [[round(b, 3), round(e, 3)] for b, e in found]
+            out[robot_id] = stalls
+        return out
 
     def close(self) -> None:
         if self.emulator is not None:

@@ -21,7 +21,8 @@ link's index when not given), moves the first into the robot's namespace and the
 into the ground's, gives them the point-to-point addresses `robot_ip peer ground_ip` and
 `ground_ip peer robot_ip` (the peer route comes with them), turns their IPv6 off (no
 router solicitations on the link) and brings them up; then it prints
-`link-emulator: ready`.
+`link-emulator: ready {"clock_unix_s": T}`, T the UNIX time its clock started: events
+and the profiles' stalls count from it.
 
 An event (`at_s` seconds after ready, on the monotonic clock) or a command (a JSON line
 on stdin, the same without `at_s`, applied at once) does one of: `"profile": P` sets the
@@ -603,9 +604,9 @@ def main(argv: list[str] | None = None) -> int:
         _say(f"{PREFIX}cannot make the links: {err}", sys.stderr)
         return 1
     try:
-        start_s = time.monotonic()
+        start_s, start_unix_s = time.monotonic(), time.time()
         emulator = Emulator(spec, fds, start_s)
-        _say(READY)
+        _say(READY + " " + json.dumps({"clock_unix_s": start_unix_s}))
         emulator.run(wake_read, sys.stdin.fileno() if sys.stdin is not None else None)
     finally:
         for pair in fds:
@@ -651,8 +652,11 @@ class LinkEmulator:
     def _wait_for(self, prefixes: tuple[str, ...], after: int, timeout_s: float) -> str:
         return self.child.wait_for_any(prefixes, timeout_s, after)
 
-    def wait_ready(self, timeout_s: float = 30.0) -> None:
-        self._wait_for((READY,), 0, timeout_s)
+    def wait_ready(self, timeout_s: float = 30.0) -> float:
+        """Wait until its links are up; the UNIX time its clock started (the time its
+        events and stalls count from)."""
+        said = self._wait_for((READY,), 0, timeout_s).removeprefix(READY)
+        return float(json.loads(said)["clock_unix_s"])
 
     def send(self, command: dict[str, Any], timeout_s: float = 10.0) -> str:
         """Give it `command` and wait for its answer (FleetError if it refuses)."""

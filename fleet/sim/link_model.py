@@ -269,3 +269,22 @@ class LinkDirection:
             self.duplicated += 1
             copies.append(release_s)
         return copies
+
+
+def stalls_between(
+    profile: LinkProfile, start_s: float, from_s: float, until_s: float
+) -> list[tuple[float, float]]:
+    """The stalls of a link with `profile` whose clock started at `start_s`
+    (`LinkDirection.stall_end_s`'s schedule): each (begin, end) that overlaps
+    [from_s, until_s), clipped to it."""
+    every_s, stall_s = profile.stall_every_s, profile.stall_s
+    if every_s is None or stall_s <= 0 or not until_s > from_s:
+        return []
+    k = max(1, math.floor((from_s - start_s - stall_s) / every_s))
+    found = []
+    while (begin_s := start_s + k * every_s) < until_s:
+        end_s = begin_s + stall_s
+        if end_s > from_s:
+            found.append((max(begin_s, from_s), min(end_s, until_s)))
+        k += 1
+    return found

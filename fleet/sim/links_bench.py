@@ -18,6 +18,11 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   robot never showed it;
 - `bytes_per_s_per_robot`: bytes into each robot's link, both directions, per second;
 - `reconnects`: the agents' sessions that lost their router and found it again;
+- `stalls`: the links' stalls in the run (every robot's, merged); `between_stalls`: each
+  interval between them, with when the formation had settled for the rest of it (None:
+  not by its end); `resettle_due`, `resettled`: of the intervals after the first one it
+  settled in, how many, and in how many it settled again; `resettle_s_max`: the longest
+  that took from a stall's end (None: none due, or one not settled);
   (everything but the e-stops is of the run's formation part, before them)
 - `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
   decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
@@ -40,17 +45,21 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import itertools
 import json
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
 from fleet.errors import FleetError
 from fleet.sim.fault_bench import bad_wheel_setpoints
 from fleet.sim.quantile import nearest_rank
+
+if TYPE_CHECKING:
+    from fleet.sim.between_stalls import Interval
 
 PROFILES = ("wlan-good", "wlan-busy", "wlan-poor")
 
@@ -290,6 +299,11 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     estops = summary.get("estops") or {}
     truth = summary["truth_final"]
     bad, setpoints = bad_wheel_setpoints(out_dir / "firmware")
+    from fleet.sim.between_stalls import merged, resettling
+
+    stalls = [stall for mine in (links.get("stalls_s") or {}).values() for stall in mine]
+    found = _between_stalls(out_dir, scenario.duration_s, stalls)
+    again = resettling(found)
     return {
         "profile": next(iter(links["profiles"].values())),
         "transport": links.get("transport", "tcp"),
@@ -307,7 +321,24 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "reconnects": sum((at_end.get("router_back") or {}).values()),
         "bad_wheel_commands": bad,
         "wheel_setpoints": setpoints,
+        "stalls": len(merged(stalls)),
+        "between_stalls": [dataclasses.asdict(i) for i in found],
+        "resettle_due": again.due,
+        "resettled": again.settled,
+        "resettle_s_max": again.longest_s,
     }
+
+
+def _between_stalls(out_dir: Path, duration_s: float, stalls: list[Any]) -> list[Interval]:
+    """The run's intervals between its links' stalls (`fleet.sim.between_stalls`), judged
+    on the agents' estimates as `settle_time_s` is."""
+    from fleet.sim.between_stalls import intervals
+    from fleet.sim.fleet_run import errors_and_trace, load_fleet_run
+    from fleet.sim.metrics import SettleThresholds
+
+    run = load_fleet_run(out_dir / "run.mcap", until_s=duration_s)
+    errors, _, _ = errors_and_trace(run)
+    return intervals(run.t_s, SettleThresholds().within(errors), stalls, duration_s)
 
 
 def stale_s(states: list[Any], mission: Any) -> dict[str, float]:
@@ -353,6 +384,7 @@ def _print(report: dict[str, Any]) -> None:
         "target age p50/p99 ms": ("{:.0f}", "target_age_p50_ms", "target_age_p99_ms"),
         "e-stop p50/p99/max ms": ("{:.0f}", "estop_p50_ms", "estop_p99_ms", "estop_max_ms"),
         "B/s/robot": ("{:,.0f}", "bytes_per_s_per_robot"), "reconnects": ("{}", "reconnects"),
+        "settled again": ("{}", "resettled", "resettle_due"),
     }  # fmt: skip
     for title in columns:
         table.add_column(title, justify="right")

@@ -93,6 +93,15 @@ class SettleThresholds:
     spacing_err_rad: float = defaults.SETTLE_SPACING_ERR_RAD
     phase1_err_rad: float = defaults.SETTLE_PHASE1_ERR_RAD
 
+    def within(self, errors: FormationErrors) -> NDArray[np.bool_]:
+        """Per step (and run): whether every error is below its threshold."""
+        # written as "not below" so that a NaN error (a corrupted pose) is never settled
+        return (
+            (np.max(np.abs(errors.radius_err_m), axis=-1) < self.radius_err_m)
+            & (np.max(np.abs(errors.spacing_err_rad), axis=-1) < self.spacing_err_rad)
+            & (np.abs(errors.phase1_err_rad) < self.phase1_err_rad)
+        )
+
 
 @dataclass(frozen=True)
 class RunMetrics:
@@ -144,14 +153,7 @@ class MetricsAccumulator:
             errors = formation_errors(
                 bias_m, target_m, steps * self.dt_s, self.spec, alive, self.dropout
             )
-        limits = self.thresholds
-        # written as "not below" so that a NaN error (a corrupted pose) is never settled
-        good = (
-            (np.max(np.abs(errors.radius_err_m), axis=-1) < limits.radius_err_m)
-            & (np.max(np.abs(errors.spacing_err_rad), axis=-1) < limits.spacing_err_rad)
-            & (np.abs(errors.phase1_err_rad) < limits.phase1_err_rad)
-        )
-        bad = ~good
+        bad = ~self.thresholds.within(errors)
         expand = (slice(None),) + (None,) * (bad.ndim - 1)
         last_bad = np.max(np.where(bad, steps[expand], -1), axis=0)
         self._last_bad_step = np.maximum(self._last_bad_step, last_bad)

@@ -397,7 +397,8 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "profile", "transport", "settle_time_s", "truth_final_m", "truth_spacing_final_rad",
         "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
         "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
-        "wheel_setpoints", "bad_wheel_commands",
+        "wheel_setpoints", "bad_wheel_commands", "stalls", "between_stalls", "resettle_due",
+        "resettled", "resettle_s_max",
     }  # fmt: skip
     # every command a robot got over its lossy link was finite and within its limit
     assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
@@ -425,3 +426,24 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
     states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
     r3 = sorted(s.stamp_s for s in states if s.robot_id == "r3" and s.mode == "running")
     assert r3 and max(b - a for a, b in itertools.pairwise(r3)) < 0.5
+    # wlan-busy stalls every 10 s for 0.15 s, from the emulator's start (before t0): the
+    # 14 s run holds one or two, and r1's states sent in a stall reached the recorder
+    # after it ended
+    stalls = summary["links"]["stalls_s"]["r1"]
+    assert 1 <= len(stalls) <= 2 and row["stalls"] == len(stalls)
+    assert all(b - a == pytest.approx(0.15, abs=1e-3) for a, b in stalls if 0 < a < b < 14)
+    assert all(b2 - b1 == pytest.approx(10.0, abs=1e-3) for (b1, _), (b2, _) in
+               itertools.pairwise(stalls))  # fmt: skip
+    assert len(row["between_stalls"]) == len(stalls) + 1
+    t0_s = read_recording(out / "run.mcap")["Mission"][-1].message.t0_s
+    for begin_s, end_s in stalls:
+        held = [r.log_time_ns * 1e-9 - (t0_s + end_s) for r in states_recorded(out, "r1")
+                if begin_s + 0.03 < r.message.stamp_s - t0_s < end_s - 0.03]  # fmt: skip
+        assert all(late_s > -0.005 for late_s in held), (begin_s, held)
+
+
+def states_recorded(out, robot_id: str):
+    from fleet.recording import read_recording
+
+    return [r for r in read_recording(out / "run.mcap")["RobotState"]
+            if r.message.robot_id == robot_id]  # fmt: skip
