@@ -102,8 +102,9 @@ class DistributedOptions:
 
 def robot_config_toml(
     robot_id: str, fleet_id: str, motor_url: str, pose: tuple[float, float, float],
-    router: str, realtime_priority: int | None = None,
+    router: str, realtime_priority: int | None = None, zenoh_profile: str = "local",
 ) -> str:  # fmt: skip
+    """An agent's config file; `zenoh_profile` wlan for a robot on an emulated WLAN link."""
     x, y, theta = pose
     loop = ""
     if realtime_priority is not None:
@@ -115,7 +116,7 @@ def robot_config_toml(
         f"initial_pose = [{x!r}, {y!r}, {theta!r}]\n\n"
         f"{loop}"
         "[zenoh]\n"
-        'profile = "local"\n'
+        f'profile = "{zenoh_profile}"\n'
         f'connect = ["{router}"]\n'
     )
 
@@ -297,9 +298,10 @@ def run_distributed(
             robot_routers = [router] if links is None else links.endpoints(robot_id, by_cell)
             if spread is not None:
                 robot_routers = [spread.endpoint(robot_id, by_cell)]
-            config_path.write_text(
-                robot_config_toml(robot_id, options.fleet_id, url, pose, robot_routers[0])
-            )
+            config_path.write_text(robot_config_toml(
+                robot_id, options.fleet_id, url, pose, robot_routers[0],
+                zenoh_profile="local" if links is None else "wlan",
+            ))  # fmt: skip
             argv = [*(a for e in robot_routers for a in ("--connect", e)),
                     "--config", str(config_path), "--fleet-id", options.fleet_id,
                     *secure_args]  # fmt: skip
