@@ -214,7 +214,7 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
     host.send_bytes(encode(Hello(1), 2))  # another version
     mark = host.mark()
     host.send(Ping(5), seq=9)  # seq 1..8 never came: 5 of them rejected, 3 lost unseen
-    host.wait(Pong, since=mark)
+    pong = host.wait(Pong, since=mark)
     flagged = host.telemetry(since=before, where=lambda t: t.status & StatusFlag.RX_ERROR)
     assert flagged.status & StatusFlag.RX_ERROR
     host.seq = 10
@@ -223,8 +223,11 @@ def test_stats_count_every_rejection_kind_and_seq_gaps(host):
             stats.rx_version) == (1, 1, 1, 1, 1)  # fmt: skip
     assert stats.rx_seq_gaps == 3  # a rejected frame counts once, as its rejection
     assert stats.boot_count >= 1 and stats.max_telemetry_hz == max_telemetry_hz(115200)
-    # reported once: the telemetry after the flagged one is clear (nothing bad came since)
-    after = host.telemetry(where=lambda t: t.mcu_time_us > flagged.mcu_time_us)
+    # reported once: the bytes came in order, so by the PONG every bad frame was handled;
+    # the next telemetry reports what was left of them, and the one after it is clear
+    # (the bad frames may straddle a telemetry sample: two in a row may be flagged)
+    reported = host.telemetry(where=lambda t: t.mcu_time_us > pong.mcu_time_us)
+    after = host.telemetry(where=lambda t: t.mcu_time_us > reported.mcu_time_us)
     assert not after.status & StatusFlag.RX_ERROR
 
 
