@@ -82,6 +82,7 @@ class EmulatedLinks:
         self.clock_unix_s: float | None = None  # when the emulator's clock started
         self.t0_s: float | None = None  # the run's t0 (`schedule`)
         self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
+        self.congestion_control: dict[str, str] = {}  # each side's TCP (`start`)
 
     def start(self) -> None:
         """The namespaces, the links and the emulator, ready for the router to listen."""
@@ -98,6 +99,7 @@ class EmulatedLinks:
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed)
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.clock_unix_s = self.emulator.wait_ready()
+        self.congestion_control = hosts.congestion_control()
 
     def _links_to(self, cell: str) -> list[tuple[str, bool]]:
         """The links (robot, second?) whose ground end is in `cell`."""
@@ -208,7 +210,8 @@ class EmulatedLinks:
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
                 "counts": counts, "at_run_end": self.at_run_end,
-                "stalls_s": self.stalls_s()}  # fmt: skip
+                "stalls_s": self.stalls_s(),
+                "tcp_congestion_control": self.congestion_control}  # fmt: skip
 
     def stalls_s(self) -> dict[str, list[list[float]]]:
         """Each robot's link stalls in the run's formation part, as [begin, end] s after

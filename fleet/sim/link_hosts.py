@@ -22,6 +22,7 @@ loses its devices with them, and ends.
 from __future__ import annotations
 
 import os
+import subprocess
 from collections.abc import Iterable
 from typing import Any
 
@@ -127,6 +128,17 @@ class LinkHosts:
                 })  # fmt: skip
         return specs
 
+    def congestion_control(self) -> dict[str, str]:
+        """The TCP congestion control each side's kernel gives its new connections, the
+        ground's and the robots' (one name, or each robot's where they differ). It is a
+        setting of each network namespace, and a new one starts with the host's: the
+        links carry the host's TCP, whatever a robot's own computer would run."""
+        ground = _congestion_control(None if self.ground is None else self.ground.name)
+        robots = {robot_id: _congestion_control(ns.name) for robot_id, ns in self._robots.items()}
+        names = sorted(set(robots.values()))
+        said = names[0] if len(names) == 1 else ", ".join(f"{r} {c}" for r, c in robots.items())
+        return {"ground": ground, "robots": said}
+
     def close(self) -> None:
         for ns in [*self._robots.values(), *self._second.values()]:
             ns.close()
@@ -138,3 +150,16 @@ class LinkHosts:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+_CONGESTION_CONTROL = "/proc/sys/net/ipv4/tcp_congestion_control"
+
+
+def _congestion_control(namespace: str | None) -> str:
+    """`net.ipv4.tcp_congestion_control` here (None) or in `namespace`."""
+    if namespace is None:
+        with open(_CONGESTION_CONTROL) as setting:
+            return setting.read().strip()
+    argv = netns.wrap_in(namespace, ["cat", _CONGESTION_CONTROL])
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=10.0, check=True)
+    return done.stdout.strip()

@@ -23,6 +23,9 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   not by its end); `resettle_due`, `resettled`: of the intervals after the first one it
   settled in, how many, and in how many it settled again; `resettle_s_max`: the longest
   that took from a stall's end (None: none due, or one not settled);
+- `tcp_congestion_control`: the TCP congestion control of the ground's and the robots'
+  kernels (`{"ground": "bbr", "robots": "bbr"}`): the links carry the host's TCP, and the
+  figures depend on it (docs/scale.md);
   (everything but the e-stops is of the run's formation part, before them)
 - `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
   decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
@@ -326,6 +329,7 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "resettle_due": again.due,
         "resettled": again.settled,
         "resettle_s_max": again.longest_s,
+        "tcp_congestion_control": links.get("tcp_congestion_control"),
     }
 
 
@@ -392,6 +396,10 @@ def _print(report: dict[str, Any]) -> None:
         table.add_row(*(figures(r, *spec) for spec in columns.values()))
     console = Console(width=160)
     console.print(table)
+    for cc in {json.dumps(r["tcp_congestion_control"], sort_keys=True) for r in report["links"]}:
+        sides = json.loads(cc) or {}
+        console.print(f"TCP congestion control: ground {sides.get('ground', '?')}, "
+                      f"robots {sides.get('robots', '?')}")  # fmt: skip
     h = report.get("handover")
     if h is not None:
         gone = "never back" if h["handover_s"] is None else f"back after {h['handover_s']:.2f} s"

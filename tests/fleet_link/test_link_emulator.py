@@ -398,8 +398,16 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
         "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
         "wheel_setpoints", "bad_wheel_commands", "stalls", "between_stalls", "resettle_due",
-        "resettled", "resettle_s_max",
+        "resettled", "resettle_s_max", "tcp_congestion_control",
     }  # fmt: skip
+    # what TCP the links carried: the ground's is this namespace's, the robots' one the
+    # kernel has (a new namespace starts with the first namespace's)
+    with open("/proc/sys/net/ipv4/tcp_congestion_control") as setting:
+        here = setting.read().strip()
+    with open("/proc/sys/net/ipv4/tcp_available_congestion_control") as setting:
+        known = setting.read().split()
+    assert row["tcp_congestion_control"]["ground"] == here
+    assert row["tcp_congestion_control"]["robots"] in known
     # every command a robot got over its lossy link was finite and within its limit
     assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
