@@ -13,6 +13,17 @@ def test_stalls_of_several_robots_merge_where_they_overlap():
     stalls = [[13.0, 14.0], [33.0, 34.0], [13.2, 14.3], [40.0, 41.0], [34.0, 34.5]]
     assert merged(stalls) == [(13.0, 14.3), (33.0, 34.5), (40.0, 41.0)]
     assert merged([]) == []
+    # clipped to the run: one that began before it, one past its end
+    assert merged([[-0.05, 0.1], [13.95, 14.1], [14.02, 14.17]], 14.0) == [
+        (0.0, 0.1),
+        (13.95, 14.0),
+    ]
+
+
+def test_a_stall_at_the_very_start_or_end_leaves_no_empty_interval():
+    t_s = np.arange(0, 1400) * 0.01
+    found = intervals(t_s, t_s > 5.0, [[-0.05, 0.1], [13.99, 14.14], [14.02, 14.17]], 14.0)
+    assert found == [Interval(0.1, 13.99, 5.01)]
 
 
 def _settled(t_s: np.ndarray, spans: list[tuple[float, float]]) -> np.ndarray:

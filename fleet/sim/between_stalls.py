@@ -11,6 +11,7 @@ has settled in one interval, every later interval is due to settle again.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
@@ -29,10 +30,13 @@ class Interval:
     settled_at_s: float | None
 
 
-def merged(stalls: Iterable[Sequence[float]]) -> list[tuple[float, float]]:
-    """The times any of them covers, as disjoint (begin, end) in order."""
+def merged(
+    stalls: Iterable[Sequence[float]], until_s: float = math.inf
+) -> list[tuple[float, float]]:
+    """The times in [0, until_s) any of them covers, as disjoint (begin, end) in order."""
     out: list[tuple[float, float]] = []
-    for begin_s, end_s in sorted((float(b), float(e)) for b, e in stalls):
+    clipped = ((max(float(b), 0.0), min(float(e), until_s)) for b, e in stalls)
+    for begin_s, end_s in sorted((b, e) for b, e in clipped if b < e):
         if out and begin_s <= out[-1][1]:
             out[-1] = (out[-1][0], max(out[-1][1], end_s))
         else:
@@ -47,8 +51,9 @@ def intervals(
     """The intervals between `stalls` (any robot's: merged) up to `end_s`, judged on the
     steps at `t_s` (`settled[k]`: the formation within its thresholds at step k)."""
     found = []
-    starts = [0.0, *(e for _, e in merged(stalls))]
-    ends = [*(b for b, _ in merged(stalls)), end_s]
+    held = merged(stalls, end_s)
+    starts = [0.0, *(e for _, e in held)]
+    ends = [*(b for b, _ in held), end_s]
     for from_s, to_s in zip(starts, ends, strict=True):
         steps = np.flatnonzero((t_s >= from_s) & (t_s < to_s))
         if to_s <= from_s or steps.size == 0:

@@ -18,7 +18,8 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   robot never showed it;
 - `bytes_per_s_per_robot`: bytes into each robot's link, both directions, per second;
 - `reconnects`: the agents' sessions that lost their router and found it again;
-- `stalls`: the links' stalls in the run (every robot's, merged); `between_stalls`: each
+- `stalls`: the links' stalls in the run's formation part (every robot's, merged, clipped
+  to it); `between_stalls`: each
   interval between them, with when the formation had settled for the rest of it (None:
   not by its end); `resettle_due`, `resettled`: of the intervals after the first one it
   settled in, how many, and in how many it settled again; `resettle_s_max`: the longest
@@ -158,11 +159,17 @@ def _with(scenario: Any, **changes: Any) -> Any:
     return type(scenario).model_validate({**scenario.model_dump(), **changes})
 
 
-def _formation_states(out_dir: Path, duration_s: float) -> tuple[float, list[Any]]:
-    """The run's t0 and its robots' states up to its end (not the e-stops after it)."""
+def _recording(out_dir: Path) -> dict[str, list[Any]]:
+    """The run's recording, read once for every figure taken from it."""
     from fleet.recording import read_recording
 
-    recording = read_recording(out_dir / "run.mcap")
+    return read_recording(out_dir / "run.mcap")
+
+
+def _formation_states(
+    recording: dict[str, list[Any]], duration_s: float
+) -> tuple[float, list[Any]]:
+    """The run's t0 and its robots' states up to its end (not the e-stops after it)."""
     t0_s = recording["Mission"][-1].message.t0_s
     end_s = t0_s + duration_s
     return t0_s, [r.message for r in recording["RobotState"] if r.message.stamp_s <= end_s]
@@ -247,9 +254,10 @@ def handover_figures(out_dir: Path, scenario: Any) -> dict[str, Any]:
     from fleet.sim.fleet_run import errors_and_trace, load_fleet_run
 
     event = next(e for e in scenario.link_events if e.handover is not None)
-    run = load_fleet_run(out_dir / "run.mcap", until_s=scenario.duration_s)
+    recording = _recording(out_dir)
+    run = load_fleet_run(out_dir / "run.mcap", until_s=scenario.duration_s, recorded=recording)
     dt_s, ring = run.dt_s, run.mission.ring
-    t0_s, states = _formation_states(out_dir, scenario.duration_s)
+    t0_s, states = _formation_states(recording, scenario.duration_s)
     heard = sorted(s.stamp_s - t0_s for s in states if s.robot_id == event.robot_id)
     # its outage: from the cut to the first state after a gap of more than three ticks
     since = [event.at_s, *(t for t in heard if t > event.at_s)]
@@ -286,7 +294,8 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     from fleet.sim.link_hosts import LinkHosts
 
     mission = mission_from_scenario(scenario, 0.0)
-    _, states = _formation_states(out_dir, scenario.duration_s)
+    recording = _recording(out_dir)
+    _, states = _formation_states(recording, scenario.duration_s)
     ages_ms = [1000.0 * s.target_age_s for s in states
                if s.mode == "running" and s.target_age_s is not None]  # fmt: skip
     links = summary["links"]
@@ -305,7 +314,7 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     from fleet.sim.between_stalls import merged, resettling
 
     stalls = [stall for mine in (links.get("stalls_s") or {}).values() for stall in mine]
-    found = _between_stalls(out_dir, scenario.duration_s, stalls)
+    found = _between_stalls(out_dir, recording, scenario.duration_s, stalls)
     again = resettling(found)
     return {
         "profile": next(iter(links["profiles"].values())),
@@ -324,7 +333,7 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "reconnects": sum((at_end.get("router_back") or {}).values()),
         "bad_wheel_commands": bad,
         "wheel_setpoints": setpoints,
-        "stalls": len(merged(stalls)),
+        "stalls": len(merged(stalls, scenario.duration_s)),
         "between_stalls": [dataclasses.asdict(i) for i in found],
         "resettle_due": again.due,
         "resettled": again.settled,
@@ -333,14 +342,16 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
     }
 
 
-def _between_stalls(out_dir: Path, duration_s: float, stalls: list[Any]) -> list[Interval]:
+def _between_stalls(
+    out_dir: Path, recording: dict[str, list[Any]], duration_s: float, stalls: list[Any]
+) -> list[Interval]:
     """The run's intervals between its links' stalls (`fleet.sim.between_stalls`), judged
     on the agents' estimates as `settle_time_s` is."""
     from fleet.sim.between_stalls import intervals
     from fleet.sim.fleet_run import errors_and_trace, load_fleet_run
     from fleet.sim.metrics import SettleThresholds
 
-    run = load_fleet_run(out_dir / "run.mcap", until_s=duration_s)
+    run = load_fleet_run(out_dir / "run.mcap", until_s=duration_s, recorded=recording)
     errors, _, _ = errors_and_trace(run)
     return intervals(run.t_s, SettleThresholds().within(errors), stalls, duration_s)
 
@@ -396,10 +407,11 @@ def _print(report: dict[str, Any]) -> None:
         table.add_row(*(figures(r, *spec) for spec in columns.values()))
     console = Console(width=160)
     console.print(table)
-    for cc in {json.dumps(r["tcp_congestion_control"], sort_keys=True) for r in report["links"]}:
-        sides = json.loads(cc) or {}
-        console.print(f"TCP congestion control: ground {sides.get('ground', '?')}, "
-                      f"robots {sides.get('robots', '?')}")  # fmt: skip
+    for ground, robots in dict.fromkeys(
+        (r["tcp_congestion_control"]["ground"], r["tcp_congestion_control"]["robots"])
+        for r in report["links"]
+    ):
+        console.print(f"TCP congestion control: ground {ground}, robots {robots}")
     h = report.get("handover")
     if h is not None:
         gone = "never back" if h["handover_s"] is None else f"back after {h['handover_s']:.2f} s"

@@ -431,27 +431,27 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
     assert counts["r2@2"]["up"]["delivered"] > 100  # r2 spoke over its cell-b link
     assert (out / "logs" / "router-b.log").read_text().startswith("router: tcp/10.231.")
     # r3, in cell b from the start, was heard through the mesh all along
-    states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
+    recording = read_recording(out / "run.mcap")
+    states = [r.message for r in recording["RobotState"]]
     r3 = sorted(s.stamp_s for s in states if s.robot_id == "r3" and s.mode == "running")
     assert r3 and max(b - a for a, b in itertools.pairwise(r3)) < 0.5
     # wlan-busy stalls every 10 s for 0.15 s, from the emulator's start (before t0): the
     # 14 s run holds one or two, and r1's states sent in a stall reached the recorder
     # after it ended
-    stalls = summary["links"]["stalls_s"]["r1"]
+    # (the summary's run to its snapshot, a little past 14 s; the row's to 14 s, clipped)
+    stalls = [(a, min(b, 14.0)) for a, b in summary["links"]["stalls_s"]["r1"] if a < 14.0]
     assert 1 <= len(stalls) <= 2 and row["stalls"] == len(stalls)
-    assert all(b - a == pytest.approx(0.15, abs=1e-3) for a, b in stalls if 0 < a < b < 14)
+    whole = [(a, b) for a, b in stalls if 0 < a < b < 14]  # neither end clipped
+    assert all(b - a == pytest.approx(0.15, abs=1e-3) for a, b in whole)
     assert all(b2 - b1 == pytest.approx(10.0, abs=1e-3) for (b1, _), (b2, _) in
-               itertools.pairwise(stalls))  # fmt: skip
-    assert len(row["between_stalls"]) == len(stalls) + 1
-    t0_s = read_recording(out / "run.mcap")["Mission"][-1].message.t0_s
-    for begin_s, end_s in stalls:
-        held = [r.log_time_ns * 1e-9 - (t0_s + end_s) for r in states_recorded(out, "r1")
+               itertools.pairwise(whole))  # fmt: skip
+    # an interval before each stall and after the last, but none of no length
+    empty = (stalls[0][0] <= 0) + (stalls[-1][1] >= 14)
+    assert len(row["between_stalls"]) == len(stalls) + 1 - empty
+    t0_s = recording["Mission"][-1].message.t0_s
+    r1 = [r for r in recording["RobotState"] if r.message.robot_id == "r1"]
+    for begin_s, end_s in whole:
+        held = [r.log_time_ns * 1e-9 - (t0_s + end_s) for r in r1
                 if begin_s + 0.03 < r.message.stamp_s - t0_s < end_s - 0.03]  # fmt: skip
+        assert held, (begin_s, end_s)  # r1 sends a state every 20 ms: some were held
         assert all(late_s > -0.005 for late_s in held), (begin_s, held)
-
-
-def states_recorded(out, robot_id: str):
-    from fleet.recording import read_recording
-
-    return [r for r in read_recording(out / "run.mcap")["RobotState"]
-            if r.message.robot_id == robot_id]  # fmt: skip
