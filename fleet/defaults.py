@@ -249,3 +249,7 @@ MAX_TIME_S = 1e11  # UNIX seconds until the year 5138; simulated time starts at 
 # What a simulated robot's session runs over on its emulated WLAN link: tcp; quic; or udp,
 # a best-effort udp link beside the reliable tcp one (fleet.sim.emulated_links)
 LINK_TRANSPORTS = ("tcp", "quic", "udp")
+# The TCP congestion control both ends of an emulated link run: Linux's default, what a
+# robot's Raspberry Pi OS or Ubuntu and the ground's laptop run unless told otherwise (a
+# machine's own default may differ: this VM's is BBR, far kinder to a lossy link).
+LINK_TCP_CONGESTION_CONTROL = "cubic"

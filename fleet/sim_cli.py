@@ -93,6 +93,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "reliable tcp one)",
     )  # fmt: skip
     fleet.add_argument(
+        "--link-tcp", metavar="NAME", default=defaults.LINK_TCP_CONGESTION_CONTROL,
+        help="the TCP congestion control both ends of every emulated link run, whatever "
+        "this machine's default: cubic (the default: a stock Linux's, as on a robot and a "
+        "laptop), bbr, reno, or another the kernel has",
+    )  # fmt: skip
+    fleet.add_argument(
         "--hosts", type=int, default=0, metavar="N",
         help="the robots' agents spread over N network namespaces, each joined to this one "
         "by a veth pair, ring neighbours on different hosts (needs root, else said and run "
@@ -258,6 +264,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         link_profile=args.link_profile, link_transport=args.link_transport,
+        link_tcp=args.link_tcp,
         estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,

@@ -77,6 +77,8 @@ class DistributedOptions:
     link_profile: str | None = None
     # what the robots' sessions run over on their emulated links (emulated_links.TRANSPORTS)
     link_transport: str = "tcp"
+    # the TCP congestion control both ends of every emulated link run
+    link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL
     # after the run, this many operator e-stops (each repeated until every robot shows
     # it, then cleared): how long until the last robot showed `estop`, in the summary
     estop_rounds: int = 0
@@ -217,7 +219,7 @@ def run_distributed(
     wall_start_s = time.monotonic()
     links, links_missing = emulated_links(
         scenario, ring, options.link_profile, out_dir, options.seed, lockstep,
-        transport=options.link_transport,
+        transport=options.link_transport, tcp_congestion_control=options.link_tcp,
     )  # fmt: skip
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "

@@ -12,6 +12,11 @@ datagrams that are never sent again. (A client session opens only its first endp
 that answers, so a best-effort `udp/` link beside a `tcp/` one is not open to a robot:
 only a peer opens both, and a peer's links bypass the router's access control.)
 
+Both ends of every link run the TCP congestion control asked for (`--link-tcp`, by
+default cubic, a stock Linux's), set on the links' routes whatever the machine's own
+default: this VM's is BBR, which rides loss far better than a robot's or a laptop's
+kernel would.
+
 The profile of a robot's link is its scenario `link_profile`, else
 `--link-profile`, else `perfect`; the scenario's `[[link_events]]` are sent to the
 emulator at their times of the run (real time only: link profiles act on wall time,
@@ -59,6 +64,7 @@ class EmulatedLinks:
     def __init__(
         self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
         seed: int, transport: str = "tcp",
+        tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
     ) -> None:  # fmt: skip
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
@@ -82,7 +88,8 @@ class EmulatedLinks:
         self.clock_unix_s: float | None = None  # when the emulator's clock started
         self.t0_s: float | None = None  # the run's t0 (`schedule`)
         self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
-        self.congestion_control: dict[str, str] = {}  # each side's TCP (`start`)
+        self.tcp_congestion_control = tcp_congestion_control  # both ends of every link
+        self.congestion_control: dict[str, str] = {}  # each side's TCP seen (`snapshot`)
 
     def start(self) -> None:
         """The namespaces, the links and the emulator, ready for the router to listen."""
@@ -96,10 +103,10 @@ class EmulatedLinks:
         # a mover is out of its other cell's range until it moves there
         closed = [{"at_s": 0.0, "robot_id": hosts.second_link_id(r), "cut": True}
                   for r in self.movers]  # fmt: skip
-        path = write_spec(self.out_dir / "links.json", links, self.seed, closed)
+        path = write_spec(self.out_dir / "links.json", links, self.seed, closed,
+                          tcp_congestion_control=self.tcp_congestion_control)  # fmt: skip
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.clock_unix_s = self.emulator.wait_ready()
-        self.congestion_control = hosts.congestion_control()
 
     def _links_to(self, cell: str) -> list[tuple[str, bool]]:
         """The links (robot, second?) whose ground end is in `cell`."""
@@ -201,6 +208,8 @@ class EmulatedLinks:
             text = log.read_text(errors="replace") if log.is_file() else ""
             back[robot_id] = text.count(ROUTER_BACK)
         self.at_run_end = {"counts": counts, "router_back": back}
+        if self.hosts is not None:
+            self.congestion_control = self.hosts.congestion_control()
 
     def stop(self) -> dict[str, Any]:
         """Stop the emulator (after the processes that use the links); what it counted."""
@@ -246,6 +255,7 @@ class EmulatedLinks:
 def emulated_links(
     scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path, seed: int,
     lockstep: bool, say: Any = print, transport: str = "tcp",
+    tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
@@ -266,4 +276,6 @@ def emulated_links(
     if why_not is not None:
         say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
         return None, why_not
-    return EmulatedLinks(scenario, ring, link_profile, out_dir, seed, transport), None
+    return EmulatedLinks(
+        scenario, ring, link_profile, out_dir, seed, transport, tcp_congestion_control
+    ), None

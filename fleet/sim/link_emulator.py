@@ -12,7 +12,8 @@ SPEC (JSON):
                 "up": "wlan-busy", "down": {"based_on": "wlan-busy", "delay_s": 0.02}}],
      "events": [{"at_s": 5.0, "robot_id": "r1", "cut": true},
                 {"at_s": 8.0, "robot_id": "r1", "heal": true},
-                {"at_s": 9.0, "robot_id": "r1", "profile": "wlan-poor"}]}
+                {"at_s": 9.0, "robot_id": "r1", "profile": "wlan-poor"}],
+     "tcp_congestion_control": "cubic"}
 
 A profile is a built-in name, a .toml file, or a table of `LinkProfile` fields (with
 `name` and `based_on` if wanted). "up" is robot → ground, "down" ground → robot. For each
@@ -20,7 +21,10 @@ link the emulator makes two TUN devices here, `zfu<slot>` and `zfd<slot>` (`slot
 link's index when not given), moves the first into the robot's namespace and the second
 into the ground's, gives them the point-to-point addresses `robot_ip peer ground_ip` and
 `ground_ip peer robot_ip` (the peer route comes with them), turns their IPv6 off (no
-router solicitations on the link) and brings them up; then it prints
+router solicitations on the link) and brings them up. With `tcp_congestion_control` (a
+name the kernel has; absent or null: each namespace's default) each end's route to the
+other carries it (`congctl`), so every TCP connection over the link, dialled or accepted,
+runs it at both ends; then it prints
 `link-emulator: ready {"clock_unix_s": T}`, T the UNIX time its clock started: events
 and the profiles' stalls count from it.
 
@@ -59,6 +63,7 @@ import json
 import math
 import os
 import random
+import re
 import select
 import shutil
 import signal
@@ -155,6 +160,7 @@ class Spec:
     seed: int
     links: tuple[LinkSpec, ...]
     events: tuple[Action, ...]
+    tcp_congestion_control: str | None = None  # None: each namespace's own
 
 
 def _text(entry: dict[str, Any], key: str, where: str, empty: bool = False) -> str:
@@ -204,7 +210,7 @@ def spec_of(raw: Any) -> Spec:
     """The spec from its parsed JSON; FleetError naming the first thing wrong."""
     if not isinstance(raw, dict):
         raise FleetError("link-emulator spec: must be a JSON object")
-    unknown = sorted(set(raw) - {"seed", "links", "events"})
+    unknown = sorted(set(raw) - {"seed", "links", "events", "tcp_congestion_control"})
     if unknown:
         raise FleetError(f"link-emulator spec: unknown {', '.join(unknown)}")
     seed = raw.get("seed", 0)
@@ -252,7 +258,15 @@ def spec_of(raw: Any) -> Spec:
         for k, entry in enumerate(raw_events)
     ]
     events.sort(key=lambda event: event.at_s or 0.0)
-    return Spec(seed, tuple(links), tuple(events))
+    congestion = raw.get("tcp_congestion_control")
+    if congestion is not None and (
+        not isinstance(congestion, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,15}", congestion)
+    ):
+        raise FleetError(
+            "link-emulator spec: tcp_congestion_control must be the name of one (cubic, "
+            f"bbr, reno, …) or null, not {congestion!r}"
+        )
+    return Spec(seed, tuple(links), tuple(events), congestion)
 
 
 def load_spec(path: Path) -> Spec:
@@ -301,8 +315,13 @@ def _ipv6_off(namespace: str, devices: list[str]) -> None:
     )  # fmt: skip
 
 
-def make_devices(links: tuple[LinkSpec, ...]) -> list[tuple[int, int]]:
-    """Each link's (robot-side fd, ground-side fd), the devices moved, addressed, up."""
+def make_devices(
+    links: tuple[LinkSpec, ...], tcp_congestion_control: str | None = None
+) -> list[tuple[int, int]]:
+    """Each link's (robot-side fd, ground-side fd), the devices moved, addressed, up.
+    With `tcp_congestion_control`, each end's route to the other carries it (`congctl`):
+    a TCP connection over the link, dialled or accepted, starts with it at both ends,
+    whatever its namespace's default (and nothing else on the machine changes)."""
     fds: list[tuple[int, int]] = []
     try:
         for link in links:
@@ -330,6 +349,12 @@ def make_devices(links: tuple[LinkSpec, ...]) -> list[tuple[int, int]]:
             _ipv6_off(namespace, [dev for dev, _, _ in devices])
             lines = [f"addr add {local} peer {peer} dev {dev}" for dev, local, peer in devices]
             lines += [f"link set {dev} up" for dev, _, _ in devices]
+            if tcp_congestion_control is not None:
+                lines += [
+                    f"route replace {peer} dev {dev} proto kernel scope link src {local} "
+                    f"congctl {tcp_congestion_control}"
+                    for dev, local, peer in devices
+                ]  # fmt: skip
             _ip_batch(lines, namespace)
     except BaseException:
         for pair in fds:
@@ -597,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     for signum in stop_signals:
         signal.signal(signum, on_signal)
     try:
-        fds = make_devices(spec.links)
+        fds = make_devices(spec.links, spec.tcp_congestion_control)
     except KeyboardInterrupt:
         return 0
     except (OSError, FleetError) as err:
@@ -626,10 +651,11 @@ def emulator_argv(spec_path: Path) -> list[str]:
 
 def write_spec(
     path: Path, links: list[dict[str, Any]], seed: int = 0,
-    events: list[dict[str, Any]] | None = None,
+    events: list[dict[str, Any]] | None = None, tcp_congestion_control: str | None = None,
 ) -> Path:  # fmt: skip
     """A spec file for the emulator, checked as the emulator will check it."""
-    raw = {"seed": seed, "links": links, "events": events or []}
+    raw = {"seed": seed, "links": links, "events": events or [],
+           "tcp_congestion_control": tcp_congestion_control}  # fmt: skip
     spec_of(raw)
     path.write_text(json.dumps(raw, indent=2) + "\n", encoding="utf-8")
     return path

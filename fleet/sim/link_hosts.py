@@ -129,12 +129,19 @@ class LinkHosts:
         return specs
 
     def congestion_control(self) -> dict[str, str]:
-        """The TCP congestion control each side's kernel gives its new connections, the
-        ground's and the robots' (one name, or each robot's where they differ). It is a
-        setting of each network namespace, and a new one starts with the host's: the
-        links carry the host's TCP, whatever a robot's own computer would run."""
-        ground = _congestion_control(None if self.ground is None else self.ground.name)
-        robots = {robot_id: _congestion_control(ns.name) for robot_id, ns in self._robots.items()}
+        """The TCP congestion control the connections over the links run now, at the
+        ground's end and at the robots' (one name, or each robot's where they differ; "no
+        TCP connection" where there is none, as over quic or udp), read from the sockets
+        themselves (`ss -ti`): what the emulator's routes gave them, or else each
+        namespace's default."""
+        ground_ns = None if self.ground is None else self.ground.name
+        links = {r: [False, True] if r in self._second else [False] for r in self._robots}
+        robot_ips = [self.robot_ip(r, second) for r, seconds in links.items() for second in seconds]
+        ground = _sockets_congestion_control(ground_ns, robot_ips)
+        robots = {
+            r: _sockets_congestion_control(ns.name, [self.ground_ip(r, s) for s in links[r]])
+            for r, ns in self._robots.items()
+        }  # fmt: skip
         names = sorted(set(robots.values()))
         said = names[0] if len(names) == 1 else ", ".join(f"{r} {c}" for r, c in robots.items())
         return {"ground": ground, "robots": said}
@@ -152,14 +159,18 @@ class LinkHosts:
         self.close()
 
 
-_CONGESTION_CONTROL = "/proc/sys/net/ipv4/tcp_congestion_control"
+NO_TCP = "no TCP connection"
 
 
-def _congestion_control(namespace: str | None) -> str:
-    """`net.ipv4.tcp_congestion_control` here (None) or in `namespace`."""
-    if namespace is None:
-        with open(_CONGESTION_CONTROL) as setting:
-            return setting.read().strip()
-    argv = netns.wrap_in(namespace, ["cat", _CONGESTION_CONTROL])
+def _sockets_congestion_control(namespace: str | None, peer_ips: list[str]) -> str:
+    """The congestion control of the established TCP connections here (None) or in
+    `namespace` with any of `peer_ips`: one name, or the names seen joined by "+"."""
+    with open("/proc/sys/net/ipv4/tcp_available_congestion_control") as available:
+        known = set(available.read().split())
+    peers = " or ".join(f"dst {ip}" for ip in peer_ips)
+    argv = ["ss", "-tinH", "state", "established", f"( {peers} )"]
+    if namespace is not None:
+        argv = netns.wrap_in(namespace, argv)
     done = subprocess.run(argv, capture_output=True, text=True, timeout=10.0, check=True)
-    return done.stdout.strip()
+    seen = sorted({word for word in done.stdout.split() if word in known})
+    return "+".join(seen) if seen else NO_TCP

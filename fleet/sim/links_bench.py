@@ -24,9 +24,10 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   not by its end); `resettle_due`, `resettled`: of the intervals after the first one it
   settled in, how many, and in how many it settled again; `resettle_s_max`: the longest
   that took from a stall's end (None: none due, or one not settled);
-- `tcp_congestion_control`: the TCP congestion control of the ground's and the robots'
-  kernels (`{"ground": "bbr", "robots": "bbr"}`): the links carry the host's TCP, and the
-  figures depend on it (docs/scale.md);
+- `tcp_congestion_control`: the TCP congestion control the connections over the links ran
+  at the run's end, at the ground's end and the robots' (`{"ground": "cubic", "robots":
+  "cubic"}`, read from the sockets): `--link-tcp`, by default cubic, a stock Linux's;
+  the figures depend on it (docs/scale.md);
   (everything but the e-stops is of the run's formation part, before them)
 - `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
   decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
@@ -97,6 +98,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="the runs' seed (the links' losses, the robots)"
     )
+    parser.add_argument(
+        "--link-tcp", metavar="NAME", default=defaults.LINK_TCP_CONGESTION_CONTROL,
+        help="the TCP congestion control both ends of every link run (default "
+        f"{defaults.LINK_TCP_CONGESTION_CONTROL}, a stock Linux's; bbr, reno, …)",
+    )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
 
@@ -106,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
         root = args.keep or Path(scratch)
         rows = [] if args.handover_only else [
             measure(args.scenario, profile, transport, args.duration_s, args.estop_rounds,
-                    root / f"{profile}-{transport}", args.seed)
+                    root / f"{profile}-{transport}", args.seed, args.link_tcp)
             for profile in profiles
             for transport in transports
         ]  # fmt: skip
@@ -116,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
                 args.scenario, profiles[0], transports[0],
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
                 estop_rounds=args.estop_rounds if args.handover_only else 0,
+                link_tcp=args.link_tcp,
             )  # fmt: skip
     report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
               "handover_s": None if handover is None else handover["handover_s"],
@@ -177,7 +184,7 @@ def _formation_states(
 
 def measure(
     scenario_name: str, profile: str, transport: str, duration_s: float, estop_rounds: int,
-    out_dir: Path, seed: int = 0,
+    out_dir: Path, seed: int = 0, link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
 ) -> dict[str, Any]:  # fmt: skip
     """One run's row (see the module's docstring)."""
     from fleet.output import output_folder
@@ -188,7 +195,7 @@ def measure(
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
-        plot=False, seed=seed,
+        plot=False, seed=seed, link_tcp=link_tcp,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     return row(summary, out_dir, scenario)
@@ -225,6 +232,7 @@ def two_cells(scenario: Any, handover_at_s: float, duration_s: float) -> Any:
 def measure_handover(
     scenario_name: str, profile: str, transport: str, handover_at_s: float,
     duration_s: float, out_dir: Path, seed: int = 0, estop_rounds: int = 0,
+    link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
 ) -> dict[str, Any]:  # fmt: skip
     """The handover run and its figures (the module's docstring); with `estop_rounds`,
     also its row of the table (`row`), e-stops included."""
@@ -236,7 +244,7 @@ def measure_handover(
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, plot=False, seed=seed,
-        estop_rounds=estop_rounds,
+        estop_rounds=estop_rounds, link_tcp=link_tcp,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     figures = handover_figures(out_dir, scenario)

@@ -282,7 +282,13 @@ def test_a_spec_names_what_is_wrong_with_it():
     assert [(e.at_s, e.cut, e.directions) for e in spec.events] == [
         (1.0, True, ("up",)), (2.0, False, ("up", "down"))
     ]  # fmt: skip
+    assert spec.tcp_congestion_control is None  # each namespace's own
+    chosen = spec_of({"links": [_link()], "tcp_congestion_control": "cubic"})
+    assert chosen.tcp_congestion_control == "cubic"
     for raw, said in [
+        ({"links": [_link()], "tcp_congestion_control": "cubic; reboot"},
+         "tcp_congestion_control must be the name"),
+        ({"links": [_link()], "tcp_congestion_control": 1}, "tcp_congestion_control"),
         ({"links": []}, "links must be a non-empty list"),
         ({"links": [_link(up="wlan-moon")]}, "wlan-moon"),
         ({"links": [_link(down={"delay_s": -1})]}, "delay_s=-1"),
@@ -400,14 +406,9 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "wheel_setpoints", "bad_wheel_commands", "stalls", "between_stalls", "resettle_due",
         "resettled", "resettle_s_max", "tcp_congestion_control",
     }  # fmt: skip
-    # what TCP the links carried: the ground's is this namespace's, the robots' one the
-    # kernel has (a new namespace starts with the first namespace's)
-    with open("/proc/sys/net/ipv4/tcp_congestion_control") as setting:
-        here = setting.read().strip()
-    with open("/proc/sys/net/ipv4/tcp_available_congestion_control") as setting:
-        known = setting.read().split()
-    assert row["tcp_congestion_control"]["ground"] == here
-    assert row["tcp_congestion_control"]["robots"] in known
+    # the links' TCP connections ran a stock Linux's congestion control at both ends, as
+    # their sockets say, whatever this machine's default
+    assert row["tcp_congestion_control"] == {"ground": "cubic", "robots": "cubic"}
     # every command a robot got over its lossy link was finite and within its limit
     assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
