@@ -253,3 +253,6 @@ LINK_TRANSPORTS = ("tcp", "quic", "udp")
 # robot's Raspberry Pi OS or Ubuntu and the ground's laptop run unless told otherwise (a
 # machine's own default may differ: this VM's is BBR, far kinder to a lossy link).
 LINK_TCP_CONGESTION_CONTROL = "cubic"
+# A router's WLAN-facing links carry each robot's state and the target at most this often
+# (fleet.wlan_thinning): half the tick rate; agents extrapolate between them by stamp.
+WLAN_STREAM_HZ = 25.0

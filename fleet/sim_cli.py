@@ -99,6 +99,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "laptop), bbr, reno, or another the kernel has",
     )  # fmt: skip
     fleet.add_argument(
+        "--link-stream-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
+        help="each robot's state and the target go over the emulated links at most this "
+        f"often, thinned by the router as on a real WLAN (default {defaults.WLAN_STREAM_HZ:g}; "
+        "0: every one)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--hosts", type=int, default=0, metavar="N",
         help="the robots' agents spread over N network namespaces, each joined to this one "
         "by a veth pair, ring neighbours on different hosts (needs root, else said and run "
@@ -264,7 +270,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         link_profile=args.link_profile, link_transport=args.link_transport,
-        link_tcp=args.link_tcp,
+        link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
         estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,

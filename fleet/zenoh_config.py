@@ -32,6 +32,7 @@ from fleet import defaults
 from fleet.cli_args import fleet_id, path_arg
 from fleet.errors import FleetError
 from fleet.listeners import asks_any_port
+from fleet.wlan_thinning import WlanThinning
 from fleet.zenoh_errors import plain
 
 Profile = Literal["local", "wlan", "secure"]
@@ -124,14 +125,15 @@ def client_config_dict(
 def router_config_dict(
     listen: list[str], scouting: bool = False, certs: CertPaths | None = None,
     access_control: dict[str, Any] | None = None, connect: list[str] | None = None,
-    quic_certs: CertPaths | None = None,
+    quic_certs: CertPaths | None = None, thinning: WlanThinning | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """A router listening exactly on `listen`; with `certs`, on TLS with every client's
     certificate required (mutual TLS), and with `access_control`, that policy. With
     `connect`, it links to those routers (tried again and again while they are not up):
     routers so linked route between their clients as one. `quic_certs`: the router's
     certificate for its `quic/` listeners, clients not asked for theirs (QUIC is TLS
-    inside; this is not the secure profile)."""
+    inside; this is not the secure profile). `thinning`: the per-tick streams thinned on
+    its WLAN interfaces (fleet.wlan_thinning)."""
     if not listen:
         raise FleetError("a router needs at least one listen endpoint, e.g. tcp/127.0.0.1:7447")
     listen = [check_endpoint(e, listening=True) for e in listen]
@@ -165,6 +167,8 @@ def router_config_dict(
         }
     if access_control is not None:
         config["access_control"] = access_control
+    if thinning is not None:
+        config["downsampling"] = thinning.downsampling()
     if any(asks_any_port(e) for e in listen):
         # the router reads back the port it got (fleet.listeners); nobody may write here
         config["adminspace"] = {"enabled": True, "permissions": {"read": True, "write": False}}

@@ -278,6 +278,20 @@ def test_a_clock_offset_names_a_robot_of_the_scenario_and_runs_in_real_time_only
         (["bench", "links", "--scenario", "paper-case-9"], "paper-case-9"),
         (["sim", "paper-exp-1", "--distributed", "--estop-rounds", "-2"], "0 or more, not -2"),
         (["sim", "paper-exp-1", "--distributed", "--link-transport", "quic"], "--link-profile"),
+        (["bench", "links", "--link-stream-hz", "-5"], "--link-stream-hz must be a positive"),
+        (["bench", "links", "--link-tcp", "Cubic;"], "--link-tcp must name a TCP congestion"),
+        (
+            [
+                "sim",
+                "paper-exp-1",
+                "--distributed",
+                "--link-profile",
+                "wlan-good",
+                "--link-stream-hz",
+                "nan",
+            ],
+            "--link-stream-hz must be a positive",
+        ),
     ],
 )
 def test_a_bad_links_run_is_refused_before_anything_starts(argv, complaint, tmp_path, capsys):

@@ -79,6 +79,9 @@ class DistributedOptions:
     link_transport: str = "tcp"
     # the TCP congestion control both ends of every emulated link run
     link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL
+    # the routers' per-tick streams (each robot's state, the target) on the emulated links,
+    # at most this often (0: every one)
+    link_stream_hz: float = defaults.WLAN_STREAM_HZ
     # after the run, this many operator e-stops (each repeated until every robot shows
     # it, then cleared): how long until the last robot showed `estop`, in the summary
     estop_rounds: int = 0
@@ -220,6 +223,7 @@ def run_distributed(
     links, links_missing = emulated_links(
         scenario, ring, options.link_profile, out_dir, options.seed, lockstep,
         transport=options.link_transport, tcp_congestion_control=options.link_tcp,
+        stream_hz=options.link_stream_hz or None,
     )  # fmt: skip
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "
@@ -233,7 +237,7 @@ def run_distributed(
             # closed after the children: the ChildGroup's exit stops them first
             link_stack.callback(links.close)
             links.start()
-            router_args += [a for endpoint in links.listen("a") for a in ("--listen", endpoint)]
+            router_args += links.router_args("a", options.fleet_id)
             if links.transport == "quic":  # the routers' certificate for the links
                 quic_certs = out_dir / "certs"
                 _make_certs(quic_certs, options.fleet_id, ring, tuple(links.ground_addresses()))
@@ -252,8 +256,7 @@ def run_distributed(
         if links is not None and "b" in links.cells:
             # cell b's router, meshed with cell a's (the ground station's): Zenoh routes
             # between their clients as one
-            cell_b = ["router", "--connect", router, *(a for e in links.listen("b")
-                                                       for a in ("--listen", e))]  # fmt: skip
+            cell_b = ["router", "--connect", router, *links.router_args("b", options.fleet_id)]
             if quic_certs is not None:
                 cell_b += ["--quic-certs", str(quic_certs)]
             by_cell["b"] = children.start(

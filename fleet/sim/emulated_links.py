@@ -17,6 +17,10 @@ default cubic, a stock Linux's), set on the links' routes whatever the machine's
 default: this VM's is BBR, which rides loss far better than a robot's or a laptop's
 kernel would.
 
+The routers thin the per-tick streams on the links (each robot's state and the target at
+most `--link-stream-hz`, 25 by default, as `ground-station router --wlan-interface` does
+on a real WLAN; fleet.wlan_thinning); the loopback's clients get every one.
+
 The profile of a robot's link is its scenario `link_profile`, else
 `--link-profile`, else `perfect`; the scenario's `[[link_events]]` are sent to the
 emulator at their times of the run (real time only: link profiles act on wall time,
@@ -25,6 +29,7 @@ which lockstep would hide).
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from pathlib import Path
@@ -35,7 +40,12 @@ from fleet.errors import FleetError
 from fleet.router_link import ROUTER_BACK
 from fleet.scenario import LinkEventConfig, Scenario
 from fleet.sim import link_hosts
-from fleet.sim.link_emulator import LinkEmulator, write_spec
+from fleet.sim.link_emulator import (
+    LinkEmulator,
+    checked_congestion_control,
+    ground_device,
+    write_spec,
+)
 from fleet.sim.link_model import load_profile, stalls_between
 from fleet.zenoh_config import client_config_dict
 
@@ -48,6 +58,13 @@ def _checked_transport(transport: str) -> str:
     if transport not in TRANSPORTS:
         raise FleetError(f"unknown link transport {transport!r}: {', '.join(TRANSPORTS)}")
     return transport
+
+
+def checked_stream_hz(hz: float | None) -> float | None:
+    """`hz` if it can be the links' stream rate (None: every message), else FleetError."""
+    if hz is not None and not (math.isfinite(hz) and hz > 0):
+        raise FleetError(f"--link-stream-hz must be a positive rate, or 0 for every one: {hz!r}")
+    return hz
 
 
 def wanted(scenario: Scenario, link_profile: str | None) -> bool:
@@ -65,6 +82,7 @@ class EmulatedLinks:
         self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
         seed: int, transport: str = "tcp",
         tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
+        stream_hz: float | None = defaults.WLAN_STREAM_HZ,
     ) -> None:  # fmt: skip
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
@@ -89,6 +107,7 @@ class EmulatedLinks:
         self.t0_s: float | None = None  # the run's t0 (`schedule`)
         self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
         self.tcp_congestion_control = tcp_congestion_control  # both ends of every link
+        self.stream_hz = stream_hz  # the routers' per-tick streams on the links (None: all)
         self.congestion_control: dict[str, str] = {}  # each side's TCP seen (`snapshot`)
 
     def start(self) -> None:
@@ -124,6 +143,19 @@ class EmulatedLinks:
         """`cell`'s router's extra endpoints: one on each robot's link to that cell, over
         the transport, on a port it picks."""
         return [f"{self.transport}/{ip}:0{self._metadata}" for ip in self.ground_addresses(cell)]
+
+    def router_args(self, cell: str, fleet_id: str) -> list[str]:
+        """`cell`'s router's options for the links: its endpoints on them, and (with a
+        stream rate) their devices as its WLAN interfaces, the per-tick streams thinned
+        on them as a router facing a WLAN thins them (fleet.wlan_thinning)."""
+        assert self.hosts is not None, "start the links first"
+        argv = [a for endpoint in self.listen(cell) for a in ("--listen", endpoint)]
+        if self.stream_hz is None:
+            return argv
+        slots = [self.hosts.slot(r, second) for r, second in self._links_to(cell)]
+        argv += [a for slot in slots for a in ("--wlan-interface", ground_device(slot))]
+        return [*argv, "--wlan-hz", f"{self.stream_hz:g}", "--fleet-id", fleet_id,
+                "--robots", ",".join(self.ring)]  # fmt: skip
 
     @property
     def _metadata(self) -> str:
@@ -218,6 +250,7 @@ class EmulatedLinks:
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
+                "stream_hz": self.stream_hz,
                 "counts": counts, "at_run_end": self.at_run_end,
                 "stalls_s": self.stalls_s(),
                 "tcp_congestion_control": self.congestion_control}  # fmt: skip
@@ -256,6 +289,7 @@ def emulated_links(
     scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path, seed: int,
     lockstep: bool, say: Any = print, transport: str = "tcp",
     tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
+    stream_hz: float | None = defaults.WLAN_STREAM_HZ,
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
@@ -268,6 +302,8 @@ def emulated_links(
         return None, None
     if link_profile is not None:
         load_profile(link_profile)  # a bad name or file is said before anything starts
+    checked_stream_hz(stream_hz)
+    checked_congestion_control(tcp_congestion_control)
     if lockstep:
         raise FleetError(
             "link profiles act on wall time: a lockstep run would hide them (give --speedup 1)"
@@ -277,5 +313,5 @@ def emulated_links(
         say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
         return None, why_not
     return EmulatedLinks(
-        scenario, ring, link_profile, out_dir, seed, transport, tcp_congestion_control
+        scenario, ring, link_profile, out_dir, seed, transport, tcp_congestion_control, stream_hz
     ), None

@@ -206,6 +206,17 @@ def action_of(entry: Any, robot_ids: set[str], where: str, timed: bool) -> Actio
     return Action(robot_id, directions, cut=what[0] == "cut", at_s=at_s)
 
 
+def robot_device(slot: int) -> str:
+    """The name of the link's device in the robot's namespace."""
+    return f"zfu{slot}"
+
+
+def ground_device(slot: int) -> str:
+    """The name of the link's device at the ground's end: the interface the ground's
+    router reaches that robot through."""
+    return f"zfd{slot}"
+
+
 def spec_of(raw: Any) -> Spec:
     """The spec from its parsed JSON; FleetError naming the first thing wrong."""
     if not isinstance(raw, dict):
@@ -227,7 +238,7 @@ def spec_of(raw: Any) -> Spec:
         slot = entry.get("slot", k)
         if isinstance(slot, bool) or not isinstance(slot, int) or slot < 0:
             raise FleetError(f"{where}: slot must be an integer ≥ 0, not {slot!r}")
-        robot_dev, ground_dev = f"zfu{slot}", f"zfd{slot}"
+        robot_dev, ground_dev = robot_device(slot), ground_device(slot)
         if len(robot_dev) >= IFNAMSIZ:
             raise FleetError(f"{where}: slot {slot} makes a device name too long")
         links.append(
@@ -259,14 +270,19 @@ def spec_of(raw: Any) -> Spec:
     ]
     events.sort(key=lambda event: event.at_s or 0.0)
     congestion = raw.get("tcp_congestion_control")
-    if congestion is not None and (
-        not isinstance(congestion, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,15}", congestion)
-    ):
-        raise FleetError(
-            "link-emulator spec: tcp_congestion_control must be the name of one (cubic, "
-            f"bbr, reno, …) or null, not {congestion!r}"
-        )
+    if congestion is not None:
+        checked_congestion_control(congestion, "link-emulator spec: tcp_congestion_control")
     return Spec(seed, tuple(links), tuple(events), congestion)
+
+
+def checked_congestion_control(name: Any, where: str = "--link-tcp") -> str:
+    """`name` if it can name a TCP congestion control (cubic, bbr, …: whether the kernel
+    has it, its routes say when the links are made), else FleetError."""
+    if not isinstance(name, str) or not re.fullmatch(r"[a-z][a-z0-9_]{0,15}", name):
+        raise FleetError(
+            f"{where} must name a TCP congestion control (cubic, bbr, reno, …), not {name!r}"
+        )
+    return name
 
 
 def load_spec(path: Path) -> Spec:

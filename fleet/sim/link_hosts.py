@@ -79,17 +79,18 @@ class LinkHosts:
         """The namespace `robot_id` runs in."""
         return self._robots[robot_id]
 
-    def _slot(self, robot_id: str, second: bool) -> int:
+    def slot(self, robot_id: str, second: bool = False) -> int:
+        """The slot of `robot_id`'s link (its second): the emulator names its devices by it."""
         return (self._second if second else self._robots)[robot_id].slot
 
     def ground_ip(self, robot_id: str, second: bool = False) -> str:
         """The ground namespace's address on `robot_id`'s link (its second link): what
         that robot dials."""
-        return netns.subnet_of(self._slot(robot_id, second))[0]
+        return netns.subnet_of(self.slot(robot_id, second))[0]
 
     def robot_ip(self, robot_id: str, second: bool = False) -> str:
         """`robot_id`'s address on its link (its second), as the ground sees it."""
-        return netns.subnet_of(self._slot(robot_id, second))[1]
+        return netns.subnet_of(self.slot(robot_id, second))[1]
 
     @staticmethod
     def second_link_id(robot_id: str) -> str:
@@ -122,7 +123,7 @@ class LinkHosts:
                     "ground_ns": ground_ns,
                     "robot_ip": self.robot_ip(robot_id, second),
                     "ground_ip": self.ground_ip(robot_id, second),
-                    "slot": self._slot(robot_id, second),
+                    "slot": self.slot(robot_id, second),
                     "up": up,
                     "down": up if down is None else down,
                 })  # fmt: skip

@@ -103,6 +103,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the TCP congestion control both ends of every link run (default "
         f"{defaults.LINK_TCP_CONGESTION_CONTROL}, a stock Linux's; bbr, reno, …)",
     )  # fmt: skip
+    parser.add_argument(
+        "--link-stream-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
+        help="the routers' per-tick streams on the links at most this often (default "
+        f"{defaults.WLAN_STREAM_HZ:g}; 0: every one)",
+    )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
 
@@ -112,7 +117,8 @@ def run(args: argparse.Namespace) -> int:
         root = args.keep or Path(scratch)
         rows = [] if args.handover_only else [
             measure(args.scenario, profile, transport, args.duration_s, args.estop_rounds,
-                    root / f"{profile}-{transport}", args.seed, args.link_tcp)
+                    root / f"{profile}-{transport}", args.seed, args.link_tcp,
+                    args.link_stream_hz)
             for profile in profiles
             for transport in transports
         ]  # fmt: skip
@@ -122,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
                 args.scenario, profiles[0], transports[0],
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
                 estop_rounds=args.estop_rounds if args.handover_only else 0,
-                link_tcp=args.link_tcp,
+                link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
             )  # fmt: skip
     report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
               "handover_s": None if handover is None else handover["handover_s"],
@@ -138,6 +144,8 @@ def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     """The profiles and transports asked for; FleetError for anything wrong, before the
     first run (each takes a minute)."""
     from fleet.scenario_files import load_scenario
+    from fleet.sim.emulated_links import checked_stream_hz
+    from fleet.sim.link_emulator import checked_congestion_control
     from fleet.sim.link_model import load_profile
 
     profiles = [p for p in args.profiles.split(",") if p]
@@ -157,6 +165,8 @@ def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         raise FleetError(f"--handover-at-s must be 0 or more, not {args.handover_at_s:g}")
     if args.handover_only and args.handover_at_s == 0:
         raise FleetError("--handover-only needs a handover: --handover-at-s S, S > 0")
+    checked_stream_hz(None if args.link_stream_hz == 0 else args.link_stream_hz)
+    checked_congestion_control(args.link_tcp)
     load_scenario(args.scenario)  # an unknown scenario, said now
     return profiles, transports
 
@@ -185,6 +195,7 @@ def _formation_states(
 def measure(
     scenario_name: str, profile: str, transport: str, duration_s: float, estop_rounds: int,
     out_dir: Path, seed: int = 0, link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
+    link_stream_hz: float = defaults.WLAN_STREAM_HZ,
 ) -> dict[str, Any]:  # fmt: skip
     """One run's row (see the module's docstring)."""
     from fleet.output import output_folder
@@ -195,7 +206,7 @@ def measure(
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
-        plot=False, seed=seed, link_tcp=link_tcp,
+        plot=False, seed=seed, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     return row(summary, out_dir, scenario)
@@ -233,6 +244,7 @@ def measure_handover(
     scenario_name: str, profile: str, transport: str, handover_at_s: float,
     duration_s: float, out_dir: Path, seed: int = 0, estop_rounds: int = 0,
     link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
+    link_stream_hz: float = defaults.WLAN_STREAM_HZ,
 ) -> dict[str, Any]:  # fmt: skip
     """The handover run and its figures (the module's docstring); with `estop_rounds`,
     also its row of the table (`row`), e-stops included."""
@@ -244,7 +256,7 @@ def measure_handover(
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, plot=False, seed=seed,
-        estop_rounds=estop_rounds, link_tcp=link_tcp,
+        estop_rounds=estop_rounds, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     figures = handover_figures(out_dir, scenario)

@@ -9,6 +9,7 @@ from fleet import defaults
 from fleet.cli_args import path_arg
 from fleet.errors import FleetError
 from fleet.signals import stop_on_signals
+from fleet.wlan_thinning import wlan_thinning
 from ground_station.cli.common import robot_ids
 
 
@@ -30,10 +31,16 @@ def cmd_router(args: argparse.Namespace) -> int:
                 "certificate and the fleet's policy has no subject for a router; run one "
                 "TLS router for the fleet"
             )
-    if args.robots is not None:
+    thinning = wlan_thinning(args.wlan_interface, args.fleet_id, args.robots, args.wlan_hz)
+    if args.robots is not None and certs is None and thinning is None:
+        raise FleetError(
+            "--robots is for the access policy (--certs DIR) or the thinned WLAN links "
+            "(--wlan-interface IFACE)"
+        )
+    if args.robots is not None and certs is not None:
         from fleet.access_control import access_policy
 
-        if certs is None or not args.fleet_id:
+        if not args.fleet_id:
             raise FleetError("--robots needs --certs DIR and --fleet-id ID")
         if args.no_access_control:
             raise FleetError("--robots is the access policy: it cannot go with --no-access-control")
@@ -55,7 +62,7 @@ def cmd_router(args: argparse.Namespace) -> int:
             raise FleetError("--quic-certs is for a plain router: with --certs, TLS is set")
         config = router_config_dict(
             listen, certs=certs, access_control=policy, connect=args.connect,
-            quic_certs=quic_certs,
+            quic_certs=quic_certs, thinning=thinning,
         )  # fmt: skip
         session = zenoh.open(to_zenoh(config))
     except FleetError:
@@ -69,6 +76,11 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     try:
         print(f"router: {' '.join(bound_endpoints(session, listen))}", flush=True)
+        if thinning is not None:
+            print(
+                f"router: robots' states and the target at most {thinning.hz:g} Hz on "
+                f"{', '.join(thinning.interfaces)}", flush=True,
+            )  # fmt: skip
         stop.wait()
     finally:
         # a client whose link is cut as the router stops makes Zenoh give up closing
@@ -94,15 +106,26 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )  # fmt: skip
     router.add_argument(
         "--robots", type=robot_ids, metavar="r1,r2,…",
-        help="with --certs: enforce the fleet's access-control policy for these robots "
-        "(needs --fleet-id)",
+        help="the fleet's robots: with --certs, enforce the fleet's access-control policy "
+        "for them; with --wlan-interface, thin their states (needs --fleet-id)",
     )  # fmt: skip
     router.add_argument(
         "--quic-certs", type=path_arg, metavar="DIR",
         help="the router's certificate (certs init) for quic/ listeners of a plain router; "
         "clients need the CA only",
     )  # fmt: skip
-    router.add_argument("--fleet-id", help="the fleet the policy is for")
+    router.add_argument(
+        "--wlan-interface", action="append", metavar="IFACE",
+        help="an interface that faces the robots' WLAN (repeatable): on its links each "
+        "robot's state and the target go at most --wlan-hz times a second (the loopback's "
+        "get every one); needs --fleet-id and --robots",
+    )  # fmt: skip
+    router.add_argument(
+        "--wlan-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
+        help=f"the per-tick streams' rate on --wlan-interface links (default "
+        f"{defaults.WLAN_STREAM_HZ:g})",
+    )  # fmt: skip
+    router.add_argument("--fleet-id", help="the fleet the policy or the thinning is for")
     router.add_argument(
         "--no-access-control", action="store_true",
         help="with --certs and no --robots: run the TLS router open to every certified "

@@ -20,6 +20,7 @@ import time
 import pytest
 from waiting import eventually
 
+from fleet import defaults
 from fleet.errors import FleetError
 from fleet.sim import netns
 from fleet.sim.link_emulator import EVENT, LinkEmulator, spec_of, write_spec
@@ -287,7 +288,7 @@ def test_a_spec_names_what_is_wrong_with_it():
     assert chosen.tcp_congestion_control == "cubic"
     for raw, said in [
         ({"links": [_link()], "tcp_congestion_control": "cubic; reboot"},
-         "tcp_congestion_control must be the name"),
+         "tcp_congestion_control must name a TCP congestion"),
         ({"links": [_link()], "tcp_congestion_control": 1}, "tcp_congestion_control"),
         ({"links": []}, "links must be a non-empty list"),
         ({"links": [_link(up="wlan-moon")]}, "wlan-moon"),
@@ -431,11 +432,20 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
     assert set(counts) == {"r1", "r2", "r2@2", "r3"}
     assert counts["r2@2"]["up"]["delivered"] > 100  # r2 spoke over its cell-b link
     assert (out / "logs" / "router-b.log").read_text().startswith("router: tcp/10.231.")
-    # r3, in cell b from the start, was heard through the mesh all along
+    # both routers thinned the per-tick streams on the robots' links (their devices), so a
+    # robot heard its neighbours at 25 Hz; the recorder, on the loopback, heard every state
+    for log in ("router.log", "router-b.log"):
+        said = (out / "logs" / log).read_text()
+        assert "robots' states and the target at most 25 Hz on zfd" in said, said
+    # r3, in cell b from the start, was heard through the mesh all along: never a gap of a
+    # lease, which losing its path would cost at the least (a loss burst on its busy link
+    # can hold up cubic's retransmissions, and so its states, for most of one)
     recording = read_recording(out / "run.mcap")
     states = [r.message for r in recording["RobotState"]]
     r3 = sorted(s.stamp_s for s in states if s.robot_id == "r3" and s.mode == "running")
-    assert r3 and max(b - a for a, b in itertools.pairwise(r3)) < 0.5
+    assert r3 and max(b - a for a, b in itertools.pairwise(r3)) < defaults.ZENOH_LEASE_MS / 1000
+    gaps = sorted(b - a for a, b in itertools.pairwise(r3))
+    assert gaps[len(gaps) // 2] < 0.03  # every tick's state: 50 Hz, not the links' 25
     # wlan-busy stalls every 10 s for 0.15 s, from the emulator's start (before t0): the
     # 14 s run holds one or two, and r1's states sent in a stall reached the recorder
     # after it ended

@@ -354,7 +354,9 @@ def test_the_certs_and_router_commands_refuse_bad_robot_lists_with_one_line(tmp_
         assert exit_.value.code == 2
         assert "argument --robots" in capsys.readouterr().err
     assert main(["router", "--robots", "r1"]) == 2  # no --certs: no policy to enforce
-    assert "--robots needs --certs DIR and --fleet-id ID" in capsys.readouterr().err
+    assert "--robots is for the access policy (--certs DIR) or the thinned WLAN links" in (
+        capsys.readouterr().err
+    )
     assert not (tmp_path / "c").exists()
 
 
