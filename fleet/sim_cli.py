@@ -105,6 +105,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "0: every one)",
     )  # fmt: skip
     fleet.add_argument(
+        "--link-rto-min-ms", type=int, default=defaults.WLAN_TCP_RTO_MIN_MS, metavar="MS",
+        help="the floor of TCP's retransmission timeout on the emulated links' routes, as "
+        f"docs/deploy.md sets a WLAN's (default {defaults.WLAN_TCP_RTO_MIN_MS}; 0: the "
+        "kernel's, 200)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--hosts", type=int, default=0, metavar="N",
         help="the robots' agents spread over N network namespaces, each joined to this one "
         "by a veth pair, ring neighbours on different hosts (needs root, else said and run "
@@ -271,6 +277,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         link_profile=args.link_profile, link_transport=args.link_transport,
         link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
+        link_rto_min_ms=args.link_rto_min_ms,
         estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,

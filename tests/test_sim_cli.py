@@ -280,6 +280,7 @@ def test_a_clock_offset_names_a_robot_of_the_scenario_and_runs_in_real_time_only
         (["sim", "paper-exp-1", "--distributed", "--link-transport", "quic"], "--link-profile"),
         (["bench", "links", "--link-stream-hz", "-5"], "--link-stream-hz must be a positive"),
         (["bench", "links", "--link-tcp", "Cubic;"], "--link-tcp must name a TCP congestion"),
+        (["bench", "links", "--link-rto-min-ms", "-1"], "--link-rto-min-ms must be a whole"),
         (
             [
                 "sim",

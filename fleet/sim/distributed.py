@@ -82,6 +82,8 @@ class DistributedOptions:
     # the routers' per-tick streams (each robot's state, the target) on the emulated links,
     # at most this often (0: every one)
     link_stream_hz: float = defaults.WLAN_STREAM_HZ
+    # the floor of TCP's retransmission timeout on the emulated links' routes (0: the kernel's)
+    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS
     # after the run, this many operator e-stops (each repeated until every robot shows
     # it, then cleared): how long until the last robot showed `estop`, in the summary
     estop_rounds: int = 0
@@ -223,7 +225,7 @@ def run_distributed(
     links, links_missing = emulated_links(
         scenario, ring, options.link_profile, out_dir, options.seed, lockstep,
         transport=options.link_transport, tcp_congestion_control=options.link_tcp,
-        stream_hz=options.link_stream_hz or None,
+        stream_hz=options.link_stream_hz or None, tcp_rto_min_ms=options.link_rto_min_ms or None,
     )  # fmt: skip
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "

@@ -13,9 +13,10 @@ that answers, so a best-effort `udp/` link beside a `tcp/` one is not open to a 
 only a peer opens both, and a peer's links bypass the router's access control.)
 
 Both ends of every link run the TCP congestion control asked for (`--link-tcp`, by
-default cubic, a stock Linux's), set on the links' routes whatever the machine's own
-default: this VM's is BBR, which rides loss far better than a robot's or a laptop's
-kernel would.
+default cubic, a stock Linux's) and the floor of TCP's retransmission timeout the docs
+have a WLAN's routes set (`--link-rto-min-ms`, 50), both set on the links' routes
+whatever the machine's own defaults: this VM's congestion control is BBR, which rides
+loss far better than a robot's or a laptop's kernel would.
 
 The routers thin the per-tick streams on the links (each robot's state and the target at
 most `--link-stream-hz`, 25 by default, as `ground-station router --wlan-interface` does
@@ -43,6 +44,7 @@ from fleet.sim import link_hosts
 from fleet.sim.link_emulator import (
     LinkEmulator,
     checked_congestion_control,
+    checked_rto_min_ms,
     ground_device,
     write_spec,
 )
@@ -83,6 +85,7 @@ class EmulatedLinks:
         seed: int, transport: str = "tcp",
         tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
         stream_hz: float | None = defaults.WLAN_STREAM_HZ,
+        tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS,
     ) -> None:  # fmt: skip
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
@@ -108,6 +111,7 @@ class EmulatedLinks:
         self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
         self.tcp_congestion_control = tcp_congestion_control  # both ends of every link
         self.stream_hz = stream_hz  # the routers' per-tick streams on the links (None: all)
+        self.tcp_rto_min_ms = tcp_rto_min_ms  # on the links' routes (None: the kernel's)
         self.congestion_control: dict[str, str] = {}  # each side's TCP seen (`snapshot`)
 
     def start(self) -> None:
@@ -123,7 +127,8 @@ class EmulatedLinks:
         closed = [{"at_s": 0.0, "robot_id": hosts.second_link_id(r), "cut": True}
                   for r in self.movers]  # fmt: skip
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed,
-                          tcp_congestion_control=self.tcp_congestion_control)  # fmt: skip
+                          tcp_congestion_control=self.tcp_congestion_control,
+                          tcp_rto_min_ms=self.tcp_rto_min_ms)  # fmt: skip
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.clock_unix_s = self.emulator.wait_ready()
 
@@ -250,7 +255,7 @@ class EmulatedLinks:
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
-                "stream_hz": self.stream_hz,
+                "stream_hz": self.stream_hz, "tcp_rto_min_ms": self.tcp_rto_min_ms,
                 "counts": counts, "at_run_end": self.at_run_end,
                 "stalls_s": self.stalls_s(),
                 "tcp_congestion_control": self.congestion_control}  # fmt: skip
@@ -290,6 +295,7 @@ def emulated_links(
     lockstep: bool, say: Any = print, transport: str = "tcp",
     tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
     stream_hz: float | None = defaults.WLAN_STREAM_HZ,
+    tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS,
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
@@ -304,6 +310,8 @@ def emulated_links(
         load_profile(link_profile)  # a bad name or file is said before anything starts
     checked_stream_hz(stream_hz)
     checked_congestion_control(tcp_congestion_control)
+    if tcp_rto_min_ms is not None:
+        checked_rto_min_ms(tcp_rto_min_ms)
     if lockstep:
         raise FleetError(
             "link profiles act on wall time: a lockstep run would hide them (give --speedup 1)"
@@ -313,5 +321,13 @@ def emulated_links(
         say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
         return None, why_not
     return EmulatedLinks(
-        scenario, ring, link_profile, out_dir, seed, transport, tcp_congestion_control, stream_hz
+        scenario,
+        ring,
+        link_profile,
+        out_dir,
+        seed,
+        transport,
+        tcp_congestion_control,
+        stream_hz,
+        tcp_rto_min_ms,
     ), None

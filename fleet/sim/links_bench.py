@@ -27,7 +27,10 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
 - `tcp_congestion_control`: the TCP congestion control the connections over the links ran
   at the run's end, at the ground's end and the robots' (`{"ground": "cubic", "robots":
   "cubic"}`, read from the sockets): `--link-tcp`, by default cubic, a stock Linux's;
-  the figures depend on it (docs/scale.md);
+  the figures depend on it (docs/scale.md); `stream_hz`: the rate the routers thinned
+  each robot's state and the target to on the links (`--link-stream-hz`; None: every one);
+  `tcp_rto_min_ms`: the floor of TCP's retransmission timeout on the links' routes
+  (`--link-rto-min-ms`; None: the kernel's, 200 ms);
   (everything but the e-stops is of the run's formation part, before them)
 - `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
   decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
@@ -108,6 +111,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the routers' per-tick streams on the links at most this often (default "
         f"{defaults.WLAN_STREAM_HZ:g}; 0: every one)",
     )  # fmt: skip
+    parser.add_argument(
+        "--link-rto-min-ms", type=int, default=defaults.WLAN_TCP_RTO_MIN_MS, metavar="MS",
+        help="the floor of TCP's retransmission timeout on the links' routes (default "
+        f"{defaults.WLAN_TCP_RTO_MIN_MS}; 0: the kernel's, 200)",
+    )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
 
@@ -118,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
         rows = [] if args.handover_only else [
             measure(args.scenario, profile, transport, args.duration_s, args.estop_rounds,
                     root / f"{profile}-{transport}", args.seed, args.link_tcp,
-                    args.link_stream_hz)
+                    args.link_stream_hz, args.link_rto_min_ms)
             for profile in profiles
             for transport in transports
         ]  # fmt: skip
@@ -129,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
                 estop_rounds=args.estop_rounds if args.handover_only else 0,
                 link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
+                link_rto_min_ms=args.link_rto_min_ms,
             )  # fmt: skip
     report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
               "handover_s": None if handover is None else handover["handover_s"],
@@ -145,7 +154,7 @@ def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
     first run (each takes a minute)."""
     from fleet.scenario_files import load_scenario
     from fleet.sim.emulated_links import checked_stream_hz
-    from fleet.sim.link_emulator import checked_congestion_control
+    from fleet.sim.link_emulator import checked_congestion_control, checked_rto_min_ms
     from fleet.sim.link_model import load_profile
 
     profiles = [p for p in args.profiles.split(",") if p]
@@ -167,6 +176,8 @@ def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         raise FleetError("--handover-only needs a handover: --handover-at-s S, S > 0")
     checked_stream_hz(None if args.link_stream_hz == 0 else args.link_stream_hz)
     checked_congestion_control(args.link_tcp)
+    if args.link_rto_min_ms:
+        checked_rto_min_ms(args.link_rto_min_ms)
     load_scenario(args.scenario)  # an unknown scenario, said now
     return profiles, transports
 
@@ -196,6 +207,7 @@ def measure(
     scenario_name: str, profile: str, transport: str, duration_s: float, estop_rounds: int,
     out_dir: Path, seed: int = 0, link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
     link_stream_hz: float = defaults.WLAN_STREAM_HZ,
+    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS,
 ) -> dict[str, Any]:  # fmt: skip
     """One run's row (see the module's docstring)."""
     from fleet.output import output_folder
@@ -207,6 +219,7 @@ def measure(
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
         plot=False, seed=seed, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
+        link_rto_min_ms=link_rto_min_ms,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     return row(summary, out_dir, scenario)
@@ -245,6 +258,7 @@ def measure_handover(
     duration_s: float, out_dir: Path, seed: int = 0, estop_rounds: int = 0,
     link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
     link_stream_hz: float = defaults.WLAN_STREAM_HZ,
+    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS,
 ) -> dict[str, Any]:  # fmt: skip
     """The handover run and its figures (the module's docstring); with `estop_rounds`,
     also its row of the table (`row`), e-stops included."""
@@ -257,6 +271,7 @@ def measure_handover(
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, plot=False, seed=seed,
         estop_rounds=estop_rounds, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
+        link_rto_min_ms=link_rto_min_ms,
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     figures = handover_figures(out_dir, scenario)
@@ -359,6 +374,8 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "resettled": again.settled,
         "resettle_s_max": again.longest_s,
         "tcp_congestion_control": links.get("tcp_congestion_control"),
+        "stream_hz": links.get("stream_hz"),
+        "tcp_rto_min_ms": links.get("tcp_rto_min_ms"),
     }
 
 
@@ -432,6 +449,12 @@ def _print(report: dict[str, Any]) -> None:
         for r in report["links"]
     ):
         console.print(f"TCP congestion control: ground {ground}, robots {robots}")
+    for rto_ms in dict.fromkeys(r["tcp_rto_min_ms"] for r in report["links"]):
+        said = "the kernel's (200 ms)" if rto_ms is None else f"{rto_ms} ms"
+        console.print(f"TCP retransmission timeout at least: {said}")
+    for hz in dict.fromkeys(r["stream_hz"] for r in report["links"]):
+        said = "every one" if hz is None else f"at most {hz:g} Hz"
+        console.print(f"robots' states and the target on the links: {said}")
     h = report.get("handover")
     if h is not None:
         gone = "never back" if h["handover_s"] is None else f"back after {h['handover_s']:.2f} s"

@@ -12,6 +12,7 @@ arithmetic need nothing and always run.
 import itertools
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -61,8 +62,8 @@ def leftovers(hosts: LinkHosts) -> list[str]:
     return left
 
 
-def start_emulator(hosts, tmp_path, up, down=None, events=None, seed=1) -> LinkEmulator:
-    spec = write_spec(tmp_path / "spec.json", hosts.link_specs(up, down), seed, events)
+def start_emulator(hosts, tmp_path, up, down=None, events=None, seed=1, **tcp) -> LinkEmulator:
+    spec = write_spec(tmp_path / "spec.json", hosts.link_specs(up, down), seed, events, **tcp)
     emulator = LinkEmulator(spec, tmp_path / "link-emulator.log")
     emulator.wait_ready()
     return emulator
@@ -101,6 +102,8 @@ server.bind((sys.argv[1], int(sys.argv[2])))
 server.listen(1)
 print("listening", flush=True)
 conn, _ = server.accept()
+print(conn.getsockopt(socket.IPPROTO_TCP, socket.TCP_CONGESTION, 16).strip(b"\\0").decode(),
+      flush=True)
 while data := conn.recv(65536):
     conn.sendall(data)
 conn.close()
@@ -117,14 +120,26 @@ reader.start()
 conn.sendall(payload)
 conn.shutdown(socket.SHUT_WR)
 reader.join(20.0)
-print(json.dumps({"same": b"".join(got) == payload, "s": time.monotonic() - start}))
+congestion = conn.getsockopt(socket.IPPROTO_TCP, socket.TCP_CONGESTION, 16)
+print(json.dumps({"same": b"".join(got) == payload, "s": time.monotonic() - start,
+                  "congestion": congestion.strip(b"\\0").decode()}))
 """
 
 
 def test_the_kernels_tcp_carries_data_through_a_lossy_link(need_links, tmp_path):
+    """...with the congestion control and the retransmission timeout's floor the spec
+    asks for at both ends (reno here, whatever the namespaces' default), set on the
+    link's routes."""
     lossy = dict(profile_table(PROFILES["perfect"]), name="lossy", delay_s=0.002, loss_rate=0.05)
     with LinkHosts(["r1"]) as hosts:
-        emulator = start_emulator(hosts, tmp_path, lossy)
+        emulator = start_emulator(
+            hosts, tmp_path, lossy, tcp_congestion_control="reno", tcp_rto_min_ms=50
+        )
+        for namespace in (hosts.ground.name, hosts.robot("r1").name):
+            routes = subprocess.run(["ip", "-n", namespace, "route", "show"],
+                                    capture_output=True, text=True, check=True).stdout  # fmt: skip
+            # (ip shows the kernel's own route metric as locked: `rto_min lock 50ms`)
+            assert "congctl reno" in routes and re.search(r"rto_min (lock )?50ms", routes), routes
         with emulator:
             ground_ip = hosts.ground_ip("r1")
             server = subprocess.Popen(
@@ -139,11 +154,14 @@ def test_the_kernels_tcp_carries_data_through_a_lossy_link(need_links, tmp_path)
                     ),
                     capture_output=True, text=True, timeout=30.0,
                 )  # fmt: skip
+                accepted_congestion = server.stdout.readline().strip()
             finally:
                 server.kill()
                 server.wait()
             assert client.returncode == 0, client.stderr
             assert json.loads(client.stdout)["same"]
+            # the dialled end and the accepted one ran the route's congestion control
+            assert json.loads(client.stdout)["congestion"] == accepted_congestion == "reno"
             counts = emulator.stop()
             assert emulator.process.returncode == 0
         assert counts is not None
@@ -283,13 +301,15 @@ def test_a_spec_names_what_is_wrong_with_it():
     assert [(e.at_s, e.cut, e.directions) for e in spec.events] == [
         (1.0, True, ("up",)), (2.0, False, ("up", "down"))
     ]  # fmt: skip
-    assert spec.tcp_congestion_control is None  # each namespace's own
+    assert spec.tcp_congestion_control is None and spec.tcp_rto_min_ms is None
     chosen = spec_of({"links": [_link()], "tcp_congestion_control": "cubic"})
     assert chosen.tcp_congestion_control == "cubic"
     for raw, said in [
         ({"links": [_link()], "tcp_congestion_control": "cubic; reboot"},
          "tcp_congestion_control must name a TCP congestion"),
         ({"links": [_link()], "tcp_congestion_control": 1}, "tcp_congestion_control"),
+        ({"links": [_link()], "tcp_rto_min_ms": 0}, "tcp_rto_min_ms must be a whole number"),
+        ({"links": [_link()], "tcp_rto_min_ms": 2.5}, "tcp_rto_min_ms must be a whole number"),
         ({"links": []}, "links must be a non-empty list"),
         ({"links": [_link(up="wlan-moon")]}, "wlan-moon"),
         ({"links": [_link(down={"delay_s": -1})]}, "delay_s=-1"),
@@ -405,11 +425,12 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "stale_s_max", "target_age_p50_ms", "target_age_p99_ms", "estop_p50_ms",
         "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
         "wheel_setpoints", "bad_wheel_commands", "stalls", "between_stalls", "resettle_due",
-        "resettled", "resettle_s_max", "tcp_congestion_control",
+        "resettled", "resettle_s_max", "tcp_congestion_control", "stream_hz", "tcp_rto_min_ms",
     }  # fmt: skip
     # the links' TCP connections ran a stock Linux's congestion control at both ends, as
     # their sockets say, whatever this machine's default
     assert row["tcp_congestion_control"] == {"ground": "cubic", "robots": "cubic"}
+    assert row["stream_hz"] == 25.0 and row["tcp_rto_min_ms"] == 50
     # every command a robot got over its lossy link was finite and within its limit
     assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
