@@ -6,7 +6,6 @@ through the pty. docs/firmware.md lists what an implementation does not run, and
 
 from __future__ import annotations
 
-import itertools
 import math
 import struct
 import time
@@ -37,12 +36,29 @@ from firmware_bridge.protocol_doc import VECTORS
 TWO_PI = 2.0 * math.pi
 
 
-def period_slack_us(impl: str) -> float:
-    """How far a telemetry period may be off on the MCU's clock: 1 ms, the loop's own
-    granularity. The hosted build's MCU clock is the host's monotonic clock and it stamps
-    a sample when it sends it (keeping the schedule's phase), so a process descheduled on a
-    loaded host sends one late and the next on time; a real MCU's loop is not descheduled."""
-    return 5000.0 if impl == "hosted" else 1000.0
+def telemetry_in_a_row(host, count: int, after_us: int = -1) -> list[Telemetry]:
+    """`count` telemetry frames in a row as they came, stamped after `after_us` on the
+    MCU's clock (a wait "from now" would skip one a slow host had read with the one before)."""
+    mark = host.mark()
+    host.telemetry(since=mark, where=lambda t: len(host.of(Telemetry, mark)) > count)
+    samples = [t for t in host.of(Telemetry, mark) if t.mcu_time_us > after_us][:count]
+    assert len(samples) == count
+    return samples
+
+
+def assert_on_schedule(samples: list[Telemetry], period_us: float, impl: str) -> None:
+    """Consecutive samples keep the telemetry period on the MCU's clock: each one's
+    lateness against the schedule (its origin the earliest sample's slot) is within 2 ms,
+    the loop's 1 ms granularity either way. The hosted build's MCU clock is the host's
+    monotonic clock and it stamps a sample when it sends it, keeping the schedule's phase,
+    so a process descheduled on a loaded host sends one late and the next on time: there
+    at least half are within 1 ms (a wrong period would make them later and later)."""
+    slots_us = [t.mcu_time_us - k * period_us for k, t in enumerate(samples)]
+    late_us = sorted(slot - min(slots_us) for slot in slots_us)
+    if impl == "hosted":
+        assert late_us[len(late_us) // 2] <= 1000, f"{impl}: {late_us}"
+    else:
+        assert late_us[-1] <= 2000, f"{impl}: {late_us}"
 
 
 def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host, device):
@@ -50,14 +66,8 @@ def test_boot_state_telemetry_period_and_the_watchdog_from_boot(host, device):
     assert first.status & StatusFlag.STOPPED and first.last_command_seq == 0
     reply = host.handshake()
     assert reply.protocol_version == VERSION and reply.counts_per_rev > 0
-    samples = [host.telemetry(where=lambda t: t.mcu_time_us > first.mcu_time_us)]
-    while len(samples) < 11:
-        samples.append(
-            host.telemetry(where=lambda t, last=samples[-1]: t.mcu_time_us > last.mcu_time_us)
-        )
-    periods_us = [b.mcu_time_us - a.mcu_time_us for a, b in itertools.pairwise(samples)]
-    expected_us = 1e6 / reply.telemetry_hz
-    assert all(abs(p - expected_us) <= period_slack_us(device.impl) for p in periods_us), periods_us
+    samples = telemetry_in_a_row(host, 11, after_us=first.mcu_time_us)
+    assert_on_schedule(samples, 1e6 / reply.telemetry_hz, device.impl)
     # nothing commanded since boot: the watchdog counted from boot and has tripped by now
     tripped = host.telemetry(
         timeout_s=reply.watchdog_ms / 1000 + 2.0,
@@ -115,9 +125,7 @@ def test_every_host_to_mcu_vector_of_the_document_is_obeyed_byte_for_byte(host, 
             t = host.telemetry(since=mark, where=lambda t, s=seq: t.last_command_seq == s)
             assert not t.status & StatusFlag.SPEED_LIMITED
     # CONFIGURE(200 ms, 100 Hz) took effect: telemetry 10 ms apart on the MCU clock
-    a = host.telemetry()
-    b = host.telemetry(where=lambda t: t.mcu_time_us > a.mcu_time_us)
-    assert abs((b.mcu_time_us - a.mcu_time_us) - 10_000) <= period_slack_us(device.impl)
+    assert_on_schedule(telemetry_in_a_row(host, 11), 10_000, device.impl)
     stats = host.stats()
     assert stats.rx_bad_crc == stats.rx_bad_length == stats.rx_unknown_type == 0
 
