@@ -159,3 +159,26 @@ def add_pose_fix_arguments(parser: argparse.ArgumentParser) -> None:
         help="with --absolute-pose-hz: how old each fix is when it arrives (default "
         "%(default)s s)",
     )  # fmt: skip
+
+
+def add_link_tcp_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of the emulated links' TCP and of the routers' thinning on them, one
+    definition for `fleet sim --distributed` and `fleet bench links`."""
+    parser.add_argument(
+        "--link-tcp", metavar="NAME", default=defaults.LINK_TCP_CONGESTION_CONTROL,
+        help="the TCP congestion control both ends of every emulated link run, whatever "
+        f"this machine's default: {defaults.LINK_TCP_CONGESTION_CONTROL} (the default: a "
+        "stock Linux's, as on a robot and a laptop), bbr, reno, or another the kernel has",
+    )  # fmt: skip
+    parser.add_argument(
+        "--link-stream-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
+        help="each robot's state and the target go over the emulated links at most this "
+        f"often, thinned by the router as on a real WLAN (default {defaults.WLAN_STREAM_HZ:g}; "
+        "0: every one)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--link-rto-min-ms", type=int, default=defaults.WLAN_TCP_RTO_MIN_MS, metavar="MS",
+        help="the floor of TCP's retransmission timeout on the emulated links' routes, as "
+        f"docs/deploy.md sets a WLAN's (default {defaults.WLAN_TCP_RTO_MIN_MS}; 0: the "
+        "kernel's, 200)",
+    )  # fmt: skip

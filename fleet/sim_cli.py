@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
 from fleet.cli_args import (
+    add_link_tcp_arguments,
     add_pose_fix_arguments,
     add_view_backlog,
     fleet_id,
@@ -92,24 +93,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "default), quic, or udp (a best-effort udp link for the per-tick streams beside a "
         "reliable tcp one)",
     )  # fmt: skip
-    fleet.add_argument(
-        "--link-tcp", metavar="NAME", default=defaults.LINK_TCP_CONGESTION_CONTROL,
-        help="the TCP congestion control both ends of every emulated link run, whatever "
-        "this machine's default: cubic (the default: a stock Linux's, as on a robot and a "
-        "laptop), bbr, reno, or another the kernel has",
-    )  # fmt: skip
-    fleet.add_argument(
-        "--link-stream-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
-        help="each robot's state and the target go over the emulated links at most this "
-        f"often, thinned by the router as on a real WLAN (default {defaults.WLAN_STREAM_HZ:g}; "
-        "0: every one)",
-    )  # fmt: skip
-    fleet.add_argument(
-        "--link-rto-min-ms", type=int, default=defaults.WLAN_TCP_RTO_MIN_MS, metavar="MS",
-        help="the floor of TCP's retransmission timeout on the emulated links' routes, as "
-        f"docs/deploy.md sets a WLAN's (default {defaults.WLAN_TCP_RTO_MIN_MS}; 0: the "
-        "kernel's, 200)",
-    )  # fmt: skip
+    add_link_tcp_arguments(fleet)
     fleet.add_argument(
         "--hosts", type=int, default=0, metavar="N",
         help="the robots' agents spread over N network namespaces, each joined to this one "

@@ -62,6 +62,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from fleet import defaults
+from fleet.cli_args import add_link_tcp_arguments
 from fleet.errors import FleetError
 from fleet.sim.fault_bench import bad_wheel_setpoints
 from fleet.sim.quantile import nearest_rank
@@ -101,21 +102,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="the runs' seed (the links' losses, the robots)"
     )
-    parser.add_argument(
-        "--link-tcp", metavar="NAME", default=defaults.LINK_TCP_CONGESTION_CONTROL,
-        help="the TCP congestion control both ends of every link run (default "
-        f"{defaults.LINK_TCP_CONGESTION_CONTROL}, a stock Linux's; bbr, reno, …)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--link-stream-hz", type=float, default=defaults.WLAN_STREAM_HZ, metavar="HZ",
-        help="the routers' per-tick streams on the links at most this often (default "
-        f"{defaults.WLAN_STREAM_HZ:g}; 0: every one)",
-    )  # fmt: skip
-    parser.add_argument(
-        "--link-rto-min-ms", type=int, default=defaults.WLAN_TCP_RTO_MIN_MS, metavar="MS",
-        help="the floor of TCP's retransmission timeout on the links' routes (default "
-        f"{defaults.WLAN_TCP_RTO_MIN_MS}; 0: the kernel's, 200)",
-    )  # fmt: skip
+    add_link_tcp_arguments(parser)
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep every run's folder here")
 
 
