@@ -253,6 +253,7 @@ def run_sim(args: argparse.Namespace) -> int:
 
 def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace) -> int:
     from fleet.sim.distributed import DistributedOptions, run_distributed
+    from fleet.sim.emulated_links import LinkSettings
 
     if args.monte_carlo is not None:
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
@@ -260,8 +261,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
         link_profile=args.link_profile, link_transport=args.link_transport,
-        link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
-        link_rto_min_ms=args.link_rto_min_ms,
+        link_settings=LinkSettings.from_args(args),
         estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
         router=args.router, fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,

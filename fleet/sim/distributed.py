@@ -14,7 +14,7 @@ import contextlib
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,6 +29,7 @@ from fleet.sim import spread_hosts
 from fleet.sim.dropouts import DropoutDriver
 from fleet.sim.emulated_links import (
     EmulatedLinks,
+    LinkSettings,
     emulated_links,
     loopback_endpoint,
 )
@@ -77,13 +78,8 @@ class DistributedOptions:
     link_profile: str | None = None
     # what the robots' sessions run over on their emulated links (emulated_links.TRANSPORTS)
     link_transport: str = "tcp"
-    # the TCP congestion control both ends of every emulated link run
-    link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL
-    # the routers' per-tick streams (each robot's state, the target) on the emulated links,
-    # at most this often (0: every one)
-    link_stream_hz: float = defaults.WLAN_STREAM_HZ
-    # the floor of TCP's retransmission timeout on the emulated links' routes (0: the kernel's)
-    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS
+    # the emulated links' TCP at both ends, and the routers' thinning on them
+    link_settings: LinkSettings = field(default_factory=LinkSettings)
     # after the run, this many operator e-stops (each repeated until every robot shows
     # it, then cleared): how long until the last robot showed `estop`, in the summary
     estop_rounds: int = 0
@@ -224,8 +220,7 @@ def run_distributed(
     wall_start_s = time.monotonic()
     links, links_missing = emulated_links(
         scenario, ring, options.link_profile, out_dir, options.seed, lockstep,
-        transport=options.link_transport, tcp_congestion_control=options.link_tcp,
-        stream_hz=options.link_stream_hz or None, tcp_rto_min_ms=options.link_rto_min_ms or None,
+        transport=options.link_transport, settings=options.link_settings,
     )  # fmt: skip
     if links is not None and (secure or options.router is not None):
         raise FleetError("emulated links need the run's own plain router (not --router, "

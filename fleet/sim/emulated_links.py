@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -62,11 +63,30 @@ def _checked_transport(transport: str) -> str:
     return transport
 
 
-def checked_stream_hz(hz: float | None) -> float | None:
-    """`hz` if it can be the links' stream rate (None: every message), else FleetError."""
-    if hz is not None and not (math.isfinite(hz) and hz > 0):
-        raise FleetError(f"--link-stream-hz must be a positive rate, or 0 for every one: {hz!r}")
-    return hz
+@dataclass(frozen=True)
+class LinkSettings:
+    """What the links' TCP runs with at both ends, and how often the routers pass each
+    robot's state and the target on them; checked when made."""
+
+    tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL
+    tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS  # None: the kernel's (200 ms)
+    stream_hz: float | None = defaults.WLAN_STREAM_HZ  # None: every one
+
+    def __post_init__(self) -> None:
+        checked_congestion_control(self.tcp_congestion_control)
+        if self.tcp_rto_min_ms is not None:
+            checked_rto_min_ms(self.tcp_rto_min_ms)
+        hz = self.stream_hz
+        if hz is not None and not (math.isfinite(hz) and hz > 0):
+            raise FleetError(
+                f"--link-stream-hz must be a positive rate, or 0 for every one: {hz!r}"
+            )
+
+    @classmethod
+    def from_args(cls, args: Any) -> LinkSettings:
+        """From `--link-tcp`, `--link-rto-min-ms` and `--link-stream-hz` (0: the kernel's
+        floor, every message)."""
+        return cls(args.link_tcp, args.link_rto_min_ms or None, args.link_stream_hz or None)
 
 
 def wanted(scenario: Scenario, link_profile: str | None) -> bool:
@@ -82,10 +102,7 @@ def loopback_endpoint(endpoints: list[str]) -> str:
 class EmulatedLinks:
     def __init__(
         self, scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path,
-        seed: int, transport: str = "tcp",
-        tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
-        stream_hz: float | None = defaults.WLAN_STREAM_HZ,
-        tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS,
+        seed: int, transport: str = "tcp", settings: LinkSettings | None = None,
     ) -> None:  # fmt: skip
         self.profiles = {
             robot_id: robot.link_profile or link_profile or "perfect"
@@ -109,9 +126,7 @@ class EmulatedLinks:
         self.clock_unix_s: float | None = None  # when the emulator's clock started
         self.t0_s: float | None = None  # the run's t0 (`schedule`)
         self.run_end_s: float | None = None  # the end of its formation part (`snapshot`)
-        self.tcp_congestion_control = tcp_congestion_control  # both ends of every link
-        self.stream_hz = stream_hz  # the routers' per-tick streams on the links (None: all)
-        self.tcp_rto_min_ms = tcp_rto_min_ms  # on the links' routes (None: the kernel's)
+        self.settings = settings or LinkSettings()  # the links' TCP, the routers' thinning
         self.congestion_control: dict[str, str] = {}  # each side's TCP seen (`snapshot`)
 
     def start(self) -> None:
@@ -127,8 +142,8 @@ class EmulatedLinks:
         closed = [{"at_s": 0.0, "robot_id": hosts.second_link_id(r), "cut": True}
                   for r in self.movers]  # fmt: skip
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed,
-                          tcp_congestion_control=self.tcp_congestion_control,
-                          tcp_rto_min_ms=self.tcp_rto_min_ms)  # fmt: skip
+                          tcp_congestion_control=self.settings.tcp_congestion_control,
+                          tcp_rto_min_ms=self.settings.tcp_rto_min_ms)  # fmt: skip
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.clock_unix_s = self.emulator.wait_ready()
 
@@ -155,11 +170,12 @@ class EmulatedLinks:
         on them as a router facing a WLAN thins them (fleet.wlan_thinning)."""
         assert self.hosts is not None, "start the links first"
         argv = [a for endpoint in self.listen(cell) for a in ("--listen", endpoint)]
-        if self.stream_hz is None:
+        hz = self.settings.stream_hz
+        if hz is None:
             return argv
         slots = [self.hosts.slot(r, second) for r, second in self._links_to(cell)]
         argv += [a for slot in slots for a in ("--wlan-interface", ground_device(slot))]
-        return [*argv, "--wlan-hz", f"{self.stream_hz:g}", "--fleet-id", fleet_id,
+        return [*argv, "--wlan-hz", f"{hz:g}", "--fleet-id", fleet_id,
                 "--robots", ",".join(self.ring)]  # fmt: skip
 
     @property
@@ -255,7 +271,8 @@ class EmulatedLinks:
         counts = self.emulator.stop() if self.emulator is not None else None
         self.emulator = None
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
-                "stream_hz": self.stream_hz, "tcp_rto_min_ms": self.tcp_rto_min_ms,
+                "stream_hz": self.settings.stream_hz,
+                "tcp_rto_min_ms": self.settings.tcp_rto_min_ms,
                 "counts": counts, "at_run_end": self.at_run_end,
                 "stalls_s": self.stalls_s(),
                 "tcp_congestion_control": self.congestion_control}  # fmt: skip
@@ -293,9 +310,7 @@ class EmulatedLinks:
 def emulated_links(
     scenario: Scenario, ring: list[str], link_profile: str | None, out_dir: Path, seed: int,
     lockstep: bool, say: Any = print, transport: str = "tcp",
-    tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL,
-    stream_hz: float | None = defaults.WLAN_STREAM_HZ,
-    tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS,
+    settings: LinkSettings | None = None,
 ) -> tuple[EmulatedLinks | None, str | None]:  # fmt: skip
     """The run's emulated links, or (None, why not) when the machine cannot make them:
     said, never silent; FleetError when the run asks for them where they mean nothing."""
@@ -308,10 +323,6 @@ def emulated_links(
         return None, None
     if link_profile is not None:
         load_profile(link_profile)  # a bad name or file is said before anything starts
-    checked_stream_hz(stream_hz)
-    checked_congestion_control(tcp_congestion_control)
-    if tcp_rto_min_ms is not None:
-        checked_rto_min_ms(tcp_rto_min_ms)
     if lockstep:
         raise FleetError(
             "link profiles act on wall time: a lockstep run would hide them (give --speedup 1)"
@@ -320,14 +331,4 @@ def emulated_links(
     if why_not is not None:
         say(f"links not emulated ({why_not}): every robot on the loopback", flush=True)
         return None, why_not
-    return EmulatedLinks(
-        scenario,
-        ring,
-        link_profile,
-        out_dir,
-        seed,
-        transport,
-        tcp_congestion_control,
-        stream_hz,
-        tcp_rto_min_ms,
-    ), None
+    return EmulatedLinks(scenario, ring, link_profile, out_dir, seed, transport, settings), None

@@ -69,6 +69,7 @@ from fleet.sim.quantile import nearest_rank
 
 if TYPE_CHECKING:
     from fleet.sim.between_stalls import Interval
+    from fleet.sim.emulated_links import LinkSettings
 
 PROFILES = ("wlan-good", "wlan-busy", "wlan-poor")
 
@@ -107,13 +108,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    profiles, transports = _checked(args)
+    profiles, transports, settings = _checked(args)
     with tempfile.TemporaryDirectory(prefix="fleet-bench-links-") as scratch:
         root = args.keep or Path(scratch)
         rows = [] if args.handover_only else [
             measure(args.scenario, profile, transport, args.duration_s, args.estop_rounds,
-                    root / f"{profile}-{transport}", args.seed, args.link_tcp,
-                    args.link_stream_hz, args.link_rto_min_ms)
+                    root / f"{profile}-{transport}", args.seed, settings)
             for profile in profiles
             for transport in transports
         ]  # fmt: skip
@@ -123,8 +123,7 @@ def run(args: argparse.Namespace) -> int:
                 args.scenario, profiles[0], transports[0],
                 args.handover_at_s, args.handover_at_s + 10.0, root / "handover", args.seed,
                 estop_rounds=args.estop_rounds if args.handover_only else 0,
-                link_tcp=args.link_tcp, link_stream_hz=args.link_stream_hz,
-                link_rto_min_ms=args.link_rto_min_ms,
+                settings=settings,
             )  # fmt: skip
     report = {"scenario": args.scenario, "duration_s": args.duration_s, "links": rows,
               "handover_s": None if handover is None else handover["handover_s"],
@@ -136,12 +135,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
-    """The profiles and transports asked for; FleetError for anything wrong, before the
-    first run (each takes a minute)."""
+def _checked(args: argparse.Namespace) -> tuple[list[str], list[str], LinkSettings]:
+    """The profiles, transports and link settings asked for; FleetError for anything
+    wrong, before the first run (each takes a minute)."""
     from fleet.scenario_files import load_scenario
-    from fleet.sim.emulated_links import checked_stream_hz
-    from fleet.sim.link_emulator import checked_congestion_control, checked_rto_min_ms
+    from fleet.sim.emulated_links import LinkSettings
     from fleet.sim.link_model import load_profile
 
     profiles = [p for p in args.profiles.split(",") if p]
@@ -161,12 +159,9 @@ def _checked(args: argparse.Namespace) -> tuple[list[str], list[str]]:
         raise FleetError(f"--handover-at-s must be 0 or more, not {args.handover_at_s:g}")
     if args.handover_only and args.handover_at_s == 0:
         raise FleetError("--handover-only needs a handover: --handover-at-s S, S > 0")
-    checked_stream_hz(None if args.link_stream_hz == 0 else args.link_stream_hz)
-    checked_congestion_control(args.link_tcp)
-    if args.link_rto_min_ms:
-        checked_rto_min_ms(args.link_rto_min_ms)
+    settings = LinkSettings.from_args(args)
     load_scenario(args.scenario)  # an unknown scenario, said now
-    return profiles, transports
+    return profiles, transports, settings
 
 
 def _with(scenario: Any, **changes: Any) -> Any:
@@ -192,21 +187,19 @@ def _formation_states(
 
 def measure(
     scenario_name: str, profile: str, transport: str, duration_s: float, estop_rounds: int,
-    out_dir: Path, seed: int = 0, link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
-    link_stream_hz: float = defaults.WLAN_STREAM_HZ,
-    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS,
+    out_dir: Path, seed: int = 0, settings: LinkSettings | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """One run's row (see the module's docstring)."""
     from fleet.output import output_folder
     from fleet.scenario_files import load_scenario
     from fleet.sim.distributed import DistributedOptions
+    from fleet.sim.emulated_links import LinkSettings
 
     scenario = _with(load_scenario(scenario_name), duration_s=duration_s)
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, estop_rounds=estop_rounds,
-        plot=False, seed=seed, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
-        link_rto_min_ms=link_rto_min_ms,
+        plot=False, seed=seed, link_settings=settings or LinkSettings(),
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     return row(summary, out_dir, scenario)
@@ -243,22 +236,20 @@ def two_cells(scenario: Any, handover_at_s: float, duration_s: float) -> Any:
 def measure_handover(
     scenario_name: str, profile: str, transport: str, handover_at_s: float,
     duration_s: float, out_dir: Path, seed: int = 0, estop_rounds: int = 0,
-    link_tcp: str = defaults.LINK_TCP_CONGESTION_CONTROL,
-    link_stream_hz: float = defaults.WLAN_STREAM_HZ,
-    link_rto_min_ms: int = defaults.WLAN_TCP_RTO_MIN_MS,
+    settings: LinkSettings | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The handover run and its figures (the module's docstring); with `estop_rounds`,
     also its row of the table (`row`), e-stops included."""
     from fleet.output import output_folder
     from fleet.scenario_files import load_scenario
     from fleet.sim.distributed import DistributedOptions
+    from fleet.sim.emulated_links import LinkSettings
 
     scenario = two_cells(load_scenario(scenario_name), handover_at_s, duration_s)
     output_folder(out_dir)
     options = DistributedOptions(
         link_profile=profile, link_transport=transport, plot=False, seed=seed,
-        estop_rounds=estop_rounds, link_tcp=link_tcp, link_stream_hz=link_stream_hz,
-        link_rto_min_ms=link_rto_min_ms,
+        estop_rounds=estop_rounds, link_settings=settings or LinkSettings(),
     )  # fmt: skip
     summary = _run(scenario, out_dir, options)
     figures = handover_figures(out_dir, scenario)

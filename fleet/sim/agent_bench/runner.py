@@ -131,12 +131,14 @@ def run_fleet(
     links = None
     if link_profile is not None:
         from fleet.sim import link_hosts
-        from fleet.sim.emulated_links import EmulatedLinks
+        from fleet.sim.emulated_links import EmulatedLinks, LinkSettings
 
         why_not = link_hosts.missing()
         if why_not is not None:
             raise FleetError(f"--link-profile: {why_not}")
-        links = EmulatedLinks(scenario, mission.ring, link_profile, out_dir, seed=0)
+        # its router listens on the links but thins nothing on them
+        settings = LinkSettings(stream_hz=None)
+        links = EmulatedLinks(scenario, mission.ring, link_profile, out_dir, 0, settings=settings)
     with contextlib.ExitStack() as link_stack, ChildGroup(out_dir / "logs") as children:
         listen = ["--listen", ANY_PORT_TCP]
         if links is not None:
