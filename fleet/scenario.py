@@ -192,6 +192,12 @@ def ring_ids(robots: int) -> list[str]:
     return [f"r{i + 1}" for i in range(robots)]
 
 
+def event_applies(t_s: Any, at_s: float) -> Any:
+    """Whether an event at `at_s` applies at time `t_s` (from the first step at or after
+    it, with room for the rounding of k·dt); `t_s` a float or an array of them."""
+    return t_s >= at_s - 1e-9 * max(1.0, at_s)
+
+
 class EventConfig(_Strict):
     """A robot dropping out of the fleet (`leave`: it stops where it is, as a frozen or
     killed agent's robot does) or coming back (`return`), at a time of the run."""
@@ -338,7 +344,7 @@ class Scenario(_Strict):
         ids = ring_ids(len(self.robots))
         flags = np.ones((len(t_s), len(ids)), dtype=bool)
         for event in sorted(self.events, key=lambda e: e.at_s):
-            since = t_s >= event.at_s - 1e-9 * max(1.0, event.at_s)
+            since = event_applies(t_s, event.at_s)
             flags[since, ids.index(event.robot_id)] = event.action == "return"
         return flags
 

@@ -8,8 +8,11 @@ sends them in real time from the latest true poses.
 from __future__ import annotations
 
 import argparse
+import select
+import sys
 import threading
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -18,7 +21,13 @@ if TYPE_CHECKING:
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
-    from fleet.cli_args import add_pose_fix_arguments, positive_of, seed, speedup
+    from fleet.cli_args import (
+        add_pose_fix_arguments,
+        non_negative_of,
+        positive_of,
+        seed,
+        speedup,
+    )
     from fleet.zenoh_config import add_zenoh_arguments
 
     clock = commands.add_parser(
@@ -44,6 +53,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "--start-timeout-s", type=positive_of("timeout in s"), default=120.0, metavar="S",
         help="give up if the expected participants are not all there within S (default "
         "%(default)s)",
+    )  # fmt: skip
+    clock.add_argument(
+        "--hold-at-s", type=non_negative_of("time in s"), action="append", default=[],
+        metavar="T", help="before the first tick at or after T (s), print 'sim-clock: hold N "
+        "at t_s T' and wait for a line on stdin (the runner freezes or thaws agents there); "
+        "repeatable",
     )  # fmt: skip
     clock.add_argument(
         "--absolute-pose-hz", type=positive_of("rate in Hz"), help="simulated motion-capture rate"
@@ -88,7 +103,10 @@ def run(args: argparse.Namespace) -> int:
                 raise FleetError("--mocap-only needs --absolute-pose-hz")
             _run_mocap(bus, mocap, stop)
             return 0
-        clock = LockstepClock(bus, args.period_s, args.until_s, args.speedup, expect, mocap)
+        clock = LockstepClock(
+            bus, args.period_s, args.until_s, args.speedup, expect, mocap, args.hold_at_s,
+            _hold_on_stdin(stop) if args.hold_at_s else None,
+        )  # fmt: skip
         clock.connect()
         if expect:
             print(f"sim-clock: waiting for {', '.join(expect)}", flush=True)
@@ -110,6 +128,26 @@ def run(args: argparse.Namespace) -> int:
             flush=True,
         )
     return 0
+
+
+def _hold_on_stdin(stop: threading.Event) -> Callable[[float], None]:
+    """A hold that says so on stdout and waits for a line on stdin (or a stop)."""
+    from fleet.errors import FleetError
+
+    holds = 0
+
+    def hold(t_s: float) -> None:
+        nonlocal holds
+        holds += 1
+        print(f"sim-clock: hold {holds} at t_s {t_s!r}", flush=True)
+        while not stop.is_set():
+            ready, _, _ = select.select([sys.stdin], [], [], 0.2)
+            if ready:
+                if not sys.stdin.readline():
+                    raise FleetError(f"stdin closed during hold {holds} (at {t_s:g} s)")
+                return
+
+    return hold
 
 
 def _run_mocap(bus: FleetBus, mocap: MocapFeed, stop: threading.Event) -> None:

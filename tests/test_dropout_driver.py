@@ -48,3 +48,12 @@ def test_in_real_time_each_event_fires_at_t0_plus_its_time_and_cancel_stops_the_
     driver.cancel()
     assert [(r, s) for r, s, _ in sent] == [("r2", signal.SIGSTOP)]
     assert sent[0][2] >= t0_s + 0.05
+
+
+def test_the_lockstep_clock_holds_at_each_pending_time_once():
+    driver = DropoutDriver(EVENTS, lambda robot_id, signum: None)
+    assert driver.pending and driver.times_s() == [3.0, 6.0]
+    driver.due(3.0)
+    assert driver.times_s() == [6.0]
+    driver.due(6.0)
+    assert not driver.pending and driver.times_s() == []

@@ -88,3 +88,19 @@ def test_a_second_sigterm_while_the_owner_stops_its_children_leaves_none_running
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
     assert left
+
+
+def test_wait_frozen_says_when_every_thread_of_a_child_has_stopped(tmp_path):
+    threads = (
+        "import threading, time; [threading.Thread(target=time.sleep, args=(600,), "
+        "daemon=True).start() for _ in range(3)]; print('ready', flush=True); time.sleep(600)"
+    )
+    with ChildGroup(tmp_path) as children:
+        child = children.start("threads", [sys.executable, "-c", threads])
+        child.wait_for_line("ready", 60)
+        assert not child.wait_frozen(0.05)  # running (asleep, not stopped)
+        child.signal(signal.SIGSTOP)
+        assert child.wait_frozen(10.0)
+        child.signal(signal.SIGCONT)
+        assert eventually(lambda: not child.wait_frozen(0.0))
+        child.stop()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import signal
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +40,7 @@ from fleet.sim.processes import (
     ANY_PORT_TLS,
     RECORDER_FINISH_TIMEOUT_S,
     STOP_TIMEOUT_S,
+    Child,
     ChildGroup,
     command,
 )
@@ -48,6 +50,7 @@ from fleet.zenoh_config import profile_config
 START_TIMEOUT_S = 60.0  # a loaded CI machine starts a Python process in seconds, not minutes
 # and every agent started at once shares the cores: fifty agents on two cores take minutes
 START_S_PER_AGENT = 3.0
+FREEZE_TIMEOUT_S = 5.0  # from a dropout's SIGSTOP to every thread of the agent stopped
 
 
 @dataclass(frozen=True)
@@ -332,15 +335,23 @@ def run_distributed(
         # for the agents' and the ground station's tokens by itself)
         recorder.wait_for_line("recording: ", START_TIMEOUT_S)
         clock = None
+        by_id: dict[str, Child] = {}  # the agents, once started
+        dropouts = DropoutDriver(
+            scenario.events, lambda robot_id, signum: _signal_agent(by_id[robot_id], signum)
+        )
         if lockstep:
             clock_args = [
                 "sim-clock", *zenoh_args, "--period-s", repr(1.0 / mission.loop_hz),
                 "--until-s", repr(scenario.duration_s), "--expect", ",".join([*ring, "ground"]),
                 "--speedup", "max" if options.speedup is None else repr(options.speedup),
             ]  # fmt: skip
+            for at_s in dropouts.times_s():
+                clock_args += ["--hold-at-s", repr(at_s)]
             if options.absolute_pose_hz:
                 clock_args += _pose_fix_args(options)
-            clock = children.start("clock", command("fleet.cli", *clock_args))
+            clock = children.start(
+                "clock", command("fleet.cli", *clock_args), stdin_pipe=bool(scenario.events)
+            )
         ground.wait_for_line("ground-station: ready", START_TIMEOUT_S)
         if options.view is not None:
             print(recorder.wait_for_line("view: ws", START_TIMEOUT_S).strip(), flush=True)
@@ -351,19 +362,13 @@ def run_distributed(
             agent.wait_for_line(
                 f"robot-agent {agent.name}: connected", max(1.0, connect_by_s - time.monotonic())
             )
-        by_id = {agent.name: agent for agent in agents}
-        dropouts = DropoutDriver(
-            scenario.events, lambda robot_id, signum: by_id[robot_id].signal(signum)
-        )
+        by_id.update((agent.name, agent) for agent in agents)
         if clock is not None:
-            with contextlib.ExitStack() as stack:
-                if scenario.events:
-                    bus = stack.enter_context(FleetBus(own_session, options.fleet_id))
-                    dropouts.follow_clock(bus)
-                clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
-                sim_start_s = time.monotonic()
-                code = clock.process.wait()
-                wall_s = time.monotonic() - sim_start_s
+            clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
+            sim_start_s = time.monotonic()
+            _release_holds(clock, dropouts)
+            code = clock.process.wait()
+            wall_s = time.monotonic() - sim_start_s
             if code != 0:
                 raise FleetError(f"the lockstep clock failed ({code}); see {clock.log_path}")
         else:
@@ -436,6 +441,29 @@ def _pose_fix_args(options: DistributedOptions) -> list[str]:
         "--pose-fix-latency-s", repr(options.pose_fix_latency_s),
         "--seed", str(options.seed),
     ]  # fmt: skip
+
+
+def _signal_agent(agent: Child, signum: int) -> None:
+    """A dropout's signal; a freeze has landed when this returns (the lockstep clock goes
+    on to the next tick right after)."""
+    agent.signal(signum)
+    if signum == signal.SIGSTOP and not agent.wait_frozen(FREEZE_TIMEOUT_S):
+        raise FleetError(
+            f"{agent.name}'s agent was not frozen {FREEZE_TIMEOUT_S:g} s after SIGSTOP"
+        )
+
+
+def _release_holds(clock: Child, dropouts: DropoutDriver) -> None:
+    """Lockstep: at each of the clock's holds (one before the first tick at or after an
+    event's time), the events due then, and the clock goes on."""
+    hold = 0
+    while dropouts.pending:
+        hold += 1
+        line = clock.wait_for_line(f"sim-clock: hold {hold} at t_s ", math.inf)
+        dropouts.due(float(line.rsplit(" ", 1)[1]))
+        assert clock.process.stdin is not None
+        clock.process.stdin.write("go\n")
+        clock.process.stdin.flush()
 
 
 def _run_realtime(

@@ -3,8 +3,10 @@ leave and thaw it (SIGCONT) when it is to return, at the scenario's `[[events]]`
 
 A frozen agent is what a robot whose computer hangs looks like to the rest: it publishes
 nothing, its liveliness token goes when its lease runs out, and its (simulated) motor
-controller's watchdog stops the wheels. In lockstep the times are fleet times, read from
-`sim/clock`; in real time they count from the mission's `t0_s`.
+controller's watchdog stops the wheels. In lockstep the times are fleet times: the clock
+holds before the first tick at or after an event's time, the runner calls `due(t_s)` and
+lets it go on, so no agent does that tick before its signal is in; in real time they
+count from the mission's `t0_s`.
 """
 
 from __future__ import annotations
@@ -14,9 +16,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from fleet.bus import FleetBus
-from fleet.messages import SimClock
-from fleet.scenario import EventConfig
+from fleet.scenario import EventConfig, event_applies
 
 ACTIONS = {"leave": signal.SIGSTOP, "return": signal.SIGCONT}
 
@@ -33,13 +33,19 @@ class DropoutDriver:
     def due(self, t_s: float) -> None:
         """Execute every event due at fleet time `t_s` (never blocks)."""
         with self._lock:
-            while self._pending and self._pending[0].at_s <= t_s + 1e-9:
+            while self._pending and event_applies(t_s, self._pending[0].at_s):
                 event = self._pending.pop(0)
                 self._signal_robot(event.robot_id, ACTIONS[event.action])
 
-    def follow_clock(self, bus: FleetBus) -> None:
-        """Lockstep: execute the events as the clock's ticks reach them."""
-        bus.subscribe(bus.keys.clock, SimClock, lambda _key, tick: self.due(tick.t_s))
+    @property
+    def pending(self) -> bool:
+        with self._lock:
+            return bool(self._pending)
+
+    def times_s(self) -> list[float]:
+        """The pending events' times, each once, in order (the lockstep clock's holds)."""
+        with self._lock:
+            return sorted({event.at_s for event in self._pending})
 
     def schedule(self, t0_s: float) -> None:
         """Real time: execute each event at UNIX time t0_s + at_s."""

@@ -7,6 +7,10 @@ station) does its tick k at t and reports it by publishing its tick-k message (a
 participant whose liveliness token is present has reported, at most `speedup`× real
 time (`None`: as fast as they go). A participant whose token goes (killed, frozen past
 its lease) stops being waited for. The result does not depend on the machine's load.
+
+Holds: before the first tick at or after each hold time the clock calls `on_hold(t_s)`
+and waits for it, so what a run does between ticks (a robot's agent frozen or thawed at
+an `[[events]]` time) has happened before any participant can do that tick.
 """
 
 from __future__ import annotations
@@ -15,10 +19,11 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from fleet.bus import FleetBus
 from fleet.messages import RobotState, SimClock, SimTruth, TargetState
+from fleet.scenario import event_applies
 from fleet.sim.mocap import MocapFeed
 
 _log = logging.getLogger(__name__)
@@ -35,7 +40,8 @@ class LockstepClock:
 
     def __init__(
         self, bus: FleetBus, period_s: float, until_s: float, speedup: float | None,
-        expect: list[str], mocap: MocapFeed | None = None,
+        expect: list[str], mocap: MocapFeed | None = None, holds_s: Sequence[float] = (),
+        on_hold: Callable[[float], None] | None = None,
     ) -> None:  # fmt: skip
         self.bus = bus
         self.period_s = period_s
@@ -49,6 +55,10 @@ class LockstepClock:
         self.ticks = 0
         self.mocap = mocap
         self.truth_reported: dict[int, set[str]] = {}
+        if holds_s and on_hold is None:
+            raise ValueError("holds need an on_hold")
+        self._holds_s = sorted(holds_s)
+        self._on_hold = on_hold
 
     def connect(self) -> None:
         keys = self.bus.keys
@@ -135,6 +145,9 @@ class LockstepClock:
                 if delay_s > 0:
                     stop.wait(delay_s)
             t_s = tick * self.period_s
+            self._hold_if_due(t_s)
+            if stop.is_set():
+                return
             fix_stamp_s = None
             if self.mocap is not None:
                 with self.cv:
@@ -156,6 +169,17 @@ class LockstepClock:
                 for old in [k for k in self.truth_reported if k <= tick]:
                     del self.truth_reported[old]
             self.ticks = tick + 1
+
+    def _hold_if_due(self, t_s: float) -> None:
+        """Call on_hold before the first tick at or after a hold time (the scenario's
+        events apply from that step, as `Scenario.alive` has it)."""
+        due = False
+        while self._holds_s and event_applies(t_s, self._holds_s[0]):
+            self._holds_s.pop(0)
+            due = True
+        if due:
+            assert self._on_hold is not None
+            self._on_hold(t_s)
 
     def _wait_reports(
         self, tick: int, stop: threading.Event, republish: Callable[[], None]

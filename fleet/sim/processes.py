@@ -126,6 +126,23 @@ class Child:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.process.pid, signum)
 
+    def wait_frozen(self, timeout_s: float) -> bool:
+        """Wait until every thread of the process is stopped (a SIGSTOP to it has landed);
+        False if that did not happen within `timeout_s`. A process that has exited is
+        as frozen as it will get."""
+        deadline_s = time.monotonic() + timeout_s
+        while self.alive():
+            states = []
+            for stat in Path(f"/proc/{self.process.pid}/task").glob("*/stat"):
+                with contextlib.suppress(OSError):  # a thread that has just gone
+                    states.append(stat.read_text().rsplit(")", 1)[1].split()[0])
+            if states and all(state in ("t", "T") for state in states):
+                return True
+            if time.monotonic() > deadline_s:
+                return False
+            time.sleep(0.001)
+        return True
+
     def terminate(self) -> None:
         """Ask it to stop (once: a second SIGTERM can catch Python past its handlers)."""
         if not self._terminated:
@@ -161,8 +178,8 @@ class ChildGroup:
         self.children: list[Child] = []
         self._unwinding = contextlib.ExitStack()
 
-    def start(self, name: str, argv: list[str]) -> Child:
-        child = Child(name, argv, self.log_dir / f"{name}.log")
+    def start(self, name: str, argv: list[str], stdin_pipe: bool = False) -> Child:
+        child = Child(name, argv, self.log_dir / f"{name}.log", stdin_pipe)
         self.children.append(child)
         return child
 

@@ -297,10 +297,12 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     assert_settles_like_the_simulator(summary, truth=True)
     assert summary["localization_err_final_m"] < 0.02
     assert_truth_within_localization(summary)
-    # the frozen agent sent nothing while it was out
+    # the frozen agent sent nothing while it was out: frozen before the clock let tick
+    # 3.0 out (the event applies from that step, as in the simulator), it did 2.98 last
     states = [r.message for r in read_recording(out / "run.mcap")["RobotState"]]
     r3_stamps = sorted(s.stamp_s for s in states if s.robot_id == "r3")
-    assert not [t for t in r3_stamps if 3.0 + 1e-9 < t < 6.0 - 1e-9]
+    assert not [t for t in r3_stamps if 2.98 + 1e-9 < t < 6.0 - 1e-9]
+    assert max(t for t in r3_stamps if t < 6.0 - 1e-9) == pytest.approx(2.98)
     assert r3_stamps[-1] > 30.0  # and came back
     # r4 followed r2 across the gap, from one state timeout after the leave (fleet time)
     fronts = {round(s.stamp_s / 0.02): s.front_id for s in states if s.robot_id == "r4"}
