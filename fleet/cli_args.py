@@ -182,3 +182,9 @@ def add_link_tcp_arguments(parser: argparse.ArgumentParser) -> None:
         f"docs/deploy.md sets a WLAN's (default {defaults.WLAN_TCP_RTO_MIN_MS}; 0: the "
         "kernel's, 200)",
     )  # fmt: skip
+    parser.add_argument(
+        "--link-delayed-acks", action="store_true",
+        help="the kernel's delayed TCP acknowledgements on the emulated links (by default "
+        "their routes acknowledge every segment at once, quickack, as docs/deploy.md sets "
+        "a WLAN's)",
+    )  # fmt: skip

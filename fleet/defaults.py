@@ -253,11 +253,16 @@ LINK_TRANSPORTS = ("tcp", "quic", "udp")
 # robot's Raspberry Pi OS or Ubuntu and the ground's laptop run unless told otherwise (a
 # machine's own default may differ: this VM's is BBR, far kinder to a lossy link).
 LINK_TCP_CONGESTION_CONTROL = "cubic"
-# The floor of TCP's retransmission timeout on the WLAN's routes (ms), on each robot and the
-# laptop (`ip route change … rto_min 50ms`, docs/deploy.md) and on every emulated link. The
-# kernel's 200 ms held a lost segment, and the e-stop queued behind it, for 0.8–1.0 s in
-# the worst of 20 e-stops on wlan-busy; with 50 ms, 0.18–0.22 s.
-WLAN_TCP_RTO_MIN_MS = 50
+# The WLAN's routes, on each robot and the laptop (`ip route change … rto_min 20ms
+# quickack 1`, docs/deploy.md) and on every emulated link: the floor of TCP's
+# retransmission timeout (ms), and every segment acknowledged at once. A lost segment
+# holds everything behind it on the connection (an e-stop, a robot's state showing it)
+# for a timeout of the round trip plus that floor, doubled at each retransmission lost;
+# delayed ACKs add up to 40 ms to the round trip TCP measures. The worst of 20 e-stops
+# on wlan-busy: 0.8–1.0 s with the kernel's 200 ms and delayed ACKs, up to 0.78 s with
+# 50 ms, 0.08–0.15 s with 20 ms and quickack (docs/scale.md).
+WLAN_TCP_RTO_MIN_MS = 20
+WLAN_TCP_QUICKACK = True
 # A router's WLAN-facing links carry each robot's state and the target at most this often
 # (fleet.wlan_thinning): half the tick rate; agents extrapolate between them by stamp.
 WLAN_STREAM_HZ = 25.0

@@ -13,9 +13,10 @@ that answers, so a best-effort `udp/` link beside a `tcp/` one is not open to a 
 only a peer opens both, and a peer's links bypass the router's access control.)
 
 Both ends of every link run the TCP congestion control asked for (`--link-tcp`, by
-default cubic, a stock Linux's) and the floor of TCP's retransmission timeout the docs
-have a WLAN's routes set (`--link-rto-min-ms`, 50), both set on the links' routes
-whatever the machine's own defaults: this VM's congestion control is BBR, which rides
+default cubic, a stock Linux's), and the floor of TCP's retransmission timeout and the
+immediate acknowledgements the docs have a WLAN's routes set (`--link-rto-min-ms`, 20;
+`quickack`, unless `--link-delayed-acks`), all set on the links' routes whatever the
+machine's own defaults: this VM's congestion control is BBR, which rides
 loss far better than a robot's or a laptop's kernel would.
 
 The routers thin the per-tick streams on the links (each robot's state and the target at
@@ -71,6 +72,7 @@ class LinkSettings:
     tcp_congestion_control: str = defaults.LINK_TCP_CONGESTION_CONTROL
     tcp_rto_min_ms: int | None = defaults.WLAN_TCP_RTO_MIN_MS  # None: the kernel's (200 ms)
     stream_hz: float | None = defaults.WLAN_STREAM_HZ  # None: every one
+    tcp_quickack: bool = defaults.WLAN_TCP_QUICKACK  # False: the kernel's delayed ACKs
 
     def __post_init__(self) -> None:
         checked_congestion_control(self.tcp_congestion_control)
@@ -84,9 +86,12 @@ class LinkSettings:
 
     @classmethod
     def from_args(cls, args: Any) -> LinkSettings:
-        """From `--link-tcp`, `--link-rto-min-ms` and `--link-stream-hz` (0: the kernel's
-        floor, every message)."""
-        return cls(args.link_tcp, args.link_rto_min_ms or None, args.link_stream_hz or None)
+        """From `--link-tcp`, `--link-rto-min-ms`, `--link-stream-hz` (0: the kernel's
+        floor, every message) and `--link-delayed-acks`."""
+        return cls(
+            args.link_tcp, args.link_rto_min_ms or None, args.link_stream_hz or None,
+            not args.link_delayed_acks,
+        )  # fmt: skip
 
 
 def wanted(scenario: Scenario, link_profile: str | None) -> bool:
@@ -143,7 +148,8 @@ class EmulatedLinks:
                   for r in self.movers]  # fmt: skip
         path = write_spec(self.out_dir / "links.json", links, self.seed, closed,
                           tcp_congestion_control=self.settings.tcp_congestion_control,
-                          tcp_rto_min_ms=self.settings.tcp_rto_min_ms)  # fmt: skip
+                          tcp_rto_min_ms=self.settings.tcp_rto_min_ms,
+                          tcp_quickack=self.settings.tcp_quickack)  # fmt: skip
         self.emulator = LinkEmulator(path, self.out_dir / "logs" / "link-emulator.log")
         self.clock_unix_s = self.emulator.wait_ready()
 
@@ -273,6 +279,7 @@ class EmulatedLinks:
         return {"profiles": self.profiles, "transport": self.transport, "events": self.applied,
                 "stream_hz": self.settings.stream_hz,
                 "tcp_rto_min_ms": self.settings.tcp_rto_min_ms,
+                "tcp_quickack": self.settings.tcp_quickack,
                 "counts": counts, "at_run_end": self.at_run_end,
                 "stalls_s": self.stalls_s(),
                 "tcp_congestion_control": self.congestion_control}  # fmt: skip

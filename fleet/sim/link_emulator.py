@@ -13,7 +13,7 @@ SPEC (JSON):
      "events": [{"at_s": 5.0, "robot_id": "r1", "cut": true},
                 {"at_s": 8.0, "robot_id": "r1", "heal": true},
                 {"at_s": 9.0, "robot_id": "r1", "profile": "wlan-poor"}],
-     "tcp_congestion_control": "cubic", "tcp_rto_min_ms": 50}
+     "tcp_congestion_control": "cubic", "tcp_rto_min_ms": 20, "tcp_quickack": true}
 
 A profile is a built-in name, a .toml file, or a table of `LinkProfile` fields (with
 `name` and `based_on` if wanted). "up" is robot → ground, "down" ground → robot. For each
@@ -22,9 +22,11 @@ link's index when not given), moves the first into the robot's namespace and the
 into the ground's, gives them the point-to-point addresses `robot_ip peer ground_ip` and
 `ground_ip peer robot_ip` (the peer route comes with them), turns their IPv6 off (no
 router solicitations on the link) and brings them up. With `tcp_congestion_control` (a
-name the kernel has) and `tcp_rto_min_ms` (absent or null: each namespace's default, and
-the kernel's 200 ms) each end's route to the other carries them (`congctl`, `rto_min`),
-so every TCP connection over the link, dialled or accepted, runs with them at both ends;
+name the kernel has), `tcp_rto_min_ms` (absent or null: each namespace's default, and
+the kernel's 200 ms) and `tcp_quickack` (true: every segment acknowledged at once; absent
+or false: the kernel's delayed acknowledgements) each end's route to the other carries
+them (`congctl`, `rto_min`, `quickack 1`), so every TCP connection over the link, dialled
+or accepted, runs with them at both ends;
 then it prints
 `link-emulator: ready {"clock_unix_s": T}`, T the UNIX time its clock started: events
 and the profiles' stalls count from it.
@@ -163,6 +165,7 @@ class Spec:
     events: tuple[Action, ...]
     tcp_congestion_control: str | None = None  # None: each namespace's own
     tcp_rto_min_ms: int | None = None  # None: the kernel's (200 ms)
+    tcp_quickack: bool = False  # False: the kernel's delayed acknowledgements
 
 
 def _text(entry: dict[str, Any], key: str, where: str, empty: bool = False) -> str:
@@ -223,7 +226,7 @@ def spec_of(raw: Any) -> Spec:
     """The spec from its parsed JSON; FleetError naming the first thing wrong."""
     if not isinstance(raw, dict):
         raise FleetError("link-emulator spec: must be a JSON object")
-    known = {"seed", "links", "events", "tcp_congestion_control", "tcp_rto_min_ms"}
+    known = {"seed", "links", "events", "tcp_congestion_control", "tcp_rto_min_ms", "tcp_quickack"}
     unknown = sorted(set(raw) - known)
     if unknown:
         raise FleetError(f"link-emulator spec: unknown {', '.join(unknown)}")
@@ -278,7 +281,12 @@ def spec_of(raw: Any) -> Spec:
     rto_min_ms = raw.get("tcp_rto_min_ms")
     if rto_min_ms is not None:
         checked_rto_min_ms(rto_min_ms, "link-emulator spec: tcp_rto_min_ms")
-    return Spec(seed, tuple(links), tuple(events), congestion, rto_min_ms)
+    quickack = raw.get("tcp_quickack", False)
+    if not isinstance(quickack, bool):
+        raise FleetError(
+            f"link-emulator spec: tcp_quickack must be true or false, not {quickack!r}"
+        )
+    return Spec(seed, tuple(links), tuple(events), congestion, rto_min_ms, quickack)
 
 
 def checked_rto_min_ms(value: Any, where: str = "--link-rto-min-ms") -> int:
@@ -347,13 +355,13 @@ def _ipv6_off(namespace: str, devices: list[str]) -> None:
 
 def make_devices(
     links: tuple[LinkSpec, ...], tcp_congestion_control: str | None = None,
-    tcp_rto_min_ms: int | None = None,
+    tcp_rto_min_ms: int | None = None, tcp_quickack: bool = False,
 ) -> list[tuple[int, int]]:  # fmt: skip
     """Each link's (robot-side fd, ground-side fd), the devices moved, addressed, up.
-    With `tcp_congestion_control` (`tcp_rto_min_ms`), each end's route to the other
-    carries it (`congctl`, `rto_min`): a TCP connection over the link, dialled or
-    accepted, runs with it at both ends, whatever its namespace's default (and nothing
-    else on the machine changes)."""
+    With `tcp_congestion_control` (`tcp_rto_min_ms`, `tcp_quickack`), each end's route to
+    the other carries it (`congctl`, `rto_min`, `quickack 1`): a TCP connection over the
+    link, dialled or accepted, runs with it at both ends, whatever its namespace's
+    default (and nothing else on the machine changes)."""
     fds: list[tuple[int, int]] = []
     try:
         for link in links:
@@ -386,6 +394,8 @@ def make_devices(
                 metrics += f" congctl {tcp_congestion_control}"
             if tcp_rto_min_ms is not None:
                 metrics += f" rto_min {tcp_rto_min_ms}ms"
+            if tcp_quickack:
+                metrics += " quickack 1"
             if metrics:
                 lines += [
                     f"route replace {peer} dev {dev} proto kernel scope link src {local}{metrics}"
@@ -658,7 +668,9 @@ def main(argv: list[str] | None = None) -> int:
     for signum in stop_signals:
         signal.signal(signum, on_signal)
     try:
-        fds = make_devices(spec.links, spec.tcp_congestion_control, spec.tcp_rto_min_ms)
+        fds = make_devices(
+            spec.links, spec.tcp_congestion_control, spec.tcp_rto_min_ms, spec.tcp_quickack
+        )
     except KeyboardInterrupt:
         return 0
     except (OSError, FleetError) as err:
@@ -688,12 +700,12 @@ def emulator_argv(spec_path: Path) -> list[str]:
 def write_spec(
     path: Path, links: list[dict[str, Any]], seed: int = 0,
     events: list[dict[str, Any]] | None = None, tcp_congestion_control: str | None = None,
-    tcp_rto_min_ms: int | None = None,
+    tcp_rto_min_ms: int | None = None, tcp_quickack: bool = False,
 ) -> Path:  # fmt: skip
     """A spec file for the emulator, checked as the emulator will check it."""
     raw = {"seed": seed, "links": links, "events": events or [],
            "tcp_congestion_control": tcp_congestion_control,
-           "tcp_rto_min_ms": tcp_rto_min_ms}  # fmt: skip
+           "tcp_rto_min_ms": tcp_rto_min_ms, "tcp_quickack": tcp_quickack}  # fmt: skip
     spec_of(raw)
     path.write_text(json.dumps(raw, indent=2) + "\n", encoding="utf-8")
     return path

@@ -30,7 +30,9 @@ every robot on its own emulated link (`fleet sim --distributed --link-profile P
   the figures depend on it (docs/scale.md); `stream_hz`: the rate the routers thinned
   each robot's state and the target to on the links (`--link-stream-hz`; None: every one);
   `tcp_rto_min_ms`: the floor of TCP's retransmission timeout on the links' routes
-  (`--link-rto-min-ms`; None: the kernel's, 200 ms);
+  (`--link-rto-min-ms`; None: the kernel's, 200 ms); `tcp_quickack`: whether they
+  acknowledge every segment at once (False: the kernel's delayed ACKs,
+  `--link-delayed-acks`);
   (everything but the e-stops is of the run's formation part, before them)
 - `wheel_setpoints`, `bad_wheel_commands`: the wheel setpoints the simulated firmware
   decoded, and those of them not finite or beyond its wheel-speed limit (as `fleet bench
@@ -354,6 +356,7 @@ def row(summary: dict[str, Any], out_dir: Path, scenario: Any) -> dict[str, Any]
         "tcp_congestion_control": links.get("tcp_congestion_control"),
         "stream_hz": links.get("stream_hz"),
         "tcp_rto_min_ms": links.get("tcp_rto_min_ms"),
+        "tcp_quickack": links.get("tcp_quickack"),
     }
 
 
@@ -430,6 +433,9 @@ def _print(report: dict[str, Any]) -> None:
     for rto_ms in dict.fromkeys(r["tcp_rto_min_ms"] for r in report["links"]):
         said = "the kernel's (200 ms)" if rto_ms is None else f"{rto_ms} ms"
         console.print(f"TCP retransmission timeout at least: {said}")
+    for quickack in dict.fromkeys(r["tcp_quickack"] for r in report["links"]):
+        said = "at once (quickack)" if quickack else "delayed, the kernel's"
+        console.print(f"TCP acknowledgements: {said}")
     for hz in dict.fromkeys(r["stream_hz"] for r in report["links"]):
         said = "every one" if hz is None else f"at most {hz:g} Hz"
         console.print(f"robots' states and the target on the links: {said}")

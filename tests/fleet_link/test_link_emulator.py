@@ -127,19 +127,21 @@ print(json.dumps({"same": b"".join(got) == payload, "s": time.monotonic() - star
 
 
 def test_the_kernels_tcp_carries_data_through_a_lossy_link(need_links, tmp_path):
-    """...with the congestion control and the retransmission timeout's floor the spec
-    asks for at both ends (reno here, whatever the namespaces' default), set on the
-    link's routes."""
+    """...with the congestion control, the retransmission timeout's floor and the
+    immediate acknowledgements the spec asks for at both ends (reno here, whatever the
+    namespaces' default), set on the link's routes."""
     lossy = dict(profile_table(PROFILES["perfect"]), name="lossy", delay_s=0.002, loss_rate=0.05)
     with LinkHosts(["r1"]) as hosts:
         emulator = start_emulator(
-            hosts, tmp_path, lossy, tcp_congestion_control="reno", tcp_rto_min_ms=50
-        )
+            hosts, tmp_path, lossy, tcp_congestion_control="reno", tcp_rto_min_ms=20,
+            tcp_quickack=True,
+        )  # fmt: skip
         for namespace in (hosts.ground.name, hosts.robot("r1").name):
             routes = subprocess.run(["ip", "-n", namespace, "route", "show"],
                                     capture_output=True, text=True, check=True).stdout  # fmt: skip
-            # (ip shows the kernel's own route metric as locked: `rto_min lock 50ms`)
-            assert "congctl reno" in routes and re.search(r"rto_min (lock )?50ms", routes), routes
+            # (ip shows the kernel's own route metric as locked: `rto_min lock 20ms`)
+            assert "congctl reno" in routes and re.search(r"rto_min (lock )?20ms", routes), routes
+            assert "quickack 1" in routes, routes
         with emulator:
             ground_ip = hosts.ground_ip("r1")
             server = subprocess.Popen(
@@ -302,6 +304,8 @@ def test_a_spec_names_what_is_wrong_with_it():
         (1.0, True, ("up",)), (2.0, False, ("up", "down"))
     ]  # fmt: skip
     assert spec.tcp_congestion_control is None and spec.tcp_rto_min_ms is None
+    assert spec.tcp_quickack is False  # the kernel's delayed ACKs unless asked
+    assert spec_of({"links": [_link()], "tcp_quickack": True}).tcp_quickack is True
     chosen = spec_of({"links": [_link()], "tcp_congestion_control": "cubic"})
     assert chosen.tcp_congestion_control == "cubic"
     for raw, said in [
@@ -310,6 +314,7 @@ def test_a_spec_names_what_is_wrong_with_it():
         ({"links": [_link()], "tcp_congestion_control": 1}, "tcp_congestion_control"),
         ({"links": [_link()], "tcp_rto_min_ms": 0}, "tcp_rto_min_ms must be a whole number"),
         ({"links": [_link()], "tcp_rto_min_ms": 2.5}, "tcp_rto_min_ms must be a whole number"),
+        ({"links": [_link()], "tcp_quickack": 1}, "tcp_quickack must be true or false"),
         ({"links": []}, "links must be a non-empty list"),
         ({"links": [_link(up="wlan-moon")]}, "wlan-moon"),
         ({"links": [_link(down={"delay_s": -1})]}, "delay_s=-1"),
@@ -426,11 +431,12 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
         "estop_p99_ms", "estop_max_ms", "estop_missed", "bytes_per_s_per_robot", "reconnects",
         "wheel_setpoints", "bad_wheel_commands", "stalls", "between_stalls", "resettle_due",
         "resettled", "resettle_s_max", "tcp_congestion_control", "stream_hz", "tcp_rto_min_ms",
+        "tcp_quickack",
     }  # fmt: skip
     # the links' TCP connections ran a stock Linux's congestion control at both ends, as
     # their sockets say, whatever this machine's default
     assert row["tcp_congestion_control"] == {"ground": "cubic", "robots": "cubic"}
-    assert row["stream_hz"] == 25.0 and row["tcp_rto_min_ms"] == 50
+    assert row["stream_hz"] == 25.0 and row["tcp_rto_min_ms"] == 20 and row["tcp_quickack"]
     # every command a robot got over its lossy link was finite and within its limit
     assert row["wheel_setpoints"] > 3 * 2 * 100 and row["bad_wheel_commands"] == 0
     assert row["estop_missed"] == 0 and 0 < row["estop_p50_ms"] <= row["estop_max_ms"] < 2000
