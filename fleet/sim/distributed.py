@@ -503,7 +503,7 @@ def _run_realtime(
     if options.estop_rounds:
         from fleet.sim.estop_rounds import estop_rounds
 
-        estops = estop_rounds(own_session, options.fleet_id, options.estop_rounds)
+        estops = estop_rounds(own_session, options.fleet_id, options.estop_rounds, mission.ring)
     return wall_s, estops
 
 

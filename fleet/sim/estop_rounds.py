@@ -5,11 +5,18 @@ it (a session of its own each round, repeated until every live robot shows `esto
 `fleet.estop_delivery`), then `clear`, and the next round once no robot shows `estop`.
 Each round's figure is the time from the first send until the last robot showed
 `estop`, in ms; a round where some robot never showed it names them instead.
+
+A round begins once every robot of the fleet is live again (its liveliness token
+present), for at most LIVE_WAIT_S: on a link whose stalls drop every session, a round
+sent while the whole fleet is reconnecting would reach no one and measure nothing. The
+robots still away then are named in `absent` for that round (the e-stop is not waited
+on for them: `deliver_estop` waits for live robots only).
 """
 
 from __future__ import annotations
 
 import statistics
+import threading
 import time
 from typing import Any
 
@@ -20,15 +27,21 @@ from fleet.messages import Command, RobotState
 from fleet.sim.quantile import nearest_rank
 
 CLEAR_WAIT_S = 10.0  # a cleared robot shows it within a few ticks, over a lossy link too
+LIVE_WAIT_S = 10.0  # several reconnects of a session over a poor link
 
 
-def estop_rounds(session: dict[str, Any], fleet_id: str, rounds: int) -> dict[str, Any]:
-    """`rounds` e-stops and clears; their figures: `estop_ms` (one per delivered round),
-    `missing` (per undelivered round, the robots never in estop), p50, p99 and max."""
+def estop_rounds(
+    session: dict[str, Any], fleet_id: str, rounds: int, robots: list[str]
+) -> dict[str, Any]:
+    """`rounds` e-stops and clears of the fleet of `robots`; their figures: `estop_ms`
+    (one per delivered round), `missing` (per undelivered round, the robots never in
+    estop), `absent` (per round, the robots not live when it began), p50, p99 and max."""
     delivered_ms: list[float] = []
     missing: list[list[str]] = []
+    absent: list[list[str]] = []
     for _ in range(rounds):
         with FleetBus(session, fleet_id) as bus:
+            absent.append(sorted(set(robots) - _live_within(bus, robots, LIVE_WAIT_S)))
             delivery = deliver_estop(bus, timeout_s=defaults.ESTOP_CONFIRM_S)
             if delivery.missing or not delivery.confirmed_s:
                 missing.append(delivery.missing)
@@ -39,10 +52,29 @@ def estop_rounds(session: dict[str, Any], fleet_id: str, rounds: int) -> dict[st
         "rounds": rounds,
         "estop_ms": delivered_ms,
         "missing": missing,
+        "absent": absent,
         "estop_p50_ms": statistics.median(delivered_ms) if delivered_ms else None,
         "estop_p99_ms": nearest_rank(delivered_ms, 0.99),
         "estop_max_ms": max(delivered_ms) if delivered_ms else None,
     }
+
+
+def _live_within(bus: FleetBus, robots: list[str], timeout_s: float) -> set[str]:
+    """The robots whose tokens are present once all of them are, or `timeout_s` passed."""
+    live: set[str] = set()
+    changed = threading.Condition()
+
+    def on_token(key: str, present: bool) -> None:
+        robot_id = bus.keys.robot_of(key)
+        if robot_id is not None:
+            with changed:
+                (live.add if present else live.discard)(robot_id)
+                changed.notify_all()
+
+    bus.watch_liveliness(bus.keys.alive_robots, on_token)
+    with changed:
+        changed.wait_for(lambda: set(robots) <= live, timeout_s)
+        return set(live)
 
 
 def _clear(bus: FleetBus, seq: int, robots: set[str]) -> None:

@@ -76,3 +76,17 @@ def test_an_estop_for_one_robot_waits_for_that_robot_alone(bus_factory):
             robot.close()
     assert list(delivery.confirmed_s) == ["r1"] and delivery.missing == []
     assert delivery.delivered and delivery.sends >= 2
+
+
+def test_a_benchs_round_waits_until_the_fleet_is_live_and_names_who_is_still_away(
+    bus_factory,
+):
+    from fleet.sim.estop_rounds import _live_within
+
+    robots, asker = bus_factory(), bus_factory()
+    robots.declare_token(robots.keys.alive_robot("r1"))
+    # r2 never comes: the wait ends at its bound, with r1 live and r2 away
+    assert _live_within(asker, ["r1", "r2"], 0.5) == {"r1"}
+    # r2 reconnecting: the wait ends as soon as its token is back
+    threading.Timer(0.2, lambda: robots.declare_token(robots.keys.alive_robot("r2"))).start()
+    assert _live_within(asker, ["r1", "r2"], 30.0) == {"r1", "r2"}
