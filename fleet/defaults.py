@@ -259,8 +259,8 @@ LINK_TCP_CONGESTION_CONTROL = "cubic"
 # holds everything behind it on the connection (an e-stop, a robot's state showing it)
 # for a timeout of the round trip plus that floor, doubled at each retransmission lost;
 # delayed ACKs add up to 40 ms to the round trip TCP measures. The worst of 20 e-stops
-# on wlan-busy: 0.8–1.0 s with the kernel's 200 ms and delayed ACKs, up to 0.78 s with
-# 50 ms, 0.08–0.15 s with 20 ms and quickack (docs/scale.md).
+# on wlan-busy: 0.8–1.0 s with the kernel's 200 ms and delayed ACKs, up to 1.07 s with
+# 50 ms, 0.07–0.23 s with 20 ms and quickack (docs/scale.md).
 WLAN_TCP_RTO_MIN_MS = 20
 WLAN_TCP_QUICKACK = True
 # A router's WLAN-facing links carry each robot's state and the target at most this often
