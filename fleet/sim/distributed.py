@@ -337,7 +337,8 @@ def run_distributed(
         clock = None
         by_id: dict[str, Child] = {}  # the agents, once started
         dropouts = DropoutDriver(
-            scenario.events, lambda robot_id, signum: _signal_agent(by_id[robot_id], signum)
+            scenario.events,
+            lambda robot_id, signum: _signal_agent(by_id[robot_id], signum, lockstep),
         )
         if lockstep:
             clock_args = [
@@ -443,11 +444,12 @@ def _pose_fix_args(options: DistributedOptions) -> list[str]:
     ]  # fmt: skip
 
 
-def _signal_agent(agent: Child, signum: int) -> None:
-    """A dropout's signal; a freeze has landed when this returns (the lockstep clock goes
-    on to the next tick right after)."""
+def _signal_agent(agent: Child, signum: int, lockstep: bool) -> None:
+    """A dropout's signal. In lockstep a freeze has landed when this returns: the clock
+    goes on to the next tick right after. (In real time it is sent from a timer, which
+    waits for nothing: the robot's time is the wall clock's.)"""
     agent.signal(signum)
-    if signum == signal.SIGSTOP and not agent.wait_frozen(FREEZE_TIMEOUT_S):
+    if lockstep and signum == signal.SIGSTOP and not agent.wait_frozen(FREEZE_TIMEOUT_S):
         raise FleetError(
             f"{agent.name}'s agent was not frozen {FREEZE_TIMEOUT_S:g} s after SIGSTOP"
         )

@@ -31,7 +31,8 @@ class DropoutDriver:
         self._timers: list[threading.Timer] = []
 
     def due(self, t_s: float) -> None:
-        """Execute every event due at fleet time `t_s` (never blocks)."""
+        """Execute every event due at fleet time `t_s` (waiting only as long as the
+        signal callback does)."""
         with self._lock:
             while self._pending and event_applies(t_s, self._pending[0].at_s):
                 event = self._pending.pop(0)
