@@ -106,6 +106,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "every second robot's) on it; the ground station on the first",
     )  # fmt: skip
     fleet.add_argument(
+        "--agents-per-process", type=int, default=1, metavar="N",
+        help="up to N agents in one process (`robot-agent host`: each its own session and "
+        "loop; cheaper for large fleets on one machine); a robot with a dropout or a "
+        "clock offset, or on an emulated link, runs alone (default 1: one per robot)",
+    )  # fmt: skip
+    fleet.add_argument(
         "--estop-rounds", type=int, default=0, metavar="N",
         help="after the run, N operator e-stops, each repeated until every robot shows it "
         "and then cleared: the times in the summary (real time only)",
@@ -263,7 +269,8 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
         link_profile=args.link_profile, link_transport=args.link_transport,
         link_settings=LinkSettings.from_args(args),
         estop_rounds=args.estop_rounds, hosts=args.hosts, routers=args.routers,
-        router=args.router, fleet_id=args.fleet_id, seed=args.seed,
+        agents_per_process=args.agents_per_process, router=args.router,
+        fleet_id=args.fleet_id, seed=args.seed,
         absolute_pose_hz=args.absolute_pose_hz, pose_fix_std_m=args.pose_fix_std_m,
         pose_fix_std_rad=args.pose_fix_std_rad, pose_fix_latency_s=args.pose_fix_latency_s,
         plot=not args.no_plot, firmware_options=_firmware_options(args.firmware),

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 from fleet.cli_args import path_arg
 from fleet.errors import FleetError, StoppedEarly, dump_stacks_on_sigusr1
 from fleet.signals import stop_on_signals
+from robot_agent.say import write_line
 
 if TYPE_CHECKING:
     import threading
@@ -86,6 +87,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from robot_agent.bringup.cli import main as bringup_main
 
         return bringup_main(argv)
+    if argv and argv[0] == "host":
+        from robot_agent.host import main as host_main
+
+        return host_main(argv[1:])
     args = build_parser().parse_args(argv)
     dump_stacks_on_sigusr1()
     try:
@@ -101,27 +106,41 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    from firmware_bridge.motor import open_motor_controller
     from fleet.output import output_file
-    from fleet.pacing import freeze_startup_objects
-    from fleet.router_link import RouterLink
-    from robot_agent.agent import AgentClock, RobotAgent
     from robot_agent.config import load_robot_config
 
     config = load_robot_config(args.config)
     for path, flag in ((args.stats_out, "--stats-out"), (args.profile_out, "--profile-out")):
         if path is not None:
             output_file(path, flag)
+    check_clock_args(args)
     bus = robot_bus(args, config)
+    return run_agent(args, config, bus, stop_on_signals(), args.stats_out, args.profile_out)
+
+
+def check_clock_args(args: argparse.Namespace) -> None:
+    if args.sim_time and args.sim_clock_offset_s:
+        raise FleetError("--sim-clock-offset-s shifts the wall clock: not with --sim-time")
+    if not math.isfinite(args.sim_clock_offset_s):
+        raise FleetError("--sim-clock-offset-s must be a finite number of seconds")
+
+
+def run_agent(
+    args: argparse.Namespace, config: RobotAgentConfig, bus: FleetBus, stop: threading.Event,
+    stats_out: Path | None, profile_out: Path | None, process_agents: int = 1,
+) -> int:  # fmt: skip
+    """One robot's agent until `stop`: its motor controller, its session (`bus`, opened
+    here and closed on the way out), its loop; `process_agents` is how many agents the
+    process runs (an agent host's), whose CPU and memory its figures share."""
+    from firmware_bridge.motor import open_motor_controller
+    from fleet.pacing import freeze_startup_objects
+    from fleet.router_link import RouterLink
+    from robot_agent.agent import AgentClock, RobotAgent
+
     fleet_id = bus.keys.fleet_id
-    stop = stop_on_signals()
     agent: RobotAgent | None = None
     motor = None
     try:
-        if args.sim_time and args.sim_clock_offset_s:
-            raise FleetError("--sim-clock-offset-s shifts the wall clock: not with --sim-time")
-        if not math.isfinite(args.sim_clock_offset_s):
-            raise FleetError("--sim-clock-offset-s must be a finite number of seconds")
         clock = AgentClock(args.sim_time, offset_s=args.sim_clock_offset_s)
         # A simulated motor controller runs on the agent's clock (simulated in lockstep).
         motor = open_motor_controller(
@@ -131,12 +150,12 @@ def run(args: argparse.Namespace) -> int:
         agent.stats.process_start_s = _STARTED_S
         if not args.sim_time:
             agent.open_motor()  # wheels stopped before anything else
-        print(f"robot-agent {config.robot_id}: waiting for the router", flush=True)
+        write_line(f"robot-agent {config.robot_id}: waiting for the router")
         bus.open(stop)  # stopped first: StoppedEarly, the wheels stopped below, exit 0
         if args.sim_time:
             _set_loop_scheduler(config, sim_time=True)  # says it is not applied, at once
         agent.connect(stop)
-        print(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}", flush=True)
+        write_line(f"robot-agent {config.robot_id}: connected to fleet {fleet_id}")
         # the router lost and regained, with times (said from Zenoh's thread, via `say`)
         link = RouterLink(bus.router_endpoints(), agent.say)
 
@@ -150,24 +169,25 @@ def run(args: argparse.Namespace) -> int:
             # and a thread made later by this one would inherit its policy
             _set_loop_scheduler(config, sim_time=False)
         freeze_startup_objects()
-        if args.profile_out is None:
+        if profile_out is None:
             agent.run(stop)
         else:
-            _run_profiled(agent, stop, args.profile_out)
+            _run_profiled(agent, stop, profile_out)
     finally:
         # the session is closed whatever failed before: an open one keeps Zenoh's threads,
         # and with them the process, alive after the error
         try:
             if agent is not None:
                 agent.shutdown()
-                if args.stats_out is not None:
+                if stats_out is not None:
                     try:
                         agent.stats.write(
-                            args.stats_out,
+                            stats_out,
                             agent.ticks,
                             agent.deadline_misses,
                             bus.received,
                             bus.received_bytes,
+                            process_agents,
                         )
                     except OSError as err:  # a full disk: said, and the session still closed
                         print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
@@ -178,7 +198,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def robot_bus(args: argparse.Namespace, config: RobotAgentConfig) -> FleetBus:
+def robot_bus(
+    args: argparse.Namespace, config: RobotAgentConfig, config_path: Path | None = None
+) -> FleetBus:
     """The robot's Zenoh session (not opened): the file's [zenoh] under the flags'."""
     from fleet.bus import FleetBus
     from fleet.zenoh_config import client_config
@@ -193,7 +215,8 @@ def robot_bus(args: argparse.Namespace, config: RobotAgentConfig) -> FleetBus:
         return FleetBus(zenoh_config, args.fleet_id or config.fleet_id)
     except FleetError as err:  # a flag's name in it is a [zenoh] key in the file as well
         raise FleetError(
-            f"{args.config}: {err} (in the file: [zenoh] connect, certs, config_file)"
+            f"{config_path or args.config}: {err} "
+            "(in the file: [zenoh] connect, certs, config_file)"
         ) from None
 
 
@@ -209,15 +232,14 @@ def _set_loop_scheduler(config: RobotAgentConfig, sim_time: bool) -> None:
         return
     said = f"robot-agent {config.robot_id}: loop"
     if sim_time:
-        print(f"{said} on the normal scheduler: realtime_priority is for wall-clock time, "
-              "not --sim-time", flush=True)  # fmt: skip
+        write_line(f"{said} on the normal scheduler: realtime_priority is for wall-clock "
+                   "time, not --sim-time")  # fmt: skip
         return
     why_not = run_thread_realtime(priority)
     if why_not is None:
-        print(f"{said} at SCHED_FIFO priority {priority}", flush=True)
+        write_line(f"{said} at SCHED_FIFO priority {priority}")
     else:
-        print(f"{said} on the normal scheduler: SCHED_FIFO priority {priority} {why_not}",
-              flush=True)  # fmt: skip
+        write_line(f"{said} on the normal scheduler: SCHED_FIFO priority {priority} {why_not}")
 
 
 if __name__ == "__main__":

@@ -13,6 +13,13 @@ _QUEUE_LINES = 256
 _FLUSH_S = 2.0  # how long `close` waits for the lines still queued
 
 
+def write_line(text: str) -> None:
+    """One line to stdout in one write: the agents of an agent host share its stdout, and
+    a `print` writes its text and its newline apart, so two threads' lines could mix."""
+    sys.stdout.write(f"{text}\n")
+    sys.stdout.flush()
+
+
 class Say:
     """`say(text)` from any thread; `close()` writes what is left (bounded) and stops."""
 
@@ -43,10 +50,9 @@ class Say:
         while (line := self._lines.get()) is not None:
             dropped = self.dropped
             if dropped > said_dropped:
-                print(f"{self.prefix}({dropped - said_dropped} lines dropped: output blocked)")
+                write_line(f"{self.prefix}({dropped - said_dropped} lines dropped: output blocked)")
                 said_dropped = dropped
-            print(line, flush=True)
-        sys.stdout.flush()
+            write_line(line)
 
     def close(self) -> None:
         with self._lock:

@@ -65,16 +65,19 @@ class AgentStats:
 
     def write(
         self, path: Path, ticks: int, deadline_misses: int, received: int = 0,
-        received_bytes: int = 0,
+        received_bytes: int = 0, process_agents: int = 1,
     ) -> None:  # fmt: skip
-        rss_mb = _peak_rss_mb()
+        """The figures as JSON. In a process of `process_agents` agents (an agent host's)
+        the process's CPU time and memory are shared: `cpu_s` and `rss_mb` are this
+        agent's even share, `process_rss_mb` the whole process's."""
+        process_rss_mb = _peak_rss_mb()
         since = self._since_first_tick
         loop: dict[str, float | int] | None = None
         if since is not None:
             wall0_s, cpu0_s, rx0, rx_bytes0 = since
             loop = {
                 "wall_s": time.monotonic() - wall0_s,
-                "cpu_s": _process_cpu_s() - cpu0_s,
+                "cpu_s": (_process_cpu_s() - cpu0_s) / process_agents,
                 "rx_messages": received - rx0,
                 "rx_bytes": received_bytes - rx_bytes0,
                 # the loop's thread, ticks and the waits between them; the other threads'
@@ -92,7 +95,9 @@ class AgentStats:
                     "simulated_cpu_ms": list(self.simulated_cpu_ms),
                     "jitter_ms": list(self.jitter_ms),
                     "target_age_ms": list(self.target_age_ms),
-                    "rss_mb": rss_mb,
+                    "rss_mb": process_rss_mb / process_agents,
+                    "process_rss_mb": process_rss_mb,
+                    "process_agents": process_agents,
                     "first_command_s": self.first_command_s,
                     "first_drive_s": self.first_drive_s,
                     "loop": loop,  # from the first tick to the end

@@ -27,6 +27,7 @@ def _every_command():
         out += [(program, *words[1:]) for words in _command_words(program, build())]
     # `robot-agent check|calibrate`: the bring-up tools beside the agent's own options
     out += [words for words in _command_words("robot-agent", bringup_parser()) if len(words) > 1]
+    out.append(("robot-agent", "host"))  # several agents in one process (simulation)
     return out
 
 

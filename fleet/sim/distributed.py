@@ -96,6 +96,10 @@ class DistributedOptions:
     # loopback), and a second router meshed with the first (fleet.sim.spread_hosts)
     hosts: int = 0
     routers: int = 1
+    # up to this many agents in one process (`robot-agent host`), each with its own
+    # session and loop; a robot with a dropout or a clock offset, or on an emulated link,
+    # runs alone. 1: one process per robot, as on real robots
+    agents_per_process: int = 1
 
     @property
     def spread(self) -> bool:
@@ -194,6 +198,10 @@ def run_distributed(
             "(a scenario's cells place robots on links of their own): not --router, "
             "--link-profile or the secure profile"
         )
+    if options.agents_per_process < 1:
+        raise FleetError(
+            f"--agents-per-process must be 1 or more, not {options.agents_per_process}"
+        )
     if options.estop_rounds < 0:
         raise FleetError(f"--estop-rounds must be 0 or more, not {options.estop_rounds}")
     if options.estop_rounds and options.lockstep:
@@ -289,7 +297,10 @@ def run_distributed(
         if not options.roster:
             ground_args.append("--no-roster")
         ground = children.start("ground", command("ground_station.cli", *ground_args))
-        agents = []
+        # a robot signalled alone (a dropout) or on a clock of its own runs alone
+        alone = {event.robot_id for event in scenario.events} | set(clock_offsets)
+        agents: list[tuple[str, Child]] = []  # (robot id, the process that runs it)
+        hosted: dict[tuple[str, str | None], list[tuple[str, Path]]] = {}
         for k, robot_id in enumerate(ring):
             pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
             record = out_dir / "firmware" / f"{robot_id}.jsonl"
@@ -317,6 +328,10 @@ def run_distributed(
                 own_path = out_dir / f"{robot_id}-zenoh.json5"
                 own_path.write_text(json.dumps(own, indent=2) + "\n")
                 argv += ["--zenoh-config", str(own_path)]
+            if options.agents_per_process > 1 and own is None and robot_id not in alone:
+                place = spread.placement(robot_id) if spread is not None else ("a", None)
+                hosted.setdefault(place, []).append((robot_id, config_path))
+                continue
             if lockstep:
                 argv.append("--sim-time")
             if options.agent_stats:
@@ -330,7 +345,10 @@ def run_distributed(
                 agent_argv = links.wrap(robot_id, agent_argv)
             if spread is not None:
                 agent_argv = spread.wrap(robot_id, agent_argv)
-            agents.append(children.start(robot_id, agent_argv))
+            agents.append((robot_id, children.start(robot_id, agent_argv)))
+        agents += _start_hosts(
+            children, hosted, options, out_dir, [*zenoh_args[2:]], lockstep, spread
+        )
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
         recorder.wait_for_line("recording: ", START_TIMEOUT_S)
@@ -359,11 +377,11 @@ def run_distributed(
             print(recorder.wait_for_line("view app: ", START_TIMEOUT_S).strip(), flush=True)
             print(recorder.wait_for_line("view: operator ", START_TIMEOUT_S).strip(), flush=True)
         connect_by_s = time.monotonic() + START_TIMEOUT_S + START_S_PER_AGENT * len(agents)
-        for agent in agents:
+        for robot_id, agent in agents:
             agent.wait_for_line(
-                f"robot-agent {agent.name}: connected", max(1.0, connect_by_s - time.monotonic())
+                f"robot-agent {robot_id}: connected", max(1.0, connect_by_s - time.monotonic())
             )
-        by_id.update((agent.name, agent) for agent in agents)
+        by_id.update(agents)
         if clock is not None:
             clock.wait_for_line("sim-clock: ready", START_TIMEOUT_S)
             sim_start_s = time.monotonic()
@@ -415,6 +433,37 @@ def run_distributed(
     if failed:
         raise FleetError(f"processes exited with errors {failed}; see {out_dir / 'logs'}")
     return summary
+
+
+def _start_hosts(
+    children: ChildGroup, hosted: dict[tuple[str, str | None], list[tuple[str, Path]]],
+    options: DistributedOptions, out_dir: Path, zenoh_args: list[str], lockstep: bool,
+    spread: SpreadHosts | None,
+) -> list[tuple[str, Child]]:  # fmt: skip
+    """The agent hosts (`robot-agent host`): the robots of each place (cell and host), in
+    ring order, `agents_per_process` to a process; each robot dials the router its own
+    file names. Returns (robot id, its host) in the order started."""
+    started: list[tuple[str, Child]] = []
+    size = options.agents_per_process
+    for robots in hosted.values():
+        for first in range(0, len(robots), size):
+            group = robots[first : first + size]
+            argv = ["host", *zenoh_args]
+            for _, config_path in group:
+                argv += ["--config", str(config_path)]
+            if lockstep:
+                argv.append("--sim-time")
+            if options.agent_stats:
+                argv += ["--stats-dir", str(out_dir)]
+            if options.agent_profile:
+                argv += ["--profile-dir", str(out_dir)]
+            host_argv = command("robot_agent.cli", *argv)
+            if spread is not None:
+                host_argv = spread.wrap(group[0][0], host_argv)
+            name = f"agents-{group[0][0]}-{group[-1][0]}" if len(group) > 1 else group[0][0]
+            child = children.start(name, host_argv)
+            started += [(robot_id, child) for robot_id, _ in group]
+    return started
 
 
 def _make_certs(

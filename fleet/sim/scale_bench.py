@@ -15,7 +15,10 @@ object of `fleets`:
   receive flying in real time;
 - `router_cpu_percent`: the router's CPU over the run's wall time;
 - `lockstep_realtime_factor`: simulated seconds per wall second;
-- `agent_rss_mb`: the largest agent's resident memory;
+- `agent_rss_mb`: the largest agent's resident memory (in an agent host, its even share
+  of the process's);
+- `agents_per_process`: 1, or up to N with `--agents-per-process N` (`robot-agent host`:
+  each agent's CPU time is then its even share of its process's);
 - `settle_time_s` (None: not within the run), `min_separation_m` (the closest two
   robots' bias points came, on their estimates), `min_true_separation_m` (the closest
   two true robots' axle centres came, from the simulated firmwares' truth; the
@@ -73,6 +76,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--routers", type=int, choices=(1, 2), default=1,
         help="2: a second router meshed with the first, every second host's robots on it",
+    )  # fmt: skip
+    parser.add_argument(
+        "--agents-per-process", type=int, default=1, metavar="N",
+        help="up to N agents in one process (`robot-agent host`; default 1: one per robot)",
     )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files here")
     parser.add_argument(
@@ -155,9 +162,10 @@ def _closest_m(points: Any) -> float:
 
 def measure(
     robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False,
-    hosts: int = 0, routers: int = 1,
+    hosts: int = 0, routers: int = 1, agents_per_process: int = 1,
 ) -> dict[str, Any]:  # fmt: skip
-    """One lockstep fleet of `robots` (spread over `hosts` and `routers`); its figures."""
+    """One lockstep fleet of `robots` (spread over `hosts` and `routers`, up to
+    `agents_per_process` agents in a process); its figures."""
     import contextlib
     import io
 
@@ -167,6 +175,7 @@ def measure(
     options = DistributedOptions(
         speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True,
         agent_profile=profile, hosts=min(hosts, robots), routers=routers,
+        agents_per_process=agents_per_process,
     )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
         summary = run_distributed(scenario, out_dir, options)
@@ -208,6 +217,7 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         "roster": roster,
         "hosts": spread.get("hosts", 0),
         "routers": spread.get("routers", 1),
+        "agents_per_process": max(int(s.get("process_agents", 1)) for s in stats),
         "cpu_ms_per_agent_tick": sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3,
         "tick_p50_ms": nearest_rank(tick_cpu_ms, 0.5),
         "tick_p99_ms": nearest_rank(tick_cpu_ms, 0.99),
@@ -261,7 +271,7 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)  # fmt: skip
                 figures_of_run = measure(
                     robots, args.duration_s, not args.no_roster, out_dir, args.profile,
-                    args.hosts, args.routers,
+                    args.hosts, args.routers, args.agents_per_process,
                 )  # fmt: skip
                 runs.append(figures_of_run)
                 if args.profile:

@@ -114,6 +114,11 @@ class SpreadHosts:
             )
         return found[0]
 
+    def placement(self, robot_id: str) -> tuple[str, str | None]:
+        """Where `robot_id` runs: its cell and its host's name (None: this machine)."""
+        host = self._host(robot_id)
+        return self.cell_of(robot_id), None if host is None else host.name
+
     def wrap(self, robot_id: str, argv: list[str]) -> list[str]:
         """`argv` run on `robot_id`'s host (here, without hosts)."""
         host = self._host(robot_id)

@@ -291,9 +291,13 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     )
     out = tmp_path / "out"
     summary = run_fleet(out, str(scenario_path), "--spacing-law", "neighbour", "--speedup",
-                        "max", "--duration-s", "31", "--absolute-pose-hz", "30")  # fmt: skip
+                        "max", "--duration-s", "31", "--absolute-pose-hz", "30",
+                        "--agents-per-process", "4")  # fmt: skip
     assert summary["spacing_law"] == "neighbour"
     assert set(summary["process_exit_codes"].values()) == {0}
+    # the robot that drops out in a process of its own, the others in an agent host
+    agents = set(summary["process_exit_codes"]) - {"router", "recorder", "ground", "clock"}
+    assert agents == {"r3", "agents-r1-r5"}, agents
     assert_settles_like_the_simulator(summary, truth=True)
     assert summary["localization_err_final_m"] < 0.02
     assert_truth_within_localization(summary)
@@ -521,8 +525,10 @@ def flooded(tmp_path_factory, router):
     )
     injector.start()
     try:
+        # its agents three to a process (`robot-agent host`): case1's one each
         summary = run_fleet(out, "paper-case-1", "--speedup", "max", "--duration-s",
-                            repr(FLOODED_S), "--no-plot", "--router", router, "--fleet-id", "g")  # fmt: skip
+                            repr(FLOODED_S), "--no-plot", "--router", router, "--fleet-id", "g",
+                            "--agents-per-process", "3")  # fmt: skip
     finally:
         stop.set()
         injector.join(30)
@@ -538,7 +544,7 @@ def records_until(path, until_s):
 
 def went_on_without(out):
     """The lines in which a run's agents said a lockstep tick went on without an input."""
-    return [line for log in sorted((out / "logs").glob("r*.log"))
+    return [line for log in sorted((out / "logs").glob("*.log"))
             for line in log.read_text().splitlines() if "went on without" in line]  # fmt: skip
 
 
@@ -572,6 +578,8 @@ def test_malformed_payloads_change_nothing_and_the_same_seed_gives_the_same_run(
     assert summary["replayed"] > 100  # the run's own messages, played back again and again
     assert any(text.startswith("refused") for text in summary["refusals"])
     assert set(summary["process_exit_codes"].values()) == {0}
+    assert {"agents-r1-r3", "agents-r4-r5"} <= set(summary["process_exit_codes"])
+    assert not {f"r{k}" for k in range(1, 6)} & set(summary["process_exit_codes"])
     # every tick had all its inputs, in both runs (a flood that pushed one out of an
     # agent's ring would have made that agent go on without it, and say so)
     assert went_on_without(out) == went_on_without(case1_out) == []
