@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import binascii
 import math
+import operator
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -47,6 +49,25 @@ class Decoded(NamedTuple):
     rejected_before: int = 0
 
 
+_FIELD_GETTERS: dict[type, Callable[[Any], tuple[Any, ...]]] = {}
+
+
+def _fields_of(cls: type[Message]) -> Callable[[Any], tuple[Any, ...]]:
+    """A message's wire fields as a tuple, in its layout's order (one C call a frame)."""
+    getter = _FIELD_GETTERS.get(cls)
+    if getter is None:
+        names = [f.name for f in cls.FIELDS]
+        if len(names) == 1:
+            one = operator.attrgetter(names[0])
+            getter = lambda message: (one(message),)  # noqa: E731
+        elif names:
+            getter = operator.attrgetter(*names)
+        else:
+            getter = lambda message: ()  # noqa: E731
+        _FIELD_GETTERS[cls] = getter
+    return getter
+
+
 def encode(message: Message, seq: int) -> bytes:
     """One complete wire frame (stuffed, delimited) for `message` with sequence byte `seq`.
 
@@ -61,7 +82,7 @@ def encode(message: Message, seq: int) -> bytes:
     if isinstance(message, HelloReply):
         fields: tuple[Any, ...] = message.wire_fields()
     else:
-        fields = tuple(getattr(message, f.name) for f in cls.FIELDS)
+        fields = _fields_of(cls)(message)
     try:
         body = struct.pack("<BB", int(cls.TYPE_ID), seq) + cls.STRUCT.pack(*fields)
     except (struct.error, UnicodeEncodeError, OverflowError) as err:

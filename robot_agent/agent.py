@@ -81,6 +81,7 @@ class _Inbox:
 
 
 REALTIME_RING, LOCKSTEP_RING = 16, 256  # samples of one key kept until drained
+_MOTOR_FAULT = int(StatusFlag.MOTOR_FAULT)  # (an int: & on a telemetry status runs in C)
 _NEIGHBOURS_MAX = 1000  # robots remembered; a flood of made-up ids cannot grow memory
 CONNECTING = "connecting: checking that the router passes this robot's state"
 
@@ -721,7 +722,7 @@ class RobotAgent:
                 telemetry, arrived_s = self.telemetry.popleft()
                 estimator.update(telemetry)
                 self._last_telemetry_s = arrived_s
-                self._motor_fault = bool(telemetry.status & StatusFlag.MOTOR_FAULT)
+                self._motor_fault = bool(telemetry.status & _MOTOR_FAULT)
         tick_id = sim_tick if sim_tick is not None else self.ticks
         with self.lock:
             self._inputs_tick = tick_id

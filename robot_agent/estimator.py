@@ -23,7 +23,7 @@ from fleet.diff_drive import DiffDriveGeometry
 from robot_agent.ekf import PlanarEkf
 from robot_agent.odometry import OdometrySample, TickOdometry, WheelGeometry
 
-_BRAKED = StatusFlag.WATCHDOG_TRIPPED | StatusFlag.STOPPED
+_BRAKED = int(StatusFlag.WATCHDOG_TRIPPED | StatusFlag.STOPPED)  # (an int: & runs in C)
 _IGNORED_VARIANCE = 1e12  # a measurement with this variance carries no weight
 
 

@@ -43,6 +43,14 @@ from firmware_bridge.sim_firmware.config import FirmwareConfig, reversed_channel
 from fleet import defaults
 from fleet.kinematics import ARC_SERIES_HALF_TURN_RAD
 
+# The status bits as plain ints: the model's status is an int, as the MCU's status byte
+# is (an IntFlag's operators run in Python, a dozen times a tick of every robot).
+_MOTOR_FAULT = int(StatusFlag.MOTOR_FAULT)
+_RX_ERROR = int(StatusFlag.RX_ERROR)
+_SPEED_LIMITED = int(StatusFlag.SPEED_LIMITED)
+_STOPPED = int(StatusFlag.STOPPED)
+_WATCHDOG_TRIPPED = int(StatusFlag.WATCHDOG_TRIPPED)
+
 GRAVITY_M_S2 = 9.80665
 _U32 = 1 << 32
 _TOKEN_US = 1_000_000 // FAULT_REPLIES_PER_S  # one reply's worth of refill
@@ -153,7 +161,7 @@ class FirmwareModel:
         self.last_command_us = self.time_us
         # Boot state (protocol §7): no command yet, wheels held, not handshaken.
         self.last_command_seq = 0
-        self.status = StatusFlag.STOPPED
+        self.status = _STOPPED
         self.handshaken = not cfg.speaks_v2  # version 1 obeys without a handshake
         self.session_version: int | None = None  # the version of the host's session
         # The wheel setpoints in force as the MCU sees its wheels (after its corrections).
@@ -239,7 +247,7 @@ class FirmwareModel:
         if isinstance(msg, Stop):
             # Stopping is always safe, so STOP is obeyed before a handshake too.
             self._brake()
-            self.status = (self.status | StatusFlag.STOPPED) & ~StatusFlag.WATCHDOG_TRIPPED
+            self.status = (self.status | _STOPPED) & ~_WATCHDOG_TRIPPED
             self._command_applied(decoded.seq)
             return []
         if not self.handshaken:
@@ -311,13 +319,13 @@ class FirmwareModel:
             return self._fault(FaultCode.NON_FINITE_COMMAND, decoded)
         limit = self.config.max_wheel_speed_rad_s
         left, right = (max(-limit, min(limit, s)) for s in speeds)
-        self.status &= ~(StatusFlag.STOPPED | StatusFlag.WATCHDOG_TRIPPED)
+        self.status &= ~(_STOPPED | _WATCHDOG_TRIPPED)
         self.status = (
-            self.status | StatusFlag.SPEED_LIMITED
+            self.status | _SPEED_LIMITED
             if (left, right) != speeds
-            else self.status & ~StatusFlag.SPEED_LIMITED
+            else self.status & ~_SPEED_LIMITED
         )
-        if not self.status & StatusFlag.MOTOR_FAULT:
+        if not self.status & _MOTOR_FAULT:
             self._set_setpoints(left, right)
         self._command_applied(decoded.seq)
         return []
@@ -429,15 +437,15 @@ class FirmwareModel:
         """Simulate the motor driver reporting (or clearing) a fault."""
         if faulted:
             self._brake()
-            self.status |= StatusFlag.MOTOR_FAULT
+            self.status |= _MOTOR_FAULT
             self.faults_sent += 1  # a driver fault is always reported: no rate limit
             return [Fault(FaultCode.MOTOR_FAULT, 0, 0, self.time_us % _U32)]
-        self.status &= ~StatusFlag.MOTOR_FAULT
+        self.status &= ~_MOTOR_FAULT
         return []
 
     def note_rx_error(self) -> None:
         """The transport rejected a frame: reported once in the next telemetry."""
-        self.status |= StatusFlag.RX_ERROR
+        self.status |= _RX_ERROR
 
     def _command_applied(self, seq: int) -> None:
         self.last_command_us = self.time_us
@@ -465,9 +473,9 @@ class FirmwareModel:
         for wheel in (self.left, self.right):
             wheel.setpoint_rad_s = 0.0
             wheel.speed_rad_s = 0.0
-        self.status &= ~StatusFlag.SPEED_LIMITED
+        self.status &= ~_SPEED_LIMITED
         if self.config.speaks_v3:
-            self.status |= StatusFlag.STOPPED
+            self.status |= _STOPPED
 
     # --- the wiring -----------------------------------------------------------------------
     def _wheel_paths(self) -> tuple[_WheelPath, _WheelPath]:
@@ -559,9 +567,7 @@ class FirmwareModel:
         start_us = t_us
         # the step at which the watchdog trips, if it has not yet
         trip_us = (
-            None
-            if self.status & StatusFlag.WATCHDOG_TRIPPED
-            else self.last_command_us + self.watchdog_us
+            None if self.status & _WATCHDOG_TRIPPED else self.last_command_us + self.watchdog_us
         )
         while t_us < end_us:
             step_us = min(step_us_max, end_us - t_us)
@@ -574,16 +580,24 @@ class FirmwareModel:
             t_us += step_us
             if trip_us is not None and t_us >= trip_us:
                 self._brake()  # (writes the wheels and the status; the locals follow)
-                self.status |= StatusFlag.WATCHDOG_TRIPPED
+                self.status |= _WATCHDOG_TRIPPED
                 self.watchdog_trips += 1
                 trip_us = None
                 left_set = right_set = left_speed = right_speed = 0.0
             change = (left_set - left_speed) * lag
-            left_speed += max(-max_change, min(max_change, change))
+            if change > max_change:  # (comparisons, not min/max: two calls a step less)
+                change = max_change
+            elif change < -max_change:
+                change = -max_change
+            left_speed += change
             left_angle += left_speed * h
             ground_left = left_speed * (1.0 + (gauss(0.0, slip_std) if slip_std else 0.0))
             change = (right_set - right_speed) * lag
-            right_speed += max(-max_change, min(max_change, change))
+            if change > max_change:
+                change = max_change
+            elif change < -max_change:
+                change = -max_change
+            right_speed += change
             right_angle += right_speed * h
             ground_right = right_speed * (1.0 + (gauss(0.0, slip_std) if slip_std else 0.0))
             if body_moves:
@@ -644,7 +658,7 @@ class FirmwareModel:
         if len(truth) > 60 * rate_hz:
             truth.popitem(last=False)
         status = int(self.status)
-        self.status &= ~StatusFlag.RX_ERROR
+        self.status &= ~_RX_ERROR
         # an IMU upside down (half a turn about x) reads y and z negated
         up = -1.0 if cfg.imu_flipped else 1.0
         return Telemetry(
