@@ -616,7 +616,8 @@ def viewer_of_every_robot(url, done):
 
 def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, tmp_path):
     """Mutual TLS and the fleet's access control, with the router outside the run and a
-    monitor holding its own certificate: the firmwares get what the plain run gave them."""
+    monitor holding its own certificate, the agents in one agent host: the firmwares get
+    what the plain run (one process per robot) gave them."""
     from fleet.sim.processes import ANY_PORT_TLS, ChildGroup
     from fleet.zenoh_config import secure_client_config_dict
     from ground_station.certs import init_certs
@@ -639,8 +640,10 @@ def test_a_secure_fleet_runs_as_the_plain_one_and_a_monitor_can_watch_it(case1, 
             summary = run_fleet(out, "paper-case-1", "--profile", "secure", "--certs",
                                 str(certs.directory), "--router", router, "--fleet-id", "tls5",
                                 "--speedup", "max", "--duration-s", repr(SHORT_S), "--no-plot",
-                                viewer=viewer_of_every_robot)  # fmt: skip
+                                "--agents-per-process", "5", viewer=viewer_of_every_robot)  # fmt: skip
     assert summary["router"] == router and set(summary["process_exit_codes"].values()) == {0}
+    # the five agents in one process, each session with its own robot's certificate
+    assert "agents-r1-r5" in summary["process_exit_codes"]
     assert seen == set(ring)
     # the view's session, with the ground station's certificate, may read every robot
     assert summary["viewer"] >= {f"robot/{r}" for r in ring}
