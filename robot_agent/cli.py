@@ -48,6 +48,14 @@ def _run_profiled(agent: RobotAgent, stop: threading.Event, path: Path) -> None:
         profiler.dump_stats(path)
 
 
+def add_sim_time_argument(parser: argparse.ArgumentParser) -> None:
+    """`--sim-time`, for one agent and for an agent host alike."""
+    parser.add_argument(
+        "--sim-time", action="store_true",
+        help="follow the simulation's lockstep clock (sim/clock) instead of the wall clock",
+    )  # fmt: skip
+
+
 def build_parser() -> argparse.ArgumentParser:
     from fleet.zenoh_config import add_zenoh_arguments
 
@@ -59,10 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
         "FILE` (its odometry and gyro); see docs/bring-up.md.",
     )
     parser.add_argument("--config", type=path_arg, required=True, help="the robot's TOML file")
-    parser.add_argument(
-        "--sim-time", action="store_true",
-        help="follow the simulation's lockstep clock (sim/clock) instead of the wall clock",
-    )  # fmt: skip
+    add_sim_time_argument(parser)
     parser.add_argument(
         "--sim-clock-offset-s", type=float, default=0.0, metavar="S",
         help="simulation: this robot's wall clock runs S ahead of the machine's (negative: "

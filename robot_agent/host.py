@@ -26,6 +26,7 @@ from fleet.errors import FleetError, StoppedEarly
 
 def build_parser() -> argparse.ArgumentParser:
     from fleet.zenoh_config import add_zenoh_arguments
+    from robot_agent.cli import add_sim_time_argument
 
     parser = argparse.ArgumentParser(
         prog="robot-agent host",
@@ -36,10 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config", type=path_arg, action="append", required=True,
         help="a robot's TOML file (repeat: one per robot)",
     )  # fmt: skip
-    parser.add_argument(
-        "--sim-time", action="store_true",
-        help="follow the simulation's lockstep clock (sim/clock) instead of the wall clock",
-    )  # fmt: skip
+    add_sim_time_argument(parser)
     parser.add_argument(
         "--stats-dir", type=path_arg, metavar="DIR",
         help="on exit, write each agent's figures to DIR/<robot>.stats.json (its CPU time "
