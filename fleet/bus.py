@@ -109,7 +109,8 @@ class FleetBus:
             if timeout_s is not None and waited_s >= timeout_s:
                 raise FleetError(f"no router answered at {where} in {timeout_s:g} s")
             if not said and waited_s >= _SAY_WAITING_AFTER_S:
-                print(f"{who}: waiting for the router at {where}", file=sys.stderr, flush=True)
+                # one write a line: the agents of an agent host share stderr
+                sys.stderr.write(f"{who}: waiting for the router at {where}\n")
                 said = True
         if isinstance(outcome[0], Exception):
             raise FleetError(self._open_error(outcome[0])) from None

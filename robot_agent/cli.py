@@ -14,7 +14,7 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 from fleet.cli_args import path_arg
@@ -133,10 +133,13 @@ def check_clock_args(args: argparse.Namespace) -> None:
 def run_agent(
     args: argparse.Namespace, config: RobotAgentConfig, bus: FleetBus, stop: threading.Event,
     stats_out: Path | None, profile_out: Path | None, process_agents: int = 1,
+    connected: Callable[[], None] | None = None,
 ) -> int:  # fmt: skip
     """One robot's agent until `stop`: its motor controller, its session (`bus`, opened
     here and closed on the way out), its loop; `process_agents` is how many agents the
-    process runs (an agent host's), whose CPU and memory its figures share."""
+    process runs (an agent host's), whose CPU and memory its figures share. `connected`
+    is called once the agent is connected, before its loop (default: keep the startup
+    objects out of later garbage collections, which an agent host does once for all)."""
     from firmware_bridge.motor import open_motor_controller
     from fleet.pacing import freeze_startup_objects
     from fleet.router_link import RouterLink
@@ -173,7 +176,7 @@ def run_agent(
             # after connect: the session's and the subscriptions' threads exist by now,
             # and a thread made later by this one would inherit its policy
             _set_loop_scheduler(config, sim_time=False)
-        freeze_startup_objects()
+        (connected or freeze_startup_objects)()
         if profile_out is None:
             agent.run(stop)
         else:
@@ -195,7 +198,10 @@ def run_agent(
                             process_agents,
                         )
                     except OSError as err:  # a full disk: said, and the session still closed
-                        print(f"robot-agent: cannot write --stats-out: {err}", file=sys.stderr)
+                        sys.stderr.write(
+                            f"robot-agent {config.robot_id}: cannot write its figures to "
+                            f"{stats_out}: {err}\n"
+                        )
             elif motor is not None:
                 motor.close()
         finally:

@@ -68,6 +68,7 @@ def main(argv: Sequence[str]) -> int:
 
 def run(args: argparse.Namespace) -> int:
     from fleet.output import output_folder
+    from fleet.pacing import freeze_startup_objects
     from fleet.signals import stop_on_signals
     from robot_agent.cli import robot_bus, run_agent
     from robot_agent.config import load_robot_config
@@ -80,10 +81,28 @@ def run(args: argparse.Namespace) -> int:
     for folder in (args.stats_dir, args.profile_dir):
         if folder is not None:
             output_folder(folder)
+    if args.profile_dir is not None and len(configs) > 1 and sys.version_info >= (3, 12):
+        # from 3.12 cProfile is built on sys.monitoring, one profiler a process
+        raise FleetError(
+            "--profile-dir profiles each agent's thread, which needs Python 3.11 in a host "
+            "of several agents: on this Python, profile agents one to a process"
+        )
     # every session built (a file's own settings checked) before any agent starts
     buses = [robot_bus(args, config, path) for path, config in configs]
     stop = stop_on_signals()
     failures: dict[str, str] = {}
+    lock = threading.Lock()
+    waiting = [len(configs)]  # agents not connected yet
+
+    def connected() -> None:
+        """Once every agent is connected (the last one calls it), the startup objects
+        are kept out of later collections, once for the process: a freeze moves every
+        object alive into the permanent generation, the other agents' too."""
+        with lock:
+            waiting[0] -= 1
+            last = waiting[0] == 0
+        if last:
+            freeze_startup_objects()
 
     def one(config_index: int) -> None:
         _, config = configs[config_index]
@@ -91,12 +110,14 @@ def run(args: argparse.Namespace) -> int:
         stats = None if args.stats_dir is None else args.stats_dir / f"{robot_id}.stats.json"
         profile = None if args.profile_dir is None else args.profile_dir / f"{robot_id}.prof"
         try:
-            run_agent(args, config, buses[config_index], stop, stats, profile, len(configs))
+            run_agent(
+                args, config, buses[config_index], stop, stats, profile, len(configs), connected
+            )
         except StoppedEarly:
             pass  # stopped while waiting for the router: the wheels were stopped
         except Exception as err:  # one agent's failure: said, and the others stop
             failures[robot_id] = str(err) if isinstance(err, FleetError) else repr(err)
-            print(f"robot-agent {robot_id}: error: {err}", file=sys.stderr, flush=True)
+            sys.stderr.write(f"robot-agent {robot_id}: error: {err}\n")  # one write a line
             stop.set()
 
     threads = [

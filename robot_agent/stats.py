@@ -69,7 +69,8 @@ class AgentStats:
     ) -> None:  # fmt: skip
         """The figures as JSON. In a process of `process_agents` agents (an agent host's)
         the process's CPU time and memory are shared: `cpu_s` and `rss_mb` are this
-        agent's even share, `process_rss_mb` the whole process's."""
+        agent's even share, `process_rss_mb` the whole process's; `threads_cpu_s` is
+        every thread of the process, the other agents' too."""
         process_rss_mb = _peak_rss_mb()
         since = self._since_first_tick
         loop: dict[str, float | int] | None = None

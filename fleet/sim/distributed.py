@@ -15,6 +15,7 @@ import json
 import math
 import signal
 import time
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -298,9 +299,15 @@ def run_distributed(
             ground_args.append("--no-roster")
         ground = children.start("ground", command("ground_station.cli", *ground_args))
         # a robot signalled alone (a dropout) or on a clock of its own runs alone
-        alone = {event.robot_id for event in scenario.events} | set(clock_offsets)
+        groups = agent_groups(
+            ring, options.agents_per_process,
+            {event.robot_id for event in scenario.events} | set(clock_offsets),
+            emulated=links is not None,
+            place_of=spread.placement if spread is not None else lambda robot_id: ("a", None),
+        )  # fmt: skip
+        hosted = {robot_id for group in groups for robot_id in group}
+        config_paths: dict[str, Path] = {}
         agents: list[tuple[str, Child]] = []  # (robot id, the process that runs it)
-        hosted: dict[tuple[str, str | None], list[tuple[str, Path]]] = {}
         for k, robot_id in enumerate(ring):
             pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
             record = out_dir / "firmware" / f"{robot_id}.jsonl"
@@ -328,9 +335,8 @@ def run_distributed(
                 own_path = out_dir / f"{robot_id}-zenoh.json5"
                 own_path.write_text(json.dumps(own, indent=2) + "\n")
                 argv += ["--zenoh-config", str(own_path)]
-            if options.agents_per_process > 1 and own is None and robot_id not in alone:
-                place = spread.placement(robot_id) if spread is not None else ("a", None)
-                hosted.setdefault(place, []).append((robot_id, config_path))
+            if robot_id in hosted:
+                config_paths[robot_id] = config_path
                 continue
             if lockstep:
                 argv.append("--sim-time")
@@ -347,7 +353,7 @@ def run_distributed(
                 agent_argv = spread.wrap(robot_id, agent_argv)
             agents.append((robot_id, children.start(robot_id, agent_argv)))
         agents += _start_hosts(
-            children, hosted, options, out_dir, [*zenoh_args[2:]], lockstep, spread
+            children, groups, config_paths, options, out_dir, [*zenoh_args[2:]], lockstep, spread
         )
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
@@ -435,34 +441,52 @@ def run_distributed(
     return summary
 
 
+def agent_groups(
+    ring: Sequence[str], agents_per_process: int, alone: Collection[str], emulated: bool,
+    place_of: Callable[[str], tuple[str, str | None]],
+) -> list[list[str]]:  # fmt: skip
+    """The robots that share agent hosts (`robot-agent host`), a list a process: those of
+    one place (`place_of`: cell and host) in ring order, `agents_per_process` at most to a
+    process. A robot in `alone` (the runner signals its process: a dropout; or on a clock
+    of its own), and every robot on an emulated link (each link a namespace of its own),
+    is in none: it runs in a process of its own."""
+    if agents_per_process <= 1 or emulated:
+        return []
+    by_place: dict[tuple[str, str | None], list[str]] = {}
+    for robot_id in ring:
+        if robot_id not in alone:
+            by_place.setdefault(place_of(robot_id), []).append(robot_id)
+    return [
+        robots[first : first + agents_per_process]
+        for robots in by_place.values()
+        for first in range(0, len(robots), agents_per_process)
+    ]
+
+
 def _start_hosts(
-    children: ChildGroup, hosted: dict[tuple[str, str | None], list[tuple[str, Path]]],
+    children: ChildGroup, groups: list[list[str]], config_paths: dict[str, Path],
     options: DistributedOptions, out_dir: Path, zenoh_args: list[str], lockstep: bool,
     spread: SpreadHosts | None,
 ) -> list[tuple[str, Child]]:  # fmt: skip
-    """The agent hosts (`robot-agent host`): the robots of each place (cell and host), in
-    ring order, `agents_per_process` to a process; each robot dials the router its own
+    """The agent hosts, one a group (`agent_groups`); each robot dials the router its own
     file names. Returns (robot id, its host) in the order started."""
     started: list[tuple[str, Child]] = []
-    size = options.agents_per_process
-    for robots in hosted.values():
-        for first in range(0, len(robots), size):
-            group = robots[first : first + size]
-            argv = ["host", *zenoh_args]
-            for _, config_path in group:
-                argv += ["--config", str(config_path)]
-            if lockstep:
-                argv.append("--sim-time")
-            if options.agent_stats:
-                argv += ["--stats-dir", str(out_dir)]
-            if options.agent_profile:
-                argv += ["--profile-dir", str(out_dir)]
-            host_argv = command("robot_agent.cli", *argv)
-            if spread is not None:
-                host_argv = spread.wrap(group[0][0], host_argv)
-            name = f"agents-{group[0][0]}-{group[-1][0]}" if len(group) > 1 else group[0][0]
-            child = children.start(name, host_argv)
-            started += [(robot_id, child) for robot_id, _ in group]
+    for group in groups:
+        argv = ["host", *zenoh_args]
+        for robot_id in group:
+            argv += ["--config", str(config_paths[robot_id])]
+        if lockstep:
+            argv.append("--sim-time")
+        if options.agent_stats:
+            argv += ["--stats-dir", str(out_dir)]
+        if options.agent_profile:
+            argv += ["--profile-dir", str(out_dir)]
+        host_argv = command("robot_agent.cli", *argv)
+        if spread is not None:
+            host_argv = spread.wrap(group[0], host_argv)
+        name = f"agents-{group[0]}-{group[-1]}" if len(group) > 1 else group[0]
+        child = children.start(name, host_argv)
+        started += [(robot_id, child) for robot_id in group]
     return started
 
 
