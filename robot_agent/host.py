@@ -92,15 +92,16 @@ def run(args: argparse.Namespace) -> int:
     stop = stop_on_signals()
     failures: dict[str, str] = {}
     lock = threading.Lock()
-    waiting = [len(configs)]  # agents not connected yet
+    not_connected = len(configs)
 
     def connected() -> None:
         """Once every agent is connected (the last one calls it), the startup objects
         are kept out of later collections, once for the process: a freeze moves every
         object alive into the permanent generation, the other agents' too."""
+        nonlocal not_connected
         with lock:
-            waiting[0] -= 1
-            last = waiting[0] == 0
+            not_connected -= 1
+            last = not_connected == 0
         if last:
             freeze_startup_objects()
 

@@ -280,7 +280,9 @@ def run_distributed(
             ).wait_for_endpoints(START_TIMEOUT_S)
             print(f"router of cell b: {' '.join(by_cell['b'])}", flush=True)
         spread_summary = None if spread is None else spread.summary()
-        zenoh_args = ["--connect", router, "--fleet-id", options.fleet_id, *secure_args]
+        # every process's fleet and security flags; the router to dial with them
+        fleet_args = ["--fleet-id", options.fleet_id, *secure_args]
+        zenoh_args = ["--connect", router, *fleet_args]
         own_session = profile_config(options.profile, [router], certs, "ground")
         # Recorder, ground station and agents start together (each waits for the router,
         # and asks for the mission as well as listening for it); the clock waits for them.
@@ -306,7 +308,6 @@ def run_distributed(
             place_of=spread.placement if spread is not None else lambda robot_id: ("a", None),
         )  # fmt: skip
         hosted = {robot_id for group in groups for robot_id in group}
-        config_paths: dict[str, Path] = {}
         agents: list[tuple[str, Child]] = []  # (robot id, the process that runs it)
         for k, robot_id in enumerate(ring):
             pose = mission.initial_poses[robot_id] if mission.initial_poses else (0.0, 0.0, 0.0)
@@ -316,7 +317,7 @@ def run_distributed(
                 backend, options.seed * 1000 + k + 1, pose, record,
                 () if backend in _C_FIRMWARE_SCHEMES else options.firmware_options,
             )  # fmt: skip
-            config_path = out_dir / f"{robot_id}.toml"
+            config_path = _robot_config_path(out_dir, robot_id)
             # over its emulated link, the router's endpoints on that link
             robot_routers = [router] if links is None else links.endpoints(robot_id, by_cell)
             if spread is not None:
@@ -326,8 +327,7 @@ def run_distributed(
                 zenoh_profile="local" if links is None else "wlan",
             ))  # fmt: skip
             argv = [*(a for e in robot_routers for a in ("--connect", e)),
-                    "--config", str(config_path), "--fleet-id", options.fleet_id,
-                    *secure_args]  # fmt: skip
+                    "--config", str(config_path), *fleet_args]  # fmt: skip
             own = None if links is None else links.client_config(
                 robot_routers, None if quic_certs is None else quic_certs / "ca.pem"
             )  # fmt: skip
@@ -335,8 +335,7 @@ def run_distributed(
                 own_path = out_dir / f"{robot_id}-zenoh.json5"
                 own_path.write_text(json.dumps(own, indent=2) + "\n")
                 argv += ["--zenoh-config", str(own_path)]
-            if robot_id in hosted:
-                config_paths[robot_id] = config_path
+            if robot_id in hosted:  # started below, with the others of its host
                 continue
             if lockstep:
                 argv.append("--sim-time")
@@ -352,9 +351,7 @@ def run_distributed(
             if spread is not None:
                 agent_argv = spread.wrap(robot_id, agent_argv)
             agents.append((robot_id, children.start(robot_id, agent_argv)))
-        agents += _start_hosts(
-            children, groups, config_paths, options, out_dir, [*zenoh_args[2:]], lockstep, spread
-        )
+        agents += _start_hosts(children, groups, options, out_dir, fleet_args, lockstep, spread)
         # the recorder must hear tick 0: the clock starts once it listens (and then waits
         # for the agents' and the ground station's tokens by itself)
         recorder.wait_for_line("recording: ", START_TIMEOUT_S)
@@ -441,6 +438,11 @@ def run_distributed(
     return summary
 
 
+def _robot_config_path(out_dir: Path, robot_id: str) -> Path:
+    """Where a run writes a robot's configuration file."""
+    return out_dir / f"{robot_id}.toml"
+
+
 def agent_groups(
     ring: Sequence[str], agents_per_process: int, alone: Collection[str], emulated: bool,
     place_of: Callable[[str], tuple[str, str | None]],
@@ -464,17 +466,16 @@ def agent_groups(
 
 
 def _start_hosts(
-    children: ChildGroup, groups: list[list[str]], config_paths: dict[str, Path],
-    options: DistributedOptions, out_dir: Path, zenoh_args: list[str], lockstep: bool,
-    spread: SpreadHosts | None,
+    children: ChildGroup, groups: list[list[str]], options: DistributedOptions,
+    out_dir: Path, fleet_args: list[str], lockstep: bool, spread: SpreadHosts | None,
 ) -> list[tuple[str, Child]]:  # fmt: skip
     """The agent hosts, one a group (`agent_groups`); each robot dials the router its own
-    file names. Returns (robot id, its host) in the order started."""
+    file names (no --connect for all). Returns (robot id, its host) in the order started."""
     started: list[tuple[str, Child]] = []
     for group in groups:
-        argv = ["host", *zenoh_args]
+        argv = ["host", *fleet_args]
         for robot_id in group:
-            argv += ["--config", str(config_paths[robot_id])]
+            argv += ["--config", str(_robot_config_path(out_dir, robot_id))]
         if lockstep:
             argv.append("--sim-time")
         if options.agent_stats:
