@@ -658,19 +658,19 @@ class RobotAgent:
 
     def _missing_inputs(self, tick: SimClock, roster_tick: bool) -> Iterator[str]:
         """What of tick k − 1 is not in yet: the pose fix, the ground station's target (and
-        roster), the states of the robots heard at full rate (all, without a roster)."""
+        roster), the states of the robots heard at full rate (all, without a roster).
+        Scoped, only those robots are looked up: the clock names every robot that
+        reported, and a look at each of fifty, every poll of every tick, was most of it."""
         previous = tick.tick - 1
         fix_s = tick.pose_fix_stamp_s
         if fix_s is not None and self._last_fix_stamp_s < fix_s:
             yield "pose fix"
-        for participant in tick.reported:
-            if participant == self.robot_id:
-                continue
-            if participant == "ground":
-                target = self.targets[-1] if self.targets else None
-                if target is None or target.sim_tick is None or target.sim_tick < previous:
-                    yield "target"
-                    continue
+        reported = tick.reported
+        if "ground" in reported:
+            target = self.targets[-1] if self.targets else None
+            if target is None or target.sim_tick is None or target.sim_tick < previous:
+                yield "target"
+            else:
                 # the roster of that tick, from the station that sent the target: one
                 # that joined mid-run sends its first at a later roster tick
                 roster = self.rosters[-1] if self.rosters else None
@@ -680,11 +680,15 @@ class RobotAgent:
                         and (roster.sim_tick or 0) < previous)
                 ):  # fmt: skip
                     yield "roster"
-                continue
-            if self.scoped:
-                heard = self.full_rate.get(participant)
-                if heard is None or heard[1] > previous:
-                    continue  # not heard at full rate, or not yet for sure
+        if self.scoped:
+            # heard at full rate since before that tick (not yet for sure: not waited for)
+            awaited = sorted(
+                robot_id for robot_id, (_queue, since_tick) in self.full_rate.items()
+                if since_tick <= previous and robot_id in reported
+            )  # fmt: skip
+        else:
+            awaited = [r for r in reported if r not in ("ground", self.robot_id)]
+        for participant in awaited:
             history = self.neighbours.get(participant)
             state = history[-1] if history else None
             if state is None or state.sim_tick is None or state.sim_tick < previous:

@@ -76,6 +76,16 @@ class TickResult:
     target_age_s: float | None
 
 
+# who is alive (ring order), the formation they fly, and whom this robot follows in it
+_Judgement = tuple[frozenset[str], FormationSpec, str | None]
+
+
+def _same_inputs(last: tuple[object, ...], now: tuple[object, ...]) -> bool:
+    """The same mission context, roster mapping (the very object: the agent makes one a
+    roster and never changes it) and stamp, and equal liveliness tokens."""
+    return last[0] is now[0] and last[1] is now[1] and last[2] == now[2] and last[3] == now[3]
+
+
 def _finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -96,6 +106,8 @@ class AgentCore:
         self.mission: Mission | None = None  # the latest mission, even one without this robot
         self.told: FleetState = "idle"  # what the fleet told this robot to do
         self.estop_latched = False
+        # the last judgement by a roster, and what it was made from (see `tick`)
+        self._judged: tuple[tuple[object, ...], _Judgement] | None = None
 
     # --- what the fleet says ----------------------------------------------------------------
     def set_mission(self, mission: Mission) -> None:
@@ -124,6 +136,22 @@ class AgentCore:
         elif not self.estop_latched:
             self.told = "running" if command.action == "start" else "stopped"
         return True
+
+    def _judge(
+        self, ctx: MissionContext, judged: Mapping[str, RobotState | RosterEntry],
+        judged_at_s: float | None, present: frozenset[str] | None,
+    ) -> _Judgement:  # fmt: skip
+        """The ring members alive by this news as of `judged_at_s` (None: no roster yet,
+        nobody known alive), the formation they fly and whom this robot follows in it."""
+        timeout_s = ctx.mission.state_timeout_s
+        fresh = frozenset(
+            robot_id for robot_id, news in judged.items()
+            if judged_at_s is not None and abs(judged_at_s - news.stamp_s) <= timeout_s
+            and (present is None or robot_id in present)
+        )  # fmt: skip
+        alive = [r == self.robot_id or r in fresh for r in ctx.mission.ring]
+        ring_spec, front_id = ctx.ring_for(alive)
+        return fresh, ring_spec, front_id
 
     # --- one tick ----------------------------------------------------------------------------
     def tick(
@@ -173,7 +201,7 @@ class AgentCore:
         ctx = self.context
         ring_spec: FormationSpec | None = None
         front_id = None
-        fresh: set[str] = set()
+        fresh: set[str] | frozenset[str] = frozenset()
         # the newest known of each other robot: its full-rate state, or its roster entry
         heard: dict[str, RobotState | RosterEntry] = dict(roster or {})
         other_agents: list[RobotState | RosterEntry] = []  # a duplicate id's other robot
@@ -186,17 +214,19 @@ class AgentCore:
             elif entry.session_id != state.session_id:
                 other_agents.append(state)
         if ctx is not None:
-            timeout_s = ctx.mission.state_timeout_s
-            judged = neighbours if roster is None else roster
-            judged_at_s = now_s if roster is None else roster_stamp_s
-            if judged_at_s is not None:  # (no roster yet: nobody known alive)
-                for robot_id, news in judged.items():
-                    if abs(judged_at_s - news.stamp_s) <= timeout_s and (
-                        present is None or robot_id in present
-                    ):
-                        fresh.add(robot_id)
-            alive = [r == self.robot_id or r in fresh for r in ctx.mission.ring]
-            ring_spec, front_id = ctx.ring_for(alive)
+            if roster is None:
+                fresh, ring_spec, front_id = self._judge(ctx, neighbours, now_s, present)
+            else:
+                # by a roster the judgement changes with the roster (and the tokens)
+                # alone: made once a roster, not once a tick over all its entries
+                inputs = (ctx, roster, roster_stamp_s, present)
+                last = self._judged
+                if last is None or not _same_inputs(last[0], inputs):
+                    last = self._judged = (
+                        inputs,
+                        self._judge(ctx, roster, roster_stamp_s, present),
+                    )
+                fresh, ring_spec, front_id = last[1]
         x_m, y_m, theta_rad = pose
         bias_d = ctx.gains.bias_m if ctx else 0.0
         bias = (math.nan, math.nan)

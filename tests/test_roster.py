@@ -172,6 +172,31 @@ def test_an_entry_is_judged_as_of_its_roster_and_a_stale_roster_means_waiting():
     assert none_yet.mode == "waiting" and none_yet.reason == "no roster yet"
 
 
+class CountedEntries(dict):
+    """A roster's entries that count how often a tick read them all."""
+
+    reads = 0
+
+    def items(self):
+        self.reads += 1
+        return super().items()
+
+
+def test_who_is_alive_is_judged_once_a_roster_and_again_when_the_tokens_change():
+    core = running_core("r2")
+    entries = CountedEntries(entries_of(state("r1", 1009.95, bias=(3.6, -2.9))))
+    first = core_tick(core, {}, entries)
+    # the same roster, ticks later (the robot moved on): the judgement of the roster stands
+    later = core_tick(core, {}, entries, now_s=1010.04)
+    assert first.front_id == later.front_id == "r1"
+    assert entries.reads == 1
+    # the tokens changed: judged again, and r1, without one, has left the ring
+    assert core_tick(core, {}, entries, present=frozenset()).front_id != "r1"
+    assert entries.reads == 2
+    # a new roster (another mapping) with r1 listed: judged by it
+    assert core_tick(core, {}, CountedEntries(entries)).front_id == "r1"
+
+
 def test_a_robot_listed_in_the_roster_but_not_heard_at_full_rate_still_repels():
     """Its entry, moved on by its command, stands in until its full-rate state comes."""
     core = running_core("r2")
