@@ -1,11 +1,23 @@
 """`fleet bench scale`'s own arithmetic, on made-up states: the close pairs it counts as
-unheard, its arguments, and how it keeps the best of several runs."""
+unheard, its arguments, how it keeps the best of several runs, and which agents a
+baseline Python runs."""
+
+import argparse
+import sys
 
 import pytest
 
 from fleet.errors import FleetError
 from fleet.messages import RobotState
-from fleet.sim.scale_bench import _best, _sizes, unheard_close_ticks
+from fleet.sim.distributed import DistributedOptions, agent_command
+from fleet.sim.scale_bench import (
+    _best,
+    _sizes,
+    add_arguments,
+    baseline_half,
+    run,
+    unheard_close_ticks,
+)
 
 
 def state(robot_id, tick, x_m, heard):
@@ -53,3 +65,43 @@ def test_the_best_of_several_runs_is_the_least_cost_and_the_most_speed_and_the_w
     assert best["lockstep_realtime_factor"] == 2.5
     assert best["unheard_close_ticks"] == 3 and best["min_separation_m"] == 0.6
     assert best["runs"] == 2
+
+
+def test_a_baseline_python_runs_every_second_agent_and_the_other_half_the_next_run():
+    assert baseline_half(5, 0) == {"r1", "r3", "r5"}
+    assert baseline_half(5, 1) == {"r2", "r4"}
+    assert baseline_half(5, 2) == baseline_half(5, 0)
+    options = DistributedOptions(baseline_python="/other/.venv/bin/python",
+                                 baseline_robots=frozenset({"r1"}))  # fmt: skip
+    assert agent_command("r1", ["--config", "r1.toml"], options) == [
+        "/other/.venv/bin/python", "-P", "-m", "robot_agent.cli", "--config", "r1.toml",
+    ]  # fmt: skip
+    assert agent_command("r2", ["--config", "r2.toml"], options) == [
+        sys.executable, "-m", "robot_agent.cli", "--config", "r2.toml",
+    ]  # fmt: skip
+
+
+def test_the_runs_against_a_baseline_keep_every_ratio_and_their_median():
+    one = {"cpu_ms_per_agent_tick": 1.2, "tick_p50_ms": 0.8, "tick_p99_ms": 1.5,
+           "router_cpu_percent": 10.0, "agent_rss_mb": 50.0, "lockstep_realtime_factor": 2.0,
+           "unheard_close_ticks": 0, "min_separation_m": 0.7, "min_true_separation_m": 0.5,
+           "baseline_cpu_ms_per_agent_tick": 1.25, "cpu_ratios_to_baseline": [0.96],
+           "cpu_ratio_to_baseline": 0.96}  # fmt: skip
+    two = dict(one, baseline_cpu_ms_per_agent_tick=1.1, cpu_ratios_to_baseline=[0.99])
+    three = dict(one, cpu_ratios_to_baseline=[0.97])
+    best = _best([one, two, three])
+    assert best["cpu_ratios_to_baseline"] == [0.96, 0.99, 0.97]
+    assert best["cpu_ratio_to_baseline"] == 0.97 and best["baseline_cpu_ms_per_agent_tick"] == 1.1
+    assert one["cpu_ratios_to_baseline"] == [0.96]  # the runs' own figures stay theirs
+
+
+def test_a_baseline_python_that_is_not_there_is_refused_before_any_fleet_starts(tmp_path):
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--json", action="store_true")
+    add_arguments(parser)
+    missing = str(tmp_path / "no-python")
+    with pytest.raises(FleetError, match="no such Python"):
+        run(parser.parse_args(["--sizes", "5", "--baseline-python", missing]))
+    with pytest.raises(FleetError, match="one process per robot"):
+        run(parser.parse_args(["--sizes", "5", "--baseline-python", sys.executable,
+                               "--agents-per-process", "5"]))  # fmt: skip

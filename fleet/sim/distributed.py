@@ -101,6 +101,10 @@ class DistributedOptions:
     # session and loop; a robot with a dropout or a clock offset, or on an emulated link,
     # runs alone. 1: one process per robot, as on real robots
     agents_per_process: int = 1
+    # these robots' agents run under another Python (another checkout's environment, so
+    # its build of the agent): a benchmark's baseline, in the same fleet at the same time
+    baseline_python: str | None = None
+    baseline_robots: frozenset[str] = frozenset()
 
     @property
     def spread(self) -> bool:
@@ -203,6 +207,9 @@ def run_distributed(
         raise FleetError(
             f"--agents-per-process must be 1 or more, not {options.agents_per_process}"
         )
+    if options.baseline_robots and (options.baseline_python is None
+                                    or options.agents_per_process > 1):  # fmt: skip
+        raise FleetError("baseline robots need a baseline Python, one process per robot")
     if options.estop_rounds < 0:
         raise FleetError(f"--estop-rounds must be 0 or more, not {options.estop_rounds}")
     if options.estop_rounds and options.lockstep:
@@ -345,7 +352,7 @@ def run_distributed(
                 argv += ["--profile-out", str(out_dir / f"{robot_id}.prof")]
             if robot_id in clock_offsets:
                 argv += ["--sim-clock-offset-s", repr(clock_offsets[robot_id])]
-            agent_argv = command("robot_agent.cli", *argv)
+            agent_argv = agent_command(robot_id, argv, options)
             if links is not None:
                 agent_argv = links.wrap(robot_id, agent_argv)
             if spread is not None:
@@ -429,6 +436,7 @@ def run_distributed(
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s
     summary["router_cpu_s"] = router_cpu_s
+    summary["baseline_robots"] = sorted(options.baseline_robots)
     summary["inprocess_settle_time_s"] = _inprocess_settle_time(scenario)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if options.plot:
@@ -441,6 +449,16 @@ def run_distributed(
 def _robot_config_path(out_dir: Path, robot_id: str) -> Path:
     """Where a run writes a robot's configuration file."""
     return out_dir / f"{robot_id}.toml"
+
+
+def agent_command(robot_id: str, argv: list[str], options: DistributedOptions) -> list[str]:
+    """The command of one robot's agent process: this Python's `robot-agent`, or the
+    baseline Python's for a baseline robot (`-P`: the modules of that Python's
+    environment, never this checkout's from the working directory)."""
+    agent_argv = command("robot_agent.cli", *argv)
+    if robot_id in options.baseline_robots and options.baseline_python is not None:
+        return [options.baseline_python, "-P", *agent_argv[1:]]
+    return agent_argv
 
 
 def agent_groups(

@@ -29,6 +29,13 @@ object of `fleets`:
 baseline. `--hosts N --routers 2` spreads each fleet's agents over N network namespaces
 and two meshed routers (`fleet.sim.spread_hosts`); `router_cpu_percent` is then both
 routers' together. `--repeats N` keeps each figure's best of N runs (the machine is shared).
+`--baseline-python PY` runs every second agent in ring order (the other half in the next
+repeat, so each robot's place in the ring falls to both) under another Python: another
+checkout's environment (`OTHER/.venv/bin/python`), so the build this one would replace
+runs in the same fleet at the same time, under the same load. `cpu_ms_per_agent_tick` is
+then this build's agents' alone, `baseline_cpu_ms_per_agent_tick` the others', and
+`cpu_ratios_to_baseline` each run's ratio of the two (`cpu_ratio_to_baseline` their
+median): on a shared machine a far steadier comparison than runs one after another.
 `--profile` profiles every agent's loop (cProfile: it runs slower, so its figures are
 not the others') and prints, per fleet, where the loops' time went, every agent's
 profile merged.
@@ -39,6 +46,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import statistics
 import sys
 import tempfile
 from pathlib import Path
@@ -80,6 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--agents-per-process", type=int, default=1, metavar="N",
         help="up to N agents in one process (`robot-agent host`; default 1: one per robot)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--baseline-python", metavar="PY",
+        help="every second agent runs under this Python (another checkout's .venv/bin/python)",
     )  # fmt: skip
     parser.add_argument("--keep", type=Path, metavar="DIR", help="keep the runs' files here")
     parser.add_argument(
@@ -160,22 +172,34 @@ def _closest_m(points: Any) -> float:
     return float(gaps.min())
 
 
+def baseline_half(robots: int, run_index: int) -> frozenset[str]:
+    """The robots a run's baseline Python runs: every second in ring order, from the
+    first in even runs and from the second in odd ones."""
+    from fleet.scenario import ring_ids
+
+    return frozenset(r for i, r in enumerate(ring_ids(robots)) if i % 2 == run_index % 2)
+
+
 def measure(
     robots: int, duration_s: float, roster: bool, out_dir: Path, profile: bool = False,
     hosts: int = 0, routers: int = 1, agents_per_process: int = 1,
+    baseline_python: str | None = None, run_index: int = 0,
 ) -> dict[str, Any]:  # fmt: skip
     """One lockstep fleet of `robots` (spread over `hosts` and `routers`, up to
-    `agents_per_process` agents in a process); its figures."""
+    `agents_per_process` agents in a process; with `baseline_python`, every second agent
+    under it, which half by `run_index`); its figures."""
     import contextlib
     import io
 
     from fleet.sim.distributed import DistributedOptions, run_distributed
 
     scenario = scenario_of(robots, duration_s)
+    baseline = baseline_half(robots, run_index) if baseline_python else frozenset()
     options = DistributedOptions(
         speedup=None, fleet_id="scale", plot=False, roster=roster, agent_stats=True,
         agent_profile=profile, hosts=min(hosts, robots), routers=routers,
-        agents_per_process=agents_per_process,
+        agents_per_process=agents_per_process, baseline_python=baseline_python,
+        baseline_robots=baseline,
     )  # fmt: skip
     with contextlib.redirect_stdout(io.StringIO()):  # it names its router on stdout
         summary = run_distributed(scenario, out_dir, options)
@@ -194,12 +218,18 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     summary = json.loads((out_dir / "summary.json").read_text())
     mission = json.loads((out_dir / "mission.json").read_text())
     loop_hz = float(mission["loop_hz"])
-    stats = [json.loads(p.read_text()) for p in sorted(out_dir.glob("*.stats.json"))]
+    by_robot = {
+        p.name.removesuffix(".stats.json"): json.loads(p.read_text())
+        for p in sorted(out_dir.glob("*.stats.json"))
+    }  # fmt: skip
+    stats = list(by_robot.values())
     if len(stats) != robots or any(s.get("loop") is None for s in stats):
         raise FleetError(f"not every agent wrote its figures; see {out_dir / 'logs'}")
     ticks = sum(int(s["ticks"]) for s in stats)
     if ticks == 0:
         raise FleetError(f"no agent ticked; see {out_dir / 'logs'}")
+    baseline = set(summary.get("baseline_robots", []))
+    subject_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r not in baseline])
     tick_cpu_ms = [v for s in stats for v in s["tick_cpu_ms"]]
     sim_s = [int(s["ticks"]) / loop_hz for s in stats]
     rx = [s["loop"]["rx_messages"] / t for s, t in zip(stats, sim_s, strict=True) if t > 0]
@@ -212,13 +242,13 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     )
     true_closest_m = closest_truths_m([r.message for r in recorded.get("SimTruth", [])])
     spread = summary.get("spread") or {}
-    return {
+    out: dict[str, Any] = {
         "robots": robots,
         "roster": roster,
         "hosts": spread.get("hosts", 0),
         "routers": spread.get("routers", 1),
         "agents_per_process": max(int(s.get("process_agents", 1)) for s in stats),
-        "cpu_ms_per_agent_tick": sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3,
+        "cpu_ms_per_agent_tick": subject_ms,
         "tick_p50_ms": nearest_rank(tick_cpu_ms, 0.5),
         "tick_p99_ms": nearest_rank(tick_cpu_ms, 0.99),
         "rx_msgs_per_s_per_robot": sum(rx) / len(rx),
@@ -232,10 +262,26 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         "unheard_close_ticks": unheard,
         "ticks": ticks,
     }
+    if baseline:
+        baseline_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r in baseline])
+        out["baseline_cpu_ms_per_agent_tick"] = baseline_ms
+        out["cpu_ratios_to_baseline"] = [subject_ms / baseline_ms]
+        out["cpu_ratio_to_baseline"] = subject_ms / baseline_ms
+    return out
+
+
+def _cpu_ms_per_tick(stats: list[dict[str, Any]]) -> float:
+    """These agents' whole-process CPU time over their ticks (ms)."""
+    ticks = sum(int(s["ticks"]) for s in stats)
+    if ticks == 0:
+        raise FleetError("an agent group that never ticked")
+    return sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3
 
 
 def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:
     best = dict(runs[0])
+    if "cpu_ratios_to_baseline" in best:
+        best["cpu_ratios_to_baseline"] = list(best["cpu_ratios_to_baseline"])
     for run in runs[1:]:
         for key in LOWER_IS_BETTER:
             best[key] = min(best[key], run[key])
@@ -245,6 +291,13 @@ def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:
         best["unheard_close_ticks"] = max(best["unheard_close_ticks"], run["unheard_close_ticks"])
         for key in ("min_separation_m", "min_true_separation_m"):
             best[key] = min(best[key], run[key])
+        if "baseline_cpu_ms_per_agent_tick" in run:
+            best["baseline_cpu_ms_per_agent_tick"] = min(
+                best["baseline_cpu_ms_per_agent_tick"], run["baseline_cpu_ms_per_agent_tick"]
+            )
+            best["cpu_ratios_to_baseline"] += run["cpu_ratios_to_baseline"]
+    if "cpu_ratios_to_baseline" in best:
+        best["cpu_ratio_to_baseline"] = statistics.median(best["cpu_ratios_to_baseline"])
     best["runs"] = len(runs)
     return best
 
@@ -255,6 +308,12 @@ def run(args: argparse.Namespace) -> int:
         raise FleetError(f"--repeats must be 1 or more, not {args.repeats}")
     if not args.duration_s > 2.0:
         raise FleetError(f"--duration-s must be more than 2 s, not {args.duration_s:g}")
+    if args.baseline_python is not None:
+        if not Path(args.baseline_python).is_file():
+            raise FleetError(f"--baseline-python {args.baseline_python}: no such Python")
+        if args.agents_per_process > 1:
+            raise FleetError("--baseline-python runs one process per robot: not with "
+                             "--agents-per-process")  # fmt: skip
     from fleet.sim.spread_hosts import MAX_HOSTS
 
     if not 0 <= args.hosts <= MAX_HOSTS:  # a fleet smaller than that: one robot a host
@@ -272,6 +331,7 @@ def run(args: argparse.Namespace) -> int:
                 figures_of_run = measure(
                     robots, args.duration_s, not args.no_roster, out_dir, args.profile,
                     args.hosts, args.routers, args.agents_per_process,
+                    args.baseline_python, k,
                 )  # fmt: skip
                 runs.append(figures_of_run)
                 if args.profile:
@@ -297,11 +357,16 @@ def _print_table(fleets: list[dict[str, Any]]) -> None:
         ("min_true_separation_m", "true closest m", "{:.2f}"),
         ("unheard_close_ticks", "unheard", "{:d}"),
     )  # fmt: skip
+    if any("cpu_ratio_to_baseline" in fleet for fleet in fleets):
+        columns += (
+            ("baseline_cpu_ms_per_agent_tick", "baseline ms/tick", "{:.2f}"),
+            ("cpu_ratio_to_baseline", "× baseline (median)", "{:.3f}"),
+        )  # fmt: skip
     print(" | ".join(title for _key, title, _fmt in columns))
     for fleet in fleets:
         cells = []
         for key, _title, fmt in columns:
-            value = fleet[key]
+            value = fleet.get(key)
             if key == "bytes_per_s_per_robot":
                 value = value / 1e3
             cells.append("—" if value is None else fmt.format(value))
