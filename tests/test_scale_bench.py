@@ -76,22 +76,28 @@ def test_a_baseline_python_runs_every_second_agent_and_the_other_half_the_next_r
     assert agent_command("r1", ["--config", "r1.toml"], options) == [
         "/other/.venv/bin/python", "-P", "-m", "robot_agent.cli", "--config", "r1.toml",
     ]  # fmt: skip
+    # beside a baseline this build's agents run the same way, -P too
     assert agent_command("r2", ["--config", "r2.toml"], options) == [
+        sys.executable, "-P", "-m", "robot_agent.cli", "--config", "r2.toml",
+    ]  # fmt: skip
+    assert agent_command("r2", ["--config", "r2.toml"], DistributedOptions()) == [
         sys.executable, "-m", "robot_agent.cli", "--config", "r2.toml",
     ]  # fmt: skip
 
 
-def test_the_runs_against_a_baseline_keep_every_ratio_and_their_median():
+def test_the_runs_against_a_baseline_keep_every_ratio_and_their_geometric_mean():
     one = {"cpu_ms_per_agent_tick": 1.2, "tick_p50_ms": 0.8, "tick_p99_ms": 1.5,
            "router_cpu_percent": 10.0, "agent_rss_mb": 50.0, "lockstep_realtime_factor": 2.0,
            "unheard_close_ticks": 0, "min_separation_m": 0.7, "min_true_separation_m": 0.5,
            "baseline_cpu_ms_per_agent_tick": 1.25, "cpu_ratios_to_baseline": [0.96],
            "cpu_ratio_to_baseline": 0.96}  # fmt: skip
-    two = dict(one, baseline_cpu_ms_per_agent_tick=1.1, cpu_ratios_to_baseline=[0.99])
-    three = dict(one, cpu_ratios_to_baseline=[0.97])
-    best = _best([one, two, three])
-    assert best["cpu_ratios_to_baseline"] == [0.96, 0.99, 0.97]
-    assert best["cpu_ratio_to_baseline"] == 0.97 and best["baseline_cpu_ms_per_agent_tick"] == 1.1
+    # a half of the ring that costs 4 % more, on either build in turn: the geometric
+    # mean of the two runs cancels it
+    two = dict(one, baseline_cpu_ms_per_agent_tick=1.1, cpu_ratios_to_baseline=[0.96 / 1.04**2])
+    best = _best([one, two])
+    assert best["cpu_ratios_to_baseline"] == [0.96, 0.96 / 1.04**2]
+    assert best["cpu_ratio_to_baseline"] == pytest.approx(0.96 / 1.04)
+    assert best["baseline_cpu_ms_per_agent_tick"] == 1.1
     assert one["cpu_ratios_to_baseline"] == [0.96]  # the runs' own figures stay theirs
 
 

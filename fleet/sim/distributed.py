@@ -453,12 +453,14 @@ def _robot_config_path(out_dir: Path, robot_id: str) -> Path:
 
 def agent_command(robot_id: str, argv: list[str], options: DistributedOptions) -> list[str]:
     """The command of one robot's agent process: this Python's `robot-agent`, or the
-    baseline Python's for a baseline robot (`-P`: the modules of that Python's
-    environment, never this checkout's from the working directory)."""
+    baseline Python's for a baseline robot. Beside a baseline every agent runs with
+    `-P` (the modules of its Python's environment, never a checkout's from the working
+    directory), so the two halves differ in their builds alone."""
     agent_argv = command("robot_agent.cli", *argv)
-    if robot_id in options.baseline_robots and options.baseline_python is not None:
-        return [options.baseline_python, "-P", *agent_argv[1:]]
-    return agent_argv
+    if options.baseline_python is None:
+        return agent_argv
+    python = options.baseline_python if robot_id in options.baseline_robots else agent_argv[0]
+    return [python, "-P", *agent_argv[1:]]
 
 
 def agent_groups(

@@ -34,8 +34,11 @@ repeat, so each robot's place in the ring falls to both) under another Python: a
 checkout's environment (`OTHER/.venv/bin/python`), so the build this one would replace
 runs in the same fleet at the same time, under the same load. `cpu_ms_per_agent_tick` is
 then this build's agents' alone, `baseline_cpu_ms_per_agent_tick` the others', and
-`cpu_ratios_to_baseline` each run's ratio of the two (`cpu_ratio_to_baseline` their
-median): on a shared machine a far steadier comparison than runs one after another.
+`cpu_ratios_to_baseline` each run's ratio of the two. The two halves of the ring do not
+cost the same (their places differ), so `cpu_ratio_to_baseline` is the ratios'
+geometric mean, which cancels that over an even number of runs: give `--repeats` an
+even number. Every agent then runs with `python -P`, so the halves differ in their
+builds alone. On a shared machine a far steadier comparison than runs one after another.
 `--profile` profiles every agent's loop (cProfile: it runs slower, so its figures are
 not the others') and prints, per fleet, where the loops' time went, every agent's
 profile merged.
@@ -297,7 +300,7 @@ def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:
             )
             best["cpu_ratios_to_baseline"] += run["cpu_ratios_to_baseline"]
     if "cpu_ratios_to_baseline" in best:
-        best["cpu_ratio_to_baseline"] = statistics.median(best["cpu_ratios_to_baseline"])
+        best["cpu_ratio_to_baseline"] = statistics.geometric_mean(best["cpu_ratios_to_baseline"])
     best["runs"] = len(runs)
     return best
 
@@ -360,7 +363,7 @@ def _print_table(fleets: list[dict[str, Any]]) -> None:
     if any("cpu_ratio_to_baseline" in fleet for fleet in fleets):
         columns += (
             ("baseline_cpu_ms_per_agent_tick", "baseline ms/tick", "{:.2f}"),
-            ("cpu_ratio_to_baseline", "× baseline (median)", "{:.3f}"),
+            ("cpu_ratio_to_baseline", "× baseline", "{:.3f}"),
         )  # fmt: skip
     print(" | ".join(title for _key, title, _fmt in columns))
     for fleet in fleets:
