@@ -223,7 +223,8 @@ START_CHECK_LISTEN_S = 0.3
 LOCKSTEP_INPUT_WAIT_S = 2.0
 # An agent whose own state has not come back through the router this long after it
 # connected fails (a certificate of another robot's, a policy that does not list it).
-AGENT_STATE_ECHO_S = 2.0
+# Fifty agents starting at once on two cores took more than 2 s (one in about ten runs).
+AGENT_STATE_ECHO_S = 5.0
 # An agent that finds its robot id's token held waits this long for that agent's state,
 # to say when it was last heard.
 AGENT_OTHER_HEARD_WAIT_S = 0.5

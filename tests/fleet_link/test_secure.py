@@ -10,6 +10,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from tests_fleet_helpers import robot_state
 from waiting import eventually
 
+from fleet import defaults
 from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import RobotState
@@ -321,7 +322,8 @@ def _secure_agent_joins(certs, tmp_path, children, config, url, endpoint) -> Non
     impostor = children.start("r2", command("robot_agent.cli", "--config", str(wrong)))
     assert impostor.process.wait(60.0) == 2
     said = " ".join(impostor.lines)
-    assert "robot r2's own state did not come back through the router within 2 s" in said
+    echo_s = f"{defaults.AGENT_STATE_ECHO_S:g} s"
+    assert f"robot r2's own state did not come back through the router within {echo_s}" in said
     assert str(borrowed / "r2.pem") in said and "made for another robot" in said
     assert "robot-agent r2: connected" not in said
     assert agent.alive()
