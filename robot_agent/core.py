@@ -191,7 +191,10 @@ class AgentCore:
         stands in. A roster older than `roster_max_age_s` (default `state_timeout_s`), or
         none yet, means `waiting`: who is alive is not known. `repel_ids`: the robots
         heard at full rate, which repel wherever they are; of the others only those last
-        known within `near_m` are looked at (the rest are beyond the watch radius).
+        known within `near_m` are looked at (the rest are beyond the watch radius). A
+        roster mapping given is never changed afterwards (the agent makes one a roster):
+        a tick given the same mapping, stamp and tokens as the last goes by the last
+        one's judgement of who is alive.
 
         A ring member is alive when its news is fresher than `state_timeout_s`: its roster
         entry when the roster was made (without a roster: its state, now) and, if
@@ -201,7 +204,7 @@ class AgentCore:
         ctx = self.context
         ring_spec: FormationSpec | None = None
         front_id = None
-        fresh: set[str] | frozenset[str] = frozenset()
+        fresh: frozenset[str] = frozenset()
         # the newest known of each other robot: its full-rate state, or its roster entry
         heard: dict[str, RobotState | RosterEntry] = dict(roster or {})
         other_agents: list[RobotState | RosterEntry] = []  # a duplicate id's other robot

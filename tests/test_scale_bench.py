@@ -107,7 +107,10 @@ def test_a_baseline_python_that_is_not_there_is_refused_before_any_fleet_starts(
     add_arguments(parser)
     missing = str(tmp_path / "no-python")
     with pytest.raises(FleetError, match="no such Python"):
-        run(parser.parse_args(["--sizes", "5", "--baseline-python", missing]))
+        run(parser.parse_args(["--sizes", "5", "--baseline-python", missing, "--repeats", "2"]))
     with pytest.raises(FleetError, match="one process per robot"):
         run(parser.parse_args(["--sizes", "5", "--baseline-python", sys.executable,
-                               "--agents-per-process", "5"]))  # fmt: skip
+                               "--agents-per-process", "5", "--repeats", "2"]))  # fmt: skip
+    # one run (or three) would leave the two halves' own difference in the ratio
+    with pytest.raises(FleetError, match="even --repeats"):
+        run(parser.parse_args(["--sizes", "5", "--baseline-python", sys.executable]))

@@ -436,7 +436,8 @@ def run_distributed(
     summary["process_exit_codes"] = codes
     summary["total_wall_time_s"] = time.monotonic() - wall_start_s
     summary["router_cpu_s"] = router_cpu_s
-    summary["baseline_robots"] = sorted(options.baseline_robots)
+    if options.baseline_robots:  # (fleet bench scale --baseline-python)
+        summary["baseline_robots"] = sorted(options.baseline_robots)
     summary["inprocess_settle_time_s"] = _inprocess_settle_time(scenario)
     (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     if options.plot:

@@ -34,7 +34,9 @@ repeat, so each robot's place in the ring falls to both) under another Python: a
 checkout's environment (`OTHER/.venv/bin/python`), so the build this one would replace
 runs in the same fleet at the same time, under the same load. `cpu_ms_per_agent_tick` is
 then this build's agents' alone, `baseline_cpu_ms_per_agent_tick` the others', and
-`cpu_ratios_to_baseline` each run's ratio of the two. The two halves of the ring do not
+`cpu_ratios_to_baseline` each run's ratio of the two; every other figure stays the whole
+fleet's (and the best runs of the two halves, kept apart, need not be of one run, so
+their quotient is not the ratio). The two halves of the ring do not
 cost the same (their places differ), so `cpu_ratio_to_baseline` is the ratios'
 geometric mean, which cancels that over an even number of runs: give `--repeats` an
 even number. Every agent then runs with `python -P`, so the halves differ in their
@@ -232,7 +234,8 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     if ticks == 0:
         raise FleetError(f"no agent ticked; see {out_dir / 'logs'}")
     baseline = set(summary.get("baseline_robots", []))
-    subject_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r not in baseline])
+    logs = out_dir / "logs"
+    subject_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r not in baseline], logs)
     tick_cpu_ms = [v for s in stats for v in s["tick_cpu_ms"]]
     sim_s = [int(s["ticks"]) / loop_hz for s in stats]
     rx = [s["loop"]["rx_messages"] / t for s, t in zip(stats, sim_s, strict=True) if t > 0]
@@ -266,18 +269,18 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         "ticks": ticks,
     }
     if baseline:
-        baseline_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r in baseline])
+        baseline_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r in baseline], logs)
         out["baseline_cpu_ms_per_agent_tick"] = baseline_ms
         out["cpu_ratios_to_baseline"] = [subject_ms / baseline_ms]
         out["cpu_ratio_to_baseline"] = subject_ms / baseline_ms
     return out
 
 
-def _cpu_ms_per_tick(stats: list[dict[str, Any]]) -> float:
+def _cpu_ms_per_tick(stats: list[dict[str, Any]], logs: Path) -> float:
     """These agents' whole-process CPU time over their ticks (ms)."""
     ticks = sum(int(s["ticks"]) for s in stats)
     if ticks == 0:
-        raise FleetError("an agent group that never ticked")
+        raise FleetError(f"a half of the fleet never ticked; see {logs}")
     return sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3
 
 
@@ -312,6 +315,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.duration_s > 2.0:
         raise FleetError(f"--duration-s must be more than 2 s, not {args.duration_s:g}")
     if args.baseline_python is not None:
+        if args.repeats % 2:
+            raise FleetError(
+                f"--baseline-python needs an even --repeats, not {args.repeats}: each half "
+                "of the ring runs on each build as often, or the halves' own difference "
+                "(about 2 %) stays in the ratio"
+            )
         if not Path(args.baseline_python).is_file():
             raise FleetError(f"--baseline-python {args.baseline_python}: no such Python")
         if args.agents_per_process > 1:
