@@ -15,6 +15,7 @@ from fleet.sim.scale_bench import (
     _sizes,
     add_arguments,
     baseline_half,
+    cpu_figures,
     run,
     unheard_close_ticks,
 )
@@ -114,3 +115,20 @@ def test_a_baseline_python_that_is_not_there_is_refused_before_any_fleet_starts(
     # one run (or three) would leave the two halves' own difference in the ratio
     with pytest.raises(FleetError, match="even --repeats"):
         run(parser.parse_args(["--sizes", "5", "--baseline-python", sys.executable]))
+
+
+def test_against_a_baseline_each_half_has_its_own_cpu_per_tick_and_the_ratio(tmp_path):
+    def agent(cpu_s, ticks):
+        return {"ticks": ticks, "loop": {"cpu_s": cpu_s}}
+
+    by_robot = {"r1": agent(1.0, 500), "r2": agent(1.2, 500), "r3": agent(1.1, 500),
+                "r4": agent(1.6, 500)}  # fmt: skip
+    alone = cpu_figures(by_robot, set(), tmp_path)
+    assert alone == {"cpu_ms_per_agent_tick": pytest.approx(4.9 / 2000 * 1e3)}
+    halves = cpu_figures(by_robot, {"r2", "r4"}, tmp_path)
+    assert halves["cpu_ms_per_agent_tick"] == pytest.approx(2.1 / 1000 * 1e3)
+    assert halves["baseline_cpu_ms_per_agent_tick"] == pytest.approx(2.8 / 1000 * 1e3)
+    assert halves["cpu_ratios_to_baseline"] == [pytest.approx(0.75)]
+    with pytest.raises(FleetError, match="never ticked"):
+        cpu_figures({**by_robot, "r2": agent(0.0, 0), "r4": agent(0.0, 0)}, {"r2", "r4"},
+                    tmp_path)  # fmt: skip

@@ -36,11 +36,11 @@ runs in the same fleet at the same time, under the same load. `cpu_ms_per_agent_
 then this build's agents' alone, `baseline_cpu_ms_per_agent_tick` the others', and
 `cpu_ratios_to_baseline` each run's ratio of the two; every other figure stays the whole
 fleet's (and the best runs of the two halves, kept apart, need not be of one run, so
-their quotient is not the ratio). The two halves of the ring do not
-cost the same (their places differ), so `cpu_ratio_to_baseline` is the ratios'
-geometric mean, which cancels that over an even number of runs: give `--repeats` an
-even number. Every agent then runs with `python -P`, so the halves differ in their
-builds alone. On a shared machine a far steadier comparison than runs one after another.
+their quotient is not the ratio). The two halves of the ring do not cost the same (their
+places differ), so `cpu_ratio_to_baseline` is the ratios' geometric mean, which cancels
+that over an even number of runs (an odd `--repeats` is refused). Every agent then runs
+with `python -P`, so the halves differ in their builds alone. On a shared machine a far
+steadier comparison than runs one after another.
 `--profile` profiles every agent's loop (cProfile: it runs slower, so its figures are
 not the others') and prints, per fleet, where the loops' time went, every agent's
 profile merged.
@@ -233,9 +233,7 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     ticks = sum(int(s["ticks"]) for s in stats)
     if ticks == 0:
         raise FleetError(f"no agent ticked; see {out_dir / 'logs'}")
-    baseline = set(summary.get("baseline_robots", []))
-    logs = out_dir / "logs"
-    subject_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r not in baseline], logs)
+    cpu = cpu_figures(by_robot, set(summary.get("baseline_robots", [])), out_dir / "logs")
     tick_cpu_ms = [v for s in stats for v in s["tick_cpu_ms"]]
     sim_s = [int(s["ticks"]) / loop_hz for s in stats]
     rx = [s["loop"]["rx_messages"] / t for s, t in zip(stats, sim_s, strict=True) if t > 0]
@@ -248,13 +246,12 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
     )
     true_closest_m = closest_truths_m([r.message for r in recorded.get("SimTruth", [])])
     spread = summary.get("spread") or {}
-    out: dict[str, Any] = {
+    return {
         "robots": robots,
         "roster": roster,
         "hosts": spread.get("hosts", 0),
         "routers": spread.get("routers", 1),
         "agents_per_process": max(int(s.get("process_agents", 1)) for s in stats),
-        "cpu_ms_per_agent_tick": subject_ms,
         "tick_p50_ms": nearest_rank(tick_cpu_ms, 0.5),
         "tick_p99_ms": nearest_rank(tick_cpu_ms, 0.99),
         "rx_msgs_per_s_per_robot": sum(rx) / len(rx),
@@ -267,21 +264,32 @@ def figures(out_dir: Path, robots: int, duration_s: float, roster: bool) -> dict
         "min_true_separation_m": true_closest_m,
         "unheard_close_ticks": unheard,
         "ticks": ticks,
+        **cpu,
     }
-    if baseline:
-        baseline_ms = _cpu_ms_per_tick([s for r, s in by_robot.items() if r in baseline], logs)
-        out["baseline_cpu_ms_per_agent_tick"] = baseline_ms
-        out["cpu_ratios_to_baseline"] = [subject_ms / baseline_ms]
-        out["cpu_ratio_to_baseline"] = subject_ms / baseline_ms
-    return out
 
 
-def _cpu_ms_per_tick(stats: list[dict[str, Any]], logs: Path) -> float:
-    """These agents' whole-process CPU time over their ticks (ms)."""
-    ticks = sum(int(s["ticks"]) for s in stats)
-    if ticks == 0:
-        raise FleetError(f"a half of the fleet never ticked; see {logs}")
-    return sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3
+def cpu_figures(
+    by_robot: dict[str, dict[str, Any]], baseline: set[str], logs: Path
+) -> dict[str, Any]:
+    """`cpu_ms_per_agent_tick` of the agents not in `baseline` (each agent's figures by
+    robot id); with a baseline, its half's too and the run's ratio of the two."""
+
+    def ms_per_tick(stats: list[dict[str, Any]]) -> float:
+        ticks = sum(int(s["ticks"]) for s in stats)
+        if ticks == 0:
+            raise FleetError(f"a half of the fleet never ticked; see {logs}")
+        return sum(s["loop"]["cpu_s"] for s in stats) / ticks * 1e3
+
+    subject_ms = ms_per_tick([s for r, s in by_robot.items() if r not in baseline])
+    if not baseline:
+        return {"cpu_ms_per_agent_tick": subject_ms}
+    baseline_ms = ms_per_tick([s for r, s in by_robot.items() if r in baseline])
+    return {
+        "cpu_ms_per_agent_tick": subject_ms,
+        "baseline_cpu_ms_per_agent_tick": baseline_ms,
+        "cpu_ratios_to_baseline": [subject_ms / baseline_ms],
+        "cpu_ratio_to_baseline": subject_ms / baseline_ms,
+    }
 
 
 def _best(runs: list[dict[str, Any]]) -> dict[str, Any]:

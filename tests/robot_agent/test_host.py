@@ -54,3 +54,18 @@ def test_a_robot_id_given_twice_is_refused_before_anything_starts(tmp_path, caps
     path = _config(tmp_path, "r1")
     assert main(["host", "--config", path, "--config", path]) == 2
     assert "robot ids given more than once: r1" in capsys.readouterr().err
+
+
+def test_from_python_3_12_a_host_of_several_agents_refuses_to_profile_them(
+    tmp_path, capsys, monkeypatch
+):
+    """cProfile is built on sys.monitoring from 3.12: one profiler a process."""
+    import sys
+
+    from robot_agent.cli import main
+
+    argv = ["host", "--config", _config(tmp_path, "r1"), "--config", _config(tmp_path, "r2"),
+            "--profile-dir", str(tmp_path / "profiles")]  # fmt: skip
+    monkeypatch.setattr(sys, "version_info", (3, 12, 0, "final", 0))
+    assert main(argv) == 2
+    assert "profile agents one to a process" in capsys.readouterr().err
