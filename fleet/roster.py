@@ -21,6 +21,7 @@ not grow with the fleet (only the roster's size does).
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Iterable, Mapping
 
@@ -127,6 +128,44 @@ def full_rate_ids(
         if math.hypot(other[0] - own_bias[0], other[1] - own_bias[1]) <= limit_m:
             wanted.add(robot_id)
     return wanted
+
+
+class NearIndex:
+    """A roster's entries by their bias points' distance from one point, `origin`: to find
+    the entries that may lie within a radius of a point near it without a look at each
+    of them, tick after tick. By the triangle inequality an entry farther than r + |p −
+    origin| from the origin is farther than r from p, so only the nearer ones are
+    candidates. `rank` is each entry's place in the roster's order."""
+
+    # what a computed distance may be off by: a candidate too many, never one too few
+    MARGIN_M = 1e-9
+
+    def __init__(self, entries: Mapping[str, RosterEntry], origin: tuple[float, float]) -> None:
+        if not all(math.isfinite(c) for c in origin):
+            raise ValueError(f"the origin {origin} is not finite")
+        self.origin = origin
+        self.rank = {robot_id: k for k, robot_id in enumerate(entries)}
+        by_distance: list[tuple[float, str]] = []
+        self._unplaced: list[str] = []  # no bias point known: always a candidate
+        ox, oy = origin
+        for robot_id, entry in entries.items():
+            if entry.bias_x_m is None or entry.bias_y_m is None:
+                self._unplaced.append(robot_id)
+            else:
+                by_distance.append((math.hypot(entry.bias_x_m - ox, entry.bias_y_m - oy), robot_id))
+        by_distance.sort()
+        self._distances_m = [d for d, _ in by_distance]
+        self._ids = [robot_id for _, robot_id in by_distance]
+
+    def candidates(self, point: tuple[float, float], radius_m: float) -> list[str]:
+        """The entries that may lie within `radius_m` of `point` (some may not), and those
+        with no bias point; every entry if the point or the radius is not finite."""
+        shift_m = math.hypot(point[0] - self.origin[0], point[1] - self.origin[1])
+        reach_m = radius_m + shift_m + self.MARGIN_M
+        if not math.isfinite(reach_m):
+            return list(self.rank)
+        count = bisect.bisect_right(self._distances_m, reach_m)
+        return self._unplaced + self._ids[:count]
 
 
 def newest_entries(

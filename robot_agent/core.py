@@ -28,6 +28,7 @@ from fleet.messages import (
     TargetState,
 )
 from fleet.mission import obstacle_arrays
+from fleet.roster import NearIndex
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,8 @@ class AgentCore:
         self.estop_latched = False
         # the last judgement by a roster, and what it was made from (see `tick`)
         self._judged: tuple[tuple[object, ...], _Judgement] | None = None
+        # the last roster mapping's entries by distance (see `_looked_at`)
+        self._near: tuple[Mapping[str, RosterEntry], NearIndex] | None = None
 
     # --- what the fleet says ----------------------------------------------------------------
     def set_mission(self, mission: Mission) -> None:
@@ -152,6 +155,31 @@ class AgentCore:
         alive = [r == self.robot_id or r in fresh for r in ctx.mission.ring]
         ring_spec, front_id = ctx.ring_for(alive)
         return fresh, ring_spec, front_id
+
+    def _looked_at(
+        self, listed: Mapping[str, RosterEntry], newer: Mapping[str, RobotState],
+        bias: tuple[float, float], near_m: float, repel_ids: Collection[str] | None,
+        front_id: str | None,
+    ) -> list[str]:  # fmt: skip
+        """The robots a tick looks at for repulsion, in the order of the roster and then of
+        the full-rate states: every one known; scoped, the roster's entries that may lie
+        within `near_m` (by a `NearIndex` made at a roster's first tick) and the robots
+        heard at full rate or followed, not a look at every entry each tick. The same
+        robots pass the tick's own test either way, in the same order."""
+        if repel_ids is None or not listed or not (math.isfinite(near_m) and _finite(*bias)):
+            return [*listed, *(r for r in newer if r not in listed)]
+        near = self._near
+        if near is None or near[0] is not listed:
+            near = self._near = (listed, NearIndex(listed, bias))
+        index = near[1]
+        looked = set(index.candidates(bias, near_m))
+        looked.update(newer)
+        looked.update(r for r in repel_ids if r in listed)
+        if front_id is not None and front_id in listed:
+            looked.add(front_id)
+        outside = len(index.rank)
+        extra = {r: outside + k for k, r in enumerate(r for r in newer if r not in listed)}
+        return sorted(looked, key=lambda r: index.rank.get(r, extra.get(r, outside)))
 
     # --- one tick ----------------------------------------------------------------------------
     def tick(
@@ -205,15 +233,17 @@ class AgentCore:
         ring_spec: FormationSpec | None = None
         front_id = None
         fresh: frozenset[str] = frozenset()
-        # the newest known of each other robot: its full-rate state, or its roster entry
-        heard: dict[str, RobotState | RosterEntry] = dict(roster or {})
+        # the newest known of each other robot: its full-rate state where that is newer
+        # than its roster entry (`newer`), else the entry
+        listed: Mapping[str, RosterEntry] = roster or {}
+        newer: dict[str, RobotState] = {}
         other_agents: list[RobotState | RosterEntry] = []  # a duplicate id's other robot
         for robot_id, state in neighbours.items():
-            entry = heard.get(robot_id)
+            entry = listed.get(robot_id)
             if entry is None or (
                 entry.session_id == state.session_id and state.stamp_s >= entry.stamp_s
             ):
-                heard[robot_id] = state
+                newer[robot_id] = state
             elif entry.session_id != state.session_id:
                 other_agents.append(state)
         if ctx is not None:
@@ -291,7 +321,9 @@ class AgentCore:
         front_bias = None
         repellers: list[tuple[float, float]] = []
         ring = mission.ring
-        for robot_id, state in heard.items():
+        looked_at = self._looked_at(listed, newer, bias, near_m, repel_ids, front_id)
+        for robot_id in looked_at:
+            state = newer.get(robot_id) or listed[robot_id]
             if robot_id == self.robot_id:
                 continue
             if (

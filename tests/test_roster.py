@@ -250,3 +250,72 @@ def test_a_roster_slower_than_half_the_age_an_agent_drives_by_is_refused():
     assert roster_rate_problem(4.0, 0.5) is None  # 0.25 s, half of 0.5 s
     assert "at least every 0.25 s" in roster_rate_problem(3.0, 0.5)
     assert roster_rate_problem(10.0, 0.15) is not None  # a tight state timeout wants more
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(
+        st.one_of(st.none(), st.tuples(st.floats(-20, 20), st.floats(-20, 20))),
+        max_size=40,
+    ),
+    st.tuples(st.floats(-20, 20), st.floats(-20, 20)),
+    st.tuples(st.floats(-5, 5), st.floats(-5, 5)),
+    st.floats(0.0, 10.0),
+)
+def test_the_near_index_never_leaves_out_an_entry_within_the_radius(places, origin, step, r_m):
+    from fleet.roster import NearIndex
+
+    entries = {}
+    for k, place in enumerate(places):
+        entry = RosterEntry.of(state(f"r{k}", 1.0, bias=place or (0.0, 0.0)))
+        entries[f"r{k}"] = entry if place else entry.model_copy(update={"bias_x_m": None})
+    index = NearIndex(entries, origin)
+    point = (origin[0] + step[0], origin[1] + step[1])
+    candidates = index.candidates(point, r_m)
+    assert len(set(candidates)) == len(candidates)
+    for robot_id, entry in entries.items():
+        if entry.bias_x_m is None or math.hypot(
+            entry.bias_x_m - point[0], entry.bias_y_m - point[1]
+        ) <= r_m:
+            assert robot_id in candidates
+    assert index.rank == {robot_id: k for k, robot_id in enumerate(entries)}
+    assert sorted(index.candidates(point, math.inf)) == sorted(entries)
+
+
+def test_scoped_a_tick_looks_at_the_near_entries_alone_and_decides_as_by_every_entry():
+    """Thirty strangers in the roster: a robot moving on between rosters, going by the
+    entries' distances from where it first was, decides as one given only the entries
+    within `near_m` of where it is now (those beyond are passed over anyway)."""
+    import random
+
+    from fleet.messages import TargetState
+
+    rng = random.Random(7)
+    strangers = [
+        state(f"s{k}", 1009.95, bias=(4.0 + rng.uniform(-3, 3), -2.0 + rng.uniform(-3, 3)))
+        for k in range(30)
+    ]
+    entries = entries_of(*strangers)
+    target = TargetState(seq=0, stamp_s=1009.99, x_m=1.5, y_m=-1.5, vx_m_s=0.0, vy_m_s=0.0,
+                         source="model")  # fmt: skip
+    moving = running_core("r2")
+    differs = 0
+    for k in range(8):
+        pose = (4.0 + 0.3 * k, -2.0 - 0.2 * k, math.pi)
+        near_m = 1.2
+        bias = (pose[0] - moving.context.gains.bias_m, pose[1])
+        near = {
+            robot_id: entry for robot_id, entry in entries.items()
+            if math.hypot(entry.bias_x_m - bias[0], entry.bias_y_m - bias[1]) <= near_m
+        }  # fmt: skip
+        results = [
+            core.tick(1010.0, pose, True, "connected", target, {}, 20.0, roster=roster,
+                      roster_stamp_s=1009.96, repel_ids=set(), near_m=near_m)
+            for core, roster in ((moving, entries), (running_core("r2"), near))
+        ]  # fmt: skip
+        assert results[0] == results[1] and results[0].mode == "running"
+        alone = running_core("r2").tick(1010.0, pose, True, "connected", target, {}, 20.0,
+                                        roster={}, roster_stamp_s=1009.96, repel_ids=set(),
+                                        near_m=near_m)  # fmt: skip
+        differs += near != {} and alone.wheels_rad_s != results[0].wheels_rad_s
+    assert differs >= 3  # the near strangers did repel
