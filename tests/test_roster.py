@@ -274,9 +274,10 @@ def test_the_near_index_never_leaves_out_an_entry_within_the_radius(places, orig
     candidates = index.candidates(point, r_m)
     assert len(set(candidates)) == len(candidates)
     for robot_id, entry in entries.items():
-        if entry.bias_x_m is None or math.hypot(
-            entry.bias_x_m - point[0], entry.bias_y_m - point[1]
-        ) <= r_m:
+        if (
+            entry.bias_x_m is None
+            or math.hypot(entry.bias_x_m - point[0], entry.bias_y_m - point[1]) <= r_m
+        ):
             assert robot_id in candidates
     assert index.rank == {robot_id: k for k, robot_id in enumerate(entries)}
     assert sorted(index.candidates(point, math.inf)) == sorted(entries)
