@@ -1,0 +1,228 @@
+"""What Zenoh's threads cost a receiver per message, and whether it grows with the bytes.
+
+`uv run python -m benchmarks.rxcost [--sizes 100,1300,13000] [--rate-hz 50] [--seconds 8]
+[--repeats 3]`. Three processes on loopback, as in a fleet: a router, a publisher that
+puts one payload of the given size at `--rate-hz` (express, as the lockstep streams are),
+and this process, a client subscribed as an agent is (a `RingChannel` drained by the main
+thread every 20 ms, each message's bytes read). For each size in turn, and once with the
+publisher silent (the idle cost of a session and its router), it takes the CPU of this
+process's threads other than the main one (Zenoh's receiving, runtime and timer threads)
+and the router's whole CPU over the same window, from /proc (`schedstat`, in ns). A
+message's cost is the window's CPU minus the idle window's, divided by the messages
+received. Sizes alternate within each repeat; the best of the repeats is printed per size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from fleet.zenoh_config import client_config_dict, router_config_dict, to_zenoh
+
+KEY = "bench/rxcost/payload"
+DRAIN_S = 0.02  # the agent's loop period
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _router(endpoint: str) -> None:
+    import zenoh
+
+    with zenoh.open(to_zenoh(router_config_dict([endpoint]))):
+        print("ready", flush=True)
+        sys.stdin.readline()  # until the parent closes stdin
+
+
+def _publisher(endpoint: str) -> None:
+    """Read "SIZE SECONDS RATE" lines; put SIZE bytes at RATE for SECONDS, say "done"."""
+    import zenoh
+
+    with zenoh.open(to_zenoh(client_config_dict(connect=[endpoint]))) as session:
+        publisher = session.declare_publisher(
+            KEY, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        print("ready", flush=True)
+        for line in sys.stdin:
+            size, seconds, rate_hz = line.split()
+            payload = b"x" * int(size)
+            period_s = 1.0 / float(rate_hz)
+            start_s = time.monotonic()
+            sent = 0
+            while (due_s := start_s + sent * period_s) < start_s + float(seconds):
+                delay_s = due_s - time.monotonic()
+                if delay_s > 0:
+                    time.sleep(delay_s)
+                publisher.put(payload)
+                sent += 1
+            print(f"done {sent}", flush=True)
+
+
+def _run_time_s(proc: Path) -> float:
+    """Time on a CPU, in ns resolution (`schedstat`; `stat`'s ticks are 10 ms, too coarse
+    for a few hundred messages)."""
+    return int((proc / "schedstat").read_text().split()[0]) / 1e9
+
+
+def _threads_cpu_s(pid: int, but_main: bool = False) -> float:
+    """CPU of a process's threads, or of those other than the main one (tid = pid)."""
+    total_s = 0.0
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        if not (but_main and task.name == str(pid)):
+            try:
+                total_s += _run_time_s(task)
+            except OSError:
+                continue  # a thread that ended meanwhile
+    return total_s
+
+
+def _window(
+    subscriber: Any, publisher: subprocess.Popen[str] | None, size: int, args: Any, router: int
+) -> dict[str, float]:
+    """One window: the publisher's burst of `size` bytes (or silence), drained as an agent
+    drains; the CPU of Zenoh's threads here and of the router, and the messages read."""
+    if publisher is not None:
+        assert publisher.stdin is not None
+        publisher.stdin.write(f"{size} {args.seconds} {args.rate_hz}\n")
+        publisher.stdin.flush()
+    threads0_s = _threads_cpu_s(os.getpid(), but_main=True)
+    router0_s, start_s = _threads_cpu_s(router), time.monotonic()
+    received = read_bytes = 0
+    while time.monotonic() - start_s < args.seconds:
+        time.sleep(DRAIN_S)
+        while (sample := subscriber.try_recv()) is not None:
+            received += 1
+            read_bytes += len(sample.payload.to_bytes())
+    if publisher is not None:  # the rest of the burst, inside the window
+        assert publisher.stdout is not None
+        publisher.stdout.readline()
+        time.sleep(2 * DRAIN_S)
+        while (sample := subscriber.try_recv()) is not None:
+            received += 1
+            read_bytes += len(sample.payload.to_bytes())
+    wall_s = time.monotonic() - start_s
+    return {
+        "wall_s": wall_s,
+        "received": received,
+        "bytes": read_bytes,
+        "threads_cpu_s": _threads_cpu_s(os.getpid(), but_main=True) - threads0_s,
+        "router_cpu_s": _threads_cpu_s(router) - router0_s,
+    }
+
+
+def _spawn(role: str, endpoint: str) -> subprocess.Popen[str]:
+    child = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks.rxcost", "--role", role, "--endpoint", endpoint],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert child.stdout is not None
+    if child.stdout.readline().strip() != "ready":
+        child.kill()
+        raise SystemExit(f"the {role} did not start")
+    return child
+
+
+def measure(args: Any) -> dict[str, Any]:
+    import zenoh
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    router = _spawn("router", endpoint)
+    publisher = None
+    try:
+        publisher = _spawn("publisher", endpoint)
+        config = to_zenoh(client_config_dict(connect=[endpoint]))
+        with zenoh.open(config) as session:
+            subscriber = session.declare_subscriber(KEY, zenoh.handlers.RingChannel(64))
+            time.sleep(0.5)  # the subscription reaches the router and the publisher
+            runs: dict[str, list[dict[str, float]]] = {"idle": []}
+            for _ in range(args.repeats):
+                runs["idle"].append(_window(subscriber, None, 0, args, router.pid))
+                for size in sizes:
+                    window = _window(subscriber, publisher, size, args, router.pid)
+                    runs.setdefault(str(size), []).append(window)
+            subscriber.undeclare()
+    finally:
+        for child in (publisher, router):
+            if child is not None and child.stdin is not None:
+                child.stdin.close()
+                try:
+                    child.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    child.kill()
+                    child.wait()
+    idle = runs.pop("idle")
+    idle_threads_s_per_s = min(w["threads_cpu_s"] / w["wall_s"] for w in idle)
+    idle_router_s_per_s = min(w["router_cpu_s"] / w["wall_s"] for w in idle)
+    result: dict[str, Any] = {
+        "rate_hz": args.rate_hz,
+        "seconds": args.seconds,
+        "repeats": args.repeats,
+        "idle_threads_ms_per_s": idle_threads_s_per_s * 1e3,
+        "idle_router_ms_per_s": idle_router_s_per_s * 1e3,
+        "sizes": [],
+    }
+    for size, windows in runs.items():
+
+        def per_msg_us(window: dict[str, float], key: str, idle_s_per_s: float) -> float:
+            spent_s = window[key] - idle_s_per_s * window["wall_s"]
+            return spent_s / max(window["received"], 1) * 1e6
+
+        result["sizes"].append(
+            {
+                "payload_bytes": int(size),
+                "received": [int(w["received"]) for w in windows],
+                "receiver_us_per_msg": min(
+                    per_msg_us(w, "threads_cpu_s", idle_threads_s_per_s) for w in windows
+                ),
+                "router_us_per_msg": min(
+                    per_msg_us(w, "router_cpu_s", idle_router_s_per_s) for w in windows
+                ),
+            }
+        )
+    return result
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default="100,1300,13000", help="payload bytes, in turn")
+    parser.add_argument("--rate-hz", type=float, default=50.0)
+    parser.add_argument("--seconds", type=float, default=8.0, help="one window")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--role", choices=["router", "publisher"], help=argparse.SUPPRESS)
+    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.role == "router":
+        return _router(args.endpoint)
+    if args.role == "publisher":
+        return _publisher(args.endpoint)
+    result = measure(args)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    print(
+        f"idle: receiver's Zenoh threads {result['idle_threads_ms_per_s']:.2f} ms/s, "
+        f"router {result['idle_router_ms_per_s']:.2f} ms/s"
+    )
+    for row in result["sizes"]:
+        print(
+            f"{row['payload_bytes']:>7} B at {args.rate_hz:g} Hz: receiver "
+            f"{row['receiver_us_per_msg']:.0f} µs/msg, router {row['router_us_per_msg']:.0f} "
+            f"µs/msg (best of {args.repeats}; received {row['received']})"
+        )
+
+
+if __name__ == "__main__":
+    main()
