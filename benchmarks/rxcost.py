@@ -1,15 +1,17 @@
 """What Zenoh's threads cost a receiver per message, and whether it grows with the bytes.
 
 `uv run python -m benchmarks.rxcost [--sizes 100,1300,13000] [--rate-hz 50] [--seconds 8]
-[--repeats 3]`. Three processes on loopback, as in a fleet: a router, a publisher that
-puts one payload of the given size at `--rate-hz` (express, as the lockstep streams are),
-and this process, a client subscribed as an agent is (a `RingChannel` drained by the main
-thread every 20 ms, each message's bytes read). For each size in turn, and once with the
-publisher silent (the idle cost of a session and its router), it takes the CPU of this
-process's threads other than the main one (Zenoh's receiving, runtime and timer threads)
-and the router's whole CPU over the same window, from /proc (`schedstat`, in ns). A
-message's cost is the window's CPU minus the idle window's, divided by the messages
-received. Sizes alternate within each repeat; the best of the repeats is printed per size.
+[--repeats 3] [--handler ring|callback]`. Three processes on loopback, as in a fleet: a
+router, a publisher that puts one payload of the given size at `--rate-hz` (express, as
+the lockstep streams are), and this process, a client subscribed as an agent is: a
+`RingChannel` drained by the main thread every 20 ms (the agent's streams), or a Python
+callback (its mission, status and lockstep clock), each message's bytes read. For each
+size in turn, and once with the publisher silent (the idle cost of a session and its
+router), it takes the CPU of this process's threads other than the main one (Zenoh's
+receiving, runtime and timer threads, and a callback's thread) and the router's whole CPU
+over the same window, from /proc (`schedstat`, in ns). A message's cost is the window's
+CPU minus the idle window's, divided by the messages received. Sizes alternate within
+each repeat; the best of the repeats is printed per size.
 """
 
 from __future__ import annotations
@@ -87,9 +89,38 @@ def _threads_cpu_s(pid: int, but_main: bool = False) -> float:
     return total_s
 
 
+class Receiver:
+    """The subscription, as the agent holds one: a `RingChannel` the main thread drains
+    (`ring`), or a Python callback (`callback`: zenoh-python runs it on a thread of its
+    own, woken for each sample, as the agent's mission, status and clock subscriptions)."""
+
+    def __init__(self, session: Any, handler: str) -> None:
+        import zenoh
+
+        self.messages = self.bytes = 0
+        self._ring = handler == "ring"
+        if self._ring:
+            self._subscriber = session.declare_subscriber(KEY, zenoh.handlers.RingChannel(64))
+        else:
+            self._subscriber = session.declare_subscriber(KEY, self._take)
+
+    def _take(self, sample: Any) -> None:
+        self.messages += 1
+        self.bytes += len(sample.payload.to_bytes())
+
+    def drain(self) -> None:
+        if self._ring:
+            while (sample := self._subscriber.try_recv()) is not None:
+                self._take(sample)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
 def _window(
-    subscriber: Any, publisher: subprocess.Popen[str] | None, size: int, args: Any, router: int
-) -> dict[str, float]:
+    receiver: Receiver, publisher: subprocess.Popen[str] | None, size: int, args: Any,
+    router: int,
+) -> dict[str, float]:  # fmt: skip
     """One window: the publisher's burst of `size` bytes (or silence), drained as an agent
     drains; the CPU of Zenoh's threads here and of the router, and the messages read."""
     if publisher is not None:
@@ -97,26 +128,24 @@ def _window(
         publisher.stdin.write(f"{size} {args.seconds} {args.rate_hz}\n")
         publisher.stdin.flush()
     threads0_s = _threads_cpu_s(os.getpid(), but_main=True)
+    process0_s = _threads_cpu_s(os.getpid())
     router0_s, start_s = _threads_cpu_s(router), time.monotonic()
-    received = read_bytes = 0
+    messages0, bytes0 = receiver.messages, receiver.bytes
     while time.monotonic() - start_s < args.seconds:
         time.sleep(DRAIN_S)
-        while (sample := subscriber.try_recv()) is not None:
-            received += 1
-            read_bytes += len(sample.payload.to_bytes())
+        receiver.drain()
     if publisher is not None:  # the rest of the burst, inside the window
         assert publisher.stdout is not None
         publisher.stdout.readline()
         time.sleep(2 * DRAIN_S)
-        while (sample := subscriber.try_recv()) is not None:
-            received += 1
-            read_bytes += len(sample.payload.to_bytes())
+        receiver.drain()
     wall_s = time.monotonic() - start_s
     return {
         "wall_s": wall_s,
-        "received": received,
-        "bytes": read_bytes,
+        "received": receiver.messages - messages0,
+        "bytes": receiver.bytes - bytes0,
         "threads_cpu_s": _threads_cpu_s(os.getpid(), but_main=True) - threads0_s,
+        "process_cpu_s": _threads_cpu_s(os.getpid()) - process0_s,
         "router_cpu_s": _threads_cpu_s(router) - router0_s,
     }
 
@@ -144,15 +173,15 @@ def measure(args: Any) -> dict[str, Any]:
         publisher = _spawn("publisher", endpoint)
         config = to_zenoh(client_config_dict(connect=[endpoint]))
         with zenoh.open(config) as session:
-            subscriber = session.declare_subscriber(KEY, zenoh.handlers.RingChannel(64))
+            receiver = Receiver(session, args.handler)
             time.sleep(0.5)  # the subscription reaches the router and the publisher
             runs: dict[str, list[dict[str, float]]] = {"idle": []}
             for _ in range(args.repeats):
-                runs["idle"].append(_window(subscriber, None, 0, args, router.pid))
+                runs["idle"].append(_window(receiver, None, 0, args, router.pid))
                 for size in sizes:
-                    window = _window(subscriber, publisher, size, args, router.pid)
+                    window = _window(receiver, publisher, size, args, router.pid)
                     runs.setdefault(str(size), []).append(window)
-            subscriber.undeclare()
+            receiver.close()
     finally:
         for child in (publisher, router):
             if child is not None and child.stdin is not None:
@@ -165,12 +194,15 @@ def measure(args: Any) -> dict[str, Any]:
     idle = runs.pop("idle")
     idle_threads_s_per_s = min(w["threads_cpu_s"] / w["wall_s"] for w in idle)
     idle_router_s_per_s = min(w["router_cpu_s"] / w["wall_s"] for w in idle)
+    idle_process_s_per_s = min(w["process_cpu_s"] / w["wall_s"] for w in idle)
     result: dict[str, Any] = {
+        "handler": args.handler,
         "rate_hz": args.rate_hz,
         "seconds": args.seconds,
         "repeats": args.repeats,
         "idle_threads_ms_per_s": idle_threads_s_per_s * 1e3,
         "idle_router_ms_per_s": idle_router_s_per_s * 1e3,
+        "idle_process_ms_per_s": idle_process_s_per_s * 1e3,
         "sizes": [],
     }
     for size, windows in runs.items():
@@ -186,6 +218,9 @@ def measure(args: Any) -> dict[str, Any]:
                 "receiver_us_per_msg": min(
                     per_msg_us(w, "threads_cpu_s", idle_threads_s_per_s) for w in windows
                 ),
+                "process_us_per_msg": min(
+                    per_msg_us(w, "process_cpu_s", idle_process_s_per_s) for w in windows
+                ),
                 "router_us_per_msg": min(
                     per_msg_us(w, "router_cpu_s", idle_router_s_per_s) for w in windows
                 ),
@@ -200,6 +235,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rate-hz", type=float, default=50.0)
     parser.add_argument("--seconds", type=float, default=8.0, help="one window")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument(
+        "--handler", choices=["ring", "callback"], default="ring",
+        help="a ring the main thread drains, or a Python callback on a thread of its own",
+    )  # fmt: skip
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--role", choices=["router", "publisher"], help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -212,14 +251,17 @@ def main(argv: list[str] | None = None) -> None:
     if args.json:
         print(json.dumps(result, indent=2))
         return
+    print(f"{args.handler} subscriber, {args.rate_hz:g} Hz")
     print(
         f"idle: receiver's Zenoh threads {result['idle_threads_ms_per_s']:.2f} ms/s, "
+        f"its whole process {result['idle_process_ms_per_s']:.2f} ms/s, "
         f"router {result['idle_router_ms_per_s']:.2f} ms/s"
     )
     for row in result["sizes"]:
         print(
-            f"{row['payload_bytes']:>7} B at {args.rate_hz:g} Hz: receiver "
-            f"{row['receiver_us_per_msg']:.0f} µs/msg, router {row['router_us_per_msg']:.0f} "
+            f"{row['payload_bytes']:>7} B at {args.rate_hz:g} Hz: receiver's Zenoh threads "
+            f"{row['receiver_us_per_msg']:.0f} µs/msg, its whole process "
+            f"{row['process_us_per_msg']:.0f}, router {row['router_us_per_msg']:.0f} "
             f"µs/msg (best of {args.repeats}; received {row['received']})"
         )
 
