@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.tick import PERIOD_S, _feed, running_agent
+from benchmarks.tick import _feed, warmed_agent
 
 START_AFTER_S = 0.5  # from the moment the last process is ready to the first common instant
 
@@ -34,13 +34,8 @@ def child(period_s: float, seconds: float, offset_s: float) -> None:
     """Warm one agent up, say "ready", read the common start instant (time.monotonic)
     from stdin, tick at start + offset_s + k·period_s for `seconds` and print the CPU of
     each tick (ms) as JSON."""
-    with tempfile.TemporaryDirectory() as folder, running_agent(Path(folder)) as run:
-        agent, others, still_s = run
-        tick = 0
-        while tick * PERIOD_S <= still_s + 0.1:  # past the gyro-bias stand-still
-            tick += 1
-            _feed(agent, others, tick)
-            agent.tick(None)
+    with tempfile.TemporaryDirectory() as folder, warmed_agent(Path(folder)) as run:
+        agent, others, tick = run
         print("ready", flush=True)
         start_s = float(sys.stdin.readline())
         cpu_ms: list[float] = []

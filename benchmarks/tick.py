@@ -95,6 +95,18 @@ def running_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], 
             agent.shutdown()
 
 
+@contextlib.contextmanager
+def warmed_agent(folder: Path) -> Iterator[tuple[RobotAgent, list[RobotState], int]]:
+    """`running_agent`'s agent ticked past its gyro-bias stand-still, and the last tick."""
+    with running_agent(folder) as (agent, others, still_s):
+        tick = 0
+        while tick * PERIOD_S <= still_s + 0.1:
+            tick += 1
+            _feed(agent, others, tick)
+            agent.tick(None)
+        yield agent, others, tick
+
+
 def _feed(agent: RobotAgent, others: list[RobotState], tick: int) -> None:
     """This tick's target and neighbours' states, put on the session for the tick to drain."""
     now_s = tick * PERIOD_S
@@ -127,13 +139,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=400)
     parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as folder, running_agent(Path(folder)) as run:
-        agent, others, still_s = run
-        tick = 0
-        while tick * PERIOD_S <= still_s + 0.1:  # past the gyro-bias stand-still
-            tick += 1
-            _feed(agent, others, tick)
-            agent.tick(None)
+    with tempfile.TemporaryDirectory() as folder, warmed_agent(Path(folder)) as run:
+        agent, others, tick = run
         hot: list[tuple[float, float]] = []
         cadenced: list[tuple[float, float]] = []
         for _ in range(args.rounds):
