@@ -253,20 +253,42 @@ def run_monitor(
         return render(rows, settled, status, bus.rejected_total, router.note(), keys_note)  # type: ignore[arg-type]
 
     keys = OperatorKeys(permitted=operator)
-    said = [KEYS_HELP]
+    # what the line under the table says, in two parts: the newest e-stop's delivery
+    # (its report comes up to a second after the key, from a thread of its own) and
+    # what the newest key did or asks. Neither hides the other: a question asked while
+    # the e-stop was still being delivered stays on the line until a key answers it.
+    said: dict[str, str | None] = {"estop": None, "key": None}
+    said_lock = threading.Lock()  # the key reader's and the e-stop's threads both say
+    sent = itertools.count(1)  # the actions sent; an e-stop reports only until the next
+    newest_sent = [0]
     seq = itertools.count(1)
+
+    def keys_line() -> str:
+        with said_lock:
+            # (the key's words first: a question must not wrap past the table's width)
+            return " · ".join(w for w in (KEYS_HELP, said["key"], said["estop"]) if w)
 
     def on_key(key: str) -> None:  # the key reader's thread
         action, words = keys.press(key)
         if action is not None:
-            words = _send(action)
+            with said_lock:
+                newest_sent[0] = next(sent)
+                said["estop"] = said["key"] = None
+            words = _send(action, newest_sent[0])
         if words is not None:
-            said[0] = f"{KEYS_HELP} · {words}"
+            with said_lock:
+                said["key"] = words
 
-    def _send(action: str) -> str:
+    def _send(action: str, sent_as: int) -> str | None:
         if action == "estop":  # repeated until every live robot shows it, in a thread
-            threading.Thread(target=_estop, name="monitor-estop", daemon=True).start()
-            return f"estop sent to every robot at {time.strftime('%H:%M:%S')}, repeating"
+            with said_lock:
+                said["estop"] = (
+                    f"estop sent to every robot at {time.strftime('%H:%M:%S')}, repeating"
+                )
+            threading.Thread(
+                target=_estop, args=(sent_as,), name="monitor-estop", daemon=True
+            ).start()
+            return None
         try:
             if action == "start":
                 with lock:
@@ -277,17 +299,20 @@ def run_monitor(
             return f"{action} NOT sent: {err}"
         return f"{command.action} sent to every robot at {time.strftime('%H:%M:%S')}"
 
-    def _estop() -> None:
+    def _estop(sent_as: int) -> None:
         try:
             delivery = deliver_estop(bus)
         except Exception as err:  # a closed session at exit: said, never a traceback
-            said[0] = f"{KEYS_HELP} · estop: {err}"
-            return
-        outcome = (
-            "every robot in estop" if delivery.delivered
-            else f"NOT in estop: {', '.join(delivery.missing)}"
-        )  # fmt: skip
-        said[0] = f"{KEYS_HELP} · estop sent {delivery.sends} times: {outcome}"
+            report = f"estop: {err}"
+        else:
+            outcome = (
+                "every robot in estop" if delivery.delivered
+                else f"NOT in estop: {', '.join(delivery.missing)}"
+            )  # fmt: skip
+            report = f"estop sent {delivery.sends} times: {outcome}"
+        with said_lock:
+            if newest_sent[0] == sent_as:  # no action sent since, which it would hide
+                said["estop"] = report
 
     terminal = sys.stdout.isatty()
     # printed to a pipe or a file (--once in a script, `| tee`), the table keeps every
@@ -307,4 +332,4 @@ def run_monitor(
         Live(table(), console=console, refresh_per_second=refresh_hz) as live,  # type: ignore[arg-type]
     ):
         while not stop.wait(1.0 / refresh_hz):
-            live.update(table(said[0] if reading else None))  # type: ignore[arg-type]
+            live.update(table(keys_line() if reading else None))  # type: ignore[arg-type]

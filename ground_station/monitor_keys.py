@@ -45,7 +45,13 @@ class OperatorKeys:
         if key in _AT_ONCE:
             return _AT_ONCE[key], f"{_AT_ONCE[key]}: sending"
         self.pending = _ASK[key]
-        return None, f"{_WORDS[self.pending]}? y to confirm, any other key cancels"
+        return None, self.question()
+
+    def question(self) -> str | None:
+        """What the pending action asks the operator, until a key answers it."""
+        if self.pending is None:
+            return None
+        return f"{_WORDS[self.pending]}? y to confirm, any other key cancels"
 
 
 @contextlib.contextmanager

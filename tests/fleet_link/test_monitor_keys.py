@@ -1,5 +1,6 @@
 """The operator's keys in the monitor: pure, then through a real pty to a real router."""
 
+import re
 import sys
 
 from waiting import eventually
@@ -13,11 +14,15 @@ def test_estop_and_stop_go_at_once_clear_and_start_ask_first():
     keys = OperatorKeys(permitted=True)
     assert keys.press("e") == ("estop", "estop: sending")
     assert keys.press("x") == ("stop", "stop: sending")
+    assert keys.question() is None
     assert keys.press("c") == (
         None,
         "clear every robot's e-stop? y to confirm, any other key cancels",
     )
+    # asked until answered: the monitor keeps it on the line whatever else it says
+    assert keys.question() == "clear every robot's e-stop? y to confirm, any other key cancels"
     assert keys.press("y") == ("clear", "clear: sending")
+    assert keys.question() is None
     assert keys.press("s")[0] is None
     assert keys.press("n") == (None, "start cancelled")
     assert keys.press("y") == (None, None)  # nothing pending: not one of ours
@@ -38,6 +43,13 @@ def monitor_on_a_pty(router, fleet_id, *extra):
                      "--fleet-id", fleet_id, *extra])  # fmt: skip
 
 
+def newest_keys_line(operator):
+    """The keys' line of the newest frame drawn, as plain words (its wrapping undone)."""
+    drawn = operator.output.decode(errors="replace")
+    frame = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", drawn[drawn.rfind("keys: e") :])
+    return " ".join(frame.split())
+
+
 def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing(
     router, bus_factory
 ):
@@ -50,7 +62,10 @@ def test_the_operators_keys_reach_the_fleet_and_a_watching_monitors_send_nothing
         operator.press("e")
         assert eventually(lambda: heard == ["estop"], 30.0)  # at once
         operator.press("c")
-        assert eventually(lambda: operator.shows("y to confirm"), 30.0)
+        # the e-stop's delivery reports up to a second after the key: once it has, the
+        # line must still ask (it once replaced the question, and `y` went unasked)
+        both = ("times: every robot in estop", "e-stop? y to confirm")
+        assert eventually(lambda: all(w in newest_keys_line(operator) for w in both), 30.0)
         assert heard == ["estop"]  # not before the confirmation
         operator.press("y")
         assert eventually(lambda: heard == ["estop", "clear"], 30.0)
