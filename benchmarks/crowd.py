@@ -96,7 +96,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--stagger", action="store_true")
     args = parser.parse_args()
-    sizes = [int(size) for size in args.sizes.split(",")]
+    try:
+        sizes = [int(size) for size in args.sizes.split(",")]
+    except ValueError:
+        parser.error(f"--sizes takes process counts, comma-separated, not {args.sizes!r}")
     if not sizes or min(sizes) < 1 or args.ms_per_robot <= 0.0 or args.repeats < 1:
         parser.error("sizes, --ms-per-robot and --repeats must be positive")
     runs: dict[int, list[float]] = {size: [] for size in sizes}

@@ -25,25 +25,20 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fleet.listeners import bound_endpoints
+from fleet.sim.processes import ANY_PORT_TCP
 from fleet.zenoh_config import client_config_dict, router_config_dict, to_zenoh
 
 KEY = "bench/rxcost/payload"
 DRAIN_S = 0.02  # the agent's loop period
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _router(endpoint: str) -> None:
+def _router() -> None:
+    """A router on a port the system picks; says "ready ENDPOINT" with the real port."""
     import zenoh
 
-    with zenoh.open(to_zenoh(router_config_dict([endpoint]))):
-        print("ready", flush=True)
+    with zenoh.open(to_zenoh(router_config_dict([ANY_PORT_TCP]))) as session:
+        print("ready", bound_endpoints(session, [ANY_PORT_TCP])[0], flush=True)
         sys.stdin.readline()  # until the parent closes stdin
 
 
@@ -150,27 +145,34 @@ def _window(
     }
 
 
-def _spawn(role: str, endpoint: str) -> subprocess.Popen[str]:
+def _spawn(role: str, *args: str) -> tuple[subprocess.Popen[str], list[str]]:
+    """A child in `role`, once it says "ready"; the words it said after that."""
     child = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks.rxcost", "--role", role, "--endpoint", endpoint],
+        [sys.executable, "-m", "benchmarks.rxcost", "--role", role, *args],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert child.stdout is not None
-    if child.stdout.readline().strip() != "ready":
+    said = child.stdout.readline().split()
+    if said[:1] != ["ready"]:
         child.kill()
+        child.wait()
         raise SystemExit(f"the {role} did not start")
-    return child
+    return child, said[1:]
+
+
+def per_msg_us(window: dict[str, float], key: str, idle_s_per_s: float) -> float:
+    """A window's CPU under `key` less the idle rate's over its wall time, a message."""
+    spent_s = window[key] - idle_s_per_s * window["wall_s"]
+    return spent_s / max(window["received"], 1) * 1e6
 
 
 def measure(args: Any) -> dict[str, Any]:
     import zenoh
 
-    sizes = [int(s) for s in args.sizes.split(",")]
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    router = _spawn("router", endpoint)
+    router, (endpoint,) = _spawn("router")
     publisher = None
     try:
-        publisher = _spawn("publisher", endpoint)
+        publisher, _ = _spawn("publisher", "--endpoint", endpoint)
         config = to_zenoh(client_config_dict(connect=[endpoint]))
         with zenoh.open(config) as session:
             receiver = Receiver(session, args.handler)
@@ -178,7 +180,7 @@ def measure(args: Any) -> dict[str, Any]:
             runs: dict[str, list[dict[str, float]]] = {"idle": []}
             for _ in range(args.repeats):
                 runs["idle"].append(_window(receiver, None, 0, args, router.pid))
-                for size in sizes:
+                for size in args.sizes:
                     window = _window(receiver, publisher, size, args, router.pid)
                     runs.setdefault(str(size), []).append(window)
             receiver.close()
@@ -206,11 +208,6 @@ def measure(args: Any) -> dict[str, Any]:
         "sizes": [],
     }
     for size, windows in runs.items():
-
-        def per_msg_us(window: dict[str, float], key: str, idle_s_per_s: float) -> float:
-            spent_s = window[key] - idle_s_per_s * window["wall_s"]
-            return spent_s / max(window["received"], 1) * 1e6
-
         result["sizes"].append(
             {
                 "payload_bytes": int(size),
@@ -244,9 +241,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "router":
-        return _router(args.endpoint)
+        return _router()
     if args.role == "publisher":
         return _publisher(args.endpoint)
+    try:
+        args.sizes = [int(size) for size in args.sizes.split(",")]
+    except ValueError:
+        parser.error(f"--sizes takes payload sizes in bytes, comma-separated, not {args.sizes!r}")
+    if min(args.sizes) < 0 or not (args.rate_hz > 0 and args.seconds > 0 and args.repeats >= 1):
+        parser.error("sizes must be ≥ 0, --rate-hz and --seconds positive, --repeats ≥ 1")
     result = measure(args)
     if args.json:
         print(json.dumps(result, indent=2))

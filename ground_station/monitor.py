@@ -259,8 +259,7 @@ def run_monitor(
     # the e-stop was still being delivered stays on the line until a key answers it.
     said: dict[str, str | None] = {"estop": None, "key": None}
     said_lock = threading.Lock()  # the key reader's and the e-stop's threads both say
-    sent = itertools.count(1)  # the actions sent; an e-stop reports only until the next
-    newest_sent = [0]
+    sent = [0]  # the actions sent so far: an e-stop reports only until the next
     seq = itertools.count(1)
 
     def keys_line() -> str:
@@ -272,9 +271,10 @@ def run_monitor(
         action, words = keys.press(key)
         if action is not None:
             with said_lock:
-                newest_sent[0] = next(sent)
+                sent[0] += 1
+                sent_as = sent[0]
                 said["estop"] = said["key"] = None
-            words = _send(action, newest_sent[0])
+            words = _send(action, sent_as)
         if words is not None:
             with said_lock:
                 said["key"] = words
@@ -311,7 +311,7 @@ def run_monitor(
             )  # fmt: skip
             report = f"estop sent {delivery.sends} times: {outcome}"
         with said_lock:
-            if newest_sent[0] == sent_as:  # no action sent since, which it would hide
+            if sent[0] == sent_as:  # no action sent since, which it would hide
                 said["estop"] = report
 
     terminal = sys.stdout.isatty()
