@@ -262,6 +262,7 @@ class RobotAgent:
         its own, never blocking Zenoh's or the loop's."""
         if not linked:
             self._router_lost = True
+            self.clock.session_lost()
         elif self._router_lost:  # (not a second transport's event on a live session)
             self._router_lost = False
             self._rejoined.set()
@@ -613,6 +614,15 @@ class RobotAgent:
         while not stop.is_set():
             tick = self.clock.next_tick(stop)
             if tick is None:
+                continue
+            # a thawed agent may hold a tick sent while it was frozen, before its session
+            # finds that the router dropped it: doing it would move the robot in a tick the
+            # fleet went on from without it
+            if self.clock.moved_on_from(tick, stop, defaults.ZENOH_LEASE_MS / 1000):
+                self.say(
+                    f"lockstep tick {tick.tick} came while this agent was frozen or cut off, "
+                    "and the clock has moved on from it: not done"
+                )
                 continue
             self._choose_hearing()
             if self._rejoined.is_set():

@@ -10,6 +10,7 @@ import itertools
 import json
 import math
 import random
+import re
 import subprocess
 import threading
 import time
@@ -308,6 +309,17 @@ def test_case3_with_a_dropout_under_the_neighbour_law_with_motion_capture(tmp_pa
     assert not [t for t in r3_stamps if 2.98 + 1e-9 < t < 6.0 - 1e-9]
     assert max(t for t in r3_stamps if t < 6.0 - 1e-9) == pytest.approx(2.98)
     assert r3_stamps[-1] > 30.0  # and came back
+    # and did no tick while out, not even one the clock sent while it was frozen (taken at
+    # the thaw, its state would be lost with the session the router had dropped, or not):
+    # its first state back follows its last before the freeze
+    r3_states = sorted((s for s in states if s.robot_id == "r3"), key=lambda s: s.seq)
+    last_out = max((s for s in r3_states if s.stamp_s < 6.0 - 1e-9), key=lambda s: s.seq)
+    first_back = min((s for s in r3_states if s.stamp_s > 6.0 - 1e-9), key=lambda s: s.seq)
+    assert first_back.seq == last_out.seq + 1, (last_out, first_back)
+    moved_on = [line for line in (out / "logs" / "r3.log").read_text().splitlines()
+                if "the clock has moved on from it" in line]  # fmt: skip
+    # (such a tick, if the thaw found one in hand, was one of the freeze's)
+    assert all(150 <= int(re.search(r"tick (\d+) came", x)[1]) < 300 for x in moved_on), moved_on
     # r4 followed r2 across the gap, from one state timeout after the leave (fleet time)
     fronts = {round(s.stamp_s / 0.02): s.front_id for s in states if s.robot_id == "r4"}
     assert fronts[round(2.9 / 0.02)] == "r3"
