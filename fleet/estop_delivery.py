@@ -57,7 +57,9 @@ def deliver_estop(
 ) -> EstopDelivery:  # fmt: skip
     """Send the e-stop and repeat it until every live robot shows it, `timeout_s` passes
     or `cancelled()` (the operator cleared it meanwhile: a repeat must not latch the
-    fleet again)."""
+    fleet again). While it knows of no live robot (the liveliness query found none yet,
+    over a slow link, and no state came), it goes on repeating until the timeout: a
+    robot heard late still gets it."""
     keys = bus.keys
     states = bus.subscribe_queue(keys.robot_states, RobotState, 4096, fresh=False)
     delivery = EstopDelivery(robot_id)
@@ -78,7 +80,7 @@ def deliver_estop(
             if state.mode == "estop" and state.robot_id not in delivery.confirmed_s:
                 delivery.confirmed_s[state.robot_id] = now_s - started_s
         waiting = live - set(delivery.confirmed_s)
-        if not waiting or now_s - started_s >= timeout_s or cancelled():
+        if (live and not waiting) or now_s - started_s >= timeout_s or cancelled():
             delivery.missing = sorted(waiting)
             return delivery
         if now_s >= next_send_s:

@@ -90,3 +90,23 @@ def test_a_benchs_round_waits_until_the_fleet_is_live_and_names_who_is_still_awa
     # r2 reconnecting: the wait ends as soon as its token is back
     threading.Timer(0.2, lambda: robots.declare_token(robots.keys.alive_robot("r2"))).start()
     assert _live_within(asker, ["r1", "r2"], 30.0) == {"r1", "r2"}
+
+
+def test_an_estop_sent_before_any_robot_is_heard_goes_on_until_one_shows_it(bus_factory):
+    """No token and no state when it starts (a slow link): it repeats, and the robot heard
+    later gets it; with no robot at all it repeats until the timeout, then says so."""
+    operator, robot_bus = bus_factory(), bus_factory()
+    late = []
+    timer = threading.Timer(0.3, lambda: late.append(LossyRobot(robot_bus, "r1", loses=0)))
+    timer.start()
+    try:
+        delivery = deliver_estop(operator, timeout_s=3.0, repeat_s=0.05)
+    finally:
+        timer.join()
+        for robot in late:
+            robot.close()
+    assert list(delivery.confirmed_s) == ["r1"] and delivery.missing == []
+    assert 0.3 <= delivery.confirmed_s["r1"] < 3.0 and delivery.sends >= 2
+    alone = deliver_estop(bus_factory(), "r9", timeout_s=0.4, repeat_s=0.05)
+    assert alone.confirmed_s == {} and alone.missing == [] and alone.sends >= 4
+    assert "no live robot heard" in alone.report(0.4)
