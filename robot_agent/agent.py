@@ -262,7 +262,8 @@ class RobotAgent:
         its own, never blocking Zenoh's or the loop's."""
         if not linked:
             self._router_lost = True
-            self.clock.session_lost()
+            if self.sim_time:  # a tick that came before the loss may be one the clock left
+                self.clock.session_lost()
         elif self._router_lost:  # (not a second transport's event on a live session)
             self._router_lost = False
             self._rejoined.set()
