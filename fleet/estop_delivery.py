@@ -12,7 +12,7 @@ it is heard; it is confirmed by a state of it in mode `estop`.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 from fleet import defaults
@@ -53,13 +53,12 @@ def _send(bus: FleetBus, robot_id: str | None, seq: int) -> None:
 def deliver_estop(
     bus: FleetBus, robot_id: str | None = None, timeout_s: float = defaults.ESTOP_CONFIRM_S,
     repeat_s: float = defaults.ESTOP_REPEAT_S, clock: Callable[[], float] = time.monotonic,
-    cancelled: Callable[[], bool] = lambda: False,
+    cancelled: Callable[[], bool] = lambda: False, expected: Iterable[str] = (),
 ) -> EstopDelivery:  # fmt: skip
     """Send the e-stop and repeat it until every live robot shows it, `timeout_s` passes
     or `cancelled()` (the operator cleared it meanwhile: a repeat must not latch the
-    fleet again). While it knows of no live robot (the liveliness query found none yet,
-    over a slow link, and no state came), it goes on repeating until the timeout: a
-    robot heard late still gets it."""
+    fleet again). `expected`: robots the caller knows are live, waited for even before
+    this session hears them (its liveliness query can come back empty over a slow link)."""
     keys = bus.keys
     states = bus.subscribe_queue(keys.robot_states, RobotState, 4096, fresh=False)
     delivery = EstopDelivery(robot_id)
@@ -67,7 +66,7 @@ def deliver_estop(
     _send(bus, robot_id, 0)
     delivery.sends = 1
     tokens = bus.liveliness_present(keys.alive_robots, timeout_s=min(1.0, timeout_s))
-    live = {r for key in tokens if (r := keys.robot_of(key)) is not None}
+    live = {r for key in tokens if (r := keys.robot_of(key)) is not None} | set(expected)
     if robot_id is not None:
         live &= {robot_id}
     next_send_s = started_s + repeat_s
@@ -80,7 +79,7 @@ def deliver_estop(
             if state.mode == "estop" and state.robot_id not in delivery.confirmed_s:
                 delivery.confirmed_s[state.robot_id] = now_s - started_s
         waiting = live - set(delivery.confirmed_s)
-        if (live and not waiting) or now_s - started_s >= timeout_s or cancelled():
+        if not waiting or now_s - started_s >= timeout_s or cancelled():
             delivery.missing = sorted(waiting)
             return delivery
         if now_s >= next_send_s:

@@ -41,8 +41,10 @@ def estop_rounds(
     absent: list[list[str]] = []
     for _ in range(rounds):
         with FleetBus(session, fleet_id) as bus:
-            absent.append(sorted(set(robots) - _live_within(bus, robots, LIVE_WAIT_S)))
-            delivery = deliver_estop(bus, timeout_s=defaults.ESTOP_CONFIRM_S)
+            live = _live_within(bus, robots, LIVE_WAIT_S)
+            absent.append(sorted(set(robots) - live))
+            # the live ones waited for even if the delivery's own query misses them
+            delivery = deliver_estop(bus, timeout_s=defaults.ESTOP_CONFIRM_S, expected=live)
             if delivery.missing or not delivery.confirmed_s:
                 missing.append(delivery.missing)
             else:

@@ -92,21 +92,22 @@ def test_a_benchs_round_waits_until_the_fleet_is_live_and_names_who_is_still_awa
     assert _live_within(asker, ["r1", "r2"], 30.0) == {"r1", "r2"}
 
 
-def test_an_estop_sent_before_any_robot_is_heard_goes_on_until_one_shows_it(bus_factory):
-    """No token and no state when it starts (a slow link): it repeats, and the robot heard
-    later gets it; with no robot at all it repeats until the timeout, then says so."""
+def test_an_estop_waits_for_the_robots_it_is_told_are_live_before_it_hears_them(bus_factory):
+    """No token and no state when it starts (its query came back before the robot's token
+    was in, over a slow link): told r1 is live, it repeats, and r1 heard later gets it;
+    told nothing, it has no robot to wait for and stops after the first send."""
     operator, robot_bus = bus_factory(), bus_factory()
     late = []
     timer = threading.Timer(0.3, lambda: late.append(LossyRobot(robot_bus, "r1", loses=0)))
     timer.start()
     try:
-        delivery = deliver_estop(operator, timeout_s=3.0, repeat_s=0.05)
+        delivery = deliver_estop(operator, timeout_s=3.0, repeat_s=0.05, expected={"r1"})
     finally:
         timer.join()
         for robot in late:
             robot.close()
     assert list(delivery.confirmed_s) == ["r1"] and delivery.missing == []
     assert 0.3 <= delivery.confirmed_s["r1"] < 3.0 and delivery.sends >= 2
-    alone = deliver_estop(bus_factory(), "r9", timeout_s=0.4, repeat_s=0.05)
-    assert alone.confirmed_s == {} and alone.missing == [] and alone.sends >= 4
-    assert "no live robot heard" in alone.report(0.4)
+    alone = deliver_estop(bus_factory(), "r9", timeout_s=3.0, repeat_s=0.05)
+    assert alone.confirmed_s == {} and alone.missing == [] and alone.sends == 1
+    assert "no live robot heard" in alone.report(3.0)
