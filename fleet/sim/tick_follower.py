@@ -30,7 +30,7 @@ class TickFollower:
         self._clock = clock
         # the session's losses so far (`session_lost`), and that count when the newest
         # tick arrived: a tick that came before a loss may be one the clock went on from
-        self.losses = 0
+        self._losses = 0
         self._latest_losses = 0
         self._handed_losses = 0
         self._gap = False  # a wait in which the process did not run, since the last tick
@@ -41,13 +41,13 @@ class TickFollower:
         with self.lock:
             if self.latest is None or tick.tick > self.latest.tick:
                 self.latest = tick
-                self._latest_losses = self.losses
+                self._latest_losses = self._losses
                 self.lock.notify_all()
 
     def session_lost(self) -> None:
         """The session lost its router (Zenoh's thread; never blocks)."""
         with self.lock:
-            self.losses += 1
+            self._losses += 1
             self.lock.notify_all()
 
     def next_tick(self, stop: threading.Event, timeout_s: float = 0.2) -> SimClock | None:
@@ -82,10 +82,10 @@ class TickFollower:
 
             if self.after_gap:
                 self.lock.wait_for(
-                    lambda: stop.is_set() or self.losses != self._handed_losses or newer(),
+                    lambda: stop.is_set() or self._losses != self._handed_losses or newer(),
                     timeout=confirm_s,
                 )
-            stale = self.losses != self._handed_losses or (self.after_gap and newer())
+            stale = self._losses != self._handed_losses or (self.after_gap and newer())
             if stale:
                 self.done = tick.tick - 1
                 if self.latest is not None and self.latest.tick == tick.tick:
