@@ -82,7 +82,7 @@ class GroundStation:
         # each agent's newest few states, by (robot id, session id): the roster's source
         self._recent: dict[tuple[str, str], collections.deque[RobotState]] = {}
         self.roster_seq = 0
-        self._lockstep_ticks = 0  # the ticks it has done
+        self._first_tick: int | None = None  # in lockstep, the first tick it did
         self._next_roster_s = 0.0
 
     @property
@@ -212,10 +212,11 @@ class GroundStation:
                 while not stop.is_set():
                     tick = self.clock.next_tick(stop)
                     if tick is not None:
+                        if self._first_tick is None:
+                            self._first_tick = tick.tick
                         if self._roster_tick(tick):
                             self._wait_for_states(tick)
                             self.publish_roster()
-                        self._lockstep_ticks += 1
                         self.publish_target()
                         self.watch_agents()
                     self.report_rejections()
@@ -268,13 +269,16 @@ class GroundStation:
         heard.append(state)
 
     def _roster_tick(self, tick: SimClock) -> bool:
-        """Lockstep: whether tick k gets a roster. Not the first tick of a station that
-        joined a running fleet: the states of the tick before went out before it
-        listened, and those of this tick wait for its target. Until its first roster the
+        """Lockstep: whether tick k gets a roster (built from the tick k − 1 states). A
+        station that joined a running fleet at tick j > 0 may have had tick j from the
+        clock sent again, after the agents did it: their tick j states went out before it
+        listened. Those of tick j + 1 on are sure to reach it (the agents took its target
+        j first), so its first roster is at a roster tick from j + 2 on. Until then the
         agents wait (the last roster, its predecessor's, is stale by then)."""
         if self.roster_hz is None or self._states is None:
             return False
-        if self._lockstep_ticks == 0 and tick.tick > 0:
+        first = tick.tick if self._first_tick is None else self._first_tick
+        if first > 0 and tick.tick < first + 2:
             return False
         return tick.tick % roster_every_ticks(self._loop_hz(), self.roster_hz) == 0
 

@@ -1,5 +1,6 @@
-"""The ground station in real time, on a session of its own: it lists the agents it hears
-in a roster at `roster_hz`, and its fleet status says at what rate."""
+"""The ground station on a session of its own: it lists the agents it hears in a roster at
+`roster_hz` (in real time, and in lockstep when it joins a running fleet), and its fleet
+status says at what rate."""
 
 import threading
 import time
@@ -8,15 +9,16 @@ from waiting import eventually
 
 from benchmarks.tick import ISOLATED
 from fleet.bus import FleetBus
-from fleet.messages import FleetRoster, FleetStatus, RobotState
+from fleet.messages import FleetRoster, FleetStatus, RobotState, SimClock, TargetState
 from fleet.mission import mission_from_scenario
 from fleet.scenario_files import load_scenario
 from ground_station.station import GroundStation
 
 
-def a_state(robot_id, seq, session_id):
+def a_state(robot_id, seq, session_id, stamp_s=None, sim_tick=None):
     return RobotState(
-        robot_id=robot_id, session_id=session_id, seq=seq, stamp_s=time.time(), x_m=1.0,
+        robot_id=robot_id, session_id=session_id, seq=seq,
+        stamp_s=time.time() if stamp_s is None else stamp_s, sim_tick=sim_tick, x_m=1.0,
         y_m=2.0, theta_rad=0.5, bias_x_m=1.1, bias_y_m=2.05, phase_rad=None, radius_m=None,
         v_m_s=0.2, w_rad_s=0.1, mode="running", reason="", front_id=None, target_age_s=None,
         link="connected", rejected=0, deadline_misses=0,
@@ -78,3 +80,46 @@ def test_a_replayed_state_never_takes_the_place_of_the_newest_in_the_roster():
         bus.publish(bus.keys.robot_state("r2"), a_state("r2", 1, "b" * 16))  # sent after it
         assert eventually(lambda: "r2" in listed(), 10.0)
         assert listed()["r1"].seq == 10 and listed()["r1"].bias_x_m == 3.0
+
+
+def test_a_station_joining_a_running_lockstep_fleet_lists_every_robot_in_each_roster():
+    """Its first tick j (here 14, the tick before a roster tick) it may have got from the
+    clock sent again: the agents' tick j states went out before it listened, and only
+    those of tick j + 1 on (sent after its target j) are sure to come. So no roster goes
+    out until one built from states it is sure of: each lists every robot counted."""
+    mission = mission_from_scenario(load_scenario("paper-case-1"), 0.0)
+    period_s, robots = 1.0 / mission.loop_hz, ["r1", "r2", "r3"]
+    with FleetBus(ISOLATED, "gs") as bus:
+        keys = bus.keys
+        targets = bus.subscribe_queue(keys.target, TargetState, 64, fresh=False)
+        rosters = bus.subscribe_queue(keys.roster, FleetRoster, 64, fresh=False)
+        station = GroundStation(bus, mission, start=True, sim_time=True, roster_hz=10.0)
+        station.connect()
+        stop = threading.Event()
+        loop = threading.Thread(target=station.run, args=(stop,))
+        loop.start()
+        seen: list[FleetRoster] = []
+        try:
+            for tick in range(14, 26):
+                reported = [*robots, "ground"] if tick > 14 else robots
+                bus.publish(
+                    keys.clock,
+                    SimClock(tick=tick, t_s=tick * period_s, period_s=period_s, reported=reported),
+                )
+                if tick > 14:  # the agents' tick, after the station's target of the last
+                    for n, robot_id in enumerate(robots):
+                        bus.publish(
+                            keys.robot_state(robot_id),
+                            a_state(robot_id, tick, f"{n:016x}", tick * period_s, tick),
+                        )
+                assert eventually(
+                    lambda t=tick: any(x.sim_tick == t for _k, x in targets.drain()), 10.0
+                ), tick
+                seen.extend(r for _k, r in rosters.drain())
+        finally:
+            stop.set()
+            loop.join()
+    assert [r.sim_tick for r in seen] == [20, 25]
+    for roster in seen:
+        assert sorted(e.robot_id for e in roster.robots) == robots, roster.sim_tick
+        assert all(e.stamp_s == (roster.sim_tick - 1) * period_s for e in roster.robots)
