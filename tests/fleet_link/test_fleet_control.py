@@ -166,7 +166,9 @@ def test_a_late_joiner_into_an_estopped_fleet_does_not_move_then_takes_its_place
     # held: the handshake (and its wiring, none here) and Stops, never a wheel speed
     assert held and all(line["type"] in ("Hello", "SetWiring", "GetStats", "Stop") for line in held)
     running = [s for s in states if s.mode == "running"]
-    assert running and all(s.front_id == "r4" for s in running)
+    assert running
+    behind_another = [(s.sim_tick, s.front_id) for s in running if s.front_id != "r4"]
+    assert not behind_another, f"r5 ran behind another front at (tick, front) {behind_another}"
     first, last = running[0], running[-1]
     ring_radius_m = fleet.mission.formation.radii_m[4]
     assert abs(last.radius_m - ring_radius_m) < abs(first.radius_m - ring_radius_m)
