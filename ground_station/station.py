@@ -105,6 +105,9 @@ class GroundStation:
         # an onlooker's: the view may share this session and check the same states. The
         # ring bounds the work a flood of states costs a target period (the oldest go)
         self._states = bus.subscribe_queue(keys.robot_states, RobotState, 512, fresh=False)
+        # in real time its first roster waits a state timeout: a robot the roster leaves
+        # out is dead to the agents, and only by then has every live one been heard
+        self._next_roster_s = time.monotonic() + self._state_timeout_s()
         # as the target: in lockstep sent at once and in order with it, so an agent that
         # has a tick's target has that tick's roster too
         bus.declare_stream(keys.roster, FleetRoster, realtime=not self.sim_time)
@@ -242,9 +245,7 @@ class GroundStation:
         for _key, state in self._states.drain():
             self.agents.add(state)
             self._remember(state)
-        mission = self.mission
-        timeout_s = mission.state_timeout_s if mission else defaults.STATE_TIMEOUT_S
-        now = self.agents.duplicates(self.now_s(), timeout_s)
+        now = self.agents.duplicates(self.now_s(), self._state_timeout_s())
         for robot_id, sessions in sorted(now.items()):
             if len(sessions) > len(self.duplicates.get(robot_id, ())):
                 print(f"ground-station: duplicate robot id {robot_id}: {len(sessions)} agents "
@@ -325,6 +326,9 @@ class GroundStation:
 
     def _loop_hz(self) -> float:
         return self.mission.loop_hz if self.mission else defaults.LOOP_HZ
+
+    def _state_timeout_s(self) -> float:
+        return self.mission.state_timeout_s if self.mission else defaults.STATE_TIMEOUT_S
 
     def report_rejections(self, final: bool = False) -> None:
         """Say (stdout) how many malformed, replayed or stale messages this process's

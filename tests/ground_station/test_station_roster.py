@@ -25,13 +25,15 @@ def a_state(robot_id, seq, session_id, stamp_s=None, sim_tick=None):
     )  # fmt: skip
 
 
-def test_the_roster_lists_every_agent_heard_at_the_rate_the_status_names():
+def test_the_roster_lists_every_agent_heard_from_the_first_at_the_rate_the_status_names():
     mission = mission_from_scenario(load_scenario("paper-case-1"), time.time())
+    mission = mission.model_copy(update={"state_timeout_s": 1.0})
     with FleetBus(ISOLATED, "gs") as bus:
         statuses = bus.subscribe_queue(bus.keys.status, FleetStatus, 64, fresh=False)
         rosters = bus.subscribe_queue(bus.keys.roster, FleetRoster, 64, fresh=False)
         station = GroundStation(bus, mission, start=True, roster_hz=20.0)
         station.connect()
+        started_s = time.monotonic()
         stop = threading.Event()
         loop = threading.Thread(target=station.run, args=(stop,))
         loop.start()
@@ -42,6 +44,10 @@ def test_the_roster_lists_every_agent_heard_at_the_rate_the_status_names():
 
             def heard() -> bool:
                 nonlocal seq
+                seen_status.extend(s for _k, s in statuses.drain())
+                seen_roster.extend(r for _k, r in rosters.drain())
+                if time.monotonic() - started_s < 0.1:
+                    return False  # the robots first heard a while after the station starts
                 seq += 1
                 for robot_id, session in (("r1", "a" * 16), ("r2", "b" * 16)):
                     bus.publish(bus.keys.robot_state(robot_id), a_state(robot_id, seq, session))
@@ -54,7 +60,10 @@ def test_the_roster_lists_every_agent_heard_at_the_rate_the_status_names():
             stop.set()
             loop.join()
     assert seen_status and seen_status[-1].roster_hz == 20.0
-    listed = next(r for r in seen_roster if len(r.robots) == 2)
+    # its first roster came after it had listened a state timeout: a robot left out of a
+    # roster is dead to the agents, and by then both had been heard
+    assert len(seen_roster[0].robots) == 2
+    listed = seen_roster[0]
     assert [(e.robot_id, e.session_id) for e in listed.robots] == [("r1", "a" * 16),
                                                                   ("r2", "b" * 16)]  # fmt: skip
     assert listed.robots[0].bias_x_m == 1.1 and listed.robots[0].v_m_s == 0.2
