@@ -278,8 +278,8 @@ class GroundStation:
         agents wait (the last roster, its predecessor's, is stale by then)."""
         if self.roster_hz is None or self._states is None:
             return False
-        first = tick.tick if self._first_tick is None else self._first_tick
-        if first > 0 and tick.tick < first + 2:
+        first = self._first_tick  # set by the loop before it asks
+        if first is not None and first > 0 and tick.tick < first + 2:
             return False
         return tick.tick % roster_every_ticks(self._loop_hz(), self.roster_hz) == 0
 
