@@ -107,6 +107,14 @@ def _missions(recorded: dict[str, list[Recorded]]) -> list[Mission]:
     return [r.message for r in recorded.get("Mission", []) if isinstance(r.message, Mission)]
 
 
+class MissionNotFlownError(FleetError):
+    """A recorded mission whose robots' states all came before its start time."""
+
+    def __init__(self, message: str, why: str) -> None:
+        super().__init__(message)
+        self.why = why
+
+
 def load_fleet_run(
     path: Path, until_s: float | None = None, mission_id: str | None = None,
     recorded: dict[str, list[Recorded]] | None = None,
@@ -136,6 +144,9 @@ def load_fleet_run(
         raise FleetError(f"{path}: no robot states were recorded for mission {chosen}")
     dt_s = 1.0 / mission.loop_hz
     last_s = max(s[-1].stamp_s for s in states.values() if s) - mission.t0_s
+    if last_s < 0.0:  # pushed, then replaced (or the recording stopped) before its start
+        why = f"its robots' last state came {-last_s:.1f} s before its start time"
+        raise MissionNotFlownError(f"{path}: mission {chosen} never began: {why}", why)
     if until_s is not None:
         last_s = min(last_s, until_s)
     grid = np.arange(math.floor(last_s / dt_s + 1e-9) + 1) * dt_s
@@ -325,7 +336,9 @@ def plot_recording(
 ) -> dict[str, tuple[Path, list[Path]]]:
     """The simulator's six panels (and the overview) from a recording: of `mission_id`
     into `out_dir`, or of each mission it holds (into a folder per mission id where it
-    holds several). Mission id → (its folder, the files written)."""
+    holds several). Mission id → (its folder, the files written), or → the reason it was
+    not drawn: a mission of several that never began (replaced before its start time);
+    one named, or the only one, that never began is an error, as is none drawn."""
     recorded = read_recording(path)  # once, for every mission in it
     ids = (
         [mission_id]
@@ -334,11 +347,19 @@ def plot_recording(
     )
     if not ids:
         raise FleetError(f"{path}: no mission was recorded")
-    drawn = {}
+    drawn: dict[str, tuple[Path, list[Path]] | str] = {}
     for mid in ids:
         folder = out_dir if len(ids) == 1 else out_dir / mid
-        run = load_fleet_run(path, mission_id=mid, recorded=recorded)
+        try:
+            run = load_fleet_run(path, mission_id=mid, recorded=recorded)
+        except MissionNotFlownError as err:
+            if len(ids) == 1:
+                raise
+            drawn[mid] = f"not drawn: it never began ({err.why})"
+            continue
         drawn[mid] = (folder, plot_fleet_run(run, folder))
+    if all(isinstance(result, str) for result in drawn.values()):
+        raise FleetError(f"{path}: none of its missions ({', '.join(ids)}) ever began")
     return drawn
 
 

@@ -12,8 +12,12 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     out_dir = args.out or args.recording.with_suffix("")
     drawn = plot_recording(args.recording, out_dir, args.mission)
-    for mission_id, (folder, written) in drawn.items():
-        print(f"mission {mission_id}: wrote {len(written)} plots to {folder}")
+    for mission_id, result in drawn.items():
+        if isinstance(result, str):
+            print(f"mission {mission_id}: {result}")
+        else:
+            folder, written = result
+            print(f"mission {mission_id}: wrote {len(written)} plots to {folder}")
     return 0
 
 

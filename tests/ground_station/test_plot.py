@@ -87,3 +87,50 @@ def test_a_recording_of_several_missions_plots_each_or_the_one_named(tmp_path, c
     assert f"mission case1-again: wrote 7 plots to {only}" in capsys.readouterr().out
     assert main(["plot", str(path), "--mission", "nope"]) == 2
     assert "no mission 'nope' (it holds" in capsys.readouterr().err
+
+
+def test_a_mission_replaced_before_its_start_is_named_not_drawn(tmp_path, capsys):
+    """A lab pushes a mission to start in 5 s, then another 1 s later: the first never
+    began (its robots' states, waiting for its start, all came before it). Plotting the
+    recording draws the second and says why the first is not drawn; asked for the first
+    alone, or for a recording of it alone, it says so and exits with an error."""
+    first = mission_from_scenario(load_scenario("paper-exp-1"), 5.0)
+    second = mission_from_scenario(load_scenario("paper-case-1"), 1.0)
+    keys = FleetKeys("lab")
+
+    def record(path, missions):
+        recorder = McapRecorder(path, keys)
+        for mission, (start_s, end_s) in missions:
+            recorder.record(keys.mission, encode(mission), mission.encoding(),
+                            round(start_s * 1e9))  # fmt: skip
+            for k in range(round(start_s * HZ), round(end_s * HZ)):
+                t = k / HZ
+                for i, robot_id in enumerate(mission.ring):
+                    state = robot_state(
+                        robot_id, seq=k, stamp_s=t, x_m=float(i), y_m=0.0, theta_rad=0.0,
+                        bias_x_m=float(i), bias_y_m=0.0, radius_m=float(i), phase_rad=0.0,
+                    ).model_copy(update={"mission_id": mission.mission_id})  # fmt: skip
+                    recorder.record(keys.robot_state(robot_id), encode(state),
+                                    state.encoding(), round(t * 1e9))  # fmt: skip
+        recorder.close()
+
+    path = tmp_path / "replaced.mcap"
+    record(path, [(first, (0.0, 1.0)), (second, (1.0, 3.0))])
+    out = tmp_path / "plots"
+    assert main(["plot", str(path), "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert (
+        f"mission {first.mission_id}: not drawn: it never began (its robots' last state "
+        "came 4.0 s before its start time)"
+    ) in said
+    assert f"mission {second.mission_id}: wrote 7 plots to {out / second.mission_id}" in said
+    assert len(list((out / second.mission_id).glob("*.png"))) == 7
+    assert not (out / first.mission_id).exists()
+    assert main(["plot", str(path), "--mission", first.mission_id]) == 2
+    err = capsys.readouterr().err
+    assert f"mission {first.mission_id} never began: its robots' last state came 4.0 s" in err
+    assert "Traceback" not in err
+    alone = tmp_path / "alone.mcap"
+    record(alone, [(first, (0.0, 1.0))])
+    assert main(["plot", str(alone)]) == 2
+    assert f"mission {first.mission_id} never began" in capsys.readouterr().err
