@@ -5,7 +5,6 @@ before anything starts."""
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -32,30 +31,30 @@ def _whole_number(text: str, low: int, high: int | None = None) -> int:
     return value
 
 
-def positive(text: str, what: str) -> float:
-    """A finite number above 0; `what` names it in the error ("rate in Hz")."""
+def positive(text: str, what: str, high: float = defaults.OPTION_MAX) -> float:
+    """A number above 0 and at most `high`; `what` names it in the error ("rate in Hz")."""
     value = _number(text)
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"must be a positive {what}, got {text}")
+    if not 0 < value <= high:  # NaN is neither
+        raise argparse.ArgumentTypeError(f"must be a positive {what} up to {high:g}, got {text}")
     return value
 
 
-def positive_of(what: str) -> Callable[[str], float]:
+def positive_of(what: str, high: float = defaults.OPTION_MAX) -> Callable[[str], float]:
     """`positive` as an argparse type: `type=positive_of("period in s")`."""
 
     def parse(text: str) -> float:
-        return positive(text, what)
+        return positive(text, what, high)
 
     return parse
 
 
-def non_negative_of(what: str) -> Callable[[str], float]:
-    """A finite number of at least 0, as an argparse type."""
+def non_negative_of(what: str, high: float = defaults.OPTION_MAX) -> Callable[[str], float]:
+    """A number from 0 to `high`, as an argparse type."""
 
     def parse(text: str) -> float:
         value = _number(text)
-        if not (value >= 0 and math.isfinite(value)):
-            raise argparse.ArgumentTypeError(f"must be a {what} of at least 0, got {text}")
+        if not 0 <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be a {what} from 0 to {high:g}, got {text}")
         return value
 
     return parse
@@ -69,6 +68,11 @@ def seed(text: str) -> int:
 def positive_count(text: str) -> int:
     """A whole number of at least 1."""
     return _whole_number(text, 1)
+
+
+def view_backlog(text: str) -> int:
+    """How many messages a viewer may fall behind: from 1 to a million."""
+    return _whole_number(text, 1, defaults.VIEW_BACKLOG_MAX_MESSAGES)
 
 
 def realtime_priority(text: str) -> int:
@@ -134,7 +138,7 @@ def add_view_backlog(
     """`--view-backlog MESSAGES`, as every command that serves the view takes it; `when`
     says when it applies ("with --view: ")."""
     parser.add_argument(
-        "--view-backlog", type=positive_count, default=defaults.VIEW_BACKLOG_MESSAGES,
+        "--view-backlog", type=view_backlog, default=defaults.VIEW_BACKLOG_MESSAGES,
         metavar="MESSAGES",
         help=f"{when}messages a viewer may fall behind before it loses its oldest "
         "(default %(default)s)",

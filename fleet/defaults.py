@@ -153,6 +153,7 @@ VIEW_HZ = 20.0
 # Messages a viewer may fall behind before the view's server drops its oldest (the SDK's
 # own default): a viewer that stops reading loses its frames, never the fleet's time.
 VIEW_BACKLOG_MESSAGES = 1024
+VIEW_BACKLOG_MAX_MESSAGES = 1_000_000
 MESSAGE_MAX_BYTES = 64 * 1024  # a payload above this is dropped before it is parsed
 ZENOH_LOCAL_ROUTER = "tcp/127.0.0.1:7447"
 # Transport lease (ms) and keep-alives per lease: a frozen or unreachable node is noticed
@@ -247,6 +248,12 @@ MAX_COORDINATE_M = 1e6
 MAX_SPEED_M_S = 1e3
 MAX_RATE_RAD_S = 1e3
 MAX_TIME_S = 1e11  # UNIX seconds until the year 5138; simulated time starts at 0
+MAX_RATE_HZ = 1000.0  # a loop, stream or roster rate (Hz)
+MAX_PERIOD_S = 10.0  # a lockstep tick's period
+# The largest number a command-line option takes where it says no other bound: about 31
+# years in seconds, past any run; a longer wait would overflow the clock's waits
+# (threading.TIMEOUT_MAX is about 9.2e9 s).
+OPTION_MAX = 1e9
 # What a simulated robot's session runs over on its emulated WLAN link: tcp; quic; or udp,
 # a best-effort udp link beside the reliable tcp one (fleet.sim.emulated_links)
 LINK_TRANSPORTS = ("tcp", "quic", "udp")

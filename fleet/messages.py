@@ -157,7 +157,7 @@ class TargetState(FleetMessage):
         return (self.x_m + self.vx_m_s * age_s, self.y_m + self.vy_m_s * age_s)
 
 
-Rate_hz = Annotated[float, Field(gt=0.0, le=1000.0)]
+Rate_hz = Annotated[float, Field(gt=0.0, le=defaults.MAX_RATE_HZ)]
 Timeout_s = Annotated[float, Field(gt=0.0, le=3600.0)]
 
 
@@ -355,7 +355,7 @@ class SimClock(FleetMessage):
     key_template: ClassVar[str] = "fleet/{fleet_id}/sim/clock"
     tick: Seq
     t_s: Stamp_s
-    period_s: Annotated[float, Field(gt=0.0, le=10.0)]
+    period_s: Annotated[float, Field(gt=0.0, le=defaults.MAX_PERIOD_S)]
     # who reported tick k − 1: each participant waits for their tick k − 1 messages
     reported: Annotated[list[RobotId], Field(max_length=1000)] = []
     # the stamp of the motion-capture fixes sent just before this tick, if any

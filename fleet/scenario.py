@@ -260,16 +260,16 @@ class Scenario(_Strict):
                 f"{len(self.robots)} [[robots]] but formation.radii_m has "
                 f"{len(self.formation.radii_m)} entries: one radius per robot"
             )
-        steps = self.duration_s / self.dt_s
+        steps = self.duration_s / self.dt_s  # inf for 1e308 / 0.01: too many, checked first
         if self.dt_s > self.duration_s:
             problems.append(f"dt_s ({self.dt_s}) is longer than duration_s ({self.duration_s})")
+        elif steps > defaults.MAX_STEPS:
+            problems.append(
+                f"{steps:.3g} steps (duration_s / dt_s); at most {defaults.MAX_STEPS:,} are allowed"
+            )
         elif abs(steps - round(steps)) > 1e-6 * steps:
             problems.append(
                 f"duration_s ({self.duration_s}) is not a whole number of dt_s ({self.dt_s}) steps"
-            )
-        if steps > defaults.MAX_STEPS:
-            problems.append(
-                f"{steps:.3g} steps (duration_s / dt_s); at most {defaults.MAX_STEPS:,} are allowed"
             )
         problems += start_problems(self.initial_poses(), self.control.bias_m, self.obstacle_set())
         if problems:

@@ -152,7 +152,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     add_view_backlog(fleet, when="with --view: ")
     fleet.add_argument(
-        "--absolute-pose-hz", type=positive_of("rate in Hz"), metavar="F",
+        "--absolute-pose-hz", type=positive_of("rate in Hz", defaults.MAX_RATE_HZ), metavar="F",
         help="add a simulated motion-capture feed (PoseFix) at F Hz",
     )  # fmt: skip
     fleet.add_argument(

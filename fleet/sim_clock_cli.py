@@ -21,6 +21,7 @@ if TYPE_CHECKING:
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
+    from fleet import defaults
     from fleet.cli_args import (
         add_pose_fix_arguments,
         non_negative_of,
@@ -38,7 +39,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "real time.",
     )
     clock.add_argument(
-        "--period-s", type=positive_of("period in s"), default=0.02, help="tick period (s)"
+        "--period-s",
+        type=positive_of("period in s", defaults.MAX_PERIOD_S),
+        default=0.02,
+        help="tick period (s)",
     )
     clock.add_argument(
         "--until-s", type=positive_of("time in s"), default=60.0, help="last tick's time (s)"
@@ -61,7 +65,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         "repeatable",
     )  # fmt: skip
     clock.add_argument(
-        "--absolute-pose-hz", type=positive_of("rate in Hz"), help="simulated motion-capture rate"
+        "--absolute-pose-hz",
+        type=positive_of("rate in Hz", defaults.MAX_RATE_HZ),
+        help="simulated motion-capture rate",
     )
     add_pose_fix_arguments(clock)
     clock.add_argument(
@@ -87,6 +93,11 @@ def run(args: argparse.Namespace) -> int:
 
     stop = stop_on_signals()
     mocap = None
+    if args.until_s / args.period_s > defaults.MAX_STEPS:  # inf for a tiny period
+        raise FleetError(
+            f"--until-s {args.until_s:g} at --period-s {args.period_s:g} is "
+            f"{args.until_s / args.period_s:.3g} ticks; at most {defaults.MAX_STEPS:,}"
+        )
     if args.absolute_pose_hz:
         mocap = MocapFeed(
             args.absolute_pose_hz, args.pose_fix_std_m, args.pose_fix_std_rad,

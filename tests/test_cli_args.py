@@ -15,7 +15,7 @@ from ground_station.cli import main as ground_main
         (fleet_main, ["sim-clock", "--until-s", "nan"], "--until-s: must be a positive"),
         (fleet_main, ["sim-clock", "--start-timeout-s", "inf"], "--start-timeout-s"),
         (fleet_main, ["sim-clock", "--absolute-pose-hz", "-1"], "--absolute-pose-hz"),
-        (fleet_main, ["sim-clock", "--pose-fix-latency-s", "-1"], "at least 0"),
+        (fleet_main, ["sim-clock", "--pose-fix-latency-s", "-1"], "from 0 to 1e+09, got -1"),
         (fleet_main, ["sim", "paper-exp-1", "--monte-carlo", "2", "--seed", "-1"], "--seed"),
         (fleet_main, ["sim", "paper-case-1", "--speedup", "1e-300"], "from 0.001 to 1e+06"),
         (fleet_main, ["sim", "paper-case-1", "--pose-fix-std-m", "-1"], "--pose-fix-std-m"),
@@ -24,6 +24,22 @@ from ground_station.cli import main as ground_main
         (ground_main, ["run", "paper-exp-1", "--t0-s", "nan"], "--t0-s: must be a time"),
         (ground_main, ["mission", "push", "paper-case-1", "--t0-s", "1e12"], "--t0-s"),
         (ground_main, ["target", "--t0-s", "inf"], "--t0-s"),
+        # finite, but past what a clock's wait, a message's bound or a counter can hold
+        (ground_main, ["record", "x.mcap", "--duration-s", "1e10"], "up to 1e+09, got 1e10"),
+        (ground_main, ["monitor", "--once", "1e308"], "--once: must be a positive time in s up"),
+        (ground_main, ["run", "paper-exp-1", "--roster-hz", "1e308"], "rate in Hz up to 1000"),
+        (
+            ground_main,
+            ["view", "x.mcap", "--view-backlog", "99999999999999999999"],
+            "--view-backlog: must be from 1 to 1000000",
+        ),
+        (fleet_main, ["sim-clock", "--period-s", "1e308"], "period in s up to 10, got 1e308"),
+        (fleet_main, ["sim-clock", "--until-s", "1e308"], "--until-s: must be a positive time"),
+        (
+            fleet_main,
+            ["sim", "paper-case-1", "--distributed", "--absolute-pose-hz", "1e308"],
+            "--absolute-pose-hz: must be a positive rate in Hz up to 1000",
+        ),
     ],
 )
 def test_a_bad_value_is_refused_at_the_argument(capsys, main, argv, complaint):
@@ -32,6 +48,13 @@ def test_a_bad_value_is_refused_at_the_argument(capsys, main, argv, complaint):
     assert stopped.value.code == 2
     err = capsys.readouterr().err
     assert complaint in err and "Traceback" not in err
+
+
+def test_a_lockstep_clock_refuses_more_ticks_than_a_run_may_have(capsys):
+    # each value is within its bounds; together they are more ticks than a float counts
+    argv = ["sim-clock", "--period-s", "5e-324", "--connect", "tcp/127.0.0.1:9"]
+    assert fleet_main(argv) == 2
+    assert "inf ticks; at most 10,000,000" in capsys.readouterr().err
 
 
 def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):

@@ -114,6 +114,8 @@ BAD_FILES = [
     ("boolean in a pose", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [2.0, false, 0.0]"), "robots.0.pose.1: expected a number, got False"),
     ("duration not whole steps", VALID.replace("dt_s = 0.01", "dt_s = 0.3"), "not a whole number of dt_s (0.3) steps"),
     ("too many steps", VALID.replace("dt_s = 0.01", "dt_s = 1e-9"), "at most 10,000,000 are allowed"),
+    ("steps past any float", VALID.replace("dt_s = 0.01", "dt_s = 5e-324"), "inf steps (duration_s / dt_s); at most 10,000,000"),
+    ("a duration past any float's steps", VALID.replace("duration_s = 10.0", "duration_s = 1e308"), "inf steps (duration_s / dt_s); at most 10,000,000"),
     ("name with a path", 'name = "../../etc"\n' + VALID, "name: String should match pattern"),
     ("a description the size of a book", 'description = "' + "x" * 10_001 + '"\n' + VALID, "description: String should have at most 10000 characters"),
     ("a pose out of any fleet", VALID.replace("pose = [2.0, 0.0, 0.0]", "pose = [1e300, 0.0, 0.0]"), "robots.0.pose.0: must be less than or equal to 1000000, got 1e+300"),

@@ -217,7 +217,7 @@ def test_a_view_backlog_below_one_is_refused_before_any_process_starts(tmp_path,
         main(["sim", "paper-case-1", "--distributed", "--view", "127.0.0.1:0",
               "--view-backlog", "0", "--out", str(tmp_path)])  # fmt: skip
     assert exit_.value.code == 2
-    assert "argument --view-backlog: must be at least 1, got 0" in capsys.readouterr().err
+    assert "argument --view-backlog: must be from 1 to 1000000, got 0" in capsys.readouterr().err
     assert not (tmp_path / "run.mcap").exists()
 
 

@@ -122,7 +122,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--no-target", action="store_true", help="publish no target (`target` does it)"
     )
     run.add_argument(
-        "--roster-hz", type=positive_of("--roster-hz"), default=defaults.ROSTER_HZ,
+        "--roster-hz", type=positive_of("rate in Hz", defaults.MAX_RATE_HZ),
+        default=defaults.ROSTER_HZ,
         help="how often the roster goes out: every agent hears it, and at full rate only "
         f"the robots near it (default {defaults.ROSTER_HZ:g})",
     )  # fmt: skip

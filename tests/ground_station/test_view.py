@@ -777,7 +777,7 @@ def test_frames_drawn_afterwards_follow_the_asked_rate(tmp_path):
 def test_a_view_backlog_below_one_is_refused_by_the_parser(capsys):
     from ground_station.cli import build_parser
 
-    for text, said in (("0", "must be at least 1, got 0"), ("many", "not a whole number")):
+    for text, said in (("0", "must be from 1 to 1000000, got 0"), ("many", "not a whole number")):
         with pytest.raises(SystemExit) as exit_:
             build_parser().parse_args(["view", "--view-backlog", text])
         assert exit_.value.code == 2 and said in capsys.readouterr().err
