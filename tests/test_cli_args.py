@@ -72,6 +72,8 @@ def test_a_lockstep_clock_refuses_a_bad_participant_before_it_connects(capsys):
         (ground_main, ["run", "paper-case-1", "--roster-hz", "0"], "--roster-hz"),
         (fleet_main, ["sim", "paper-case-1", "--distributed", "--firmware",
                       "frame_fault_rate=2"], "--firmware: simulated firmware: frame_fault_rate"),
+        (fleet_main, ["sim", "paper-case-1", "--distributed", "--firmware",
+                      "physics_step_s=1e308"], "physics_step_s=1e+308: must be finite, > 0 and < 1"),
         (fleet_main, ["sim", "paper-case-1", "--absolute-pose-hz", "30"],
          "--absolute-pose-hz: for --distributed runs only"),
         (fleet_main, ["sim", "paper-case-1", "--out", ""], "--out: an empty path"),

@@ -121,6 +121,9 @@ class Real:
 
 
 POSITIVE = Real(0.0)
+# A wheel or a wheelbase of a robot this model stands for: from a millimetre to 10 m (past
+# those the kinematics overflow or divide by next to nothing)
+ROBOT_LENGTH_M = Real(0.001, 10.0)
 NON_NEGATIVE = Real(0.0, lo_inclusive=True)
 FRACTION = Real(-1.0, 1.0)  # a relative error: |e| < 1
 
@@ -360,13 +363,13 @@ class FirmwareParameter:
 
 CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
     FirmwareParameter(
-        "wheel_radius_m", "m", defaults.WHEEL_RADIUS_M, POSITIVE, "nominal wheel radius"
+        "wheel_radius_m", "m", defaults.WHEEL_RADIUS_M, ROBOT_LENGTH_M, "nominal wheel radius"
     ),
     FirmwareParameter(
         "wheel_separation_m",
         "m",
         defaults.WHEEL_SEPARATION_M,
-        POSITIVE,
+        ROBOT_LENGTH_M,
         "nominal distance between the wheels",
     ),
     FirmwareParameter(
@@ -460,7 +463,7 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
         "counts_per_rev_factor",
         "-",
         1.0,
-        POSITIVE,
+        Real(0.0, 100.0),
         "wiring fault: the encoders really give this many times counts_per_rev counts a "
         "revolution (2: x4 counted where the firmware assumes x2); the wheel loop then turns "
         "each wheel at setpoint/factor while its counts show the setpoint",
@@ -557,7 +560,7 @@ CONFIG_PARAMETERS: tuple[FirmwareParameter, ...] = (
     FirmwareParameter(
         "firmware_minor", "-", 0, Integer(0, _U8_MAX), "firmware version in the handshake, minor"
     ),
-    FirmwareParameter("physics_step_s", "s", 0.001, POSITIVE, "longest physics step"),
+    FirmwareParameter("physics_step_s", "s", 0.001, Real(0.0, 1.0), "longest physics step"),
     FirmwareParameter(
         "initial_pose",
         "m, m, rad",

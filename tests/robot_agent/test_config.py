@@ -69,6 +69,15 @@ def test_first_pose_fix_is_an_initial_pose():
         ),
         (("/dev/serial/by-id/usb-FTDI-if00", "socket://host:notaport"), "motor_controller"),
         (("/dev/serial/by-id/usb-FTDI-if00", "loopback://seed=abc"), "motor_controller"),
+        # finite, but past what the simulated firmware's arithmetic can take
+        (
+            ("/dev/serial/by-id/usb-FTDI-if00", "loopback://physics_step_s=1e308"),
+            "physics_step_s=1e+308: must be finite, > 0 and < 1",
+        ),
+        (
+            ("/dev/serial/by-id/usb-FTDI-if00", "loopback://wheel_separation_m=5e-324"),
+            "wheel_separation_m=5e-324: must be finite, > 0.001 and < 10",
+        ),
         (("tcp/192.0.2.10:7447", "192.0.2.10:7447"), "zenoh.connect"),
     ],
 )
