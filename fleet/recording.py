@@ -12,6 +12,8 @@ messages back, typed, for summaries and plots; a file opens in Foxglove as it is
 from __future__ import annotations
 
 import json
+import struct
+import sys
 import threading
 import time
 from collections import defaultdict
@@ -23,13 +25,15 @@ from typing import IO, Any
 from fleet.extras import require
 
 try:
-    from mcap.exceptions import EndOfFile
+    from mcap.exceptions import EndOfFile, McapError
     from mcap.reader import NonSeekingReader, make_reader
     from mcap.records import Channel, Message, Schema
     from mcap.writer import CompressionType, Writer
 except ImportError:  # an extra: a robot does not record
     require("mcap", "recording")
     raise
+
+from pydantic import ValidationError
 
 from fleet.errors import FleetError
 from fleet.keys import FleetKeys
@@ -41,6 +45,7 @@ from fleet.messages import (
     check_robot_key,
     decode,
 )
+from fleet.validation_words import describe_validation_error
 
 _MODELS: dict[str, type[FleetMessage]] = {model.__name__: model for model in MESSAGE_TYPES}
 FLUSH_PERIOD_S = 1.0
@@ -202,38 +207,68 @@ class Recorded:
 def read_recording(path: Path) -> dict[str, list[Recorded]]:
     """Every message of a recording, typed, grouped by schema name (in file order).
 
-    A recording whose recorder was killed has no summary: it is read from the start up
-    to its last complete chunk (what was flushed, at most FLUSH_PERIOD_S before the end).
+    A recording whose recorder was killed, or that was cut short, has no summary: it is
+    read from the start up to where its bytes run out or stop making sense (what was
+    flushed, at most FLUSH_PERIOD_S before a killed recorder's end). A message that is not
+    a valid instance of its schema (damaged after it was written) is skipped. Either is
+    said on stderr, once per file; the rest is kept.
     """
+    skipped: list[str] = []
     try:
         with path.open("rb") as stream:
             try:
-                return _messages(make_reader(stream).iter_messages(log_time_order=False))
-            except Exception:  # no footer: a recording that was never finished
+                out, cut_short = _messages(
+                    make_reader(stream).iter_messages(log_time_order=False), skipped, False
+                )
+            except Exception:  # no footer (never finished, or cut short): from the start
                 stream.seek(0)
-                return _messages(NonSeekingReader(stream).iter_messages(log_time_order=False))
+                skipped.clear()
+                out, cut_short = _messages(
+                    NonSeekingReader(stream).iter_messages(log_time_order=False), skipped, True
+                )
     except OSError as err:
         raise FleetError(f"cannot read recording {path}: {err.strerror or err}") from None
     except Exception as err:  # a foreign file
         if isinstance(err, FleetError):
             raise
         raise FleetError(f"{path}: not a readable fleet recording: {err}") from None
+    kept = sum(len(records) for records in out.values())
+    if cut_short:
+        print(f"{path}: damaged or cut short after its first {kept} messages "
+              f"({cut_short}): read those", file=sys.stderr)  # fmt: skip
+    if skipped:
+        print(f"{path}: {len(skipped)} damaged message(s) skipped, the first {skipped[0]}",
+              file=sys.stderr)  # fmt: skip
+    return out
 
 
 def _messages(
-    records: Iterator[tuple[Schema | None, Channel, Message]],
-) -> dict[str, list[Recorded]]:
+    records: Iterator[tuple[Schema | None, Channel, Message]], skipped: list[str],
+    tolerate_end: bool,
+) -> tuple[dict[str, list[Recorded]], str | None]:  # fmt: skip
+    """The typed messages, and why the records stopped before the file's end (None: they
+    did not). `tolerate_end`: bytes that run out or stop parsing end the reading (a
+    reader from the start); else they raise, for the caller to read again from the start."""
     out: dict[str, list[Recorded]] = defaultdict(list)
     try:
         for schema, channel, message in records:
             if schema is None or schema.name not in _MODELS:
                 continue
             model = _MODELS[schema.name]
-            decoded = model.model_validate_json(message.data)
+            try:
+                decoded = model.model_validate_json(message.data)
+            except ValidationError as err:
+                why = describe_validation_error(err).strip().splitlines()[0].strip()
+                skipped.append(f"{schema.name} on {channel.topic}: {why}")
+                continue
             out[schema.name].append(Recorded(channel.topic, message.log_time, decoded))
-    except EndOfFile:
-        pass  # cut short inside its last chunk: everything before it is in
-    return dict(out)
+    except (EndOfFile, struct.error, McapError) as err:
+        if not tolerate_end:
+            raise
+        if not out and not isinstance(err, EndOfFile):
+            raise  # nothing of a recording at all: a foreign or wholly damaged file
+        return dict(out), str(err) or type(err).__name__
+    return dict(out), None
 
 
 def schemas_of(path: Path) -> dict[str, tuple[str, Any]]:
