@@ -238,6 +238,8 @@ AGENT_TELEMETRY_TIMEOUT_S = 0.25
 # After its motor controller opens, an agent stands still this long: zero-velocity updates
 # teach the EKF the gyro's start-up offset before the robot drives on its heading.
 AGENT_STILL_AT_START_S = 1.0
+# `robot-agent calibrate`: the smallest UMBmark square (Borenstein's is 4 m)
+CALIBRATION_SIDE_MIN_M = 0.25
 # SCHED_FIFO priorities Linux takes (`[loop] realtime_priority`; ros2_control asks for 50)
 REALTIME_PRIORITY_MIN = 1
 REALTIME_PRIORITY_MAX = 99

@@ -14,7 +14,8 @@ import math
 import statistics
 from dataclasses import dataclass
 
-from robot_agent.bringup.operator import Operator, PoseMeasure
+from fleet.errors import FleetError
+from robot_agent.bringup.operator import Operator, PoseMeasure, RelativePose
 from robot_agent.bringup.session import DriveSession
 from robot_agent.bringup.umbmark import (
     Corrections,
@@ -74,10 +75,24 @@ class Calibrator:
             "and to the right for the clockwise ones."
         )
         before = self._squares(geometry, "before")
-        corrections = fit_corrections(before, plan.side_m, geometry)
+        try:
+            corrections = fit_corrections(before, plan.side_m, geometry)
+        except ValueError as err:  # measured ends no real robot's geometry explains
+            ends = "; ".join(
+                f"{'cw' if run.clockwise else 'ccw'} ({run.measured_end[0]:g} m, "
+                f"{run.measured_end[1]:g} m, {math.degrees(run.measured_end[2]):g}°)"
+                for run in before
+            )
+            raise FleetError(
+                f"calibration: {err}. The squares' measured ends (forward, left, heading): "
+                f"{ends}; check them and run it again. Nothing written"
+            ) from None
         figures = umbmark_figures(before)
         turns = self._gyro_turns()
-        scale = gyro_scale(turns)
+        try:
+            scale = gyro_scale(turns)
+        except ValueError as err:
+            raise FleetError(f"calibration: {err}; nothing written") from None
         after = None
         if plan.verify:
             corrected = corrected_geometry(corrections, geometry)
@@ -116,9 +131,30 @@ class Calibrator:
         ticks = [(t.ticks_left, t.ticks_right) for t in ([first] if first else [])]
         ticks += [(f.telemetry.ticks_left, f.telemetry.ticks_right) for f in frames]
         operator.say(f"  square {label} done: measure where it stopped")
-        measured = self.measure.end()
+        measured = self._plausible_end(label)
         pose = session.pose
         return SquareRun(clockwise, ticks, (pose.x_m, pose.y_m, pose.theta_rad), measured)
+
+    def _plausible_end(self, label: str) -> RelativePose:
+        """Where a square ended, asked again (three times in all) while it is farther from
+        its mark than the square's perimeter, which no drive along it can reach, or turned
+        more than a half turn (a badly calibrated robot ends more than a side off and a
+        quarter turn wrong; beyond these the number is a slip: centimetres typed as metres)."""
+        for _ in range(3):
+            forward_m, left_m, turned_rad = self.measure.end()
+            off_m = math.hypot(forward_m, left_m)
+            if off_m <= 4.0 * self.plan.side_m and abs(turned_rad) <= math.pi:
+                return forward_m, left_m, turned_rad
+            self.operator.say(
+                f"  square {label} ended {off_m:g} m from its mark, turned "
+                f"{math.degrees(turned_rad):g}°: a square of {self.plan.side_m:g} m ends within "
+                f"{4.0 * self.plan.side_m:g} m (its perimeter) and 180° of it. Measure again, in "
+                "metres and degrees"
+            )
+        raise FleetError(
+            f"square {label}: no plausible end measured (within {4.0 * self.plan.side_m:g} m "
+            "and 180° of its mark): stopped, nothing written"
+        )
 
     # --- the gyro ------------------------------------------------------------------------
     def _gyro_turns(self) -> list[GyroTurn]:

@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 
+from fleet import defaults
 from fleet.errors import FleetError
 from robot_agent.bringup.calibrate import Calibration, CalibrationPlan, Calibrator
 from robot_agent.bringup.operator import Operator, PoseMeasure
@@ -20,6 +21,11 @@ def run_calibrate(
 ) -> int:  # fmt: skip
     if not args.side_m > 0 or not math.isfinite(args.side_m):
         raise FleetError(f"--side-m {args.side_m}: must be a positive length in metres")
+    if args.side_m < defaults.CALIBRATION_SIDE_MIN_M:
+        raise FleetError(
+            f"--side-m {args.side_m:g}: at least {defaults.CALIBRATION_SIDE_MIN_M:g} m (a "
+            "smaller square's end errors are the robot's stopping, not its wheels)"
+        )
     if args.runs < 1:
         raise FleetError(f"--runs {args.runs}: at least one square each way")
     plan = CalibrationPlan(side_m=args.side_m, runs=args.runs, verify=not args.no_verify)

@@ -92,7 +92,12 @@ def test_calibrate_writes_the_corrections_into_the_config_keeping_its_comments(t
 
 
 @pytest.mark.parametrize(
-    ("flag", "value", "why"), [("--side-m", "0", "positive length"), ("--runs", "0", "at least")]
+    ("flag", "value", "why"),
+    [
+        ("--side-m", "0", "positive length"),
+        ("--side-m", "0.001", "at least 0.25 m"),
+        ("--runs", "0", "at least"),
+    ],
 )
 def test_a_plan_that_cannot_be_driven_is_refused_before_anything_moves(
     tmp_path, capsys, flag, value, why
@@ -119,3 +124,37 @@ def test_the_operator_enters_each_measurement_by_hand(tmp_path, capsys, monkeypa
     assert report["ed"] == pytest.approx(1.0, abs=0.002)
     assert report["eb"] == pytest.approx(1.0, abs=0.005)
     assert report["gyro_scale"] == pytest.approx(1.0, abs=0.003)
+
+
+def test_a_slip_at_the_tape_is_asked_again_and_nonsense_stops_with_the_measurements(
+    tmp_path, capsys, monkeypatch
+):
+    path = tmp_path / "robot.toml"
+    path.write_text(CONFIG.format(url=_robot(5, 0.0, 0.0, 0.0)))
+    argv = ["calibrate", "--config", str(path), "--side-m", "0.5", "--runs", "1",
+            "--no-verify", "--dry-run", "--json"]  # fmt: skip
+    turn = "y\n0\n"
+    # centimetres typed as metres, then the right numbers: asked again, then calibrated
+    slip = "y\n50\n0\n0\n0\n0\n0\n"
+    monkeypatch.setattr("sys.stdin", io.StringIO(slip + "y\n0\n0\n0\n" + turn))
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    assert (
+        "ended 50 m from its mark, turned 0°: a square of 0.5 m ends within 2 m (its perimeter)"
+        in (captured.err)
+    )
+    assert json.loads(captured.out)["ed"] == pytest.approx(1.0, abs=0.01)
+    # three slips in a row: stopped, nothing written
+    monkeypatch.setattr("sys.stdin", io.StringIO("y\n" + "50\n0\n0\n" * 3))
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "no plausible end measured (within 2 m and 180° of its mark)" in err
+    assert "Traceback" not in err
+    # within those bounds, but ends no robot's wheels explain: the fit says so, with the
+    # measured ends, not lost in a traceback
+    monkeypatch.setattr("sys.stdin", io.StringIO("y\n1.4\n1.4\n0\n" * 2))
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "calibration: the runs give no plausible geometry: Ed 0.705" in err
+    assert "measured ends (forward, left, heading): ccw (1.4 m, 1.4 m, 0°); cw (1.4 m" in err
+    assert "Traceback" not in err and "Nothing written" in err
