@@ -140,6 +140,22 @@ def test_profiles_come_by_name_or_from_a_file_and_bad_ones_are_refused_by_field(
     path.write_text("loss_rate = [")
     with pytest.raises(FleetError, match="not TOML"):
         load_profile(str(path))
+    path.write_bytes(b"delay_s = 0.01 # \xff\n")
+    with pytest.raises(FleetError, match=r"lab\.toml: not UTF-8 text"):
+        load_profile(str(path))
+    # finite, but a wait no clock can make, or a type the field does not take, by name
+    with pytest.raises(FleetError, match=r"delay_s=1e\+308: must be at most 3600 s"):
+        profile_from_mapping("x", {"delay_s": 1e308})
+    with pytest.raises(FleetError, match=r"stall_every_s=1e\+300: must be at most 3600 s"):
+        profile_from_mapping("x", {"stall_every_s": 1e300})
+    with pytest.raises(FleetError, match=r"burst_packets=1e\+200: must be at most 1e\+06"):
+        profile_from_mapping("x", {"burst_packets": 1e200})
+    with pytest.raises(FleetError, match=r"'x': delay_s: must be a number, got '1'"):
+        profile_from_mapping("x", {"delay_s": "1"})
+    with pytest.raises(FleetError, match="loss_rate: must be a number, got True"):
+        profile_from_mapping("x", {"loss_rate": True})
+    with pytest.raises(FleetError, match="reorder: must be true or false, got 1"):
+        profile_from_mapping("x", {"reorder": 1})
 
 
 def test_a_run_refuses_a_bad_link_profile_before_anything_starts_root_or_not(tmp_path):

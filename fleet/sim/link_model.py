@@ -36,6 +36,12 @@ from typing import Any
 
 from fleet.errors import FleetError
 
+# A link's times and bursts past any WLAN's (a link that holds packets for an hour is
+# cut: a scenario's link_events say so)
+LINK_TIME_MAX_S = 3600.0
+LINK_BURST_MAX_PACKETS = 1e6
+_TIME_FIELDS = ("delay_s", "jitter_s", "burst_hold_s", "queue_s", "stall_every_s", "stall_s")
+
 
 @dataclass(frozen=True)
 class LinkProfile:
@@ -88,6 +94,14 @@ class LinkProfile:
             problems.append(f"stall_every_s={every!r}: must be longer than stall_s={stall!r}")
         if not (math.isfinite(self.stall_s) and self.stall_s >= 0):
             problems.append(f"stall_s={self.stall_s!r}: must be ≥ 0 s")
+        for name in _TIME_FIELDS:  # finite is not enough: the emulator's clock waits on them
+            value = getattr(self, name)
+            if value is not None and value > LINK_TIME_MAX_S:
+                problems.append(f"{name}={value!r}: must be at most {LINK_TIME_MAX_S:g} s")
+        if self.burst_packets > LINK_BURST_MAX_PACKETS:
+            problems.append(
+                f"burst_packets={self.burst_packets!r}: must be at most {LINK_BURST_MAX_PACKETS:g}"
+            )
         if problems:
             raise FleetError(f"link profile {self.name!r}: {'; '.join(problems)}")
 
@@ -166,10 +180,15 @@ def profile_from_mapping(name: str, values: dict[str, Any]) -> LinkProfile:
     if unknown:
         known = ", ".join(["based_on", *sorted(_FIELDS)])
         raise FleetError(f"link profile {name!r}: unknown {', '.join(unknown)} (known: {known})")
-    try:
-        return replace(PROFILES[based_on], name=name, **values)
-    except TypeError as err:
-        raise FleetError(f"link profile {name!r}: {err}") from None
+    wrong = [
+        f"{key}: must be {'true or false' if key == 'reorder' else 'a number'}, got {value!r}"
+        for key, value in values.items()
+        if (not isinstance(value, bool) if key == "reorder"
+            else isinstance(value, bool) or not isinstance(value, int | float))
+    ]  # fmt: skip
+    if wrong:
+        raise FleetError(f"link profile {name!r}: {'; '.join(wrong)}")
+    return replace(PROFILES[based_on], name=name, **values)
 
 
 def load_profile(name_or_path: str) -> LinkProfile:
@@ -185,6 +204,8 @@ def load_profile(name_or_path: str) -> LinkProfile:
         values = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as err:
         raise FleetError(f"link profile {path}: {err.strerror or err}") from None
+    except UnicodeDecodeError:
+        raise FleetError(f"link profile {path}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as err:
         raise FleetError(f"link profile {path}: not TOML: {err}") from None
     return profile_from_mapping(path.stem, values)
