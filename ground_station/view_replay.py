@@ -27,7 +27,7 @@ from mcap.writer import MCAP0_MAGIC
 
 from fleet import defaults
 from fleet.errors import FleetError
-from ground_station.view import start_server, stop_server
+from ground_station.view import ViewTls, start_server, stop_server, ws_url
 from ground_station.view_frames import ERRORS_TOPIC, LOG_TOPIC, SCENE_TOPIC, TF_TOPIC
 
 _ERRORS_PREFIX, _, _ERRORS_SUFFIX = ERRORS_TOPIC.partition("{robot_id}")
@@ -176,6 +176,7 @@ class Replay:
     def __init__(
         self, path: Path, host: str = defaults.VIEW_HOST, port: int = defaults.VIEW_PORT,
         speed: float = 1.0, backlog_messages: int = defaults.VIEW_BACKLOG_MESSAGES,
+        tls: ViewTls | None = None,
     ) -> None:  # fmt: skip
         if not speed > 0:
             raise FleetError(f"replay speed must be positive, got {speed}")
@@ -207,7 +208,9 @@ class Replay:
         self.server = start_server(
             host, port, name=f"zenoh-fleet replay {path.name}", context=self.context,
             server_listener=self.listener, message_backlog_size=backlog_messages,
+            tls_cert=tls.cert_pem if tls else None, tls_key=tls.key_pem if tls else None,
         )  # fmt: skip
+        self.url = ws_url(host, self.server.port, tls is not None)
         self.played = 0
 
     def play(self, stop: threading.Event, first_viewer_timeout_s: float | None = None) -> bool:

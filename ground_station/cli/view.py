@@ -37,16 +37,20 @@ def cmd_view(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from ground_station.view import app_url, parse_listen, ws_url
+    from ground_station.view import app_url
     from ground_station.view_replay import Replay
 
-    host, port = parse_listen(args.view_listen)
+    # checked as the live view's: the address, the TLS pair (a replay offers no services,
+    # so no operator secret)
+    settings = view_settings(args, recording=False, services=False)
+    assert settings is not None
     stop = stop_on_signals()
     replay = Replay(
-        args.recording, host, port, speed=args.speed, backlog_messages=args.view_backlog
-    )
+        args.recording, settings.host, settings.port, speed=args.speed,
+        backlog_messages=args.view_backlog, tls=settings.tls,
+    )  # fmt: skip
     try:
-        url = ws_url(host, replay.server.port)
+        url = replay.url
         print(f"view: {url}", flush=True)
         print(f"view app: {app_url(url)}", flush=True)
         if not replay.from_summary:

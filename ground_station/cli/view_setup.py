@@ -34,10 +34,13 @@ class ViewSettings:
     secret_is_new: bool = False  # made now: shown once
 
 
-def view_settings(args: argparse.Namespace, recording: bool) -> ViewSettings | None:
+def view_settings(
+    args: argparse.Namespace, recording: bool, services: bool = True
+) -> ViewSettings | None:
     """The view a command runs, checked before any session opens: served with --view,
     and written into the recording whenever it records and the view extra is there (a
-    recording then opens in Foxglove like the live view). None: no view."""
+    recording then opens in Foxglove like the live view). None: no view. `services`:
+    False for a view that offers none (a replay), so it needs no operator secret."""
     from fleet.extras import installed
 
     if args.view:
@@ -53,7 +56,7 @@ def view_settings(args: argparse.Namespace, recording: bool) -> ViewSettings | N
     if args.view_tls_cert is not None:
         tls = ViewTls.load(args.view_tls_cert, args.view_tls_key)
     secret, secret_is_new = None, False
-    if args.view and services_allowed(host, tls is not None):
+    if services and args.view and services_allowed(host, tls is not None):
         from ground_station.operator_secret import default_path, load_or_make
 
         path = args.operator_secret or default_path(getattr(args, "certs", None))

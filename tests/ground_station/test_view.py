@@ -663,6 +663,61 @@ def test_a_view_over_tls_serves_wss_with_the_fleet_certificates(tmp_path):
             view.close()
 
 
+def view_frames_recording(path, ticks=20):
+    """A recording of the view's frames alone (as a fleet's view writes them)."""
+    from foxglove import Context
+
+    from ground_station.view_frames import ViewFrames
+
+    mission = mission_with_obstacles()
+    recorder = McapRecorder(path)
+    frames = ViewFrames(Context(), recorder, wall_clock=None)
+    fleet = FleetPicture()
+    fleet.on_mission("m", mission)
+    for k in range(ticks):
+        t_s = 100.0 + 0.05 * k
+        fleet.on_target("t", target(t_s, seq=k))
+        for robot_id in mission.ring:
+            fleet.on_state("k", state(robot_id, t_s, x_m=1.0 + 0.01 * k, seq=k))
+        frames.log(fleet.picture(t_s))
+    recorder.close()
+
+
+def test_a_replay_serves_over_tls_and_refuses_its_tls_options_as_the_live_view_does(
+    tmp_path, capsys
+):
+    from ground_station.certs import init_certs
+    from ground_station.cli import main as ground_main
+    from ground_station.view_replay import Replay
+
+    path = tmp_path / "frames.mcap"
+    view_frames_recording(path)
+    certs = init_certs(tmp_path / "certs", "v", ["r1"], ("127.0.0.1", "localhost"))
+    cert, key = certs.directory / "router.pem", certs.directory / "router.key"
+    replay = Replay(path, port=0, tls=ViewTls.load(cert, key))
+    try:
+        assert replay.url.startswith("wss://127.0.0.1:")
+        context = ssl.create_default_context(cafile=str(certs.directory / "ca.pem"))
+        with ViewClient(replay.url, ssl=context) as client:
+            assert client.wait_for(lambda c: c.server_info)["name"].startswith("zenoh-fleet")
+    finally:
+        replay.close()
+    garbage = tmp_path / "garbage.pem"
+    garbage.write_text("garbage\n")
+    for options, said in (
+        (["--view-tls-cert", str(cert)], "--view-tls-cert and --view-tls-key go together"),
+        (["--view-tls-cert", str(tmp_path / "none.pem"), "--view-tls-key", str(key)],
+         "view TLS: [Errno 2] No such file or directory"),
+        (["--view-tls-cert", str(garbage), "--view-tls-key", str(garbage)],
+         "cannot serve the view on 127.0.0.1:0"),
+    ):  # fmt: skip
+        argv = ["view", str(path), "--view-listen", "127.0.0.1:0", "--exit-at-end", *options]
+        assert ground_main(argv) == 2, options
+        captured = capsys.readouterr()
+        assert said in captured.err and "Traceback" not in captured.err
+        assert "view: ws://" not in captured.out  # never served without the TLS asked for
+
+
 def raw_recording(path, mission, seconds=2.0, hz=50.0):
     """A lockstep recorder's file: mission, target, states and truths at simulated times."""
     from fleet.keys import FleetKeys
