@@ -152,6 +152,7 @@ def router_config_dict(
     }
     if certs is not None:
         _require_tls(listen, "listen")
+        certs.check("router")
         config["transport"]["link"]["tls"] = {
             "root_ca_certificate": str(certs.ca),
             "listen_certificate": str(certs.cert("router")),
@@ -193,11 +194,35 @@ class CertPaths:
         return self.directory / f"{name}.key"
 
     def check(self, name: str) -> None:
-        """FleetError naming the first file a session as `name` needs that is missing."""
+        """FleetError naming the first file a session as `name` needs that is missing or
+        is not what it should be (Zenoh would only fail to connect, again and again): the
+        CA and the certificate as PEM certificates, the key as its certificate's
+        unencrypted private key. Read with the standard library's TLS, as a robot has no
+        X.509 library."""
         for path in (self.ca, self.cert(name), self.key(name)):
             if not path.is_file():
                 raise FleetError(f"no {path}: make the fleet's certificates with "
                                  "ground-station certs init")  # fmt: skip
+        import ssl  # here: only the secure profile pays for importing it
+
+        context = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+        for path in (self.ca, self.cert(name)):
+            try:
+                context.load_verify_locations(cafile=str(path))
+            except (ssl.SSLError, OSError, ValueError) as err:
+                raise FleetError(f"{path}: not a PEM certificate ({_tls_reason(err)})") from None
+        try:  # an encrypted key is refused, not asked for (Zenoh takes none)
+            context.load_cert_chain(str(self.cert(name)), str(self.key(name)), lambda: b"")
+        except (ssl.SSLError, OSError, ValueError) as err:
+            raise FleetError(
+                f"{self.key(name)}: not the unencrypted private key of {self.cert(name)} "
+                f"({_tls_reason(err)})"
+            ) from None
+
+
+def _tls_reason(err: Exception) -> str:
+    """What the TLS library says is wrong: its reason (NO_CERTIFICATE_OR_CRL_FOUND, …)."""
+    return str(getattr(err, "reason", None) or err)
 
 
 def secure_client_config_dict(

@@ -15,7 +15,12 @@ from fleet.bus import FleetBus
 from fleet.errors import FleetError
 from fleet.messages import RobotState
 from fleet.sim.processes import ANY_PORT_TLS, ChildGroup, command
-from fleet.zenoh_config import CertPaths, client_config_dict, secure_client_config_dict
+from fleet.zenoh_config import (
+    CertPaths,
+    client_config_dict,
+    router_config_dict,
+    secure_client_config_dict,
+)
 from ground_station.certs import init_certs
 
 FLEET = "sec"
@@ -171,6 +176,42 @@ def test_the_secure_profile_refuses_plain_endpoints_and_missing_files(certs, tmp
         secure_client_config_dict(["tcp/127.0.0.1:7447"], certs, "r1")
     with pytest.raises(FleetError, match="certs init"):
         secure_client_config_dict(["tls/127.0.0.1:7447"], CertPaths(tmp_path), "r1")
+
+
+@pytest.mark.parametrize(
+    ("damage", "said"),
+    [
+        ("ca.pem", r"ca\.pem: not a PEM certificate \(NO_CERTIFICATE_OR_CRL_FOUND\)"),
+        ("r1.pem", r"r1\.pem: not a PEM certificate"),
+        ("r1.key", r"r1\.key: not the unencrypted private key of .*r1\.pem"),
+        ("mismatch", r"r1\.key: not the unencrypted private key of .*r1\.pem \(KEY_VALUES_MISMATCH\)"),
+        ("empty", r"r1\.key: not the unencrypted private key"),
+        ("binary", r"ca\.pem: not a PEM certificate"),
+    ],
+)  # fmt: skip
+def test_a_damaged_certificate_file_is_named_before_any_session_opens(
+    certs, tmp_path, damage, said
+):
+    """Zenoh given a certificate it cannot read only fails to connect, again and again (an
+    agent would wait for its router for ever): the file is named at once instead."""
+    import shutil
+
+    copy = CertPaths(tmp_path / "certs")
+    shutil.copytree(certs.directory, copy.directory)
+    match damage:
+        case "mismatch":  # another party's key
+            shutil.copy(copy.key("r2"), copy.key("r1"))
+        case "empty":
+            copy.key("r1").write_text("")
+        case "binary":
+            copy.ca.write_bytes(bytes(range(256)))
+        case name:
+            (copy.directory / name).write_text("garbage\n")
+    with pytest.raises(FleetError, match=said):
+        secure_client_config_dict(["tls/127.0.0.1:7447"], copy, "r1")
+    if damage in ("ca.pem", "binary"):  # the router's check reads the same CA
+        with pytest.raises(FleetError, match=r"ca\.pem: not a PEM certificate"):
+            router_config_dict(["tls/127.0.0.1:0"], certs=copy)
 
 
 # --- access control -------------------------------------------------------------------------
