@@ -32,6 +32,16 @@ def cmd_router(args: argparse.Namespace) -> int:
                 "TLS router for the fleet"
             )
     thinning = wlan_thinning(args.wlan_interface, args.fleet_id, args.robots, args.wlan_hz)
+    if thinning is not None:  # checked here, where the router runs (its network namespace)
+        import socket
+
+        present = {name for _, name in socket.if_nameindex()}
+        missing = [name for name in thinning.interfaces if name not in present]
+        if missing:
+            raise FleetError(
+                f"--wlan-interface {', '.join(missing)}: no such interface here (this "
+                f"machine has {', '.join(sorted(present))}); Zenoh would thin nothing"
+            )
     if args.robots is not None and certs is None and thinning is None:
         raise FleetError(
             "--robots is for the access policy (--certs DIR) or the thinned WLAN links "

@@ -94,3 +94,14 @@ def test_a_router_thins_each_robots_state_and_the_target_on_its_wlan_links_only(
         assert 3 <= counts.get(key, 0) <= int(elapsed_s * 10) + 1 < puts, (key, counts)
     said = router_child.log_path.read_text()
     assert "robots' states and the target at most 10 Hz on lo" in said
+
+
+def test_a_router_refuses_a_wlan_interface_it_does_not_have(capsys):
+    from ground_station.cli import main
+
+    argv = ["router", "--listen", ANY_PORT_TCP, "--wlan-interface", "lo", "--wlan-interface",
+            "nosuch0", "--fleet-id", FLEET, "--robots", "r1"]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "--wlan-interface nosuch0: no such interface here (this machine has " in err
+    assert "lo" in err.split("this machine has ")[1]
