@@ -263,6 +263,7 @@ def _run_distributed(scenario: Scenario, out_dir: Path, args: argparse.Namespace
 
     if args.monte_carlo is not None:
         raise FleetError("--monte-carlo runs in-process only, not with --distributed")
+    _link_options_need_links(scenario, args)
     options = DistributedOptions(
         backend=args.backend, robot_backends=_robot_backends(args.robot_backend),
         clock_offsets=_clock_offsets(args.clock_offset), speedup=args.speedup,
@@ -314,6 +315,25 @@ def _clock_offsets(texts: list[str]) -> tuple[tuple[str, float], ...]:
 _SET_BY_THE_RUN = ("seed", "initial_pose", "record")  # each robot's own, from the scenario
 
 
+def _link_options_need_links(scenario: Scenario, args: argparse.Namespace) -> None:
+    """The emulated links' options, given where there are no links (no --link-profile and
+    none in the scenario): refused, not left to do nothing."""
+    from fleet.sim.emulated_links import wanted
+
+    if wanted(scenario, args.link_profile):
+        return
+    given = [
+        flag for flag, value, default in (
+            ("--link-tcp", args.link_tcp, defaults.LINK_TCP_CONGESTION_CONTROL),
+            ("--link-stream-hz", args.link_stream_hz, defaults.WLAN_STREAM_HZ),
+            ("--link-rto-min-ms", args.link_rto_min_ms, defaults.WLAN_TCP_RTO_MIN_MS),
+            ("--link-delayed-acks", args.link_delayed_acks, False),
+        ) if value != default
+    ]  # fmt: skip
+    if given:
+        raise FleetError(f"{', '.join(given)}: for emulated links only (--link-profile NAME)")
+
+
 def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
     """--firmware NAME=VALUE pairs, checked as every agent's firmware will check them."""
     from firmware_bridge.sim_firmware.config import firmware_config_from_options
@@ -325,6 +345,8 @@ def _firmware_options(texts: list[str]) -> tuple[tuple[str, str], ...]:
             raise FleetError(f"--firmware takes NAME=VALUE, got {text!r}")
         if name in _SET_BY_THE_RUN:
             raise FleetError(f"--firmware {name}: each robot's {name} is set by the run")
+        if any(name == given for given, _ in options):  # a URL takes each option once
+            raise FleetError(f"--firmware {name}: given twice")
         options.append((name, value))
     try:
         firmware_config_from_options(dict(options))

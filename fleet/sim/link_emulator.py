@@ -338,8 +338,9 @@ def _ip_batch(lines: list[str], namespace: str | None = None) -> None:
         ["ip", *where, "-b", "-"], input="\n".join(lines) + "\n", capture_output=True,
         text=True, timeout=30.0,
     )  # fmt: skip
-    if done.returncode != 0:
-        raise FleetError(f"ip {' '.join(where)} -b: {done.stderr.strip() or done.returncode}")
+    if done.returncode != 0:  # on one line: the log's last line is what a run reports
+        said = "; ".join(line.strip() for line in done.stderr.splitlines() if line.strip())
+        raise FleetError(f"ip {' '.join(where)} -b: {said or done.returncode}")
 
 
 def _ipv6_off(namespace: str, devices: list[str]) -> None:

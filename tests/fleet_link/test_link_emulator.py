@@ -493,3 +493,18 @@ def test_the_links_bench_measures_a_fleet_on_busy_links_and_a_handover(need_link
                 if begin_s + 0.03 < r.message.stamp_s - t0_s < end_s - 0.03]  # fmt: skip
         assert held, (begin_s, end_s)  # r1 sends a state every 20 ms: some were held
         assert all(late_s > -0.005 for late_s in held), (begin_s, held)
+
+
+def test_a_failed_ip_batch_says_why_on_the_one_line_a_run_reports():
+    """A run reports the last line of the emulator's log: the kernel's reason must be on
+    it, not on the line before "Command failed"."""
+    import shutil
+
+    from fleet.sim.link_emulator import _ip_batch
+
+    assert shutil.which("ip"), "iproute2 is a dependency of the emulated links"
+    with pytest.raises(FleetError) as err:  # no such device: nothing changes
+        _ip_batch(["link set dev nosuchdev0 up"])
+    said = str(err.value)
+    assert "\n" not in said, said
+    assert 'Cannot find device "nosuchdev0"; Command failed -:1' in said
