@@ -156,6 +156,13 @@ def test_profiles_come_by_name_or_from_a_file_and_bad_ones_are_refused_by_field(
         profile_from_mapping("x", {"loss_rate": True})
     with pytest.raises(FleetError, match="reorder: must be true or false, got 1"):
         profile_from_mapping("x", {"reorder": 1})
+    with pytest.raises(FleetError, match="delay_s: must be a number, got None"):
+        profile_from_mapping("x", {"delay_s": None})
+    # None is an optional field's absence (a spec's JSON)
+    assert (
+        profile_from_mapping("x", {"based_on": "wlan-busy", "stall_every_s": None}).stall_every_s
+        is None
+    )
 
 
 def test_a_run_refuses_a_bad_link_profile_before_anything_starts_root_or_not(tmp_path):

@@ -167,6 +167,16 @@ PROFILES: dict[str, LinkProfile] = {
     )
 }
 _FIELDS = {f.name for f in fields(LinkProfile)} - {"name"}
+# None: absent (a spec's JSON; a TOML file has no null, so it leaves them out)
+_OPTIONAL_FIELDS = {"burst_hold_s", "rate_bit_s", "queue_s", "stall_every_s"}
+
+
+def _of_its_type(key: str, value: object) -> bool:
+    if key == "reorder":
+        return isinstance(value, bool)
+    if value is None:
+        return key in _OPTIONAL_FIELDS
+    return isinstance(value, int | float) and not isinstance(value, bool)
 
 
 def profile_from_mapping(name: str, values: dict[str, Any]) -> LinkProfile:
@@ -183,9 +193,8 @@ def profile_from_mapping(name: str, values: dict[str, Any]) -> LinkProfile:
     wrong = [
         f"{key}: must be {'true or false' if key == 'reorder' else 'a number'}, got {value!r}"
         for key, value in values.items()
-        if (not isinstance(value, bool) if key == "reorder"
-            else isinstance(value, bool) or not isinstance(value, int | float))
-    ]  # fmt: skip
+        if not _of_its_type(key, value)
+    ]
     if wrong:
         raise FleetError(f"link profile {name!r}: {'; '.join(wrong)}")
     return replace(PROFILES[based_on], name=name, **values)
