@@ -19,7 +19,7 @@ from benchmarks.foxglove_client import ViewClient
 from fleet.bus import FleetBus
 from fleet.messages import Command, FleetStatus, RobotState, SimTruth, TargetState
 from fleet.mission import mission_from_scenario
-from fleet.recording import McapRecorder
+from fleet.recording import FLUSH_PERIOD_S, McapRecorder
 from fleet.scenario_files import load_scenario
 from ground_station.operator_secret import PLACEHOLDER, make_secret
 from ground_station.view import FleetView, ViewTls, parse_listen, services_allowed
@@ -440,24 +440,11 @@ def test_a_recording_replays_into_a_live_view_as_it_was_recorded(live_view, tmp_
 
 
 def test_a_recording_without_its_summary_is_read_through_for_its_channels(tmp_path):
-    from foxglove import Context
-
-    from ground_station.view_frames import ViewFrames
     from ground_station.view_replay import view_channels, view_messages
 
     mission = mission_with_obstacles()
     path = tmp_path / "frames.mcap"
-    recorder = McapRecorder(path, flush_period_s=0.0)  # a chunk per message: many chunks
-    frames = ViewFrames(Context(), recorder, wall_clock=None)
-    fleet = FleetPicture()
-    fleet.on_mission("m", mission)
-    for k in range(60):
-        t_s = 100.0 + 0.05 * k
-        fleet.on_target("t", target(t_s, seq=k))
-        for robot_id in mission.ring:
-            fleet.on_state("k", state(robot_id, t_s, x_m=1.0 + 0.01 * k, seq=k))
-        frames.log(fleet.picture(t_s))
-    recorder.close()
+    view_frames_recording(path, ticks=60, flush_period_s=0.0)  # a chunk per message
     whole = view_channels(path)
     assert whole.from_summary
     topics = {"/fleet/scene", "/tf", "/fleet/log"} | {
@@ -663,14 +650,15 @@ def test_a_view_over_tls_serves_wss_with_the_fleet_certificates(tmp_path):
             view.close()
 
 
-def view_frames_recording(path, ticks=20):
-    """A recording of the view's frames alone (as a fleet's view writes them)."""
+def view_frames_recording(path, ticks=20, flush_period_s=FLUSH_PERIOD_S):
+    """A recording of the view's frames alone (as a fleet's view writes them): ticks at
+    20 Hz of `mission_with_obstacles`, its robots moving along x."""
     from foxglove import Context
 
     from ground_station.view_frames import ViewFrames
 
     mission = mission_with_obstacles()
-    recorder = McapRecorder(path)
+    recorder = McapRecorder(path, flush_period_s=flush_period_s)
     frames = ViewFrames(Context(), recorder, wall_clock=None)
     fleet = FleetPicture()
     fleet.on_mission("m", mission)
