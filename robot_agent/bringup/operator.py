@@ -23,7 +23,8 @@ RelativePose = tuple[float, float, float]
 
 
 class DeclinedError(FleetError):
-    """The operator did not confirm: nothing was moved."""
+    """The operator declined, or gave no answer: the command stops there, the robot
+    standing (what it drove before stays driven; nothing is written)."""
 
 
 class Operator(Protocol):
@@ -54,7 +55,7 @@ class TerminalOperator:
         print(prompt, end=" ", file=self._out, flush=True)
         line = self._in.readline()
         if not line:
-            raise DeclinedError("no answer (end of input): nothing was moved")
+            raise DeclinedError("no answer (end of input): stopped here")
         return line.strip()
 
     def confirm(self, prompt: str) -> None:

@@ -144,6 +144,11 @@ def test_a_slip_at_the_tape_is_asked_again_and_nonsense_stops_with_the_measureme
         in (captured.err)
     )
     assert json.loads(captured.out)["ed"] == pytest.approx(1.0, abs=0.01)
+    # the answers end after the first square: it stops there, and says no more than that
+    monkeypatch.setattr("sys.stdin", io.StringIO("y\n0\n0\n0\n"))
+    assert cli.main(argv) == 1
+    err = capsys.readouterr().err
+    assert "no answer (end of input): stopped here" in err and "nothing was moved" not in err
     # three slips in a row: stopped, nothing written
     monkeypatch.setattr("sys.stdin", io.StringIO("y\n" + "50\n0\n0\n" * 3))
     assert cli.main(argv) == 2
