@@ -12,7 +12,6 @@ messages back, typed, for summaries and plots; a file opens in Foxglove as it is
 from __future__ import annotations
 
 import json
-import struct
 import sys
 import threading
 import time
@@ -25,7 +24,7 @@ from typing import IO, Any
 from fleet.extras import require
 
 try:
-    from mcap.exceptions import EndOfFile, McapError
+    from mcap.exceptions import EndOfFile
     from mcap.reader import NonSeekingReader, make_reader
     from mcap.records import Channel, Message, Schema
     from mcap.writer import CompressionType, Writer
@@ -207,68 +206,77 @@ class Recorded:
 def read_recording(path: Path) -> dict[str, list[Recorded]]:
     """Every message of a recording, typed, grouped by schema name (in file order).
 
-    A recording whose recorder was killed, or that was cut short, has no summary: it is
-    read from the start up to where its bytes run out or stop making sense (what was
-    flushed, at most FLUSH_PERIOD_S before a killed recorder's end). A message that is not
-    a valid instance of its schema (damaged after it was written) is skipped. Either is
-    said on stderr, once per file; the rest is kept.
+    A recording whose recorder was killed, or that was cut short or damaged, is read from
+    the start up to where its bytes run out or stop making sense: a chunk whose CRC or
+    compression is wrong ends the reading there (a killed recorder's file keeps what was
+    flushed, at most FLUSH_PERIOD_S before its end). A message that is not a valid
+    instance of its schema is skipped. Either is said on stderr, once per file; the rest
+    is kept.
     """
     skipped: list[str] = []
     try:
         with path.open("rb") as stream:
             try:
-                out, cut_short = _messages(
-                    make_reader(stream).iter_messages(log_time_order=False), skipped, False
-                )
-            except Exception:  # no footer (never finished, or cut short): from the start
+                reader = make_reader(stream, validate_crcs=True)
+                out, stopped = _messages(reader.iter_messages(log_time_order=False), skipped)
+            except Exception:  # no footer (never finished, cut short) or damaged: from the start
                 stream.seek(0)
                 skipped.clear()
-                out, cut_short = _messages(
-                    NonSeekingReader(stream).iter_messages(log_time_order=False), skipped, True
+                reader = NonSeekingReader(stream, validate_crcs=True)
+                out, stopped = _messages(
+                    reader.iter_messages(log_time_order=False), skipped, tolerate_end=True
                 )
     except OSError as err:
         raise FleetError(f"cannot read recording {path}: {err.strerror or err}") from None
     except Exception as err:  # a foreign file
         if isinstance(err, FleetError):
             raise
-        raise FleetError(f"{path}: not a readable fleet recording: {err}") from None
-    kept = sum(len(records) for records in out.values())
-    if cut_short:
-        print(f"{path}: damaged or cut short after its first {kept} messages "
-              f"({cut_short}): read those", file=sys.stderr)  # fmt: skip
+        raise FleetError(f"{path}: not a readable fleet recording: {_reason(err)}") from None
+    if stopped is not None:
+        read, why = stopped
+        print(f"{path}: damaged or cut short after its first {read} messages ({why}): "
+              "read those", file=sys.stderr)  # fmt: skip
     if skipped:
         print(f"{path}: {len(skipped)} damaged message(s) skipped, the first {skipped[0]}",
               file=sys.stderr)  # fmt: skip
     return out
 
 
+def _reason(err: BaseException) -> str:
+    return str(err) or type(err).__name__
+
+
 def _messages(
     records: Iterator[tuple[Schema | None, Channel, Message]], skipped: list[str],
-    tolerate_end: bool,
-) -> tuple[dict[str, list[Recorded]], str | None]:  # fmt: skip
-    """The typed messages, and why the records stopped before the file's end (None: they
-    did not). `tolerate_end`: bytes that run out or stop parsing end the reading (a
-    reader from the start); else they raise, for the caller to read again from the start."""
+    tolerate_end: bool = False,
+) -> tuple[dict[str, list[Recorded]], tuple[int, str] | None]:  # fmt: skip
+    """The typed messages, and where and why the records stopped before the file's end
+    (None: they did not): the messages read before (of every channel), the reader's error.
+    `tolerate_end`: an error of the reader's (bytes that run out, a chunk that does not
+    decompress or fails its CRC) ends the reading (a reader from the start), unless it came
+    before any message; else it is raised, for the caller to read again from the start."""
     out: dict[str, list[Recorded]] = defaultdict(list)
-    try:
-        for schema, channel, message in records:
-            if schema is None or schema.name not in _MODELS:
-                continue
-            model = _MODELS[schema.name]
-            try:
-                decoded = model.model_validate_json(message.data)
-            except ValidationError as err:
-                why = describe_validation_error(err).strip().splitlines()[0].strip()
-                skipped.append(f"{schema.name} on {channel.topic}: {why}")
-                continue
-            out[schema.name].append(Recorded(channel.topic, message.log_time, decoded))
-    except (EndOfFile, struct.error, McapError) as err:
-        if not tolerate_end:
-            raise
-        if not out and not isinstance(err, EndOfFile):
-            raise  # nothing of a recording at all: a foreign or wholly damaged file
-        return dict(out), str(err) or type(err).__name__
-    return dict(out), None
+    read = 0
+    while True:
+        try:
+            schema, channel, message = next(records)
+        except StopIteration:
+            return dict(out), None
+        except Exception as err:  # the reader's (mcap, zstd, struct, …), not this loop's
+            if not tolerate_end or (read == 0 and not isinstance(err, EndOfFile)):
+                raise  # with nothing read: a foreign or wholly damaged file
+            return dict(out), (read, _reason(err))
+        read += 1
+        if schema is None or schema.name not in _MODELS:
+            continue
+        model = _MODELS[schema.name]
+        try:
+            decoded = model.model_validate_json(message.data)
+        except ValidationError as err:
+            why = describe_validation_error(err).strip().splitlines()[0].strip()
+            skipped.append(f"{schema.name} on {channel.topic}: {why}")
+            continue
+        out[schema.name].append(Recorded(channel.topic, message.log_time, decoded))
 
 
 def schemas_of(path: Path) -> dict[str, tuple[str, Any]]:

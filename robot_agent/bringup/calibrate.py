@@ -15,7 +15,7 @@ import statistics
 from dataclasses import dataclass
 
 from fleet.errors import FleetError
-from robot_agent.bringup.operator import Operator, PoseMeasure, RelativePose
+from robot_agent.bringup.operator import Operator, PoseMeasure, RelativePose, TapeMeasure
 from robot_agent.bringup.session import DriveSession
 from robot_agent.bringup.umbmark import (
     Corrections,
@@ -136,24 +136,27 @@ class Calibrator:
         return SquareRun(clockwise, ticks, (pose.x_m, pose.y_m, pose.theta_rad), measured)
 
     def _plausible_end(self, label: str) -> RelativePose:
-        """Where a square ended, asked again (three times in all) while it is farther from
-        its mark than the square's perimeter, which no drive along it can reach, or turned
-        more than a half turn (a badly calibrated robot ends more than a side off and a
-        quarter turn wrong; beyond these the number is a slip: centimetres typed as metres)."""
-        for _ in range(3):
+        """Where a square ended; while it is farther from its mark than the square's
+        perimeter, which no drive along it can reach (a badly calibrated robot ends more
+        than a side off), the number is a slip (centimetres typed as metres): a tape
+        measure's reading is asked again, three times in all; any other measure's (pose
+        fixes, the simulated tape) stops the calibration at once, as asking again would
+        read the same."""
+        limit_m = 4.0 * self.plan.side_m
+        asks = 3 if isinstance(self.measure, TapeMeasure) else 1
+        for _ in range(asks):
             forward_m, left_m, turned_rad = self.measure.end()
             off_m = math.hypot(forward_m, left_m)
-            if off_m <= 4.0 * self.plan.side_m and abs(turned_rad) <= math.pi:
+            if off_m <= limit_m:
                 return forward_m, left_m, turned_rad
             self.operator.say(
-                f"  square {label} ended {off_m:g} m from its mark, turned "
-                f"{math.degrees(turned_rad):g}°: a square of {self.plan.side_m:g} m ends within "
-                f"{4.0 * self.plan.side_m:g} m (its perimeter) and 180° of it. Measure again, in "
-                "metres and degrees"
+                f"  square {label} ended {off_m:g} m from its mark: a square of "
+                f"{self.plan.side_m:g} m ends within {limit_m:g} m of it (its perimeter)"
+                + (". Measure again, in metres" if asks > 1 else "")
             )
         raise FleetError(
-            f"square {label}: no plausible end measured (within {4.0 * self.plan.side_m:g} m "
-            "and 180° of its mark): stopped, nothing written"
+            f"square {label}: no plausible end measured (within {limit_m:g} m of its "
+            "mark): stopped, nothing written"
         )
 
     # --- the gyro ------------------------------------------------------------------------

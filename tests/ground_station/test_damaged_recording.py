@@ -72,6 +72,22 @@ def test_a_recording_cut_in_its_middle_keeps_the_chunks_before_the_cut(tmp_path,
     assert f"damaged or cut short after its first {kept} messages" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("offset", [0, 7, 19])  # bytes about the file's middle
+def test_a_changed_byte_in_a_chunk_ends_the_reading_there_and_says_so(tmp_path, capsys, offset):
+    """Each chunk's CRC is checked: a changed byte never passes as other values, and the
+    chunks before it are kept (a chunk a message, as `write` makes them)."""
+    path = tmp_path / "run.mcap"
+    total = write(path)
+    data = bytearray(path.read_bytes())
+    at = len(data) // 2 + offset
+    data[at] ^= 0xFF
+    path.write_bytes(bytes(data))
+    kept = count(read_recording(path))
+    assert 0.3 * total < kept < 0.7 * total, kept
+    err = capsys.readouterr().err
+    assert f"{path}: damaged or cut short after its first {kept} messages" in err
+
+
 def test_a_damaged_message_is_skipped_and_named_and_the_rest_kept(tmp_path, capsys):
     path = tmp_path / "run.mcap"
     good = robot_state("r1", seq=99, stamp_s=1.0).model_dump_json().encode()

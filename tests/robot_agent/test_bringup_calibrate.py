@@ -13,6 +13,7 @@ import pytest
 
 from benchmarks.calibrated import BRISK, MiscalibratedRobot, calibrate_simulated
 from fleet import defaults
+from fleet.errors import FleetError
 from robot_agent import cli
 from robot_agent.bringup.calibrate import Calibration, CalibrationPlan
 from robot_agent.config import load_robot_config
@@ -134,13 +135,14 @@ def test_a_slip_at_the_tape_is_asked_again_and_nonsense_stops_with_the_measureme
     argv = ["calibrate", "--config", str(path), "--side-m", "0.5", "--runs", "1",
             "--no-verify", "--dry-run", "--json"]  # fmt: skip
     turn = "y\n0\n"
-    # centimetres typed as metres, then the right numbers: asked again, then calibrated
-    slip = "y\n50\n0\n0\n0\n0\n0\n"
+    # centimetres typed as metres, then the right numbers: asked again, then calibrated;
+    # a heading read as 359° (1° clockwise) is no slip
+    slip = "y\n50\n0\n0\n0\n0\n359\n"
     monkeypatch.setattr("sys.stdin", io.StringIO(slip + "y\n0\n0\n0\n" + turn))
     assert cli.main(argv) == 0
     captured = capsys.readouterr()
     assert (
-        "ended 50 m from its mark, turned 0°: a square of 0.5 m ends within 2 m (its perimeter)"
+        "ended 50 m from its mark: a square of 0.5 m ends within 2 m of it (its perimeter). Measure again, in metres"
         in (captured.err)
     )
     assert json.loads(captured.out)["ed"] == pytest.approx(1.0, abs=0.01)
@@ -153,7 +155,7 @@ def test_a_slip_at_the_tape_is_asked_again_and_nonsense_stops_with_the_measureme
     monkeypatch.setattr("sys.stdin", io.StringIO("y\n" + "50\n0\n0\n" * 3))
     assert cli.main(argv) == 2
     err = capsys.readouterr().err
-    assert "no plausible end measured (within 2 m and 180° of its mark)" in err
+    assert "no plausible end measured (within 2 m of its mark)" in err
     assert "Traceback" not in err
     # within those bounds, but ends no robot's wheels explain: the fit says so, with the
     # measured ends, not lost in a traceback
@@ -163,3 +165,27 @@ def test_a_slip_at_the_tape_is_asked_again_and_nonsense_stops_with_the_measureme
     assert "calibration: the runs give no plausible geometry: Ed 0.705" in err
     assert "measured ends (forward, left, heading): ccw (1.4 m, 1.4 m, 0°); cw (1.4 m" in err
     assert "Traceback" not in err and "Nothing written" in err
+
+
+def test_an_implausible_end_from_a_measure_nobody_types_stops_at_once():
+    """Pose fixes (or the simulated tape) would read the same again: no second asking."""
+    from robot_agent.bringup.calibrate import Calibrator
+    from robot_agent.bringup.operator import SimulatedOperator
+
+    class FarOff:  # a pose-fix feed whose fixes put the robot 9 m from its mark
+        reads = 0
+
+        def start(self) -> None: ...
+
+        def end(self):
+            FarOff.reads += 1
+            return (9.0, 0.0, 0.0)
+
+    said: list[str] = []
+    plan = CalibrationPlan(side_m=1.0, runs=1, verify=False)
+    calibrator = Calibrator(None, SimulatedOperator(said.append), FarOff(), plan)
+    with pytest.raises(FleetError, match="square before 1/1: no plausible end measured"):
+        calibrator._plausible_end("before 1/1")
+    assert FarOff.reads == 1
+    assert said == ["  square before 1/1 ended 9 m from its mark: a square of 1 m ends within "
+                    "4 m of it (its perimeter)"]  # fmt: skip
