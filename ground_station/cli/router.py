@@ -21,8 +21,7 @@ def cmd_router(args: argparse.Namespace) -> int:
     listen = args.listen or [defaults.ZENOH_LOCAL_ROUTER]
     certs = policy = None
     if args.certs is not None:
-        certs = CertPaths(args.certs)
-        certs.check("router")
+        certs = CertPaths(args.certs)  # its files checked by router_config_dict, below
         if args.connect:
             # the link would show no certificate and the policy names no router: it would
             # either pass nothing or let the other router's clients in unchecked

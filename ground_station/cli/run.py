@@ -27,8 +27,7 @@ def _secure_router(args: argparse.Namespace, profile: str, mission: Any) -> dict
 
     if args.certs is None or mission is None:
         raise FleetError("a secure ground station hosting the router needs --certs and a mission")
-    certs = CertPaths(args.certs)
-    certs.check("router")
+    certs = CertPaths(args.certs)  # its files checked by router_config_dict
     return {"certs": certs, "access_control": access_policy(fleet_id_of(args), mission.ring)}
 
 
